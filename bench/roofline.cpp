@@ -1,0 +1,88 @@
+#include "bench/roofline.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <cstring>
+
+#include "core/buffer.h"
+#include "core/cpu.h"
+#include "core/thread_pool.h"
+
+namespace matgat {
+
+float fma_probe_avx512(int64_t iters);
+float fma_probe_avx2(int64_t iters);
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+// FLOPs per probe iteration: chains x lanes x 2.
+double fma_flops_per_iter(SimdLevel s) { return s == SimdLevel::Avx512 ? 16.0 * 16 * 2 : 12.0 * 8 * 2; }
+
+float run_fma(SimdLevel s, int64_t iters) {
+  return s == SimdLevel::Avx512 ? fma_probe_avx512(iters) : fma_probe_avx2(iters);
+}
+
+// Best of several timed runs of fn() over `workers` threads, in seconds.
+template <typename F>
+double best_time(ThreadPool& pool, bool all, int reps, F&& fn) {
+  double best = 1e30;
+  for (int r = 0; r < reps; ++r) {
+    const auto t0 = Clock::now();
+    if (all) {
+      auto body = [&](int w) { fn(w); };
+      pool.run(FunctionRef<void(int)>(body));
+    } else {
+      fn(0);
+    }
+    best = std::min(best, seconds_since(t0));
+  }
+  return best;
+}
+
+volatile float g_sink;
+
+}  // namespace
+
+Roofline measure_roofline(ThreadPool& pool, double seconds) {
+  Roofline r;
+  const SimdLevel s = active_simd() == SimdLevel::Scalar ? SimdLevel::Avx2 : active_simd();
+  r.simd = simd_name(s);
+  // FMA: size the iteration count so one run takes ~seconds/12.
+  int64_t iters = 1 << 16;
+  for (;;) {
+    const auto t0 = Clock::now();
+    g_sink = run_fma(s, iters);
+    if (seconds_since(t0) > seconds / 12 || iters > (int64_t{1} << 34)) break;
+    iters *= 2;
+  }
+  const double flops = fma_flops_per_iter(s) * static_cast<double>(iters);
+  r.fma_gflops_1core = flops / best_time(pool, false, 3, [&](int) { g_sink = run_fma(s, iters); }) * 1e-9;
+  r.fma_gflops_all = pool.size() * flops / best_time(pool, true, 3, [&](int) { g_sink = run_fma(s, iters); }) * 1e-9;
+
+  // Memory: 3 arrays of 32 MiB each, far past the last-level cache, split by worker.
+  const size_t n = (size_t{32} << 20) / sizeof(float);
+  Buffer<float> a(n), b(n), c(n);
+  for (size_t i = 0; i < n; ++i) b[i] = 1.0f, c[i] = 2.0f;
+  const int W = pool.size();
+  const double triad = best_time(pool, true, 5, [&](int w) {
+    const auto [lo, hi] = static_chunk(static_cast<int64_t>(n), W, w);
+    float* pa = a.data();
+    const float* pb = b.data();
+    const float* pc = c.data();
+    for (int64_t i = lo; i < hi; ++i) pa[i] = pb[i] + 3.0f * pc[i];
+  });
+  r.triad_gbs = 3.0 * n * sizeof(float) / triad * 1e-9;
+  const double write = best_time(pool, true, 5, [&](int w) {
+    const auto [lo, hi] = static_chunk(static_cast<int64_t>(n), W, w);
+    std::memset(a.data() + lo, w + 1, static_cast<size_t>(hi - lo) * sizeof(float));
+  });
+  r.write_gbs = 1.0 * n * sizeof(float) / write * 1e-9;
+  g_sink = a[n / 2];
+  return r;
+}
+
+}  // namespace matgat

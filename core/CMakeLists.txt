@@ -1,0 +1,15 @@
+matgat_library(matgat_core
+  SOURCES error.cpp rng.cpp thread_pool.cpp cpu.cpp atomic_file.cpp
+  DEPS matgat_random123 Threads::Threads)
+if(MATGAT_HAVE_MPI)
+  set(MATGAT_HAVE_MPI_01 1)
+else()
+  set(MATGAT_HAVE_MPI_01 0)
+endif()
+if(MATGAT_NATIVE)
+  set(MATGAT_NATIVE_01 1)
+else()
+  set(MATGAT_NATIVE_01 0)
+endif()
+configure_file(build_info.h.in ${CMAKE_BINARY_DIR}/generated/core/build_info.h @ONLY)
+target_include_directories(matgat_core PUBLIC ${CMAKE_BINARY_DIR}/generated)

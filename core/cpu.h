@@ -1,0 +1,22 @@
+// Run-time CPU features: which SIMD path the kernels take.
+#pragma once
+
+#include <string>
+
+namespace matgat {
+
+enum class SimdLevel { Scalar = 0, Avx2 = 1, Avx512 = 2 };
+
+// What this CPU supports (CPUID), independent of any override.
+SimdLevel detected_simd();
+// What the kernels use: detected_simd(), capped by MATGAT_SIMD=scalar|avx2|avx512 in the
+// environment or by set_simd_override(). Read once, cached.
+SimdLevel active_simd();
+// Forces a lower level (tests compare paths with it); a level above detected_simd() is capped.
+void set_simd_override(SimdLevel level);
+void clear_simd_override();
+
+const char* simd_name(SimdLevel level);
+std::string cpu_model_name();
+
+}  // namespace matgat

@@ -1,0 +1,72 @@
+#include "core/thread_pool.h"
+
+#include <sched.h>
+
+namespace matgat {
+
+thread_local bool ThreadPool::in_worker_ = false;
+thread_local int ThreadPool::worker_id_ = 0;
+
+int ThreadPool::hardware_cores() {
+  cpu_set_t set;
+  if (sched_getaffinity(0, sizeof(set), &set) == 0) return CPU_COUNT(&set);
+  const unsigned n = std::thread::hardware_concurrency();
+  return n ? static_cast<int>(n) : 1;
+}
+
+ThreadPool::ThreadPool(int workers) : n_(workers > 0 ? workers : hardware_cores()) {
+  threads_.reserve(n_ - 1);
+  for (int i = 1; i < n_; ++i) threads_.emplace_back([this, i] { worker_loop(i); });
+}
+
+ThreadPool::~ThreadPool() {
+  stop_.store(true, std::memory_order_release);
+  generation_.fetch_add(1, std::memory_order_acq_rel);
+  generation_.notify_all();
+  for (auto& t : threads_) t.join();
+}
+
+void ThreadPool::run(FunctionRef<void(int)> fn) {
+  if (n_ == 1 || in_worker_) {
+    for (int w = 0; w < n_; ++w) fn(w);
+    return;
+  }
+  job_ = &fn;
+  pending_.store(n_ - 1, std::memory_order_relaxed);
+  generation_.fetch_add(1, std::memory_order_release);
+  generation_.notify_all();
+  // The caller is worker 0.
+  in_worker_ = true;
+  worker_id_ = 0;
+  fn(0);
+  in_worker_ = false;
+  // Spin briefly (jobs are short), then sleep on the counter.
+  for (int spin = 0; pending_.load(std::memory_order_acquire) != 0; ++spin) {
+    if (spin > 4000) {
+      const int p = pending_.load(std::memory_order_acquire);
+      if (p != 0) pending_.wait(p, std::memory_order_acquire);
+    }
+  }
+  job_ = nullptr;
+}
+
+void ThreadPool::worker_loop(int id) {
+  in_worker_ = true;
+  worker_id_ = id;
+  uint64_t seen = 0;
+  for (;;) {
+    // Spin briefly for the next job, then sleep on the generation counter.
+    uint64_t g = generation_.load(std::memory_order_acquire);
+    for (int spin = 0; g == seen && spin < 4000; ++spin) g = generation_.load(std::memory_order_acquire);
+    while (g == seen) {
+      generation_.wait(seen, std::memory_order_acquire);
+      g = generation_.load(std::memory_order_acquire);
+    }
+    seen = g;
+    if (stop_.load(std::memory_order_acquire)) return;
+    (*job_)(id);
+    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
+  }
+}
+
+}  // namespace matgat

@@ -1,0 +1,81 @@
+// The one thread pool of the process: a fixed number of workers, static deterministic
+// partitions, no allocation per call. The caller's thread is worker 0.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <thread>
+#include <utility>
+#include <vector>
+
+namespace matgat {
+
+// A non-owning reference to a callable: no allocation, valid for the duration of the call.
+template <typename Sig>
+class FunctionRef;
+template <typename R, typename... Args>
+class FunctionRef<R(Args...)> {
+ public:
+  template <typename F>
+  FunctionRef(F& f) : obj_(static_cast<void*>(&f)), call_([](void* o, Args... a) -> R {  // NOLINT
+                       return (*static_cast<F*>(o))(std::forward<Args>(a)...);
+                     }) {}
+  R operator()(Args... a) const { return call_(obj_, std::forward<Args>(a)...); }
+
+ private:
+  void* obj_;
+  R (*call_)(void*, Args...);
+};
+
+// [begin, end) of part i when n items are cut into `parts` contiguous near-equal chunks.
+inline std::pair<int64_t, int64_t> static_chunk(int64_t n, int parts, int i) {
+  const int64_t base = n / parts, rem = n % parts;
+  const int64_t b = i * base + (i < rem ? i : rem);
+  return {b, b + base + (i < rem ? 1 : 0)};
+}
+
+class ThreadPool {
+ public:
+  // workers <= 0: one per hardware core.
+  explicit ThreadPool(int workers = 0);
+  ~ThreadPool();
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+
+  int size() const { return n_; }
+
+  // fn(worker) once on every worker; returns when all are done.
+  void run(FunctionRef<void(int)> fn);
+
+  // fn(worker, begin, end) over the static partition of [0, n) into size() chunks (empty chunks
+  // are skipped). Called from inside a worker, runs inline on that thread as one chunk.
+  template <typename F>
+  void parallel_for(int64_t n, F&& fn) {
+    if (n <= 0) return;
+    if (n_ == 1 || in_worker_ || n == 1) {
+      fn(in_worker_ ? worker_id_ : 0, int64_t{0}, n);
+      return;
+    }
+    auto body = [&](int w) {
+      const auto [b, e] = static_chunk(n, n_, w);
+      if (b < e) fn(w, b, e);
+    };
+    run(FunctionRef<void(int)>(body));
+  }
+
+  static int hardware_cores();
+
+ private:
+  void worker_loop(int id);
+
+  int n_ = 1;
+  std::vector<std::thread> threads_;
+  FunctionRef<void(int)>* job_ = nullptr;
+  std::atomic<uint64_t> generation_{0};
+  std::atomic<int> pending_{0};
+  std::atomic<bool> stop_{false};
+  static thread_local bool in_worker_;
+  static thread_local int worker_id_;
+};
+
+}  // namespace matgat

@@ -1,0 +1,77 @@
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <vector>
+
+#include "core/thread_pool.h"
+#include "tests/support/alloc_counter.h"
+
+namespace matgat {
+namespace {
+
+TEST(StaticChunk, PartitionsExactly) {
+  for (int64_t n = 0; n < 50; ++n)
+    for (int parts = 1; parts < 9; ++parts) {
+      int64_t next = 0;
+      for (int i = 0; i < parts; ++i) {
+        const auto [b, e] = static_chunk(n, parts, i);
+        ASSERT_EQ(b, next);
+        ASSERT_GE(e, b);
+        ASSERT_LE(e - b, n / parts + 1);
+        next = e;
+      }
+      ASSERT_EQ(next, n);
+    }
+}
+
+TEST(ThreadPool, ParallelForCoversEveryIndexOnce) {
+  for (int workers : {1, 2, 3, 4, 7}) {
+    ThreadPool pool(workers);
+    ASSERT_EQ(pool.size(), workers);
+    for (int64_t n : {0, 1, 2, 3, 5, 8, 13, 100, 1000, 4097}) {
+      std::vector<std::atomic<int>> hits(static_cast<size_t>(n));
+      pool.parallel_for(n, [&](int w, int64_t b, int64_t e) {
+        ASSERT_GE(w, 0);
+        ASSERT_LT(w, workers);
+        for (int64_t i = b; i < e; ++i) hits[static_cast<size_t>(i)].fetch_add(1);
+      });
+      for (int64_t i = 0; i < n; ++i) ASSERT_EQ(hits[static_cast<size_t>(i)].load(), 1) << "n=" << n << " i=" << i;
+    }
+  }
+}
+
+TEST(ThreadPool, PartitionIsStatic) {
+  // The same n always gives worker w the same range: results never depend on timing.
+  ThreadPool pool(2);
+  std::vector<int> owner_a(1000), owner_b(1000);
+  for (auto* owner : {&owner_a, &owner_b})
+    pool.parallel_for(1000, [&](int w, int64_t b, int64_t e) {
+      for (int64_t i = b; i < e; ++i) (*owner)[static_cast<size_t>(i)] = w;
+    });
+  EXPECT_EQ(owner_a, owner_b);
+  EXPECT_EQ(owner_a.front(), 0);
+  EXPECT_EQ(owner_a.back(), 1);
+}
+
+TEST(ThreadPool, ManyShortJobsAndNesting) {
+  ThreadPool pool(2);
+  std::atomic<int64_t> total{0};
+  for (int rep = 0; rep < 2000; ++rep)
+    pool.parallel_for(4, [&](int, int64_t b, int64_t e) {
+      // A nested call runs inline on the calling worker.
+      pool.parallel_for(e - b, [&](int, int64_t nb, int64_t ne) { total.fetch_add(ne - nb); });
+    });
+  EXPECT_EQ(total.load(), 2000 * 4);
+}
+
+TEST(ThreadPool, NoAllocationPerCall) {
+  ThreadPool pool(2);
+  std::atomic<int> sink{0};
+  pool.parallel_for(10, [&](int, int64_t, int64_t) { sink.fetch_add(1); });  // warm-up
+  test::AllocationScope scope;
+  for (int i = 0; i < 100; ++i) pool.parallel_for(10, [&](int, int64_t, int64_t) { sink.fetch_add(1); });
+  EXPECT_EQ(scope.count(), 0);
+}
+
+}  // namespace
+}  // namespace matgat
