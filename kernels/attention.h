@@ -1,0 +1,29 @@
+// Multi-head scaled dot-product attention over already-projected q, k, v (the model owns the
+// q/k/v/out projections, via linear_forward). Layout: q (B, L, C), k (B, L, C), v (B, L, C),
+// out (B, L, C), C = H·D, head h uses columns [h·D, (h+1)·D). Scale 1/√D.
+// causal: query i attends to keys j <= i (MAT's decoder self-attention, and MAT's cross form,
+// where q comes from the encoder output and k, v from the decoder stream: the same kernel with
+// q from a different buffer). Rows of work are whole batch elements [b0, b1): each thread owns
+// its b's, so results never depend on the thread count. No allocation; backward accumulates.
+#pragma once
+
+#include <cstdint>
+
+namespace matgat {
+
+// out (B, L, C); att (B, H, L, L) probabilities cache (zeros above the diagonal when causal).
+void attention_forward(float* out, float* att, const float* q, const float* k, const float* v,
+                       int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+// dq, dk, dv (B, L, C) += ...;  any of them may be nullptr (skipped).
+void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* att,
+                        const float* q, const float* k, const float* v,
+                        int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+
+// Incremental decode step for autoregressive decoding: the query of position i (q_i (B, C))
+// against cached keys/values of positions 0..i (k_cache, v_cache (B, L, C); the caller has
+// already written row i). out_i (B, C). Online softmax, O(i·C) per call, no scratch; equals row
+// i of attention_forward(causal = true) to float rounding.
+void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
+                           int32_t B, int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);
+
+}  // namespace matgat

@@ -1,0 +1,45 @@
+// Dense layers over raw float buffers (row-major), forward and backward.
+//
+// Contract (DESIGN.md "Kernels"): outputs first, then caches, inputs, weights, shape, and the
+// row range [r0, r1) the calling thread owns. No allocation, no threads, no logging, no globals.
+// Backward ACCUMULATES (+=) into every gradient it writes (input and parameter gradients alike);
+// the caller zeroes them. Input-gradient rows are owned by [r0, r1); parameter gradients receive
+// the contribution of rows [r0, r1) only, so a thread-count-independent result needs a partition
+// of rows that does not depend on the thread count (fixed chunks into per-chunk gradient buffers
+// reduced in chunk order), or one call over [0, M).
+// Every op has a plain reference in kernels/ref/dense_ref.h (templated; tests use double).
+#pragma once
+
+#include <cstdint>
+
+namespace matgat {
+
+// y = x·W + b.  y (M, N), x (M, K), W (K, N) row-major "in x out", b (N) or nullptr.
+// Eigen GEMM over row-major Maps, blocked by rows so activations stay in L2.
+void linear_forward(float* y, const float* x, const float* W, const float* b,
+                    int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1);
+// dx += dy·Wᵀ (dx may be nullptr: skipped); dW += xᵀ·dy over rows [r0,r1); db += Σ dy (db may be nullptr).
+// dx (M, K), dW (K, N), db (N), dy (M, N), x (M, K), W (K, N).
+void linear_backward(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
+                     int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1);
+
+// LayerNorm over the last dim, eps = 1e-5 (PyTorch nn.LayerNorm default), biased variance.
+// y (M, C), mean (M), rstd (M) caches, x (M, C), gamma (C), beta (C).
+constexpr float kLayerNormEps = 1e-5f;
+void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const float* gamma,
+                       const float* beta, int32_t M, int32_t C, int32_t r0, int32_t r1);
+// dx += ..., dgamma += Σ dy·x̂, dbeta += Σ dy over rows [r0, r1).
+void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
+                        const float* mean, const float* rstd, const float* gamma,
+                        int32_t M, int32_t C, int32_t r0, int32_t r1);
+
+// GELU, exact erf form: y = x·½(1 + erf(x/√2)) (PyTorch nn.GELU() default, approximate='none').
+// Element range [i0, i1) of n elements: y (n), x (n).
+void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1);
+// dx += dy·gelu'(x)
+void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1);
+
+// Elementwise residual helper: y += x over [i0, i1).
+void add_inplace(float* y, const float* x, int64_t i0, int64_t i1);
+
+}  // namespace matgat
