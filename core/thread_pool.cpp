@@ -4,8 +4,6 @@
 
 namespace matgat {
 
-thread_local bool ThreadPool::in_worker_ = false;
-thread_local int ThreadPool::worker_id_ = 0;
 
 int ThreadPool::hardware_cores() {
   cpu_set_t set;

@@ -74,8 +74,8 @@ class ThreadPool {
   std::atomic<uint64_t> generation_{0};
   std::atomic<int> pending_{0};
   std::atomic<bool> stop_{false};
-  static thread_local bool in_worker_;
-  static thread_local int worker_id_;
+  inline static thread_local bool in_worker_ = false;
+  inline static thread_local int worker_id_ = 0;
 };
 
 }  // namespace matgat
