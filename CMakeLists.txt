@@ -28,6 +28,7 @@ include(MatgatHelpers)
 add_subdirectory(core)
 add_subdirectory(kernels)
 add_subdirectory(vecenv)
+add_subdirectory(train/dist)  # the process group; the rest of train/ builds on it
 foreach(part model train)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
     add_subdirectory(${part})

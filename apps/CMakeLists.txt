@@ -5,7 +5,7 @@ target_include_directories(matgat_config_file PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(matgat_config_file PUBLIC matgat_flags matgat_core nlohmann_json::nlohmann_json)
 
 add_executable(matgat main.cpp ${MATGAT_COMMAND_SOURCES})
-target_link_libraries(matgat PRIVATE matgat_flags matgat_config_file matgat_core matgat_vecenv matgat_bench_support CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(matgat PRIVATE matgat_flags matgat_config_file matgat_core matgat_vecenv matgat_bench_support matgat_dist CLI11::CLI11 nlohmann_json::nlohmann_json)
 foreach(part matgat_model matgat_train)
   if(TARGET ${part})
     target_link_libraries(matgat PRIVATE ${part})

@@ -8,6 +8,7 @@
 #include "core/error.h"
 #include "core/cpu.h"
 #include "core/thread_pool.h"
+#include "train/dist/comm.h"
 #include "vecenv/vecenv.h"
 
 namespace matgat {
@@ -30,7 +31,7 @@ nlohmann::ordered_json build_json() {
   j["simd_detected"] = simd_name(detected_simd());
   j["simd_active"] = simd_name(active_simd());
   j["threads_default"] = ThreadPool::hardware_cores();
-  j["mpi"] = MATGAT_HAVE_MPI ? "built (Open MPI); single process without mpirun" : "not built";
+  j["mpi"] = Communicator::world().mode();
   j["envs"] = vecenv_ids();
   return j;
 }
