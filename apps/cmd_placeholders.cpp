@@ -18,13 +18,9 @@ void add_train(CLI::App& r, CommandTable& t) {
 void add_eval(CLI::App& r, CommandTable& t) {
   add_placeholder(r, t, "eval", "Evaluate a checkpoint (win rate / return with a confidence interval)", "the trainer, issue 7");
 }
-void add_render(CLI::App& r, CommandTable& t) {
-  add_placeholder(r, t, "render", "Render battle replays (HTML) or cheetah runs (GIF)", "issue 9");
-}
 
 }  // namespace
 }  // namespace matgat
 
 MATGAT_COMMAND("", 10, matgat::add_train);
 MATGAT_COMMAND("", 20, matgat::add_eval);
-MATGAT_COMMAND("", 50, matgat::add_render);

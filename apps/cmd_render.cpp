@@ -1,0 +1,90 @@
+// `matgat render`: watch what agents do. Cheetah runs become an animated GIF rendered headless
+// by MuJoCo over OSMesa; SMAC battle replays (self-contained HTML) come with issue 9's player.
+#include <chrono>
+#include <cstdio>
+#include <memory>
+
+#include "apps/cli.h"
+#ifdef MATGAT_HAVE_RENDER
+#include "apps/render/cheetah_episode.h"
+#endif
+#include "core/atomic_file.h"
+#include "core/error.h"
+
+namespace matgat {
+namespace {
+
+struct RenderArgs {
+  std::string env = "cheetah";
+  std::string checkpoint;
+  std::string policy = "random";
+  std::string disable_joint = "none";
+  std::string out;
+  int episodes = 1;
+  int64_t seed = 1;
+  int steps = 200;
+  int width = 480, height = 320;
+  bool print_config = false;
+};
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+#ifdef MATGAT_HAVE_RENDER
+int render_cheetah_gif(const RenderArgs& a) {
+  if (!a.checkpoint.empty())
+    throw Error(cat("--checkpoint '", a.checkpoint, "': rendering a trained policy needs the trainer (issue 7), not built yet"));
+  if (!ends_with(a.out, ".gif")) throw Error(cat("--out '", a.out, "': expected a .gif file for the cheetah"));
+  render::CheetahRenderOptions o;
+  o.policy = a.policy;
+  o.disable_joint = a.disable_joint;
+  o.seed = static_cast<uint64_t>(a.seed);
+  o.episodes = a.episodes;
+  o.max_steps = a.steps;
+  o.width = a.width;
+  o.height = a.height;
+  const auto t0 = std::chrono::steady_clock::now();
+  const render::CheetahRenderResult r = render::render_cheetah(o);
+  const std::vector<uint8_t> bytes = render::encode_gif(r.frames);
+  write_file_atomic(a.out, std::span<const uint8_t>(bytes));
+  const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf("wrote %s: %zu frames %dx%d, %zu bytes, return %.1f; %.1f ms per frame rendering, %.2f s in all\n",
+              a.out.c_str(), r.frames.rgb.size(), r.frames.width, r.frames.height, bytes.size(), r.episode_return,
+              1e3 * r.seconds_rendering / static_cast<double>(r.frames.rgb.size()), total);
+  return 0;
+}
+#else
+int render_cheetah_gif(const RenderArgs&) { return not_built_yet("matgat render --env cheetah", "the cheetah env, issue 5"); }
+#endif
+
+void add_render(CLI::App& root, CommandTable& table) {
+  auto a = std::make_shared<RenderArgs>();
+  CLI::App* cmd = root.add_subcommand("render", "Render cheetah runs (GIF, headless via OSMesa) or battle replays (HTML)");
+  cmd->add_option("--env", a->env, "cheetah, or smac:MAP");
+  cmd->add_option("--checkpoint", a->checkpoint, "Render this trained policy instead of --policy");
+  cmd->add_option("--policy", a->policy, "Policy without a checkpoint: random | zero (cheetah), random | stop (smac)");
+  cmd->add_option("--disable-joint", a->disable_joint, "Cheetah: zero torque on this joint (back_thigh ... fore_foot, or none)");
+  cmd->add_option("--episodes", a->episodes, "Episodes to render")->check(CLI::Range(1, 100));
+  cmd->add_option("--seed", a->seed, "Seed of the env and the policy")->check(CLI::Range(int64_t{0}, int64_t{1} << 62));
+  cmd->add_option("--steps", a->steps, "Env steps rendered per episode (cheetah: 1000 = a full episode)")->check(CLI::Range(1, 1000));
+  cmd->add_option("--width", a->width, "Frame width in pixels")->check(CLI::Range(16, 640));
+  cmd->add_option("--height", a->height, "Frame height in pixels")->check(CLI::Range(16, 480));
+  cmd->add_option("--out", a->out, "Output file: run.gif (cheetah) or replay.html (smac)")->required();
+  add_config_options(*cmd, a->print_config);
+  table.run[cmd] = [a, cmd] {
+    if (a->print_config) {
+      std::printf("%s", resolved_config_json(*cmd).c_str());
+      return 0;
+    }
+    if (a->env == "cheetah") return render_cheetah_gif(*a);
+    if (a->env.rfind("smac:", 0) == 0)
+      return not_built_yet("matgat render --env " + a->env, "battle replays in HTML, issue 9");
+    throw Error(cat("--env '", a->env, "': expected cheetah or smac:MAP"));
+  };
+}
+
+}  // namespace
+}  // namespace matgat
+
+MATGAT_COMMAND("", 50, matgat::add_render);
