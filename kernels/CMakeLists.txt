@@ -1,4 +1,5 @@
 # kernels/: pure compute over raw buffers (owned by the kernels issue).
-add_library(matgat_kernels INTERFACE)
-target_include_directories(matgat_kernels INTERFACE ${CMAKE_SOURCE_DIR})
-target_link_libraries(matgat_kernels INTERFACE matgat_core)
+# The hot library: Eigen (baseline AVX2+FMA TUs only), CXSparse for the library CSR path.
+matgat_library(matgat_kernels
+  SOURCES dense.cpp distributions.cpp attention.cpp gat.cpp gat_avx2.cpp gat_avx512.cpp csr.cpp csr_suitesparse.cpp
+  DEPS matgat_core Eigen3::Eigen SuiteSparse::CXSparse)

@@ -1,0 +1,117 @@
+// Direct CSR builders, validation and transposition (no allocation): counting sorts over the
+// caller's arrays. The SuiteSparse twins are in csr_suitesparse.cpp.
+#include <algorithm>
+
+#include "core/error.h"
+#include "kernels/csr.h"
+
+namespace matgat {
+namespace {
+
+void check_capacity(const CsrOut& out, int64_t need, const char* what) {
+  if (need > out.capacity)
+    throw Error(cat(what, ": CSR needs ", need, " column slots, capacity is ", out.capacity));
+}
+
+// Insertion sort of a short row, dropping duplicates; returns the new length.
+int32_t sort_unique_row(int32_t* c, int32_t n) {
+  for (int32_t a = 1; a < n; ++a) {
+    const int32_t v = c[a];
+    int32_t b = a;
+    for (; b > 0 && c[b - 1] > v; --b) c[b] = c[b - 1];
+    c[b] = v;
+  }
+  int32_t m = 0;
+  for (int32_t a = 0; a < n; ++a)
+    if (m == 0 || c[m - 1] != c[a]) c[m++] = c[a];
+  return m;
+}
+
+}  // namespace
+
+void csr_validate(const CsrView& g, int32_t n_cols, const char* what) {
+  if (g.n_rows < 0) throw Error(cat(what, ": n_rows = ", g.n_rows, ", expected >= 0"));
+  if (!g.row_ptr) throw Error(cat(what, ": row_ptr is null"));
+  if (g.row_ptr[0] != 0) throw Error(cat(what, ": row_ptr[0] = ", g.row_ptr[0], ", expected 0"));
+  for (int32_t i = 0; i < g.n_rows; ++i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 < p0)
+      throw Error(cat(what, ": row ", i, ": row_ptr decreases (", p0, " then ", p1, ")"));
+    if (p1 > g.nnz) throw Error(cat(what, ": row ", i, ": row_ptr[", i + 1, "] = ", p1, " exceeds nnz = ", g.nnz));
+    for (int32_t p = p0; p < p1; ++p) {
+      const int32_t c = g.col_idx[p];
+      if (c < 0 || c >= n_cols)
+        throw Error(cat(what, ": row ", i, ": column ", c, " out of range [0, ", n_cols, ")"));
+      if (p > p0 && c <= g.col_idx[p - 1])
+        throw Error(cat(what, ": row ", i, ": columns not sorted and unique (", g.col_idx[p - 1], " then ", c, ")"));
+    }
+  }
+  if (g.row_ptr[g.n_rows] != g.nnz)
+    throw Error(cat(what, ": row_ptr[n_rows] = ", g.row_ptr[g.n_rows], " but nnz = ", g.nnz));
+}
+
+void csr_from_adjacency(CsrOut& out, const uint8_t* adj, int32_t E, int32_t A, bool add_self_loops) {
+  out.n_rows = E * A;
+  int32_t nnz = 0;
+  out.row_ptr[0] = 0;
+  for (int32_t e = 0; e < E; ++e)
+    for (int32_t i = 0; i < A; ++i) {
+      const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
+      for (int32_t j = 0; j < A; ++j) {
+        if (!row[j] && !(add_self_loops && i == j)) continue;
+        check_capacity(out, int64_t(nnz) + 1, "csr_from_adjacency");
+        out.col_idx[nnz++] = e * A + j;
+      }
+      out.row_ptr[e * A + i + 1] = nnz;
+    }
+}
+
+int32_t csr_from_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, int32_t n_edges, int32_t n_rows,
+                       int32_t n_cols) {
+  check_capacity(out, n_edges, "csr_from_edges");
+  out.n_rows = n_rows;
+  // count per row into row_ptr[i+1]
+  std::fill(out.row_ptr, out.row_ptr + n_rows + 1, 0);
+  for (int32_t k = 0; k < n_edges; ++k) {
+    if (rows[k] < 0 || rows[k] >= n_rows)
+      throw Error(cat("csr_from_edges: edge ", k, ": row ", rows[k], " out of range [0, ", n_rows, ")"));
+    if (cols[k] < 0 || cols[k] >= n_cols)
+      throw Error(cat("csr_from_edges: edge ", k, ": column ", cols[k], " out of range [0, ", n_cols, ")"));
+    ++out.row_ptr[rows[k] + 1];
+  }
+  for (int32_t i = 0; i < n_rows; ++i) out.row_ptr[i + 1] += out.row_ptr[i];
+  // scatter, using row_ptr[i] as the fill cursor of row i, then shift back
+  for (int32_t k = 0; k < n_edges; ++k) out.col_idx[out.row_ptr[rows[k]]++] = cols[k];
+  for (int32_t i = n_rows; i > 0; --i) out.row_ptr[i] = out.row_ptr[i - 1];
+  out.row_ptr[0] = 0;
+  // sort rows, drop duplicates, compact in place
+  int32_t w = 0;
+  for (int32_t i = 0; i < n_rows; ++i) {
+    const int32_t p0 = out.row_ptr[i], n = out.row_ptr[i + 1] - p0;
+    const int32_t m = sort_unique_row(out.col_idx + p0, n);
+    std::copy(out.col_idx + p0, out.col_idx + p0 + m, out.col_idx + w);
+    out.row_ptr[i] = w;
+    w += m;
+  }
+  out.row_ptr[n_rows] = w;
+  return w;
+}
+
+void csr_transpose(CsrOut& out, int32_t* perm, const CsrView& in, int32_t n_cols) {
+  check_capacity(out, in.nnz, "csr_transpose");
+  out.n_rows = n_cols;
+  std::fill(out.row_ptr, out.row_ptr + n_cols + 1, 0);
+  for (int32_t p = 0; p < in.nnz; ++p) ++out.row_ptr[in.col_idx[p] + 1];
+  for (int32_t j = 0; j < n_cols; ++j) out.row_ptr[j + 1] += out.row_ptr[j];
+  // stable scatter over rows in order keeps each transposed row sorted
+  for (int32_t i = 0; i < in.n_rows; ++i)
+    for (int32_t p = in.row_ptr[i]; p < in.row_ptr[i + 1]; ++p) {
+      const int32_t t = out.row_ptr[in.col_idx[p]]++;
+      out.col_idx[t] = i;
+      perm[t] = p;
+    }
+  for (int32_t j = n_cols; j > 0; --j) out.row_ptr[j] = out.row_ptr[j - 1];
+  out.row_ptr[0] = 0;
+}
+
+}  // namespace matgat

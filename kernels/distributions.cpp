@@ -1,0 +1,40 @@
+// Softmax and policy distributions: the reference loops compiled at the baseline ISA. Rows are
+// K <= a few dozen actions wide, so these are latency-bound on exp/log, not worth a SIMD twin.
+#include "kernels/distributions.h"
+
+#include "kernels/ref/distributions_ref.h"
+
+namespace matgat {
+
+void softmax_forward(float* p, const float* z, const uint8_t* mask, int32_t M, int32_t K, int32_t r0, int32_t r1) {
+  ref::softmax_forward(p, z, mask, M, K, r0, r1);
+}
+void softmax_backward(float* dz, const float* dp, const float* p, int32_t M, int32_t K, int32_t r0, int32_t r1) {
+  ref::softmax_backward(dz, dp, p, M, K, r0, r1);
+}
+void log_softmax_forward(float* logp, const float* z, const uint8_t* mask, int32_t M, int32_t K, int32_t r0,
+                         int32_t r1) {
+  ref::log_softmax_forward(logp, z, mask, M, K, r0, r1);
+}
+void log_softmax_backward(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t M,
+                          int32_t K, int32_t r0, int32_t r1) {
+  ref::log_softmax_backward(dz, dlogp, logp, mask, M, K, r0, r1);
+}
+void categorical_forward(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+                         const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1) {
+  ref::categorical_forward(logp_a, entropy, probs, z, mask, actions, M, K, r0, r1);
+}
+void categorical_backward(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
+                          const float* entropy, const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1) {
+  ref::categorical_backward(dz, dlogp_a, dentropy, probs, entropy, actions, M, K, r0, r1);
+}
+void gaussian_forward(float* logp, float* entropy, const float* action, const float* mean, const float* std,
+                      int32_t M, int32_t D, int32_t r0, int32_t r1) {
+  ref::gaussian_forward(logp, entropy, action, mean, std, M, D, r0, r1);
+}
+void gaussian_backward(float* dmean, float* dstd, const float* dlogp, const float* dentropy, const float* action,
+                       const float* mean, const float* std, int32_t M, int32_t D, int32_t r0, int32_t r1) {
+  ref::gaussian_backward(dmean, dstd, dlogp, dentropy, action, mean, std, M, D, r0, r1);
+}
+
+}  // namespace matgat

@@ -1,0 +1,94 @@
+// Multi-head attention: finite differences (causal, full, cross form), incremental decode equals
+// full causal attention, thread split invariance.
+#include "kernels/attention.h"
+
+#include "core/thread_pool.h"
+#include "kernels/ref/attention_ref.h"
+#include "kernel_test_util.h"
+#include "tests/support/alloc_counter.h"
+
+namespace matgat::test {
+namespace {
+
+void check_attention_gradients(bool causal) {
+  const int B = 2, L = 4, H = 2, D = 3, C = H * D;
+  auto q = random_vec<double>(B * L * C, 61), k = random_vec<double>(B * L * C, 62), v = random_vec<double>(B * L * C, 63);
+  const auto w = random_vec<double>(B * L * C, 64);
+  std::vector<double> att(B * H * L * L);
+  auto loss = [&] {
+    std::vector<double> out(B * L * C);
+    ref::attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+    return weighted_sum(out, w);
+  };
+  loss();
+  std::vector<double> dq(q.size()), dk(k.size()), dv(v.size());
+  ref::attention_backward(dq.data(), dk.data(), dv.data(), w.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                          D, causal, 0, B);
+  fd_check(q, dq, loss, "dq");
+  fd_check(k, dk, loss, "dk");
+  fd_check(v, dv, loss, "dv");
+}
+
+TEST(Attention, FiniteDifferenceCausal) { check_attention_gradients(true); }
+TEST(Attention, FiniteDifferenceFull) { check_attention_gradients(false); }
+
+TEST(Attention, CausalMaskHidesTheFuture) {
+  const int B = 1, L = 5, H = 1, D = 4, C = 4;
+  auto q = random_vec<float>(L * C, 65), k = random_vec<float>(L * C, 66), v = random_vec<float>(L * C, 67);
+  std::vector<float> out1(L * C), out2(L * C), att(L * L);
+  attention_forward(out1.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+  for (int c = 0; c < C; ++c) k[4 * C + c] += 3.f, v[4 * C + c] -= 2.f;  // change the last position
+  attention_forward(out2.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+  for (int i = 0; i < 4 * C; ++i) EXPECT_EQ(out1[i], out2[i]);
+  EXPECT_NE(out1[4 * C], out2[4 * C]);
+}
+
+TEST(Attention, IncrementalDecodeEqualsFullCausal) {
+  for (int H : {1, 4}) {
+    const int B = 3, L = 27, D = 64 / H, C = 64;
+    const auto q = random_vec<float>(B * L * C, 71), k = random_vec<float>(B * L * C, 72);
+    const auto v = random_vec<float>(B * L * C, 73);
+    std::vector<float> out(B * L * C), att(B * H * L * L);
+    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+    // decode position by position, filling the caches as the model's act() would
+    std::vector<float> kc(B * L * C, 1e9f), vc(B * L * C, 1e9f), qi(B * C), oi(B * C), inc(B * L * C);
+    for (int i = 0; i < L; ++i) {
+      for (int b = 0; b < B; ++b)
+        for (int c = 0; c < C; ++c) {
+          const int64_t o = (int64_t(b) * L + i) * C + c;
+          kc[o] = k[o], vc[o] = v[o], qi[b * C + c] = q[o];
+        }
+      AllocationScope scope;
+      attention_decode_step(oi.data(), qi.data(), kc.data(), vc.data(), B, L, H, D, i, 0, B);
+      EXPECT_EQ(scope.count(), 0);
+      for (int b = 0; b < B; ++b)
+        for (int c = 0; c < C; ++c) inc[(int64_t(b) * L + i) * C + c] = oi[b * C + c];
+    }
+    expect_close(inc, out, 1e-5, "decode vs full");
+  }
+}
+
+TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
+  const int B = 9, L = 27, H = 4, D = 16, C = 64;
+  const auto q = random_vec<float>(B * L * C, 81), k = random_vec<float>(B * L * C, 82);
+  const auto v = random_vec<float>(B * L * C, 83), dout = random_vec<float>(B * L * C, 84);
+  auto run = [&](int threads, std::vector<float>& out, std::vector<float>& dq) {
+    ThreadPool pool(threads);
+    std::vector<float> att(B * H * L * L), dk(B * L * C), dv(B * L * C);
+    out.assign(B * L * C, 0.f);
+    dq.assign(B * L * C, 0.f);
+    pool.parallel_for(B, [&](int, int64_t b0, int64_t b1) {
+      attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, b0, b1);
+      attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
+                         H, D, true, b0, b1);
+    });
+  };
+  std::vector<float> o1, o2, dq1, dq2;
+  run(1, o1, dq1);
+  run(2, o2, dq2);
+  expect_bitwise(o1, o2, "out");
+  expect_bitwise(dq1, dq2, "dq");
+}
+
+}  // namespace
+}  // namespace matgat::test

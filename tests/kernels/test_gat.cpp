@@ -1,0 +1,226 @@
+// Graph attention: finite differences of the whole layer (dh, dW, da_l, da_r) on the double
+// reference, SIMD vs reference at remainder sizes, GAT == dense attention on a complete graph,
+// 1 vs 2 threads bit-identical, no allocation.
+#include "kernels/gat.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/cpu.h"
+#include "core/thread_pool.h"
+#include "graph_util.h"
+#include "kernels/attention.h"
+#include "kernels/dense.h"
+#include "kernels/ref/dense_ref.h"
+#include "kernels/ref/gat_ref.h"
+#include "kernel_test_util.h"
+#include "tests/support/alloc_counter.h"
+
+namespace matgat::test {
+namespace {
+
+// The whole layer in double: out = GAT(h; W, a_l, a_r)
+struct GatLayerD {
+  int N, Cin, H, F;
+  bool mean;
+  const TestGraph& g;
+  std::vector<double> wh, sl, sr, alpha, out;
+  GatLayerD(int n, int cin, int heads, int f, bool m, const TestGraph& graph)
+      : N(n), Cin(cin), H(heads), F(f), mean(m), g(graph) {}
+  int out_w() const { return mean ? F : H * F; }
+  void forward(const std::vector<double>& h, const std::vector<double>& W, const std::vector<double>& al,
+               const std::vector<double>& ar) {
+    wh.assign(size_t(N) * H * F, 0);
+    sl.assign(size_t(N) * H, 0);
+    sr.assign(size_t(N) * H, 0);
+    alpha.assign(std::max<size_t>(size_t(g.row_ptr[N]) * H, 1), 0);
+    out.assign(size_t(N) * out_w(), 0);
+    ref::linear_forward(wh.data(), h.data(), W.data(), static_cast<const double*>(nullptr), N, Cin, H * F, 0, N);
+    ref::gat_scores(sl.data(), sr.data(), wh.data(), al.data(), ar.data(), H, F, 0, N);
+    ref::gat_aggregate_forward(out.data(), alpha.data(), wh.data(), sl.data(), sr.data(), g.view(), H, F, mean, 0, N,
+                               0.2);
+  }
+};
+
+void check_gat_gradients(bool mean, int H, int F) {
+  const int N = 7, Cin = 5;
+  const TestGraph g = random_graph(N, {3, 1, 0, 2, 7, 4, 1}, 91);  // row 2 empty
+  auto h = random_vec<double>(N * Cin, 92), W = random_vec<double>(Cin * H * F, 93);
+  auto al = random_vec<double>(H * F, 94), ar = random_vec<double>(H * F, 95);
+  GatLayerD L(N, Cin, H, F, mean, g);
+  const auto w = random_vec<double>(size_t(N) * L.out_w(), 96);
+  auto loss = [&] {
+    L.forward(h, W, al, ar);
+    return weighted_sum(L.out, w);
+  };
+  loss();
+  std::vector<double> dpre(L.alpha.size()), dsl(N * H), dwh(L.wh.size()), dal(H * F), dar(H * F), dh(h.size()),
+      dW(W.size());
+  ref::gat_aggregate_backward_rows(dpre.data(), dsl.data(), w.data(), L.alpha.data(), L.wh.data(), L.sl.data(),
+                                   L.sr.data(), g.view(), H, F, mean, 0, N, 0.2);
+  ref::gat_aggregate_backward_cols(dwh.data(), dal.data(), dar.data(), w.data(), L.alpha.data(), dpre.data(),
+                                   dsl.data(), L.wh.data(), al.data(), ar.data(), g.tview(), H, F, mean, 0, N);
+  ref::linear_backward(dh.data(), dW.data(), static_cast<double*>(nullptr), dwh.data(), h.data(), W.data(), N, Cin,
+                       H * F, 0, N);
+  fd_check(h, dh, loss, "dh");
+  fd_check(W, dW, loss, "dW");
+  fd_check(al, dal, loss, "da_l");
+  fd_check(ar, dar, loss, "da_r");
+  for (int c = 0; c < L.out_w(); ++c) EXPECT_EQ(L.out[2 * L.out_w() + c], 0.0);  // empty row
+}
+
+TEST(Gat, FiniteDifferenceConcatOneHead) { check_gat_gradients(false, 1, 4); }
+TEST(Gat, FiniteDifferenceConcatTwoHeads) { check_gat_gradients(false, 2, 3); }
+TEST(Gat, FiniteDifferenceMeanThreeHeads) { check_gat_gradients(true, 3, 4); }
+
+// Float buffers of one GAT aggregation problem
+struct GatCase {
+  const TestGraph& g;
+  int H, F;
+  bool mean;
+  std::vector<float> wh, sl, sr, dout;
+  GatCase(const TestGraph& graph, int heads, int f, bool m, uint32_t seed) : g(graph), H(heads), F(f), mean(m) {
+    wh = random_vec<float>(size_t(g.n) * H * F, seed);
+    sl = random_vec<float>(size_t(g.n) * H, seed + 1, -2, 2);
+    sr = random_vec<float>(size_t(g.n) * H, seed + 2, -2, 2);
+    dout = random_vec<float>(size_t(g.n) * (mean ? F : H * F), seed + 3);
+  }
+  size_t nnz() const { return std::max<size_t>(g.row_ptr[g.n], 1); }
+  size_t out_size() const { return size_t(g.n) * (mean ? F : H * F); }
+  GatHeads heads() const { return mean ? GatHeads::Mean : GatHeads::Concat; }
+};
+
+struct GatResult {
+  std::vector<float> out, alpha, dpre, dsl, dwh, dal, dar;
+};
+
+GatResult run_fast(const GatCase& c, int32_t r0, int32_t r1, const std::vector<float>& al, const std::vector<float>& ar) {
+  GatResult r{std::vector<float>(c.out_size()), std::vector<float>(c.nnz() * c.H), std::vector<float>(c.nnz() * c.H),
+              std::vector<float>(size_t(c.g.n) * c.H), std::vector<float>(c.wh.size(), 0.5f),
+              std::vector<float>(c.H * c.F), std::vector<float>(c.H * c.F)};
+  gat_aggregate_forward(r.out.data(), r.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), c.g.view(), c.H, c.F,
+                        c.heads(), r0, r1);
+  gat_aggregate_backward_rows(r.dpre.data(), r.dsl.data(), c.dout.data(), r.alpha.data(), c.wh.data(), c.sl.data(),
+                              c.sr.data(), c.g.view(), c.H, c.F, c.heads(), r0, r1);
+  gat_aggregate_backward_cols(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(), r.dpre.data(),
+                              r.dsl.data(), c.wh.data(), al.data(), ar.data(), c.g.tview(), c.H, c.F, c.heads(), r0, r1);
+  return r;
+}
+
+GatResult run_ref(const GatCase& c, const std::vector<float>& al, const std::vector<float>& ar) {
+  const int n = c.g.n;
+  GatResult r{std::vector<float>(c.out_size()), std::vector<float>(c.nnz() * c.H), std::vector<float>(c.nnz() * c.H),
+              std::vector<float>(size_t(n) * c.H), std::vector<float>(c.wh.size(), 0.5f),
+              std::vector<float>(c.H * c.F), std::vector<float>(c.H * c.F)};
+  ref::gat_aggregate_forward(r.out.data(), r.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), c.g.view(), c.H, c.F,
+                             c.mean, 0, n, kGatNegativeSlope);
+  ref::gat_aggregate_backward_rows(r.dpre.data(), r.dsl.data(), c.dout.data(), r.alpha.data(), c.wh.data(), c.sl.data(),
+                                   c.sr.data(), c.g.view(), c.H, c.F, c.mean, 0, n, kGatNegativeSlope);
+  ref::gat_aggregate_backward_cols(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(),
+                                   r.dpre.data(), r.dsl.data(), c.wh.data(), al.data(), ar.data(), c.g.tview(), c.H,
+                                   c.F, c.mean, 0, n);
+  return r;
+}
+
+TEST(Gat, SimdMatchesReferenceWithRemainders) {
+  // rows of 0, 1, 2 and 27 neighbours; feature widths with remainders
+  const TestGraph g = random_graph(40, {0, 1, 2, 27, 5}, 101);
+  std::vector<SimdLevel> levels;
+  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
+    if (int(s) <= int(detected_simd())) levels.push_back(s);
+  ASSERT_FALSE(levels.empty()) << "this CPU has no AVX2; nothing to test";
+  for (SimdLevel level : levels)
+    for (int H : {1, 4})
+      for (int F : {64, 65, 7, 16})
+        for (bool mean : {false, true}) {
+          const GatCase c(g, H, F, mean, 200 + F);
+          const auto al = random_vec<float>(H * F, 7), ar = random_vec<float>(H * F, 8);
+          const GatResult want = run_ref(c, al, ar);
+          set_simd_override(level);
+          ASSERT_EQ(active_simd(), level);
+          const GatResult got = run_fast(c, 0, g.n, al, ar);
+          clear_simd_override();
+          const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " F=" +
+                                  std::to_string(F) + (mean ? " mean" : " concat");
+          expect_close(got.out, want.out, 1e-5, tag + " out");
+          expect_close(got.alpha, want.alpha, 1e-5, tag + " alpha");
+          expect_close(got.dpre, want.dpre, 1e-5, tag + " dpre");
+          expect_close(got.dwh, want.dwh, 1e-5, tag + " dwh");
+          expect_close(got.dal, want.dal, 1e-5, tag + " da_l");
+          expect_close(got.dar, want.dar, 1e-5, tag + " da_r");
+          for (int k = 0; k < (mean ? F : H * F); ++k) ASSERT_EQ(got.out[k], 0.f) << "empty row 0";
+        }
+}
+
+TEST(Gat, TwoThreadsBitIdenticalToOne) {
+  const TestGraph g = block_graph(32, 27, 0.5, 111);
+  for (int H : {1, 4}) {
+    const GatCase c(g, H, 64 / H, false, 300);
+    const auto al = random_vec<float>(64, 9), ar = random_vec<float>(64, 10);
+    const GatResult one = run_fast(c, 0, g.n, al, ar);
+    // two workers, each its own rows; attention-vector grads per worker reduced in a fixed order
+    ThreadPool pool(2);
+    GatResult two{std::vector<float>(c.out_size()), std::vector<float>(c.nnz() * H), std::vector<float>(c.nnz() * H),
+                  std::vector<float>(size_t(g.n) * H), std::vector<float>(c.wh.size(), 0.5f),
+                  std::vector<float>(64), std::vector<float>(64)};
+    pool.parallel_for(g.n, [&](int, int64_t r0, int64_t r1) {
+      gat_aggregate_forward(two.out.data(), two.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), g.view(), H,
+                            c.F, c.heads(), int32_t(r0), int32_t(r1));
+    });
+    pool.parallel_for(g.n, [&](int, int64_t r0, int64_t r1) {
+      gat_aggregate_backward_rows(two.dpre.data(), two.dsl.data(), c.dout.data(), two.alpha.data(), c.wh.data(),
+                                  c.sl.data(), c.sr.data(), g.view(), H, c.F, c.heads(), int32_t(r0), int32_t(r1));
+    });
+    pool.parallel_for(g.n, [&](int, int64_t r0, int64_t r1) {
+      gat_aggregate_backward_cols(two.dwh.data(), nullptr, nullptr, c.dout.data(), two.alpha.data(), two.dpre.data(),
+                                  two.dsl.data(), c.wh.data(), al.data(), ar.data(), g.tview(), H, c.F, c.heads(),
+                                  int32_t(r0), int32_t(r1));
+    });
+    expect_bitwise(one.out, two.out, "out");
+    expect_bitwise(one.alpha, two.alpha, "alpha");
+    expect_bitwise(one.dpre, two.dpre, "dpre");
+    expect_bitwise(one.dwh, two.dwh, "dwh");
+  }
+}
+
+TEST(Gat, NoAllocation) {
+  const TestGraph g = block_graph(8, 27, 0.5, 121);
+  const GatCase c(g, 4, 16, false, 400);
+  const auto al = random_vec<float>(64, 11), ar = random_vec<float>(64, 12);
+  GatResult r = run_fast(c, 0, g.n, al, ar);
+  AllocationScope scope;
+  gat_aggregate_forward(r.out.data(), r.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), g.view(), 4, 16,
+                        c.heads(), 0, g.n);
+  gat_aggregate_backward_rows(r.dpre.data(), r.dsl.data(), c.dout.data(), r.alpha.data(), c.wh.data(), c.sl.data(),
+                              c.sr.data(), g.view(), 4, 16, c.heads(), 0, g.n);
+  gat_aggregate_backward_cols(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(), r.dpre.data(),
+                              r.dsl.data(), c.wh.data(), al.data(), ar.data(), g.tview(), 4, 16, c.heads(), 0, g.n);
+  EXPECT_EQ(scope.count(), 0);
+}
+
+// On a complete graph with all pre-activations positive (LeakyReLU = identity), GAT's additive
+// score s_l[i] + s_r[j] is the dot product of q_i = √F·(s_l[i], 1, 0..) and k_j = (1, s_r[j], 0..),
+// so GAT equals dense (non-causal) attention with v = Wh. (With negative scores the two forms
+// differ by the LeakyReLU, which dot-product attention has no counterpart for.)
+TEST(Gat, CompleteGraphEqualsDenseAttention) {
+  const int E = 3, A = 27, F = 64, N = E * A;
+  const TestGraph g = block_graph(E, A, 1.0, 131);
+  ASSERT_EQ(g.row_ptr[N], E * A * A);
+  const auto wh = random_vec<float>(size_t(N) * F, 132);
+  const auto sl = random_vec<float>(N, 133, 0.1, 1.0), sr = random_vec<float>(N, 134, 0.1, 1.0);
+  std::vector<float> out(size_t(N) * F), alpha(g.row_ptr[N]);
+  gat_aggregate_forward(out.data(), alpha.data(), wh.data(), sl.data(), sr.data(), g.view(), 1, F, GatHeads::Concat, 0, N);
+  std::vector<float> q(size_t(N) * F, 0.f), k(size_t(N) * F, 0.f), att(size_t(E) * A * A), dense(size_t(N) * F);
+  for (int i = 0; i < N; ++i) {
+    q[size_t(i) * F] = std::sqrt(float(F)) * sl[i], q[size_t(i) * F + 1] = std::sqrt(float(F));
+    k[size_t(i) * F] = 1.f, k[size_t(i) * F + 1] = sr[i];
+  }
+  attention_forward(dense.data(), att.data(), q.data(), k.data(), wh.data(), E, A, 1, F, false, 0, E);
+  expect_close(out, dense, 1e-5, "gat vs attention");
+  for (int i = 0; i < N; ++i)
+    for (int p = g.row_ptr[i]; p < g.row_ptr[i + 1]; ++p)
+      ASSERT_NEAR(alpha[p], att[size_t(i) * A + g.col[p] % A], 1e-6);
+}
+
+}  // namespace
+}  // namespace matgat::test
