@@ -1,0 +1,120 @@
+// Gradient clipping, Adam against torch's formula, the finite guard and minibatch permutations.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "train/optim.h"
+#include "train/rollout_buffer.h"
+
+namespace matgat {
+namespace {
+
+TEST(GradClip, ScalesOnlyAboveTheLimit) {
+  std::vector<float> g = {3, 4};
+  EXPECT_NEAR(clip_grad_norm(g, 10.0), 5.0, 1e-9);
+  EXPECT_EQ(g[0], 3.f);
+  EXPECT_NEAR(clip_grad_norm(g, 1.0), 5.0, 1e-9);
+  EXPECT_NEAR(g[0], 3.0 / (5 + 1e-6), 1e-6);
+  EXPECT_NEAR(global_grad_norm(g), 1.0, 1e-5);
+}
+
+TEST(Adam, MatchesTorchFormulaOverSteps) {
+  Adam opt;
+  opt.lr = 0.1f;
+  opt.init(2);
+  std::vector<float> p = {1.f, -2.f};
+  double m[2] = {0, 0}, v[2] = {0, 0}, q[2] = {1, -2};
+  const float grads[3][2] = {{0.5f, -1.f}, {0.2f, 0.3f}, {-0.4f, 0.f}};
+  for (int s = 0; s < 3; ++s) {
+    std::vector<float> g(grads[s], grads[s] + 2);
+    opt.step(p, g);
+    for (int i = 0; i < 2; ++i) {
+      m[i] = 0.9 * m[i] + 0.1 * g[i];
+      v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+      const double bc1 = 1 - std::pow(0.9, s + 1), bc2 = 1 - std::pow(0.999, s + 1);
+      q[i] -= 0.1 / bc1 * m[i] / (std::sqrt(v[i]) / std::sqrt(bc2) + 1e-5);
+      EXPECT_NEAR(p[i], q[i], 1e-5) << "step " << s << " i " << i;
+    }
+  }
+  EXPECT_EQ(opt.steps(), 3);
+  // a zero gradient on a fresh coordinate leaves it unchanged (untrained tensors)
+  Adam z;
+  z.init(1);
+  std::vector<float> pz = {0.7f}, gz = {0.f};
+  z.step(pz, gz);
+  EXPECT_EQ(pz[0], 0.7f);
+}
+
+TEST(FiniteGuard, NamesTheTensorAndIndex) {
+  std::vector<ParamTensor> t = {{"encoder.w", 0, 3, {3}, true}, {"decoder.head.b", 3, 2, {2}, true}};
+  std::vector<float> x = {1, 2, 3, 4, 5};
+  EXPECT_EQ(non_finite_tensor(x, t), "");
+  x[4] = std::nanf("");
+  EXPECT_EQ(non_finite_tensor(x, t).rfind("decoder.head.b[1]", 0), 0u);
+  x[1] = INFINITY;
+  EXPECT_EQ(non_finite_tensor(x, t).rfind("encoder.w[1]", 0), 0u);
+  EXPECT_EQ(first_non_finite(x), 1);
+}
+
+TEST(Minibatch, PermutationIsAPermutationAndDeterministic) {
+  std::vector<int32_t> a(100), b(100), c(100);
+  minibatch_permutation(7, 3, 0, a.data(), 100);
+  minibatch_permutation(7, 3, 0, b.data(), 100);
+  minibatch_permutation(7, 4, 0, c.data(), 100);
+  EXPECT_EQ(a, b);
+  EXPECT_NE(a, c);
+  std::vector<int32_t> s = a;
+  std::sort(s.begin(), s.end());
+  for (int i = 0; i < 100; ++i) EXPECT_EQ(s[i], i);
+}
+
+TEST(RolloutBuffer, SlotsAndGatherRemapGraph) {
+  RolloutShape sh{2, 3, 2, 4, 5, true, true};
+  RolloutBuffer buf(sh);
+  // the env writes slot t+1 through step_out(t)
+  for (int t = 0; t <= 2; ++t) {
+    StepOut o = t == 0 ? buf.reset_out() : buf.step_out(t - 1);
+    ASSERT_EQ(o.obs, buf.obs(t));
+    for (int n = 0; n < 6; ++n) {
+      for (int k = 0; k < 4; ++k) o.obs[n * 4 + k] = static_cast<float>(100 * t + 10 * n + k);
+      for (int k = 0; k < 5; ++k) o.avail[n * 5 + k] = static_cast<uint8_t>((n + k + t) % 2);
+    }
+    // graph: each env's two agents see each other at even t, only themselves at odd t
+    int32_t nnz = 0;
+    o.graph.row_ptr[0] = 0;
+    for (int n = 0; n < 6; ++n) {
+      const int e = n / 2;
+      if (t % 2 == 0) o.graph.col_idx[nnz++] = e * 2, o.graph.col_idx[nnz++] = e * 2 + 1;
+      else o.graph.col_idx[nnz++] = n;
+      o.graph.row_ptr[n + 1] = nnz;
+    }
+  }
+  for (int t = 0; t < 2; ++t) {
+    ActOut a = buf.act_out(t);
+    for (int n = 0; n < 6; ++n) a.actions[n] = t * 6 + n, a.logp[n] = -0.1f * n, a.value[n] = 0.5f * n;
+  }
+  Minibatch mb(sh, 4);
+  const int32_t idx[2] = {5, 0};  // (t=1, e=2) then (t=0, e=0)
+  mb.gather(buf, idx, 2);
+  EXPECT_EQ(mb.obs[0], 100 + 10 * 4);  // t 1, node 4
+  EXPECT_EQ(mb.actions[1], 6 + 5);
+  EXPECT_EQ(mb.actions[2], 0);
+  const EvalIn in = mb.eval_in();
+  ASSERT_EQ(in.graph.n_rows, 4);
+  // sample 0 (odd t: self loops), sample 1 (even t: pair)
+  EXPECT_EQ(in.graph.nnz, 2 + 4);
+  EXPECT_EQ(in.graph.col_idx[0], 0);
+  EXPECT_EQ(in.graph.col_idx[1], 1);
+  EXPECT_EQ(in.graph.col_idx[2], 2);
+  EXPECT_EQ(in.graph.col_idx[3], 3);
+  EXPECT_EQ(in.graph.row_ptr[4], 6);
+  // carry: slot T becomes slot 0
+  buf.carry_last_slot();
+  EXPECT_EQ(buf.obs(0)[0], 200.f);
+  EXPECT_EQ(buf.graph(0).nnz, 12);
+}
+
+}  // namespace
+}  // namespace matgat

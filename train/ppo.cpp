@@ -1,0 +1,142 @@
+#include "train/ppo.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace matgat {
+
+void ValueNorm::update(const float* x, size_t n) {
+  if (n == 0) return;
+  double s = 0, s2 = 0;
+  for (size_t i = 0; i < n; ++i) s += x[i], s2 += static_cast<double>(x[i]) * x[i];
+  const double bm = s / static_cast<double>(n), bsq = s2 / static_cast<double>(n);
+  running_mean = running_mean * beta + bm * (1.0 - beta);
+  running_mean_sq = running_mean_sq * beta + bsq * (1.0 - beta);
+  debias = debias * beta + 1.0 * (1.0 - beta);
+}
+
+double ValueNorm::mean() const { return running_mean / std::max(debias, eps); }
+
+double ValueNorm::var() const {
+  const double m = mean();
+  return std::max(running_mean_sq / std::max(debias, eps) - m * m, var_floor);
+}
+
+void ValueNorm::normalize(const float* x, size_t n, float* out) const {
+  const double m = mean(), inv = 1.0 / std::sqrt(var());
+  for (size_t i = 0; i < n; ++i) out[i] = static_cast<float>((x[i] - m) * inv);
+}
+
+void ValueNorm::denormalize(const float* x, size_t n, float* out) const {
+  const double m = mean(), sd = std::sqrt(var());
+  for (size_t i = 0; i < n; ++i) out[i] = static_cast<float>(x[i] * sd + m);
+}
+
+void compute_gae(int32_t T, int32_t E, int32_t A, const GaeParams& p, const float* value, const float* reward,
+                 const uint8_t* terminated, const uint8_t* truncated, float* returns, float* advantages) {
+  const size_t EA = static_cast<size_t>(E) * A;
+  for (int32_t e = 0; e < E; ++e) {
+    for (int32_t a = 0; a < A; ++a) {
+      float gae = 0;
+      for (int32_t t = T - 1; t >= 0; --t) {
+        const size_t te = static_cast<size_t>(t) * E + e;
+        const size_t i = static_cast<size_t>(t) * EA + static_cast<size_t>(e) * A + a;
+        const bool done = terminated[te] || truncated[te];
+        const float m = done ? 0.f : 1.f;
+        // the next state's value: the one observed, or the stand-in for an unobserved final state
+        float next = value[i + EA] * m;
+        if (done && !terminated[te] && p.bootstrap_on_timeout) next = value[i];
+        const float delta = reward[te] + p.gamma * next - value[i];
+        gae = delta + p.gamma * p.lambda * m * gae;
+        returns[i] = gae + value[i];
+        advantages[i] = returns[i] - value[i];
+      }
+    }
+  }
+}
+
+bool normalize_advantages(float* adv, const uint8_t* active, size_t n) {
+  double s = 0;
+  size_t k = 0;
+  for (size_t i = 0; i < n; ++i)
+    if (active[i]) s += adv[i], ++k;
+  if (k == 0) return false;
+  const double mean = s / static_cast<double>(k);
+  double ss = 0;
+  for (size_t i = 0; i < n; ++i)
+    if (active[i]) ss += (adv[i] - mean) * (adv[i] - mean);
+  const double inv = 1.0 / (std::sqrt(ss / static_cast<double>(k)) + 1e-5);
+  for (size_t i = 0; i < n; ++i) adv[i] = static_cast<float>((adv[i] - mean) * inv);
+  return true;
+}
+
+double huber(double e, double d) { return std::abs(e) <= d ? 0.5 * e * e : d * (std::abs(e) - 0.5 * d); }
+
+namespace {
+
+double huber_grad(double e, double d) { return std::abs(e) <= d ? e : (e > 0 ? d : -d); }
+
+// The per-entry value loss of MAT's cal_value_loss and its derivative in v.
+double value_term(double v, double v_old, double target, const PpoLossParams& p, double* dv) {
+  const double dvc = std::clamp(v - v_old, -static_cast<double>(p.clip), static_cast<double>(p.clip));
+  const bool inside = std::abs(v - v_old) < p.clip;
+  const double eo = target - v, ec = target - (v_old + dvc);
+  const double lo = p.use_huber ? huber(eo, p.huber_delta) : 0.5 * eo * eo;
+  const double lc = p.use_huber ? huber(ec, p.huber_delta) : 0.5 * ec * ec;
+  const double go = -(p.use_huber ? huber_grad(eo, p.huber_delta) : eo);
+  const double gc = -(p.use_huber ? huber_grad(ec, p.huber_delta) : ec) * (inside ? 1.0 : 0.0);
+  if (!p.use_clipped_value) return *dv = go, lo;
+  if (lo > lc) return *dv = go, lo;
+  if (lc > lo) return *dv = gc, lc;
+  return *dv = 0.5 * (go + gc), lo;  // torch.max splits the gradient on ties
+}
+
+}  // namespace
+
+PpoLossOut ppo_loss(const PpoLossIn& in, const PpoLossParams& p, float* dlogp, float* dentropy, float* dvalue) {
+  const size_t n = in.n, kd = static_cast<size_t>(in.kd);
+  double wp = 0, wv = 0;  // policy and value normalisers (active count, or entry count)
+  for (size_t j = 0; j < n; ++j) {
+    wp += p.policy_active_masks ? in.active[j] : 1.0;
+    wv += p.value_active_masks ? in.active[j] : 1.0;
+  }
+  // MAT: masked means divide by the active agent count; the unmasked entropy is a mean over n*kd
+  const double pol_den = wp > 0 ? wp : 1.0, val_den = wv > 0 ? wv : 1.0;
+  const double ent_den = p.policy_active_masks ? pol_den : static_cast<double>(n * kd);
+  const double lo = 1.0 - p.clip, hi = 1.0 + p.clip;
+  PpoLossOut out;
+  double kl = 0, clipped = 0, kl_den = 0;
+  for (size_t j = 0; j < n; ++j) {
+    const double wpj = p.policy_active_masks ? in.active[j] : 1.0;
+    const double wvj = p.value_active_masks ? in.active[j] : 1.0;
+    const double a = in.adv[j];
+    // clipped surrogate, summed over action dims
+    for (size_t d = 0; d < kd; ++d) {
+      const size_t i = j * kd + d;
+      const double lr = static_cast<double>(in.logp[i]) - in.old_logp[i];
+      const double r = std::exp(lr);
+      const double s1 = r * a, s2 = std::clamp(r, lo, hi) * a;
+      out.policy_loss -= wpj * std::min(s1, s2) / pol_den;
+      out.entropy += wpj * in.entropy[i] / ent_den;
+      kl += wpj * ((r - 1.0) - lr);
+      clipped += wpj * (std::abs(r - 1.0) > p.clip ? 1.0 : 0.0);
+      kl_den += wpj;
+      if (dlogp) {
+        const double g1 = r * a, g2 = (r > lo && r < hi) ? r * a : 0.0;
+        const double g = s1 < s2 ? g1 : (s2 < s1 ? g2 : 0.5 * (g1 + g2));
+        dlogp[i] = static_cast<float>(-wpj * g / pol_den);
+      }
+      if (dentropy) dentropy[i] = static_cast<float>(-p.entropy_coef * wpj / ent_den);
+    }
+    // clipped value loss on normalised returns
+    double dv = 0;
+    out.value_loss += wvj * value_term(in.value[j], in.old_value[j], in.target[j], p, &dv) / val_den;
+    if (dvalue) dvalue[j] = static_cast<float>(p.value_coef * wvj * dv / val_den);
+  }
+  out.approx_kl = kl_den > 0 ? kl / kl_den : 0;
+  out.clipfrac = kl_den > 0 ? clipped / kl_den : 0;
+  out.loss = out.policy_loss - p.entropy_coef * out.entropy + p.value_coef * out.value_loss;
+  return out;
+}
+
+}  // namespace matgat

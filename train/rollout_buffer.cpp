@@ -1,0 +1,165 @@
+#include "train/rollout_buffer.h"
+
+#include <cstring>
+
+#include "core/error.h"
+#include "core/rng.h"
+
+namespace matgat {
+
+RolloutBuffer::RolloutBuffer(const RolloutShape& s) : s_(s) {
+  MATGAT_CHECK(s.T > 0 && s.E > 0 && s.A > 0 && s.O > 0 && s.K > 0, "bad rollout shape");
+  const size_t S = static_cast<size_t>(s.T) + 1, EA = static_cast<size_t>(s.E) * s.A;
+  obs_.resize(S * EA * s.O);
+  if (s.discrete) avail_.resize(S * EA * s.K), actions_.resize(S * EA);
+  else actions_cont_.resize(S * EA * s.K);
+  active_.resize(S * EA);
+  if (s.graph) row_ptr_.resize(S * (EA + 1)), col_idx_.resize(S * EA * s.A);
+  logp_.resize(S * EA * s.kd());
+  value_.resize(S * EA);
+  value_denorm_.resize(S * EA);
+  reward_.resize(S * s.E);
+  terminated_.resize(S * s.E);
+  truncated_.resize(S * s.E);
+  info_.resize(S * s.E);
+  returns_.resize(static_cast<size_t>(s.T) * EA);
+  adv_.resize(static_cast<size_t>(s.T) * EA);
+}
+
+namespace {
+
+StepOut state_and_outcome(RolloutBuffer& b, int32_t state_slot, int32_t outcome) {
+  const RolloutShape& s = b.shape();
+  const size_t EA = static_cast<size_t>(s.E) * s.A;
+  StepOut o;
+  o.obs = b.obs_.data() + b.slot(state_slot) * s.O;
+  o.avail = s.discrete ? b.avail_.data() + b.slot(state_slot) * s.K : nullptr;
+  o.active = b.active_.data() + b.slot(state_slot);
+  o.reward = b.reward_.data() + b.trans(outcome);
+  o.terminated = b.terminated_.data() + b.trans(outcome);
+  o.truncated = b.truncated_.data() + b.trans(outcome);
+  o.info = b.info_.data() + b.trans(outcome);
+  if (s.graph) {
+    o.graph.n_rows = static_cast<int32_t>(EA);
+    o.graph.capacity = static_cast<int32_t>(EA * s.A);
+    o.graph.row_ptr = b.row_ptr_.data() + static_cast<size_t>(state_slot) * (EA + 1);
+    o.graph.col_idx = b.col_idx_.data() + static_cast<size_t>(state_slot) * EA * s.A;
+  }
+  return o;
+}
+
+}  // namespace
+
+StepOut RolloutBuffer::step_out(int32_t t) {
+  MATGAT_DCHECK(t >= 0 && t < s_.T);
+  return state_and_outcome(*this, t + 1, t);
+}
+
+StepOut RolloutBuffer::reset_out() { return state_and_outcome(*this, 0, s_.T); }
+
+ActOut RolloutBuffer::act_out(int32_t t) {
+  MATGAT_DCHECK(t >= 0 && t <= s_.T);
+  ActOut o;
+  if (s_.discrete) o.actions = actions_.data() + slot(t);
+  else o.actions_cont = actions_cont_.data() + slot(t) * s_.K;
+  o.logp = logp_.data() + slot(t) * s_.kd();
+  o.value = value_.data() + slot(t);
+  return o;
+}
+
+ActionsIn RolloutBuffer::actions_in(int32_t t) const {
+  ActionsIn a;
+  if (s_.discrete) a.discrete = actions_.data() + slot(t);
+  else a.continuous = actions_cont_.data() + slot(t) * s_.K;
+  return a;
+}
+
+CsrView RolloutBuffer::graph(int32_t t) const {
+  if (!s_.graph) return {};
+  const size_t EA = static_cast<size_t>(s_.E) * s_.A;
+  const int32_t* rp = row_ptr_.data() + static_cast<size_t>(t) * (EA + 1);
+  return {static_cast<int32_t>(EA), rp[EA], rp, col_idx_.data() + static_cast<size_t>(t) * EA * s_.A};
+}
+
+void RolloutBuffer::carry_last_slot() {
+  const size_t EA = static_cast<size_t>(s_.E) * s_.A, T = static_cast<size_t>(s_.T);
+  std::memcpy(obs_.data(), obs_.data() + T * EA * s_.O, EA * s_.O * sizeof(float));
+  if (s_.discrete) std::memcpy(avail_.data(), avail_.data() + T * EA * s_.K, EA * s_.K);
+  std::memcpy(active_.data(), active_.data() + T * EA, EA);
+  if (s_.graph) {
+    std::memcpy(row_ptr_.data(), row_ptr_.data() + T * (EA + 1), (EA + 1) * sizeof(int32_t));
+    std::memcpy(col_idx_.data(), col_idx_.data() + T * EA * s_.A, EA * s_.A * sizeof(int32_t));
+  }
+}
+
+Minibatch::Minibatch(const RolloutShape& s, int32_t max_batch) : s_(s), max_(max_batch) {
+  const size_t BA = static_cast<size_t>(max_batch) * s.A, kd = static_cast<size_t>(s.kd());
+  obs.resize(BA * s.O);
+  if (s.discrete) avail.resize(BA * s.K), actions.resize(BA);
+  else actions_cont.resize(BA * s.K);
+  if (s.graph) row_ptr.resize(BA + 1), col_idx.resize(BA * s.A);
+  for (Buffer<float>* b : {&old_logp, &logp, &entropy, &dlogp, &dentropy}) b->resize(BA * kd);
+  for (Buffer<float>* b : {&old_value, &returns, &adv, &value, &dvalue}) b->resize(BA);
+  active.resize(BA);
+}
+
+void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B) {
+  MATGAT_CHECK(B > 0 && B <= max_, "minibatch of ", B, " samples, sized for ", max_);
+  B_ = B;
+  const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), K = static_cast<size_t>(s_.K);
+  const size_t kd = static_cast<size_t>(s_.kd()), E = static_cast<size_t>(s_.E);
+  if (s_.graph) row_ptr[0] = 0;
+  for (int32_t b = 0; b < B; ++b) {
+    const size_t t = static_cast<size_t>(idx[b]) / E, e = static_cast<size_t>(idx[b]) % E;
+    const size_t src = t * E * A + e * A, dst = static_cast<size_t>(b) * A;  // agent-entry offsets
+    std::memcpy(obs.data() + dst * O, buf.obs_.data() + src * O, A * O * sizeof(float));
+    if (s_.discrete) {
+      std::memcpy(avail.data() + dst * K, buf.avail_.data() + src * K, A * K);
+      std::memcpy(actions.data() + dst, buf.actions_.data() + src, A * sizeof(int32_t));
+    } else {
+      std::memcpy(actions_cont.data() + dst * K, buf.actions_cont_.data() + src * K, A * K * sizeof(float));
+    }
+    std::memcpy(old_logp.data() + dst * kd, buf.logp_.data() + src * kd, A * kd * sizeof(float));
+    std::memcpy(old_value.data() + dst, buf.value_.data() + src, A * sizeof(float));
+    std::memcpy(returns.data() + dst, buf.returns_.data() + src, A * sizeof(float));
+    std::memcpy(adv.data() + dst, buf.adv_.data() + src, A * sizeof(float));
+    std::memcpy(active.data() + dst, buf.active_.data() + src, A);
+    if (!s_.graph) continue;
+    // this sample's rows of slot t, with node ids moved from e*A+i to b*A+i
+    const CsrView g = buf.graph(static_cast<int32_t>(t));
+    const int32_t shift = static_cast<int32_t>(dst) - static_cast<int32_t>(e * A);
+    for (size_t i = 0; i < A; ++i) {
+      const int32_t r0 = g.row_ptr[e * A + i], r1 = g.row_ptr[e * A + i + 1];
+      int32_t out = row_ptr[dst + i];
+      for (int32_t k = r0; k < r1; ++k) col_idx[static_cast<size_t>(out++)] = g.col_idx[k] + shift;
+      row_ptr[dst + i + 1] = out;
+    }
+  }
+}
+
+EvalIn Minibatch::eval_in() const {
+  EvalIn in;
+  in.batch = B_;
+  in.obs = obs.data();
+  in.avail = s_.discrete ? avail.data() : nullptr;
+  if (s_.graph) {
+    const int32_t n = B_ * s_.A;
+    in.graph = {n, row_ptr[static_cast<size_t>(n)], row_ptr.data(), col_idx.data()};
+  }
+  in.actions = s_.discrete ? actions.data() : nullptr;
+  in.actions_cont = s_.discrete ? nullptr : actions_cont.data();
+  return in;
+}
+
+void minibatch_permutation(uint64_t seed, uint64_t stream_index, uint64_t block, int32_t* perm, int32_t n) {
+  Rng rng(seed, rng_stream(RngDomain::Minibatch, stream_index), block);
+  for (int32_t i = 0; i < n; ++i) perm[i] = i;
+  for (int32_t i = n - 1; i > 0; --i) {
+    const int32_t j = static_cast<int32_t>(rng.below(static_cast<uint32_t>(i) + 1));
+    const int32_t tmp = perm[i];
+    perm[i] = perm[j];
+    perm[j] = tmp;
+  }
+}
+
+}  // namespace matgat

@@ -1,0 +1,122 @@
+// The synchronous PPO trainer (DESIGN.md "Trainer", "One PPO iteration"): collect T steps from E
+// envs into the rollout buffer, compute GAE, then P epochs x M minibatches of teacher-forced
+// evaluate -> PPO loss -> backward -> clip -> Adam on the flat parameters. One thread pool is
+// shared by the env and the model; every reduction the trainer does runs in a fixed order, so a
+// run is the same at any thread count. After construction the loop allocates nothing.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/thread_pool.h"
+#include "model/policy.h"
+#include "train/checkpoint.h"
+#include "train/config.h"
+#include "train/metrics.h"
+#include "train/optim.h"
+#include "train/ppo.h"
+#include "train/rollout_buffer.h"
+#include "train/tb_writer.h"
+#include "vecenv/vecenv.h"
+
+namespace matgat {
+
+// splitmix64 finaliser: derives independent seeds from (seed, purpose).
+uint64_t mix_seed(uint64_t seed, uint64_t salt);
+
+struct UpdateStats {
+  double loss = 0, policy_loss = 0, value_loss = 0, entropy = 0, approx_kl = 0, clipfrac = 0, grad_norm = 0;
+};
+
+class Trainer {
+ public:
+  // Builds env, policy and buffers for cfg (validated). run_dir empty = write no files.
+  Trainer(const TrainConfig& cfg, const std::string& run_dir);
+  ~Trainer();
+
+  // Trains until cfg.steps env steps; `after_update(update)` runs after each update is fully
+  // recorded (tests use it to stop or kill a run).
+  void run(const std::function<void(int64_t)>& after_update = {});
+
+  // The pieces of one iteration (public for tests and the benchmark).
+  void collect_rollout();   // T env steps into the buffer, then the bootstrap values
+  void compute_targets();   // GAE, returns, advantage normalisation
+  UpdateStats update();     // P epochs x M minibatches
+  void finish_iteration();  // counters, carry slot T, checkpoint/reset bookkeeping is in run()
+  // PPO loss over the whole buffer with the current parameters (no state changes).
+  double batch_loss();
+  // Greedy evaluation: `episodes` episodes spread evenly over the eval envs.
+  EvalSummary evaluate(int32_t episodes);
+
+  CheckpointData snapshot() const;
+  void restore(const CheckpointData& d);
+  // Writes checkpoint_path(run_dir, update) and prunes old ones.
+  void save_checkpoint_now();
+  // Resets the envs to the episode starts of reset number `env_resets` (fresh runs, resumes and
+  // checkpoint boundaries do this, so a resumed run sees the same episodes).
+  void reset_envs();
+
+  Policy& policy() { return *policy_; }
+  const TrainConfig& config() const { return cfg_; }
+  const EnvSpec& env_spec() const { return env_->spec(); }
+  int64_t update_count() const { return update_; }
+  int64_t env_steps() const { return env_steps_; }
+  const ValueNorm& value_norm() const { return vn_; }
+  const RolloutBuffer& buffer() const { return buf_; }
+  const std::vector<MetricsRow>& history() const { return history_; }
+  // Seconds spent this iteration in simulation, inference and update.
+  double t_sim() const { return t_sim_; }
+  double t_infer() const { return t_infer_; }
+  double t_update() const { return t_update_; }
+
+ private:
+  void guard_finite(std::span<const float> x, const char* what, int32_t epoch, int32_t mb) const;
+  void record(const UpdateStats& u, double wall_update, const EvalSummary* ev);
+  void write_report(const EvalSummary* final_eval);
+  void print_progress(const MetricsRow& r, bool final_line);
+
+  TrainConfig cfg_;
+  std::string run_dir_;
+  uint64_t seed_ = 0;
+  ThreadPool pool_;
+  std::unique_ptr<VecEnv> env_;
+  std::unique_ptr<VecEnv> eval_env_;
+  std::unique_ptr<Policy> policy_;
+  RolloutShape shape_;
+  RolloutBuffer buf_;
+  std::unique_ptr<RolloutBuffer> eval_buf_;
+  Minibatch mb_;
+  int32_t mb_size_ = 0;
+  Buffer<int32_t> perm_;      // (T*E)
+  Buffer<float> scratch_target_;  // (mb_size, A) normalised returns
+  PpoLossParams loss_params_;
+  GaeParams gae_params_;
+  Adam adam_;
+  ValueNorm vn_;
+  // counters (checkpointed)
+  int64_t update_ = 0;
+  int64_t env_steps_ = 0;
+  int64_t episodes_ = 0;
+  int64_t env_resets_ = 0;
+  double wall_before_ = 0;  // wall seconds of earlier processes of this run
+  // this iteration's episode statistics
+  int64_t it_episodes_ = 0;
+  double it_wins_ = 0, it_return_ = 0, it_length_ = 0;
+  double t_sim_ = 0, t_infer_ = 0, t_update_ = 0;
+  // records
+  std::vector<MetricsRow> history_;
+  ProgressCsv csv_;
+  TbWriter tb_;
+  bool tty_ = false;
+  double start_wall_ = 0;
+  int64_t steps_at_start_ = 0;
+};
+
+// Builds the trainer for a `--resume DIR`: the newest usable checkpoint of DIR (falling back past
+// corrupt ones with a warning on stderr), its config with `steps`/`threads` overridden when > 0.
+std::unique_ptr<Trainer> resume_trainer(const std::string& run_dir, int64_t steps_override, int32_t threads_override);
+
+}  // namespace matgat
