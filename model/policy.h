@@ -1,6 +1,11 @@
 // The contract between the model and the trainer (DESIGN.md "Model"). MAT-GAT and MAT both
 // implement it; the trainer, evaluation and benchmarks see only this.
 //
+// Model engineer's notes (issue 6, additive only): evaluate() keeps pointers to EvalIn's arrays
+// (obs, actions, graph) for backward(), so they must stay valid until backward() returns; act()
+// reuses evaluate()'s caches, so call backward() before the next act(). Both batch sizes are
+// bounded by make_policy's max_batch. grads() is accumulated (+=) by backward(): zero it first.
+//
 // Shapes: B samples (a sample = one env at one step, all A agents as one sequence), A agents,
 // O obs width, K actions (discrete count, or continuous width). Graph: CSR over B*A nodes,
 // block-diagonal per sample, global node ids (sample b, agent i) = b*A + i.

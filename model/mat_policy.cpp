@@ -1,0 +1,724 @@
+// MAT and MAT-GAT behind the Policy interface: the encoder, the decoder, the two heads, the
+// teacher-forced evaluate() with its backward, and the cached autoregressive act().
+//
+// Work split: the batch is cut into kShards fixed contiguous sample ranges (never dependent on
+// the thread count); a shard runs the whole network on its samples and writes its parameter
+// gradients into its own buffer; shard buffers are summed in shard order. Every op in a shard
+// touches only its samples' rows (the agent graph is block-diagonal per sample), so no barrier is
+// needed between kernel phases and results are bit-identical at 1 and 2 threads.
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "core/buffer.h"
+#include "core/error.h"
+#include "core/rng.h"
+#include "core/thread_pool.h"
+#include "kernels/attention.h"
+#include "kernels/csr.h"
+#include "kernels/dense.h"
+#include "kernels/distributions.h"
+#include "kernels/gat.h"
+#include "model/acts.h"
+#include "model/params.h"
+#include "model/policy.h"
+
+namespace matgat::model {
+namespace {
+
+constexpr int kShards = 2;         // fixed partition of every batch (the machine has 2 cores)
+constexpr int32_t kObsChunk = 256;  // rows of the obs layernorm output kept at a time (O can be 1288)
+
+using I64 = int64_t;
+
+void zero_rows(float* p, int32_t width, int32_t r0, int32_t r1) {
+  std::memset(p + static_cast<I64>(r0) * width, 0, sizeof(float) * static_cast<size_t>(r1 - r0) * width);
+}
+void copy_rows(float* dst, const float* src, int32_t width, int32_t r0, int32_t r1) {
+  std::memcpy(dst + static_cast<I64>(r0) * width, src + static_cast<I64>(r0) * width,
+              sizeof(float) * static_cast<size_t>(r1 - r0) * width);
+}
+
+// y (M, out) = x (M, in) W + b over rows [r0, r1).
+void lin(float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) {
+  linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
+}
+// dx += dy W^T; dW, db += over rows [r0, r1) (g = the gradient views of the same layer).
+void lin_back(float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M, int32_t r0,
+              int32_t r1) {
+  linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1);
+}
+void ln(float* y, const LnCache& c, const float* x, const LayerNormW& w, int32_t M, int32_t r0, int32_t r1) {
+  layernorm_forward(y, c.mean, c.rstd, x, w.g, w.b, M, w.n, r0, r1);
+}
+void ln_back(float* dx, const LayerNormW& g, const float* dy, const float* x, const LnCache& c, const LayerNormW& w,
+             int32_t M, int32_t r0, int32_t r1) {
+  layernorm_backward(dx, g.g, g.b, dy, x, c.mean, c.rstd, w.g, M, w.n, r0, r1);
+}
+void gelu(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
+  gelu_forward(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+}
+void gelu_back(float* dx, const float* dy, const float* x, int32_t width, int32_t r0, int32_t r1) {
+  gelu_backward(dx, dy, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+}
+void add_rows(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
+  add_inplace(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+}
+
+float sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
+
+class MatPolicy final : public Policy {
+ public:
+  MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool);
+
+  const ModelConfig& config() const override { return cfg_; }
+  void act(int32_t batch, const float* obs, const uint8_t* avail, CsrView graph, const ActRng& rng,
+           bool deterministic, const ActOut& out) override;
+  void evaluate(const EvalIn& in, const EvalOut& out) override;
+  void backward(const float* dlogp, const float* dentropy, const float* dvalue) override;
+  std::span<float> params() override { return params_.span(); }
+  std::span<float> grads() override { return grads_.span(); }
+  const std::vector<ParamTensor>& tensors() const override { return tensors_; }
+  size_t trained_param_count() const override { return params_.size(); }
+
+ private:
+  // Runs fn(shard, s0, s1) over the fixed sample partition of B, on the pool when there is one.
+  template <typename F>
+  void for_shards(int32_t B, F&& fn);
+
+  void check_inputs(int32_t B, const float* obs, const CsrView& graph) const;
+  void build_transpose(const CsrView& g, int32_t N);
+
+  // forward pieces over the samples [s0, s1) of a batch of B
+  void encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1);
+  void obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1);
+  void mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1);
+  void shift_actions(const int32_t* actions, const float* actions_cont, int32_t s0, int32_t s1);
+  void decoder_forward(int32_t B, int32_t s0, int32_t s1);
+  void distribution_forward(int32_t B, const uint8_t* avail, const int32_t* actions, const float* actions_cont,
+                            int32_t s0, int32_t s1);
+  // backward pieces (grads of shard `shard`)
+  void decoder_backward(int shard, int32_t B, const float* dlogp, const float* dentropy, int32_t s0, int32_t s1);
+  void value_head_backward(int shard, int32_t B, const float* dvalue, int32_t s0, int32_t s1);
+  void encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1);
+  void mix_backward(int shard, int l, int32_t B, const float* x, const float* dout, float* dx, int32_t s0, int32_t s1);
+  void obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1);
+  // act() pieces: agent i of samples [s0, s1)
+  void decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
+                    const ActOut& out, int32_t s0, int32_t s1);
+  void sample_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
+                    const ActOut& out, int32_t s0, int32_t s1);
+
+  const float* rep() const { return acts_.enc.back().x2; }
+
+  ModelConfig cfg_;
+  int32_t max_batch_;
+  ThreadPool* pool_;
+  int32_t A_, O_, K_, C_, H_, F_;
+  bool gat_;
+  GatHeads gat_heads_;
+  Buffer<float> params_, grads_;
+  std::vector<ParamTensor> tensors_;
+  Weights w_;   // views into params_
+  Buffer<float> shard_grads_[kShards];
+  Weights sw_[kShards];
+  Buffer<float> shard_dstd_[kShards];   // (K) continuous
+  Buffer<float> shard_scratch_[kShards];  // 3 * kObsChunk * O + 2 * kObsChunk: obs LN output, its grad, dx sink, stats sink
+  Buffer<float> act_f_;
+  Buffer<int32_t> act_i_;
+  Buffer<uint8_t> act_u_;
+  Acts acts_;
+  // what the last evaluate() saw, for backward()
+  EvalIn last_;
+  bool have_eval_ = false;
+  CsrTransposeView gt_;
+};
+
+MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool)
+    : cfg_(cfg), max_batch_(max_batch), pool_(pool) {
+  validate_config(cfg_);
+  if (max_batch < 1 || max_batch > (1 << 24))
+    throw_config_error("max_batch", std::to_string(max_batch), "an integer in [1, 16777216]");
+  A_ = cfg.n_agents, O_ = cfg.obs_dim, K_ = cfg.action_dim, C_ = cfg.n_embd, H_ = cfg.n_head;
+  gat_ = cfg.kind == "mat-gat";
+  F_ = gat_head_dim(cfg);
+  gat_heads_ = cfg.gat_heads == "mean" ? GatHeads::Mean : GatHeads::Concat;
+  const size_t P = param_count(cfg_);
+  params_.resize(P);
+  grads_.resize(P);
+  w_ = bind_weights(cfg_, params_.data(), &tensors_);
+  init_params(cfg_, params_.data());
+  for (int s = 0; s < kShards; ++s) {
+    shard_grads_[s].resize(P);
+    sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
+    shard_dstd_[s].resize(static_cast<size_t>(K_));
+    shard_scratch_[s].resize(3 * static_cast<size_t>(kObsChunk) * O_ + 2 * kObsChunk);
+  }
+  const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
+  act_f_.resize(sz.floats);
+  act_i_.resize(sz.ints);
+  act_u_.resize(sz.bytes_u8);
+  carve_acts(cfg_, max_batch_, act_f_.data(), act_i_.data(), act_u_.data(), &acts_);
+}
+
+template <typename F>
+void MatPolicy::for_shards(int32_t B, F&& fn) {
+  auto run = [&](int, int64_t b, int64_t e) {
+    for (int64_t s = b; s < e; ++s) {
+      const auto [s0, s1] = static_chunk(B, kShards, static_cast<int>(s));
+      if (s0 < s1) fn(static_cast<int>(s), static_cast<int32_t>(s0), static_cast<int32_t>(s1));
+    }
+  };
+  if (pool_) pool_->parallel_for(kShards, run);
+  else run(0, 0, kShards);
+}
+
+void MatPolicy::check_inputs(int32_t B, const float* obs, const CsrView& g) const {
+  if (B < 1 || B > max_batch_)
+    throw Error(cat("policy: batch ", B, " outside [1, max_batch = ", max_batch_, "]"));
+  if (!obs) throw Error("policy: obs is null");
+  if (!gat_) return;
+  const int32_t N = B * A_;
+  if (g.n_rows != N || !g.row_ptr || !g.col_idx)
+    throw Error(cat("policy: mat-gat needs the agent graph over B*A = ", N, " nodes, got ", g.n_rows, " rows"));
+  // The shards rely on the graph being block-diagonal per sample (DESIGN.md "Graph").
+  for (int32_t r = 0; r < N; ++r) {
+    const int32_t lo = r / A_ * A_, hi = lo + A_;
+    for (int32_t e = g.row_ptr[r]; e < g.row_ptr[r + 1]; ++e)
+      if (g.col_idx[e] < lo || g.col_idx[e] >= hi)
+        throw Error(cat("policy: graph row ", r, " has neighbour ", g.col_idx[e], " outside its sample's nodes [", lo,
+                        ", ", hi, ")"));
+  }
+}
+
+// ---- encoder --------------------------------------------------------------------------------
+
+void MatPolicy::obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1) {
+  const int32_t N = B * A_;
+  float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
+  for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
+    const int32_t n = std::min(kObsChunk, r1 - c0);
+    layernorm_forward(ln_out, acts_.obs_ln.mean + c0, acts_.obs_ln.rstd + c0, obs + static_cast<I64>(c0) * O_,
+                      w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
+    linear_forward(acts_.obs_fc + static_cast<I64>(c0) * C_, ln_out, w_.obs_fc.W, w_.obs_fc.b, n, O_, C_, 0, n);
+  }
+  (void)N;
+}
+
+void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  EncoderBlockActs& a = acts_.enc[l];
+  const EncoderBlockW& w = w_.enc[l];
+  if (gat_) {
+    gat_project_forward(a.wh, a.s_l, a.s_r, x, w.gat.W, w.gat.a_l, w.gat.a_r, N, C_, H_, F_, r0, r1);
+    gat_aggregate_forward(a.r1, a.alpha, a.wh, a.s_l, a.s_r, g, H_, F_, gat_heads_, r0, r1);
+    return;
+  }
+  lin(a.q, x, w.attn.q, N, r0, r1);
+  lin(a.k, x, w.attn.k, N, r0, r1);
+  lin(a.v, x, w.attn.v, N, r0, r1);
+  attention_forward(a.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1);
+  lin(a.r1, a.y, w.attn.proj, N, r0, r1);
+}
+
+void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  Acts& a = acts_;
+  // obs embedding: LN -> Linear -> GELU, then the encoder's LN
+  obs_embed_forward(B, obs, shard, r0, r1);
+  gelu(a.emb, a.obs_fc, C_, r0, r1);
+  ln(a.x0, a.enc_ln, a.emb, w_.enc_ln, N, r0, r1);
+  // encoder blocks: x = LN(x + Mix(x)); x = LN(x + MLP(x))
+  const float* x = a.x0;
+  for (int l = 0; l < cfg_.n_block; ++l) {
+    EncoderBlockActs& b = a.enc[l];
+    const EncoderBlockW& w = w_.enc[l];
+    mix_forward(l, B, x, g, s0, s1);
+    add_rows(b.r1, x, C_, r0, r1);
+    ln(b.x1, b.ln1, b.r1, w.ln1, N, r0, r1);
+    lin(b.f1, b.x1, w.fc1, N, r0, r1);
+    gelu(b.g1, b.f1, C_, r0, r1);
+    lin(b.r2, b.g1, w.fc2, N, r0, r1);
+    add_rows(b.r2, b.x1, C_, r0, r1);
+    ln(b.x2, b.ln2, b.r2, w.ln2, N, r0, r1);
+    x = b.x2;
+  }
+  // value head: Linear -> GELU -> LN -> Linear(C -> 1)
+  lin(a.vh1, x, w_.vhead_fc1, N, r0, r1);
+  gelu(a.vg, a.vh1, C_, r0, r1);
+  ln(a.vln, a.vhead_ln, a.vg, w_.vhead_ln, N, r0, r1);
+  lin(a.value, a.vln, w_.vhead_fc2, N, r0, r1);
+}
+
+// ---- decoder (teacher-forced) -----------------------------------------------------------------
+
+// MAT's shifted actions (mat-facts.md §1): token 0 = start, token i = action of agent i-1.
+void MatPolicy::shift_actions(const int32_t* actions, const float* actions_cont, int32_t s0, int32_t s1) {
+  for (int32_t b = s0; b < s1; ++b) {
+    const I64 row0 = static_cast<I64>(b) * A_;
+    if (cfg_.discrete) {
+      acts_.tokens[row0] = 0;
+      for (int32_t i = 1; i < A_; ++i) acts_.tokens[row0 + i] = 1 + actions[row0 + i - 1];
+    } else {
+      std::memset(acts_.shifted + row0 * K_, 0, sizeof(float) * K_);
+      if (A_ > 1) std::memcpy(acts_.shifted + (row0 + 1) * K_, actions_cont + row0 * K_, sizeof(float) * (A_ - 1) * K_);
+    }
+  }
+}
+
+void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_, D = C_ / H_;
+  Acts& a = acts_;
+  // action embedding: one-hot (K+1) x W without bias = a row of W; continuous: Linear
+  if (cfg_.discrete) {
+    for (int32_t r = r0; r < r1; ++r)
+      std::memcpy(a.ae + static_cast<I64>(r) * C_, w_.act_emb.W + static_cast<I64>(a.tokens[r]) * C_, sizeof(float) * C_);
+  } else {
+    lin(a.ae, a.shifted, w_.act_emb, N, r0, r1);
+  }
+  gelu(a.ag, a.ae, C_, r0, r1);
+  ln(a.d0, a.dec_ln, a.ag, w_.dec_ln, N, r0, r1);
+  // decoder blocks
+  const float* x = a.d0;
+  for (int l = 0; l < cfg_.n_block; ++l) {
+    DecoderBlockActs& b = a.dec[l];
+    const DecoderBlockW& w = w_.dec[l];
+    // x1 = LN(x + CausalSelfAttn(x))
+    lin(b.sq, x, w.self_attn.q, N, r0, r1);
+    lin(b.sk, x, w.self_attn.k, N, r0, r1);
+    lin(b.sv, x, w.self_attn.v, N, r0, r1);
+    attention_forward(b.sy, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    lin(b.r1, b.sy, w.self_attn.proj, N, r0, r1);
+    add_rows(b.r1, x, C_, r0, r1);
+    ln(b.x1, b.ln1, b.r1, w.ln1, N, r0, r1);
+    // x2 = LN(rep + CausalAttn(q = rep, k = v = x1))
+    lin(b.cq, rep(), w.cross_attn.q, N, r0, r1);
+    lin(b.ck, b.x1, w.cross_attn.k, N, r0, r1);
+    lin(b.cv, b.x1, w.cross_attn.v, N, r0, r1);
+    attention_forward(b.cy, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    lin(b.r2, b.cy, w.cross_attn.proj, N, r0, r1);
+    add_rows(b.r2, rep(), C_, r0, r1);
+    ln(b.x2, b.ln2, b.r2, w.ln2, N, r0, r1);
+    // x3 = LN(x2 + MLP(x2))
+    lin(b.f1, b.x2, w.fc1, N, r0, r1);
+    gelu(b.g1, b.f1, C_, r0, r1);
+    lin(b.r3, b.g1, w.fc2, N, r0, r1);
+    add_rows(b.r3, b.x2, C_, r0, r1);
+    ln(b.x3, b.ln3, b.r3, w.ln3, N, r0, r1);
+    x = b.x3;
+  }
+  // policy head: Linear -> GELU -> LN -> Linear(C -> K)
+  lin(a.ph1, x, w_.phead_fc1, N, r0, r1);
+  gelu(a.pg, a.ph1, C_, r0, r1);
+  ln(a.pln, a.phead_ln, a.pg, w_.phead_ln, N, r0, r1);
+  lin(a.logits, a.pln, w_.phead_fc2, N, r0, r1);
+}
+
+void MatPolicy::distribution_forward(int32_t B, const uint8_t* avail, const int32_t* actions,
+                                     const float* actions_cont, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  if (cfg_.discrete)
+    categorical_forward(acts_.logp, acts_.entropy, acts_.probs, acts_.logits, avail, actions, N, K_, r0, r1);
+  else
+    gaussian_forward(acts_.logp, acts_.entropy, actions_cont, acts_.logits, acts_.std, N, K_, r0, r1);
+}
+
+void MatPolicy::build_transpose(const CsrView& g, int32_t N) {
+  CsrOut out;
+  out.n_rows = N;
+  out.capacity = N * A_;
+  out.row_ptr = acts_.gt_row_ptr;
+  out.col_idx = acts_.gt_col;
+  csr_transpose(out, acts_.gt_perm, g, N);
+  gt_ = CsrTransposeView{out.view(), acts_.gt_perm};
+}
+
+void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
+  const int32_t B = in.batch;
+  check_inputs(B, in.obs, in.graph);
+  if (cfg_.discrete ? !in.actions : !in.actions_cont) throw Error("policy: evaluate needs the actions taken");
+  if (!cfg_.discrete)
+    for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
+  if (gat_) build_transpose(in.graph, B * A_);
+  for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
+    encoder_forward(B, in.obs, in.graph, shard, s0, s1);
+    shift_actions(in.actions, in.actions_cont, s0, s1);
+    decoder_forward(B, s0, s1);
+    distribution_forward(B, in.avail, in.actions, in.actions_cont, s0, s1);
+  });
+  const size_t N = static_cast<size_t>(B) * A_, per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
+  if (out.logp) std::memcpy(out.logp, acts_.logp, sizeof(float) * N * per);
+  if (out.entropy) std::memcpy(out.entropy, acts_.entropy, sizeof(float) * N * per);
+  if (out.value) std::memcpy(out.value, acts_.value, sizeof(float) * N);
+  last_ = in;
+  have_eval_ = true;
+}
+
+// ---- backward ----------------------------------------------------------------------------------
+
+void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const float* dentropy, int32_t s0,
+                                 int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_, D = C_ / H_;
+  Acts& a = acts_;
+  GradActs& g = a.grad;
+  Weights& gw = sw_[shard];
+  // distribution -> dlogits
+  zero_rows(g.logits, K_, r0, r1);
+  if (cfg_.discrete) {
+    categorical_backward(g.logits, dlogp, dentropy, a.probs, a.entropy, last_.actions, N, K_, r0, r1);
+  } else {
+    float* dstd = shard_dstd_[shard].data();
+    std::fill(dstd, dstd + K_, 0.0f);
+    gaussian_backward(g.logits, dstd, dlogp, dentropy, last_.actions_cont, a.logits, a.std, N, K_, r0, r1);
+    // std = 0.5 sigmoid(theta): dtheta = dstd * 0.5 s (1 - s)
+    for (int32_t k = 0; k < K_; ++k) {
+      const float s = sigmoid(w_.log_std[k]);
+      gw.log_std[k] += dstd[k] * 0.5f * s * (1.0f - s);
+    }
+  }
+  // policy head
+  zero_rows(g.res, C_, r0, r1);
+  lin_back(g.res, gw.phead_fc2, g.logits, a.pln, w_.phead_fc2, N, r0, r1);
+  zero_rows(g.y, C_, r0, r1);
+  ln_back(g.y, gw.phead_ln, g.res, a.pg, a.phead_ln, w_.phead_ln, N, r0, r1);
+  zero_rows(g.q, C_, r0, r1);
+  gelu_back(g.q, g.y, a.ph1, C_, r0, r1);
+  zero_rows(g.stream, C_, r0, r1);
+  const float* xlast = a.dec.back().x3;
+  lin_back(g.stream, gw.phead_fc1, g.q, xlast, w_.phead_fc1, N, r0, r1);
+  // decoder blocks in reverse; g.stream = d(block output)
+  for (int l = cfg_.n_block - 1; l >= 0; --l) {
+    DecoderBlockActs& b = a.dec[l];
+    const DecoderBlockW& w = w_.dec[l];
+    DecoderBlockW& gb = gw.dec[l];
+    const float* x = l == 0 ? a.d0 : a.dec[l - 1].x3;
+    // x3 = LN3(x2 + MLP(x2))
+    zero_rows(g.res, C_, r0, r1);
+    ln_back(g.res, gb.ln3, g.stream, b.r3, b.ln3, w.ln3, N, r0, r1);
+    copy_rows(g.stream, g.res, C_, r0, r1);
+    zero_rows(g.y, C_, r0, r1);
+    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1);
+    zero_rows(g.q, C_, r0, r1);
+    gelu_back(g.q, g.y, b.f1, C_, r0, r1);
+    lin_back(g.stream, gb.fc1, g.q, b.x2, w.fc1, N, r0, r1);
+    // x2 = LN2(rep + CrossAttn(q = rep, k = v = x1))
+    zero_rows(g.res, C_, r0, r1);
+    ln_back(g.res, gb.ln2, g.stream, b.r2, b.ln2, w.ln2, N, r0, r1);
+    add_rows(g.rep, g.res, C_, r0, r1);
+    zero_rows(g.y, C_, r0, r1);
+    lin_back(g.y, gb.cross_attn.proj, g.res, b.cy, w.cross_attn.proj, N, r0, r1);
+    zero_rows(g.q, C_, r0, r1);
+    zero_rows(g.k, C_, r0, r1);
+    zero_rows(g.v, C_, r0, r1);
+    attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    lin_back(g.rep, gb.cross_attn.q, g.q, rep(), w.cross_attn.q, N, r0, r1);
+    zero_rows(g.stream, C_, r0, r1);
+    lin_back(g.stream, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1);
+    lin_back(g.stream, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
+    // x1 = LN1(x + CausalSelfAttn(x))
+    zero_rows(g.res, C_, r0, r1);
+    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1);
+    copy_rows(g.stream, g.res, C_, r0, r1);
+    zero_rows(g.y, C_, r0, r1);
+    lin_back(g.y, gb.self_attn.proj, g.res, b.sy, w.self_attn.proj, N, r0, r1);
+    zero_rows(g.q, C_, r0, r1);
+    zero_rows(g.k, C_, r0, r1);
+    zero_rows(g.v, C_, r0, r1);
+    attention_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    lin_back(g.stream, gb.self_attn.q, g.q, x, w.self_attn.q, N, r0, r1);
+    lin_back(g.stream, gb.self_attn.k, g.k, x, w.self_attn.k, N, r0, r1);
+    lin_back(g.stream, gb.self_attn.v, g.v, x, w.self_attn.v, N, r0, r1);
+  }
+  // action embedding: d0 = LN(GELU(emb))
+  zero_rows(g.res, C_, r0, r1);
+  ln_back(g.res, gw.dec_ln, g.stream, a.ag, a.dec_ln, w_.dec_ln, N, r0, r1);
+  zero_rows(g.y, C_, r0, r1);
+  gelu_back(g.y, g.res, a.ae, C_, r0, r1);
+  if (cfg_.discrete) {
+    for (int32_t r = r0; r < r1; ++r) {
+      float* dw = gw.act_emb.W + static_cast<I64>(a.tokens[r]) * C_;
+      const float* dy = g.y + static_cast<I64>(r) * C_;
+      for (int32_t c = 0; c < C_; ++c) dw[c] += dy[c];
+    }
+  } else {
+    lin_back(nullptr, gw.act_emb, g.y, a.shifted, w_.act_emb, N, r0, r1);
+  }
+}
+
+void MatPolicy::value_head_backward(int shard, int32_t B, const float* dvalue, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  Acts& a = acts_;
+  GradActs& g = a.grad;
+  Weights& gw = sw_[shard];
+  zero_rows(g.res, C_, r0, r1);
+  lin_back(g.res, gw.vhead_fc2, dvalue, a.vln, w_.vhead_fc2, N, r0, r1);
+  zero_rows(g.y, C_, r0, r1);
+  ln_back(g.y, gw.vhead_ln, g.res, a.vg, a.vhead_ln, w_.vhead_ln, N, r0, r1);
+  zero_rows(g.q, C_, r0, r1);
+  gelu_back(g.q, g.y, a.vh1, C_, r0, r1);
+  lin_back(g.rep, gw.vhead_fc1, g.q, rep(), w_.vhead_fc1, N, r0, r1);
+}
+
+void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const float* dout, float* dx, int32_t s0,
+                             int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  EncoderBlockActs& a = acts_.enc[l];
+  const EncoderBlockW& w = w_.enc[l];
+  EncoderBlockW& gb = sw_[shard].enc[l];
+  GradActs& g = acts_.grad;
+  if (gat_) {
+    const int32_t HF = H_ * F_;
+    gat_aggregate_backward_rows(g.dpre, g.ds_l, dout, a.alpha, a.wh, a.s_l, a.s_r, last_.graph, H_, F_, gat_heads_,
+                                r0, r1);
+    zero_rows(g.y, HF, r0, r1);
+    gat_aggregate_backward_cols(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, g.dpre, g.ds_l, a.wh, w.gat.a_l,
+                                w.gat.a_r, gt_, H_, F_, gat_heads_, r0, r1);
+    linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
+    return;
+  }
+  zero_rows(g.y, C_, r0, r1);
+  lin_back(g.y, gb.attn.proj, dout, a.y, w.attn.proj, N, r0, r1);
+  zero_rows(g.q, C_, r0, r1);
+  zero_rows(g.k, C_, r0, r1);
+  zero_rows(g.v, C_, r0, r1);
+  attention_backward(g.q, g.k, g.v, g.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1);
+  lin_back(dx, gb.attn.q, g.q, x, w.attn.q, N, r0, r1);
+  lin_back(dx, gb.attn.k, g.k, x, w.attn.k, N, r0, r1);
+  lin_back(dx, gb.attn.v, g.v, x, w.attn.v, N, r0, r1);
+}
+
+void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+  Acts& a = acts_;
+  GradActs& g = a.grad;
+  Weights& gw = sw_[shard];
+  // g.rep = d(encoder block output), from the value head and every decoder block
+  for (int l = cfg_.n_block - 1; l >= 0; --l) {
+    EncoderBlockActs& b = a.enc[l];
+    const EncoderBlockW& w = w_.enc[l];
+    EncoderBlockW& gb = gw.enc[l];
+    const float* x = l == 0 ? a.x0 : a.enc[l - 1].x2;
+    // x2 = LN2(x1 + MLP(x1))
+    zero_rows(g.res, C_, r0, r1);
+    ln_back(g.res, gb.ln2, g.rep, b.r2, b.ln2, w.ln2, N, r0, r1);
+    copy_rows(g.stream, g.res, C_, r0, r1);
+    zero_rows(g.y, C_, r0, r1);
+    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1);
+    zero_rows(g.q, C_, r0, r1);
+    gelu_back(g.q, g.y, b.f1, C_, r0, r1);
+    lin_back(g.stream, gb.fc1, g.q, b.x1, w.fc1, N, r0, r1);
+    // x1 = LN1(x + Mix(x))
+    zero_rows(g.res, C_, r0, r1);
+    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1);
+    copy_rows(g.rep, g.res, C_, r0, r1);
+    mix_backward(shard, l, B, x, g.res, g.rep, s0, s1);
+  }
+  // x0 = LN(GELU(obs_fc)); g.rep = d(x0)
+  zero_rows(g.res, C_, r0, r1);
+  ln_back(g.res, gw.enc_ln, g.rep, a.emb, a.enc_ln, w_.enc_ln, N, r0, r1);
+  zero_rows(g.y, C_, r0, r1);
+  gelu_back(g.y, g.res, a.obs_fc, C_, r0, r1);
+  obs_embed_backward(shard, B, g.y, r0, r1);
+}
+
+// The obs LN output is recomputed chunk by chunk (storing it would cost N x O floats).
+void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1) {
+  (void)B;
+  Weights& gw = sw_[shard];
+  const size_t chunk = static_cast<size_t>(kObsChunk) * O_;
+  float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
+  float* dln = ln_out + chunk;                    // (kObsChunk, O)
+  float* dx = dln + chunk;                        // (kObsChunk, O) sink: obs needs no gradient
+  const float* obs = last_.obs;
+  for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
+    const int32_t n = std::min(kObsChunk, r1 - c0);
+    const float* x = obs + static_cast<I64>(c0) * O_;
+    const float* mean = acts_.obs_ln.mean + c0;
+    const float* rstd = acts_.obs_ln.rstd + c0;
+    float* m2 = dx + chunk;  // the recompute's statistics go to a sink (identical values)
+    float* s2 = m2 + kObsChunk;
+    layernorm_forward(ln_out, m2, s2, x, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
+    std::memset(dln, 0, sizeof(float) * static_cast<size_t>(n) * O_);
+    linear_backward(dln, gw.obs_fc.W, gw.obs_fc.b, dobs_fc + static_cast<I64>(c0) * C_, ln_out, w_.obs_fc.W, n, O_,
+                    C_, 0, n);
+    std::memset(dx, 0, sizeof(float) * static_cast<size_t>(n) * O_);
+    layernorm_backward(dx, gw.obs_ln.g, gw.obs_ln.b, dln, x, mean, rstd, w_.obs_ln.g, n, O_, 0, n);
+  }
+}
+
+void MatPolicy::backward(const float* dlogp, const float* dentropy, const float* dvalue) {
+  MATGAT_CHECK(have_eval_, "Policy::backward without a preceding evaluate()");
+  const int32_t B = last_.batch;
+  for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
+    shard_grads_[shard].zero();
+    const int32_t r0 = s0 * A_, r1 = s1 * A_;
+    zero_rows(acts_.grad.rep, C_, r0, r1);
+    decoder_backward(shard, B, dlogp, dentropy, s0, s1);
+    if (dvalue) value_head_backward(shard, B, dvalue, s0, s1);
+    encoder_backward(shard, B, s0, s1);
+  });
+  // shard gradients summed in shard order
+  for (int s = 0; s < kShards; ++s) {
+    const auto [s0, s1] = static_chunk(B, kShards, s);
+    if (s0 >= s1) continue;
+    float* g = grads_.data();
+    const float* sg = shard_grads_[s].data();
+    for (size_t p = 0; p < grads_.size(); ++p) g[p] += sg[p];
+  }
+}
+
+// ---- act: the cached autoregressive decoder -----------------------------------------------------
+
+void MatPolicy::decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
+                             const ActOut& out, int32_t s0, int32_t s1) {
+  const int32_t D = C_ / H_;
+  StepActs& s = acts_.step;
+  // the shifted token of agent i: start token, or agent i-1's action
+  if (cfg_.discrete) {
+    for (int32_t b = s0; b < s1; ++b) {
+      const int32_t tok = i == 0 ? 0 : 1 + s.prev[b];
+      std::memcpy(s.ae + static_cast<I64>(b) * C_, w_.act_emb.W + static_cast<I64>(tok) * C_, sizeof(float) * C_);
+    }
+  } else {
+    if (i == 0) zero_rows(s.act, K_, s0, s1);
+    lin(s.ae, s.act, w_.act_emb, B, s0, s1);
+  }
+  gelu(s.ag, s.ae, C_, s0, s1);
+  layernorm_forward(s.x, s.mean, s.rstd, s.ag, w_.dec_ln.g, w_.dec_ln.b, B, C_, s0, s1);
+  const LnCache st{s.mean, s.rstd};
+  auto scatter = [&](float* cache, const float* rows) {  // rows (B, C) -> cache row (b, i)
+    for (int32_t b = s0; b < s1; ++b)
+      std::memcpy(cache + (static_cast<I64>(b) * A_ + i) * C_, rows + static_cast<I64>(b) * C_, sizeof(float) * C_);
+  };
+  auto gather = [&](float* rows, const float* all) {  // all (N, C) row (b, i) -> rows (B, C)
+    for (int32_t b = s0; b < s1; ++b)
+      std::memcpy(rows + static_cast<I64>(b) * C_, all + (static_cast<I64>(b) * A_ + i) * C_, sizeof(float) * C_);
+  };
+  gather(s.rep, rep());
+  for (int l = 0; l < cfg_.n_block; ++l) {
+    DecoderBlockActs& c = acts_.dec[l];
+    const DecoderBlockW& w = w_.dec[l];
+    // self-attention of token i against the cached tokens 0..i
+    lin(s.q, s.x, w.self_attn.q, B, s0, s1);
+    lin(s.k, s.x, w.self_attn.k, B, s0, s1);
+    lin(s.v, s.x, w.self_attn.v, B, s0, s1);
+    scatter(c.sk, s.k);
+    scatter(c.sv, s.v);
+    attention_decode_step(s.y, s.q, c.sk, c.sv, B, A_, H_, D, i, s0, s1);
+    lin(s.r, s.y, w.self_attn.proj, B, s0, s1);
+    add_rows(s.r, s.x, C_, s0, s1);
+    ln(s.x1, st, s.r, w.ln1, B, s0, s1);
+    // cross attention: query = rep_i (projected for all agents after the encoder)
+    gather(s.q, c.cq);
+    lin(s.k, s.x1, w.cross_attn.k, B, s0, s1);
+    lin(s.v, s.x1, w.cross_attn.v, B, s0, s1);
+    scatter(c.ck, s.k);
+    scatter(c.cv, s.v);
+    attention_decode_step(s.y, s.q, c.ck, c.cv, B, A_, H_, D, i, s0, s1);
+    lin(s.r, s.y, w.cross_attn.proj, B, s0, s1);
+    add_rows(s.r, s.rep, C_, s0, s1);
+    ln(s.x2, st, s.r, w.ln2, B, s0, s1);
+    // MLP
+    lin(s.f, s.x2, w.fc1, B, s0, s1);
+    gelu(s.g, s.f, C_, s0, s1);
+    lin(s.r, s.g, w.fc2, B, s0, s1);
+    add_rows(s.r, s.x2, C_, s0, s1);
+    ln(s.x, st, s.r, w.ln3, B, s0, s1);
+  }
+  // policy head
+  lin(s.f, s.x, w_.phead_fc1, B, s0, s1);
+  gelu(s.g, s.f, C_, s0, s1);
+  ln(s.x1, st, s.g, w_.phead_ln, B, s0, s1);
+  lin(s.logits, s.x1, w_.phead_fc2, B, s0, s1);
+  sample_agent(B, i, avail, rng, deterministic, out, s0, s1);
+}
+
+void MatPolicy::sample_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
+                             const ActOut& out, int32_t s0, int32_t s1) {
+  StepActs& s = acts_.step;
+  // the draw of env e's agent i at this step: its own Philox stream, counter from (step, i)
+  auto rng_of = [&](int32_t b) {
+    return Rng(rng.seed, rng_stream(RngDomain::Policy, rng.env_offset + static_cast<uint64_t>(b)),
+               (rng.step * static_cast<uint64_t>(A_) + static_cast<uint64_t>(i)) << 8);
+  };
+  if (cfg_.discrete) {
+    const uint8_t* mask = nullptr;
+    if (avail) {
+      for (int32_t b = s0; b < s1; ++b)
+        std::memcpy(s.mask + static_cast<I64>(b) * K_, avail + (static_cast<I64>(b) * A_ + i) * K_, K_);
+      mask = s.mask;
+    }
+    log_softmax_forward(s.logp, s.logits, mask, B, K_, s0, s1);
+    for (int32_t b = s0; b < s1; ++b) {
+      const float* lp = s.logp + static_cast<I64>(b) * K_;
+      const uint8_t* m = mask ? mask + static_cast<I64>(b) * K_ : nullptr;
+      int32_t a = -1;
+      if (deterministic) {
+        for (int32_t k = 0; k < K_; ++k)
+          if ((!m || m[k]) && (a < 0 || lp[k] > lp[a])) a = k;
+      } else {
+        Rng r = rng_of(b);
+        const double u = r.uniform_double();
+        double cum = 0;
+        for (int32_t k = 0; k < K_; ++k) {
+          if (m && !m[k]) continue;
+          a = k;  // the last available action absorbs rounding at the top of the CDF
+          cum += std::exp(static_cast<double>(lp[k]));
+          if (u < cum) break;
+        }
+      }
+      MATGAT_CHECK(a >= 0, "agent with no available action (sample ", b, ", agent ", i, ")");
+      s.prev[b] = a;
+      const I64 row = static_cast<I64>(b) * A_ + i;
+      if (out.actions) out.actions[row] = a;
+      if (out.logp) out.logp[row] = lp[a];
+    }
+    return;
+  }
+  // continuous: a = mean + std * N(0, 1), raw (unclipped) as MAT feeds it to agent i+1
+  for (int32_t b = s0; b < s1; ++b) {
+    Rng r = rng_of(b);
+    const float* mu = s.logits + static_cast<I64>(b) * K_;
+    float* a = s.act + static_cast<I64>(b) * K_;
+    for (int32_t k = 0; k < K_; ++k)
+      a[k] = deterministic ? mu[k] : mu[k] + acts_.std[k] * static_cast<float>(r.normal());
+  }
+  gaussian_forward(s.logp, s.ent, s.act, s.logits, acts_.std, B, K_, s0, s1);
+  for (int32_t b = s0; b < s1; ++b) {
+    const I64 row = static_cast<I64>(b) * A_ + i;
+    if (out.actions_cont) std::memcpy(out.actions_cont + row * K_, s.act + static_cast<I64>(b) * K_, sizeof(float) * K_);
+    if (out.logp) std::memcpy(out.logp + row * K_, s.logp + static_cast<I64>(b) * K_, sizeof(float) * K_);
+  }
+}
+
+void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView graph, const ActRng& rng,
+                    bool deterministic, const ActOut& out) {
+  check_inputs(B, obs, graph);
+  if (cfg_.discrete ? !out.actions : !out.actions_cont) throw Error("policy: act needs an actions output");
+  if (!cfg_.discrete)
+    for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
+  have_eval_ = false;  // act() reuses evaluate()'s caches
+  for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
+    const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
+    encoder_forward(B, obs, graph, shard, s0, s1);
+    for (int l = 0; l < cfg_.n_block; ++l) lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, r0, r1);
+    for (int32_t i = 0; i < A_; ++i) decode_agent(B, i, avail, rng, deterministic, out, s0, s1);
+  });
+  if (out.value) std::memcpy(out.value, acts_.value, sizeof(float) * static_cast<size_t>(B) * A_);
+}
+
+}  // namespace
+
+std::unique_ptr<Policy> make_policy_impl(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool) {
+  return std::make_unique<MatPolicy>(cfg, max_batch, pool);
+}
+
+}  // namespace matgat::model
+
+namespace matgat {
+
+std::unique_ptr<Policy> make_policy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool) {
+  return model::make_policy_impl(cfg, max_batch, pool);
+}
+
+}  // namespace matgat

@@ -1,0 +1,351 @@
+// The Policy contract: parameter counts and init as MAT's, act() == evaluate(), MAT-GAT vs MAT
+// differ only in the Mix layer, determinism at 1 and 2 threads, no allocation after warm-up.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <set>
+#include <vector>
+
+#include "core/error.h"
+#include "core/thread_pool.h"
+#include "model/params.h"
+#include "model/policy.h"
+#include "tests/model/model_test_util.h"
+#include "tests/support/alloc_counter.h"
+
+namespace matgat::test {
+namespace {
+
+ModelConfig mat_config(const std::string& kind, int32_t A, int32_t O, int32_t K, bool discrete = true) {
+  ModelConfig c;
+  c.kind = kind;
+  c.n_agents = A;
+  c.obs_dim = O;
+  c.action_dim = K;
+  c.discrete = discrete;
+  return c;
+}
+
+// mat-facts.md §4: the parameters MAT's PyTorch model trains (its dead tensors excluded).
+TEST(ParamCount, MatMatchesMatsTrainedParameters) {
+  EXPECT_EQ(model::param_count(mat_config("mat", 3, 64, 9)), 81610u);          // 3m, MAT wrapper obs
+  EXPECT_EQ(model::param_count(mat_config("mat", 3, 30, 9)), 79366u);          // 3m, vanilla obs
+  EXPECT_EQ(model::param_count(mat_config("mat", 27, 285, 36)), 99679u);       // 27m_vs_30m vanilla
+  EXPECT_EQ(model::param_count(mat_config("mat", 27, 1288, 36)), 165877u);     // 27m_vs_30m MAT wrapper
+  EXPECT_EQ(model::param_count(mat_config("mat", 6, 13, 1, false)), 77213u);   // HalfCheetah 6x1
+}
+
+// MAT-GAT replaces the encoder attention's 4 (C x C + C) by W (C x C) + a_l + a_r (2 C).
+TEST(ParamCount, MatGatReplacesOnlyTheEncoderAttention) {
+  const int C = 64;
+  const size_t mat = model::param_count(mat_config("mat", 3, 64, 9));
+  const size_t gat = model::param_count(mat_config("mat-gat", 3, 64, 9));
+  EXPECT_EQ(mat - gat, static_cast<size_t>(4 * (C * C + C) - (C * C + 2 * C)));
+  EXPECT_EQ(gat, 69194u);
+}
+
+TEST(Init, MatsInitialisation) {
+  ModelConfig c = mat_config("mat", 3, 64, 9);
+  auto p = make_policy(c, 4, nullptr);
+  auto params = p->params();
+  for (const ParamTensor& t : p->tensors()) {
+    const float* v = params.data() + t.offset;
+    if (t.name.ends_with(".g")) {
+      for (size_t i = 0; i < t.size; ++i) ASSERT_EQ(v[i], 1.0f) << t.name;
+    } else if (t.name.ends_with(".b")) {
+      for (size_t i = 0; i < t.size; ++i) ASSERT_EQ(v[i], 0.0f) << t.name;
+    } else if (t.name.ends_with(".W")) {
+      // W (in, out): torch's (out, in) weight is orthogonal -> W^T W or W W^T = gain^2 I
+      const bool gelu = t.name.find("fc1") != std::string::npos || t.name.find("obs_fc") != std::string::npos ||
+                        t.name.find("act_emb") != std::string::npos;
+      const double gain = gelu ? std::sqrt(2.0) : 0.01;
+      const int in = t.shape[0], out = t.shape[1];
+      const int m = std::min(in, out);
+      // Gram of the smaller side: columns of W if out <= in... compare over the orthonormal side.
+      for (int a = 0; a < m; ++a)
+        for (int b = 0; b < m; ++b) {
+          double dot = 0;
+          if (in >= out)  // columns of W (one per output) orthonormal
+            for (int i = 0; i < in; ++i) dot += double(v[i * out + a]) * v[i * out + b];
+          else  // rows of W (one per input) orthonormal
+            for (int o = 0; o < out; ++o) dot += double(v[a * out + o]) * v[b * out + o];
+          ASSERT_NEAR(dot, a == b ? gain * gain : 0.0, 1e-5 * gain * gain + 1e-7) << t.name << " " << a << "," << b;
+        }
+    }
+  }
+  // continuous: log_std = 1 -> std = 0.5 sigmoid(1) ~ 0.366
+  auto pc = make_policy(mat_config("mat", 6, 13, 1, false), 2, nullptr);
+  const ParamTensor* ls = find_tensor(*pc, "decoder.log_std");
+  ASSERT_NE(ls, nullptr);
+  EXPECT_EQ(pc->params()[ls->offset], 1.0f);
+}
+
+TEST(Init, SameSeedSameParametersAndSharedTensorsAgreeAcrossModels) {
+  auto a = make_policy(mat_config("mat", 3, 64, 9), 2, nullptr);
+  auto b = make_policy(mat_config("mat", 3, 64, 9), 2, nullptr);
+  auto g = make_policy(mat_config("mat-gat", 3, 64, 9), 2, nullptr);
+  ASSERT_EQ(0, std::memcmp(a->params().data(), b->params().data(), a->params().size_bytes()));
+  for (const ParamTensor& t : a->tensors()) {
+    const ParamTensor* u = find_tensor(*g, t.name);
+    if (!u) continue;
+    ASSERT_EQ(0, std::memcmp(a->params().data() + t.offset, g->params().data() + u->offset, t.size * 4)) << t.name;
+  }
+  ModelConfig other = mat_config("mat", 3, 64, 9);
+  other.init_seed = 2;
+  auto d = make_policy(other, 2, nullptr);
+  EXPECT_NE(0, std::memcmp(a->params().data(), d->params().data(), a->params().size_bytes()));
+}
+
+TEST(Config, BadConfigNamesTheField) {
+  ModelConfig c = mat_config("mat-gta", 3, 64, 9);
+  try {
+    make_policy(c, 2, nullptr);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("mat-gat"), std::string::npos) << e.what();
+  }
+  c = mat_config("mat", 3, 64, 9);
+  c.n_head = 3;
+  EXPECT_THROW(make_policy(c, 2, nullptr), Error);
+}
+
+// ---- act vs evaluate ----------------------------------------------------------------------------
+
+struct ActCase {
+  const char* kind;
+  bool discrete;
+  bool masked;
+  int32_t n_block;
+};
+
+class ActEvaluate : public ::testing::TestWithParam<ActCase> {};
+
+TEST_P(ActEvaluate, SameLogProbsAndValuesOnTheSameActions) {
+  const ActCase cs = GetParam();
+  ModelConfig cfg = tiny_config(cs.kind, cs.discrete, /*A=*/5, /*O=*/7, /*K=*/6);
+  cfg.n_embd = 16;
+  cfg.n_block = cs.n_block;
+  const int32_t B = 9;
+  ThreadPool pool(2);
+  auto p = make_policy(cfg, B, &pool);
+  randomize_params(*p, 3, 0.5f);
+  Batch b = make_batch(cfg, B, 21, cs.masked);
+  const size_t N = static_cast<size_t>(B) * cfg.n_agents, per = cfg.discrete ? 1 : cfg.action_dim;
+  for (bool det : {false, true}) {
+    std::vector<int32_t> act(N);
+    std::vector<float> act_c(N * per), logp(N * per), value(N);
+    ActOut out{cfg.discrete ? act.data() : nullptr, cfg.discrete ? nullptr : act_c.data(), logp.data(), value.data()};
+    p->act(B, b.obs.data(), cs.masked ? b.avail.data() : nullptr, b.graph, ActRng{17, 0, 4}, det, out);
+    if (cfg.discrete) {
+      for (size_t r = 0; r < N; ++r) {
+        ASSERT_GE(act[r], 0);
+        ASSERT_LT(act[r], cfg.action_dim);
+        if (cs.masked) {
+          ASSERT_TRUE(b.avail[r * cfg.action_dim + act[r]]) << "sampled an unavailable action";
+        }
+      }
+      b.actions = act;
+    } else {
+      b.actions_cont = act_c;
+    }
+    std::vector<float> elogp(N * per), eent(N * per), evalue(N);
+    p->evaluate(b.eval_in(cs.masked), {elogp.data(), eent.data(), evalue.data()});
+    for (size_t i = 0; i < N * per; ++i) ASSERT_NEAR(logp[i], elogp[i], 1e-5 * std::max(1.0f, std::fabs(elogp[i]))) << i;
+    for (size_t i = 0; i < N; ++i) ASSERT_NEAR(value[i], evalue[i], 1e-5) << i;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Models, ActEvaluate,
+                         ::testing::Values(ActCase{"mat", true, true, 1}, ActCase{"mat", true, false, 2},
+                                           ActCase{"mat", false, false, 1}, ActCase{"mat-gat", true, true, 1},
+                                           ActCase{"mat-gat", false, false, 2}),
+                         [](const ::testing::TestParamInfo<ActCase>& i) {
+                           return std::string(i.param.kind == std::string("mat") ? "mat" : "matgat") +
+                                  (i.param.discrete ? "_discrete" : "_continuous") +
+                                  (i.param.masked ? "_masked" : "_unmasked") + "_blocks" +
+                                  std::to_string(i.param.n_block);
+                         });
+
+TEST(Act, SamplesDependOnTheSeedAndFollowTheDistribution) {
+  ModelConfig cfg = tiny_config("mat", true, 2, 3, 3);
+  const int32_t B = 4000;
+  auto p = make_policy(cfg, B, nullptr);
+  Batch b = make_batch(cfg, B, 1, false);
+  // identical obs for every sample: the empirical frequency of agent 0's action must match exp(logp)
+  for (int32_t s = 1; s < B; ++s)
+    std::memcpy(b.obs.data() + s * 2 * 3, b.obs.data(), sizeof(float) * 6);
+  randomize_params(*p, 5, 1.0f);
+  std::vector<int32_t> act(B * 2), act2(B * 2);
+  std::vector<float> logp(B * 2), value(B * 2);
+  p->act(B, b.obs.data(), nullptr, b.graph, ActRng{1, 0, 0}, false, {act.data(), nullptr, logp.data(), value.data()});
+  std::vector<double> freq(3, 0.0), prob(3, 0.0);
+  for (int32_t s = 0; s < B; ++s) {
+    freq[act[s * 2]] += 1.0 / B;
+    prob[act[s * 2]] = std::exp(double(logp[s * 2]));
+  }
+  for (int k = 0; k < 3; ++k)
+    if (prob[k] > 0) {
+      EXPECT_NEAR(freq[k], prob[k], 0.03) << k;
+    }
+  p->act(B, b.obs.data(), nullptr, b.graph, ActRng{2, 0, 0}, false, {act2.data(), nullptr, logp.data(), value.data()});
+  EXPECT_NE(act, act2);
+}
+
+// ---- MAT-GAT vs MAT -------------------------------------------------------------------------------
+
+// With zero attention vectors, GAT on the complete graph averages Wh over all agents; MAT's
+// attention with zero q/k weights averages v over all agents. Setting MAT's v = GAT's W,
+// proj = identity (biases 0) makes the two Mix layers equal, so if nothing else differs the two
+// models give the same outputs and the same gradients for every shared tensor.
+TEST(MatGatVsMat, DifferOnlyInTheMixLayer) {
+  ModelConfig gc = tiny_config("mat-gat", true, 4, 6, 5);
+  gc.n_embd = 8;
+  gc.n_head = 1;
+  ModelConfig mc = gc;
+  mc.kind = "mat";
+  const int32_t B = 5;
+  auto g = make_policy(gc, B, nullptr);
+  auto m = make_policy(mc, B, nullptr);
+  randomize_params(*m, 8);
+  // names: MAT-GAT's tensors = MAT's minus the encoder attention plus the GAT tensors
+  std::set<std::string> only_m, only_g;
+  for (const ParamTensor& t : m->tensors())
+    if (!find_tensor(*g, t.name)) only_m.insert(t.name);
+  for (const ParamTensor& t : g->tensors())
+    if (!find_tensor(*m, t.name)) only_g.insert(t.name);
+  for (const std::string& n : only_m) EXPECT_EQ(n.rfind("encoder.block0.attn.", 0), 0u) << n;
+  for (const std::string& n : only_g) EXPECT_EQ(n.rfind("encoder.block0.gat.", 0), 0u) << n;
+  EXPECT_EQ(only_m.size(), 8u);
+  EXPECT_EQ(only_g.size(), 3u);
+  // copy the shared tensors, then make the Mix layers equal
+  auto mp = m->params(), gp = g->params();
+  for (const ParamTensor& t : g->tensors())
+    if (const ParamTensor* u = find_tensor(*m, t.name)) std::memcpy(gp.data() + t.offset, mp.data() + u->offset, t.size * 4);
+  const int C = gc.n_embd;
+  auto set = [&](Policy& p, const std::string& name, auto fn) {
+    const ParamTensor* t = find_tensor(p, name);
+    ASSERT_NE(t, nullptr) << name;
+    for (size_t i = 0; i < t->size; ++i) p.params()[t->offset + i] = fn(i);
+  };
+  const ParamTensor* mv = find_tensor(*m, "encoder.block0.attn.v.W");
+  set(*g, "encoder.block0.gat.W", [&](size_t i) { return mp[mv->offset + i]; });
+  set(*g, "encoder.block0.gat.a_l", [](size_t) { return 0.0f; });
+  set(*g, "encoder.block0.gat.a_r", [](size_t) { return 0.0f; });
+  for (const char* n : {"q.W", "q.b", "k.W", "k.b", "v.b", "proj.b"})
+    set(*m, std::string("encoder.block0.attn.") + n, [](size_t) { return 0.0f; });
+  set(*m, "encoder.block0.attn.proj.W", [&](size_t i) { return i / C == i % C ? 1.0f : 0.0f; });
+  // same batch, complete graph
+  const Batch b = make_batch(gc, B, 4, true, /*complete=*/true);
+  const size_t N = static_cast<size_t>(B) * gc.n_agents;
+  std::vector<float> lg(N), eg(N), vg(N), lm(N), em(N), vm(N);
+  g->evaluate(b.eval_in(), {lg.data(), eg.data(), vg.data()});
+  m->evaluate(b.eval_in(), {lm.data(), em.data(), vm.data()});
+  for (size_t i = 0; i < N; ++i) {
+    ASSERT_NEAR(lg[i], lm[i], 1e-5);
+    ASSERT_NEAR(eg[i], em[i], 1e-5);
+    ASSERT_NEAR(vg[i], vm[i], 1e-5);
+  }
+  std::vector<float> dl(N, 0.3f), de(N, -0.2f), dv(N, 0.7f);
+  std::fill(g->grads().begin(), g->grads().end(), 0.0f);
+  std::fill(m->grads().begin(), m->grads().end(), 0.0f);
+  g->backward(dl.data(), de.data(), dv.data());
+  m->backward(dl.data(), de.data(), dv.data());
+  for (const ParamTensor& t : g->tensors()) {
+    const ParamTensor* u = find_tensor(*m, t.name);
+    if (!u) continue;
+    for (size_t i = 0; i < t.size; ++i)
+      ASSERT_NEAR(g->grads()[t.offset + i], m->grads()[u->offset + i], 1e-5) << t.name << "[" << i << "]";
+  }
+  // and a sparse graph does change MAT-GAT's output (the graph is used)
+  const Batch sparse = make_batch(gc, B, 4, true, /*complete=*/false);
+  std::vector<float> ls(N), es(N), vs(N);
+  randomize_params(*g, 12);
+  g->evaluate(b.eval_in(), {lg.data(), eg.data(), vg.data()});
+  g->evaluate(sparse.eval_in(), {ls.data(), es.data(), vs.data()});
+  EXPECT_NE(vg, vs);
+}
+
+// ---- determinism and allocation ------------------------------------------------------------------
+
+struct Outputs {
+  std::vector<int32_t> act;
+  std::vector<float> act_c, act_logp, act_value, logp, ent, value, grads;
+};
+
+Outputs run_everything(const ModelConfig& cfg, int threads, int32_t B) {
+  ThreadPool pool(threads);
+  auto p = make_policy(cfg, B, &pool);
+  randomize_params(*p, 31, 0.5f);
+  Batch b = make_batch(cfg, B, 77, true);
+  const size_t N = static_cast<size_t>(B) * cfg.n_agents, per = cfg.discrete ? 1 : cfg.action_dim;
+  Outputs o;
+  o.act.resize(N);
+  o.act_c.resize(N * per);
+  o.act_logp.resize(N * per);
+  o.act_value.resize(N);
+  p->act(B, b.obs.data(), b.avail.empty() ? nullptr : b.avail.data(), b.graph, ActRng{3, 100, 9}, false,
+         {o.act.data(), o.act_c.data(), o.act_logp.data(), o.act_value.data()});
+  o.logp.resize(N * per);
+  o.ent.resize(N * per);
+  o.value.resize(N);
+  p->evaluate(b.eval_in(), {o.logp.data(), o.ent.data(), o.value.data()});
+  std::vector<float> dl(N * per, 0.25f), de(N * per, 0.1f), dv(N, -0.5f);
+  std::fill(p->grads().begin(), p->grads().end(), 0.0f);
+  p->backward(dl.data(), de.data(), dv.data());
+  o.grads.assign(p->grads().begin(), p->grads().end());
+  return o;
+}
+
+TEST(Determinism, BitIdenticalAtOneAndTwoThreads) {
+  for (const char* kind : {"mat", "mat-gat"})
+    for (bool discrete : {true, false}) {
+      ModelConfig cfg = tiny_config(kind, discrete, 6, 9, 5);
+      cfg.n_embd = 16;
+      const Outputs a = run_everything(cfg, 1, 13), b = run_everything(cfg, 2, 13);
+      EXPECT_EQ(a.act, b.act) << kind;
+      EXPECT_EQ(a.act_c, b.act_c) << kind;
+      EXPECT_EQ(a.act_logp, b.act_logp) << kind;
+      EXPECT_EQ(a.act_value, b.act_value) << kind;
+      EXPECT_EQ(a.logp, b.logp) << kind;
+      EXPECT_EQ(a.ent, b.ent) << kind;
+      EXPECT_EQ(a.value, b.value) << kind;
+      EXPECT_EQ(a.grads, b.grads) << kind;
+    }
+}
+
+TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
+  for (const char* kind : {"mat", "mat-gat"})
+    for (bool discrete : {true, false}) {
+      ModelConfig cfg = tiny_config(kind, discrete, 5, 11, 6);
+      cfg.n_embd = 16;
+      ThreadPool pool(2);
+      const int32_t B = 8;
+      auto p = make_policy(cfg, B, &pool);
+      Batch b = make_batch(cfg, B, 2, true);
+      const size_t N = static_cast<size_t>(B) * cfg.n_agents, per = cfg.discrete ? 1 : cfg.action_dim;
+      std::vector<int32_t> act(N);
+      std::vector<float> act_c(N * per), logp(N * per), ent(N * per), value(N);
+      std::vector<float> dl(N * per, 0.25f), de(N * per, 0.1f), dv(N, -0.5f);
+      const ActOut out{act.data(), act_c.data(), logp.data(), value.data()};
+      const EvalIn in = b.eval_in();
+      const EvalOut eo{logp.data(), ent.data(), value.data()};
+      for (int warm = 0; warm < 2; ++warm) {
+        p->act(B, b.obs.data(), in.avail, b.graph, ActRng{}, false, out);
+        p->evaluate(in, eo);
+        p->backward(dl.data(), de.data(), dv.data());
+      }
+      AllocationScope scope;
+      for (int it = 0; it < 3; ++it) {
+        const int32_t Bs = B - it;  // smaller batches too: the graph's prefix over their nodes
+        const CsrView gs{Bs * cfg.n_agents, b.row_ptr[Bs * cfg.n_agents], b.row_ptr.data(), b.col_idx.data()};
+        p->act(Bs, b.obs.data(), in.avail, gs, ActRng{}, false, out);
+        p->evaluate(in, eo);
+        p->backward(dl.data(), de.data(), dv.data());
+      }
+      EXPECT_EQ(scope.count(), 0) << kind << (discrete ? " discrete" : " continuous");
+    }
+}
+
+}  // namespace
+}  // namespace matgat::test
