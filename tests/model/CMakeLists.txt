@@ -1,4 +1,5 @@
 matgat_test(test_model
-  SOURCES test_gradcheck.cpp test_policy.cpp
+  SOURCES test_gradcheck.cpp test_policy.cpp test_golden.cpp
   DEPS matgat_model
   LABELS model)
+target_compile_definitions(test_model PRIVATE MATGAT_TESTDATA_DIR="${CMAKE_SOURCE_DIR}/tests/testdata")
