@@ -1,0 +1,97 @@
+// The SoA step against the plain array-of-structs reference: bit-identical outputs on thousands
+// of random-action steps on every map, with both obs layouts and all graph modes.
+#include <gtest/gtest.h>
+
+#include <cstring>
+
+#include "combat_reference.h"
+#include "combat_test_util.h"
+#include "core/thread_pool.h"
+#include "vecenv/combat/combat_env.h"
+#include "vecenv/combat/combat_sim.h"
+
+namespace matgat::combat {
+namespace {
+
+struct Case {
+  const char* map;
+  const char* obs;
+  const char* graph;
+  int steps;
+};
+
+class Equivalence : public ::testing::TestWithParam<Case> {};
+
+TEST_P(Equivalence, SoaMatchesReference) {
+  const Case c = GetParam();
+  const int E = 6;
+  const uint64_t seed = 1234, offset = 40;
+  ThreadPool pool(2);
+  EnvOptions o;
+  o.id = std::string("smac:") + c.map;
+  o.num_envs = E;
+  o.env_offset = offset;
+  o.kv = {{"obs", c.obs}, {"graph", c.graph}};
+  auto env = make_combat_env(o, &pool);
+  const EnvSpec& spec = env->spec();
+  test::Outputs out(spec, E);
+  env->reset(seed, out.out);
+  const MapDef& def = *find_map(c.map);
+  const int gmode = std::string(c.graph) == "sight" ? kGraphSight : std::string(c.graph) == "full" ? kGraphFull : kGraphLos;
+  std::vector<std::unique_ptr<ref::RefEnv>> refs;
+  for (int e = 0; e < E; ++e)
+    refs.push_back(std::make_unique<ref::RefEnv>(def, std::string(c.obs) == "mat", gmode, seed,
+                                                  rng_stream(RngDomain::Env, offset + e)));
+  const int A = spec.n_agents, O = spec.obs_dim, S = spec.state_dim, K = spec.action_dim;
+  Rng pick(7, rng_stream(RngDomain::Test, 1));
+  std::vector<int32_t> actions(static_cast<size_t>(E) * A);
+  int episodes = 0;
+  for (int t = 0; t <= c.steps; ++t) {
+    for (int e = 0; e < E; ++e) {
+      const ref::Output& r = refs[e]->output();
+      SCOPED_TRACE(testing::Message() << c.map << " step " << t << " env " << e);
+      ASSERT_EQ(0, std::memcmp(r.avail.data(), out.avail_of(e, 0), static_cast<size_t>(A) * K));
+      ASSERT_EQ(0, std::memcmp(r.active.data(), &out.active[e * A], A));
+      for (int k = 0; k < A * O; ++k)
+        ASSERT_EQ(r.obs[k], out.obs[static_cast<size_t>(e) * A * O + k]) << "obs agent " << k / O << " feature " << k % O;
+      for (int k = 0; k < S; ++k) ASSERT_EQ(r.state[k], out.state[static_cast<size_t>(e) * S + k]) << "state " << k;
+      if (t > 0) {
+        ASSERT_EQ(r.reward, out.reward[e]);
+        ASSERT_EQ(r.terminated, out.terminated[e] != 0);
+        ASSERT_EQ(r.truncated, out.truncated[e] != 0);
+        ASSERT_EQ(r.info.finished, out.info[e].finished);
+        ASSERT_EQ(r.info.won, out.info[e].won);
+        ASSERT_EQ(r.info.episode_return, out.info[e].episode_return);
+        ASSERT_EQ(r.info.episode_length, out.info[e].episode_length);
+        ASSERT_EQ(r.info.dead_allies, out.info[e].dead_allies);
+        ASSERT_EQ(r.info.dead_enemies, out.info[e].dead_enemies);
+        episodes += out.info[e].finished;
+      }
+      for (int i = 0; i < A; ++i) {
+        const int row = e * A + i;
+        std::vector<int> cols;
+        for (int p = out.row_ptr[row]; p < out.row_ptr[row + 1]; ++p) cols.push_back(out.col_idx[p] - e * A);
+        ASSERT_EQ(r.graph[i], cols) << "graph row " << i;
+      }
+    }
+    if (t == c.steps) break;
+    for (int e = 0; e < E; ++e) test::random_actions(pick, out.avail_of(e, 0), A, K, &actions[static_cast<size_t>(e) * A]);
+    ActionsIn in;
+    in.discrete = actions.data();
+    env->step(in, out.out);
+    for (int e = 0; e < E; ++e) refs[e]->step(&actions[static_cast<size_t>(e) * A]);
+  }
+  EXPECT_GT(episodes, 0) << "the random runs should finish some episodes";
+}
+
+INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,
+                         ::testing::Values(Case{"3m", "mat", "sight", 600}, Case{"8m", "smac", "full", 500},
+                                           Case{"1c3s5z", "mat", "sight", 500}, Case{"MMM", "smac", "sight", 500},
+                                           Case{"2c_vs_64zg", "mat", "los", 500}, Case{"5m_vs_6m", "smac", "los", 500},
+                                           Case{"8m_vs_9m", "mat", "sight", 500}, Case{"10m_vs_11m", "smac", "sight", 500},
+                                           Case{"27m_vs_30m", "mat", "sight", 400}, Case{"6h_vs_8z", "smac", "los", 500},
+                                           Case{"MMM2", "mat", "full", 500}, Case{"3s5z_vs_3s6z", "smac", "sight", 500}),
+                         [](const auto& info) { return std::string(info.param.map); });
+
+}  // namespace
+}  // namespace matgat::combat

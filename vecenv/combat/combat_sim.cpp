@@ -1,0 +1,899 @@
+#include "vecenv/combat/combat_sim.h"
+
+#include <algorithm>
+#include <bit>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+
+#include "core/error.h"
+#include "core/thread_pool.h"
+
+namespace matgat::combat {
+namespace {
+
+constexpr int kBlock = 16;  // envs stepped together, system by system, inside one worker
+constexpr float kMapMax = static_cast<float>(kMapSize);
+
+float clamp_map(float v) { return v < 0 ? 0 : v > kMapMax ? kMapMax : v; }
+int chebyshev(int a, int b) { return std::max(std::abs(a % 32 - b % 32), std::abs(a / 32 - b / 32)); }
+
+}  // namespace
+
+// A queued terrain query: unit u of block row r wants to move by the displacement of `stage`
+// (0 full, 1 x only, 2 y only).
+struct PendingRay {
+  int16_t r, u;
+  int8_t stage;
+  float dx, dy;
+};
+
+struct CombatSim::Scratch {
+  Buffer<float> mv_x, mv_y;          // (kBlock, U) displacement of this loop
+  Buffer<int16_t> fire, heal;        // (kBlock, U) volley / heal target, -1 none
+  Buffer<PendingRay> pending[2], next[2];  // (kBlock * U) per scene (ground, walker)
+  Buffer<float> dist;                // (A, U) agent-unit distances for the outputs
+  Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
+  Buffer<uint8_t> prev_alive;        // (kBlock, N)
+  RayPacket packet;
+  int n_pending[2] = {0, 0};
+  int block_e0 = 0;  // first env of the block being displaced
+  CombatStats stats;
+};
+
+CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const SimOptions& opt, ThreadPool* pool)
+    : map_(build_map_info(def)), terrain_(std::make_unique<Terrain>(def)), opt_(opt), pool_(pool), E_(num_envs),
+      A_(map_.n_agents), N_(map_.n_enemies), U_(map_.n_units), K_(map_.n_actions), env_offset_(env_offset) {
+  const size_t EU = static_cast<size_t>(E_) * U_;
+  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_})
+    b->resize(U_);
+  for (int u = 0; u < U_; ++u) {
+    const UnitStats& s = *map_.slot_stats[u];
+    slot_radius_[u] = s.radius;
+    slot_sep_[u] = s.sep_radius;
+    slot_range_[u] = s.range;
+    slot_speed_[u] = s.speed;
+    slot_hp_max_[u] = s.hp_max;
+    slot_shield_max_[u] = s.shield_max;
+  }
+  for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
+                           &unit_goal_y_})
+    b->resize(EU);
+  unit_alive_.resize(EU);
+  unit_order_.resize(EU);
+  unit_target_.resize(EU);
+  unit_calm_.resize(EU);
+  agent_last_action_.resize(static_cast<size_t>(E_) * A_);
+  agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
+  agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
+  env_steps_.resize(E_);
+  env_invalid_.resize(E_);
+  env_return_.resize(E_);
+  env_rng_.resize(E_);
+  const int workers = pool_ ? pool_->size() : 1;
+  for (int w = 0; w < workers; ++w) {
+    auto s = std::make_unique<Scratch>();
+    s->mv_x.resize(kBlock * U_);
+    s->mv_y.resize(kBlock * U_);
+    s->fire.resize(kBlock * U_);
+    s->heal.resize(kBlock * U_);
+    for (int k = 0; k < 2; ++k) {
+      s->pending[k].resize(kBlock * U_);
+      s->next[k].resize(kBlock * U_);
+    }
+    s->dist.resize(static_cast<size_t>(A_) * U_);
+    s->prev_hs.resize(kBlock * N_);
+    s->prev_alive.resize(kBlock * N_);
+    scratch_.push_back(std::move(s));
+  }
+}
+
+CombatSim::~CombatSim() = default;
+
+CombatStats CombatSim::stats() const {
+  CombatStats t;
+  for (const auto& s : scratch_) {
+    t.rays += s->stats.rays;
+    t.ray_packets += s->stats.ray_packets;
+    t.embree_seconds += s->stats.embree_seconds;
+  }
+  return t;
+}
+
+void CombatSim::clear_stats() {
+  for (auto& s : scratch_) s->stats = CombatStats{};
+}
+
+// ---- episode start -----------------------------------------------------------------------------
+
+void CombatSim::reset_env(int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int u = 0; u < U_; ++u) {
+    const UnitStats& s = *map_.slot_stats[u];
+    unit_x_[o + u] = map_.spawn_x[u];
+    unit_y_[o + u] = map_.spawn_y[u];
+    unit_hp_[o + u] = s.hp_max;
+    unit_shield_[o + u] = s.shield_max;
+    unit_energy_[o + u] = s.healer ? kEnergyStart : 0;
+    unit_cooldown_[o + u] = 0;
+    unit_goal_x_[o + u] = map_.def->attack_x;
+    unit_goal_y_[o + u] = map_.def->attack_y;
+    unit_alive_[o + u] = 1;
+    unit_order_[o + u] = u < A_ ? kOrderIdle : kOrderAttackMove;  // the map trigger's attack order
+    unit_target_[o + u] = -1;
+    unit_calm_[o + u] = 0;
+  }
+  for (int i = 0; i < A_; ++i) agent_last_action_[static_cast<size_t>(e) * A_ + i] = -1;
+  env_steps_[e] = 0;
+  env_return_[e] = 0;
+  env_invalid_[e] = 0;
+}
+
+void CombatSim::reset(uint64_t seed, const StepOut& out) {
+  for (int e = 0; e < E_; ++e) env_rng_[e] = Rng(seed, rng_stream(RngDomain::Env, env_offset_ + e)).state();
+  auto body = [&](int w, int64_t b, int64_t end) {
+    Scratch& s = *scratch_[w];
+    for (int64_t e = b; e < end; ++e) {
+      reset_env(static_cast<int>(e));
+      out.reward[e] = 0;
+      out.terminated[e] = 0;
+      out.truncated[e] = 0;
+      out.info[e] = EpisodeInfo{};
+      write_outputs(s, static_cast<int>(e), out);
+    }
+  };
+  if (pool_) pool_->parallel_for(E_, body);
+  else body(0, 0, E_);
+  write_graph(out);
+}
+
+// ---- scenario set-up (tests, demos) -------------------------------------------------------------
+
+void CombatSim::set_unit(int e, int u, float x, float y, float hp, float shield, bool alive) {
+  const size_t k = static_cast<size_t>(e) * U_ + u;
+  unit_x_[k] = x;
+  unit_y_[k] = y;
+  unit_hp_[k] = alive ? hp : 0;
+  unit_shield_[k] = alive ? shield : 0;
+  unit_alive_[k] = alive;
+  if (!alive) {
+    unit_order_[k] = kOrderIdle;
+    unit_target_[k] = -1;
+  }
+}
+
+void CombatSim::set_energy(int e, int u, float energy) { unit_energy_[static_cast<size_t>(e) * U_ + u] = energy; }
+
+void CombatSim::set_order_idle(int e, int u) {
+  unit_order_[static_cast<size_t>(e) * U_ + u] = kOrderIdle;
+  unit_target_[static_cast<size_t>(e) * U_ + u] = -1;
+}
+
+void CombatSim::refresh(const StepOut& out) {
+  Scratch& s = *scratch_[0];
+  for (int e = 0; e < E_; ++e) write_outputs(s, e, out);
+  write_graph(out);
+}
+
+// ---- one agent step ----------------------------------------------------------------------------
+
+void CombatSim::validate_actions(const int32_t* actions) const {
+  for (int e = 0; e < E_; ++e)
+    for (int i = 0; i < A_; ++i) {
+      const int32_t a = actions[static_cast<size_t>(e) * A_ + i];
+      const bool ok = a >= 0 && a < K_ && agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_ + a];
+      if (!ok)
+        throw Error(cat("smac:", map_.def->name, ": env ", e, " agent ", i, " chose action ", a,
+                        ", which is not available (", a < 0 || a >= K_ ? "outside [0, " + std::to_string(K_) + ")" :
+                        "masked out", "; env option invalid_action=stop treats it as stop)"));
+    }
+}
+
+void CombatSim::step(const int32_t* actions, const StepOut& out) {
+  if (opt_.invalid_is_error) validate_actions(actions);
+  auto body = [&](int w, int64_t b, int64_t end) {
+    Scratch& s = *scratch_[w];
+    for (int64_t b0 = b; b0 < end; b0 += kBlock)
+      step_block(s, static_cast<int>(b0), static_cast<int>(std::min<int64_t>(end, b0 + kBlock)), actions, out);
+  };
+  if (pool_) pool_->parallel_for(E_, body);
+  else body(0, 0, E_);
+  write_graph(out);
+}
+
+void CombatSim::step_block(Scratch& s, int b0, int b1, const int32_t* actions, const StepOut& out) {
+  // remember the enemies' hp + shield for the reward, then issue the agents' commands
+  for (int e = b0; e < b1; ++e) {
+    const int r = e - b0;
+    const size_t o = static_cast<size_t>(e) * U_ + A_;
+    for (int k = 0; k < N_; ++k) {
+      s.prev_hs[r * N_ + k] = unit_hp_[o + k] + unit_shield_[o + k];
+      s.prev_alive[r * N_ + k] = unit_alive_[o + k];
+    }
+    apply_commands(s, e, actions);
+  }
+  // 8 game loops
+  for (int loop = 0; loop < kLoopsPerStep; ++loop) game_loop_block(s, b0, b1);
+  // reward, termination, auto-reset, outputs
+  for (int e = b0; e < b1; ++e) {
+    const int r = e - b0;
+    finish_step(s, e, &s.prev_hs[r * N_], &s.prev_alive[r * N_], out);
+    write_outputs(s, e, out);
+  }
+}
+
+// SMAC's commands (spec §3): stop, move 2 cells, attack enemy j / heal ally j; queue replaced.
+void CombatSim::apply_commands(Scratch&, int e, const int32_t* actions) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int i = 0; i < A_; ++i) {
+    int32_t a = actions[static_cast<size_t>(e) * A_ + i];
+    const bool ok = a >= 0 && a < K_ && agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_ + a];
+    if (!ok) {
+      env_invalid_[e]++;
+      a = unit_alive_[o + i] ? 1 : 0;
+    }
+    agent_last_action_[static_cast<size_t>(e) * A_ + i] = a;
+    if (!unit_alive_[o + i] || a == 0) continue;
+    const UnitStats& st = *map_.slot_stats[i];
+    uint8_t& order = unit_order_[o + i];
+    if (a == 1) {
+      order = kOrderIdle;
+    } else if (a <= 5) {
+      const float dx = a == 4 ? kMoveAmount : a == 5 ? -kMoveAmount : 0;
+      const float dy = a == 2 ? kMoveAmount : a == 3 ? -kMoveAmount : 0;
+      order = kOrderMove;
+      unit_goal_x_[o + i] = unit_x_[o + i] + dx;
+      unit_goal_y_[o + i] = unit_y_[o + i] + dy;
+    } else if (st.healer) {
+      order = kOrderHeal;
+      unit_target_[o + i] = static_cast<int16_t>(a - 6);
+    } else {
+      const int t = A_ + (a - 6);
+      const bool air = map_.slot_stats[t]->layer == kLayerAir;
+      // SC2 rejects an attack on a unit the weapon cannot hit: the unit then just stops.
+      if (air ? st.hits_air : st.hits_ground) {
+        order = kOrderAttack;
+        unit_target_[o + i] = static_cast<int16_t>(t);
+      } else {
+        order = kOrderIdle;
+      }
+    }
+  }
+}
+
+void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
+  // decide every unit's intent from the positions at the start of the loop
+  for (int e = b0; e < b1; ++e) decide(s, e, e - b0);
+  // volleys and heals land, in unit order
+  for (int e = b0; e < b1; ++e) fire_and_heal(s, e, e - b0);
+  for (int e = b0; e < b1; ++e) deaths(e);
+  // movement, blocked by the terrain
+  displace_block(s, b0, b1);
+  // bodies push apart
+  for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
+  displace_block(s, b0, b1);
+  for (int e = b0; e < b1; ++e) regenerate(e);
+}
+
+// Stock enemy AI target choice (spec §6, our exact rule in docs/combat.md): keep the target while
+// it lives, can be hit and stays within sight; else take the nearest attackable ally within sight,
+// armed units before unarmed ones. The medivac takes the nearest injured biological friend.
+void CombatSim::acquire_target(int e, int u) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const UnitStats& st = *map_.slot_stats[u];
+  const float x = unit_x_[o + u], y = unit_y_[o + u], sight2 = st.sight * st.sight;
+  int16_t& tgt = unit_target_[o + u];
+  if (st.healer) {
+    if (tgt >= 0) {
+      const float dx = unit_x_[o + tgt] - x, dy = unit_y_[o + tgt] - y;
+      if (!unit_alive_[o + tgt] || !(unit_hp_[o + tgt] < slot_hp_max_[tgt]) || dx * dx + dy * dy > sight2) tgt = -1;
+    }
+    if (tgt >= 0) return;
+    float best = sight2;
+    for (int v = A_; v < U_; ++v) {
+      if (v == u || !unit_alive_[o + v] || !(map_.slot_stats[v]->attrs & kAttrBio)) continue;
+      if (!(unit_hp_[o + v] < slot_hp_max_[v])) continue;
+      const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = dx * dx + dy * dy;
+      if (d2 <= best) {
+        if (d2 < best || tgt < 0) tgt = static_cast<int16_t>(v);
+        best = d2;
+      }
+    }
+    return;
+  }
+  if (tgt >= 0) {
+    const float dx = unit_x_[o + tgt] - x, dy = unit_y_[o + tgt] - y;
+    if (!unit_alive_[o + tgt] || dx * dx + dy * dy > sight2) tgt = -1;
+  }
+  if (tgt >= 0) return;
+  float best = 0;
+  for (int v = 0; v < A_; ++v) {
+    if (!unit_alive_[o + v]) continue;
+    const UnitStats& vs = *map_.slot_stats[v];
+    if (!(vs.layer == kLayerAir ? st.hits_air : st.hits_ground)) continue;
+    const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = dx * dx + dy * dy;
+    if (!(d2 < sight2)) continue;
+    const float key = d2 + (vs.healer ? 1e6f : 0.0f);
+    if (tgt < 0 || key < best) {
+      tgt = static_cast<int16_t>(v);
+      best = key;
+    }
+  }
+}
+
+void CombatSim::decide(Scratch& s, int e, int r) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  float* mvx = &s.mv_x[r * U_];
+  float* mvy = &s.mv_y[r * U_];
+  for (int u = 0; u < U_; ++u) {
+    mvx[u] = 0;
+    mvy[u] = 0;
+    s.fire[r * U_ + u] = -1;
+    s.heal[r * U_ + u] = -1;
+    if (!unit_alive_[o + u]) continue;
+    const UnitStats& st = *map_.slot_stats[u];
+    uint8_t& order = unit_order_[o + u];
+    if (order == kOrderAttackMove) {
+      acquire_target(e, u);
+      const int t = unit_target_[o + u];
+      if (t >= 0) {
+        engage(s, e, r, u, t, st.healer);
+        continue;
+      }
+      float gx = unit_goal_x_[o + u], gy = unit_goal_y_[o + u];
+      if (map_.def->attack_colossi) {
+        for (int v = 0; v < A_; ++v)
+          if (unit_alive_[o + v]) {
+            gx = unit_x_[o + v];
+            gy = unit_y_[o + v];
+            break;
+          }
+      }
+      const float dx = gx - unit_x_[o + u], dy = gy - unit_y_[o + u];
+      const float d = std::sqrt(dx * dx + dy * dy);
+      if (d > kAttackMoveArrive) walk_toward(s, e, r, u, gx, gy, d);
+    } else if (order == kOrderMove) {
+      const float dx = unit_goal_x_[o + u] - unit_x_[o + u], dy = unit_goal_y_[o + u] - unit_y_[o + u];
+      const float d = std::sqrt(dx * dx + dy * dy);
+      if (d <= slot_speed_[u]) {
+        mvx[u] = dx;
+        mvy[u] = dy;
+        order = kOrderIdle;
+      } else {
+        mvx[u] = dx / d * slot_speed_[u];
+        mvy[u] = dy / d * slot_speed_[u];
+      }
+    } else if (order == kOrderAttack || order == kOrderHeal) {
+      const int t = unit_target_[o + u];
+      if (!unit_alive_[o + t]) {
+        order = kOrderIdle;  // allies are Passive: they idle once the target is gone
+        continue;
+      }
+      engage(s, e, r, u, t, order == kOrderHeal);
+    }
+  }
+}
+
+// Attack (or heal) t: in range -> volley when the cooldown allows; else walk into range.
+void CombatSim::engage(Scratch& s, int e, int r, int u, int t, bool heal) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
+  const float d = std::sqrt(dx * dx + dy * dy);
+  const float edge = d - slot_radius_[u] - slot_radius_[t];
+  if (edge <= slot_range_[u] + kRangeSlack) {
+    if (heal) {
+      if (unit_hp_[o + t] < slot_hp_max_[t] && unit_energy_[o + u] > 0) s.heal[r * U_ + u] = static_cast<int16_t>(t);
+    } else if (unit_cooldown_[o + u] <= 0) {
+      s.fire[r * U_ + u] = static_cast<int16_t>(t);
+    }
+    return;
+  }
+  walk_toward(s, e, r, u, unit_x_[o + t], unit_y_[o + t], edge - slot_range_[u]);
+}
+
+// Displacement of u toward (tx, ty), at most max_step and its speed. Ground units that cannot
+// walk cliffs follow the terrain's BFS path when the straight way is longer than the grid path.
+void CombatSim::walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const UnitStats& st = *map_.slot_stats[u];
+  const float x = unit_x_[o + u], y = unit_y_[o + u];
+  float ax = tx, ay = ty, step = std::min(slot_speed_[u], max_step);
+  if (terrain_->has_cliffs() && st.layer == kLayerGround && !st.cliff_walker) {
+    const int c0 = Terrain::cell(x, y), cg = Terrain::cell(tx, ty);
+    const int steps = terrain_->path_steps(cg, c0);
+    if (c0 != cg && steps < 255 && steps > chebyshev(c0, cg)) {
+      const int n = terrain_->path_next(cg, c0);
+      ax = static_cast<float>(n % 32) + 0.5f;
+      ay = static_cast<float>(n / 32) + 0.5f;
+      step = slot_speed_[u];
+    }
+  }
+  const float dx = ax - x, dy = ay - y;
+  const float d = std::sqrt(dx * dx + dy * dy);
+  if (!(d > 1e-6f) || !(step > 0)) return;
+  step = std::min(step, d);
+  s.mv_x[r * U_ + u] = dx / d * step;
+  s.mv_y[r * U_ + u] = dy / d * step;
+}
+
+// One attack of `damage` (bonus included) on t: shields first (shield armour 0), then hp minus
+// armour, at least 0.5 when the attack reaches hp directly.
+void CombatSim::hit(int e, int t, float damage) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  float& sh = unit_shield_[o + t];
+  float& hp = unit_hp_[o + t];
+  unit_calm_[o + t] = 0;
+  if (sh >= damage) {
+    sh -= damage;
+    return;
+  }
+  const bool had_shield = sh > 0;
+  const float rest = damage - sh;
+  sh = 0;
+  const float armor = map_.slot_stats[t]->armor;
+  hp -= std::max(rest - armor, had_shield ? 0.0f : kMinDamage);
+}
+
+void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  Rng rng(env_rng_[e]);
+  for (int u = 0; u < U_; ++u) {
+    const int t = s.fire[r * U_ + u];
+    if (t >= 0) {
+      const UnitStats& st = *map_.slot_stats[u];
+      const float dmg = st.damage + ((map_.slot_stats[t]->attrs & st.bonus_attr) ? st.bonus : 0.0f);
+      const bool splash = st.kind == kColossus;
+      float ux = 0, uy = 0;
+      if (splash) {
+        const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
+        const float d = std::sqrt(dx * dx + dy * dy);
+        ux = d > 1e-6f ? dx / d : 1.0f;
+        uy = d > 1e-6f ? dy / d : 0.0f;
+      }
+      for (int k = 0; k < st.attacks; ++k) {
+        hit(e, t, dmg);
+        if (!splash) continue;
+        // Thermal Lances: every other ground unit of the target's side on the line through the
+        // target, perpendicular to the shot, within kSplashHalfWidth of it.
+        const int v0 = t < A_ ? 0 : A_, v1 = t < A_ ? A_ : U_;
+        for (int v = v0; v < v1; ++v) {
+          if (v == t || !unit_alive_[o + v] || map_.slot_stats[v]->layer == kLayerAir) continue;
+          const float rx = unit_x_[o + v] - unit_x_[o + t], ry = unit_y_[o + v] - unit_y_[o + t];
+          const float along = -uy * rx + ux * ry, across = ux * rx + uy * ry;
+          if (std::fabs(along) <= kSplashHalfWidth && std::fabs(across) <= slot_radius_[v])
+            hit(e, v, st.damage + ((map_.slot_stats[v]->attrs & st.bonus_attr) ? st.bonus : 0.0f));
+        }
+      }
+      // SC2 weapon randomness: -1..+2 loops on every cooldown (PYSC2 docs)
+      unit_cooldown_[o + u] = st.cooldown + static_cast<float>(static_cast<int>(rng.below(4)) - 1);
+    }
+    const int h = s.heal[r * U_ + u];
+    if (h >= 0) {
+      const float amount = std::min({kHealPerLoop, slot_hp_max_[h] - unit_hp_[o + h], unit_energy_[o + u] * 3.0f});
+      unit_hp_[o + h] += amount;
+      unit_energy_[o + u] = std::max(0.0f, unit_energy_[o + u] - amount * kEnergyPerHp);
+    }
+  }
+  env_rng_[e] = rng.state();
+}
+
+void CombatSim::deaths(int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int u = 0; u < U_; ++u) {
+    if (!unit_alive_[o + u] || unit_hp_[o + u] > 0) continue;
+    unit_alive_[o + u] = 0;
+    unit_hp_[o + u] = 0;
+    unit_shield_[o + u] = 0;
+    unit_order_[o + u] = kOrderIdle;
+    unit_target_[o + u] = -1;
+  }
+}
+
+// Soft bodies: every overlapping pair of one layer (ground, colossi, air) is pushed apart by half
+// the overlap each, from the positions at the start of the pass (order independent).
+void CombatSim::separation(Scratch& s, int e, int r) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  float* px = &s.mv_x[r * U_];
+  float* py = &s.mv_y[r * U_];
+  for (int u = 0; u < U_; ++u) {
+    px[u] = 0;
+    py[u] = 0;
+  }
+  const float* x = &unit_x_[o];
+  const float* y = &unit_y_[o];
+  const uint8_t* alive = &unit_alive_[o];
+  for (int i = 0; i < U_; ++i) {
+    if (!alive[i]) continue;
+    const Layer li = map_.slot_stats[i]->layer;
+    for (int j = i + 1; j < U_; ++j) {
+      if (!alive[j] || map_.slot_stats[j]->layer != li) continue;
+      const float R = slot_sep_[i] + slot_sep_[j];
+      const float dx = x[j] - x[i], dy = y[j] - y[i];
+      if (std::fabs(dx) >= R || std::fabs(dy) >= R) continue;
+      const float d2 = dx * dx + dy * dy;
+      if (!(d2 < R * R)) continue;
+      const float d = std::sqrt(d2);
+      const float nx = d > 1e-6f ? dx / d : 1.0f, ny = d > 1e-6f ? dy / d : 0.0f;
+      const float push = (R - d) * 0.5f;
+      px[i] -= nx * push;
+      py[i] -= ny * push;
+      px[j] += nx * push;
+      py[j] += ny * push;
+    }
+  }
+}
+
+// Applies mv_x/mv_y of every living unit of the block; ground moves that would cross a wall of
+// their scene are retried as x only, then y only, else dropped (rays batched over the block).
+void CombatSim::displace_block(Scratch& s, int b0, int b1) {
+  s.n_pending[0] = s.n_pending[1] = 0;
+  s.block_e0 = b0;
+  for (int e = b0; e < b1; ++e) {
+    const int r = e - b0;
+    const size_t o = static_cast<size_t>(e) * U_;
+    for (int u = 0; u < U_; ++u) {
+      const float dx = s.mv_x[r * U_ + u], dy = s.mv_y[r * U_ + u];
+      if ((dx == 0 && dy == 0) || !unit_alive_[o + u]) continue;
+      const UnitStats& st = *map_.slot_stats[u];
+      if (st.layer != kLayerAir) {
+        const int scene = st.cliff_walker ? 1 : 0;
+        const float len = std::sqrt(dx * dx + dy * dy);
+        if (!(len < terrain_->clearance(static_cast<SceneKind>(scene), Terrain::cell(unit_x_[o + u], unit_y_[o + u])))) {
+          s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, dx, dy};
+          continue;
+        }
+      }
+      unit_x_[o + u] = clamp_map(unit_x_[o + u] + dx);
+      unit_y_[o + u] = clamp_map(unit_y_[o + u] + dy);
+    }
+  }
+  for (int scene = 0; scene < 2; ++scene)
+    while (s.n_pending[scene] > 0) flush_rays(s, static_cast<SceneKind>(scene));
+}
+
+void CombatSim::flush_rays(Scratch& s, SceneKind scene) {
+  // rays of this round, in packets of 16; the retries go to the next round
+  int n_next = 0;
+  const int n = s.n_pending[scene];
+  PendingRay* pend = s.pending[scene].data();
+  PendingRay* next = s.next[scene].data();
+  RayPacket& p = s.packet;
+  for (int b = 0; b < n; b += 16) {
+    p.n = std::min(16, n - b);
+    for (int k = 0; k < p.n; ++k) {
+      const PendingRay& q = pend[b + k];
+      const size_t o = static_cast<size_t>(s.block_e0 + q.r) * U_;
+      p.x0[k] = unit_x_[o + q.u];
+      p.y0[k] = unit_y_[o + q.u];
+      p.z[k] = 0.5f;
+      p.dx[k] = q.stage == 2 ? 0.0f : q.dx;
+      p.dy[k] = q.stage == 1 ? 0.0f : q.dy;
+    }
+    if (opt_.profile) {
+      const auto t0 = std::chrono::steady_clock::now();
+      terrain_->blocked16(scene, p);
+      s.stats.embree_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    } else {
+      terrain_->blocked16(scene, p);
+    }
+    s.stats.rays += p.n;
+    s.stats.ray_packets += 1;
+    for (int k = 0; k < p.n; ++k) {
+      const PendingRay& q = pend[b + k];
+      const size_t o = static_cast<size_t>(s.block_e0 + q.r) * U_;
+      if (!p.hit[k]) {
+        unit_x_[o + q.u] = clamp_map(unit_x_[o + q.u] + p.dx[k]);
+        unit_y_[o + q.u] = clamp_map(unit_y_[o + q.u] + p.dy[k]);
+        continue;
+      }
+      PendingRay retry = q;
+      retry.stage = static_cast<int8_t>(q.stage + 1);
+      if (retry.stage == 1 && q.dx == 0) retry.stage = 2;
+      if (retry.stage == 2 && q.dy == 0) retry.stage = 3;
+      if (retry.stage <= 2) next[n_next++] = retry;
+    }
+  }
+  std::swap(s.pending[scene], s.next[scene]);
+  s.n_pending[scene] = n_next;
+}
+
+void CombatSim::regenerate(int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int u = 0; u < U_; ++u) {
+    if (!unit_alive_[o + u]) continue;
+    const UnitStats& st = *map_.slot_stats[u];
+    if (unit_cooldown_[o + u] > 0) unit_cooldown_[o + u] -= 1;
+    if (unit_calm_[o + u] < (1 << 20)) unit_calm_[o + u]++;
+    if (st.shield_max > 0 && unit_calm_[o + u] >= kShieldDelayLoops && unit_shield_[o + u] < st.shield_max)
+      unit_shield_[o + u] = std::min(st.shield_max, unit_shield_[o + u] + kShieldRegen);
+    if (st.hp_regen > 0 && unit_hp_[o + u] < st.hp_max) unit_hp_[o + u] = std::min(st.hp_max, unit_hp_[o + u] + st.hp_regen);
+    if (st.healer) unit_energy_[o + u] = std::min(kEnergyMax, unit_energy_[o + u] + kEnergyRegen);
+  }
+}
+
+// ---- reward, termination (spec §5) -------------------------------------------------------------
+
+void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  float delta_enemy = 0, delta_deaths = 0;
+  int enemies_alive = 0, allies_alive = 0, dead_allies = 0, dead_enemies = 0, last_enemy = -1;
+  for (int k = 0; k < N_; ++k) {
+    const int u = A_ + k;
+    if (unit_alive_[o + u]) {
+      enemies_alive++;
+      last_enemy = u;
+    } else {
+      dead_enemies++;
+    }
+    if (!prev_alive[k]) continue;
+    if (!unit_alive_[o + u]) {
+      delta_enemy += prev_hs[k];
+      delta_deaths += 10.0f;
+    } else {
+      delta_enemy += prev_hs[k] - (unit_hp_[o + u] + unit_shield_[o + u]);
+    }
+  }
+  for (int i = 0; i < A_; ++i) {
+    if (!unit_alive_[o + i]) {
+      dead_allies++;
+      continue;
+    }
+    if (!(map_.mmm && map_.slot_kind[i] == kMedivac)) allies_alive++;  // MMM: medivacs do not count
+  }
+  if (map_.mmm && enemies_alive == 1 && map_.slot_kind[last_enemy] == kMedivac) enemies_alive = 0;
+  float reward = std::fabs(delta_enemy + delta_deaths);
+  env_steps_[e]++;
+  bool terminated = false, won = false, timeout = false;
+  if (allies_alive == 0 || enemies_alive == 0) {
+    terminated = true;
+    won = allies_alive > 0 && enemies_alive == 0;
+    if (won) reward += 200.0f;
+  } else if (env_steps_[e] >= map_.def->episode_limit) {
+    timeout = true;
+  }
+  reward = reward / (map_.max_reward / 20.0f);
+  env_return_[e] += reward;
+  out.reward[e] = reward;
+  out.terminated[e] = terminated;
+  out.truncated[e] = timeout;
+  EpisodeInfo& info = out.info[e];
+  info = EpisodeInfo{};
+  if (!terminated && !timeout) return;
+  info.finished = 1;
+  info.won = won;
+  info.timeout = timeout;
+  info.episode_return = env_return_[e];
+  info.episode_length = env_steps_[e];
+  info.dead_allies = dead_allies;
+  info.dead_enemies = dead_enemies;
+  info.invalid_actions = env_invalid_[e];
+  reset_env(e);
+}
+
+// ---- outputs (spec §4) -------------------------------------------------------------------------
+
+void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  // agent-unit distances (A, U)
+  for (int i = 0; i < A_; ++i)
+    for (int u = 0; u < U_; ++u) {
+      const float dx = unit_x_[o + u] - unit_x_[o + i], dy = unit_y_[o + u] - unit_y_[o + i];
+      s.dist[i * U_ + u] = std::sqrt(dx * dx + dy * dy);
+    }
+  write_avail(s, e);
+  const int O = obs_dim();
+  for (int i = 0; i < A_; ++i) {
+    float* ob = out.obs + (static_cast<size_t>(e) * A_ + i) * O;
+    std::memset(ob, 0, sizeof(float) * O);
+    if (unit_alive_[o + i]) {
+      if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, ob);
+      else write_obs_mat(s, e, i, ob);
+    }
+    out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
+  }
+  if (out.avail)
+    std::memcpy(out.avail + static_cast<size_t>(e) * A_ * K_, &agent_avail_[static_cast<size_t>(e) * A_ * K_],
+                static_cast<size_t>(A_) * K_);
+  if (out.state) write_state(e, out.state + static_cast<size_t>(e) * map_.state_dim);
+  if (out.graph.row_ptr) write_graph_bits(s, e);
+}
+
+void CombatSim::write_avail(Scratch& s, int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int i = 0; i < A_; ++i) {
+    uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+    std::memset(av, 0, K_);
+    if (!unit_alive_[o + i]) {
+      av[0] = 1;
+      continue;
+    }
+    const float x = unit_x_[o + i], y = unit_y_[o + i];
+    av[1] = 1;
+    av[2] = terrain_->pathable_at(x, y + 1);
+    av[3] = terrain_->pathable_at(x, y - 1);
+    av[4] = terrain_->pathable_at(x + 1, y);
+    av[5] = terrain_->pathable_at(x - 1, y);
+    const float* d = &s.dist[i * U_];
+    if (map_.slot_stats[i]->healer) {
+      for (int j = 0; j < A_; ++j)
+        av[6 + j] = unit_alive_[o + j] && map_.slot_kind[j] != kMedivac && d[j] <= kShootRange;
+    } else {
+      for (int k = 0; k < N_; ++k) av[6 + k] = unit_alive_[o + A_ + k] && d[A_ + k] <= kShootRange;
+    }
+  }
+}
+
+namespace {
+// One unit's row: [lead, dist/9, dx/9, dy/9, hp/max, (shield/max), (type one-hot)].
+float* unit_row(float* p, float lead, float d, float dx, float dy, float hp_frac, int shield_bits, float sh_frac,
+                int utb, int type_id) {
+  p[0] = lead;
+  p[1] = d / kSightRange;
+  p[2] = dx / kSightRange;
+  p[3] = dy / kSightRange;
+  p[4] = hp_frac;
+  p += 5;
+  if (shield_bits) *p++ = sh_frac;
+  if (utb) p[type_id] = 1;
+  return p + utb;
+}
+}  // namespace
+
+void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const float* d = &s.dist[i * U_];
+  const float x = unit_x_[o + i], y = unit_y_[o + i];
+  const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a;
+  for (int m = 0; m < 4; ++m) ob[m] = av[2 + m];
+  float* p = ob + 4;
+  for (int k = 0; k < N_; ++k, p += ew) {
+    const int u = A_ + k;
+    if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
+    unit_row(p, av[6 + k], d[u], unit_x_[o + u] - x, unit_y_[o + u] - y, unit_hp_[o + u] / slot_hp_max_[u], map_.sh_e,
+             map_.sh_e ? unit_shield_[o + u] / slot_shield_max_[u] : 0, map_.utb, map_.slot_type_id[u]);
+  }
+  for (int j = 0; j < A_; ++j) {
+    if (j == i) continue;
+    if (unit_alive_[o + j] && d[j] < kSightRange)
+      unit_row(p, 1, d[j], unit_x_[o + j] - x, unit_y_[o + j] - y, unit_hp_[o + j] / slot_hp_max_[j], map_.sh_a,
+               map_.sh_a ? unit_shield_[o + j] / slot_shield_max_[j] : 0, map_.utb, map_.slot_type_id[j]);
+    p += aw;
+  }
+  p[0] = unit_hp_[o + i] / slot_hp_max_[i];
+  if (map_.sh_a) p[1] = unit_shield_[o + i] / slot_shield_max_[i];
+  if (map_.utb) p[1 + map_.sh_a + map_.slot_type_id[i]] = 1;
+}
+
+void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
+  const float* d = &s.dist[i * U_];
+  const float x = unit_x_[o + i], y = unit_y_[o + i];
+  const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a + K_;
+  float* p = ob;
+  for (int j = 0; j < A_; ++j) {
+    if (j == i) continue;
+    if (unit_alive_[o + j] && d[j] < kSightRange) {
+      float* q = unit_row(p, 1, d[j], unit_x_[o + j] - x, unit_y_[o + j] - y, unit_hp_[o + j] / slot_hp_max_[j],
+                          map_.sh_a, map_.sh_a ? unit_shield_[o + j] / slot_shield_max_[j] : 0, map_.utb,
+                          map_.slot_type_id[j]);
+      if (last[j] >= 0) q[last[j]] = 1;
+    }
+    p += aw;
+  }
+  for (int k = 0; k < N_; ++k, p += ew) {
+    const int u = A_ + k;
+    if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
+    unit_row(p, av[6 + k], d[u], unit_x_[o + u] - x, unit_y_[o + u] - y, unit_hp_[o + u] / slot_hp_max_[u], map_.sh_e,
+             map_.sh_e ? unit_shield_[o + u] / slot_shield_max_[u] : 0, map_.utb, map_.slot_type_id[u]);
+  }
+  for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
+  p += 4;
+  float* q = unit_row(p, 1, 0, 0, 0, unit_hp_[o + i] / slot_hp_max_[i], map_.sh_a,
+                      map_.sh_a ? unit_shield_[o + i] / slot_shield_max_[i] : 0, map_.utb, map_.slot_type_id[i]);
+  if (last[i] >= 0) q[last[i]] = 1;
+  q[K_ + i] = 1;  // agent id one-hot
+}
+
+void CombatSim::write_state(int e, float* st) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const int aw = 4 + map_.sh_a + map_.utb, ew = 3 + map_.sh_e + map_.utb;
+  std::memset(st, 0, sizeof(float) * map_.state_dim);
+  float* p = st;
+  for (int i = 0; i < A_; ++i, p += aw) {
+    if (!unit_alive_[o + i]) continue;
+    const UnitStats& s = *map_.slot_stats[i];
+    p[0] = unit_hp_[o + i] / s.hp_max;
+    p[1] = s.healer ? unit_energy_[o + i] / s.max_cooldown_norm : std::max(0.0f, unit_cooldown_[o + i]) / s.max_cooldown_norm;
+    p[2] = (unit_x_[o + i] - 16.0f) / 32.0f;
+    p[3] = (unit_y_[o + i] - 16.0f) / 32.0f;
+    if (map_.sh_a) p[4] = unit_shield_[o + i] / s.shield_max;
+    if (map_.utb) p[aw - map_.utb + map_.slot_type_id[i]] = 1;
+  }
+  for (int k = 0; k < N_; ++k, p += ew) {
+    const int u = A_ + k;
+    if (!unit_alive_[o + u]) continue;
+    const UnitStats& s = *map_.slot_stats[u];
+    p[0] = unit_hp_[o + u] / s.hp_max;
+    p[1] = (unit_x_[o + u] - 16.0f) / 32.0f;
+    p[2] = (unit_y_[o + u] - 16.0f) / 32.0f;
+    if (map_.sh_e) p[3] = unit_shield_[o + u] / s.shield_max;
+    if (map_.utb) p[ew - map_.utb + map_.slot_type_id[u]] = 1;
+  }
+  const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
+  for (int i = 0; i < A_; ++i, p += K_)
+    if (last[i] >= 0) p[last[i]] = 1;
+}
+
+// ---- agent graph (spec §10.1, DESIGN.md "Graph") ----------------------------------------------
+
+void CombatSim::write_graph_bits(Scratch& s, int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  uint32_t* bits = &agent_graph_bits_[static_cast<size_t>(e) * A_];
+  const uint32_t all = A_ == 32 ? 0xFFFFFFFFu : ((1u << A_) - 1u);
+  for (int i = 0; i < A_; ++i) {
+    if (opt_.graph == kGraphFull) {
+      bits[i] = all;
+      continue;
+    }
+    uint32_t b = 1u << i;
+    if (unit_alive_[o + i])
+      for (int j = 0; j < A_; ++j)
+        if (j != i && unit_alive_[o + j] && s.dist[i * U_ + j] < kSightRange) b |= 1u << j;
+    bits[i] = b;
+  }
+  if (opt_.graph != kGraphLos) return;
+  // los: drop the edges whose terrain line of sight is blocked (rays at the observer's height)
+  RayPacket& p = s.packet;
+  int16_t pi[16], pj[16];
+  p.n = 0;
+  auto flush = [&]() {
+    if (p.n == 0) return;
+    terrain_->blocked16(kSceneSight, p);
+    s.stats.rays += p.n;
+    s.stats.ray_packets += 1;
+    for (int k = 0; k < p.n; ++k)
+      if (p.hit[k]) bits[pi[k]] &= ~(1u << pj[k]);
+    p.n = 0;
+  };
+  for (int i = 0; i < A_; ++i) {
+    if (!unit_alive_[o + i] || map_.slot_stats[i]->layer == kLayerAir) continue;
+    const int li = terrain_->level(Terrain::cell(unit_x_[o + i], unit_y_[o + i]));
+    if (li >= terrain_->max_level()) continue;  // nothing on this map rises above the observer
+    for (int j = 0; j < A_; ++j) {
+      if (j == i || !(bits[i] >> j & 1u)) continue;
+      p.x0[p.n] = unit_x_[o + i];
+      p.y0[p.n] = unit_y_[o + i];
+      p.z[p.n] = static_cast<float>(li) + 0.5f;
+      p.dx[p.n] = unit_x_[o + j] - unit_x_[o + i];
+      p.dy[p.n] = unit_y_[o + j] - unit_y_[o + i];
+      pi[p.n] = static_cast<int16_t>(i);
+      pj[p.n] = static_cast<int16_t>(j);
+      if (++p.n == 16) flush();
+    }
+  }
+  flush();
+}
+
+void CombatSim::write_graph(const StepOut& out) {
+  if (!out.graph.row_ptr) return;
+  const int64_t rows = static_cast<int64_t>(E_) * A_;
+  MATGAT_CHECK(out.graph.n_rows == rows, "graph.n_rows ", out.graph.n_rows, " != E*A ", rows);
+  int32_t* rp = out.graph.row_ptr;
+  rp[0] = 0;
+  for (int64_t r = 0; r < rows; ++r) rp[r + 1] = rp[r] + std::popcount(agent_graph_bits_[r]);
+  MATGAT_CHECK(rp[rows] <= out.graph.capacity, "graph capacity ", out.graph.capacity, " < nnz ", rp[rows]);
+  auto body = [&](int, int64_t b, int64_t end) {
+    for (int64_t r = b; r < end; ++r) {
+      const int32_t base = static_cast<int32_t>(r / A_) * A_;
+      int32_t* c = out.graph.col_idx + rp[r];
+      for (uint32_t bits = agent_graph_bits_[r]; bits; bits &= bits - 1) *c++ = base + std::countr_zero(bits);
+    }
+  };
+  if (pool_) pool_->parallel_for(rows, body);
+  else body(0, 0, rows);
+}
+
+}  // namespace matgat::combat

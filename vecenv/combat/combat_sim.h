@@ -1,0 +1,138 @@
+// The SoA combat simulator: E envs x U units (allies 0..A-1, enemies A..U-1), every field one
+// contiguous (E, U) array, and all envs of a worker advanced together system by system
+// (decide, fire, heal, deaths, move, separate, regenerate), 8 game loops per agent step.
+// The rules are written out in docs/combat.md; tests/combat holds a plain array-of-structs
+// reference step that must produce the same outputs.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "core/buffer.h"
+#include "core/rng.h"
+#include "vecenv/combat/combat_data.h"
+#include "vecenv/combat/combat_terrain.h"
+#include "vecenv/vecenv.h"
+
+namespace matgat {
+class ThreadPool;
+}
+
+namespace matgat::combat {
+
+enum ObsLayout : uint8_t { kObsMat, kObsSmac };
+enum GraphMode : uint8_t { kGraphSight, kGraphFull, kGraphLos };
+enum Order : uint8_t { kOrderIdle, kOrderMove, kOrderAttack, kOrderHeal, kOrderAttackMove };
+
+struct SimOptions {
+  ObsLayout obs = kObsMat;
+  GraphMode graph = kGraphSight;
+  bool invalid_is_error = true;  // false: an unavailable action counts and acts as stop (no-op if dead)
+  bool profile = false;          // time the Embree calls (steady_clock around each packet)
+};
+
+// Per-loop constants of the rules (shared by the SoA step and the reference, which cite them).
+inline constexpr float kHealPerLoop = 9.0f / 16.0f;       // 9 HP per game s [LIQ]
+inline constexpr float kEnergyPerHp = 1.0f / 3.0f;        // 1 energy per 3 HP [starcraft.fandom Heal]
+inline constexpr float kEnergyRegen = 0.5625f / 16.0f;    // medivac map copy 0.5625 / s
+inline constexpr float kEnergyMax = 200, kEnergyStart = 50;
+inline constexpr int kShieldDelayLoops = 160;             // ShieldRegenDelay 10 s
+inline constexpr float kShieldRegen = 2.0f / 16.0f;       // ShieldRegenRate 2 / s
+inline constexpr float kMinDamage = 0.5f;                 // [LIQ Armor]
+inline constexpr float kSplashHalfWidth = 1.4f;           // colossus line (our approximation)
+inline constexpr float kAttackMoveArrive = 0.5f;          // an attack-move ends this close to its point
+
+struct CombatStats {
+  int64_t rays = 0;             // Embree rays cast
+  int64_t ray_packets = 0;
+  double embree_seconds = 0;    // time inside Embree (profile=1 only)
+};
+
+class CombatSim {
+ public:
+  CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const SimOptions& opt, ThreadPool* pool);
+  ~CombatSim();
+
+  const MapInfo& map() const { return map_; }
+  const Terrain& terrain() const { return *terrain_; }
+  int obs_dim() const { return opt_.obs == kObsMat ? map_.mat_obs_dim : map_.smac_obs_dim; }
+  int num_envs() const { return E_; }
+
+  void reset(uint64_t seed, const StepOut& out);
+  void step(const int32_t* actions, const StepOut& out);  // actions (E, A)
+  CombatStats stats() const;
+  void clear_stats();
+
+  // Scenario set-up for tests: place unit u of env e (slot order: allies, then enemies), and
+  // rewrite the outputs for the edited state.
+  void set_unit(int e, int u, float x, float y, float hp, float shield, bool alive = true);
+  void set_energy(int e, int u, float energy);
+  void set_order_idle(int e, int u);  // an enemy stops its attack-move (a scripted target dummy)
+  void refresh(const StepOut& out);
+
+  // Read access for tests.
+  const float* unit_x() const { return unit_x_.data(); }  // (E, U)
+  const float* unit_y() const { return unit_y_.data(); }  // (E, U)
+  const float* unit_hp() const { return unit_hp_.data(); }  // (E, U)
+  // Read access for replays (apps/render).
+  const float* unit_shield() const { return unit_shield_.data(); }      // (E, U)
+  const float* unit_energy() const { return unit_energy_.data(); }      // (E, U)
+  const float* unit_cooldown() const { return unit_cooldown_.data(); }  // (E, U) loops until the next volley
+  const uint8_t* unit_alive() const { return unit_alive_.data(); }      // (E, U)
+  const uint8_t* unit_order() const { return unit_order_.data(); }      // (E, U) Order
+  const int16_t* unit_target() const { return unit_target_.data(); }    // (E, U) unit slot, -1 = none
+
+ private:
+  struct Scratch;
+  void validate_actions(const int32_t* actions) const;
+  void step_block(Scratch& s, int b0, int b1, const int32_t* actions, const StepOut& out);
+  void reset_env(int e);
+  void apply_commands(Scratch& s, int e, const int32_t* actions);
+  void game_loop_block(Scratch& s, int b0, int b1);
+  void decide(Scratch& s, int e, int r);
+  void engage(Scratch& s, int e, int r, int u, int t, bool heal);
+  void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
+  void acquire_target(int e, int u);
+  void fire_and_heal(Scratch& s, int e, int r);
+  void hit(int e, int t, float damage);
+  void deaths(int e);
+  void displace_block(Scratch& s, int b0, int b1);
+  void separation(Scratch& s, int e, int r);
+  void regenerate(int e);
+  void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
+  void write_outputs(Scratch& s, int e, const StepOut& out);
+  void write_avail(Scratch& s, int e);
+  void write_obs_smac(const Scratch& s, int e, int i, float* o) const;
+  void write_obs_mat(const Scratch& s, int e, int i, float* o) const;
+  void write_state(int e, float* st) const;
+  void write_graph_bits(Scratch& s, int e);
+  void write_graph(const StepOut& out);
+  void flush_rays(Scratch& s, SceneKind scene);
+
+  MapInfo map_;
+  std::unique_ptr<Terrain> terrain_;
+  SimOptions opt_;
+  ThreadPool* pool_;
+  int E_, A_, N_, U_, K_;
+  uint64_t env_offset_;
+
+  // Per-slot constants (U)
+  Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
+
+  // Unit state (E, U)
+  Buffer<float> unit_x_, unit_y_, unit_hp_, unit_shield_, unit_energy_, unit_cooldown_, unit_goal_x_, unit_goal_y_;
+  Buffer<uint8_t> unit_alive_, unit_order_;
+  Buffer<int16_t> unit_target_;
+  Buffer<int32_t> unit_calm_;  // loops since the unit last took damage
+  // Agent and env state
+  Buffer<int32_t> agent_last_action_;  // (E, A), -1 = none yet
+  Buffer<uint8_t> agent_avail_;        // (E, A, K) the mask of the latest output
+  Buffer<uint32_t> agent_graph_bits_;  // (E, A) row i's neighbours as bits
+  Buffer<int32_t> env_steps_, env_invalid_;  // (E)
+  Buffer<float> env_return_;                 // (E)
+  Buffer<RngState> env_rng_;                 // (E)
+  std::vector<std::unique_ptr<Scratch>> scratch_;  // one per worker
+};
+
+}  // namespace matgat::combat
