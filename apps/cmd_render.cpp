@@ -1,12 +1,15 @@
 // `matgat render`: watch what agents do. Cheetah runs become an animated GIF rendered headless
-// by MuJoCo over OSMesa; SMAC battle replays (self-contained HTML) come with issue 9's player.
+// by MuJoCo over OSMesa; SMAC battles become one self-contained HTML replay with its own player.
 #include <chrono>
 #include <cstdio>
 #include <memory>
 
 #include "apps/cli.h"
-#ifdef MATGAT_HAVE_RENDER
+#ifdef MATGAT_HAVE_CHEETAH_RENDER
 #include "apps/render/cheetah_episode.h"
+#endif
+#ifdef MATGAT_HAVE_REPLAY
+#include "apps/render/replay.h"
 #endif
 #include "core/atomic_file.h"
 #include "core/error.h"
@@ -20,6 +23,7 @@ struct RenderArgs {
   std::string policy = "random";
   std::string disable_joint = "none";
   std::string out;
+  std::string graph = "sight";
   int episodes = 1;
   int64_t seed = 1;
   int steps = 200;
@@ -31,7 +35,7 @@ bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
-#ifdef MATGAT_HAVE_RENDER
+#ifdef MATGAT_HAVE_CHEETAH_RENDER
 int render_cheetah_gif(const RenderArgs& a) {
   if (!a.checkpoint.empty())
     throw Error(cat("--checkpoint '", a.checkpoint, "': rendering a trained policy needs the trainer (issue 7), not built yet"));
@@ -58,6 +62,31 @@ int render_cheetah_gif(const RenderArgs& a) {
 int render_cheetah_gif(const RenderArgs&) { return not_built_yet("matgat render --env cheetah", "the cheetah env, issue 5"); }
 #endif
 
+#ifdef MATGAT_HAVE_REPLAY
+int render_smac_replay(const RenderArgs& a) {
+  if (!a.checkpoint.empty())
+    throw Error(cat("--checkpoint '", a.checkpoint, "': rendering a trained policy needs the trainer (issue 7), not built yet"));
+  if (!ends_with(a.out, ".html")) throw Error(cat("--out '", a.out, "': expected an .html file for a battle replay"));
+  render::ReplayOptions o;
+  o.map = a.env.substr(5);
+  o.policy = a.policy;
+  o.graph = a.graph;
+  o.seed = static_cast<uint64_t>(a.seed);
+  o.episodes = a.episodes;
+  const auto t0 = std::chrono::steady_clock::now();
+  const render::Replay r = render::record_smac_replay(o);
+  write_file_atomic(a.out, std::string_view(r.html));
+  const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf("wrote %s: %d frames, %d of %d episodes won, %zu bytes (%.0f bytes per 100 frames), %.2f s\n", a.out.c_str(),
+              r.frames, r.episodes_won, a.episodes, r.html.size(), 100.0 * static_cast<double>(r.html.size()) / r.frames, total);
+  return 0;
+}
+#else
+int render_smac_replay(const RenderArgs& a) {
+  return not_built_yet("matgat render --env " + a.env, "the combat simulator, issue 4");
+}
+#endif
+
 void add_render(CLI::App& root, CommandTable& table) {
   auto a = std::make_shared<RenderArgs>();
   CLI::App* cmd = root.add_subcommand("render", "Render cheetah runs (GIF, headless via OSMesa) or battle replays (HTML)");
@@ -65,6 +94,7 @@ void add_render(CLI::App& root, CommandTable& table) {
   cmd->add_option("--checkpoint", a->checkpoint, "Render this trained policy instead of --policy");
   cmd->add_option("--policy", a->policy, "Policy without a checkpoint: random | zero (cheetah), random | stop (smac)");
   cmd->add_option("--disable-joint", a->disable_joint, "Cheetah: zero torque on this joint (back_thigh ... fore_foot, or none)");
+  cmd->add_option("--graph", a->graph, "SMAC: the agent graph drawn on request: sight | full | los");
   cmd->add_option("--episodes", a->episodes, "Episodes to render")->check(CLI::Range(1, 100));
   cmd->add_option("--seed", a->seed, "Seed of the env and the policy")->check(CLI::Range(int64_t{0}, int64_t{1} << 62));
   cmd->add_option("--steps", a->steps, "Env steps rendered per episode (cheetah: 1000 = a full episode)")->check(CLI::Range(1, 1000));
@@ -78,8 +108,7 @@ void add_render(CLI::App& root, CommandTable& table) {
       return 0;
     }
     if (a->env == "cheetah") return render_cheetah_gif(*a);
-    if (a->env.rfind("smac:", 0) == 0)
-      return not_built_yet("matgat render --env " + a->env, "battle replays in HTML, issue 9");
+    if (a->env.rfind("smac:", 0) == 0) return render_smac_replay(*a);
     throw Error(cat("--env '", a->env, "': expected cheetah or smac:MAP"));
   };
 }
