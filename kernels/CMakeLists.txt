@@ -3,3 +3,7 @@
 matgat_library(matgat_kernels
   SOURCES dense.cpp distributions.cpp attention.cpp gat.cpp gat_avx2.cpp gat_avx512.cpp csr.cpp csr_suitesparse.cpp
   DEPS matgat_core Eigen3::Eigen SuiteSparse::CXSparse)
+# The GraphBLAS formulation of GAT: test oracle and benchmark baseline, kept off the hot library.
+matgat_library(matgat_kernels_oracle
+  SOURCES gat_graphblas.cpp
+  DEPS matgat_kernels SuiteSparse::GraphBLAS)

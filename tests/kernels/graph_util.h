@@ -1,6 +1,7 @@
 // Test graphs: block-diagonal random agent graphs with chosen row lengths, and their transpose.
 #pragma once
 
+#include <algorithm>
 #include <random>
 #include <vector>
 
