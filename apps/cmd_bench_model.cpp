@@ -1,0 +1,217 @@
+// `matgat bench model`: rollout act() env steps/s and update (evaluate + backward) samples/s of
+// MAT and MAT-GAT at SMAC map shapes, with the achieved GFLOP/s (formula: docs/perf.md) against
+// the fp32 FMA peak measured in the same run, and the ratio to MAT's own PyTorch code.
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "apps/cli.h"
+#include "bench/roofline.h"
+#include "core/error.h"
+#include "core/rng.h"
+#include "core/thread_pool.h"
+#include "kernels/csr.h"
+#include "model/flops.h"
+#include "model/policy.h"
+
+namespace matgat {
+namespace {
+
+// Map shapes with MAT's observation wrapper (mat-facts.md §3 "Observation sizes"), and MAT's
+// measured PyTorch throughput on these 2 cores (issue 6, best of 1 and 2 threads): rollout env
+// steps/s for 32 envs, seconds for one 15-epoch update over 3,200 env steps (best figure).
+struct MapShape {
+  const char* name;
+  int32_t agents, obs_dim, actions;
+  double mat_rollout_steps_s;  // 0 = not measured
+  double mat_update_s;
+};
+const MapShape kMaps[] = {
+    {"3m", 3, 64, 9, 11700, 2.8},          {"8m", 8, 204, 14, 0, 0},         {"1c3s5z", 9, 310, 15, 0, 0},
+    {"MMM", 10, 334, 16, 0, 0},            {"2c_vs_64zg", 2, 478, 70, 0, 0}, {"5m_vs_6m", 5, 124, 12, 0, 0},
+    {"8m_vs_9m", 8, 217, 15, 0, 0},        {"10m_vs_11m", 10, 289, 17, 0, 0}, {"27m_vs_30m", 27, 1288, 36, 420, 67},
+    {"6h_vs_8z", 6, 172, 14, 0, 0},        {"MMM2", 10, 370, 18, 0, 0},      {"3s5z_vs_3s6z", 8, 268, 15, 0, 0},
+};
+
+struct BenchArgs {
+  std::vector<std::string> maps{"3m", "27m_vs_30m"};
+  std::vector<std::string> models{"mat", "mat-gat"};
+  int32_t envs = 32;
+  int32_t steps = 100;
+  int threads = 0;
+  double seconds = 1.0;
+  double density = 0.5;
+  bool json = false;
+};
+
+const MapShape& find_map(const std::string& name) {
+  std::vector<std::string> names;
+  for (const MapShape& m : kMaps) {
+    if (name == m.name) return m;
+    names.emplace_back(m.name);
+  }
+  throw_unknown_name("map", name, names);
+}
+
+// Times fn() until `seconds` have passed (at least 2 calls after one warm-up); seconds per call.
+template <typename F>
+double time_per_call(double seconds, F&& fn) {
+  fn();
+  using clock = std::chrono::steady_clock;
+  const auto t0 = clock::now();
+  int calls = 0;
+  double elapsed = 0;
+  do {
+    fn();
+    ++calls;
+    elapsed = std::chrono::duration<double>(clock::now() - t0).count();
+  } while (elapsed < seconds || calls < 2);
+  return elapsed / calls;
+}
+
+// A sight-like random block-diagonal graph: each ordered pair with probability `density`, plus self-loops.
+struct Graph {
+  std::vector<int32_t> row_ptr, col_idx;
+  CsrView view;
+  double avg_degree = 0;
+};
+Graph make_graph(int32_t B, int32_t A, double density, uint64_t seed) {
+  Graph g;
+  std::vector<uint8_t> adj(static_cast<size_t>(B) * A * A);
+  Rng rng(seed, rng_stream(RngDomain::Test, 40));
+  for (uint8_t& x : adj) x = rng.uniform_double() < density;
+  g.row_ptr.resize(static_cast<size_t>(B) * A + 1);
+  g.col_idx.resize(static_cast<size_t>(B) * A * A);
+  CsrOut out{B * A, B * A * A, g.row_ptr.data(), g.col_idx.data()};
+  csr_from_adjacency(out, adj.data(), B, A, true);
+  g.view = out.view();
+  g.avg_degree = static_cast<double>(g.view.nnz) / (static_cast<double>(B) * A);
+  return g;
+}
+
+nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, const BenchArgs& a, ThreadPool& pool,
+                                 const Roofline& roof) {
+  ModelConfig cfg;
+  cfg.kind = kind;
+  cfg.n_agents = m.agents, cfg.obs_dim = m.obs_dim, cfg.action_dim = m.actions;
+  const int32_t E = a.envs, S = a.envs * a.steps, A = m.agents, K = m.actions;
+  auto policy = make_policy(cfg, S, &pool);
+  // inputs: random obs, every action available, a sight-like graph
+  Rng rng(5, rng_stream(RngDomain::Test, 41));
+  std::vector<float> obs(static_cast<size_t>(S) * A * m.obs_dim);
+  for (float& x : obs) x = rng.uniform(-1.0f, 1.0f);
+  std::vector<uint8_t> avail(static_cast<size_t>(S) * A * K, 1);
+  const Graph g_roll = make_graph(E, A, a.density, 1), g_upd = make_graph(S, A, a.density, 2);
+  std::vector<int32_t> actions(static_cast<size_t>(S) * A);
+  std::vector<float> logp(static_cast<size_t>(S) * A), ent(logp.size()), value(logp.size());
+  // rollout: act() over E envs
+  uint64_t step = 0;
+  const double t_act = time_per_call(a.seconds, [&] {
+    policy->act(E, obs.data(), avail.data(), g_roll.view, ActRng{1, 0, step++}, false,
+                {actions.data(), nullptr, logp.data(), value.data()});
+  });
+  // actions for the update batch: sample them once with act() so they are on-policy
+  for (int32_t s0 = 0; s0 < S; s0 += E) {
+    const int32_t n = std::min(E, S - s0);
+    const Graph g = make_graph(n, A, a.density, 3 + s0);
+    policy->act(n, obs.data() + static_cast<size_t>(s0) * A * m.obs_dim, avail.data(), g.view, ActRng{2, 0, 0}, false,
+                {actions.data() + static_cast<size_t>(s0) * A, nullptr, logp.data(), value.data()});
+  }
+  // update: one PPO epoch = evaluate + backward over E x T samples
+  std::vector<float> dl(logp.size(), 1e-3f), de(logp.size(), 1e-4f), dv(logp.size(), 1e-3f);
+  EvalIn in;
+  in.batch = S;
+  in.obs = obs.data();
+  in.avail = avail.data();
+  in.graph = g_upd.view;
+  in.actions = actions.data();
+  const double t_eval = time_per_call(a.seconds, [&] { policy->evaluate(in, {logp.data(), ent.data(), value.data()}); });
+  const double t_upd = time_per_call(a.seconds, [&] {
+    policy->evaluate(in, {logp.data(), ent.data(), value.data()});
+    policy->backward(dl.data(), de.data(), dv.data());
+  });
+  const model::FlopCount f_roll = model::flops_per_sample(cfg, g_roll.avg_degree);
+  const model::FlopCount f_upd = model::flops_per_sample(cfg, g_upd.avg_degree);
+  const double act_gflops = f_roll.act * E / t_act * 1e-9;
+  const double upd_gflops = (f_upd.forward + f_upd.backward) * S / t_upd * 1e-9;
+  nlohmann::ordered_json j;
+  j["map"] = m.name;
+  j["model"] = kind;
+  j["agents"] = A;
+  j["obs_dim"] = m.obs_dim;
+  j["actions"] = K;
+  j["params"] = policy->trained_param_count();
+  j["threads"] = pool.size();
+  j["rollout_envs"] = E;
+  j["rollout_env_steps_per_s"] = E / t_act;
+  j["rollout_gflops"] = act_gflops;
+  j["rollout_fraction_of_peak"] = act_gflops / roof.fma_gflops_all;
+  j["update_samples"] = S;
+  j["evaluate_s"] = t_eval;
+  j["evaluate_backward_s"] = t_upd;
+  j["update_samples_per_s"] = S / t_upd;
+  j["update_15_epochs_s"] = 15 * t_upd;
+  j["update_gflops"] = upd_gflops;
+  j["update_fraction_of_peak"] = upd_gflops / roof.fma_gflops_all;
+  j["graph_avg_degree"] = g_upd.avg_degree;
+  if (m.mat_rollout_steps_s > 0) {
+    j["mat_pytorch_rollout_env_steps_per_s"] = m.mat_rollout_steps_s;
+    j["rollout_x_mat"] = E / t_act / m.mat_rollout_steps_s;
+    j["mat_pytorch_update_15_epochs_s"] = m.mat_update_s;
+    j["update_x_mat"] = m.mat_update_s / (15 * t_upd);
+  }
+  return j;
+}
+
+void add_bench_model(CLI::App& bench, CommandTable& table) {
+  auto a = std::make_shared<BenchArgs>();
+  CLI::App* cmd = bench.add_subcommand("model", "MAT / MAT-GAT act() and evaluate+backward throughput vs the FMA peak");
+  cmd->add_option("--map", a->maps, "SMAC map shapes (MAT observation sizes)")->delimiter(',');
+  cmd->add_option("--model", a->models, "mat, mat-gat")->delimiter(',');
+  cmd->add_option("--envs", a->envs, "Envs per act() call and per rollout step")->check(CLI::Range(1, 4096));
+  cmd->add_option("--steps", a->steps, "Rollout length T (update batch = envs x steps)")->check(CLI::Range(1, 1000));
+  cmd->add_option("--threads", a->threads, "Worker threads (0 = one per core)")->check(CLI::Range(0, 1024));
+  cmd->add_option("--seconds", a->seconds, "Minimum time per measurement")->check(CLI::Range(0.01, 600.0));
+  cmd->add_option("--density", a->density, "Agent-graph edge probability (MAT-GAT)")->check(CLI::Range(0.0, 1.0));
+  add_bool_flag(*cmd, "json", a->json, "Print JSON");
+  table.run[cmd] = [a] {
+    for (const std::string& k : a->models)
+      if (k != "mat" && k != "mat-gat") throw_unknown_name("model", k, {"mat", "mat-gat"});
+    for (const std::string& m : a->maps) find_map(m);
+    ThreadPool pool(a->threads);
+    const Roofline roof = measure_roofline(pool, 0.5);
+    nlohmann::ordered_json out;
+    out["simd"] = roof.simd;
+    out["fma_gflops_1core"] = roof.fma_gflops_1core;
+    out["fma_gflops_all"] = roof.fma_gflops_all;
+    out["results"] = nlohmann::ordered_json::array();
+    if (!a->json)
+      std::printf("FMA peak %.1f GFLOP/s (1 core), %.1f (all %d), simd %s\n", roof.fma_gflops_1core, roof.fma_gflops_all,
+                  pool.size(), roof.simd);
+    if (!a->json)
+      std::printf("%-12s %-8s %12s %8s %8s %10s %10s %8s %8s %8s\n", "map", "model", "act steps/s", "x MAT", "act %pk",
+                  "upd smp/s", "15ep s", "x MAT", "GFLOP/s", "upd %pk");
+    for (const std::string& mname : a->maps)
+      for (const std::string& kind : a->models) {
+        const auto j = bench_one(find_map(mname), kind, *a, pool, roof);
+        out["results"].push_back(j);
+        if (!a->json)
+          std::printf("%-12s %-8s %12.0f %8.1f %7.1f%% %10.0f %10.3f %8.1f %8.1f %7.1f%%\n", mname.c_str(), kind.c_str(),
+                      j["rollout_env_steps_per_s"].get<double>(), j.value("rollout_x_mat", 0.0),
+                      100 * j["rollout_fraction_of_peak"].get<double>(), j["update_samples_per_s"].get<double>(),
+                      j["update_15_epochs_s"].get<double>(), j.value("update_x_mat", 0.0), j["update_gflops"].get<double>(),
+                      100 * j["update_fraction_of_peak"].get<double>());
+      }
+    if (a->json) std::printf("%s\n", out.dump(2).c_str());
+    return 0;
+  };
+}
+
+}  // namespace
+}  // namespace matgat
+
+MATGAT_COMMAND("bench", 30, matgat::add_bench_model);

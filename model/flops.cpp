@@ -1,0 +1,31 @@
+#include "model/flops.h"
+
+#include "model/params.h"
+
+namespace matgat::model {
+
+FlopCount flops_per_sample(const ModelConfig& cfg, double avg_degree) {
+  const double A = cfg.n_agents, O = cfg.obs_dim, K = cfg.action_dim, C = cfg.n_embd;
+  const double HF = static_cast<double>(cfg.n_head) * gat_head_dim(cfg);
+  const double L = cfg.n_block;
+  const double causal_keys = (A + 1) / 2;  // mean keys a causal query sees
+  // per token, forward
+  const double obs_fc = 2 * O * C;
+  const double mix = cfg.kind == "mat-gat" ? 2 * C * HF + 2 * 2 * HF + 2 * avg_degree * HF + 2 * avg_degree * cfg.n_head
+                                           : 4 * 2 * C * C + 2 * 2 * A * C;
+  const double mlp = 2 * 2 * C * C;
+  const double vhead = 2 * C * C + 2 * C;
+  const double act_emb = cfg.discrete ? 0 : 2 * K * C;  // discrete: a row gather
+  const double attn_causal = 4 * 2 * C * C + 2 * 2 * causal_keys * C;
+  const double dec_block = 2 * attn_causal + mlp;
+  const double phead = 2 * C * C + 2 * C * K;
+  const double enc = obs_fc + L * (mix + mlp) + vhead;
+  const double dec = act_emb + L * dec_block + phead;
+  FlopCount f;
+  f.forward = A * (enc + dec);
+  f.backward = 2 * f.forward - A * obs_fc;  // obs needs no input gradient
+  f.act = f.forward;                        // the cached decoder does the teacher-forced work, once
+  return f;
+}
+
+}  // namespace matgat::model
