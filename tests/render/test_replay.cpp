@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <vector>
 
 #include "apps/render/replay.h"
 #include "core/atomic_file.h"
@@ -147,9 +148,12 @@ TEST(RenderCommand, BadInputLeavesNoFile) {
       {"--env smac:3m --policy charge --out " + dir + "/a.html", "'policy'"},
       {"--env smac:3m --checkpoint " + dir + "/missing.ckpt --out " + dir + "/a.html", "missing.ckpt"},
       {"--env smac:3m --out " + dir + "/no/such/dir/a.html", "no/such/dir/a.html"},
-      {"--env cheetah --disable-joint back_knee --out " + dir + "/a.gif", "back_knee"},
   };
-  for (const Case& c : cases) {
+  std::vector<Case> all(std::begin(cases), std::end(cases));
+#ifdef MATGAT_HAVE_CHEETAH_RENDER
+  all.push_back({"--env cheetah --disable-joint back_knee --out " + dir + "/a.gif", "back_knee"});
+#endif
+  for (const Case& c : all) {
     const std::string out = run(bin + " render " + c.args + " 2>&1; echo \"exit=$?\"");
     EXPECT_NE(out.find(c.expect), std::string::npos) << c.args << "\n" << out;
     EXPECT_NE(out.find("exit=2"), std::string::npos) << c.args << "\n" << out;
