@@ -94,10 +94,11 @@ std::string config_to_json(const TrainConfig& c) {
   nlohmann::ordered_json j;
   j["env"] = c.env;
   j["model"] = c.model;
-  j["disable-joint"] = c.disable_joint;
+  // empty lists are left out, so the output works as a --config file
+  if (!c.disable_joint.empty()) j["disable-joint"] = c.disable_joint;
   std::vector<std::string> kv;
   for (const auto& [k, v] : c.env_opts) kv.push_back(k + "=" + v);
-  j["env-opt"] = kv;
+  if (!kv.empty()) j["env-opt"] = kv;
   j["steps"] = c.steps;
   j["envs"] = c.envs;
   j["rollout"] = c.rollout;

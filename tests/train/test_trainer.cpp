@@ -1,0 +1,155 @@
+// The trainer loop on a real simulator and model: an update lowers the PPO loss, runs are the
+// same at 1 and 2 threads, checkpoints round-trip byte-identically, the loop does not allocate,
+// evaluation plays the asked episodes, and a non-finite loss stops the update naming it.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <vector>
+
+#include "core/atomic_file.h"
+#include "core/error.h"
+#include "tests/support/alloc_counter.h"
+#include "tests/train/trainer_fixture.h"
+#include "train/tb_writer.h"
+#include "train/trainer.h"
+
+namespace matgat {
+namespace {
+
+void iterate(Trainer& t) {
+  t.collect_rollout();
+  t.compute_targets();
+  t.update();
+  t.finish_iteration();
+}
+
+TEST(Trainer, OneUpdateLowersTheLossOnItsBatch) {
+  MATGAT_NEED_ENV(env);
+  TrainConfig c = test::tiny_config(env, 2);
+  c.lr = 1e-3f;
+  c.num_mini_batch = 1;
+  Trainer t(c, "");
+  t.collect_rollout();
+  t.compute_targets();
+  const std::vector<float> before(t.policy().params().begin(), t.policy().params().end());
+  t.update();
+  const std::vector<float> after(t.policy().params().begin(), t.policy().params().end());
+  ASSERT_NE(before, after);
+  const double loss_after = t.batch_loss();
+  std::memcpy(t.policy().params().data(), before.data(), before.size() * sizeof(float));
+  const double loss_before = t.batch_loss();
+  EXPECT_LT(loss_after, loss_before) << "before " << loss_before << " after " << loss_after;
+}
+
+std::vector<float> params_after(const TrainConfig& c, int updates, double* vn_mean) {
+  Trainer t(c, "");
+  for (int u = 0; u < updates; ++u) iterate(t);
+  if (vn_mean) *vn_mean = t.value_norm().running_mean;
+  return {t.policy().params().begin(), t.policy().params().end()};
+}
+
+TEST(Trainer, SameResultAtOneAndTwoThreads) {
+  MATGAT_NEED_ENV(env);
+  double m1 = 0, m2 = 0;
+  const auto p1 = params_after(test::tiny_config(env, 1), 2, &m1);
+  const auto p2 = params_after(test::tiny_config(env, 2), 2, &m2);
+  ASSERT_EQ(p1.size(), p2.size());
+  EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0);
+  EXPECT_EQ(m1, m2);
+  // and a different seed gives a different run
+  TrainConfig other = test::tiny_config(env, 2);
+  other.seed = 12;
+  EXPECT_NE(params_after(other, 2, nullptr), p2);
+}
+
+TEST(Trainer, CheckpointRoundTripIsByteIdentical) {
+  MATGAT_NEED_ENV(env);
+  const TrainConfig c = test::tiny_config(env, 2);
+  Trainer a(c, "");
+  iterate(a);
+  const auto bytes = encode_checkpoint(a.snapshot());
+  Trainer b(c, "");
+  b.restore(decode_checkpoint(std::string(bytes.begin(), bytes.end()), "mem"));
+  EXPECT_EQ(encode_checkpoint(b.snapshot()), bytes);
+  // and the restored trainer continues exactly like the original does from the same episode
+  // starts (a restore resets the envs to the checkpoint's reset number, as a run does after saving)
+  a.reset_envs();
+  iterate(a);
+  iterate(b);
+  EXPECT_EQ(encode_checkpoint(a.snapshot()), encode_checkpoint(b.snapshot()));
+}
+
+TEST(Trainer, LoopDoesNotAllocateAfterWarmup) {
+  MATGAT_NEED_ENV(env);
+  Trainer t(test::tiny_config(env, 2), "");
+  iterate(t);
+  test::AllocationScope scope;
+  iterate(t);
+  EXPECT_EQ(scope.count(), 0);
+}
+
+TEST(Trainer, EvaluationPlaysTheAskedEpisodes) {
+  MATGAT_NEED_ENV(env);
+  TrainConfig c = test::tiny_config(env, 2);
+  c.eval_episodes = 3;
+  Trainer t(c, "");
+  const EvalSummary s = t.evaluate(3);
+  EXPECT_EQ(s.episodes, 3);
+  EXPECT_GT(s.mean_length, 0);
+  EXPECT_GE(s.win_rate, 0);
+  EXPECT_LE(s.win_rate, 1);
+}
+
+TEST(Trainer, NonFiniteLossStopsTheUpdateNamingIt) {
+  MATGAT_NEED_ENV(env);
+  Trainer t(test::tiny_config(env, 2), "");
+  t.collect_rollout();
+  t.compute_targets();
+  const auto& tensors = t.policy().tensors();
+  // poison a trained tensor
+  for (const auto& pt : tensors)
+    if (pt.trained) {
+      for (size_t i = 0; i < pt.size; ++i) t.policy().params()[pt.offset + i] = NAN;
+      break;
+    }
+  try {
+    t.update();
+    FAIL() << "update accepted NaN parameters";
+  } catch (const Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("non-finite"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("update 1"), std::string::npos) << msg;
+  }
+}
+
+TEST(Trainer, RunWritesConfigCsvEventsCheckpointsAndReport) {
+  MATGAT_NEED_ENV(env);
+  const std::string dir = (std::filesystem::temp_directory_path() / ("matgat_run." + std::to_string(::getpid()))).string();
+  std::filesystem::remove_all(dir);
+  TrainConfig c = test::tiny_config(env, 2);
+  c.eval_episodes = 2;
+  c.eval_interval = 2;
+  Trainer t(c, dir);
+  t.run();
+  EXPECT_TRUE(std::filesystem::exists(dir + "/config.json"));
+  EXPECT_EQ(read_progress_csv(dir + "/progress.csv", 1000).size(), 4u);
+  EXPECT_EQ(list_checkpoints(dir).size(), 2u);
+  const std::string html = read_file(dir + "/report.html");
+  EXPECT_NE(html.find("<svg"), std::string::npos);
+  std::string events;
+  for (const auto& e : std::filesystem::directory_iterator(dir))
+    if (e.path().filename().string().rfind("events.out.tfevents.", 0) == 0) events = e.path().string();
+  ASSERT_FALSE(events.empty());
+  const auto ev = read_tb_events(events);
+  bool saw_value_loss = false, saw_sps = false;
+  for (const auto& e : ev)
+    for (const auto& [tag, v] : e.scalars) saw_value_loss |= tag == "losses/value_loss", saw_sps |= tag == "charts/SPS";
+  EXPECT_TRUE(saw_value_loss);
+  EXPECT_TRUE(saw_sps);
+  std::filesystem::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace matgat
