@@ -20,7 +20,7 @@ canvas { background:#000; border:1px solid #333; }
 #panel { min-width:260px; }
 button, select { margin:2px; }
 #hud { white-space:pre; font-family:monospace; margin-top:8px; }
-#status { font-size:11px; color:#777; white-space:pre-wrap; }
+#status { font-size:11px; color:#777; white-space:pre-wrap; word-break:break-all; max-width:280px; }
 .legend span { display:inline-block; width:10px; height:10px; margin-right:4px; }
 </style></head><body>
 <div id="wrap"><canvas id="map" width="640" height="640"></canvas>
