@@ -28,6 +28,16 @@ namespace {
 
 constexpr int kShards = 2;         // fixed partition of every batch (the machine has 2 cores)
 constexpr int32_t kObsChunk = 256;  // rows of the obs layernorm output kept at a time (O can be 1288)
+constexpr int32_t kChunkRows = 256;  // rows a shard pushes through all layers at once, so each layer's
+                                     // output is still in L2 when the next layer reads it
+
+// fn(c0, c1) over consecutive sample chunks of [s0, s1) of about kChunkRows rows each (a function
+// of A only, so the work split never depends on the thread count).
+template <typename F>
+void for_chunks(int32_t A, int32_t s0, int32_t s1, F&& fn) {
+  const int32_t per = std::max<int32_t>(1, kChunkRows / A);
+  for (int32_t c0 = s0; c0 < s1; c0 += per) fn(c0, std::min(s1, c0 + per));
+}
 
 using I64 = int64_t;
 
@@ -123,7 +133,7 @@ class MatPolicy final : public Policy {
   Buffer<float> shard_grads_[kShards];
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
-  Buffer<float> shard_scratch_[kShards];  // 3 * kObsChunk * O + 2 * kObsChunk: obs LN output, its grad, dx sink, stats sink
+  Buffer<float> shard_scratch_[kShards];  // 2 * kObsChunk * O + 2 * kObsChunk: obs LN output, its grad, stats
   Buffer<float> act_f_;
   Buffer<int32_t> act_i_;
   Buffer<uint8_t> act_u_;
@@ -152,7 +162,7 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     shard_grads_[s].resize(P);
     sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
     shard_dstd_[s].resize(static_cast<size_t>(K_));
-    shard_scratch_[s].resize(3 * static_cast<size_t>(kObsChunk) * O_ + 2 * kObsChunk);
+    shard_scratch_[s].resize(2 * static_cast<size_t>(kObsChunk) * O_ + 2 * kObsChunk);
   }
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
   act_f_.resize(sz.floats);
@@ -341,10 +351,12 @@ void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   if (gat_) build_transpose(in.graph, B * A_);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
-    encoder_forward(B, in.obs, in.graph, shard, s0, s1);
-    shift_actions(in.actions, in.actions_cont, s0, s1);
-    decoder_forward(B, s0, s1);
-    distribution_forward(B, in.avail, in.actions, in.actions_cont, s0, s1);
+    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
+      encoder_forward(B, in.obs, in.graph, shard, c0, c1);
+      shift_actions(in.actions, in.actions_cont, c0, c1);
+      decoder_forward(B, c0, c1);
+      distribution_forward(B, in.avail, in.actions, in.actions_cont, c0, c1);
+    });
   });
   const size_t N = static_cast<size_t>(B) * A_, per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
   if (out.logp) std::memcpy(out.logp, acts_.logp, sizeof(float) * N * per);
@@ -528,21 +540,18 @@ void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, i
   const size_t chunk = static_cast<size_t>(kObsChunk) * O_;
   float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
   float* dln = ln_out + chunk;                    // (kObsChunk, O)
-  float* dx = dln + chunk;                        // (kObsChunk, O) sink: obs needs no gradient
+  float* stats = dln + chunk;                     // (2, kObsChunk) the recompute's statistics (identical values)
   const float* obs = last_.obs;
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
     const int32_t n = std::min(kObsChunk, r1 - c0);
     const float* x = obs + static_cast<I64>(c0) * O_;
     const float* mean = acts_.obs_ln.mean + c0;
     const float* rstd = acts_.obs_ln.rstd + c0;
-    float* m2 = dx + chunk;  // the recompute's statistics go to a sink (identical values)
-    float* s2 = m2 + kObsChunk;
-    layernorm_forward(ln_out, m2, s2, x, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
+    layernorm_forward(ln_out, stats, stats + kObsChunk, x, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
     std::memset(dln, 0, sizeof(float) * static_cast<size_t>(n) * O_);
     linear_backward(dln, gw.obs_fc.W, gw.obs_fc.b, dobs_fc + static_cast<I64>(c0) * C_, ln_out, w_.obs_fc.W, n, O_,
                     C_, 0, n);
-    std::memset(dx, 0, sizeof(float) * static_cast<size_t>(n) * O_);
-    layernorm_backward(dx, gw.obs_ln.g, gw.obs_ln.b, dln, x, mean, rstd, w_.obs_ln.g, n, O_, 0, n);
+    layernorm_backward(/*dx=*/nullptr, gw.obs_ln.g, gw.obs_ln.b, dln, x, mean, rstd, w_.obs_ln.g, n, O_, 0, n);
   }
 }
 
@@ -551,11 +560,12 @@ void MatPolicy::backward(const float* dlogp, const float* dentropy, const float*
   const int32_t B = last_.batch;
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     shard_grads_[shard].zero();
-    const int32_t r0 = s0 * A_, r1 = s1 * A_;
-    zero_rows(acts_.grad.rep, C_, r0, r1);
-    decoder_backward(shard, B, dlogp, dentropy, s0, s1);
-    if (dvalue) value_head_backward(shard, B, dvalue, s0, s1);
-    encoder_backward(shard, B, s0, s1);
+    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
+      zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
+      decoder_backward(shard, B, dlogp, dentropy, c0, c1);
+      if (dvalue) value_head_backward(shard, B, dvalue, c0, c1);
+      encoder_backward(shard, B, c0, c1);
+    });
   });
   // shard gradients summed in shard order
   for (int s = 0; s < kShards; ++s) {
@@ -699,9 +709,12 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   have_eval_ = false;  // act() reuses evaluate()'s caches
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
-    const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
-    encoder_forward(B, obs, graph, shard, s0, s1);
-    for (int l = 0; l < cfg_.n_block; ++l) lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, r0, r1);
+    const int32_t N = B * A_;
+    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
+      encoder_forward(B, obs, graph, shard, c0, c1);
+      for (int l = 0; l < cfg_.n_block; ++l)
+        lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, c0 * A_, c1 * A_);
+    });
     for (int32_t i = 0; i < A_; ++i) decode_agent(B, i, avail, rng, deterministic, out, s0, s1);
   });
   if (out.value) std::memcpy(out.value, acts_.value, sizeof(float) * static_cast<size_t>(B) * A_);
