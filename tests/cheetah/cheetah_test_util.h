@@ -57,7 +57,7 @@ inline double reference_step(const mjModel* m, mjData* d, const CheetahConfig& c
   double sq = 0;
   for (int j = 0; j < kAgents; ++j) {
     const int u = actuator_of_agent(c, j);
-    if (u == c.disabled_actuator) {
+    if (actuator_disabled(c, u)) {
       d->ctrl[u] = 0;
       continue;
     }

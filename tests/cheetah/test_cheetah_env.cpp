@@ -261,6 +261,23 @@ TEST(CheetahEnv, DisabledJointGetsExactlyZeroCtrl) {
     }
 }
 
+TEST(CheetahEnv, SeveralDisabledJointsAccumulate) {
+  CheetahEnv env(cheetah_options(1, {{"disable_joint", "back_foot"}, {"disable_joint", "fore_thigh,fore_foot"}}), nullptr);
+  EXPECT_EQ(env.config().disabled_mask, (1u << 2) | (1u << 3) | (1u << 5));
+  Outputs o(1, env.spec().obs_dim);
+  env.reset(2, o.out);
+  std::vector<float> act(6, -0.6f);
+  env.step({nullptr, act.data()}, o.out);
+  for (int k = 0; k < 6; ++k) EXPECT_EQ(env.env_data(0)->ctrl[k], (k == 2 || k == 3 || k == 5) ? 0.0 : double(-0.6f)) << k;
+  bool listed = false;
+  for (const auto& [key, v] : env.describe()) listed |= key == "disable_joint" && v == "back_foot,fore_thigh,fore_foot";
+  EXPECT_TRUE(listed);
+  CheetahEnv none(cheetah_options(1, {{"disable_joint", "back_foot"}, {"disable_joint", "none"}}), nullptr);
+  EXPECT_EQ(none.config().disabled_mask, 0u);
+  EXPECT_TRUE(contains(error_of(cheetah_options(1, {{"disable_joint", "back_foot,none"}})), "disable_joint"));
+  EXPECT_TRUE(contains(error_of(cheetah_options(1, {{"disable_joint", "back_foot,"}})), "disable_joint"));
+}
+
 TEST(CheetahEnv, MaskedDisabledAgentHasZeroObsAndOnlySelfLoop) {
   // back_foot = actuator 2 (bfoot) = agent 0 in the MAMUJOCO map
   CheetahEnv env(cheetah_options(2, {{"disable_joint", "back_foot"}, {"mask_disabled_obs", "1"}, {"zscore", "0"}}),

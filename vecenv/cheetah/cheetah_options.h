@@ -1,6 +1,7 @@
 // Options of the cheetah env, parsed and validated from EnvOptions::kv (docs/cheetah.md).
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <utility>
 #include <vector>
@@ -11,8 +12,10 @@ enum class ActuatorMap { Mamujoco, Mat };
 
 struct CheetahConfig {
   int obsk = 0;                 // 0: own joint (MAT's train_mujoco.sh); 1: + neighbours' qpos
-  int disabled_actuator = -1;   // actuator index (XML order) held at zero torque; -1 = none
-  bool mask_disabled_obs = false;  // zero the disabled agent's obs and drop its graph edges
+  // Actuators (XML order) held at zero torque, bit u = actuator u; 0 = none. The paper disables
+  // one; repeated disable_joint keys (or a comma list) add more.
+  uint32_t disabled_mask = 0;
+  bool mask_disabled_obs = false;  // zero the disabled agents' obs and drop their graph edges
   bool agent_id = true;         // append the 6-dim agent one-hot (MAT)
   bool globals = true;          // append the 5 root globals (MAT)
   bool zscore = true;           // z-score each agent's obs vector and the state (MAT)
@@ -29,7 +32,9 @@ CheetahConfig parse_cheetah_options(const std::vector<std::pair<std::string, std
 int cheetah_local_width(int obsk);
 int cheetah_obs_width(const CheetahConfig& c);
 
-// The paper label of the disabled joint, or "none".
+bool actuator_disabled(const CheetahConfig& c, int act);
+
+// The paper labels of the disabled joints, comma-separated, or "none".
 std::string disabled_joint_name(const CheetahConfig& c);
 
 // The agent whose action drives actuator `act` under the config's map.

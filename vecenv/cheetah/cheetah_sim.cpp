@@ -53,8 +53,11 @@ CheetahEnv::CheetahEnv(const EnvOptions& opts, ThreadPool* pool)
   spec_.discrete = false;
   spec_.episode_limit = kEpisodeLimit;
   spec_.bootstrap_on_timeout = false;  // as MAT's default (no proper time limits); the trainer may override
-  const int disabled_agent = cfg_.disabled_actuator < 0 ? -1 : agent_of_actuator(cfg_, cfg_.disabled_actuator);
-  const bool drop = cfg_.mask_disabled_obs && disabled_agent >= 0;
+  // masked agents: those driving a disabled actuator, when mask_disabled_obs is on
+  for (int j = 0; j < kAgents; ++j) {
+    agent_actuator_[j] = actuator_of_agent(cfg_, j);
+    agent_masked_[j] = cfg_.mask_disabled_obs && actuator_disabled(cfg_, agent_actuator_[j]);
+  }
   // Neighbours on the chain, sorted by label (= agent id order); graph rows add the self-loop.
   bool adjacent[kAgents][kAgents] = {};
   for (const auto& [a, b] : kChainEdges) adjacent[a][b] = adjacent[b][a] = true;
@@ -63,10 +66,9 @@ CheetahEnv::CheetahEnv(const EnvOptions& opts, ThreadPool* pool)
     graph_row_len_[j] = 0;
     for (int k = 0; k < kAgents; ++k) {
       if (adjacent[j][k]) nbr_[j][nbr_count_[j]++] = k;
-      const bool edge = k == j || (adjacent[j][k] && !(drop && (j == disabled_agent || k == disabled_agent)));
+      const bool edge = k == j || (adjacent[j][k] && !agent_masked_[j] && !agent_masked_[k]);
       if (edge) graph_cols_[nnz_per_env_++] = k, ++graph_row_len_[j];
     }
-    agent_actuator_[j] = actuator_of_agent(cfg_, j);
   }
   env_data_.reserve(n_envs_);
   for (int e = 0; e < n_envs_; ++e) {
@@ -160,7 +162,7 @@ void CheetahEnv::step_env(int e, const float* act, const StepOut& out) {
     const float c = std::clamp(a, -1.0f, 1.0f);
     clipped += c != a;
     const int u = agent_actuator_[j];
-    if (u == cfg_.disabled_actuator) {
+    if (actuator_disabled(cfg_, u)) {
       d->ctrl[u] = 0;
       continue;
     }
@@ -220,9 +222,7 @@ void CheetahEnv::agent_obs(const mjData* d, int j, double* v) const {
     v[n++] = d->qvel[1];
   }
   while (n < pre_w) v[n++] = 0;  // zero pad to the widest agent
-  const bool masked = cfg_.mask_disabled_obs && cfg_.disabled_actuator >= 0 &&
-                      agent_actuator_[j] == cfg_.disabled_actuator;
-  if (masked) std::fill(v, v + pre_w, 0.0);
+  if (agent_masked_[j]) std::fill(v, v + pre_w, 0.0);
   if (cfg_.agent_id)
     for (int k = 0; k < kAgents; ++k) v[n++] = k == j;
   if (cfg_.zscore) zscore(v, n);
@@ -290,7 +290,7 @@ std::vector<std::pair<std::string, std::string>> CheetahEnv::describe() const {
           {"model", kModelName},
           {"joints", joints},
           {"actuator_gears", gears},
-          {"agents", agents},
+          {"agent_actuators", agents},
           {"actuator_map", cfg_.actuator_map == ActuatorMap::Mat ? "mat" : "mamujoco"},
           {"obsk", std::to_string(cfg_.obsk)},
           {"obs_layout", layout},

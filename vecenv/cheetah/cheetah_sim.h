@@ -53,6 +53,7 @@ class CheetahEnv final : public VecEnv {
   uint64_t env_offset_ = 0;
   int nnz_per_env_ = 0;
   std::array<int, kAgents> agent_actuator_{};     // (A) actuator driven by each agent
+  std::array<bool, kAgents> agent_masked_{};      // (A) obs zeroed and edges dropped
   std::array<int, kAgents> graph_row_len_{};      // (A) neighbours incl. self, per agent
   std::array<int, kAgents * 3> graph_cols_{};     // (nnz_per_env) local agent ids, rows sorted
   std::array<int, kAgents> nbr_count_{};          // (A) obsk=1 neighbours
