@@ -34,7 +34,9 @@ endif()
 
 # Per-file ISA flags for run-time dispatched kernels: files named *_avx2.cpp / *_avx512.cpp.
 set(MATGAT_AVX2_FLAGS -mavx2 -mfma -mf16c)
-set(MATGAT_AVX512_FLAGS -mavx512f -mavx512bw -mavx512dq -mavx512vl -mavx2 -mfma)
+# GCC 12's AVX-512 intrinsic headers trip -W(maybe-)uninitialized on their own undefined
+# pass-through operands (GCC PR 105593); the warning says nothing about our code there.
+set(MATGAT_AVX512_FLAGS -mavx512f -mavx512bw -mavx512dq -mavx512vl -mavx2 -mfma -Wno-uninitialized -Wno-maybe-uninitialized)
 function(matgat_simd_sources)
   foreach(f IN LISTS ARGN)
     if(f MATCHES "_avx512\\.cpp$")
