@@ -169,6 +169,11 @@ void CombatSim::set_order_idle(int e, int u) {
   unit_target_[static_cast<size_t>(e) * U_ + u] = -1;
 }
 
+void CombatSim::set_attack_move(int e, int u) {
+  unit_order_[static_cast<size_t>(e) * U_ + u] = kOrderAttackMove;
+  unit_target_[static_cast<size_t>(e) * U_ + u] = -1;
+}
+
 void CombatSim::refresh(const StepOut& out) {
   Scratch& s = *scratch_[0];
   for (int e = 0; e < E_; ++e) write_outputs(s, e, out);
@@ -851,7 +856,13 @@ void CombatSim::write_graph_bits(Scratch& s, int e) {
   p.n = 0;
   auto flush = [&]() {
     if (p.n == 0) return;
-    terrain_->blocked16(kSceneSight, p);
+    if (opt_.profile) {
+      const auto t0 = std::chrono::steady_clock::now();
+      terrain_->blocked16(kSceneSight, p);
+      s.stats.embree_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    } else {
+      terrain_->blocked16(kSceneSight, p);
+    }
     s.stats.rays += p.n;
     s.stats.ray_packets += 1;
     for (int k = 0; k < p.n; ++k)

@@ -69,6 +69,7 @@ class CombatSim {
   void set_unit(int e, int u, float x, float y, float hp, float shield, bool alive = true);
   void set_energy(int e, int u, float energy);
   void set_order_idle(int e, int u);  // an enemy stops its attack-move (a scripted target dummy)
+  void set_attack_move(int e, int u);  // an enemy resumes the map's attack-move order
   void refresh(const StepOut& out);
 
   // Read access for tests.
