@@ -147,7 +147,7 @@ void add_train(CLI::App& root, CommandTable& table) {
   c->add_option("--env-opt", a.env_opts, "extra env option key=value (repeatable; see `matgat info --env`)")
       ->delimiter(',');
   per_env(*c, a, "--steps,--num_env_steps", a.steps, &TrainConfig::steps, "total env steps",
-          "3m 1e6, other SMAC maps and cheetah 1e7")->check(CLI::Range(int64_t{1}, int64_t{1} << 40));
+          "3m 2e5, other SMAC maps and cheetah 1e7")->check(CLI::Range(int64_t{1}, int64_t{1} << 40));
   per_env(*c, a, "--envs,--n_rollout_threads", a.envs, &TrainConfig::envs, "parallel envs",
           "3m 8, SMAC 32, cheetah 40")->check(CLI::Range(1, 4096));
   per_env(*c, a, "--rollout,--episode_length", a.rollout, &TrainConfig::rollout, "steps per env per update", "100")

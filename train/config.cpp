@@ -11,7 +11,7 @@ const std::vector<EnvDefaults>& env_defaults_table() {
   static const std::vector<EnvDefaults> t = {
     // env               source                                                  steps    envs T   ep  mb  clip  lr    ent    gnorm pmask vmask  eval ev_ep ckpt
     {"smac:3m",          "matgat quick default (MAT has no 3m script; its PPO values from train_smac.sh)",
-                                                                                  1000000,  8, 100, 15, 1, 0.05f, 5e-4f, 0.01f, 10.f, true, false,  10, 32, 25},
+                                                                                   200000,  8, 100, 15, 1, 0.05f, 5e-4f, 0.01f, 10.f, true, false,  10, 32, 25},
     {"smac:6h_vs_8z",    "mat/scripts/train_smac.sh",                            10000000, 32, 100, 15, 1, 0.05f, 5e-4f, 0.01f, 10.f, true, false,  25, 32, 25},
     {"smac:*",           "mat/scripts/train_smac.sh values (no per-map script)",  10000000, 32, 100, 15, 1, 0.05f, 5e-4f, 0.01f, 10.f, true, false,  25, 32, 25},
     {"cheetah",          "mat/scripts/train_mujoco.sh (HalfCheetah-v2 6x1)",     10000000, 40, 100, 10, 40, 0.05f, 5e-5f, 0.001f, 0.5f, false, false, 25,  5, 25},

@@ -5,11 +5,21 @@
 
 namespace matgat {
 
-void ValueNorm::update(const float* x, size_t n) {
-  if (n == 0) return;
+void ValueNorm::moments(const float* x, size_t n, double* mean, double* mean_sq) {
   double s = 0, s2 = 0;
   for (size_t i = 0; i < n; ++i) s += x[i], s2 += static_cast<double>(x[i]) * x[i];
-  const double bm = s / static_cast<double>(n), bsq = s2 / static_cast<double>(n);
+  *mean = n ? s / static_cast<double>(n) : 0;
+  *mean_sq = n ? s2 / static_cast<double>(n) : 0;
+}
+
+void ValueNorm::update(const float* x, size_t n) {
+  if (n == 0) return;
+  double bm = 0, bsq = 0;
+  moments(x, n, &bm, &bsq);
+  update_moments(bm, bsq);
+}
+
+void ValueNorm::update_moments(double bm, double bsq) {
   running_mean = running_mean * beta + bm * (1.0 - beta);
   running_mean_sq = running_mean_sq * beta + bsq * (1.0 - beta);
   debias = debias * beta + 1.0 * (1.0 - beta);
@@ -55,18 +65,30 @@ void compute_gae(int32_t T, int32_t E, int32_t A, const GaeParams& p, const floa
   }
 }
 
-bool normalize_advantages(float* adv, const uint8_t* active, size_t n) {
-  double s = 0;
-  size_t k = 0;
+void advantage_sums(const float* adv, const uint8_t* active, size_t n, double sums[2]) {
+  sums[0] = sums[1] = 0;
   for (size_t i = 0; i < n; ++i)
-    if (active[i]) s += adv[i], ++k;
-  if (k == 0) return false;
-  const double mean = s / static_cast<double>(k);
+    if (active[i]) sums[0] += adv[i], sums[1] += 1;
+}
+
+double advantage_sq(const float* adv, const uint8_t* active, size_t n, double mean) {
   double ss = 0;
   for (size_t i = 0; i < n; ++i)
     if (active[i]) ss += (adv[i] - mean) * (adv[i] - mean);
-  const double inv = 1.0 / (std::sqrt(ss / static_cast<double>(k)) + 1e-5);
+  return ss;
+}
+
+void apply_advantage_norm(float* adv, size_t n, double mean, double std) {
+  const double inv = 1.0 / (std + 1e-5);
   for (size_t i = 0; i < n; ++i) adv[i] = static_cast<float>((adv[i] - mean) * inv);
+}
+
+bool normalize_advantages(float* adv, const uint8_t* active, size_t n) {
+  double sums[2];
+  advantage_sums(adv, active, n, sums);
+  if (sums[1] == 0) return false;
+  const double mean = sums[0] / sums[1];
+  apply_advantage_norm(adv, n, mean, std::sqrt(advantage_sq(adv, active, n, mean) / sums[1]));
   return true;
 }
 

@@ -22,6 +22,10 @@ struct ValueNorm {
 
   // One update from a batch of n returns (the mean over the whole batch, MAT's norm_axes = 1).
   void update(const float* x, size_t n);
+  // The same update from the batch's mean and mean-square (averaged over ranks first under MPI).
+  void update_moments(double batch_mean, double batch_mean_sq);
+  // Mean and mean-square of x (n), summed in double in index order.
+  static void moments(const float* x, size_t n, double* mean, double* mean_sq);
   double mean() const;
   double var() const;
   // (x - mean) / sqrt(var) into out (n); out may alias x.
@@ -55,6 +59,11 @@ void compute_gae(int32_t T, int32_t E, int32_t A, const GaeParams& p,
 // nanstd of the entries with active_masks == 1), then (A - mean) / (std + 1e-5) for all entries.
 // Returns false if no entry is active (advantages left unchanged).
 bool normalize_advantages(float* adv, const uint8_t* active, size_t n);
+// The same in three steps, so ranks can sum their partial statistics in between:
+// sums = {sum over active, active count}; then sq = sum over active of (a - mean)^2.
+void advantage_sums(const float* adv, const uint8_t* active, size_t n, double sums[2]);
+double advantage_sq(const float* adv, const uint8_t* active, size_t n, double mean);
+void apply_advantage_norm(float* adv, size_t n, double mean, double std);
 
 struct PpoLossParams {
   float clip = 0.05f;           // clip_param: the ratio clip and the value clip

@@ -58,7 +58,9 @@ Trainer::Trainer(const TrainConfig& cfg, const std::string& run_dir)
       run_dir_(run_dir),
       seed_(static_cast<uint64_t>(cfg.seed)),
       pool_(cfg.threads),
-      env_(build_env(cfg, cfg.envs, 0, &pool_)),
+      comm_(&Communicator::world()),
+      writes_(!run_dir.empty() && comm_->is_root()),
+      env_(build_env(cfg, cfg.envs, static_cast<uint64_t>(comm_->rank()) * static_cast<uint64_t>(cfg.envs), &pool_)),
       shape_(shape_of(env_->spec(), cfg, cfg.rollout, cfg.envs)),
       buf_(shape_),
       mb_(shape_, static_cast<int32_t>(cfg.samples_per_update() / cfg.num_mini_batch)) {
@@ -95,7 +97,7 @@ Trainer::Trainer(const TrainConfig& cfg, const std::string& run_dir)
   loss_params_.value_active_masks = cfg.value_active_masks;
   gae_params_ = {cfg.gamma, cfg.gae_lambda, cfg.bootstrap_on_timeout};
   tty_ = ::isatty(STDOUT_FILENO) && !std::getenv("CI");
-  if (!run_dir_.empty()) {
+  if (writes_) {
     std::filesystem::create_directories(run_dir_ + "/checkpoints");
     write_file_atomic(run_dir_ + "/config.json", config_to_json(cfg_));
   }
@@ -112,9 +114,11 @@ void Trainer::collect_rollout() {
   it_episodes_ = 0;
   it_wins_ = it_return_ = it_length_ = 0;
   const uint64_t policy_seed = mix_seed(seed_, kSaltPolicy);
+  const uint64_t env_offset = static_cast<uint64_t>(comm_->rank()) * static_cast<uint64_t>(E);
+  const int64_t vstep = update_ * T;  // vector steps taken before this rollout
   for (int32_t t = 0; t < T; ++t) {
     const double t0 = now_s();
-    const ActRng rng{policy_seed, 0, static_cast<uint64_t>(env_steps_ / E + t)};
+    const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + t)};
     policy_->act(E, buf_.obs(t), buf_.avail(t), buf_.graph(t), rng, false, buf_.act_out(t));
     const double t1 = now_s();
     env_->step(buf_.actions_in(t), buf_.step_out(t));
@@ -133,7 +137,7 @@ void Trainer::collect_rollout() {
   }
   // bootstrap values of the state after the last step
   const double t0 = now_s();
-  const ActRng rng{policy_seed, 0, static_cast<uint64_t>(env_steps_ / E + T)};
+  const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + T)};
   policy_->act(E, buf_.obs(T), buf_.avail(T), buf_.graph(T), rng, true, buf_.act_out(T));
   t_infer_ += now_s() - t0;
 }
@@ -144,7 +148,16 @@ void Trainer::compute_targets() {
   else std::memcpy(buf_.value_denorm_.data(), buf_.value_.data(), all * sizeof(float));
   compute_gae(shape_.T, shape_.E, shape_.A, gae_params_, buf_.value_denorm_.data(), buf_.reward_.data(),
               buf_.terminated_.data(), buf_.truncated_.data(), buf_.returns_.data(), buf_.adv_.data());
-  normalize_advantages(buf_.adv_.data(), buf_.active_.data(), static_cast<size_t>(shape_.T) * shape_.E * shape_.A);
+  // advantage normalisation over every rank's buffer (MAT: the whole buffer, active agents only)
+  const size_t n = static_cast<size_t>(shape_.T) * shape_.E * shape_.A;
+  double sums[2];
+  advantage_sums(buf_.adv_.data(), buf_.active_.data(), n, sums);
+  comm_->allreduce_sum(sums, 2);
+  if (sums[1] == 0) return;
+  const double mean = sums[0] / sums[1];
+  double sq = advantage_sq(buf_.adv_.data(), buf_.active_.data(), n, mean);
+  comm_->allreduce_sum(&sq, 1);
+  apply_advantage_norm(buf_.adv_.data(), n, mean, std::sqrt(sq / sums[1]));
 }
 
 void Trainer::guard_finite(std::span<const float> x, const char* what, int32_t epoch, int32_t mb) const {
@@ -170,7 +183,13 @@ UpdateStats Trainer::update() {
       // MAT updates the value normaliser with every minibatch's returns, then normalises them
       float* target = scratch_target_.data();
       if (cfg_.value_norm) {
-        vn_.update(mb_.returns.data(), BA);
+        double mom[2];
+        ValueNorm::moments(mb_.returns.data(), BA, &mom[0], &mom[1]);
+        if (comm_->size() > 1) {
+          comm_->allreduce_sum(mom, 2);
+          mom[0] /= comm_->size(), mom[1] /= comm_->size();
+        }
+        vn_.update_moments(mom[0], mom[1]);
         vn_.normalize(mb_.returns.data(), BA, target);
       } else {
         std::memcpy(target, mb_.returns.data(), BA * sizeof(float));
@@ -186,6 +205,7 @@ UpdateStats Trainer::update() {
       std::span<float> g = policy_->grads();
       std::memset(g.data(), 0, g.size() * sizeof(float));
       policy_->backward(mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data());
+      if (comm_->size() > 1) comm_->allreduce_mean(g.data(), g.size());  // decentralised distributed PPO
       guard_finite(g, "gradient", epoch, m);
       const double gn = clip_grad_norm(g, cfg_.max_grad_norm);
       adam_.step(policy_->params(), g);
@@ -222,7 +242,7 @@ double Trainer::batch_loss() {
 }
 
 void Trainer::finish_iteration() {
-  env_steps_ += cfg_.samples_per_update();
+  env_steps_ += global_samples();
   episodes_ += it_episodes_;
   ++update_;
   buf_.carry_last_slot();
@@ -294,24 +314,28 @@ void Trainer::restore(const CheckpointData& d) {
   seed_ = d.seed;
   wall_before_ = d.wall_seconds;
   reset_envs();
-  if (!run_dir_.empty() && std::filesystem::exists(run_dir_ + "/progress.csv")) {
+  if (writes_ && std::filesystem::exists(run_dir_ + "/progress.csv")) {
     history_ = read_progress_csv(run_dir_ + "/progress.csv", update_);
     write_progress_csv(run_dir_ + "/progress.csv", history_);
   }
 }
 
 void Trainer::save_checkpoint_now() {
-  if (run_dir_.empty()) return;
+  if (!writes_) return;
   save_checkpoint(checkpoint_path(run_dir_, update_), snapshot());
   prune_checkpoints(run_dir_, cfg_.keep_checkpoints);
 }
 
 void Trainer::record(const UpdateStats& u, double wall_update, const EvalSummary* ev) {
+  // every rank's finished episodes
+  double ep[4] = {static_cast<double>(it_episodes_), it_wins_, it_return_, it_length_};
+  comm_->allreduce_sum(ep, 4);
+  it_episodes_ = static_cast<int64_t>(ep[0]), it_wins_ = ep[1], it_return_ = ep[2], it_length_ = ep[3];
   MetricsRow r;
   r.update = update_;
   r.env_steps = env_steps_;
   r.wall_s = wall_before_ + now_s() - start_wall_;
-  r.sps = wall_update > 0 ? static_cast<double>(cfg_.samples_per_update()) / wall_update : 0;
+  r.sps = wall_update > 0 ? static_cast<double>(global_samples()) / wall_update : 0;
   r.episodes = it_episodes_;
   const double ne = static_cast<double>(it_episodes_);
   r.win_rate = it_episodes_ ? it_wins_ / ne : NAN;
@@ -324,7 +348,7 @@ void Trainer::record(const UpdateStats& u, double wall_update, const EvalSummary
   r.eval_return = ev ? ev->mean_return : NAN;
   r.t_sim = t_sim_, r.t_infer = t_infer_, r.t_update = t_update_;
   history_.push_back(r);
-  if (run_dir_.empty()) return;
+  if (!writes_) return;
   csv_.append(r);
   const double wt = wall_clock();
   const int64_t st = env_steps_;
@@ -345,18 +369,20 @@ void Trainer::record(const UpdateStats& u, double wall_update, const EvalSummary
 }
 
 void Trainer::print_progress(const MetricsRow& r, bool final_line) {
-  if (!cfg_.progress) return;
+  if (!cfg_.progress || !comm_->is_root()) return;
   const double done = static_cast<double>(r.env_steps - steps_at_start_);
   const double elapsed = r.wall_s - wall_before_;
   const double eta = done > 0 ? elapsed / done * static_cast<double>(std::max<int64_t>(cfg_.steps - r.env_steps, 0)) : 0;
-  char line[512];
-  int n = std::snprintf(line, sizeof line, "update %lld/%lld  steps %lld  %.0f sps  win %.2f  ret %.2f  pi %.4f  v %.4f  ent %.3f  kl %.4f",
-                        static_cast<long long>(r.update), static_cast<long long>(cfg_.total_updates()),
-                        static_cast<long long>(r.env_steps), r.sps, r.win_rate, r.episodic_return, r.policy_loss,
+  char line[512], win[32] = "";
+  if (env_->spec().name.rfind("smac:", 0) == 0) std::snprintf(win, sizeof win, "  win %.2f", r.win_rate);
+  int n = std::snprintf(line, sizeof line, "update %lld/%lld  steps %lld  %.0f sps%s  ret %.2f  pi %.4f  v %.4f  ent %.3f  kl %.4f",
+                        static_cast<long long>(r.update), static_cast<long long>(total_updates()),
+                        static_cast<long long>(r.env_steps), r.sps, win, r.episodic_return, r.policy_loss,
                         r.value_loss, r.entropy, r.approx_kl);
   if (std::isfinite(r.eval_win_rate) && n > 0 && n < static_cast<int>(sizeof line))
-    n += std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  eval win %.2f ret %.2f", r.eval_win_rate,
-                       r.eval_return);
+    n += win[0] ? std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  eval win %.2f ret %.2f",
+                                r.eval_win_rate, r.eval_return)
+                : std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  eval ret %.2f", r.eval_return);
   if (n > 0 && n < static_cast<int>(sizeof line))
     std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  ETA %dm%02ds", static_cast<int>(eta) / 60,
                   static_cast<int>(eta) % 60);
@@ -366,7 +392,7 @@ void Trainer::print_progress(const MetricsRow& r, bool final_line) {
 }
 
 void Trainer::write_report(const EvalSummary* final_eval) {
-  if (run_dir_.empty()) return;
+  if (!writes_) return;
   const double wall = history_.empty() ? 0 : history_.back().wall_s;
   const std::string title = cat("matgat ", cfg_.model, " on ", cfg_.env, " (seed ", cfg_.seed, ")");
   write_file_atomic(run_dir_ + "/report.html", render_report(title, config_to_json(cfg_), history_, final_eval, wall));
@@ -375,11 +401,12 @@ void Trainer::write_report(const EvalSummary* final_eval) {
 void Trainer::run(const std::function<void(int64_t)>& after_update) {
   start_wall_ = now_s();
   steps_at_start_ = env_steps_;
-  if (!run_dir_.empty()) {
+  if (writes_) {
     csv_.open(run_dir_ + "/progress.csv");
     tb_.open(run_dir_);
   }
-  const int64_t total = cfg_.total_updates();
+  install_stop_signal_handlers();
+  const int64_t total = total_updates();
   EvalSummary last_eval;
   bool have_eval = false;
   while (update_ < total) {
@@ -403,6 +430,15 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
       reset_envs();
     }
     if (after_update) after_update(update_);
+    // Ctrl-C / SIGTERM: every rank stops at this update, with a checkpoint to resume from
+    if (!last && comm_->any(stop_requested())) {
+      ++env_resets_;
+      save_checkpoint_now();
+      if (comm_->is_root())
+        std::printf("\nstopped at update %lld; continue with: matgat train --resume %s\n",
+                    static_cast<long long>(update_), run_dir_.c_str());
+      break;
+    }
   }
   write_report(have_eval ? &last_eval : nullptr);
   csv_.close();

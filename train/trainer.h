@@ -15,6 +15,7 @@
 #include "model/policy.h"
 #include "train/checkpoint.h"
 #include "train/config.h"
+#include "train/dist/comm.h"
 #include "train/metrics.h"
 #include "train/optim.h"
 #include "train/ppo.h"
@@ -37,7 +38,10 @@ class Trainer {
   Trainer(const TrainConfig& cfg, const std::string& run_dir);
   ~Trainer();
 
-  // Trains until cfg.steps env steps; `after_update(update)` runs after each update is fully
+  // Env steps of one update over all ranks.
+  int64_t global_samples() const { return cfg_.samples_per_update() * comm_->size(); }
+  int64_t total_updates() const { return (cfg_.steps + global_samples() - 1) / global_samples(); }
+  // Trains until cfg.steps env steps (over all ranks); stops early, with a checkpoint, on SIGINT/SIGTERM; `after_update(update)` runs after each update is fully
   // recorded (tests use it to stop or kill a run).
   void run(const std::function<void(int64_t)>& after_update = {});
 
@@ -82,6 +86,8 @@ class Trainer {
   std::string run_dir_;
   uint64_t seed_ = 0;
   ThreadPool pool_;
+  Communicator* comm_;  // the process group (one process without mpirun)
+  bool writes_ = false; // this process writes the run directory (rank 0 with a run_dir)
   std::unique_ptr<VecEnv> env_;
   std::unique_ptr<VecEnv> eval_env_;
   std::unique_ptr<Policy> policy_;
