@@ -37,11 +37,10 @@ bool ends_with(const std::string& s, const std::string& suffix) {
 
 #ifdef MATGAT_HAVE_CHEETAH_RENDER
 int render_cheetah_gif(const RenderArgs& a) {
-  if (!a.checkpoint.empty())
-    throw Error(cat("--checkpoint '", a.checkpoint, "': rendering a trained policy needs the trainer (issue 7), not built yet"));
   if (!ends_with(a.out, ".gif")) throw Error(cat("--out '", a.out, "': expected a .gif file for the cheetah"));
   render::CheetahRenderOptions o;
   o.policy = a.policy;
+  o.checkpoint = a.checkpoint;
   o.disable_joint = a.disable_joint;
   o.seed = static_cast<uint64_t>(a.seed);
   o.episodes = a.episodes;
@@ -64,12 +63,11 @@ int render_cheetah_gif(const RenderArgs&) { return not_built_yet("matgat render 
 
 #ifdef MATGAT_HAVE_REPLAY
 int render_smac_replay(const RenderArgs& a) {
-  if (!a.checkpoint.empty())
-    throw Error(cat("--checkpoint '", a.checkpoint, "': rendering a trained policy needs the trainer (issue 7), not built yet"));
   if (!ends_with(a.out, ".html")) throw Error(cat("--out '", a.out, "': expected an .html file for a battle replay"));
   render::ReplayOptions o;
   o.map = a.env.substr(5);
   o.policy = a.policy;
+  o.checkpoint = a.checkpoint;
   o.graph = a.graph;
   o.seed = static_cast<uint64_t>(a.seed);
   o.episodes = a.episodes;

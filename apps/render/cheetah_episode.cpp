@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <vector>
 
+#include "apps/render/action_source.h"
 #include "apps/render/cheetah_render.h"
 #include "core/error.h"
 #include "core/rng.h"
@@ -36,37 +37,47 @@ struct OneEnvBuffers {
   EpisodeInfo info;
 };
 
-void choose_actions(const std::string& policy, Rng& rng, std::vector<float>& a) {
-  for (float& v : a) v = policy == "zero" ? 0.0f : rng.uniform(-1.0f, 1.0f);
-}
+// The cheetah's fixed graph (the kinematic chain) as the model sees it, built by the env.
+struct ChainGraph {
+  explicit ChainGraph(int A) : row_ptr(static_cast<size_t>(A) + 1), col_idx(static_cast<size_t>(A) * A) {}
+  std::vector<int32_t> row_ptr, col_idx;
+};
 
 }  // namespace
 
 CheetahRenderResult render_cheetah(const CheetahRenderOptions& opt) {
-  if (opt.policy != "random" && opt.policy != "zero")
-    throw_config_error("policy", opt.policy, "random or zero for the cheetah (or --checkpoint)");
   EnvOptions eo;
   eo.id = "cheetah";
   eo.num_envs = 1;
+  std::unique_ptr<ActionSource> source;
+  if (!opt.checkpoint.empty()) {
+    CheckpointEnv trained;
+    source = make_checkpoint_source(opt.checkpoint, "cheetah", &trained);
+    eo.kv = trained.env_opts;  // the training-time disabled joint is not applied: eval runs all joints
+  }
   if (opt.disable_joint != "none") eo.kv.emplace_back("disable_joint", opt.disable_joint);
   auto env = make_cheetah_env(eo, nullptr);
   auto* cheetah = dynamic_cast<cheetah::CheetahEnv*>(env.get());
   MATGAT_CHECK(cheetah != nullptr, "make_cheetah_env did not return a CheetahEnv");
+  if (!source) source = make_scripted_source(opt.policy, env->spec(), opt.seed);
   OneEnvBuffers buf(env->spec());
+  ChainGraph graph(env->spec().n_agents);
   CheetahRenderer renderer(cheetah->model(), opt.width, opt.height);
-  Rng rng(opt.seed, rng_stream(RngDomain::Policy, 0));
 
   CheetahRenderResult result;
   result.frames.width = opt.width;
   result.frames.height = opt.height;
   result.frames.delay_cs = 5;  // one env step = 0.05 s of simulated time
-  const StepOut out = buf.out();
+  StepOut out = buf.out();
+  const int A = env->spec().n_agents;
+  out.graph = {A, A * A, graph.row_ptr.data(), graph.col_idx.data()};
+  int64_t step = 0;
   env->reset(opt.seed, out);
   for (int ep = 0; ep < opt.episodes; ++ep) {
     if (ep > 0) env->reset(opt.seed + static_cast<uint64_t>(ep), out);
     double ret = 0;
     for (int t = 0; t < opt.max_steps; ++t) {
-      choose_actions(opt.policy, rng, buf.action);
+      source->choose(buf.obs.data(), nullptr, out.graph.view(), static_cast<uint64_t>(step++), nullptr, buf.action.data());
       ActionsIn in;
       in.continuous = buf.action.data();
       env->step(in, out);

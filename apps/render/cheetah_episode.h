@@ -10,6 +10,7 @@ namespace matgat::render {
 
 struct CheetahRenderOptions {
   std::string policy = "random";     // random | zero
+  std::string checkpoint;            // play this trained policy greedily instead (file or run dir)
   std::string disable_joint = "none";
   uint64_t seed = 1;
   int episodes = 1;

@@ -1,5 +1,7 @@
 #include "apps/render/replay.h"
 
+#include "apps/render/action_source.h"
+
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <vector>
@@ -93,23 +95,6 @@ json frame_json(const combat::CombatSim& sim, const OneEnv& env, const std::vect
           {"edges", edges}, {"r", std::round(env.reward * 1000) / 1000}, {"ret", std::round(ret * 1000) / 1000}};
 }
 
-void choose_actions(const std::string& policy, Rng& rng, OneEnv& env) {
-  for (int i = 0; i < env.A; ++i) {
-    const uint8_t* av = env.avail.data() + static_cast<size_t>(i) * env.K;
-    int n = 0;
-    for (int k = 0; k < env.K; ++k) n += av[k];
-    int pick = 0;
-    if (policy == "stop") {
-      pick = av[1] ? 1 : 0;
-    } else {
-      int r = static_cast<int>(rng.below(static_cast<uint32_t>(n)));
-      for (int k = 0; k < env.K; ++k)
-        if (av[k] && r-- == 0) pick = k;
-    }
-    env.actions[static_cast<size_t>(i)] = pick;
-  }
-}
-
 std::string outcome_of(const EpisodeInfo& info) {
   if (info.won) return "won";
   if (info.timeout) return "timeout";
@@ -119,22 +104,30 @@ std::string outcome_of(const EpisodeInfo& info) {
 }  // namespace
 
 Replay record_smac_replay(const ReplayOptions& opt) {
-  if (opt.policy != "random" && opt.policy != "stop")
-    throw_config_error("policy", opt.policy, "random or stop for smac maps (or --checkpoint)");
   EnvOptions eo;
   eo.id = "smac:" + opt.map;
   eo.num_envs = 1;
-  eo.kv = {{"graph", opt.graph}};
+  std::unique_ptr<ActionSource> source;
+  if (!opt.checkpoint.empty()) {
+    // The env as the policy was trained on it (its graph mode included).
+    CheckpointEnv trained;
+    source = make_checkpoint_source(opt.checkpoint, eo.id, &trained);
+    eo.kv = trained.env_opts;
+  }
+  bool has_graph = false;
+  for (const auto& [k, v] : eo.kv) has_graph |= k == "graph";
+  if (!has_graph) eo.kv.emplace_back("graph", opt.graph);
   auto env = make_combat_env(eo, nullptr);
   const combat::CombatSim* sim = combat_sim_of(env.get());
   MATGAT_CHECK(sim != nullptr, "make_combat_env did not return the combat simulator");
+  if (!source) source = make_scripted_source(opt.policy, env->spec(), opt.seed);
   OneEnv one(env->spec());
   const StepOut out = one.out();
-  Rng rng(opt.seed, rng_stream(RngDomain::Policy, 0));
   const int U = sim->map().n_units;
 
   json frames = json::array(), outcomes = json::array();
   Replay replay;
+  int64_t step = 0;
   env->reset(opt.seed, out);
   for (int ep = 0; ep < opt.episodes; ++ep) {
     double ret = 0;
@@ -142,7 +135,8 @@ Replay record_smac_replay(const ReplayOptions& opt) {
     for (int t = 1;; ++t) {
       const std::vector<float> prev_cd(sim->unit_cooldown(), sim->unit_cooldown() + U);
       const std::vector<float> prev_energy(sim->unit_energy(), sim->unit_energy() + U);
-      choose_actions(opt.policy, rng, one);
+      source->choose(one.obs.data(), one.avail.data(), out.graph.view(), static_cast<uint64_t>(step++),
+                     one.actions.data(), nullptr);
       ActionsIn in;
       in.discrete = one.actions.data();
       env->step(in, out);
@@ -159,7 +153,7 @@ Replay record_smac_replay(const ReplayOptions& opt) {
   }
   replay.frames = static_cast<int>(frames.size());
   json data = map_json(*sim);
-  data["policy"] = opt.policy;
+  data["policy"] = source->describe();
   data["graph"] = opt.graph;
   data["seed"] = opt.seed;
   data["frames"] = std::move(frames);

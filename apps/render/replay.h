@@ -11,6 +11,7 @@ namespace matgat::render {
 struct ReplayOptions {
   std::string map = "3m";          // SMAC map name
   std::string policy = "random";   // random (uniform over available actions) | stop
+  std::string checkpoint;          // play this trained policy greedily instead (file or run dir)
   std::string graph = "sight";     // the agent graph drawn on request: sight | full | los
   uint64_t seed = 1;
   int episodes = 1;

@@ -13,6 +13,10 @@
 #include "apps/render/replay.h"
 #include "core/atomic_file.h"
 #include "core/error.h"
+#ifdef MATGAT_HAVE_TRAINER
+#include "train/config.h"
+#include "train/trainer.h"
+#endif
 
 namespace matgat::render {
 namespace {
@@ -163,6 +167,49 @@ TEST(RenderCommand, BadInputLeavesNoFile) {
   EXPECT_TRUE(std::filesystem::is_empty(dir)) << dir;
   std::filesystem::remove_all(dir);
 }
+
+#ifdef MATGAT_HAVE_TRAINER
+// A few real PPO updates on 3m, checkpointed into `dir`.
+void train_tiny_3m(const std::string& dir) {
+  TrainConfig c = default_config("smac:3m");
+  c.envs = 2, c.rollout = 8, c.steps = 32, c.ppo_epoch = 2, c.num_mini_batch = 1, c.threads = 1;
+  c.n_embd = 16, c.eval_episodes = 0, c.checkpoint_interval = 1, c.progress = false, c.seed = 5;
+  Trainer t(c, dir);
+  t.run();
+}
+
+TEST(Replay, PlaysACheckpointGreedilyAndRejectsBadOnes) {
+  const std::string dir = temp_dir();
+  train_tiny_3m(dir + "/run");
+  ReplayOptions o;
+  o.map = "3m";
+  o.checkpoint = dir + "/run";
+  const Replay a = record_smac_replay(o), b = record_smac_replay(o);
+  EXPECT_GT(a.frames, 1);
+  EXPECT_EQ(a.html, b.html);  // greedy play is deterministic
+  EXPECT_NE(data_of(a.html)["policy"].get<std::string>().find("checkpoint"), std::string::npos);
+  // Another map than the one trained on.
+  o.map = "8m";
+  try {
+    record_smac_replay(o);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("trained on smac:3m, not smac:8m"), std::string::npos) << e.what();
+  }
+  // A corrupt checkpoint file is named in the error.
+  const std::string bad = dir + "/bad.bin";
+  write_file_atomic(bad, std::string_view("MATGATCK this is not a checkpoint"));
+  o.map = "3m";
+  o.checkpoint = bad;
+  try {
+    record_smac_replay(o);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("bad.bin"), std::string::npos) << e.what();
+  }
+  std::filesystem::remove_all(dir);
+}
+#endif
 
 }  // namespace
 }  // namespace matgat::render
