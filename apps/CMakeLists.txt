@@ -7,7 +7,7 @@ target_link_libraries(matgat_config_file PUBLIC matgat_flags matgat_core nlohman
 
 add_executable(matgat main.cpp ${MATGAT_COMMAND_SOURCES})
 target_link_libraries(matgat PRIVATE matgat_flags matgat_config_file matgat_core matgat_vecenv matgat_bench_support matgat_dist matgat_render CLI11::CLI11 nlohmann_json::nlohmann_json)
-foreach(part matgat_model matgat_train)
+foreach(part matgat_model matgat_train matgat_bench_kernels)
   if(TARGET ${part})
     target_link_libraries(matgat PRIVATE ${part})
   endif()

@@ -1,19 +1,104 @@
-// Multi-head attention at L = A <= 64 agents: the reference loops at the baseline ISA.
+// Multi-head attention through Eigen products on strided per-head views (q/k/v rows of width C,
+// head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
+// (agents per env) use a stack tile for the L x L score gradient; longer ones, and
+// MATGAT_SIMD=scalar, take the reference loops. The decode step is the reference's online
+// softmax (O(i·C) per call, already the cost bound).
 #include "kernels/attention.h"
 
+#include <Eigen/Core>
+#include <cmath>
+
+#include "core/cpu.h"
 #include "kernels/ref/attention_ref.h"
+#include "kernels/simd_math_avx2.h"
 
 namespace matgat {
+namespace {
+
+using MatR = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using Stride = Eigen::OuterStride<>;
+using HeadView = Eigen::Map<MatR, 0, Stride>;        // (L, D) with row stride C
+using CHeadView = Eigen::Map<const MatR, 0, Stride>;  // (L, D) with row stride C
+using Tile = Eigen::Map<MatR>;                        // (L, L)
+using CTile = Eigen::Map<const MatR>;
+
+constexpr int32_t kMaxFastL = 64;
+
+// a[0..n) = softmax(a[0..n)), a[n..L) = 0
+void softmax_row(float* a, int32_t n, int32_t L) {
+  float m = a[0];
+  for (int32_t j = 1; j < n; ++j) m = a[j] > m ? a[j] : m;
+  const __m256 vm = _mm256_set1_ps(m);
+  __m256 vs = _mm256_setzero_ps();
+  int32_t j = 0;
+  for (; j + 8 <= n; j += 8) {
+    const __m256 e = simd_avx2::exp_ps(_mm256_sub_ps(_mm256_loadu_ps(a + j), vm));
+    _mm256_storeu_ps(a + j, e);
+    vs = _mm256_add_ps(vs, e);
+  }
+  alignas(32) float lane[8];
+  _mm256_store_ps(lane, vs);
+  float sum = ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
+  for (; j < n; ++j) sum += (a[j] = std::exp(a[j] - m));
+  const float inv = 1.f / sum;
+  for (j = 0; j < n; ++j) a[j] *= inv;
+  for (j = n; j < L; ++j) a[j] = 0.f;
+}
+
+bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
+
+}  // namespace
 
 void attention_forward(float* out, float* att, const float* q, const float* k, const float* v, int32_t B, int32_t L,
                        int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1) {
-  ref::attention_forward(out, att, q, k, v, B, L, H, D, causal, b0, b1);
+  if (!use_fast(L)) return ref::attention_forward(out, att, q, k, v, B, L, H, D, causal, b0, b1);
+  const int32_t C = H * D;
+  const float scale = 1.f / std::sqrt(float(D));
+  for (int32_t b = b0; b < b1; ++b)
+    for (int32_t h = 0; h < H; ++h) {
+      const int64_t o = int64_t(b) * L * C + h * D;
+      const CHeadView Q(q + o, L, D, Stride(C)), K(k + o, L, D, Stride(C)), V(v + o, L, D, Stride(C));
+      float* a = att + (int64_t(b) * H + h) * L * L;  // (L, L)
+      Tile A(a, L, L);
+      // scores, masked row softmax, weighted values
+      A.noalias() = (Q * K.transpose()) * scale;
+      for (int32_t i = 0; i < L; ++i) softmax_row(a + int64_t(i) * L, causal ? i + 1 : L, L);
+      HeadView(out + o, L, D, Stride(C)).noalias() = A * V;
+    }
 }
+
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                         const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D, bool causal,
                         int32_t b0, int32_t b1) {
-  ref::attention_backward(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
+  if (!use_fast(L)) return ref::attention_backward(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
+  const int32_t C = H * D;
+  const float scale = 1.f / std::sqrt(float(D));
+  alignas(64) float ds[kMaxFastL * kMaxFastL];  // (L, L) score gradient tile
+  for (int32_t b = b0; b < b1; ++b)
+    for (int32_t h = 0; h < H; ++h) {
+      const int64_t o = int64_t(b) * L * C + h * D;
+      const CHeadView Q(q + o, L, D, Stride(C)), K(k + o, L, D, Stride(C)), V(v + o, L, D, Stride(C));
+      const CHeadView dO(dout + o, L, D, Stride(C));
+      const float* a = att + (int64_t(b) * H + h) * L * L;  // (L, L)
+      const CTile A(a, L, L);
+      Tile dS(ds, L, L);
+      // dP = dO V^T, then through the softmax: dS = A .* (dP - rowsum(A .* dP)) * scale
+      dS.noalias() = dO * V.transpose();
+      for (int32_t i = 0; i < L; ++i) {
+        float* r = ds + int64_t(i) * L;
+        const float* ar = a + int64_t(i) * L;
+        const int32_t n = causal ? i + 1 : L;
+        float dot = 0.f;
+        for (int32_t j = 0; j < n; ++j) dot += ar[j] * r[j];
+        for (int32_t j = 0; j < n; ++j) r[j] = ar[j] * (r[j] - dot) * scale;
+        for (int32_t j = n; j < L; ++j) r[j] = 0.f;
+      }
+      if (dv) HeadView(dv + o, L, D, Stride(C)).noalias() += A.transpose() * dO;
+      if (dq) HeadView(dq + o, L, D, Stride(C)).noalias() += dS * K;
+      if (dk) HeadView(dk + o, L, D, Stride(C)).noalias() += dS.transpose() * Q;
+    }
 }
+
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
                            int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
   ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);

@@ -4,6 +4,7 @@
 
 #include "kernels/gat.h"
 #include "kernels/gat_simd.h"
+#include "kernels/simd_math_avx2.h"
 
 namespace matgat::detail {
 namespace {
@@ -18,6 +19,9 @@ inline V vload(const float* p) { return _mm256_loadu_ps(p); }
 inline void vstore(float* p, V v) { _mm256_storeu_ps(p, v); }
 inline V vfma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
 inline V vadd(V a, V b) { return _mm256_add_ps(a, b); }
+inline V vsub(V a, V b) { return _mm256_sub_ps(a, b); }
+inline V vmul(V a, V b) { return _mm256_mul_ps(a, b); }
+inline V vexp(V x) { return simd_avx2::exp_ps(x); }
 inline __m256i tail_mask(int n) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - n)); }
 inline V vload_n(const float* p, int n) { return _mm256_maskload_ps(p, tail_mask(n)); }
 inline void vstore_n(float* p, V v, int n) { _mm256_maskstore_ps(p, tail_mask(n), v); }

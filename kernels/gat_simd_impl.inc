@@ -1,8 +1,9 @@
 // The fused GAT kernels, written once over a small vector vocabulary that gat_avx2.cpp and
-// gat_avx512.cpp define (V, kW, vzero, vset1, vload, vstore, vfma, vload_n, vstore_n, vhsum)
+// gat_avx512.cpp define (V, kW, vzero, vset1, vload, vstore, vfma, vadd, vsub, vmul, vexp, vload_n,
+// vstore_n, vhsum)
 // before including this file inside an anonymous namespace, so each TU keeps its own copy (no
 // inline or template symbols are shared between ISAs). Features are SIMD; per-edge scalars
-// (scores, exp, softmax) are scalar: rows are short (<= 64 edges).
+// scores are scalar gathers; exp and softmax are vectorised over a row's (edges x heads) block.
 
 constexpr int kAcc = 4;  // accumulators per feature chunk: a chunk is kAcc * kW features
 
@@ -51,20 +52,53 @@ inline float dot(const float* a, const float* b, int32_t F) {
 
 inline float leaky(float x) { return x > 0.f ? x : kSlope * x; }
 
-// alpha[p*H+h] for the edges of row i: LeakyReLU scores then their softmax
-inline void row_softmax(float* alpha, const float* s_l, const float* s_r, const int32_t* col, int32_t i, int32_t p0,
-                        int32_t p1, int32_t h, int32_t H) {
-  float m = -INFINITY;
-  const float sl = s_l[int64_t(i) * H + h];
+// alpha[p*H+h] for the edges of row i, every head at once: LeakyReLU scores (scalar gathers),
+// then exp and normalisation vectorised over the row's contiguous (edges x heads) block. When H
+// divides the vector width, lane l of every vector belongs to head l % H.
+inline void row_softmax_all_heads(float* alpha, const float* s_l, const float* s_r, const int32_t* col, int32_t i,
+                                  int32_t p0, int32_t p1, int32_t H) {
+  float m[kW], sum[kW];
+  for (int32_t h = 0; h < H; ++h) m[h] = -INFINITY, sum[h] = 0.f;
+  const float* sli = s_l + int64_t(i) * H;  // (H)
   for (int32_t p = p0; p < p1; ++p) {
-    const float e = leaky(sl + s_r[int64_t(col[p]) * H + h]);
-    alpha[int64_t(p) * H + h] = e;
-    m = e > m ? e : m;
+    const float* srj = s_r + int64_t(col[p]) * H;  // (H)
+    for (int32_t h = 0; h < H; ++h) {
+      const float e = leaky(sli[h] + srj[h]);
+      alpha[int64_t(p) * H + h] = e;
+      m[h] = e > m[h] ? e : m[h];
+    }
   }
-  float sum = 0.f;
-  for (int32_t p = p0; p < p1; ++p) sum += (alpha[int64_t(p) * H + h] = expf(alpha[int64_t(p) * H + h] - m));
-  const float inv = 1.f / sum;
-  for (int32_t p = p0; p < p1; ++p) alpha[int64_t(p) * H + h] *= inv;
+  float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
+  const int32_t n = (p1 - p0) * H;
+  if (kW % H != 0) {
+    // heads do not tile the vector: scalar exp
+    for (int32_t k = 0; k < n; ++k) sum[k % H] += (a[k] = expf(a[k] - m[k % H]));
+    for (int32_t k = 0; k < n; ++k) a[k] /= sum[k % H];
+    return;
+  }
+  float lane[kW];
+  for (int l = 0; l < kW; ++l) lane[l] = m[l % H];
+  const V vm = vload(lane);
+  V vs = vzero();
+  int32_t k = 0;
+  for (; k + kW <= n; k += kW) {
+    const V e = vexp(vsub(vload(a + k), vm));
+    vstore(a + k, e);
+    vs = vadd(vs, e);
+  }
+  if (k < n) {
+    const int r = n - k;
+    const V e = vexp(vsub(vload_n(a + k, r), vm));
+    vstore_n(a + k, e, r);
+    vstore(lane, e);
+    for (int l = 0; l < r; ++l) sum[l % H] += lane[l];
+  }
+  vstore(lane, vs);
+  for (int l = 0; l < kW; ++l) sum[l % H] += lane[l];
+  for (int l = 0; l < kW; ++l) lane[l] = 1.f / sum[l % H];
+  const V vinv = vload(lane);
+  for (k = 0; k + kW <= n; k += kW) vstore(a + k, vmul(vload(a + k), vinv));
+  if (k < n) vstore_n(a + k, vmul(vload_n(a + k, n - k), vinv), n - k);
 }
 
 void aggregate_forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
@@ -73,8 +107,8 @@ void aggregate_forward(float* out, float* alpha, const float* wh, const float* s
   const float w = mean_heads ? 1.f / float(H) : 1.f;
   for (int32_t i = r0; i < r1; ++i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 > p0) row_softmax_all_heads(alpha, s_l, s_r, g.col_idx, i, p0, p1, H);
     for (int32_t h = 0; h < H; ++h) {
-      row_softmax(alpha, s_l, s_r, g.col_idx, i, p0, p1, h, H);
       float* o = out + int64_t(i) * out_w + (mean_heads ? 0 : h * F);  // (F)
       // weighted sum of neighbour features, one chunk of features at a time
       for (int32_t c0 = 0; c0 < F; c0 += kAcc * kW) {

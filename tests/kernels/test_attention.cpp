@@ -92,3 +92,34 @@ TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
 
 }  // namespace
 }  // namespace matgat::test
+
+namespace matgat::test {
+namespace {
+
+TEST(Attention, FastMatchesReference) {
+  for (int L : {1, 3, 27, 64})
+    for (int H : {1, 4})
+      for (bool causal : {true, false}) {
+        const int B = 3, D = 64 / H, C = 64;
+        const size_t n = size_t(B) * L * C;
+        const auto q = random_vec<float>(n, 91), k = random_vec<float>(n, 92), v = random_vec<float>(n, 93);
+        const auto dout = random_vec<float>(n, 94);
+        std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f);
+        auto outr = out, attr = att, dqr = dq, dkr = dk, dvr = dv;
+        attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+        attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
+                           H, D, causal, 0, B);
+        ref::attention_forward(outr.data(), attr.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+        ref::attention_backward(dqr.data(), dkr.data(), dvr.data(), dout.data(), attr.data(), q.data(), k.data(),
+                                v.data(), B, L, H, D, causal, 0, B);
+        const std::string tag = "L=" + std::to_string(L) + " H=" + std::to_string(H) + (causal ? " causal" : " full");
+        expect_close(out, outr, 1e-5, tag + " out");
+        expect_close(att, attr, 1e-5, tag + " att");
+        expect_close(dq, dqr, 1e-5, tag + " dq");
+        expect_close(dk, dkr, 1e-5, tag + " dk");
+        expect_close(dv, dvr, 1e-5, tag + " dv");
+      }
+}
+
+}  // namespace
+}  // namespace matgat::test

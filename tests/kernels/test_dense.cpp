@@ -2,6 +2,7 @@
 // thread-split invariance.
 #include "kernels/dense.h"
 
+#include "core/cpu.h"
 #include "kernels/ref/dense_ref.h"
 #include "kernel_test_util.h"
 #include "tests/support/alloc_counter.h"
@@ -25,19 +26,29 @@ TEST(Linear, FiniteDifferenceGradients) {
   fd_check(b, db, loss, "db");
 }
 
-TEST(Linear, EigenMatchesReferenceWithRemainders) {
+// Every linear path the CPU can take: Eigen (AVX2 level) and the AVX-512 micro-kernel.
+std::vector<SimdLevel> linear_levels() {
+  std::vector<SimdLevel> v = {SimdLevel::Avx2};
+  if (detected_simd() == SimdLevel::Avx512) v.push_back(SimdLevel::Avx512);
+  return v;
+}
+
+TEST(Linear, FastMatchesReferenceWithRemainders) {
+  for (SimdLevel level : linear_levels())
   for (int M : {1, 27, 300, 513})
     for (int K : {7, 64, 65})
       for (int N : {7, 64, 65}) {
         const auto x = random_vec<float>(M * K, 5), W = random_vec<float>(K * N, 6), b = random_vec<float>(N, 7);
         const auto dy = random_vec<float>(M * N, 8);
         std::vector<float> y(M * N), yr(M * N);
+        set_simd_override(level);
         linear_forward(y.data(), x.data(), W.data(), b.data(), M, K, N, 0, M);
         ref::linear_forward(yr.data(), x.data(), W.data(), b.data(), M, K, N, 0, M);
         expect_close(y, yr, 1e-5, "y");
         std::vector<float> dx(M * K, 0.5f), dW(K * N, 0.25f), db(N, 1.f);
         auto dxr = dx, dWr = dW, dbr = db;
         linear_backward(dx.data(), dW.data(), db.data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
+        clear_simd_override();
         ref::linear_backward(dxr.data(), dWr.data(), dbr.data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
         expect_close(dx, dxr, 1e-5, "dx");
         expect_close(dW, dWr, 1e-4, "dW");  // sums over up to 513 rows
@@ -46,6 +57,8 @@ TEST(Linear, EigenMatchesReferenceWithRemainders) {
 }
 
 TEST(Linear, RowSplitIsBitIdentical) {
+  for (SimdLevel level : linear_levels()) {
+  set_simd_override(level);
   const int M = 864, K = 64, N = 64;
   const auto x = random_vec<float>(M * K, 9), W = random_vec<float>(K * N, 10), b = random_vec<float>(N, 11);
   const auto dy = random_vec<float>(M * N, 12);
@@ -58,6 +71,8 @@ TEST(Linear, RowSplitIsBitIdentical) {
   linear_backward(dx2.data(), nullptr, nullptr, dy.data(), x.data(), W.data(), M, K, N, 0, 431);
   linear_backward(dx2.data(), nullptr, nullptr, dy.data(), x.data(), W.data(), M, K, N, 431, M);
   expect_bitwise(dx1, dx2, "dx");
+  clear_simd_override();
+  }
 }
 
 TEST(Linear, NoAllocationAfterWarmUp) {
@@ -123,6 +138,27 @@ TEST(Gelu, FiniteDifferenceAndKnownValues) {
   gelu_forward(ys, xs, 0, 2);
   EXPECT_NEAR(ys[0], 0.8413447f, 1e-6);
   EXPECT_NEAR(ys[1], -0.1542687f, 1e-6);
+}
+
+}  // namespace
+}  // namespace matgat::test
+
+namespace matgat::test {
+namespace {
+
+TEST(Gelu, SimdMatchesReference) {
+  const int n = 1000 + 5;  // a remainder after the 8-wide loop
+  const auto x = random_vec<float>(n, 33, -6, 6), dy = random_vec<float>(n, 34);
+  std::vector<float> y(n), yr(n), dx(n, 0.25f), dxr(n, 0.25f);
+  gelu_forward(y.data(), x.data(), 0, n);
+  gelu_backward(dx.data(), dy.data(), x.data(), 0, n);
+  ref::gelu_forward(yr.data(), x.data(), 0, n);
+  ref::gelu_backward(dxr.data(), dy.data(), x.data(), 0, n);
+  // A&S erf: absolute error <= 1.5e-7 on erf, so compare absolutely
+  for (int i = 0; i < n; ++i) {
+    ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << x[i];
+    ASSERT_NEAR(dx[i], dxr[i], 4e-6) << x[i];
+  }
 }
 
 }  // namespace

@@ -1,0 +1,322 @@
+// Kernel benchmark cases (single thread, the shapes of issue 3): linear, layernorm, GELU,
+// categorical, attention (causal, MAT's decoder), fused GAT vs GraphBLAS vs dense attention,
+// CSR build/transpose direct vs CXSparse. Names: <kernel>/<variant>/<shape...>.
+#include "bench/kernels/kernel_bench.h"
+
+#include <benchmark/benchmark.h>
+
+#include <algorithm>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "kernels/attention.h"
+#include "kernels/csr.h"
+#include "kernels/dense.h"
+#include "kernels/distributions.h"
+#include "kernels/gat.h"
+#include "kernels/gat_graphblas.h"
+
+namespace matgat {
+namespace {
+
+constexpr int kC = 64;  // model width (MAT n_embd)
+
+std::vector<float> random_floats(size_t n, uint32_t seed, float lo = -1.f, float hi = 1.f) {
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<float> u(lo, hi);
+  std::vector<float> v(n);
+  for (auto& x : v) x = u(gen);
+  return v;
+}
+
+void set_counters(benchmark::State& st, double flop, double byte) {
+  st.counters["flop"] = flop;
+  st.counters["byte"] = byte;
+}
+
+// ---- dense -------------------------------------------------------------------------------
+
+void bm_linear_forward(benchmark::State& st, int M, int K, int N) {
+  const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), b = random_floats(N, 3);
+  std::vector<float> y(size_t(M) * N);
+  for (auto _ : st) {
+    linear_forward(y.data(), x.data(), W.data(), b.data(), M, K, N, 0, M);
+    benchmark::DoNotOptimize(y.data());
+  }
+  set_counters(st, 2.0 * M * K * N, 4.0 * (double(M) * K + double(K) * N + double(M) * N + N));
+}
+
+void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
+  const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), dy = random_floats(size_t(M) * N, 3);
+  std::vector<float> dx(size_t(M) * K), dW(size_t(K) * N), db(N);
+  for (auto _ : st) {
+    linear_backward(dx.data(), dW.data(), db.data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
+    benchmark::DoNotOptimize(dx.data());
+  }
+  // dx = dy W^T, dW = x^T dy (2 GEMMs); bytes: dy, x read, dx read+write, W read, dW read+write
+  set_counters(st, 4.0 * M * K * N + double(M) * N,
+               4.0 * (double(M) * N + double(M) * K * 3 + 3.0 * K * N + 2.0 * N));
+}
+
+void bm_layernorm(benchmark::State& st, int M, int C) {
+  const auto x = random_floats(size_t(M) * C, 4), g = random_floats(C, 5), b = random_floats(C, 6);
+  const auto dy = random_floats(size_t(M) * C, 7);
+  std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(C), dbt(C);
+  for (auto _ : st) {
+    layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
+    layernorm_backward(dx.data(), dg.data(), dbt.data(), dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C,
+                       0, M);
+    benchmark::DoNotOptimize(dx.data());
+  }
+  // forward ~8 flop/element, backward ~12; bytes: x, y (fwd); dy, x read, dx rw (bwd)
+  set_counters(st, 20.0 * M * C, 4.0 * double(M) * C * 6);
+}
+
+void bm_gelu(benchmark::State& st, int64_t n) {
+  const auto x = random_floats(n, 8, -3, 3), dy = random_floats(n, 9);
+  std::vector<float> y(n), dx(n);
+  for (auto _ : st) {
+    gelu_forward(y.data(), x.data(), 0, n);
+    gelu_backward(dx.data(), dy.data(), x.data(), 0, n);
+    benchmark::DoNotOptimize(dx.data());
+  }
+  // erf and exp counted as ~20 flop each (polynomial evaluations)
+  set_counters(st, 50.0 * n, 4.0 * n * 5);
+}
+
+void bm_categorical(benchmark::State& st, int M, int K) {
+  const auto z = random_floats(size_t(M) * K, 10, -3, 3);
+  std::vector<uint8_t> avail(size_t(M) * K, 1);
+  std::vector<int32_t> act(M);
+  for (int i = 0; i < M; ++i) act[i] = i % K, avail[size_t(i) * K + (i + 1) % K] = 0;
+  std::vector<float> la(M), ent(M), p(size_t(M) * K), dz(size_t(M) * K), g(M, 1.f);
+  for (auto _ : st) {
+    categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
+    categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+    benchmark::DoNotOptimize(dz.data());
+  }
+  set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 8));
+}
+
+// ---- attention ---------------------------------------------------------------------------
+
+double attention_flop(int B, int L, int H, int D, bool causal) {
+  const double pairs = causal ? 0.5 * L * (L + 1) : double(L) * L;
+  return double(B) * H * pairs * (12.0 * D + 8.0);  // fwd: QK^T, PV; bwd: dP, dV, dQ, dK; softmax
+}
+double attention_byte(int B, int L, int H, int D) {
+  const double act = double(B) * L * H * D;
+  return 4.0 * (act * 10 + 2.0 * B * H * double(L) * L);  // q,k,v,out,dout read; dq,dk,dv rw; att w+r
+}
+
+void bm_attention(benchmark::State& st, int B, int L, int H, bool causal) {
+  const int D = kC / H;
+  const size_t n = size_t(B) * L * kC;
+  const auto q = random_floats(n, 11), k = random_floats(n, 12), v = random_floats(n, 13), dout = random_floats(n, 14);
+  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n);
+  for (auto _ : st) {
+    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+    attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                       D, causal, 0, B);
+    benchmark::DoNotOptimize(dq.data());
+  }
+  set_counters(st, attention_flop(B, L, H, D, causal), attention_byte(B, L, H, D));
+}
+
+void bm_attention_decode(benchmark::State& st, int B, int L, int H) {
+  const int D = kC / H;
+  const size_t n = size_t(B) * L * kC;
+  const auto q = random_floats(size_t(B) * kC, 15), k = random_floats(n, 16), v = random_floats(n, 17);
+  std::vector<float> out(size_t(B) * kC);
+  for (auto _ : st) {
+    for (int i = 0; i < L; ++i)
+      attention_decode_step(out.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, B);
+    benchmark::DoNotOptimize(out.data());
+  }
+  set_counters(st, double(B) * H * 0.5 * L * (L + 1) * (4.0 * D + 6), 4.0 * double(B) * L * kC * 2 + 8.0 * B * kC * L);
+}
+
+// ---- graph attention ---------------------------------------------------------------------
+
+// E blocks of A agents, pair (i, j) an edge with probability density, self-loops always.
+struct BenchGraph {
+  int32_t n = 0;
+  std::vector<int32_t> rp, col, trp, tcol, perm;
+  CsrView view() const { return {n, rp[n], rp.data(), col.data()}; }
+  CsrTransposeView tview() const { return {{n, trp[n], trp.data(), tcol.data()}, perm.data()}; }
+};
+
+std::vector<uint8_t> block_adjacency(int E, int A, double density, uint32_t seed) {
+  std::mt19937 gen(seed);
+  std::bernoulli_distribution coin(density);
+  std::vector<uint8_t> adj(size_t(E) * A * A);
+  for (auto& a : adj) a = coin(gen) ? 1 : 0;
+  return adj;
+}
+
+BenchGraph make_graph(int E, int A, double density) {
+  BenchGraph g;
+  g.n = E * A;
+  const auto adj = block_adjacency(E, A, density, 21);
+  g.rp.resize(g.n + 1), g.col.resize(size_t(E) * A * A);
+  CsrOut out{g.n, int32_t(g.col.size()), g.rp.data(), g.col.data()};
+  csr_from_adjacency(out, adj.data(), E, A, true);
+  g.trp.resize(g.n + 1), g.tcol.resize(g.col.size()), g.perm.resize(g.col.size());
+  CsrOut t{g.n, int32_t(g.tcol.size()), g.trp.data(), g.tcol.data()};
+  csr_transpose(t, g.perm.data(), g.view(), g.n);
+  return g;
+}
+
+// Per-edge-head: fwd score/exp/normalise ~6 + weighted sum 2F; bwd rows dot 2F + ~6; bwd cols
+// axpy 2F + 1. Per node-head: score part of dWh and da_l/da_r, 8F.
+double gat_flop(double nnz, double N, int H, int F) { return nnz * H * (6.0 * F + 13) + N * H * 8.0 * F; }
+double gat_byte(double nnz, double N, int H, int F) {
+  const double node = N * H * F;
+  // fwd: csr, s_l/s_r, Wh, out, alpha; rows: csr, dout, Wh, alpha, dpre, ds_l; cols: csr^T+perm,
+  // dout, alpha, dpre, ds_l, Wh, dWh rw, a_l/a_r
+  return 4.0 * (3 * (N + nnz) + nnz + 4 * N * H + node * 7 + nnz * H * 5);
+}
+
+struct GatData {
+  BenchGraph g;
+  int H, F;
+  std::vector<float> wh, sl, sr, dout, al, ar, out, alpha, dpre, dsl, dwh, dal, dar;
+  GatData(int E, int A, double density, int heads) : g(make_graph(E, A, density)), H(heads), F(kC / heads) {
+    const size_t n = size_t(g.n), nnz = size_t(g.rp[g.n]);
+    wh = random_floats(n * kC, 31), sl = random_floats(n * H, 32), sr = random_floats(n * H, 33);
+    dout = random_floats(n * kC, 34), al = random_floats(kC, 35), ar = random_floats(kC, 36);
+    out.resize(n * kC), alpha.resize(nnz * H), dpre.resize(nnz * H), dsl.resize(n * H), dwh.resize(n * kC);
+    dal.resize(kC), dar.resize(kC);
+  }
+  double nnz() const { return g.rp[g.n]; }
+};
+
+void bm_gat_fused(benchmark::State& st, int E, int A, double density, int H) {
+  GatData d(E, A, density, H);
+  const int n = d.g.n;
+  for (auto _ : st) {
+    gat_aggregate_forward(d.out.data(), d.alpha.data(), d.wh.data(), d.sl.data(), d.sr.data(), d.g.view(), H, d.F,
+                          GatHeads::Concat, 0, n);
+    gat_aggregate_backward_rows(d.dpre.data(), d.dsl.data(), d.dout.data(), d.alpha.data(), d.wh.data(), d.sl.data(),
+                                d.sr.data(), d.g.view(), H, d.F, GatHeads::Concat, 0, n);
+    gat_aggregate_backward_cols(d.dwh.data(), d.dal.data(), d.dar.data(), d.dout.data(), d.alpha.data(),
+                                d.dpre.data(), d.dsl.data(), d.wh.data(), d.al.data(), d.ar.data(), d.g.tview(), H,
+                                d.F, GatHeads::Concat, 0, n);
+    benchmark::DoNotOptimize(d.dwh.data());
+  }
+  set_counters(st, gat_flop(d.nnz(), n, H, d.F), gat_byte(d.nnz(), n, H, d.F));
+  st.counters["nnz"] = d.nnz();
+}
+
+void bm_gat_graphblas(benchmark::State& st, int E, int A, double density, int H) {
+  GatData d(E, A, density, H);
+  GatGraphBlas oracle(d.g.view());
+  for (auto _ : st) {
+    oracle.forward(d.out.data(), d.alpha.data(), d.wh.data(), d.sl.data(), d.sr.data(), H, d.F, GatHeads::Concat);
+    oracle.backward(d.dwh.data(), d.dal.data(), d.dar.data(), d.dout.data(), d.wh.data(), d.sl.data(), d.sr.data(),
+                    d.al.data(), d.ar.data(), H, d.F, GatHeads::Concat);
+    benchmark::DoNotOptimize(d.dwh.data());
+  }
+  // the same useful work as the fused kernel, so GFLOP/s compare directly
+  set_counters(st, gat_flop(d.nnz(), d.g.n, H, d.F), gat_byte(d.nnz(), d.g.n, H, d.F));
+  st.counters["nnz"] = d.nnz();
+}
+
+// ---- CSR construction --------------------------------------------------------------------
+
+void bm_csr_build(benchmark::State& st, int E, int A, bool suitesparse) {
+  const auto adj = block_adjacency(E, A, 0.5, 41);
+  std::vector<int32_t> rows, cols;
+  for (int e = 0; e < E; ++e)
+    for (int i = 0; i < A; ++i)
+      for (int j = 0; j < A; ++j)
+        if (adj[(size_t(e) * A + i) * A + j] || i == j) rows.push_back(e * A + i), cols.push_back(e * A + j);
+  const int n = E * A, m = int(rows.size());
+  std::vector<int32_t> rp(n + 1), col(m), trp(n + 1), tcol(m), perm(m);
+  CsrOut out{n, m, rp.data(), col.data()}, t{n, m, trp.data(), tcol.data()};
+  for (auto _ : st) {
+    if (suitesparse) {
+      csr_from_edges_suitesparse(out, rows.data(), cols.data(), m, n, n);
+      csr_transpose_suitesparse(t, perm.data(), out.view(), n);
+    } else {
+      csr_from_edges(out, rows.data(), cols.data(), m, n, n);
+      csr_transpose(t, perm.data(), out.view(), n);
+    }
+    benchmark::DoNotOptimize(perm.data());
+  }
+  set_counters(st, 0, 4.0 * (2.0 * m + m + n + 3.0 * m + n));
+  st.counters["nnz"] = m;
+}
+
+void bm_csr_adjacency(benchmark::State& st, int E, int A) {
+  const auto adj = block_adjacency(E, A, 0.5, 41);
+  const int n = E * A;
+  std::vector<int32_t> rp(n + 1), col(size_t(E) * A * A);
+  CsrOut out{n, int32_t(col.size()), rp.data(), col.data()};
+  for (auto _ : st) {
+    csr_from_adjacency(out, adj.data(), E, A, true);
+    benchmark::DoNotOptimize(col.data());
+  }
+  set_counters(st, 0, double(E) * A * A + 4.0 * (rp[n] + n));
+  st.counters["nnz"] = rp[n];
+}
+
+template <typename F>
+void add(const std::string& name, double min_time, F&& fn) {
+  benchmark::RegisterBenchmark(name.c_str(), std::forward<F>(fn))->MinTime(min_time)->Unit(benchmark::kMicrosecond);
+}
+
+std::string s(int v) { return std::to_string(v); }
+
+}  // namespace
+
+void register_kernel_benchmarks(const KernelBenchOptions& o) {
+  static bool done = false;
+  if (done) return;
+  done = true;
+  const double t = o.quick ? std::min(o.min_time, 0.05) : o.min_time;
+  // PPO batch rows: 32 envs x 100 steps x 27 agents; a rollout step: 32 envs x 27 agents
+  const std::vector<int> rows = o.quick ? std::vector<int>{864} : std::vector<int>{864, 86400};
+  for (int M : rows) {
+    add("linear_forward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 64); });
+    add("linear_backward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 64); });
+    add("layernorm_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64); });
+    add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64); });
+    add("categorical_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36); });
+  }
+  // attention: B = envs x steps, L = agents
+  const std::vector<int> batches = o.quick ? std::vector<int>{32} : std::vector<int>{32, 3200};
+  for (int B : batches)
+    for (int H : {1, 4}) {
+      add("attention_causal_fwd_bwd/B" + s(B) + "/L27/H" + s(H), t,
+          [B, H](benchmark::State& st) { bm_attention(st, B, 27, H, true); });
+      add("attention_decode_all/B" + s(B) + "/L27/H" + s(H), t,
+          [B, H](benchmark::State& st) { bm_attention_decode(st, B, 27, H); });
+    }
+  // GAT aggregation forward+backward: fused vs GraphBLAS vs dense attention on the same nodes
+  for (int E : batches)
+    for (int A : {3, 27})
+      for (int H : {1, 4})
+        for (double density : {0.5, 1.0}) {
+          const std::string shape =
+              "/E" + s(E) + "/A" + s(A) + "/H" + s(H) + (density < 1.0 ? "/sight" : "/complete");
+          add("gat_fused_fwd_bwd" + shape, t,
+              [=](benchmark::State& st) { bm_gat_fused(st, E, A, density, H); });
+          if (!(E > 32 && A > 3 && o.quick))
+            add("gat_graphblas_fwd_bwd" + shape, t,
+                [=](benchmark::State& st) { bm_gat_graphblas(st, E, A, density, H); });
+          add("gat_dense_attention_fwd_bwd" + shape, t,
+              [=](benchmark::State& st) { bm_attention(st, E, A, H, false); });
+        }
+  // CSR: a rollout step's graph (32 envs x 27 agents) and a whole rollout's worth
+  for (int E : batches) {
+    add("csr_build_transpose/direct/E" + s(E) + "/A27", t, [E](benchmark::State& st) { bm_csr_build(st, E, 27, false); });
+    add("csr_build_transpose/cxsparse/E" + s(E) + "/A27", t,
+        [E](benchmark::State& st) { bm_csr_build(st, E, 27, true); });
+    add("csr_from_adjacency/E" + s(E) + "/A27", t, [E](benchmark::State& st) { bm_csr_adjacency(st, E, 27); });
+  }
+}
+
+}  // namespace matgat

@@ -1,0 +1,16 @@
+// Internal: the AVX-512 linear micro-kernel (linear_avx512.cpp), chosen in dense.cpp.
+#pragma once
+
+#include <cstdint>
+
+namespace matgat::detail {
+
+// Largest K·N the backward's stack copy of Wᵀ takes (64 KiB); larger layers use Eigen.
+constexpr int32_t kLinearAvx512MaxWeights = 16384;
+
+void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
+                           int32_t r1);
+void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
+                            int32_t K, int32_t N, int32_t r0, int32_t r1);
+
+}  // namespace matgat::detail
