@@ -4,6 +4,7 @@
 // its store_false switches, where passing --use_value_active_masks turns the feature OFF.
 #include <sys/stat.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <ctime>
 #include <random>
@@ -14,6 +15,7 @@
 #include "core/error.h"
 #include "core/thread_pool.h"
 #include "train/config.h"
+#include "vecenv/vecenv.h"
 #ifdef MATGAT_HAVE_TRAINER
 #include "train/trainer.h"
 #endif
@@ -79,6 +81,11 @@ std::string default_run_dir(const TrainConfig& c) {
 }
 
 TrainConfig resolve(const TrainArgs& a) {
+  const auto ids = vecenv_ids();
+  if (std::find(ids.begin(), ids.end(), a.env) == ids.end()) {
+    if (ids.empty()) throw Error(cat("unknown env '", a.env, "': this build has no simulators"));
+    throw_unknown_name("env", a.env, ids);
+  }
   TrainConfig c = default_config(a.env);
   c.threads = ThreadPool::hardware_cores() < 2 ? 1 : 2;
   for (const auto& [opt, fn] : a.apply)
