@@ -139,7 +139,7 @@ std::string esc(const std::string& s) {
 
 // One line chart of y against env steps, as inline SVG; NaN points are skipped.
 std::string svg_chart(const std::string& title, const std::vector<MetricsRow>& rows, double MetricsRow::*field) {
-  const double W = 460, H = 220, L = 56, R = 12, T = 24, B = 34;
+  const double W = 440, H = 220, L = 64, R = 12, T = 24, B = 34;
   std::vector<std::pair<double, double>> pts;
   for (const auto& r : rows)
     if (std::isfinite(r.*field)) pts.emplace_back(static_cast<double>(r.env_steps), r.*field);
@@ -157,7 +157,9 @@ std::string svg_chart(const std::string& title, const std::vector<MetricsRow>& r
     << "' fill='none' stroke='#bbb'/>";
   for (int k = 0; k <= 4; ++k) {
     const double y = y0 + (y1 - y0) * k / 4.0;
-    o << "<text x='" << L - 4 << "' y='" << sy(y) + 4 << "' text-anchor='end'>" << num(y) << "</text>";
+    char tick[32];
+    std::snprintf(tick, sizeof tick, "%.3g", y);
+    o << "<text x='" << L - 4 << "' y='" << sy(y) + 4 << "' text-anchor='end'>" << tick << "</text>";
   }
   o << "<text x='" << L << "' y='" << H - 8 << "'>" << num(x0) << "</text><text x='" << W - R << "' y='" << H - 8
     << "' text-anchor='end'>" << num(x1) << " env steps</text>";
