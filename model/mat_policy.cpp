@@ -134,6 +134,7 @@ class MatPolicy final : public Policy {
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
   Buffer<float> shard_scratch_[kShards];  // 2 * kObsChunk * O + 2 * kObsChunk: obs LN output, its grad, stats
+  Buffer<float> obs_fc_wt_;  // (C, O) obs_fc.W transposed, refreshed by backward()
   Buffer<float> act_f_;
   Buffer<int32_t> act_i_;
   Buffer<uint8_t> act_u_;
@@ -164,6 +165,7 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     shard_dstd_[s].resize(static_cast<size_t>(K_));
     shard_scratch_[s].resize(2 * static_cast<size_t>(kObsChunk) * O_ + 2 * kObsChunk);
   }
+  obs_fc_wt_.resize(static_cast<size_t>(C_) * O_);
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
   act_f_.resize(sz.floats);
   act_i_.resize(sz.ints);
@@ -548,9 +550,11 @@ void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, i
     const float* mean = acts_.obs_ln.mean + c0;
     const float* rstd = acts_.obs_ln.rstd + c0;
     layernorm_forward(ln_out, stats, stats + kObsChunk, x, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
-    std::memset(dln, 0, sizeof(float) * static_cast<size_t>(n) * O_);
-    linear_backward(dln, gw.obs_fc.W, gw.obs_fc.b, dobs_fc + static_cast<I64>(c0) * C_, ln_out, w_.obs_fc.W, n, O_,
-                    C_, 0, n);
+    // d(ln_out) = dobs_fc W^T written by a forward GEMM with W^T (no zero-fill of an (n, O) block),
+    // then dW, db from the chunk
+    const float* dy = dobs_fc + static_cast<I64>(c0) * C_;
+    linear_forward(dln, dy, obs_fc_wt_.data(), nullptr, n, C_, O_, 0, n);
+    linear_backward(nullptr, gw.obs_fc.W, gw.obs_fc.b, dy, ln_out, w_.obs_fc.W, n, O_, C_, 0, n);
     layernorm_backward(/*dx=*/nullptr, gw.obs_ln.g, gw.obs_ln.b, dln, x, mean, rstd, w_.obs_ln.g, n, O_, 0, n);
   }
 }
@@ -558,6 +562,9 @@ void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, i
 void MatPolicy::backward(const float* dlogp, const float* dentropy, const float* dvalue) {
   MATGAT_CHECK(have_eval_, "Policy::backward without a preceding evaluate()");
   const int32_t B = last_.batch;
+  for (int32_t o = 0; o < O_; ++o)
+    for (int32_t c = 0; c < C_; ++c)
+      obs_fc_wt_[static_cast<size_t>(c) * O_ + o] = w_.obs_fc.W[static_cast<size_t>(o) * C_ + c];
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     shard_grads_[shard].zero();
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
