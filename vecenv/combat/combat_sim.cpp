@@ -35,6 +35,7 @@ struct CombatSim::Scratch {
   Buffer<float> dist;                // (A, U) agent-unit distances for the outputs
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
+  Buffer<uint8_t> cand;              // (U) separation candidates of one unit
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -47,6 +48,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t EU = static_cast<size_t>(E_) * U_;
   for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_})
     b->resize(U_);
+  slot_layer_.resize(U_);
   for (int u = 0; u < U_; ++u) {
     const UnitStats& s = *map_.slot_stats[u];
     slot_radius_[u] = s.radius;
@@ -55,6 +57,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     slot_speed_[u] = s.speed;
     slot_hp_max_[u] = s.hp_max;
     slot_shield_max_[u] = s.shield_max;
+    slot_layer_[u] = s.layer;
   }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
@@ -84,6 +87,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->dist.resize(static_cast<size_t>(A_) * U_);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
+    s->cand.resize(U_);
     scratch_.push_back(std::move(s));
   }
 }
@@ -441,10 +445,15 @@ void CombatSim::hit(int e, int t, float damage) {
 
 void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
   const size_t o = static_cast<size_t>(e) * U_;
-  Rng rng(env_rng_[e]);
+  Rng rng;
+  bool drew = false;  // the env's stream is loaded only when a unit fires
   for (int u = 0; u < U_; ++u) {
     const int t = s.fire[r * U_ + u];
     if (t >= 0) {
+      if (!drew) {
+        rng.restore(env_rng_[e]);
+        drew = true;
+      }
       const UnitStats& st = *map_.slot_stats[u];
       const float dmg = st.damage + ((map_.slot_stats[t]->attrs & st.bonus_attr) ? st.bonus : 0.0f);
       const bool splash = st.kind == kColossus;
@@ -479,7 +488,7 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
       unit_energy_[o + u] = std::max(0.0f, unit_energy_[o + u] - amount * kEnergyPerHp);
     }
   }
-  env_rng_[e] = rng.state();
+  if (drew) env_rng_[e] = rng.state();
 }
 
 void CombatSim::deaths(int e) {
@@ -507,14 +516,23 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const float* x = &unit_x_[o];
   const float* y = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
+  const float* sep = slot_sep_.data();
+  const uint8_t* layer = slot_layer_.data();
+  uint8_t* cand = s.cand.data();
   for (int i = 0; i < U_; ++i) {
     if (!alive[i]) continue;
-    const Layer li = map_.slot_stats[i]->layer;
+    const uint8_t li = layer[i];
+    const float xi = x[i], yi = y[i], si = sep[i];
+    // candidates first, in a branch-free loop the compiler vectorises; pairs then in (i, j) order
     for (int j = i + 1; j < U_; ++j) {
-      if (!alive[j] || map_.slot_stats[j]->layer != li) continue;
-      const float R = slot_sep_[i] + slot_sep_[j];
-      const float dx = x[j] - x[i], dy = y[j] - y[i];
-      if (std::fabs(dx) >= R || std::fabs(dy) >= R) continue;
+      const float R = si + sep[j];
+      cand[j] = static_cast<uint8_t>((std::fabs(x[j] - xi) < R) & (std::fabs(y[j] - yi) < R) & (alive[j] != 0) &
+                                     (layer[j] == li));
+    }
+    for (int j = i + 1; j < U_; ++j) {
+      if (!cand[j]) continue;
+      const float R = si + sep[j];
+      const float dx = x[j] - xi, dy = y[j] - yi;
       const float d2 = dx * dx + dy * dy;
       if (!(d2 < R * R)) continue;
       const float d = std::sqrt(d2);
@@ -542,8 +560,9 @@ void CombatSim::displace_block(Scratch& s, int b0, int b1) {
       const UnitStats& st = *map_.slot_stats[u];
       if (st.layer != kLayerAir) {
         const int scene = st.cliff_walker ? 1 : 0;
-        const float len = std::sqrt(dx * dx + dy * dy);
-        if (!(len < terrain_->clearance(static_cast<SceneKind>(scene), Terrain::cell(unit_x_[o + u], unit_y_[o + u])))) {
+        const float len2 = dx * dx + dy * dy;
+        const float clear = terrain_->clearance(static_cast<SceneKind>(scene), Terrain::cell(unit_x_[o + u], unit_y_[o + u]));
+        if (!(len2 < clear * clear)) {
           s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, dx, dy};
           continue;
         }

@@ -120,6 +120,7 @@ class CombatSim {
 
   // Per-slot constants (U)
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
+  Buffer<uint8_t> slot_layer_;
 
   // Unit state (E, U)
   Buffer<float> unit_x_, unit_y_, unit_hp_, unit_shield_, unit_energy_, unit_cooldown_, unit_goal_x_, unit_goal_y_;
