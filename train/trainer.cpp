@@ -373,11 +373,13 @@ void Trainer::print_progress(const MetricsRow& r, bool final_line) {
   const double done = static_cast<double>(r.env_steps - steps_at_start_);
   const double elapsed = r.wall_s - wall_before_;
   const double eta = done > 0 ? elapsed / done * static_cast<double>(std::max<int64_t>(cfg_.steps - r.env_steps, 0)) : 0;
+  // episodes can span updates (cheetah: 1000 steps): show the latest finished ones
+  if (std::isfinite(r.episodic_return)) shown_return_ = r.episodic_return, shown_win_ = r.win_rate;
   char line[512], win[32] = "";
-  if (env_->spec().name.rfind("smac:", 0) == 0) std::snprintf(win, sizeof win, "  win %.2f", r.win_rate);
+  if (env_->spec().name.rfind("smac:", 0) == 0) std::snprintf(win, sizeof win, "  win %.2f", shown_win_);
   int n = std::snprintf(line, sizeof line, "update %lld/%lld  steps %lld  %.0f sps%s  ret %.2f  pi %.4f  v %.4f  ent %.3f  kl %.4f",
                         static_cast<long long>(r.update), static_cast<long long>(total_updates()),
-                        static_cast<long long>(r.env_steps), r.sps, win, r.episodic_return, r.policy_loss,
+                        static_cast<long long>(r.env_steps), r.sps, win, shown_return_, r.policy_loss,
                         r.value_loss, r.entropy, r.approx_kl);
   if (std::isfinite(r.eval_win_rate) && n > 0 && n < static_cast<int>(sizeof line))
     n += win[0] ? std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  eval win %.2f ret %.2f",
@@ -424,16 +426,21 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
     record(u, wall_update, do_eval ? &ev : nullptr);
     print_progress(history_.back(), last);
     // checkpoint, then start fresh episodes from the next reset seed (a resume does the same)
-    if (last || (cfg_.checkpoint_interval > 0 && update_ % cfg_.checkpoint_interval == 0)) {
+    const bool saved = last || (cfg_.checkpoint_interval > 0 && update_ % cfg_.checkpoint_interval == 0);
+    if (saved) {
       ++env_resets_;
       save_checkpoint_now();
       reset_envs();
     }
     if (after_update) after_update(update_);
-    // Ctrl-C / SIGTERM: every rank stops at this update, with a checkpoint to resume from
+    // Ctrl-C / SIGTERM: every rank stops at this update, with a checkpoint to resume from (the
+    // one just written when this update was a checkpoint update, so the resumed run continues
+    // exactly as an uninterrupted one would)
     if (!last && comm_->any(stop_requested())) {
-      ++env_resets_;
-      save_checkpoint_now();
+      if (!saved) {
+        ++env_resets_;
+        save_checkpoint_now();
+      }
       if (comm_->is_root())
         std::printf("\nstopped at update %lld; continue with: matgat train --resume %s\n",
                     static_cast<long long>(update_), run_dir_.c_str());

@@ -5,6 +5,7 @@
 // run is the same at any thread count. After construction the loop allocates nothing.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -119,6 +120,7 @@ class Trainer {
   bool tty_ = false;
   double start_wall_ = 0;
   int64_t steps_at_start_ = 0;
+  double shown_return_ = NAN, shown_win_ = NAN;  // progress line: latest finished episodes
 };
 
 // Builds the trainer for a `--resume DIR`: the newest usable checkpoint of DIR (falling back past
