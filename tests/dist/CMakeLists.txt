@@ -6,3 +6,11 @@ target_compile_definitions(test_dist PRIVATE
   MATGAT_DIST_WORKER="$<TARGET_FILE:dist_worker>"
   MATGAT_MPIEXEC="${MPIEXEC_EXECUTABLE}")
 add_dependencies(test_dist dist_worker)
+
+# 2-rank training through the real `matgat train` (needs the trainer and the cheetah env).
+if(TARGET matgat_train AND TARGET matgat_cheetah)
+  matgat_test(test_dist_train SOURCES test_dist_train.cpp DEPS matgat_ppo LABELS dist TIMEOUT 300)
+  target_compile_definitions(test_dist_train PRIVATE
+    MATGAT_BIN="$<TARGET_FILE:matgat>" MATGAT_MPIEXEC="${MPIEXEC_EXECUTABLE}")
+  add_dependencies(test_dist_train matgat)
+endif()

@@ -76,7 +76,10 @@ int run_die(Communicator& c) {
 }
 
 int run_hang(Communicator& c) {
-  Watchdog dog(c, 1.0);
+  // The hung rank's own watchdog fires first; the waiting rank's is slower, so the job's one line
+  // names the rank that hangs (in production every rank runs the same timeout and whichever fires
+  // first ends the job, naming itself and its phase).
+  Watchdog dog(c, c.rank() == 1 ? 1.0 : 20.0);
   std::vector<float> g(16, 1.0f);
   for (int update = 0;; ++update) {
     dog.enter("rollout");

@@ -1,0 +1,165 @@
+// Data-parallel training end to end: `matgat train` under mpirun with 2 ranks.
+//  - one update of 2 ranks x E envs equals one update of 1 rank with the same 2E envs
+//  - SIGTERM mid-run: both ranks stop at the same update with a checkpoint; resuming continues
+//    exactly as an uninterrupted run
+//  - kill -9 of one rank ends the job non-zero within seconds, and the last checkpoint loads
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+#include <thread>
+
+#include "core/build_info.h"
+#include "train/checkpoint.h"
+
+namespace matgat {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+std::string temp_dir() {
+  char tmpl[] = "/tmp/matgat_dist_XXXXXX";
+  return mkdtemp(tmpl);
+}
+
+bool have_mpirun() { return MATGAT_HAVE_MPI && ::access(MATGAT_MPIEXEC, X_OK) == 0; }
+
+std::string mpirun(int np) {
+  return std::string(MATGAT_MPIEXEC) + " --allow-run-as-root --oversubscribe --mca btl self,vader -np " +
+         std::to_string(np) + " ";
+}
+
+// A tiny cheetah run (no dead agents: every rank's loss averages the same number of entries, so
+// averaging the ranks' gradients equals the gradient over all their samples).
+std::string train_cmd(int envs, const std::string& run_dir, int64_t steps, const std::string& extra = "") {
+  return std::string(MATGAT_BIN) + " train --env cheetah --envs " + std::to_string(envs) + " --rollout 8 --steps " +
+         std::to_string(steps) + " --threads 1 --seed 3 --n-embd 16 --ppo-epoch 2 --num-mini-batch 1" +
+         " --eval-episodes 0 --checkpoint-interval 1 --no-progress --run-dir " + run_dir + " " + extra;
+}
+
+int run_quiet(const std::string& cmd) {
+  const int rc = std::system((cmd + " > /dev/null 2>&1").c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
+}
+
+CheckpointData newest(const std::string& run_dir) {
+  std::string chosen;
+  return load_latest_checkpoint(run_dir, &chosen, [](const std::string&) {});
+}
+
+class TwoRankTraining : public testing::Test {
+ protected:
+  void SetUp() override {
+    if (!have_mpirun()) GTEST_SKIP() << "mpirun not found (install openmpi-bin); 2-rank training tests skipped";
+    dir_ = temp_dir();
+  }
+  void TearDown() override {
+    if (!dir_.empty()) fs::remove_all(dir_);
+  }
+  std::string dir_;
+};
+
+TEST_F(TwoRankTraining, TwoRanksOfEEnvsEqualOneRankOf2E) {
+  ASSERT_EQ(run_quiet(train_cmd(4, dir_ + "/one", 32)), 0);
+  ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/two", 32)), 0);
+  const CheckpointData a = newest(dir_ + "/one"), b = newest(dir_ + "/two");
+  ASSERT_EQ(a.update, 1);
+  ASSERT_EQ(b.update, 1);
+  EXPECT_EQ(a.env_steps, b.env_steps);
+  ASSERT_EQ(a.params.size(), b.params.size());
+  // The data are the same (rank r's envs are global envs r*E ...); only the order of float sums
+  // differs. Adam divides each gradient by its own RMS, so a parameter whose gradient is pure
+  // rounding noise can move by up to 2 lr in either run: allow that for a handful, require the
+  // rest to agree to float precision.
+  const double lr = 5e-5;  // cheetah's learning rate (MAT's train_mujoco.sh)
+  size_t loose = 0;
+  double worst = 0;
+  for (size_t i = 0; i < a.params.size(); ++i) {
+    const double d = std::fabs(static_cast<double>(a.params[i]) - b.params[i]);
+    worst = std::max(worst, d);
+    ASSERT_LE(d, 4 * lr + 1e-6) << "parameter " << i;
+    loose += d > 1e-6 + 1e-5 * std::fabs(a.params[i]);
+  }
+  EXPECT_LE(loose, a.params.size() / 1000) << "of " << a.params.size() << " parameters";
+  EXPECT_NEAR(a.vn_mean, b.vn_mean, 1e-6 * (1 + std::fabs(a.vn_mean)));
+  std::printf("1 rank x 4 envs vs 2 ranks x 2 envs: max |dparam| %.3g, %zu of %zu beyond float tolerance\n", worst,
+              loose, a.params.size());
+}
+
+TEST_F(TwoRankTraining, SigtermStopsBothRanksAndResumeContinuesExactly) {
+  constexpr int kUpdates = 150;
+  // Uninterrupted reference: 150 updates (tiny updates take ~20 ms, so the stop lands well before).
+  ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/ref", kUpdates * 32)), 0);
+  // Interrupted: SIGTERM to mpirun while training a much longer run, then resume to 12 updates.
+  const std::string run = dir_ + "/cut";
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::execl("/bin/sh", "sh", "-c", ("exec " + mpirun(2) + train_cmd(2, run, 100000 * 32) + " > /dev/null 2>&1").c_str(),
+            static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  // Wait for a few updates' checkpoints, then stop the job.
+  const auto t0 = Clock::now();
+  while (Clock::now() - t0 < std::chrono::seconds(60)) {
+    if (fs::exists(run + "/checkpoints") && list_checkpoints(run).size() >= 2) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ::kill(pid, SIGTERM);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  const CheckpointData cut = newest(run);
+  ASSERT_GE(cut.update, 2);
+  ASSERT_LT(cut.update, kUpdates) << "the run went past the reference before it was stopped";
+  ASSERT_EQ(run_quiet(mpirun(2) + std::string(MATGAT_BIN) + " train --resume " + run + " --steps " +
+                      std::to_string(kUpdates * 32) + " --threads 1 --no-progress"),
+            0);
+  const CheckpointData ref = newest(dir_ + "/ref"), res = newest(run);
+  ASSERT_EQ(res.update, kUpdates);
+  EXPECT_EQ(ref.params, res.params) << "resumed after update " << cut.update;
+  EXPECT_EQ(ref.adam_m, res.adam_m);
+  EXPECT_EQ(ref.vn_mean, res.vn_mean);
+  std::printf("SIGTERM: stopped with a checkpoint at update %lld; resumed to %d, bit-identical\n",
+              static_cast<long long>(cut.update), kUpdates);
+}
+
+TEST_F(TwoRankTraining, KilledRankEndsTheJobAndTheCheckpointLoads) {
+  const std::string run = dir_ + "/killed";
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::execl("/bin/sh", "sh", "-c", ("exec " + mpirun(2) + train_cmd(2, run, 100000 * 32) + " > /dev/null 2>&1").c_str(),
+            static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  const auto t0 = Clock::now();
+  while (Clock::now() - t0 < std::chrono::seconds(60)) {
+    if (fs::exists(run + "/checkpoints") && !list_checkpoints(run).empty()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  // The ranks are the processes whose command line starts with the matgat binary and names this run.
+  const std::string pgrep = "pgrep -f '^" + std::string(MATGAT_BIN) + " train .*" + run + "' | tail -n 1";
+  FILE* p = ::popen(pgrep.c_str(), "r");
+  long rank_pid = 0;
+  ASSERT_EQ(std::fscanf(p, "%ld", &rank_pid), 1);
+  ::pclose(p);
+  const auto t_kill = Clock::now();
+  ASSERT_EQ(::kill(static_cast<pid_t>(rank_pid), SIGKILL), 0);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  const double seconds = std::chrono::duration<double>(Clock::now() - t_kill).count();
+  EXPECT_FALSE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "the job ended successfully after a rank died";
+  EXPECT_LE(seconds, 10.0);
+  const CheckpointData d = newest(run);  // throws if no checkpoint is usable
+  EXPECT_GE(d.update, 1);
+  std::printf("kill -9 of a rank: job ended in %.2f s; newest checkpoint (update %lld) loads\n", seconds,
+              static_cast<long long>(d.update));
+}
+
+}  // namespace
+}  // namespace matgat
