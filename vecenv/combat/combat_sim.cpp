@@ -35,7 +35,7 @@ struct CombatSim::Scratch {
   Buffer<float> dist;                // (A, U) agent-unit distances for the outputs
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
-  Buffer<uint8_t> cand;              // (U) separation candidates of one unit
+  Buffer<float> cand;                // (U) separation candidates of one unit (1 / 0)
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -516,21 +516,22 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const float* x = &unit_x_[o];
   const float* y = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
-  const float* sep = slot_sep_.data();
-  const uint8_t* layer = slot_layer_.data();
-  uint8_t* cand = s.cand.data();
-  for (int i = 0; i < U_; ++i) {
+  const float* __restrict sep = slot_sep_.data();
+  const uint8_t* __restrict layer = slot_layer_.data();
+  float* __restrict cand = s.cand.data();  // float mask: a byte store would alias every member
+  const int U = U_;
+  for (int i = 0; i < U; ++i) {
     if (!alive[i]) continue;
     const uint8_t li = layer[i];
     const float xi = x[i], yi = y[i], si = sep[i];
     // candidates first, in a branch-free loop the compiler vectorises; pairs then in (i, j) order
-    for (int j = i + 1; j < U_; ++j) {
+    for (int j = i + 1; j < U; ++j) {
       const float R = si + sep[j];
-      cand[j] = static_cast<uint8_t>((std::fabs(x[j] - xi) < R) & (std::fabs(y[j] - yi) < R) & (alive[j] != 0) &
-                                     (layer[j] == li));
+      const bool c = (std::fabs(x[j] - xi) < R) & (std::fabs(y[j] - yi) < R) & (alive[j] != 0) & (layer[j] == li);
+      cand[j] = c ? 1.0f : 0.0f;
     }
-    for (int j = i + 1; j < U_; ++j) {
-      if (!cand[j]) continue;
+    for (int j = i + 1; j < U; ++j) {
+      if (cand[j] == 0.0f) continue;
       const float R = si + sep[j];
       const float dx = x[j] - xi, dy = y[j] - yi;
       const float d2 = dx * dx + dy * dy;
