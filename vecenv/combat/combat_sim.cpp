@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3)
 
 #include "core/error.h"
 #include "core/thread_pool.h"
@@ -35,7 +36,7 @@ struct CombatSim::Scratch {
   Buffer<float> dist;                // (A, U) agent-unit distances for the outputs
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
-  Buffer<float> cand;                // (U) separation candidates of one unit (1 / 0)
+  Buffer<float> sep_x, sep_y, sep_r, sep_key;  // (U rounded up to 8) separation inputs, padded
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -87,7 +88,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->dist.resize(static_cast<size_t>(A_) * U_);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
-    s->cand.resize(U_);
+    for (Buffer<float>* b : {&s->sep_x, &s->sep_y, &s->sep_r, &s->sep_key}) b->resize((U_ + 7) / 8 * 8);
     scratch_.push_back(std::move(s));
   }
 }
@@ -516,33 +517,50 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const float* x = &unit_x_[o];
   const float* y = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
-  const float* __restrict sep = slot_sep_.data();
-  const uint8_t* __restrict layer = slot_layer_.data();
-  float* __restrict cand = s.cand.data();  // float mask: a byte store would alias every member
-  const int U = U_;
+  const float* sep = slot_sep_.data();
+  const uint8_t* layer = slot_layer_.data();
+  // padded copies so 8-wide loads stay in bounds; key = layer of a living unit, -1 if dead
+  const int U = U_, Upad = (U + 7) / 8 * 8;
+  float* xs = s.sep_x.data();
+  float* ys = s.sep_y.data();
+  float* rs = s.sep_r.data();
+  float* key = s.sep_key.data();
+  for (int j = 0; j < Upad; ++j) {
+    const bool in = j < U;
+    xs[j] = in ? x[j] : 0.0f;
+    ys[j] = in ? y[j] : 0.0f;
+    rs[j] = in ? sep[j] : 0.0f;
+    key[j] = in && alive[j] ? static_cast<float>(layer[j]) : -1.0f;
+  }
+  const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
   for (int i = 0; i < U; ++i) {
     if (!alive[i]) continue;
-    const uint8_t li = layer[i];
     const float xi = x[i], yi = y[i], si = sep[i];
-    // candidates first, in a branch-free loop the compiler vectorises; pairs then in (i, j) order
-    for (int j = i + 1; j < U; ++j) {
-      const float R = si + sep[j];
-      const bool c = (std::fabs(x[j] - xi) < R) & (std::fabs(y[j] - yi) < R) & (alive[j] != 0) & (layer[j] == li);
-      cand[j] = c ? 1.0f : 0.0f;
-    }
-    for (int j = i + 1; j < U; ++j) {
-      if (cand[j] == 0.0f) continue;
-      const float R = si + sep[j];
-      const float dx = x[j] - xi, dy = y[j] - yi;
-      const float d2 = dx * dx + dy * dy;
-      if (!(d2 < R * R)) continue;
-      const float d = std::sqrt(d2);
-      const float nx = d > 1e-6f ? dx / d : 1.0f, ny = d > 1e-6f ? dy / d : 0.0f;
-      const float push = (R - d) * 0.5f;
-      px[i] -= nx * push;
-      py[i] -= ny * push;
-      px[j] += nx * push;
-      py[j] += ny * push;
+    const __m256 vx = _mm256_set1_ps(xi), vy = _mm256_set1_ps(yi), vs = _mm256_set1_ps(si);
+    const __m256 vk = _mm256_set1_ps(static_cast<float>(layer[i]));
+    // candidates 8 at a time (|dx| < R, |dy| < R, same layer, alive), then pairs in (i, j) order
+    for (int j0 = (i + 1) & ~7; j0 < U; j0 += 8) {
+      const __m256 R8 = _mm256_add_ps(vs, _mm256_loadu_ps(rs + j0));
+      const __m256 adx = _mm256_and_ps(_mm256_sub_ps(_mm256_loadu_ps(xs + j0), vx), abs_mask);
+      const __m256 ady = _mm256_and_ps(_mm256_sub_ps(_mm256_loadu_ps(ys + j0), vy), abs_mask);
+      const __m256 m = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(adx, R8, _CMP_LT_OQ), _mm256_cmp_ps(ady, R8, _CMP_LT_OQ)),
+                                     _mm256_cmp_ps(_mm256_loadu_ps(key + j0), vk, _CMP_EQ_OQ));
+      unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(m));
+      if (j0 <= i) bits &= ~((2u << (i - j0)) - 1u);  // only j > i
+      for (; bits; bits &= bits - 1) {
+        const int j = j0 + std::countr_zero(bits);
+        const float R = si + sep[j];
+        const float dx = x[j] - xi, dy = y[j] - yi;
+        const float d2 = dx * dx + dy * dy;
+        if (!(d2 < R * R)) continue;
+        const float d = std::sqrt(d2);
+        const float nx = d > 1e-6f ? dx / d : 1.0f, ny = d > 1e-6f ? dy / d : 0.0f;
+        const float push = (R - d) * 0.5f;
+        px[i] -= nx * push;
+        py[i] -= ny * push;
+        px[j] += nx * push;
+        py[j] += ny * push;
+      }
     }
   }
 }
