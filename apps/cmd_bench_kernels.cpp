@@ -49,6 +49,7 @@ class Collector : public benchmark::BenchmarkReporter {
       if (r.error_occurred || r.run_type != Run::RT_Iteration || r.iterations == 0) continue;
       Line l;
       l.name = r.benchmark_name();
+      l.name = l.name.substr(0, l.name.find("/min_time:"));  // drop Google Benchmark's suffix
       l.seconds = r.real_accumulated_time / double(r.iterations);
       auto get = [&](const char* k) { auto it = r.counters.find(k); return it == r.counters.end() ? 0.0 : double(it->second); };
       l.flop = get("flop"), l.byte = get("byte"), l.nnz = get("nnz");

@@ -123,3 +123,25 @@ TEST(Attention, FastMatchesReference) {
 
 }  // namespace
 }  // namespace matgat::test
+
+namespace matgat::test {
+namespace {
+
+TEST(Attention, NoAllocationAfterWarmUp) {
+  const int B = 4, L = 27, H = 1, D = 64, C = 64;
+  const size_t n = size_t(B) * L * C;
+  const auto q = random_vec<float>(n, 95), k = random_vec<float>(n, 96), v = random_vec<float>(n, 97);
+  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n);
+  for (int rep = 0; rep < 2; ++rep) {
+    AllocationScope scope;
+    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+    attention_backward(dq.data(), dk.data(), dv.data(), out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                       D, true, 0, B);
+    if (rep == 1) {
+      EXPECT_EQ(scope.count(), 0);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace matgat::test
