@@ -54,6 +54,26 @@ CheckpointData newest(const std::string& run_dir) {
   return load_latest_checkpoint(run_dir, &chosen, [](const std::string&) {});
 }
 
+// Starts a long 2-rank run writing into `run` (the caller stops it); returns mpirun's pid.
+pid_t start_long_run(const std::string& run) {
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::execl("/bin/sh", "sh", "-c", ("exec " + mpirun(2) + train_cmd(2, run, 100000 * 32) + " > /dev/null 2>&1").c_str(),
+            static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  return pid;
+}
+
+// Waits (up to 60 s) until the run has written at least `n` checkpoints.
+void wait_for_checkpoints(const std::string& run, size_t n) {
+  const auto t0 = Clock::now();
+  while (Clock::now() - t0 < std::chrono::seconds(60)) {
+    if (fs::exists(run + "/checkpoints") && list_checkpoints(run).size() >= n) return;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+}
+
 class TwoRankTraining : public testing::Test {
  protected:
   void SetUp() override {
@@ -99,18 +119,8 @@ TEST_F(TwoRankTraining, SigtermStopsBothRanksAndResumeContinuesExactly) {
   ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/ref", kUpdates * 32)), 0);
   // Interrupted: SIGTERM to mpirun while training a much longer run, then resume to 12 updates.
   const std::string run = dir_ + "/cut";
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    ::execl("/bin/sh", "sh", "-c", ("exec " + mpirun(2) + train_cmd(2, run, 100000 * 32) + " > /dev/null 2>&1").c_str(),
-            static_cast<char*>(nullptr));
-    ::_exit(127);
-  }
-  // Wait for a few updates' checkpoints, then stop the job.
-  const auto t0 = Clock::now();
-  while (Clock::now() - t0 < std::chrono::seconds(60)) {
-    if (fs::exists(run + "/checkpoints") && list_checkpoints(run).size() >= 2) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  }
+  const pid_t pid = start_long_run(run);
+  wait_for_checkpoints(run, 2);  // a few updates in, then stop the job
   ::kill(pid, SIGTERM);
   int status = 0;
   ::waitpid(pid, &status, 0);
@@ -131,17 +141,8 @@ TEST_F(TwoRankTraining, SigtermStopsBothRanksAndResumeContinuesExactly) {
 
 TEST_F(TwoRankTraining, KilledRankEndsTheJobAndTheCheckpointLoads) {
   const std::string run = dir_ + "/killed";
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    ::execl("/bin/sh", "sh", "-c", ("exec " + mpirun(2) + train_cmd(2, run, 100000 * 32) + " > /dev/null 2>&1").c_str(),
-            static_cast<char*>(nullptr));
-    ::_exit(127);
-  }
-  const auto t0 = Clock::now();
-  while (Clock::now() - t0 < std::chrono::seconds(60)) {
-    if (fs::exists(run + "/checkpoints") && !list_checkpoints(run).empty()) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  }
+  const pid_t pid = start_long_run(run);
+  wait_for_checkpoints(run, 1);
   // The ranks are the processes whose command line starts with the matgat binary and names this run.
   const std::string pgrep = "pgrep -f '^" + std::string(MATGAT_BIN) + " train .*" + run + "' | tail -n 1";
   FILE* p = ::popen(pgrep.c_str(), "r");
