@@ -1,6 +1,6 @@
 // Data-parallel training end to end: `matgat train` under mpirun with 2 ranks.
 //  - one update of 2 ranks x E envs equals one update of 1 rank with the same 2E envs
-//  - SIGTERM mid-run: both ranks stop at the same update with a checkpoint; resuming continues
+//  - SIGTERM to the ranks mid-run: both stop at the same update with a checkpoint; resuming continues
 //    exactly as an uninterrupted run
 //  - kill -9 of one rank ends the job non-zero within seconds, and the last checkpoint loads
 #include <gtest/gtest.h>
@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "core/build_info.h"
 #include "train/checkpoint.h"
@@ -70,8 +71,20 @@ void wait_for_checkpoints(const std::string& run, size_t n) {
   const auto t0 = Clock::now();
   while (Clock::now() - t0 < std::chrono::seconds(60)) {
     if (fs::exists(run + "/checkpoints") && list_checkpoints(run).size() >= n) return;
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
+}
+
+// The pids of the ranks of the run writing into `run`: processes whose command line starts with
+// the matgat binary and names the run (mpirun's own command line starts with mpirun).
+std::vector<long> rank_pids(const std::string& run) {
+  const std::string cmd = "pgrep -f '^" + std::string(MATGAT_BIN) + " train .*" + run + "'";
+  std::vector<long> pids;
+  FILE* p = ::popen(cmd.c_str(), "r");
+  long pid = 0;
+  while (p && std::fscanf(p, "%ld", &pid) == 1) pids.push_back(pid);
+  if (p) ::pclose(p);
+  return pids;
 }
 
 class TwoRankTraining : public testing::Test {
@@ -114,14 +127,18 @@ TEST_F(TwoRankTraining, TwoRanksOfEEnvsEqualOneRankOf2E) {
 }
 
 TEST_F(TwoRankTraining, SigtermStopsBothRanksAndResumeContinuesExactly) {
-  constexpr int kUpdates = 150;
+  constexpr int kUpdates = 300;
   // Uninterrupted reference: 150 updates (tiny updates take ~20 ms, so the stop lands well before).
   ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/ref", kUpdates * 32)), 0);
   // Interrupted: SIGTERM to mpirun while training a much longer run, then resume to 12 updates.
   const std::string run = dir_ + "/cut";
   const pid_t pid = start_long_run(run);
   wait_for_checkpoints(run, 2);  // a few updates in, then stop the job
-  ::kill(pid, SIGTERM);
+  // SIGTERM to every rank at once, as SLURM's scancel does (mpirun's own forwarding of SIGTERM
+  // is tested in test_dist.cpp); the ranks agree on the update they stop at.
+  const std::vector<long> ranks = rank_pids(run);
+  ASSERT_EQ(ranks.size(), 2u);
+  for (long r : ranks) ::kill(static_cast<pid_t>(r), SIGTERM);
   int status = 0;
   ::waitpid(pid, &status, 0);
   const CheckpointData cut = newest(run);
@@ -143,12 +160,9 @@ TEST_F(TwoRankTraining, KilledRankEndsTheJobAndTheCheckpointLoads) {
   const std::string run = dir_ + "/killed";
   const pid_t pid = start_long_run(run);
   wait_for_checkpoints(run, 1);
-  // The ranks are the processes whose command line starts with the matgat binary and names this run.
-  const std::string pgrep = "pgrep -f '^" + std::string(MATGAT_BIN) + " train .*" + run + "' | tail -n 1";
-  FILE* p = ::popen(pgrep.c_str(), "r");
-  long rank_pid = 0;
-  ASSERT_EQ(std::fscanf(p, "%ld", &rank_pid), 1);
-  ::pclose(p);
+  const std::vector<long> ranks = rank_pids(run);
+  ASSERT_EQ(ranks.size(), 2u);
+  const long rank_pid = ranks.back();
   const auto t_kill = Clock::now();
   ASSERT_EQ(::kill(static_cast<pid_t>(rank_pid), SIGKILL), 0);
   int status = 0;
