@@ -1,13 +1,13 @@
 #include "apps/render/replay.h"
 
 #include "apps/render/action_source.h"
+#include "apps/render/one_env.h"
 
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <vector>
 
 #include "core/error.h"
-#include "core/rng.h"
 #include "vecenv/combat/combat_data.h"
 #include "vecenv/combat/combat_env.h"
 #include "vecenv/combat/combat_sim.h"
@@ -16,34 +16,6 @@ namespace matgat::render {
 namespace {
 
 using nlohmann::json;
-
-// One env's outputs, sized from its spec.
-struct OneEnv {
-  explicit OneEnv(const EnvSpec& s)
-      : A(s.n_agents), K(s.action_dim), obs(static_cast<size_t>(A) * s.obs_dim), state(static_cast<size_t>(s.state_dim)),
-        avail(static_cast<size_t>(A) * K), active(static_cast<size_t>(A)), row_ptr(static_cast<size_t>(A) + 1),
-        col_idx(static_cast<size_t>(A) * A), actions(static_cast<size_t>(A)) {}
-  StepOut out() {
-    StepOut o;
-    o.obs = obs.data();
-    o.state = state.data();
-    o.avail = avail.data();
-    o.active = active.data();
-    o.reward = &reward;
-    o.terminated = &terminated;
-    o.truncated = &truncated;
-    o.info = &info;
-    o.graph = {A, A * A, row_ptr.data(), col_idx.data()};
-    return o;
-  }
-  int A, K;
-  std::vector<float> obs, state;
-  std::vector<uint8_t> avail, active;
-  std::vector<int32_t> row_ptr, col_idx, actions;
-  float reward = 0;
-  uint8_t terminated = 0, truncated = 0;
-  EpisodeInfo info;
-};
 
 const char* kind_letter(combat::UnitKind k) {
   static const char* letters[] = {"m", "M", "V", "S", "Z", "C", "H", "z"};
@@ -137,9 +109,7 @@ Replay record_smac_replay(const ReplayOptions& opt) {
       const std::vector<float> prev_energy(sim->unit_energy(), sim->unit_energy() + U);
       source->choose(one.obs.data(), one.avail.data(), out.graph.view(), static_cast<uint64_t>(step++),
                      one.actions.data(), nullptr);
-      ActionsIn in;
-      in.discrete = one.actions.data();
-      env->step(in, out);
+      env->step(one.in(), out);
       ret += one.reward;
       if (one.info.finished) {
         // The env has already reset itself: the episode's result closes it, no new positions.
