@@ -1,5 +1,6 @@
 // `matgat render`: watch what agents do. Cheetah runs become an animated GIF rendered headless
 // by MuJoCo over OSMesa; SMAC battles become one self-contained HTML replay with its own player.
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <memory>
@@ -31,13 +32,12 @@ struct RenderArgs {
   bool print_config = false;
 };
 
-bool ends_with(const std::string& s, const std::string& suffix) {
+[[maybe_unused]] bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 #ifdef MATGAT_HAVE_CHEETAH_RENDER
 int render_cheetah_gif(const RenderArgs& a) {
-  if (!ends_with(a.out, ".gif")) throw Error(cat("--out '", a.out, "': expected a .gif file for the cheetah"));
   render::CheetahRenderOptions o;
   o.policy = a.policy;
   o.checkpoint = a.checkpoint;
@@ -48,13 +48,11 @@ int render_cheetah_gif(const RenderArgs& a) {
   o.width = a.width;
   o.height = a.height;
   const auto t0 = std::chrono::steady_clock::now();
-  const render::CheetahRenderResult r = render::render_cheetah(o);
-  const std::vector<uint8_t> bytes = render::encode_gif(r.frames);
-  write_file_atomic(a.out, std::span<const uint8_t>(bytes));
+  const render::CheetahFile f = render::render_cheetah_file(a.out, o);
   const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  std::printf("wrote %s: %zu frames %dx%d, %zu bytes, return %.1f; %.1f ms per frame rendering, %.2f s in all\n",
-              a.out.c_str(), r.frames.rgb.size(), r.frames.width, r.frames.height, bytes.size(), r.episode_return,
-              1e3 * r.seconds_rendering / static_cast<double>(r.frames.rgb.size()), total);
+  std::printf("wrote %s: %d frames %dx%d, %llu bytes, return %.1f; %.1f ms per frame rendering, %.2f s in all\n",
+              a.out.c_str(), f.render.frames, a.width, a.height, static_cast<unsigned long long>(f.bytes),
+              f.render.episode_return, 1e3 * f.render.seconds_rendering / std::max(1, f.render.frames), total);
   return 0;
 }
 #else
@@ -87,7 +85,7 @@ int render_smac_replay(const RenderArgs& a) {
 
 void add_render(CLI::App& root, CommandTable& table) {
   auto a = std::make_shared<RenderArgs>();
-  CLI::App* cmd = root.add_subcommand("render", "Render cheetah runs (GIF, headless via OSMesa) or battle replays (HTML)");
+  CLI::App* cmd = root.add_subcommand("render", "Render cheetah runs (GIF or MP4, headless via OSMesa) or battle replays (HTML)");
   cmd->add_option("--env", a->env, "cheetah, or smac:MAP");
   cmd->add_option("--checkpoint", a->checkpoint, "Render this trained policy instead of --policy");
   cmd->add_option("--policy", a->policy, "Policy without a checkpoint: random | zero (cheetah), random | stop (smac)");
@@ -98,7 +96,7 @@ void add_render(CLI::App& root, CommandTable& table) {
   cmd->add_option("--steps", a->steps, "Env steps rendered per episode (cheetah: 1000 = a full episode)")->check(CLI::Range(1, 1000));
   cmd->add_option("--width", a->width, "Frame width in pixels")->check(CLI::Range(16, 640));
   cmd->add_option("--height", a->height, "Frame height in pixels")->check(CLI::Range(16, 480));
-  cmd->add_option("--out", a->out, "Output file: run.gif (cheetah) or replay.html (smac)")->required();
+  cmd->add_option("--out", a->out, "Output file: run.gif or run.mp4 (cheetah; .mp4 needs ffmpeg) or replay.html (smac)")->required();
   add_config_options(*cmd, a->print_config);
   table.run[cmd] = [a, cmd] {
     if (a->print_config) {

@@ -125,6 +125,10 @@ EvalSummary summarize_episodes(const std::vector<float>& returns, const std::vec
 
 namespace {
 
+// Where report.html holds the link to the last evaluation's replay.
+constexpr const char* kReplayOpen = "<!--matgat:eval-replay-->";
+constexpr const char* kReplayClose = "<!--/matgat:eval-replay-->";
+
 std::string esc(const std::string& s) {
   std::string o;
   for (char c : s) {
@@ -193,6 +197,7 @@ std::string render_report(const std::string& title, const std::string& config_js
   } else {
     o << "<p>none</p>";
   }
+  o << kReplayOpen << kReplayClose;
   o << "<h2>Learning curves</h2><div>";
   o << svg_chart("eval win rate (greedy)", rows, &MetricsRow::eval_win_rate);
   o << svg_chart("eval return (greedy)", rows, &MetricsRow::eval_return);
@@ -213,6 +218,61 @@ std::string render_report(const std::string& title, const std::string& config_js
   }
   o << "</table></body></html>\n";
   return o.str();
+}
+
+namespace {
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+// `html` with the text between the replay markers replaced by `section` (false: no markers).
+bool replace_replay_section(std::string& html, const std::string& section) {
+  const size_t b = html.find(kReplayOpen), e = html.find(kReplayClose);
+  if (b == std::string::npos || e == std::string::npos || e < b) return false;
+  const size_t from = b + std::strlen(kReplayOpen);
+  html.replace(from, e - from, section);
+  return true;
+}
+
+}  // namespace
+
+bool link_replay_in_report(const std::string& report_path, const std::string& file, const std::string& caption) {
+  std::string html;
+  try {
+    html = read_file(report_path);
+  } catch (const Error&) {
+    return false;
+  }
+  const std::string href = esc(file);
+  std::string media;
+  if (ends_with(file, ".gif")) media = "<p><img src=\"" + href + "\" alt=\"the evaluated episode\"></p>";
+  if (ends_with(file, ".mp4")) media = "<p><video src=\"" + href + "\" controls loop></video></p>";
+  const std::string section = "<h2>Replay of the last evaluation</h2><p><a id=\"eval-replay\" href=\"" + href + "\">" +
+                              href + "</a>: " + esc(caption) + "</p>" + media;
+  if (!replace_replay_section(html, section)) {
+    // a report written before the link existed: put it before the learning curves
+    const size_t at = html.find("<h2>Learning curves</h2>");
+    if (at == std::string::npos) return false;
+    html.insert(at, std::string(kReplayOpen) + section + kReplayClose);
+  }
+  write_file_atomic(report_path, html);
+  return true;
+}
+
+std::string keep_replay_link(const std::string& html, const std::string& report_path) {
+  std::string old;
+  try {
+    old = read_file(report_path);
+  } catch (const Error&) {
+    return html;
+  }
+  const size_t b = old.find(kReplayOpen), e = old.find(kReplayClose);
+  if (b == std::string::npos || e == std::string::npos || e < b) return html;
+  std::string out = html;
+  const size_t from = b + std::strlen(kReplayOpen);
+  replace_replay_section(out, old.substr(from, e - from));
+  return out;
 }
 
 }  // namespace matgat

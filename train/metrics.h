@@ -60,4 +60,12 @@ EvalSummary summarize_episodes(const std::vector<float>& returns, const std::vec
 std::string render_report(const std::string& title, const std::string& config_json, const std::vector<MetricsRow>& rows,
                           const EvalSummary* final_eval, double wall_s);
 
+// report.html's link to the last evaluation's replay (matgat eval --render): `file` relative to
+// the report, `caption` what it shows. Rewrites the report at `report_path` atomically with the
+// link in place of an earlier one; returns false (and writes nothing) when there is no report.
+bool link_replay_in_report(const std::string& report_path, const std::string& file, const std::string& caption);
+// `html` (a freshly rendered report) with the replay link of the report at `report_path`, if it
+// has one, so the trainer's rewrite of report.html keeps it.
+std::string keep_replay_link(const std::string& html, const std::string& report_path);
+
 }  // namespace matgat

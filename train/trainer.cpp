@@ -280,6 +280,9 @@ EvalSummary Trainer::evaluate(int32_t episodes) {
   return summarize_episodes(returns, won, lengths);
 }
 
+EnvOptions Trainer::eval_env_options() const { return env_options(cfg_, eval_env_count(cfg_), uint64_t{1} << 30); }
+uint64_t Trainer::eval_seed() const { return mix_seed(seed_, kSaltEval); }
+
 CheckpointData Trainer::snapshot() const {
   CheckpointData d;
   d.config_json = config_to_json(cfg_);
@@ -397,7 +400,8 @@ void Trainer::write_report(const EvalSummary* final_eval) {
   if (!writes_) return;
   const double wall = history_.empty() ? 0 : history_.back().wall_s;
   const std::string title = cat("matgat ", cfg_.model, " on ", cfg_.env, " (seed ", cfg_.seed, ")");
-  write_file_atomic(run_dir_ + "/report.html", render_report(title, config_to_json(cfg_), history_, final_eval, wall));
+  const std::string path = run_dir_ + "/report.html";
+  write_file_atomic(path, keep_replay_link(render_report(title, config_to_json(cfg_), history_, final_eval, wall), path));
 }
 
 void Trainer::run(const std::function<void(int64_t)>& after_update) {

@@ -55,6 +55,9 @@ class Trainer {
   double batch_loss();
   // Greedy evaluation: `episodes` episodes spread evenly over the eval envs.
   EvalSummary evaluate(int32_t episodes);
+  // The eval envs as evaluate() builds and resets them (matgat eval --render replays them).
+  EnvOptions eval_env_options() const;
+  uint64_t eval_seed() const;
 
   CheckpointData snapshot() const;
   void restore(const CheckpointData& d);

@@ -76,6 +76,10 @@ class VecEnv {
   virtual void reset(uint64_t seed, const StepOut& out) = 0;
   // Advances every env one agent step.
   virtual void step(const ActionsIn& actions, const StepOut& out) = 0;
+  // Auto-reset (on by default): off keeps a finished env in its terminal state, outputs and
+  // info[e] until the caller's next reset(), so a render can show the last frame; stepping it
+  // again plays on from that state. Returns whether the env does what was asked.
+  virtual bool set_auto_reset(bool on) { return on; }
   // Extra facts for `matgat info --env` (name, value), beyond the EnvSpec fields.
   virtual std::vector<std::pair<std::string, std::string>> describe() const { return {}; }
 };

@@ -54,37 +54,58 @@ void put_loop_extension(GifFileType* gif) {
 
 }  // namespace
 
-std::vector<uint8_t> encode_gif(const GifFrames& frames) {
-  if (frames.width <= 0 || frames.height <= 0 || frames.rgb.empty()) throw Error("GIF: no frames to encode");
-  std::vector<uint8_t> out;
+GifStream::GifStream(int width, int height, int delay_cs) : width_(width), height_(height), delay_cs_(delay_cs) {
+  if (width <= 0 || height <= 0) throw Error(cat("GIF: frame size ", width, "x", height, " is empty"));
   int err = 0;
-  GifFileType* gif = EGifOpen(&out, write_to_vector, &err);
+  GifFileType* gif = EGifOpen(&out_, write_to_vector, &err);
   if (!gif) gif_fail("EGifOpen", err);
+  gif_ = gif;
   ColorMapObject* palette = make_palette();
   EGifSetGifVersion(gif, true);
-  if (EGifPutScreenDesc(gif, frames.width, frames.height, 8, 0, palette) == GIF_ERROR) {
-    GifFreeMapObject(palette);
-    gif_fail("screen descriptor", gif->Error);
-  }
+  const int put = EGifPutScreenDesc(gif, width, height, 8, 0, palette);
   GifFreeMapObject(palette);
+  if (put == GIF_ERROR) gif_fail("screen descriptor", gif->Error);
   put_loop_extension(gif);
-  std::vector<GifByteType> row(static_cast<size_t>(frames.width));
-  for (const auto& frame : frames.rgb) {
-    if (frame.size() != static_cast<size_t>(frames.width) * frames.height * 3) throw Error("GIF: frame of the wrong size");
-    GraphicsControlBlock gcb = {DISPOSAL_UNSPECIFIED, false, frames.delay_cs, NO_TRANSPARENT_COLOR};
-    GifByteType ext[4];
-    const int n = static_cast<int>(EGifGCBToExtension(&gcb, ext));
-    if (EGifPutExtension(gif, GRAPHICS_EXT_FUNC_CODE, n, ext) == GIF_ERROR) gif_fail("frame delay", gif->Error);
-    if (EGifPutImageDesc(gif, 0, 0, frames.width, frames.height, false, nullptr) == GIF_ERROR)
-      gif_fail("image descriptor", gif->Error);
-    for (int y = 0; y < frames.height; ++y) {
-      const uint8_t* px = frame.data() + static_cast<size_t>(y) * frames.width * 3;
-      for (int x = 0; x < frames.width; ++x) row[static_cast<size_t>(x)] = nearest_index(px + 3 * x);
-      if (EGifPutLine(gif, row.data(), frames.width) == GIF_ERROR) gif_fail("EGifPutLine", gif->Error);
-    }
+  row_.resize(static_cast<size_t>(width));
+}
+
+GifStream::~GifStream() {
+  int err = 0;
+  if (gif_) EGifCloseFile(static_cast<GifFileType*>(gif_), &err);
+}
+
+void GifStream::add(const std::vector<uint8_t>& frame) {
+  auto* gif = static_cast<GifFileType*>(gif_);
+  MATGAT_CHECK(gif != nullptr, "GifStream::add after finish()");
+  if (frame.size() != static_cast<size_t>(width_) * height_ * 3) throw Error("GIF: frame of the wrong size");
+  GraphicsControlBlock gcb = {DISPOSAL_UNSPECIFIED, false, delay_cs_, NO_TRANSPARENT_COLOR};
+  GifByteType ext[4];
+  const int n = static_cast<int>(EGifGCBToExtension(&gcb, ext));
+  if (EGifPutExtension(gif, GRAPHICS_EXT_FUNC_CODE, n, ext) == GIF_ERROR) gif_fail("frame delay", gif->Error);
+  if (EGifPutImageDesc(gif, 0, 0, width_, height_, false, nullptr) == GIF_ERROR) gif_fail("image descriptor", gif->Error);
+  for (int y = 0; y < height_; ++y) {
+    const uint8_t* px = frame.data() + static_cast<size_t>(y) * width_ * 3;
+    for (int x = 0; x < width_; ++x) row_[static_cast<size_t>(x)] = nearest_index(px + 3 * x);
+    if (EGifPutLine(gif, row_.data(), width_) == GIF_ERROR) gif_fail("EGifPutLine", gif->Error);
   }
+  ++frames_;
+}
+
+std::vector<uint8_t> GifStream::finish() {
+  auto* gif = static_cast<GifFileType*>(gif_);
+  MATGAT_CHECK(gif != nullptr, "GifStream::finish twice");
+  if (frames_ == 0) throw Error("GIF: no frames to encode");
+  gif_ = nullptr;
+  int err = 0;
   if (EGifCloseFile(gif, &err) == GIF_ERROR) gif_fail("EGifCloseFile", err);
-  return out;
+  return std::move(out_);
+}
+
+std::vector<uint8_t> encode_gif(const GifFrames& frames) {
+  if (frames.width <= 0 || frames.height <= 0 || frames.rgb.empty()) throw Error("GIF: no frames to encode");
+  GifStream gif(frames.width, frames.height, frames.delay_cs);
+  for (const auto& f : frames.rgb) gif.add(f);
+  return gif.finish();
 }
 
 GifInfo decode_gif(const std::string& path) {

@@ -6,6 +6,8 @@
 #include <cstdint>
 #include <string>
 
+#include "apps/render/env_batch.h"
+
 namespace matgat::render {
 
 struct ReplayOptions {
@@ -23,7 +25,12 @@ struct Replay {
   int episodes_won = 0;
 };
 
+class ActionSource;
+
+// Episode k of the replay is the first episode of env k (a batch of `episodes` envs, offset 0).
 Replay record_smac_replay(const ReplayOptions& opt);
+// Records the batch's episodes played by `source`, each up to and including its terminal frame.
+Replay record_smac_replay(const EpisodeBatch& batch, ActionSource& source, const std::string& title);
 
 // The player page around `json` (the replay data); exposed for tests of the page itself.
 std::string replay_page(const std::string& title, const std::string& json);

@@ -32,7 +32,8 @@ button, select { margin:2px; }
 <div><label><input id="graph" type="checkbox"> agent graph (the CSR edges the model saw)</label></div>
 <div id="hud"></div>
 <div class="legend"><span style="background:#3b82f6"></span>agents <span style="background:#ef4444"></span>enemies
-<span style="background:#facc15"></span>volley <span style="background:#4ade80"></span>heal</div>
+<span style="background:#facc15"></span>volley <span style="background:#4ade80"></span>heal
+<span style="background:#6b7280"></span>dead <span style="background:#fb923c"></span>killed this step</div>
 <pre id="status"></pre>
 </div></div>
 <script type="application/json" id="replay-data">)HTML";
@@ -93,7 +94,16 @@ function draw() {
     f.edges.forEach(function (e) { g.moveTo(px(f.x[e[0]]), py(f.y[e[0]])); g.lineTo(px(f.x[e[1]]), py(f.y[e[1]])); });
     g.stroke();
   }
-  drawn = {units: 0, allies: 0, enemies: 0};
+  drawn = {units: 0, allies: 0, enemies: 0, dead: 0, killed: 0};
+  // the dead: a grey cross where they fell, orange on the step they died
+  var prev = cur > 0 && R.frames[cur - 1].ep === f.ep ? R.frames[cur - 1] : null;
+  R.units.forEach(function (u, k) {
+    if (f.hp[k] > 0) return;
+    var just = prev !== null && prev.hp[k] > 0, x = px(f.x[k]), y = py(f.y[k]), d = just ? 7 : 4;
+    g.strokeStyle = just ? "#fb923c" : "#6b7280"; g.lineWidth = just ? 3 : 2; g.beginPath();
+    g.moveTo(x - d, y - d); g.lineTo(x + d, y + d); g.moveTo(x + d, y - d); g.lineTo(x - d, y + d); g.stroke();
+    drawn.dead++; if (just) drawn.killed++;
+  });
   R.units.forEach(function (u, k) {
     if (f.hp[k] <= 0) return;
     var x = px(f.x[k]), y = py(f.y[k]), r = Math.max(3, u.radius * S);
@@ -118,14 +128,17 @@ function draw() {
   g.setLineDash([]);
   document.getElementById("hud").textContent =
     "frame     " + cur + " / " + (R.frames.length - 1) + "\nepisode   " + f.ep + "\nstep      " + f.t +
-    "\nreward    " + f.r.toFixed(3) + "\nreturn    " + f.ret.toFixed(3) + "\nalive     " + drawn.allies + " agents, " + drawn.enemies + " enemies" + outcomeOf(f);
+    "\nreward    " + f.r.toFixed(3) + "\nreturn    " + f.ret.toFixed(3) + "\nalive     " + drawn.allies + " agents, " + drawn.enemies + " enemies\ndead      " + drawn.dead +
+    (f.end ? "\nfinal frame (the state the episode ended in)" : "") + outcomeOf(f);
   scrub.value = cur;
   writeStatus();
 }
 
 function writeStatus() {
+  var f = (R && R.frames[cur]) || {};
   document.getElementById("status").textContent = JSON.stringify({frame: cur, units_drawn: drawn.units,
-    allies_drawn: drawn.allies, enemies_drawn: drawn.enemies, errors: errors});
+    allies_drawn: drawn.allies, enemies_drawn: drawn.enemies, dead_drawn: drawn.dead, killed_drawn: drawn.killed,
+    terminal: f.end === 1, outcome: f.ep === undefined ? "" : outcomeOf(f).replace(/^\noutcome +/, ""), errors: errors});
 }
 function go(k) { cur = Math.max(0, Math.min(R.frames.length - 1, k)); draw(); }
 function stop() { if (timer) { clearInterval(timer); timer = null; document.getElementById("play").textContent = "play"; } }

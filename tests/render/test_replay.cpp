@@ -13,6 +13,8 @@
 #include "apps/render/replay.h"
 #include "core/atomic_file.h"
 #include "core/error.h"
+#include "vecenv/combat/combat_env.h"
+#include "vecenv/combat/combat_sim.h"
 #ifdef MATGAT_HAVE_TRAINER
 #include "train/config.h"
 #include "train/trainer.h"
@@ -69,11 +71,26 @@ TEST(Replay, RecordsEveryStepOfEveryEpisode) {
   EXPECT_EQ(d["levels"].size(), 1024u);
   ASSERT_EQ(static_cast<int>(d["frames"].size()), r.frames);
   ASSERT_EQ(d["outcomes"].size(), 2u);
-  // Frames of an episode are consecutive steps from 0 up to (its length - 1).
+  // Frames of an episode are its steps 0 .. length, the last one its terminal state (marked
+  // "end"), where the dead are those the outcome counts.
   for (const auto& oc : d["outcomes"]) {
-    int n = 0;
-    for (const auto& f : d["frames"]) n += f["ep"] == oc["ep"];
-    EXPECT_EQ(n, oc["t"].get<int>()) << oc.dump();
+    int n = 0, ends = 0;
+    nlohmann::json last;
+    for (const auto& f : d["frames"])
+      if (f["ep"] == oc["ep"]) {
+        EXPECT_EQ(f["t"].get<int>(), n) << oc.dump();
+        ++n;
+        ends += f.contains("end");
+        last = f;
+      }
+    EXPECT_EQ(n, oc["t"].get<int>() + 1) << oc.dump();
+    EXPECT_EQ(ends, 1);
+    ASSERT_TRUE(last.contains("end"));
+    int dead_allies = 0, dead_enemies = 0;
+    for (size_t u = 0; u < last["hp"].size(); ++u)
+      if (last["hp"][u].get<int>() <= 0) (d["units"][u]["side"].get<int>() == 0 ? dead_allies : dead_enemies)++;
+    EXPECT_EQ(dead_allies, oc["dead_allies"].get<int>()) << oc.dump();
+    EXPECT_EQ(dead_enemies, oc["dead_enemies"].get<int>()) << oc.dump();
   }
   // At the first frame every unit is alive with full health; some volley is fired later.
   const auto& f0 = d["frames"][0];
@@ -107,6 +124,82 @@ TEST(Replay, UnknownMapAndPolicyAreOneLineErrors) {
   o.map = "3m";
   o.policy = "charge";
   EXPECT_THROW(record_smac_replay(o), Error);
+}
+
+// The page's <pre id="status"> after stepping to `frame` (null when the dump has none).
+nlohmann::json page_status(const std::string& dir, const std::string& page, int frame) {
+  const std::string dom = run(chromium_cmd(dir, "--dump-dom 'file://" + page + "#frame=" + std::to_string(frame) + "'"));
+  const std::string open = "<pre id=\"status\">";
+  const size_t b = dom.find(open);
+  if (b == std::string::npos) return nullptr;
+  return nlohmann::json::parse(dom.substr(b + open.size(), dom.find("</pre>", b) - b - open.size()));
+}
+
+TEST(Replay, AutoResetOffKeepsTheTerminalState) {
+  // The VecEnv hook the replay relies on: a finished env waits in its terminal state.
+  EnvOptions eo;
+  eo.id = "smac:3m";
+  auto env = make_vecenv(eo, nullptr);
+  ASSERT_TRUE(env->set_auto_reset(false));
+  std::vector<float> obs(static_cast<size_t>(env->spec().n_agents) * env->spec().obs_dim);
+  std::vector<uint8_t> avail(static_cast<size_t>(env->spec().n_agents) * env->spec().action_dim), active(3), term(1), trunc(1);
+  std::vector<int32_t> act(3);
+  float reward = 0;
+  EpisodeInfo info;
+  StepOut out;
+  out.obs = obs.data(), out.avail = avail.data(), out.active = active.data(), out.reward = &reward;
+  out.terminated = term.data(), out.truncated = trunc.data(), out.info = &info;
+  env->reset(3, out);
+  const combat::CombatSim* sim = combat_sim_of(env.get());
+  for (int t = 0; t < 200 && !info.finished; ++t) {
+    for (int i = 0; i < 3; ++i) act[static_cast<size_t>(i)] = avail[static_cast<size_t>(i) * env->spec().action_dim + 1] ? 1 : 0;
+    ActionsIn in;
+    in.discrete = act.data();
+    env->step(in, out);
+  }
+  ASSERT_TRUE(info.finished);  // standing still, 3 marines lose to 3 attacking ones
+  int dead = 0;
+  for (int u = 0; u < 6; ++u) dead += sim->unit_alive()[u] == 0;
+  EXPECT_EQ(dead, info.dead_allies + info.dead_enemies);
+  EXPECT_GT(dead, 0);  // an auto-reset would have revived everyone
+}
+
+TEST(ReplayPage, ShowsTheTerminalFrameAndTheDeadInChromium) {
+  if (chromium().empty()) GTEST_SKIP() << "chromium not installed (apt-get install chromium); page test skipped";
+  ReplayOptions o;
+  o.map = "3m";
+  o.seed = 4;
+  o.episodes = 2;
+  const Replay r = record_smac_replay(o);
+  const auto d = data_of(r.html);
+  int k = 0;
+  while (!d["frames"][static_cast<size_t>(k)].contains("end")) ++k;  // episode 0's terminal frame
+  ASSERT_GT(k, 0);
+  const std::string dir = temp_dir(), page = dir + "/replay.html";
+  write_file_atomic(page, std::string_view(r.html));
+  const auto& f = d["frames"][static_cast<size_t>(k)];
+  const auto& p = d["frames"][static_cast<size_t>(k - 1)];
+  int alive = 0, dead = 0, killed = 0;
+  for (size_t u = 0; u < f["hp"].size(); ++u) {
+    const bool a = f["hp"][u].get<int>() > 0;
+    alive += a, dead += !a, killed += !a && p["hp"][u].get<int>() > 0;
+  }
+  const auto st = page_status(dir, page, k);
+  ASSERT_FALSE(st.is_null());
+  EXPECT_EQ(st["errors"], 0);
+  EXPECT_EQ(st["frame"], k);
+  EXPECT_EQ(st["terminal"], true);
+  EXPECT_EQ(st["units_drawn"], alive);
+  EXPECT_EQ(st["dead_drawn"], dead);
+  EXPECT_EQ(st["killed_drawn"], killed);
+  EXPECT_GT(killed, 0);  // the final volley killed someone
+  EXPECT_EQ(st["outcome"].get<std::string>().rfind(d["outcomes"][0]["outcome"].get<std::string>(), 0), 0u) << st.dump();
+  // one frame on is the next episode's start: nobody dead, not terminal
+  const auto next = page_status(dir, page, k + 1);
+  EXPECT_EQ(next["terminal"], false);
+  EXPECT_EQ(next["dead_drawn"], 0);
+  EXPECT_EQ(next["units_drawn"], 6);
+  std::filesystem::remove_all(dir);
 }
 
 TEST(ReplayPage, DrawsTheFrameItWasSteppedToInChromium) {
@@ -207,6 +300,79 @@ TEST(Replay, PlaysACheckpointGreedilyAndRejectsBadOnes) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("bad.bin"), std::string::npos) << e.what();
   }
+  std::filesystem::remove_all(dir);
+}
+
+std::string slurp(const std::string& path) {
+  try {
+    return read_file(path);
+  } catch (const Error&) {
+    return "";
+  }
+}
+
+size_t count_of(const std::string& s, const std::string& what) {
+  size_t n = 0;
+  for (size_t at = s.find(what); at != std::string::npos; at = s.find(what, at + 1)) ++n;
+  return n;
+}
+
+TEST(EvalRender, WritesTheEvaluatedEpisodesAndLinksThemFromTheReport) {
+  const std::string dir = temp_dir(), runp = dir + "/run", bin = MATGAT_BIN;
+  train_tiny_3m(runp);
+  ASSERT_TRUE(std::filesystem::exists(runp + "/report.html"));
+  const std::string out = run(bin + " eval --checkpoint " + runp + " --episodes 5 --threads 1 --render --json 2>&1");
+  nlohmann::json j;
+  ASSERT_NO_THROW(j = nlohmann::json::parse(out)) << out;
+  const std::string page = runp + "/eval_replay.html";
+  EXPECT_EQ(j["render"]["file"], page);
+  EXPECT_EQ(j["render"]["episodes"], 5);
+  const std::string html = slurp(page);
+  ASSERT_FALSE(html.empty());
+  EXPECT_EQ(j["render"]["bytes"].get<size_t>(), html.size());
+  // The replay holds the very episodes the evaluation scored: same wins, same mean return.
+  const auto d = data_of(html);
+  ASSERT_EQ(d["outcomes"].size(), 5u);
+  double wins = 0, ret = 0;
+  for (const auto& oc : d["outcomes"]) wins += oc["outcome"] == "won", ret += oc["return"].get<double>();
+  EXPECT_DOUBLE_EQ(wins / 5, j["win_rate"].get<double>());
+  EXPECT_NEAR(ret / 5, j["mean_return"].get<double>(), 1e-4);
+  EXPECT_NE(d["policy"].get<std::string>().find("(greedy)"), std::string::npos);
+  // report.html links it, once, also after a second evaluation.
+  run(bin + " eval --checkpoint " + runp + " --episodes 2 --threads 1 --render >/dev/null 2>&1");
+  const std::string report = slurp(runp + "/report.html");
+  EXPECT_EQ(count_of(report, "id=\"eval-replay\""), 1u) << report.substr(0, 2000);
+  EXPECT_NE(report.find("href=\"eval_replay.html\""), std::string::npos);
+  EXPECT_NE(report.find("2 of the evaluated episodes"), std::string::npos);
+  EXPECT_EQ(data_of(slurp(page))["outcomes"].size(), 2u);
+  if (!chromium().empty()) {
+    // The link is in the page Chromium shows, and the replay it points at plays without errors.
+    const std::string dom = run(chromium_cmd(dir, "--dump-dom 'file://" + runp + "/report.html'"));
+    EXPECT_NE(dom.find("id=\"eval-replay\" href=\"eval_replay.html\""), std::string::npos) << dom.substr(0, 3000);
+    const auto st = page_status(dir, page, 3);
+    ASSERT_FALSE(st.is_null());
+    EXPECT_EQ(st["errors"], 0);
+    EXPECT_EQ(st["frame"], 3);
+  }
+  std::filesystem::remove_all(dir);
+}
+
+TEST(EvalRender, BadOutputIsAOneLineErrorBeforeTheEvaluation) {
+  const std::string dir = temp_dir(), runp = dir + "/run", bin = MATGAT_BIN;
+  train_tiny_3m(runp);
+  const auto before = std::distance(std::filesystem::directory_iterator(runp), {});
+  const std::string outs[][2] = {{dir + "/x.gif", "expected an .html file"},
+                                 {dir + "/missing/x.html", "missing/x.html"},
+                                 {dir + "/x.mp4", "expected an .html file"}};
+  for (const auto& [o, expect] : outs) {
+    const std::string out = run(bin + " eval --checkpoint " + runp + " --episodes 2 --render --out " + o + " 2>&1; echo \"exit=$?\"");
+    EXPECT_NE(out.find(expect), std::string::npos) << o << "\n" << out;
+    EXPECT_NE(out.find("exit=2"), std::string::npos) << out;
+    EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 2) << "expected one error line:\n" << out;
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir + "/x.gif"));
+  EXPECT_FALSE(std::filesystem::exists(dir + "/x.mp4"));
+  EXPECT_EQ(std::distance(std::filesystem::directory_iterator(runp), {}), before);  // nothing new in the run dir
   std::filesystem::remove_all(dir);
 }
 #endif

@@ -199,7 +199,7 @@ void CheetahEnv::step_env(int e, const float* act, const StepOut& out) {
     info.invalid_actions = env_clipped_[e];
     out.truncated[e] = 1;
     env_unstable_total_[e] += unstable;
-    reset_env(e);
+    if (auto_reset_) reset_env(e);
   }
   write_outputs(e, out);
 }

@@ -24,6 +24,10 @@ class CheetahEnv final : public VecEnv {
   void reset(uint64_t seed, const StepOut& out) override;
   void step(const ActionsIn& actions, const StepOut& out) override;
   std::vector<std::pair<std::string, std::string>> describe() const override;
+  bool set_auto_reset(bool on) override {
+    auto_reset_ = on;
+    return true;
+  }
 
   const CheetahConfig& config() const { return cfg_; }
   const mjModel* model() const { return m_; }
@@ -51,6 +55,7 @@ class CheetahEnv final : public VecEnv {
   ThreadPool* pool_ = nullptr;
   int32_t n_envs_ = 0;
   uint64_t env_offset_ = 0;
+  bool auto_reset_ = true;                        // off: a finished env waits for reset()
   int nnz_per_env_ = 0;
   std::array<int, kAgents> agent_actuator_{};     // (A) actuator driven by each agent
   std::array<bool, kAgents> agent_masked_{};      // (A) obs zeroed and edges dropped

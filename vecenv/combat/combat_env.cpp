@@ -35,6 +35,10 @@ class CombatEnv final : public VecEnv {
     MATGAT_CHECK(actions.discrete, "smac envs take discrete actions");
     sim_.step(actions.discrete, out);
   }
+  bool set_auto_reset(bool on) override {
+    sim_.set_auto_reset(on);
+    return true;
+  }
   std::vector<std::pair<std::string, std::string>> describe() const override;
   CombatSim& sim() { return sim_; }
 

@@ -710,7 +710,7 @@ void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t
   info.dead_allies = dead_allies;
   info.dead_enemies = dead_enemies;
   info.invalid_actions = env_invalid_[e];
-  reset_env(e);
+  if (auto_reset_) reset_env(e);
 }
 
 // ---- outputs (spec §4) -------------------------------------------------------------------------

@@ -71,6 +71,8 @@ class CombatSim {
   void set_order_idle(int e, int u);  // an enemy stops its attack-move (a scripted target dummy)
   void set_attack_move(int e, int u);  // an enemy resumes the map's attack-move order
   void refresh(const StepOut& out);
+  // Off: a finished env keeps its terminal state until reset() (VecEnv::set_auto_reset).
+  void set_auto_reset(bool on) { auto_reset_ = on; }
 
   // Read access for tests.
   const float* unit_x() const { return unit_x_.data(); }  // (E, U)
@@ -117,6 +119,7 @@ class CombatSim {
   ThreadPool* pool_;
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
+  bool auto_reset_ = true;
 
   // Per-slot constants (U)
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
