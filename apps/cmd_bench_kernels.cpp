@@ -87,7 +87,7 @@ int run_kernel_bench(const KernelBenchArgs& a) {
   j["threads"] = 1;
   j["roofline"] = {{"fma_gflops_1core", roof.fma_gflops_1core}, {"triad_gbs_1core", roof.triad_gbs}, {"simd", roof.simd}};
   nlohmann::ordered_json ks = nlohmann::ordered_json::array();
-  std::map<std::string, double> fused, graphblas, dense;
+  std::map<std::string, double> fused, graphblas, dense, fast, reference;
   for (const Line& l : collect.lines) {
     const double gflops = l.flop / l.seconds * 1e-9, gbs = l.byte / l.seconds * 1e-9;
     // roofline bound: the slower of compute at peak and traffic at stream bandwidth
@@ -105,6 +105,13 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     if (shape_of(l.name, "gat_fused_fwd_bwd", shape)) fused[shape] = l.seconds;
     if (shape_of(l.name, "gat_graphblas_fwd_bwd", shape)) graphblas[shape] = l.seconds;
     if (shape_of(l.name, "gat_dense_attention_fwd_bwd", shape)) dense[shape] = l.seconds;
+    // "<kernel>_ref/<shape>" is the plain reference of "<kernel>/<shape>", timed in the same run
+    const size_t slash = l.name.find('/');
+    const std::string kernel = l.name.substr(0, slash), rest = slash == std::string::npos ? "" : l.name.substr(slash);
+    if (kernel.size() > 4 && kernel.compare(kernel.size() - 4, 4, "_ref") == 0)
+      reference[kernel.substr(0, kernel.size() - 4) + rest] = l.seconds;
+    else
+      fast[l.name] = l.seconds;
   }
   j["kernels"] = ks;
   nlohmann::ordered_json ratios = nlohmann::ordered_json::array();
@@ -116,6 +123,10 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     ratios.push_back(r);
   }
   j["gat_ratios"] = ratios;
+  nlohmann::ordered_json speedups = nlohmann::ordered_json::array();
+  for (const auto& [name, t] : reference)
+    if (fast.count(name)) speedups.push_back({{"name", name}, {"speedup_vs_reference", t / fast[name]}});
+  j["simd_speedups"] = speedups;
 
   if (a.json) {
     std::printf("%s\n", j.dump(2).c_str());
@@ -133,6 +144,9 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     std::printf("%-32s %14.2f %14.2f\n", r["shape"].get<std::string>().c_str(),
                 r.contains("fused_speedup_vs_graphblas") ? r["fused_speedup_vs_graphblas"].get<double>() : 0.0,
                 r.contains("fused_speedup_vs_dense_attention") ? r["fused_speedup_vs_dense_attention"].get<double>() : 0.0);
+  std::printf("\n%-58s %14s\n", "SIMD kernel", "x reference");
+  for (const auto& r : speedups)
+    std::printf("%-58s %14.2f\n", r["name"].get<std::string>().c_str(), r["speedup_vs_reference"].get<double>());
   return 0;
 }
 #endif

@@ -1,7 +1,7 @@
 // Dense layers: linear through our AVX-512 micro-kernel (linear_avx512.cpp) when the CPU has it,
 // else Eigen's GEMM over row-major Maps (blocked by rows so a block of activations stays in L2);
-// GELU with AVX2 exp/erf; the rest through the reference loops compiled at the baseline ISA
-// (x86-64-v3; GCC vectorises them), which are short and memory-bound at our widths.
+// layernorm and GELU through the AVX-512 / AVX2 kernels (dense_avx512.cpp, dense_avx2.cpp);
+// MATGAT_SIMD=scalar takes the references in kernels/ref/dense_ref.h.
 #include "kernels/dense.h"
 
 #include <Eigen/Core>
@@ -10,7 +10,7 @@
 #include "core/cpu.h"
 #include "core/error.h"
 #include "kernels/linear_simd.h"
-#include "kernels/simd_math_avx2.h"
+#include "kernels/dense_simd.h"
 #include "kernels/ref/dense_ref.h"
 
 namespace matgat {
@@ -60,39 +60,46 @@ void linear_backward(float* dx, float* dW, float* db, const float* dy, const flo
 
 void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
                        int32_t M, int32_t C, int32_t r0, int32_t r1) {
+  MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M && C > 0);
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::layernorm_forward_avx512(y, mean, rstd, x, gamma, beta, C, r0, r1);
+    case SimdLevel::Avx2: return detail::layernorm_forward_avx2(y, mean, rstd, x, gamma, beta, C, r0, r1);
+    case SimdLevel::Scalar: break;
+  }
   ref::layernorm_forward(y, mean, rstd, x, gamma, beta, M, C, r0, r1, kLayerNormEps);
 }
 
 void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                         const float* rstd, const float* gamma, int32_t M, int32_t C, int32_t r0, int32_t r1) {
+  MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M && C > 0);
+  switch (active_simd()) {
+    case SimdLevel::Avx512:
+      return detail::layernorm_backward_avx512(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+    case SimdLevel::Avx2:
+      return detail::layernorm_backward_avx2(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+    case SimdLevel::Scalar: break;
+  }
   ref::layernorm_backward(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, M, C, r0, r1);
 }
 
-// GELU through AVX2 exp/erf approximations (kernels/simd_math_avx2.h); the tail and
-// MATGAT_SIMD=scalar take the reference (std::erf).
+// GELU through the SIMD exp / A&S erf (dense_simd_impl.inc); MATGAT_SIMD=scalar takes the
+// reference (std::erf).
 void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1) {
-  int64_t i = i0;
-  if (active_simd() != SimdLevel::Scalar)
-    for (; i + 8 <= i1; i += 8) {
-      const __m256 v = _mm256_loadu_ps(x + i);
-      __m256 cdf, pdf;
-      simd_avx2::normal_cdf_pdf_ps(v, &cdf, &pdf);
-      _mm256_storeu_ps(y + i, _mm256_mul_ps(v, cdf));
-    }
-  ref::gelu_forward(y, x, i, i1);
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::gelu_forward_avx512(y, x, i0, i1);
+    case SimdLevel::Avx2: return detail::gelu_forward_avx2(y, x, i0, i1);
+    case SimdLevel::Scalar: break;
+  }
+  ref::gelu_forward(y, x, i0, i1);
 }
 
 void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
-  int64_t i = i0;
-  if (active_simd() != SimdLevel::Scalar)
-    for (; i + 8 <= i1; i += 8) {
-      const __m256 v = _mm256_loadu_ps(x + i);
-      __m256 cdf, pdf;
-      simd_avx2::normal_cdf_pdf_ps(v, &cdf, &pdf);
-      const __m256 grad = _mm256_fmadd_ps(v, pdf, cdf);  // Φ(x) + x φ(x)
-      _mm256_storeu_ps(dx + i, _mm256_fmadd_ps(_mm256_loadu_ps(dy + i), grad, _mm256_loadu_ps(dx + i)));
-    }
-  ref::gelu_backward(dx, dy, x, i, i1);
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::gelu_backward_avx512(dx, dy, x, i0, i1);
+    case SimdLevel::Avx2: return detail::gelu_backward_avx2(dx, dy, x, i0, i1);
+    case SimdLevel::Scalar: break;
+  }
+  ref::gelu_backward(dx, dy, x, i0, i1);
 }
 
 void add_inplace(float* y, const float* x, int64_t i0, int64_t i1) {

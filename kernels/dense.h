@@ -28,7 +28,10 @@ void linear_backward(float* dx, float* dW, float* db, const float* dy, const flo
 constexpr float kLayerNormEps = 1e-5f;
 void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const float* gamma,
                        const float* beta, int32_t M, int32_t C, int32_t r0, int32_t r1);
-// dx += ..., dgamma += Σ dy·x̂, dbeta += Σ dy over rows [r0, r1).
+// dx += rstd·(dy·γ − mean(dy·γ) − x̂·mean(dy·γ·x̂)), dgamma += Σ dy·x̂, dbeta += Σ dy over rows
+// [r0, r1). Any of dx, dgamma, dbeta may be nullptr: that gradient is not computed (dx == nullptr
+// for a layer whose input needs no gradient, e.g. the observation layernorm).
+// AVX-512 / AVX2 paths chosen at run time (core/cpu.h); reference in kernels/ref/dense_ref.h.
 void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
                         const float* mean, const float* rstd, const float* gamma,
                         int32_t M, int32_t C, int32_t r0, int32_t r1);

@@ -17,6 +17,8 @@
 #include "kernels/distributions.h"
 #include "kernels/gat.h"
 #include "kernels/gat_graphblas.h"
+#include "kernels/ref/dense_ref.h"
+#include "kernels/ref/distributions_ref.h"
 
 namespace matgat {
 namespace {
@@ -60,26 +62,42 @@ void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
                4.0 * (double(M) * N + double(M) * K * 3 + 3.0 * K * N + 2.0 * N));
 }
 
-void bm_layernorm(benchmark::State& st, int M, int C) {
+// reference = the plain loops of kernels/ref/dense_ref.h, the baseline of the SIMD path in the
+// same run; with_dx = false is the observation layernorm's backward (no input gradient)
+void bm_layernorm(benchmark::State& st, int M, int C, bool reference, bool with_dx = true) {
   const auto x = random_floats(size_t(M) * C, 4), g = random_floats(C, 5), b = random_floats(C, 6);
   const auto dy = random_floats(size_t(M) * C, 7);
   std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(C), dbt(C);
+  float* dxp = with_dx ? dx.data() : nullptr;
   for (auto _ : st) {
-    layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
-    layernorm_backward(dx.data(), dg.data(), dbt.data(), dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C,
-                       0, M);
-    benchmark::DoNotOptimize(dx.data());
+    if (reference) {
+      ref::layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M,
+                             kLayerNormEps);
+      ref::layernorm_backward(dxp, dg.data(), dbt.data(), dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M,
+                              C, 0, M);
+    } else {
+      layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
+      layernorm_backward(dxp, dg.data(), dbt.data(), dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C, 0,
+                         M);
+    }
+    benchmark::DoNotOptimize(dg.data());
   }
-  // forward ~8 flop/element, backward ~12; bytes: x, y (fwd); dy, x read, dx rw (bwd)
-  set_counters(st, 20.0 * M * C, 4.0 * double(M) * C * 6);
+  // forward ~8 flop/element, backward ~12 (~4 without dx); bytes: x read, y write (fwd); dy,
+  // x read, dx read+write (bwd)
+  set_counters(st, (with_dx ? 20.0 : 12.0) * M * C, 4.0 * double(M) * C * (with_dx ? 6 : 4));
 }
 
-void bm_gelu(benchmark::State& st, int64_t n) {
+void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
   const auto x = random_floats(n, 8, -3, 3), dy = random_floats(n, 9);
   std::vector<float> y(n), dx(n);
   for (auto _ : st) {
-    gelu_forward(y.data(), x.data(), 0, n);
-    gelu_backward(dx.data(), dy.data(), x.data(), 0, n);
+    if (reference) {
+      ref::gelu_forward(y.data(), x.data(), 0, n);
+      ref::gelu_backward(dx.data(), dy.data(), x.data(), 0, n);
+    } else {
+      gelu_forward(y.data(), x.data(), 0, n);
+      gelu_backward(dx.data(), dy.data(), x.data(), 0, n);
+    }
     benchmark::DoNotOptimize(dx.data());
   }
   // erf and exp counted as ~20 flop each (polynomial evaluations)
@@ -282,10 +300,18 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
   for (int M : rows) {
     add("linear_forward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 64); });
     add("linear_backward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 64); });
-    add("layernorm_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64); });
-    add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64); });
+    add("layernorm_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, false); });
+    add("layernorm_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, true); });
+    add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, false); });
+    add("gelu_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, true); });
     add("categorical_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36); });
   }
+  // the observation layernorm of 27m_vs_30m (width 1288, no input gradient), a tenth of a batch
+  const int obs_rows = o.quick ? 256 : 8640;
+  add("layernorm_fwd_bwd_nodx/M" + s(obs_rows) + "/C1288", t,
+      [obs_rows](benchmark::State& st) { bm_layernorm(st, obs_rows, 1288, false, false); });
+  add("layernorm_fwd_bwd_nodx_ref/M" + s(obs_rows) + "/C1288", t,
+      [obs_rows](benchmark::State& st) { bm_layernorm(st, obs_rows, 1288, true, false); });
   // attention: B = envs x steps, L = agents
   const std::vector<int> batches = o.quick ? std::vector<int>{32} : std::vector<int>{32, 3200};
   for (int B : batches)

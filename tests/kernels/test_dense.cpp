@@ -3,6 +3,7 @@
 #include "kernels/dense.h"
 
 #include "core/cpu.h"
+#include "core/thread_pool.h"
 #include "kernels/ref/dense_ref.h"
 #include "kernel_test_util.h"
 #include "tests/support/alloc_counter.h"
@@ -159,6 +160,154 @@ TEST(Gelu, SimdMatchesReference) {
     ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << x[i];
     ASSERT_NEAR(dx[i], dxr[i], 4e-6) << x[i];
   }
+}
+
+}  // namespace
+}  // namespace matgat::test
+
+namespace matgat::test {
+namespace {
+
+// The SIMD levels this CPU can run, the reference first excluded.
+std::vector<SimdLevel> simd_levels() {
+  std::vector<SimdLevel> v;
+  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
+    if (int(s) <= int(detected_simd())) v.push_back(s);
+  return v;
+}
+
+struct LnGrads {
+  std::vector<float> dx, dg, db;
+};
+
+// layernorm backward at the active level into gradients that start non-zero (it accumulates);
+// a null flag passes nullptr for that gradient
+LnGrads ln_backward(const std::vector<float>& dy, const std::vector<float>& x, const std::vector<float>& mean,
+                    const std::vector<float>& rstd, const std::vector<float>& g, int M, int C, bool with_dx,
+                    bool with_params, bool reference) {
+  LnGrads r{std::vector<float>(size_t(M) * C, 0.5f), std::vector<float>(C, 0.25f), std::vector<float>(C, -1.f)};
+  float* dx = with_dx ? r.dx.data() : nullptr;
+  float* dg = with_params ? r.dg.data() : nullptr;
+  float* db = with_params ? r.db.data() : nullptr;
+  if (reference)
+    ref::layernorm_backward(dx, dg, db, dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C, 0, M);
+  else
+    layernorm_backward(dx, dg, db, dy.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C, 0, M);
+  return r;
+}
+
+TEST(LayerNorm, SimdMatchesReferenceWithRemainders) {
+  // C: the model width, remainders of both vector widths, the 27m_vs_30m obs width (C = 1 is
+  // degenerate: x̂ = 0, and the float reference's FMA-contracted rounding is all that is left)
+  for (SimdLevel level : simd_levels())
+    for (int C : {64, 65, 7, 16, 33, 100, 1288})
+      for (int M : {1, 27}) {
+        const std::string tag = std::string(simd_name(level)) + " C=" + std::to_string(C) + " M=" + std::to_string(M);
+        const auto x = random_vec<float>(size_t(M) * C, 41, -3, 5), g = random_vec<float>(C, 42, 0.5, 1.5);
+        const auto b = random_vec<float>(C, 43), dy = random_vec<float>(size_t(M) * C, 44);
+        std::vector<float> y(size_t(M) * C, 9.f), yr(y), mean(M), rstd(M), meanr(M), rstdr(M);
+        ref::layernorm_forward(yr.data(), meanr.data(), rstdr.data(), x.data(), g.data(), b.data(), M, C, 0, M,
+                               kLayerNormEps);
+        set_simd_override(level);
+        ASSERT_EQ(active_simd(), level);
+        layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
+        clear_simd_override();
+        expect_close(y, yr, 1e-5, tag + " y");
+        expect_close(mean, meanr, 1e-5, tag + " mean");
+        expect_close(rstd, rstdr, 1e-5, tag + " rstd");
+        for (bool with_dx : {true, false})
+          for (bool with_params : {true, false}) {
+            const LnGrads want = ln_backward(dy, x, meanr, rstdr, g, M, C, with_dx, with_params, true);
+            set_simd_override(level);
+            const LnGrads got = ln_backward(dy, x, meanr, rstdr, g, M, C, with_dx, with_params, false);
+            clear_simd_override();
+            const std::string t = tag + (with_dx ? " dx" : " no-dx") + (with_params ? " params" : " no-params");
+            expect_close(got.dx, want.dx, 1e-5, t + " dx");
+            expect_close(got.dg, want.dg, 1e-5, t + " dgamma");
+            expect_close(got.db, want.db, 1e-5, t + " dbeta");
+          }
+      }
+}
+
+// The fast path's layernorm over a sub-range of rows touches only those rows.
+TEST(LayerNorm, RowRangeTouchesOnlyItsRows) {
+  for (SimdLevel level : simd_levels())
+    for (int C : {64, 1288}) {
+      const int M = 9, r0 = 3, r1 = 7;
+      const auto x = random_vec<float>(size_t(M) * C, 45), g = random_vec<float>(C, 46), b = random_vec<float>(C, 47);
+      std::vector<float> y(size_t(M) * C, 7.f), mean(M, 7.f), rstd(M, 7.f), dx(size_t(M) * C, 7.f);
+      set_simd_override(level);
+      layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, r0, r1);
+      layernorm_backward(dx.data(), nullptr, nullptr, x.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C,
+                         r0, r1);
+      clear_simd_override();
+      for (int i = 0; i < M; ++i) {
+        const bool inside = i >= r0 && i < r1;
+        EXPECT_EQ(mean[i] == 7.f, !inside) << i;
+        for (int c = 0; c < C; ++c) {
+          ASSERT_EQ(y[size_t(i) * C + c] == 7.f, !inside) << i << "," << c;
+          ASSERT_EQ(dx[size_t(i) * C + c] == 7.f, !inside) << i << "," << c;
+        }
+      }
+    }
+}
+
+// 2 threads over their own rows (parameter gradients into fixed chunks reduced in chunk order,
+// as the model does) give the 1-thread result bit for bit.
+TEST(LayerNorm, TwoThreadsBitIdenticalToOne) {
+  const int M = 864, C = 64, kChunk = 96, nchunk = M / kChunk;
+  const auto x = random_vec<float>(size_t(M) * C, 48), g = random_vec<float>(C, 49), b = random_vec<float>(C, 50);
+  const auto dy = random_vec<float>(size_t(M) * C, 51);
+  auto run = [&](int workers) {
+    ThreadPool pool(workers);
+    std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(size_t(nchunk) * C), db(dg);
+    pool.parallel_for(nchunk, [&](int, int64_t c0, int64_t c1) {
+      for (int64_t c = c0; c < c1; ++c)
+        layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C,
+                          int32_t(c * kChunk), int32_t((c + 1) * kChunk));
+    });
+    pool.parallel_for(nchunk, [&](int, int64_t c0, int64_t c1) {
+      for (int64_t c = c0; c < c1; ++c)
+        layernorm_backward(dx.data(), dg.data() + c * C, db.data() + c * C, dy.data(), x.data(), mean.data(),
+                           rstd.data(), g.data(), M, C, int32_t(c * kChunk), int32_t((c + 1) * kChunk));
+    });
+    std::vector<float> dgs(C, 0.f), dbs(C, 0.f);
+    for (int c = 0; c < nchunk; ++c)
+      for (int k = 0; k < C; ++k) dgs[k] += dg[size_t(c) * C + k], dbs[k] += db[size_t(c) * C + k];
+    return std::vector<std::vector<float>>{y, dx, dgs, dbs};
+  };
+  const auto one = run(1), two = run(2);
+  for (size_t k = 0; k < one.size(); ++k) expect_bitwise(one[k], two[k], "output " + std::to_string(k));
+}
+
+TEST(LayerNorm, NoAllocation) {
+  const int M = 64, C = 1288;
+  const auto x = random_vec<float>(size_t(M) * C, 52), g = random_vec<float>(C, 53), b = random_vec<float>(C, 54);
+  std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(C), db(C);
+  AllocationScope scope;
+  layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
+  layernorm_backward(dx.data(), dg.data(), db.data(), y.data(), x.data(), mean.data(), rstd.data(), g.data(), M, C, 0, M);
+  EXPECT_EQ(scope.count(), 0);
+}
+
+TEST(Gelu, EverySimdLevelMatchesReferenceAtRemainders) {
+  for (SimdLevel level : simd_levels())
+    for (int n : {1, 7, 16, 17, 64, 65, 1005}) {
+      const int off = 3;  // an unaligned start
+      const auto x = random_vec<float>(n + off, 35, -6, 6), dy = random_vec<float>(n + off, 36);
+      std::vector<float> y(n + off, 9.f), yr(y), dx(n + off, 0.25f), dxr(dx);
+      set_simd_override(level);
+      gelu_forward(y.data(), x.data(), off, off + n);
+      gelu_backward(dx.data(), dy.data(), x.data(), off, off + n);
+      clear_simd_override();
+      ref::gelu_forward(yr.data(), x.data(), off, off + n);
+      ref::gelu_backward(dxr.data(), dy.data(), x.data(), off, off + n);
+      // A&S erf: absolute error <= 1.5e-7 on erf, so compare absolutely
+      for (int i = 0; i < n + off; ++i) {
+        ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << simd_name(level) << " n=" << n << " " << i;
+        ASSERT_NEAR(dx[i], dxr[i], 4e-6) << simd_name(level) << " n=" << n << " " << i;
+      }
+    }
 }
 
 }  // namespace

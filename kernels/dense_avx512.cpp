@@ -1,0 +1,33 @@
+// AVX-512 instantiation of the SIMD dense kernels (dense_simd_impl.inc): layernorm and GELU.
+// No Eigen; everything ISA-compiled here is in an anonymous namespace.
+#include <immintrin.h>
+
+#include <cstdint>
+
+#include "kernels/dense.h"
+#include "kernels/dense_simd.h"
+
+namespace matgat::detail {
+namespace {
+
+constexpr float kEps = kLayerNormEps;
+#include "kernels/vec_avx512.inc"
+#include "kernels/dense_simd_impl.inc"
+
+}  // namespace
+
+void layernorm_forward_avx512(float* y, float* mean, float* rstd, const float* x, const float* gamma,
+                            const float* beta, int32_t C, int32_t r0, int32_t r1) {
+  layernorm_forward_impl(y, mean, rstd, x, gamma, beta, C, r0, r1);
+}
+void layernorm_backward_avx512(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
+                             const float* mean, const float* rstd, const float* gamma, int32_t C, int32_t r0,
+                             int32_t r1) {
+  layernorm_backward_impl(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+}
+void gelu_forward_avx512(float* y, const float* x, int64_t i0, int64_t i1) { gelu_forward_impl(y, x, i0, i1); }
+void gelu_backward_avx512(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
+  gelu_backward_impl(dx, dy, x, i0, i1);
+}
+
+}  // namespace matgat::detail

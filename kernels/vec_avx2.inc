@@ -1,0 +1,40 @@
+// AVX2+FMA vector vocabulary for the kernel templates (gat_simd_impl.inc, dense_simd_impl.inc).
+// Include inside an anonymous namespace of an AVX2 TU (internal linkage, see vec_avx512.inc).
+// Needs <immintrin.h> and kernels/simd_math_avx2.h.
+
+using V = __m256;
+using Mask = __m256i;
+constexpr int kW = 8;
+alignas(32) constexpr int32_t kTailBits[16] = {-1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0};
+inline V vzero() { return _mm256_setzero_ps(); }
+inline V vset1(float a) { return _mm256_set1_ps(a); }
+inline V vload(const float* p) { return _mm256_loadu_ps(p); }
+inline void vstore(float* p, V v) { _mm256_storeu_ps(p, v); }
+inline V vfma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
+inline V vfnma(V a, V b, V c) { return _mm256_fnmadd_ps(a, b, c); }  // c - a·b
+inline V vadd(V a, V b) { return _mm256_add_ps(a, b); }
+inline V vsub(V a, V b) { return _mm256_sub_ps(a, b); }
+inline V vmul(V a, V b) { return _mm256_mul_ps(a, b); }
+inline V vdiv(V a, V b) { return _mm256_div_ps(a, b); }
+inline V vmax(V a, V b) { return _mm256_max_ps(a, b); }
+inline V vabs(V a) { return _mm256_andnot_ps(_mm256_set1_ps(-0.f), a); }
+inline V vcopysign(V a, V s) { return _mm256_or_ps(vabs(a), _mm256_and_ps(s, _mm256_set1_ps(-0.f))); }
+inline V vexp(V x) { return simd_avx2::exp_ps(x); }
+// lanes [0, n) of a vector, n in [0, kW]
+inline Mask mask_n(int n) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - n)); }
+inline V vload_m(const float* p, Mask m) { return _mm256_maskload_ps(p, m); }
+inline void vstore_m(float* p, V v, Mask m) { _mm256_maskstore_ps(p, m, v); }
+inline V vkeep(V v, Mask m) { return _mm256_and_ps(v, _mm256_castsi256_ps(m)); }  // lanes outside m zeroed
+inline V vload_n(const float* p, int n) { return vload_m(p, mask_n(n)); }
+inline void vstore_n(float* p, V v, int n) { vstore_m(p, v, mask_n(n)); }
+inline float vhsum(V v) {
+  const __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  const __m128 t = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
+}
+// the horizontal sums of four vectors at once: out[k] = Σ lanes of v_k
+inline void vhsum4(V a, V b, V c, V d, float* out) {
+  const V t = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));  // per 128-bit half: a b c d
+  _mm_storeu_ps(out, _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1)));
+}
+inline float fsqrt(float x) { return _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(x))); }

@@ -1,0 +1,73 @@
+// AVX-512 vector vocabulary for the kernel templates (gat_simd_impl.inc, dense_simd_impl.inc).
+// Include inside an anonymous namespace of an *_avx512.cpp file only: every function here then
+// has internal linkage, so no ISA-specific inline code is shared between TUs (ODR, HELPER_RULES).
+// Needs <immintrin.h>.
+
+using V = __m512;
+using Mask = __mmask16;
+constexpr int kW = 16;
+constexpr Mask kAllLanes = 0xFFFF;
+inline V vzero() { return _mm512_setzero_ps(); }
+inline V vset1(float a) { return _mm512_set1_ps(a); }
+inline V vload(const float* p) { return _mm512_loadu_ps(p); }
+inline void vstore(float* p, V v) { _mm512_storeu_ps(p, v); }
+inline V vfma(V a, V b, V c) { return _mm512_fmadd_ps(a, b, c); }
+inline V vfnma(V a, V b, V c) { return _mm512_fnmadd_ps(a, b, c); }  // c - a·b
+inline V vadd(V a, V b) { return _mm512_add_ps(a, b); }
+inline V vsub(V a, V b) { return _mm512_sub_ps(a, b); }
+inline V vmul(V a, V b) { return _mm512_mul_ps(a, b); }
+inline V vdiv(V a, V b) { return _mm512_div_ps(a, b); }
+inline V vmax(V a, V b) { return _mm512_maskz_max_ps(kAllLanes, a, b); }
+inline V vabs(V a) { return _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(a), _mm512_set1_epi32(0x7FFFFFFF))); }
+// sign bit of s onto |a|
+inline V vcopysign(V a, V s) {
+  const __m512i sign = _mm512_and_si512(_mm512_castps_si512(s), _mm512_set1_epi32(int(0x80000000u)));
+  return _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(vabs(a)), sign));
+}
+// exp(x) for float lanes: Cephes expf's range reduction (x = n ln2 + r, ln2 split in two) and
+// degree-6 polynomial (Moshier, Cephes Math Library, expf.c), ~1 ulp over the clamped range.
+inline V vexp(V x) {
+  // (maskz forms: GCC 12 warns maybe-uninitialized inside the unmasked ones)
+  x = _mm512_maskz_max_ps(kAllLanes, _mm512_maskz_min_ps(kAllLanes, x, _mm512_set1_ps(88.3762626647949f)),
+                          _mm512_set1_ps(-87.3365447504f));
+  const V n = _mm512_maskz_roundscale_ps(kAllLanes, _mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                         _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  V r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
+  V p = _mm512_set1_ps(1.9875691500e-4f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+  p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.f)));
+  return _mm512_maskz_scalef_ps(kAllLanes, p, n);
+}
+// lanes [0, n) of a vector, n in [0, kW]
+inline Mask mask_n(int n) { return static_cast<Mask>((1u << n) - 1u); }
+inline V vload_m(const float* p, Mask m) { return _mm512_maskz_loadu_ps(m, p); }
+inline void vstore_m(float* p, V v, Mask m) { _mm512_mask_storeu_ps(p, m, v); }
+inline V vkeep(V v, Mask m) { return _mm512_maskz_mov_ps(m, v); }  // lanes outside m zeroed
+inline V vload_n(const float* p, int n) { return vload_m(p, mask_n(n)); }
+inline void vstore_n(float* p, V v, int n) { vstore_m(p, v, mask_n(n)); }
+// (not _mm512_reduce_add_ps: GCC 12 warns maybe-uninitialized inside it)
+inline float vhsum(V v) {
+  const __m256 h = _mm256_add_ps(_mm512_maskz_extractf32x8_ps(0xFF, v, 0), _mm512_maskz_extractf32x8_ps(0xFF, v, 1));
+  const __m128 s = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1));
+  const __m128 t = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
+}
+// the horizontal sums of four vectors at once: out[k] = Σ lanes of v_k
+inline void vhsum4(V a, V b, V c, V d, float* out) {
+  // 512 -> 256: add the halves of a|b and c|d pairwise in 128-bit blocks
+  const V ab = _mm512_add_ps(_mm512_shuffle_f32x4(a, b, 0x44), _mm512_shuffle_f32x4(a, b, 0xEE));
+  const V cd = _mm512_add_ps(_mm512_shuffle_f32x4(c, d, 0x44), _mm512_shuffle_f32x4(c, d, 0xEE));
+  // blocks: a, b, c, d partial sums of 4 lanes each
+  const V s = _mm512_add_ps(_mm512_shuffle_f32x4(ab, cd, 0x88), _mm512_shuffle_f32x4(ab, cd, 0xDD));
+  // within each 128-bit block: 4 -> 1
+  V t = _mm512_add_ps(s, _mm512_permute_ps(s, 0x4E));
+  t = _mm512_add_ps(t, _mm512_permute_ps(t, 0xB1));
+  const __m512i idx = _mm512_setr_epi32(0, 4, 8, 12, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+  _mm_storeu_ps(out, _mm512_castps512_ps128(_mm512_permutexvar_ps(idx, t)));
+}
+inline float fsqrt(float x) { return _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(x))); }
