@@ -113,6 +113,7 @@ class MatPolicy final : public Policy {
   void encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1);
   void mix_backward(int shard, int l, int32_t B, const float* x, const float* dout, float* dx, int32_t s0, int32_t s1);
   void obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1);
+  void obs_embed_fold(int shard);
   // act() pieces: agent i of samples [s0, s1)
   void decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                     const ActOut& out, int32_t s0, int32_t s1);
@@ -133,8 +134,8 @@ class MatPolicy final : public Policy {
   Buffer<float> shard_grads_[kShards];
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
-  Buffer<float> shard_scratch_[kShards];  // 2 * kObsChunk * O + 2 * kObsChunk: obs LN output, its grad, stats
-  Buffer<float> obs_fc_wt_;  // (C, O) obs_fc.W transposed, refreshed by backward()
+  // per shard: the obs LN output chunk (kObsChunk, O), then G = sum xhat^T dz (O, C), then S = sum dz (C)
+  Buffer<float> shard_scratch_[kShards];
   Buffer<float> act_f_;
   Buffer<int32_t> act_i_;
   Buffer<uint8_t> act_u_;
@@ -163,9 +164,8 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     shard_grads_[s].resize(P);
     sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
     shard_dstd_[s].resize(static_cast<size_t>(K_));
-    shard_scratch_[s].resize(2 * static_cast<size_t>(kObsChunk) * O_ + 2 * kObsChunk);
+    shard_scratch_[s].resize(static_cast<size_t>(kObsChunk) * O_ + static_cast<size_t>(O_) * C_ + C_);
   }
-  obs_fc_wt_.resize(static_cast<size_t>(C_) * O_);
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
   act_f_.resize(sz.floats);
   act_i_.resize(sz.ints);
@@ -535,44 +535,68 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
   obs_embed_backward(shard, B, g.y, r0, r1);
 }
 
-// The obs LN output is recomputed chunk by chunk (storing it would cost N x O floats).
+// The obs embedding z = LN(x) W + b with LN(x) = xhat * gamma + beta factors through
+// G = sum_r xhat_r^T dz_r (O, C) and S = sum_r dz_r (C):
+//   dW = diag(gamma) G + beta S^T,  db = S,  dgamma_o = sum_c W_oc G_oc,  dbeta_o = sum_c W_oc S_c.
+// So backward needs no d(LN output) (an (N, O) GEMM) and no LN backward pass: only xhat, rebuilt
+// chunk by chunk from the cached statistics (storing it would cost N x O floats).
 void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1) {
   (void)B;
-  Weights& gw = sw_[shard];
-  const size_t chunk = static_cast<size_t>(kObsChunk) * O_;
-  float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
-  float* dln = ln_out + chunk;                    // (kObsChunk, O)
-  float* stats = dln + chunk;                     // (2, kObsChunk) the recompute's statistics (identical values)
-  const float* obs = last_.obs;
+  float* xhat = shard_scratch_[shard].data();                       // (kObsChunk, O)
+  float* G = xhat + static_cast<size_t>(kObsChunk) * O_;           // (O, C)
+  float* S = G + static_cast<size_t>(O_) * C_;                      // (C)
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
     const int32_t n = std::min(kObsChunk, r1 - c0);
-    const float* x = obs + static_cast<I64>(c0) * O_;
+    const float* x = last_.obs + static_cast<I64>(c0) * O_;       // (n, O)
     const float* mean = acts_.obs_ln.mean + c0;
     const float* rstd = acts_.obs_ln.rstd + c0;
-    layernorm_forward(ln_out, stats, stats + kObsChunk, x, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
-    // d(ln_out) = dobs_fc W^T written by a forward GEMM with W^T (no zero-fill of an (n, O) block),
-    // then dW, db from the chunk
-    const float* dy = dobs_fc + static_cast<I64>(c0) * C_;
-    linear_forward(dln, dy, obs_fc_wt_.data(), nullptr, n, C_, O_, 0, n);
-    linear_backward(nullptr, gw.obs_fc.W, gw.obs_fc.b, dy, ln_out, w_.obs_fc.W, n, O_, C_, 0, n);
-    layernorm_backward(/*dx=*/nullptr, gw.obs_ln.g, gw.obs_ln.b, dln, x, mean, rstd, w_.obs_ln.g, n, O_, 0, n);
+    for (int32_t r = 0; r < n; ++r) {
+      const float m = mean[r], s = rstd[r];
+      const float* xr = x + static_cast<I64>(r) * O_;
+      float* yr = xhat + static_cast<I64>(r) * O_;
+      for (int32_t o = 0; o < O_; ++o) yr[o] = (xr[o] - m) * s;
+    }
+    const float* dz = dobs_fc + static_cast<I64>(c0) * C_;         // (n, C)
+    linear_backward(nullptr, G, S, dz, xhat, w_.obs_fc.W, n, O_, C_, 0, n);
   }
+}
+
+// Folds the shard's G and S into its obs LN and obs_fc gradients (formula above).
+void MatPolicy::obs_embed_fold(int shard) {
+  const float* G = shard_scratch_[shard].data() + static_cast<size_t>(kObsChunk) * O_;  // (O, C)
+  const float* S = G + static_cast<size_t>(O_) * C_;                                    // (C)
+  Weights& gw = sw_[shard];
+  for (int32_t o = 0; o < O_; ++o) {
+    const float ga = w_.obs_ln.g[o], be = w_.obs_ln.b[o];
+    const float* Wo = w_.obs_fc.W + static_cast<I64>(o) * C_;
+    const float* Go = G + static_cast<I64>(o) * C_;
+    float* dWo = gw.obs_fc.W + static_cast<I64>(o) * C_;
+    float dg = 0.0f, db = 0.0f;
+    for (int32_t c = 0; c < C_; ++c) {
+      dWo[c] += ga * Go[c] + be * S[c];
+      dg += Wo[c] * Go[c];
+      db += Wo[c] * S[c];
+    }
+    gw.obs_ln.g[o] += dg;
+    gw.obs_ln.b[o] += db;
+  }
+  for (int32_t c = 0; c < C_; ++c) gw.obs_fc.b[c] += S[c];
 }
 
 void MatPolicy::backward(const float* dlogp, const float* dentropy, const float* dvalue) {
   MATGAT_CHECK(have_eval_, "Policy::backward without a preceding evaluate()");
   const int32_t B = last_.batch;
-  for (int32_t o = 0; o < O_; ++o)
-    for (int32_t c = 0; c < C_; ++c)
-      obs_fc_wt_[static_cast<size_t>(c) * O_ + o] = w_.obs_fc.W[static_cast<size_t>(o) * C_ + c];
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     shard_grads_[shard].zero();
+    float* GS = shard_scratch_[shard].data() + static_cast<size_t>(kObsChunk) * O_;
+    std::fill(GS, GS + static_cast<size_t>(O_) * C_ + C_, 0.0f);  // G (O, C) and S (C)
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
       zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
       decoder_backward(shard, B, dlogp, dentropy, c0, c1);
       if (dvalue) value_head_backward(shard, B, dvalue, c0, c1);
       encoder_backward(shard, B, c0, c1);
     });
+    obs_embed_fold(shard);
   });
   // shard gradients summed in shard order
   for (int s = 0; s < kShards; ++s) {
