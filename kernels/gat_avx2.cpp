@@ -9,28 +9,8 @@
 namespace matgat::detail {
 namespace {
 
-using V = __m256;
-constexpr int kW = 8;
 constexpr float kSlope = kGatNegativeSlope;
-alignas(32) constexpr int32_t kTailBits[16] = {-1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0};
-inline V vzero() { return _mm256_setzero_ps(); }
-inline V vset1(float a) { return _mm256_set1_ps(a); }
-inline V vload(const float* p) { return _mm256_loadu_ps(p); }
-inline void vstore(float* p, V v) { _mm256_storeu_ps(p, v); }
-inline V vfma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
-inline V vadd(V a, V b) { return _mm256_add_ps(a, b); }
-inline V vsub(V a, V b) { return _mm256_sub_ps(a, b); }
-inline V vmul(V a, V b) { return _mm256_mul_ps(a, b); }
-inline V vexp(V x) { return simd_avx2::exp_ps(x); }
-inline __m256i tail_mask(int n) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - n)); }
-inline V vload_n(const float* p, int n) { return _mm256_maskload_ps(p, tail_mask(n)); }
-inline void vstore_n(float* p, V v, int n) { _mm256_maskstore_ps(p, tail_mask(n), v); }
-inline float vhsum(V v) {
-  const __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
-  const __m128 t = _mm_add_ps(s, _mm_movehl_ps(s, s));
-  return _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
-}
-
+#include "kernels/vec_avx2.inc"
 #include "kernels/gat_simd_impl.inc"
 
 }  // namespace

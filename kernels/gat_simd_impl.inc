@@ -1,6 +1,6 @@
 // The fused GAT kernels, written once over a small vector vocabulary that gat_avx2.cpp and
 // gat_avx512.cpp define (V, kW, vzero, vset1, vload, vstore, vfma, vadd, vsub, vmul, vexp, vload_n,
-// vstore_n, vhsum)
+// vstore_n, vhsum, vhsum4; kernels/vec_avx512.inc, vec_avx2.inc)
 // before including this file inside an anonymous namespace, so each TU keeps its own copy (no
 // inline or template symbols are shared between ISAs). Features are SIMD; per-edge scalars
 // scores are scalar gathers; exp and softmax are vectorised over a row's (edges x heads) block.
@@ -50,7 +50,19 @@ inline float dot(const float* a, const float* b, int32_t F) {
   return vhsum(vadd(s0, s1));
 }
 
-inline float leaky(float x) { return x > 0.f ? x : kSlope * x; }
+// LeakyReLU as max(x, slope·x) (0 < slope < 1) and its derivative times g, both without a branch:
+// the signs of random scores are unpredictable, and a mispredicted branch per (edge, head) costs
+// more than the rest of the edge's work
+// (scalar SSE intrinsics: GCC turns the plain-C forms back into branches)
+inline float leaky(float x) {
+  const __m128 v = _mm_set_ss(x);
+  return _mm_cvtss_f32(_mm_max_ss(v, _mm_mul_ss(v, _mm_set_ss(kSlope))));
+}
+inline float leaky_grad(float pre, float g) {
+  const __m128 positive = _mm_cmp_ss(_mm_set_ss(pre), _mm_setzero_ps(), _CMP_GT_OQ);
+  const __m128 factor = _mm_blendv_ps(_mm_set_ss(kSlope), _mm_set_ss(1.f), positive);
+  return _mm_cvtss_f32(_mm_mul_ss(_mm_set_ss(g), factor));
+}
 
 // alpha[p*H+h] for the edges of row i, every head at once: LeakyReLU scores (scalar gathers),
 // then exp and normalisation vectorised over the row's contiguous (edges x heads) block. When H
@@ -101,8 +113,173 @@ inline void row_softmax_all_heads(float* alpha, const float* s_l, const float* s
   if (k < n) vstore_n(a + k, vmul(vload_n(a + k, n - k), vinv), n - k);
 }
 
+// ---- concatenated heads as one wide vector per edge --------------------------------------
+// When heads are concatenated and F is whole vectors, a row of Wh (and of dout) is NV = H·F/kW
+// vectors, vector v belonging to head v / VPF (VPF = F / kW vectors per head). Every edge is then
+// one pass over NV vectors with the head's alpha broadcast to its vectors: NV independent
+// accumulator chains for H = 4, F = 16 as for H = 1, F = 64, instead of one chain per head.
+// The per-head dot products of backward_rows are reduced together (vhsum4).
+
+// the per-head sums of NV product vectors (VPF per head): out[h], h < NV / VPF
+template <int NV, int VPF>
+inline void head_sums(const V* prod, float* out) {
+  constexpr int H = NV / VPF;
+  V hs[H];
+#pragma GCC unroll 8
+  for (int h = 0; h < H; ++h) {
+    hs[h] = prod[h * VPF];
+#pragma GCC unroll 8
+    for (int k = 1; k < VPF; ++k) hs[h] = vadd(hs[h], prod[h * VPF + k]);
+  }
+  if constexpr (H == 1) {
+    out[0] = vhsum(hs[0]);
+  } else if constexpr (H == 2) {
+    float t[4];
+    vhsum4(hs[0], hs[1], vzero(), vzero(), t);
+    out[0] = t[0], out[1] = t[1];
+  } else {
+#pragma GCC unroll 2
+    for (int h = 0; h < H; h += 4) vhsum4(hs[h], hs[h + 1], hs[h + 2], hs[h + 3], out + h);
+  }
+}
+
+template <int NV, int VPF>
+void aggregate_forward_wide(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,
+                            const CsrView& g, int32_t r0, int32_t r1) {
+  constexpr int H = NV / VPF, HF = NV * kW;
+  for (int32_t i = r0; i < r1; ++i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 > p0) row_softmax_all_heads(alpha, s_l, s_r, g.col_idx, i, p0, p1, H);
+    V acc[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vzero();
+    // out_i = Σ_j alpha_ij Wh_j, all heads at once
+    for (int32_t p = p0; p < p1; ++p) {
+      const float* a = alpha + int64_t(p) * H;           // (H)
+      const float* x = wh + int64_t(g.col_idx[p]) * HF;  // (H·F)
+      V al[H];
+#pragma GCC unroll 8
+      for (int h = 0; h < H; ++h) al[h] = vset1(a[h]);
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) acc[v] = vfma(al[v / VPF], vload(x + v * kW), acc[v]);
+    }
+    float* o = out + int64_t(i) * HF;  // (H·F)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) vstore(o + v * kW, acc[v]);
+  }
+}
+
+template <int NV, int VPF>
+void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
+                                  const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+  constexpr int H = NV / VPF, HF = NV * kW;
+  for (int32_t i = r0; i < r1; ++i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    V gi[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) gi[v] = vload(dout + int64_t(i) * HF + v * kW);
+    // dalpha_ij,h = g_i,h · Wh_j,h for every head, and the alpha-weighted means c_h
+    float c[H] = {};
+    for (int32_t p = p0; p < p1; ++p) {
+      const float* x = wh + int64_t(g.col_idx[p]) * HF;  // (H·F)
+      V prod[NV];
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
+      float* d = dpre + int64_t(p) * H;  // (H)
+      head_sums<NV, VPF>(prod, d);
+#pragma GCC unroll 8
+      for (int h = 0; h < H; ++h) c[h] += alpha[int64_t(p) * H + h] * d[h];
+    }
+    // through the softmax and the LeakyReLU
+    float sl[H] = {};
+    const float* sli = s_l + int64_t(i) * H;  // (H)
+    for (int32_t p = p0; p < p1; ++p) {
+      const float* srj = s_r + int64_t(g.col_idx[p]) * H;  // (H)
+#pragma GCC unroll 8
+      for (int h = 0; h < H; ++h) {
+        const int64_t e = int64_t(p) * H + h;
+        const float de = alpha[e] * (dpre[e] - c[h]);
+        const float d = leaky_grad(sli[h] + srj[h], de);
+        dpre[e] = d;
+        sl[h] += d;
+      }
+    }
+#pragma GCC unroll 8
+    for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = sl[h];
+  }
+}
+
+template <int NV, int VPF>
+void aggregate_backward_cols_wide(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
+                                  const float* dpre, const float* ds_l, const float* wh, const float* a_l,
+                                  const float* a_r, const CsrTransposeView& gt, int32_t r0, int32_t r1) {
+  constexpr int H = NV / VPF, HF = NV * kW;
+  for (int32_t j = r0; j < r1; ++j) {
+    const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+    float* dx = dwh + int64_t(j) * HF;      // (H·F)
+    const float* x = wh + int64_t(j) * HF;  // (H·F)
+    V acc[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vload(dx + v * kW);
+    // aggregation part over in-edges (i -> j): Σ alpha_ij g_i, and ds_r[j] = Σ dpre_ij
+    float sr[H] = {};
+    for (int32_t t = t0; t < t1; ++t) {
+      const int64_t e = int64_t(gt.perm[t]) * H;
+      const float* gi = dout + int64_t(gt.view.col_idx[t]) * HF;  // (H·F)
+      V al[H];
+#pragma GCC unroll 8
+      for (int h = 0; h < H; ++h) al[h] = vset1(alpha[e + h]), sr[h] += dpre[e + h];
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) acc[v] = vfma(al[v / VPF], vload(gi + v * kW), acc[v]);
+    }
+    // score part, then the attention-vector gradients
+    const float* sl = ds_l + int64_t(j) * H;  // (H)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) {
+      const V vsl = vset1(sl[v / VPF]), vsr = vset1(sr[v / VPF]);
+      acc[v] = vfma(vsl, vload(a_l + v * kW), acc[v]);
+      vstore(dx + v * kW, vfma(vsr, vload(a_r + v * kW), acc[v]));
+      if (da_l) vstore(da_l + v * kW, vfma(vsl, vload(x + v * kW), vload(da_l + v * kW)));
+      if (da_r) vstore(da_r + v * kW, vfma(vsr, vload(x + v * kW), vload(da_r + v * kW)));
+    }
+  }
+}
+
+// the wide form's (NV, VPF) for concatenated heads of whole-vector width, else {0, 0}
+struct WideShape {
+  int nv, vpf;
+};
+inline WideShape wide_shape(int32_t H, int32_t F, bool mean_heads) {
+  if (mean_heads || F % kW != 0) return {0, 0};
+  const int nv = H * F / kW, vpf = F / kW;
+  const bool pow2 = (nv == 1 || nv == 2 || nv == 4 || nv == 8) && (vpf == 1 || vpf == 2 || vpf == 4 || vpf == 8);
+  return pow2 ? WideShape{nv, vpf} : WideShape{0, 0};
+}
+
+// calls fn.template operator()<NV, VPF>() for the wide shape s (one of the instantiated pairs)
+template <typename Fn>
+bool with_wide_shape(WideShape s, Fn&& fn) {
+  switch (s.nv * 16 + s.vpf) {
+    case 1 * 16 + 1: fn.template operator()<1, 1>(); return true;
+    case 2 * 16 + 1: fn.template operator()<2, 1>(); return true;
+    case 2 * 16 + 2: fn.template operator()<2, 2>(); return true;
+    case 4 * 16 + 1: fn.template operator()<4, 1>(); return true;
+    case 4 * 16 + 2: fn.template operator()<4, 2>(); return true;
+    case 4 * 16 + 4: fn.template operator()<4, 4>(); return true;
+    case 8 * 16 + 1: fn.template operator()<8, 1>(); return true;
+    case 8 * 16 + 2: fn.template operator()<8, 2>(); return true;
+    case 8 * 16 + 4: fn.template operator()<8, 4>(); return true;
+    case 8 * 16 + 8: fn.template operator()<8, 8>(); return true;
+    default: return false;
+  }
+}
+
 void aggregate_forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                        int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_wide_shape(wide_shape(H, F, mean_heads), [&]<int NV, int VPF>() {
+        aggregate_forward_wide<NV, VPF>(out, alpha, wh, s_l, s_r, g, r0, r1);
+      }))
+    return;
   const int32_t out_w = mean_heads ? F : H * F;
   const float w = mean_heads ? 1.f / float(H) : 1.f;
   for (int32_t i = r0; i < r1; ++i) {
@@ -129,6 +306,10 @@ void aggregate_forward(float* out, float* alpha, const float* wh, const float* s
 void aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
                              const float* s_l, const float* s_r, const CsrView& g, int32_t H, int32_t F,
                              bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_wide_shape(wide_shape(H, F, mean_heads), [&]<int NV, int VPF>() {
+        aggregate_backward_rows_wide<NV, VPF>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
+      }))
+    return;
   const float w = mean_heads ? 1.f / float(H) : 1.f;
   for (int32_t i = r0; i < r1; ++i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
@@ -146,7 +327,7 @@ void aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, const 
       const float sli = s_l[int64_t(i) * H + h];
       for (int32_t p = p0; p < p1; ++p) {
         const float de = alpha[int64_t(p) * H + h] * (dpre[int64_t(p) * H + h] - c);
-        const float d = sli + s_r[int64_t(g.col_idx[p]) * H + h] > 0.f ? de : kSlope * de;
+        const float d = leaky_grad(sli + s_r[int64_t(g.col_idx[p]) * H + h], de);
         dpre[int64_t(p) * H + h] = d;
         sl += d;
       }
@@ -159,6 +340,10 @@ void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* 
                              const float* dpre, const float* ds_l, const float* wh, const float* a_l, const float* a_r,
                              const CsrTransposeView& gt, int32_t H, int32_t F, bool mean_heads, int32_t r0,
                              int32_t r1) {
+  if (with_wide_shape(wide_shape(H, F, mean_heads), [&]<int NV, int VPF>() {
+        aggregate_backward_cols_wide<NV, VPF>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1);
+      }))
+    return;
   const float w = mean_heads ? 1.f / float(H) : 1.f;
   for (int32_t j = r0; j < r1; ++j) {
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];

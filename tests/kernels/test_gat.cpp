@@ -130,8 +130,8 @@ TEST(Gat, SimdMatchesReferenceWithRemainders) {
     if (int(s) <= int(detected_simd())) levels.push_back(s);
   ASSERT_FALSE(levels.empty()) << "this CPU has no AVX2; nothing to test";
   for (SimdLevel level : levels)
-    for (int H : {1, 4})
-      for (int F : {64, 65, 7, 16})
+    for (int H : {1, 2, 4})
+      for (int F : {64, 65, 7, 16, 32})  // 16, 32, 64: concatenated heads as one wide vector
         for (bool mean : {false, true}) {
           const GatCase c(g, H, F, mean, 200 + F);
           const auto al = random_vec<float>(H * F, 7), ar = random_vec<float>(H * F, 8);
