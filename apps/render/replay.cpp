@@ -44,7 +44,7 @@ json map_json(const combat::CombatSim& sim) {
 
 // Positions and health of env e now, plus what happened since `prev_*` (volleys, heals).
 json frame_json(const combat::CombatSim& sim, const EnvBatch& b, int e, const float* prev_cd, const float* prev_energy,
-                int episode, int t, double ret, bool terminal) {
+                const int16_t* prev_target, const uint8_t* prev_alive, int episode, int t, double ret, bool terminal) {
   const int U = sim.map().n_units, A = b.A;
   const size_t o = static_cast<size_t>(e) * U;
   json x = json::array(), y = json::array(), hp = json::array(), sh = json::array(), fire = json::array(),
@@ -55,7 +55,11 @@ json frame_json(const combat::CombatSim& sim, const EnvBatch& b, int e, const fl
     y.push_back(std::lround(sim.unit_y()[o + u] * 100));
     hp.push_back(alive ? std::lround(sim.unit_hp()[o + u]) : 0);
     sh.push_back(alive ? std::lround(sim.unit_shield()[o + u]) : 0);
-    const int tgt = sim.unit_target()[o + u];
+    // the volley's target: a target that died this step (the unit has dropped or replaced it;
+    // one volley per step at most, cooldowns outlast a step), else the current one
+    const int now = sim.unit_target()[o + u], before = prev_target ? prev_target[o + u] : -1;
+    const bool before_died = before >= 0 && !sim.unit_alive()[o + before] && prev_alive && prev_alive[o + before];
+    const int tgt = before_died || now < 0 ? before : now;
     if (prev_cd && tgt >= 0 && sim.unit_cooldown()[o + u] > prev_cd[o + u] + 0.5f)
       fire.push_back({u, tgt});  // the cooldown restarted: a volley left this step
     if (prev_energy && tgt >= 0 && sim.unit_order()[o + u] == combat::kOrderHeal &&
@@ -121,13 +125,17 @@ Replay record_smac_replay(const EpisodeBatch& batch, ActionSource& source, const
   std::vector<uint8_t> done(static_cast<size_t>(E), 0);
   json outcomes = json::array();
   Replay replay;
-  for (int e = 0; e < N; ++e) frames[static_cast<size_t>(e)].push_back(frame_json(*sim, b, e, nullptr, nullptr, e, 0, 0, false));
+  for (int e = 0; e < N; ++e) frames[static_cast<size_t>(e)].push_back(frame_json(*sim, b, e, nullptr, nullptr, nullptr, nullptr, e, 0, 0, false));
   std::vector<float> prev_cd(static_cast<size_t>(E) * U), prev_energy(static_cast<size_t>(E) * U);  // (E, U)
+  std::vector<int16_t> prev_target(static_cast<size_t>(E) * U);                                     // (E, U)
+  std::vector<uint8_t> prev_alive(static_cast<size_t>(E) * U);                                      // (E, U)
   int open = N;
   const int64_t limit = int64_t{env->spec().episode_limit} + 2;
   for (int64_t step = 0; open > 0 && step < limit; ++step) {
     std::copy(sim->unit_cooldown(), sim->unit_cooldown() + prev_cd.size(), prev_cd.begin());
     std::copy(sim->unit_energy(), sim->unit_energy() + prev_energy.size(), prev_energy.begin());
+    std::copy(sim->unit_target(), sim->unit_target() + prev_target.size(), prev_target.begin());
+    std::copy(sim->unit_alive(), sim->unit_alive() + prev_alive.size(), prev_alive.begin());
     source.choose(E, b.obs.data(), b.avail.data(), out.graph.view(), static_cast<uint64_t>(step), b.actions.data(), nullptr);
     idle_finished(b, done, b.actions);
     env->step(b.in(), out);
@@ -140,7 +148,8 @@ Replay record_smac_replay(const EpisodeBatch& batch, ActionSource& source, const
       ret[k] += b.reward[k];
       const int t = static_cast<int>(step) + 1;
       // the env kept its terminal state: the last frame shows the final volley and the dead
-      frames[k].push_back(frame_json(*sim, b, e, prev_cd.data(), prev_energy.data(), e, t, ret[k], info.finished));
+      frames[k].push_back(frame_json(*sim, b, e, prev_cd.data(), prev_energy.data(), prev_target.data(), prev_alive.data(), e, t, ret[k],
+                                        info.finished));
       if (!info.finished) continue;
       outcomes.push_back({{"ep", e}, {"t", t}, {"outcome", outcome_of(info)}, {"return", info.episode_return},
                           {"dead_allies", info.dead_allies}, {"dead_enemies", info.dead_enemies}});

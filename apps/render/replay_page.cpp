@@ -129,7 +129,7 @@ function draw() {
   document.getElementById("hud").textContent =
     "frame     " + cur + " / " + (R.frames.length - 1) + "\nepisode   " + f.ep + "\nstep      " + f.t +
     "\nreward    " + f.r.toFixed(3) + "\nreturn    " + f.ret.toFixed(3) + "\nalive     " + drawn.allies + " agents, " + drawn.enemies + " enemies\ndead      " + drawn.dead +
-    (f.end ? "\nfinal frame (the state the episode ended in)" : "") + outcomeOf(f);
+    (f.end ? "\nfinal frame" : "") + outcomeOf(f);
   scrub.value = cur;
   writeStatus();
 }

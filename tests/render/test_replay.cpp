@@ -62,7 +62,7 @@ std::string chromium_cmd(const std::string& dir, const std::string& what) {
 TEST(Replay, RecordsEveryStepOfEveryEpisode) {
   ReplayOptions o;
   o.map = "3m";
-  o.episodes = 2;
+  o.episodes = 20;
   o.seed = 7;
   const Replay r = record_smac_replay(o);
   const auto d = data_of(r.html);
@@ -70,7 +70,7 @@ TEST(Replay, RecordsEveryStepOfEveryEpisode) {
   ASSERT_EQ(d["units"].size(), 6u);
   EXPECT_EQ(d["levels"].size(), 1024u);
   ASSERT_EQ(static_cast<int>(d["frames"].size()), r.frames);
-  ASSERT_EQ(d["outcomes"].size(), 2u);
+  ASSERT_EQ(d["outcomes"].size(), 20u);
   // Frames of an episode are its steps 0 .. length, the last one its terminal state (marked
   // "end"), where the dead are those the outcome counts.
   for (const auto& oc : d["outcomes"]) {
@@ -98,6 +98,21 @@ TEST(Replay, RecordsEveryStepOfEveryEpisode) {
   int volleys = 0;
   for (const auto& f : d["frames"]) volleys += static_cast<int>(f["fire"].size());
   EXPECT_GT(volleys, 0);
+  // Marines die only to volleys: each death shows the volley aimed at the dying unit, the
+  // killing one of the terminal frame included (its shooter has dropped the dead target).
+  int deaths = 0;
+  for (size_t k = 1; k < d["frames"].size(); ++k) {
+    const auto &f = d["frames"][k], &p = d["frames"][k - 1];
+    if (f["ep"] != p["ep"]) continue;
+    for (int u = 0; u < 6; ++u) {
+      if (!(p["hp"][u].get<int>() > 0 && f["hp"][u].get<int>() <= 0)) continue;
+      ++deaths;
+      bool shot = false;
+      for (const auto& v : f["fire"]) shot |= v[1].get<int>() == u;
+      EXPECT_TRUE(shot) << "frame " << k << ": unit " << u << " died without a volley at it";
+    }
+  }
+  EXPECT_GT(deaths, 0);
   EXPECT_EQ(r.html.find("http://"), std::string::npos);  // self-contained: nothing fetched
   EXPECT_EQ(r.html.find("https://"), std::string::npos);
 }
