@@ -45,7 +45,7 @@ void RefEnv::start_episode() {
 
 float RefEnv::dist(const Unit& a, const Unit& b) const {
   const float dx = b.x - a.x, dy = b.y - a.y;
-  return std::sqrt(dx * dx + dy * dy);
+  return std::sqrt(std::fma(dy, dy, dx * dx));
 }
 
 void RefEnv::command(int i, int a) {
@@ -165,7 +165,7 @@ void RefEnv::game_loop() {
       float ux = 0, uy = 0;
       if (me.kind == kColossus) {
         const float dx = units_[t].x - me.x, dy = units_[t].y - me.y;
-        const float d = std::sqrt(dx * dx + dy * dy);
+        const float d = std::sqrt(std::fma(dy, dy, dx * dx));
         if (d > 1e-6f) {
           ux = dx / d;
           uy = dy / d;
@@ -216,7 +216,8 @@ void RefEnv::game_loop() {
       const float R = a.st->sep_radius + b.st->sep_radius;
       const float dx = b.x - a.x, dy = b.y - a.y;
       if (std::fabs(dx) >= R || std::fabs(dy) >= R) continue;
-      const float d2 = dx * dx + dy * dy;
+      // explicit fused multiply-adds: the SoA step computes these 8 pairs at a time
+      const float d2 = std::fma(dy, dy, dx * dx);
       if (!(d2 < R * R)) continue;
       const float d = std::sqrt(d2);
       float nx = 1.0f, ny = 0.0f;
@@ -225,10 +226,10 @@ void RefEnv::game_loop() {
         ny = dy / d;
       }
       const float push = (R - d) * 0.5f;
-      px[i] -= nx * push;
-      py[i] -= ny * push;
-      px[j] += nx * push;
-      py[j] += ny * push;
+      px[i] = std::fma(-nx, push, px[i]);
+      py[i] = std::fma(-ny, push, py[i]);
+      px[j] = std::fma(nx, push, px[j]);
+      py[j] = std::fma(ny, push, py[j]);
     }
   want_x_ = px;
   want_y_ = py;
@@ -262,7 +263,7 @@ void RefEnv::pick_target(int u) {
   const float s2 = me.st->sight * me.st->sight;
   auto d2 = [&](const Unit& o) {
     const float dx = o.x - me.x, dy = o.y - me.y;
-    return dx * dx + dy * dy;
+    return std::fma(dy, dy, dx * dx);
   };
   if (me.st->healer) {
     if (me.target >= 0) {
@@ -321,11 +322,11 @@ void RefEnv::think(int u) {
           break;
         }
     const float dx = gx - me.x, dy = gy - me.y;
-    const float d = std::sqrt(dx * dx + dy * dy);
+    const float d = std::sqrt(std::fma(dy, dy, dx * dx));
     if (d > 0.5f) head_to(u, gx, gy, d);
   } else if (me.order == 1) {
     const float dx = me.goal_x - me.x, dy = me.goal_y - me.y;
-    const float d = std::sqrt(dx * dx + dy * dy);
+    const float d = std::sqrt(std::fma(dy, dy, dx * dx));
     if (d <= me.st->speed) {
       want_x_[u] = dx;
       want_y_[u] = dy;
@@ -371,7 +372,7 @@ void RefEnv::head_to(int u, float tx, float ty, float limit) {
     }
   }
   const float dx = aim_x - me.x, dy = aim_y - me.y;
-  const float d = std::sqrt(dx * dx + dy * dy);
+  const float d = std::sqrt(std::fma(dy, dy, dx * dx));
   if (!(d > 1e-6f) || !(step > 0)) return;
   step = std::min(step, d);
   want_x_[u] = dx / d * step;

@@ -1,5 +1,6 @@
 // The SoA step against the plain array-of-structs reference: bit-identical outputs on thousands
-// of random-action steps on every map, with both obs layouts and all graph modes.
+// of random-action steps on every map, with both obs layouts, all graph modes and both output
+// store paths.
 #include <gtest/gtest.h>
 
 #include <cstring>
@@ -31,7 +32,8 @@ TEST_P(Equivalence, SoaMatchesReference) {
   o.id = std::string("smac:") + c.map;
   o.num_envs = E;
   o.env_offset = offset;
-  o.kv = {{"obs", c.obs}, {"graph", c.graph}};
+  // the MAT-layout cases write their outputs with streaming stores (the default for large batches)
+  o.kv = {{"obs", c.obs}, {"graph", c.graph}, {"stream", std::string(c.obs) == "mat" ? "on" : "off"}};
   auto env = make_combat_env(o, &pool);
   const EnvSpec& spec = env->spec();
   test::Outputs out(spec, E);

@@ -93,7 +93,8 @@ void parse_option(const std::string& key, const std::string& value, combat::SimO
   else if (key == "graph") so.graph = static_cast<combat::GraphMode>(pick({"sight", "full", "los"}));
   else if (key == "invalid_action") so.invalid_is_error = pick({"error", "stop"}) == 0;
   else if (key == "profile") so.profile = pick({"0", "1"}) == 1;
-  else throw_unknown_name("smac env option", key, {"obs", "graph", "invalid_action", "profile"});
+  else if (key == "stream") so.stream = static_cast<int8_t>(pick({"off", "on", "auto"}) - (value == "auto" ? 3 : 0));
+  else throw_unknown_name("smac env option", key, {"obs", "graph", "invalid_action", "profile", "stream"});
 }
 
 }  // namespace

@@ -30,10 +30,12 @@ struct PendingRay {
 };
 
 struct CombatSim::Scratch {
-  Buffer<float> mv_x, mv_y;          // (kBlock, U) displacement of this loop
+  Buffer<float> mv_x, mv_y;          // (kBlock, U) + 8 padding: displacement of this loop
   Buffer<int16_t> fire, heal;        // (kBlock, U) volley / heal target, -1 none
   Buffer<PendingRay> pending[2], next[2];  // (kBlock * U) per scene (ground, walker)
-  Buffer<float> dist;                // (A, U) agent-unit distances for the outputs
+  Buffer<float> dist, dist_n, dx_n, dy_n;  // (A, U) agent-unit distance, and distance, dx, dy over 9
+  Buffer<float> hp_frac, sh_frac;    // (U) hp / max, shield / max of the env being written
+  Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache, zero between uses
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
   Buffer<float> sep_x, sep_y, sep_r, sep_key;  // (U rounded up to 8) separation inputs, padded
@@ -74,18 +76,25 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   env_invalid_.resize(E_);
   env_return_.resize(E_);
   env_rng_.resize(E_);
+  // outputs far larger than the caches go out with streaming stores (no read-for-ownership)
+  const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
+  stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   const int workers = pool_ ? pool_->size() : 1;
   for (int w = 0; w < workers; ++w) {
     auto s = std::make_unique<Scratch>();
-    s->mv_x.resize(kBlock * U_);
-    s->mv_y.resize(kBlock * U_);
+    s->mv_x.resize(kBlock * U_ + 8);  // + 8: separation's 8-wide read-modify-write of the last row
+    s->mv_y.resize(kBlock * U_ + 8);
     s->fire.resize(kBlock * U_);
     s->heal.resize(kBlock * U_);
     for (int k = 0; k < 2; ++k) {
       s->pending[k].resize(kBlock * U_);
       s->next[k].resize(kBlock * U_);
     }
-    s->dist.resize(static_cast<size_t>(A_) * U_);
+    for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_);
+    s->hp_frac.resize(U_);
+    s->sh_frac.resize(U_);
+    s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
+    s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
     for (Buffer<float>* b : {&s->sep_x, &s->sep_y, &s->sep_r, &s->sep_key}) b->resize((U_ + 7) / 8 * 8);
@@ -205,6 +214,7 @@ void CombatSim::step(const int32_t* actions, const StepOut& out) {
     Scratch& s = *scratch_[w];
     for (int64_t b0 = b; b0 < end; b0 += kBlock)
       step_block(s, static_cast<int>(b0), static_cast<int>(std::min<int64_t>(end, b0 + kBlock)), actions, out);
+    _mm_sfence();  // streaming stores are visible before the pool's join
   };
   if (pool_) pool_->parallel_for(E_, body);
   else body(0, 0, E_);
@@ -296,14 +306,14 @@ void CombatSim::acquire_target(int e, int u) {
   if (st.healer) {
     if (tgt >= 0) {
       const float dx = unit_x_[o + tgt] - x, dy = unit_y_[o + tgt] - y;
-      if (!unit_alive_[o + tgt] || !(unit_hp_[o + tgt] < slot_hp_max_[tgt]) || dx * dx + dy * dy > sight2) tgt = -1;
+      if (!unit_alive_[o + tgt] || !(unit_hp_[o + tgt] < slot_hp_max_[tgt]) || std::fma(dy, dy, dx * dx) > sight2) tgt = -1;
     }
     if (tgt >= 0) return;
     float best = sight2;
     for (int v = A_; v < U_; ++v) {
       if (v == u || !unit_alive_[o + v] || !(map_.slot_stats[v]->attrs & kAttrBio)) continue;
       if (!(unit_hp_[o + v] < slot_hp_max_[v])) continue;
-      const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = dx * dx + dy * dy;
+      const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = std::fma(dy, dy, dx * dx);
       if (d2 <= best) {
         if (d2 < best || tgt < 0) tgt = static_cast<int16_t>(v);
         best = d2;
@@ -313,7 +323,7 @@ void CombatSim::acquire_target(int e, int u) {
   }
   if (tgt >= 0) {
     const float dx = unit_x_[o + tgt] - x, dy = unit_y_[o + tgt] - y;
-    if (!unit_alive_[o + tgt] || dx * dx + dy * dy > sight2) tgt = -1;
+    if (!unit_alive_[o + tgt] || std::fma(dy, dy, dx * dx) > sight2) tgt = -1;
   }
   if (tgt >= 0) return;
   float best = 0;
@@ -321,7 +331,7 @@ void CombatSim::acquire_target(int e, int u) {
     if (!unit_alive_[o + v]) continue;
     const UnitStats& vs = *map_.slot_stats[v];
     if (!(vs.layer == kLayerAir ? st.hits_air : st.hits_ground)) continue;
-    const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = dx * dx + dy * dy;
+    const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = std::fma(dy, dy, dx * dx);
     if (!(d2 < sight2)) continue;
     const float key = d2 + (vs.healer ? 1e6f : 0.0f);
     if (tgt < 0 || key < best) {
@@ -360,11 +370,11 @@ void CombatSim::decide(Scratch& s, int e, int r) {
           }
       }
       const float dx = gx - unit_x_[o + u], dy = gy - unit_y_[o + u];
-      const float d = std::sqrt(dx * dx + dy * dy);
+      const float d = std::sqrt(std::fma(dy, dy, dx * dx));
       if (d > kAttackMoveArrive) walk_toward(s, e, r, u, gx, gy, d);
     } else if (order == kOrderMove) {
       const float dx = unit_goal_x_[o + u] - unit_x_[o + u], dy = unit_goal_y_[o + u] - unit_y_[o + u];
-      const float d = std::sqrt(dx * dx + dy * dy);
+      const float d = std::sqrt(std::fma(dy, dy, dx * dx));
       if (d <= slot_speed_[u]) {
         mvx[u] = dx;
         mvy[u] = dy;
@@ -388,7 +398,7 @@ void CombatSim::decide(Scratch& s, int e, int r) {
 void CombatSim::engage(Scratch& s, int e, int r, int u, int t, bool heal) {
   const size_t o = static_cast<size_t>(e) * U_;
   const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
-  const float d = std::sqrt(dx * dx + dy * dy);
+  const float d = std::sqrt(std::fma(dy, dy, dx * dx));
   const float edge = d - slot_radius_[u] - slot_radius_[t];
   if (edge <= slot_range_[u] + kRangeSlack) {
     if (heal) {
@@ -419,7 +429,7 @@ void CombatSim::walk_toward(Scratch& s, int e, int r, int u, float tx, float ty,
     }
   }
   const float dx = ax - x, dy = ay - y;
-  const float d = std::sqrt(dx * dx + dy * dy);
+  const float d = std::sqrt(std::fma(dy, dy, dx * dx));
   if (!(d > 1e-6f) || !(step > 0)) return;
   step = std::min(step, d);
   s.mv_x[r * U_ + u] = dx / d * step;
@@ -461,7 +471,7 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
       float ux = 0, uy = 0;
       if (splash) {
         const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
-        const float d = std::sqrt(dx * dx + dy * dy);
+        const float d = std::sqrt(std::fma(dy, dy, dx * dx));
         ux = d > 1e-6f ? dx / d : 1.0f;
         uy = d > 1e-6f ? dy / d : 0.0f;
       }
@@ -533,35 +543,51 @@ void CombatSim::separation(Scratch& s, int e, int r) {
     key[j] = in && alive[j] ? static_cast<float>(layer[j]) : -1.0f;
   }
   const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
+  const __m256 one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f), tiny = _mm256_set1_ps(1e-6f);
+  alignas(32) float lane_nx[8], lane_ny[8], lane_push[8];  // (8) the pushes of one chunk
   for (int i = 0; i < U; ++i) {
     if (!alive[i]) continue;
-    const float xi = x[i], yi = y[i], si = sep[i];
-    const __m256 vx = _mm256_set1_ps(xi), vy = _mm256_set1_ps(yi), vs = _mm256_set1_ps(si);
+    const float si = sep[i];
+    const __m256 vx = _mm256_set1_ps(x[i]), vy = _mm256_set1_ps(y[i]), vs = _mm256_set1_ps(si);
     const __m256 vk = _mm256_set1_ps(static_cast<float>(layer[i]));
-    // candidates 8 at a time (|dx| < R, |dy| < R, same layer, alive), then pairs in (i, j) order
+    float pxi = px[i], pyi = py[i];
+    // 8 partners j > i at a time: same layer, alive, overlapping; the push of every lane in SIMD
     for (int j0 = (i + 1) & ~7; j0 < U; j0 += 8) {
       const __m256 R8 = _mm256_add_ps(vs, _mm256_loadu_ps(rs + j0));
-      const __m256 adx = _mm256_and_ps(_mm256_sub_ps(_mm256_loadu_ps(xs + j0), vx), abs_mask);
-      const __m256 ady = _mm256_and_ps(_mm256_sub_ps(_mm256_loadu_ps(ys + j0), vy), abs_mask);
-      const __m256 m = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(adx, R8, _CMP_LT_OQ), _mm256_cmp_ps(ady, R8, _CMP_LT_OQ)),
-                                     _mm256_cmp_ps(_mm256_loadu_ps(key + j0), vk, _CMP_EQ_OQ));
+      const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(xs + j0), vx);
+      const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(ys + j0), vy);
+      const __m256 box = _mm256_and_ps(_mm256_cmp_ps(_mm256_and_ps(dx, abs_mask), R8, _CMP_LT_OQ),
+                                       _mm256_cmp_ps(_mm256_and_ps(dy, abs_mask), R8, _CMP_LT_OQ));
+      __m256 m = _mm256_and_ps(box, _mm256_cmp_ps(_mm256_loadu_ps(key + j0), vk, _CMP_EQ_OQ));
+      if (j0 <= i) m = _mm256_and_ps(m, _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                           _mm256_add_epi32(_mm256_set1_epi32(j0), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
+                           _mm256_set1_epi32(i))));
+      if (_mm256_movemask_ps(m) == 0) continue;
+      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+      m = _mm256_and_ps(m, _mm256_cmp_ps(d2, _mm256_mul_ps(R8, R8), _CMP_LT_OQ));
       unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(m));
-      if (j0 <= i) bits &= ~((2u << (i - j0)) - 1u);  // only j > i
+      if (bits == 0) continue;
+      const __m256 d = _mm256_sqrt_ps(d2);
+      const __m256 far = _mm256_cmp_ps(d, tiny, _CMP_GT_OQ);
+      const __m256 nx = _mm256_blendv_ps(one, _mm256_div_ps(dx, d), far);
+      const __m256 ny = _mm256_and_ps(_mm256_div_ps(dy, d), far);
+      const __m256 push = _mm256_mul_ps(_mm256_sub_ps(R8, d), half);
+      // partners j get +n * push (one lane each); i sums -n * push over its partners in j order
+      _mm256_storeu_ps(px + j0, _mm256_blendv_ps(_mm256_loadu_ps(px + j0),
+                                                 _mm256_fmadd_ps(nx, push, _mm256_loadu_ps(px + j0)), m));
+      _mm256_storeu_ps(py + j0, _mm256_blendv_ps(_mm256_loadu_ps(py + j0),
+                                                 _mm256_fmadd_ps(ny, push, _mm256_loadu_ps(py + j0)), m));
+      _mm256_store_ps(lane_nx, nx);
+      _mm256_store_ps(lane_ny, ny);
+      _mm256_store_ps(lane_push, push);
       for (; bits; bits &= bits - 1) {
-        const int j = j0 + std::countr_zero(bits);
-        const float R = si + sep[j];
-        const float dx = x[j] - xi, dy = y[j] - yi;
-        const float d2 = dx * dx + dy * dy;
-        if (!(d2 < R * R)) continue;
-        const float d = std::sqrt(d2);
-        const float nx = d > 1e-6f ? dx / d : 1.0f, ny = d > 1e-6f ? dy / d : 0.0f;
-        const float push = (R - d) * 0.5f;
-        px[i] -= nx * push;
-        py[i] -= ny * push;
-        px[j] += nx * push;
-        py[j] += ny * push;
+        const int k = std::countr_zero(bits);
+        pxi = std::fma(-lane_nx[k], lane_push[k], pxi);
+        pyi = std::fma(-lane_ny[k], lane_push[k], pyi);
       }
     }
+    px[i] = pxi;
+    py[i] = pyi;
   }
 }
 
@@ -579,7 +605,7 @@ void CombatSim::displace_block(Scratch& s, int b0, int b1) {
       const UnitStats& st = *map_.slot_stats[u];
       if (st.layer != kLayerAir) {
         const int scene = st.cliff_walker ? 1 : 0;
-        const float len2 = dx * dx + dy * dy;
+        const float len2 = std::fma(dy, dy, dx * dx);
         const float clear = terrain_->clearance(static_cast<SceneKind>(scene), Terrain::cell(unit_x_[o + u], unit_y_[o + u]));
         if (!(len2 < clear * clear)) {
           s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, dx, dy};
@@ -715,30 +741,91 @@ void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t
 
 // ---- outputs (spec §4) -------------------------------------------------------------------------
 
+// The outputs of env e: every row is composed in the worker's cache and then copied out whole.
 void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
   const size_t o = static_cast<size_t>(e) * U_;
-  // agent-unit distances (A, U)
-  for (int i = 0; i < A_; ++i)
-    for (int u = 0; u < U_; ++u) {
-      const float dx = unit_x_[o + u] - unit_x_[o + i], dy = unit_y_[o + u] - unit_y_[o + i];
-      s.dist[i * U_ + u] = std::sqrt(dx * dx + dy * dy);
-    }
+  unit_fractions(s, e);
+  agent_geometry(s, e);
   write_avail(s, e);
   const int O = obs_dim();
+  float* row = s.obs_row.data();  // (O) all zero between outputs
   for (int i = 0; i < A_; ++i) {
-    float* ob = out.obs + (static_cast<size_t>(e) * A_ + i) * O;
-    std::memset(ob, 0, sizeof(float) * O);
     if (unit_alive_[o + i]) {
-      if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, ob);
-      else write_obs_mat(s, e, i, ob);
+      if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
+      else write_obs_mat(s, e, i, row);
     }
+    move_out(out.obs + (static_cast<size_t>(e) * A_ + i) * O, row, O);
     out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
   }
   if (out.avail)
     std::memcpy(out.avail + static_cast<size_t>(e) * A_ * K_, &agent_avail_[static_cast<size_t>(e) * A_ * K_],
                 static_cast<size_t>(A_) * K_);
-  if (out.state) write_state(e, out.state + static_cast<size_t>(e) * map_.state_dim);
+  if (out.state) {
+    write_state(e, s.state_row.data());
+    move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim);
+  }
   if (out.graph.row_ptr) write_graph_bits(s, e);
+}
+
+// n floats of the composed row to dst, zeroing the row behind for the next output (rows start
+// zero); 32-byte streaming stores when the outputs exceed the caches.
+void CombatSim::move_out(float* dst, float* row, int n) const {
+  const __m256 zero = _mm256_setzero_ps();
+  int k = 0;
+  if (stream_outputs_) {
+    for (; k < n && (reinterpret_cast<uintptr_t>(dst + k) & 31u) != 0; ++k) dst[k] = row[k], row[k] = 0;
+    for (; k + 8 <= n; k += 8) {
+      _mm256_stream_ps(dst + k, _mm256_loadu_ps(row + k));
+      _mm256_storeu_ps(row + k, zero);
+    }
+  } else {
+    for (; k + 8 <= n; k += 8) {
+      _mm256_storeu_ps(dst + k, _mm256_loadu_ps(row + k));
+      _mm256_storeu_ps(row + k, zero);
+    }
+  }
+  for (; k < n; ++k) dst[k] = row[k], row[k] = 0;
+}
+
+// hp / max and shield / max of every unit of env e (U), divided once for all observers.
+void CombatSim::unit_fractions(Scratch& s, int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  for (int u = 0; u < U_; ++u) {
+    s.hp_frac[u] = unit_hp_[o + u] / slot_hp_max_[u];
+    s.sh_frac[u] = slot_shield_max_[u] > 0 ? unit_shield_[o + u] / slot_shield_max_[u] : 0.0f;
+  }
+}
+
+// Agent-unit geometry (A, U): distance, and distance, dx, dy divided by the sight range 9.
+void CombatSim::agent_geometry(Scratch& s, int e) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const float* x = &unit_x_[o];
+  const float* y = &unit_y_[o];
+  const __m256 nine = _mm256_set1_ps(kSightRange);
+  for (int i = 0; i < A_; ++i) {
+    float* d = &s.dist[i * U_];
+    float* dn = &s.dist_n[i * U_];
+    float* dxn = &s.dx_n[i * U_];
+    float* dyn = &s.dy_n[i * U_];
+    const float xi = x[i], yi = y[i];
+    const __m256 vx = _mm256_set1_ps(xi), vy = _mm256_set1_ps(yi);
+    int u = 0;
+    for (; u + 8 <= U_; u += 8) {
+      const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(x + u), vx), dy = _mm256_sub_ps(_mm256_loadu_ps(y + u), vy);
+      const __m256 dd = _mm256_sqrt_ps(_mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
+      _mm256_storeu_ps(d + u, dd);
+      _mm256_storeu_ps(dn + u, _mm256_div_ps(dd, nine));
+      _mm256_storeu_ps(dxn + u, _mm256_div_ps(dx, nine));
+      _mm256_storeu_ps(dyn + u, _mm256_div_ps(dy, nine));
+    }
+    for (; u < U_; ++u) {
+      const float dx = x[u] - xi, dy = y[u] - yi;
+      d[u] = std::sqrt(std::fma(dy, dy, dx * dx));
+      dn[u] = d[u] / kSightRange;
+      dxn[u] = dx / kSightRange;
+      dyn[u] = dy / kSightRange;
+    }
+  }
 }
 
 void CombatSim::write_avail(Scratch& s, int e) {
@@ -768,12 +855,12 @@ void CombatSim::write_avail(Scratch& s, int e) {
 
 namespace {
 // One unit's row: [lead, dist/9, dx/9, dy/9, hp/max, (shield/max), (type one-hot)].
-float* unit_row(float* p, float lead, float d, float dx, float dy, float hp_frac, int shield_bits, float sh_frac,
+float* unit_row(float* p, float lead, float dn, float dxn, float dyn, float hp_frac, int shield_bits, float sh_frac,
                 int utb, int type_id) {
   p[0] = lead;
-  p[1] = d / kSightRange;
-  p[2] = dx / kSightRange;
-  p[3] = dy / kSightRange;
+  p[1] = dn;
+  p[2] = dxn;
+  p[3] = dyn;
   p[4] = hp_frac;
   p += 5;
   if (shield_bits) *p++ = sh_frac;
@@ -785,26 +872,24 @@ float* unit_row(float* p, float lead, float d, float dx, float dy, float hp_frac
 void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const {
   const size_t o = static_cast<size_t>(e) * U_;
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
-  const float* d = &s.dist[i * U_];
-  const float x = unit_x_[o + i], y = unit_y_[o + i];
+  const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
+  const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
   const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a;
   for (int m = 0; m < 4; ++m) ob[m] = av[2 + m];
   float* p = ob + 4;
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
     if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
-    unit_row(p, av[6 + k], d[u], unit_x_[o + u] - x, unit_y_[o + u] - y, unit_hp_[o + u] / slot_hp_max_[u], map_.sh_e,
-             map_.sh_e ? unit_shield_[o + u] / slot_shield_max_[u] : 0, map_.utb, map_.slot_type_id[u]);
+    unit_row(p, av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb, map_.slot_type_id[u]);
   }
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
     if (unit_alive_[o + j] && d[j] < kSightRange)
-      unit_row(p, 1, d[j], unit_x_[o + j] - x, unit_y_[o + j] - y, unit_hp_[o + j] / slot_hp_max_[j], map_.sh_a,
-               map_.sh_a ? unit_shield_[o + j] / slot_shield_max_[j] : 0, map_.utb, map_.slot_type_id[j]);
+      unit_row(p, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
     p += aw;
   }
-  p[0] = unit_hp_[o + i] / slot_hp_max_[i];
-  if (map_.sh_a) p[1] = unit_shield_[o + i] / slot_shield_max_[i];
+  p[0] = hp[i];
+  if (map_.sh_a) p[1] = sh[i];
   if (map_.utb) p[1 + map_.sh_a + map_.slot_type_id[i]] = 1;
 }
 
@@ -812,16 +897,14 @@ void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
   const size_t o = static_cast<size_t>(e) * U_;
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
   const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
-  const float* d = &s.dist[i * U_];
-  const float x = unit_x_[o + i], y = unit_y_[o + i];
+  const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
+  const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
   const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a + K_;
   float* p = ob;
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
     if (unit_alive_[o + j] && d[j] < kSightRange) {
-      float* q = unit_row(p, 1, d[j], unit_x_[o + j] - x, unit_y_[o + j] - y, unit_hp_[o + j] / slot_hp_max_[j],
-                          map_.sh_a, map_.sh_a ? unit_shield_[o + j] / slot_shield_max_[j] : 0, map_.utb,
-                          map_.slot_type_id[j]);
+      float* q = unit_row(p, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
       if (last[j] >= 0) q[last[j]] = 1;
     }
     p += aw;
@@ -829,21 +912,18 @@ void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
     if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
-    unit_row(p, av[6 + k], d[u], unit_x_[o + u] - x, unit_y_[o + u] - y, unit_hp_[o + u] / slot_hp_max_[u], map_.sh_e,
-             map_.sh_e ? unit_shield_[o + u] / slot_shield_max_[u] : 0, map_.utb, map_.slot_type_id[u]);
+    unit_row(p, av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb, map_.slot_type_id[u]);
   }
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
   p += 4;
-  float* q = unit_row(p, 1, 0, 0, 0, unit_hp_[o + i] / slot_hp_max_[i], map_.sh_a,
-                      map_.sh_a ? unit_shield_[o + i] / slot_shield_max_[i] : 0, map_.utb, map_.slot_type_id[i]);
+  float* q = unit_row(p, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);
   if (last[i] >= 0) q[last[i]] = 1;
   q[K_ + i] = 1;  // agent id one-hot
 }
 
 void CombatSim::write_state(int e, float* st) const {
   const size_t o = static_cast<size_t>(e) * U_;
-  const int aw = 4 + map_.sh_a + map_.utb, ew = 3 + map_.sh_e + map_.utb;
-  std::memset(st, 0, sizeof(float) * map_.state_dim);
+  const int aw = 4 + map_.sh_a + map_.utb, ew = 3 + map_.sh_e + map_.utb;  // st is all zero here
   float* p = st;
   for (int i = 0; i < A_; ++i, p += aw) {
     if (!unit_alive_[o + i]) continue;

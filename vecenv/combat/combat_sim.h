@@ -30,6 +30,7 @@ struct SimOptions {
   GraphMode graph = kGraphSight;
   bool invalid_is_error = true;  // false: an unavailable action counts and acts as stop (no-op if dead)
   bool profile = false;          // time the Embree calls (steady_clock around each packet)
+  int8_t stream = -1;            // outputs by streaming stores: -1 when obs + state of all envs >= 8 MB, 0 never, 1 always
 };
 
 // Per-loop constants of the rules (shared by the SoA step and the reference, which cite them).
@@ -105,6 +106,9 @@ class CombatSim {
   void regenerate(int e);
   void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
   void write_outputs(Scratch& s, int e, const StepOut& out);
+  void move_out(float* dst, float* row, int n) const;
+  void unit_fractions(Scratch& s, int e);
+  void agent_geometry(Scratch& s, int e);
   void write_avail(Scratch& s, int e);
   void write_obs_smac(const Scratch& s, int e, int i, float* o) const;
   void write_obs_mat(const Scratch& s, int e, int i, float* o) const;
@@ -119,6 +123,8 @@ class CombatSim {
   ThreadPool* pool_;
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
+  bool stream_outputs_ = false;  // SimOptions::stream resolved
+  static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
   bool auto_reset_ = true;
 
   // Per-slot constants (U)
