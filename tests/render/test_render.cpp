@@ -206,6 +206,30 @@ TEST(CheetahRender, FfmpegFailureLeavesNoFile) {
   std::filesystem::remove_all(dir);
 }
 
+TEST(CheetahRender, KilledMidMp4LeavesNoFile) {
+  // A fake ffmpeg that has already written part of a file when matgat is killed (kill -9, no
+  // clean-up can run): the output folder stays empty, as nothing is on disk before the end.
+  const std::string dir = temp_dir(), fake = dir + "/bin/ffmpeg", started = dir + "/started";
+  std::filesystem::create_directory(dir + "/bin");
+  std::filesystem::create_directory(dir + "/out");
+  // it stops reading, so matgat blocks on the full pipe and cannot finish before the kill
+  write_file_atomic(fake, std::string_view("#!/bin/sh\nprintf 'partial mp4 bytes'\necho $$ > " + started + ".tmp\nmv " +
+                                           started + ".tmp " + started + "\nexec sleep 600\n"));
+  ::chmod(fake.c_str(), 0755);
+  std::string pid = run("env PATH=" + dir + "/bin:/usr/bin:/bin " + std::string(MATGAT_BIN) +
+                              " render --env cheetah --steps 1000 --width 64 --height 48 --out " + dir +
+                              "/out/a.mp4 >/dev/null 2>&1 & echo $!");
+  while (!pid.empty() && (pid.back() == '\n' || pid.back() == ' ')) pid.pop_back();
+  for (int i = 0; i < 6000 && !std::filesystem::exists(started); ++i) ::usleep(10000);  // wait for the event
+  ASSERT_TRUE(std::filesystem::exists(started)) << "the fake ffmpeg never started";
+  run("kill -9 " + pid + "; while kill -0 " + pid + " 2>/dev/null; do sleep 0.05; done");
+  EXPECT_TRUE(std::filesystem::is_empty(dir + "/out"));
+  std::string fake_pid = read_file(started);
+  while (!fake_pid.empty() && fake_pid.back() == '\n') fake_pid.pop_back();
+  run("kill " + fake_pid);  // the fake ffmpeg, by its pid
+  std::filesystem::remove_all(dir);
+}
+
 #ifdef MATGAT_HAVE_TRAINER
 TEST(EvalRender, CheetahGifAndMp4OfTheEvaluatedEpisode) {
   const std::string dir = temp_dir(), runp = dir + "/run", bin = MATGAT_BIN;
