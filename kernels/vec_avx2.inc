@@ -38,3 +38,33 @@ inline void vhsum4(V a, V b, V c, V d, float* out) {
   _mm_storeu_ps(out, _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1)));
 }
 inline float fsqrt(float x) { return _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(x))); }
+// ---- masks, selects, log (distributions) ----
+inline Mask mand(Mask a, Mask b) { return _mm256_and_si256(a, b); }
+inline bool many(Mask a) { return !_mm256_testz_si256(a, a); }
+inline Mask vgt(V a, V b) { return _mm256_castps_si256(_mm256_cmp_ps(a, b, _CMP_GT_OQ)); }
+inline V vselect(Mask m, V a, V b) { return _mm256_blendv_ps(b, a, _mm256_castsi256_ps(m)); }  // a where m, else b
+inline float vhmax(V v) {
+  const __m128 s = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  const __m128 t = _mm_max_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_max_ss(t, _mm_shuffle_ps(t, t, 1)));
+}
+// lanes k < n whose byte p[k] is non-zero (a uint8 availability mask); bytes >= n are not read
+inline Mask mask_bytes(const uint8_t* p, int n) {
+  uint64_t bytes = 0;
+  __builtin_memcpy(&bytes, p, size_t(n));
+  const __m256i wide = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(int64_t(bytes)));
+  return _mm256_andnot_si256(_mm256_cmpeq_epi32(wide, _mm256_setzero_si256()), mask_n(n));
+}
+// log(x) for x > 0: Cephes logf (Moshier, Cephes Math Library, logf.c): x = m·2^e with m in
+// [√½, √2), degree-8 polynomial in m - 1, ln2 split in two; ~1 ulp.
+inline V vlog(V x) {
+  const __m256i xi = _mm256_castps_si256(x);
+  V e = _mm256_cvtepi32_ps(_mm256_sub_epi32(_mm256_srli_epi32(xi, 23), _mm256_set1_epi32(126)));
+  V m = _mm256_castsi256_ps(
+      _mm256_or_si256(_mm256_and_si256(xi, _mm256_set1_epi32(0x007FFFFF)), _mm256_set1_epi32(0x3F000000)));  // [0.5, 1)
+  const V small = _mm256_cmp_ps(m, _mm256_set1_ps(0.707106781186547524f), _CMP_LT_OQ);
+  e = _mm256_sub_ps(e, _mm256_and_ps(small, _mm256_set1_ps(1.f)));
+  m = _mm256_add_ps(m, _mm256_and_ps(small, m));
+  m = _mm256_sub_ps(m, _mm256_set1_ps(1.f));
+#include "kernels/vlog_poly.inc"
+}

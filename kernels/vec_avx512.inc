@@ -71,3 +71,29 @@ inline void vhsum4(V a, V b, V c, V d, float* out) {
   _mm_storeu_ps(out, _mm512_castps512_ps128(_mm512_permutexvar_ps(idx, t)));
 }
 inline float fsqrt(float x) { return _mm_cvtss_f32(_mm_sqrt_ss(_mm_set_ss(x))); }
+// ---- masks, selects, log (distributions) ----
+inline Mask mand(Mask a, Mask b) { return static_cast<Mask>(a & b); }
+inline bool many(Mask a) { return a != 0; }
+inline Mask vgt(V a, V b) { return _mm512_cmp_ps_mask(a, b, _CMP_GT_OQ); }
+inline V vselect(Mask m, V a, V b) { return _mm512_mask_blend_ps(m, b, a); }  // a where m, else b
+inline float vhmax(V v) {
+  const __m256 h = _mm256_max_ps(_mm512_maskz_extractf32x8_ps(0xFF, v, 0), _mm512_maskz_extractf32x8_ps(0xFF, v, 1));
+  const __m128 s = _mm_max_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1));
+  const __m128 t = _mm_max_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_max_ss(t, _mm_shuffle_ps(t, t, 1)));
+}
+// lanes k < n whose byte p[k] is non-zero (a uint8 availability mask); bytes >= n are not read
+inline Mask mask_bytes(const uint8_t* p, int n) {
+  return _mm_mask_cmpneq_epi8_mask(mask_n(n), _mm_maskz_loadu_epi8(mask_n(n), p), _mm_setzero_si128());
+}
+// log(x) for x > 0: Cephes logf (Moshier, Cephes Math Library, logf.c): x = m·2^e with m in
+// [√½, √2), degree-8 polynomial in m - 1, ln2 split in two; ~1 ulp.
+inline V vlog(V x) {
+  V m = _mm512_getmant_ps(x, _MM_MANT_NORM_p5_1, _MM_MANT_SIGN_zero);  // [0.5, 1)
+  V e = _mm512_add_ps(_mm512_getexp_ps(x), _mm512_set1_ps(1.f));
+  const Mask small = _mm512_cmp_ps_mask(m, _mm512_set1_ps(0.707106781186547524f), _CMP_LT_OQ);
+  e = _mm512_mask_sub_ps(e, small, e, _mm512_set1_ps(1.f));
+  m = _mm512_mask_add_ps(m, small, m, m);
+  m = _mm512_sub_ps(m, _mm512_set1_ps(1.f));
+#include "kernels/vlog_poly.inc"
+}

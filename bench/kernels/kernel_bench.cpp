@@ -104,18 +104,43 @@ void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
   set_counters(st, 50.0 * n, 4.0 * n * 5);
 }
 
-void bm_categorical(benchmark::State& st, int M, int K) {
+void bm_categorical(benchmark::State& st, int M, int K, bool reference) {
   const auto z = random_floats(size_t(M) * K, 10, -3, 3);
   std::vector<uint8_t> avail(size_t(M) * K, 1);
   std::vector<int32_t> act(M);
   for (int i = 0; i < M; ++i) act[i] = i % K, avail[size_t(i) * K + (i + 1) % K] = 0;
   std::vector<float> la(M), ent(M), p(size_t(M) * K), dz(size_t(M) * K), g(M, 1.f);
   for (auto _ : st) {
-    categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
-    categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+    if (reference) {
+      ref::categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
+      ref::categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+    } else {
+      categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
+      categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+    }
     benchmark::DoNotOptimize(dz.data());
   }
   set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 8));
+}
+
+// masked log-softmax forward + backward (the decoder's action head at decode time)
+void bm_log_softmax(benchmark::State& st, int M, int K, bool reference) {
+  const auto z = random_floats(size_t(M) * K, 18, -3, 3), g = random_floats(size_t(M) * K, 19);
+  std::vector<uint8_t> avail(size_t(M) * K, 1);
+  for (int i = 0; i < M; ++i) avail[size_t(i) * K + (i + 1) % K] = 0;
+  std::vector<float> lp(size_t(M) * K), dz(size_t(M) * K);
+  for (auto _ : st) {
+    if (reference) {
+      ref::log_softmax_forward(lp.data(), z.data(), avail.data(), M, K, 0, M);
+      ref::log_softmax_backward(dz.data(), g.data(), lp.data(), avail.data(), M, K, 0, M);
+    } else {
+      log_softmax_forward(lp.data(), z.data(), avail.data(), M, K, 0, M);
+      log_softmax_backward(dz.data(), g.data(), lp.data(), avail.data(), M, K, 0, M);
+    }
+    benchmark::DoNotOptimize(dz.data());
+  }
+  // exp counted as ~20 flop, twice (forward, backward); bytes: z, mask, logp w+r, dlogp, dz rw
+  set_counters(st, 2.0 * 24.0 * M * K, double(M) * K * (4 + 2 + 8 + 4 + 8));
 }
 
 // ---- attention ---------------------------------------------------------------------------
@@ -304,7 +329,10 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     add("layernorm_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, true); });
     add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, false); });
     add("gelu_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, true); });
-    add("categorical_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36); });
+    add("categorical_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36, false); });
+    add("categorical_fwd_bwd_ref/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36, true); });
+    add("log_softmax_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_log_softmax(st, M, 36, false); });
+    add("log_softmax_fwd_bwd_ref/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_log_softmax(st, M, 36, true); });
   }
   // the observation layernorm of 27m_vs_30m (width 1288, no input gradient), a tenth of a batch
   const int obs_rows = o.quick ? 256 : 8640;

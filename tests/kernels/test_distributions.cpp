@@ -2,6 +2,8 @@
 // mask semantics, known values.
 #include "kernels/distributions.h"
 
+#include "core/cpu.h"
+#include "core/thread_pool.h"
 #include "kernels/ref/distributions_ref.h"
 #include "kernel_test_util.h"
 
@@ -105,6 +107,138 @@ TEST(Gaussian, FiniteDifferenceMeanAndStd) {
   gaussian_forward(&lp, &en, &zero, &zero, &one, 1, 1, 0, 1);
   EXPECT_NEAR(lp, -0.9189385f, 1e-6);
   EXPECT_NEAR(en, 1.4189385f, 1e-6);
+}
+
+}  // namespace
+}  // namespace matgat::test
+
+namespace matgat::test {
+namespace {
+
+std::vector<SimdLevel> simd_levels() {
+  std::vector<SimdLevel> v;
+  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
+    if (int(s) <= int(detected_simd())) v.push_back(s);
+  return v;
+}
+
+// rows of random availability, each with >= 1 available entry; row 0 all available, row 1 only
+// the last entry, row 2 none masked but via the mask (all ones)
+std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {
+  auto u = random_vec<double>(size_t(rows) * k, seed, 0, 1);
+  std::vector<uint8_t> m(u.size());
+  for (size_t x = 0; x < u.size(); ++x) m[x] = u[x] < 0.6 ? 1 : 0;
+  for (int i = 0; i < rows; ++i) m[size_t(i) * k + size_t(i * 7) % k] = 1;
+  for (int c = 0; c < k; ++c) m[c] = 1, m[size_t(k) + c] = c == k - 1;
+  return m;
+}
+
+// every output of the softmax family and categorical at one level
+struct DistOut {
+  std::vector<float> p, dzp, lp, dzl, la, ent, probs, dzc;
+};
+DistOut run_dists(const std::vector<float>& z, const std::vector<uint8_t>* mask, const std::vector<int32_t>& act,
+                  const std::vector<float>& g, int rows, int k, int r0, int r1, bool reference) {
+  const size_t n = size_t(rows) * k;
+  DistOut o{std::vector<float>(n, 3.f), std::vector<float>(n, 0.5f), std::vector<float>(n, 3.f),
+            std::vector<float>(n, 0.5f), std::vector<float>(rows, 3.f), std::vector<float>(rows, 3.f),
+            std::vector<float>(n, 3.f), std::vector<float>(n, 0.5f)};
+  const uint8_t* m = mask ? mask->data() : nullptr;
+  const float* gk = g.data();         // (rows, k) upstream gradients
+  const float* gr = g.data() + n;     // (rows) dlogp_a
+  const float* gh = g.data() + n + rows;  // (rows) dentropy
+  if (reference) {
+    ref::softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
+    ref::softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
+    ref::log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
+    ref::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
+    ref::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
+    ref::categorical_backward(o.dzc.data(), gr, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
+  } else {
+    softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
+    softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
+    log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
+    log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
+    categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
+    categorical_backward(o.dzc.data(), gr, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
+  }
+  return o;
+}
+
+void expect_dists_close(const DistOut& a, const DistOut& b, const std::string& tag) {
+  expect_close(a.p, b.p, 1e-5, tag + " softmax p");
+  expect_close(a.dzp, b.dzp, 1e-5, tag + " softmax dz");
+  expect_close(a.lp, b.lp, 1e-5, tag + " log_softmax");
+  expect_close(a.dzl, b.dzl, 1e-5, tag + " log_softmax dz");
+  expect_close(a.la, b.la, 1e-5, tag + " logp_a");
+  expect_close(a.ent, b.ent, 1e-5, tag + " entropy");
+  expect_close(a.probs, b.probs, 1e-5, tag + " probs");
+  expect_close(a.dzc, b.dzc, 1e-5, tag + " categorical dz");
+}
+
+TEST(Distributions, SimdMatchesReferenceWithRemainders) {
+  const int rows = 29;
+  for (SimdLevel level : simd_levels())
+    for (int k : {36, 1, 7, 16, 17, 65})
+      for (bool masked : {true, false}) {
+        const auto z = random_vec<float>(size_t(rows) * k, 61, -4, 4);
+        const auto g = random_vec<float>(size_t(rows) * (k + 2), 62);
+        const auto mask = random_mask(rows, k, 63);
+        std::vector<int32_t> act(rows);
+        for (int i = 0; i < rows; ++i) {
+          act[i] = (i * 5) % k;
+          while (masked && !mask[size_t(i) * k + act[i]]) act[i] = (act[i] + 1) % k;
+        }
+        const DistOut want = run_dists(z, masked ? &mask : nullptr, act, g, rows, k, 0, rows, true);
+        set_simd_override(level);
+        ASSERT_EQ(active_simd(), level);
+        const DistOut got = run_dists(z, masked ? &mask : nullptr, act, g, rows, k, 0, rows, false);
+        clear_simd_override();
+        const std::string tag = std::string(simd_name(level)) + " K=" + std::to_string(k) + (masked ? " masked" : "");
+        expect_dists_close(got, want, tag);
+        // masked entries: probability exactly 0, log-probability kMaskedLogit, gradient untouched
+        if (masked)
+          for (size_t x = 0; x < mask.size(); ++x)
+            if (!mask[x]) {
+              ASSERT_EQ(got.p[x], 0.f) << tag;
+              ASSERT_EQ(got.probs[x], 0.f) << tag;
+              ASSERT_EQ(got.lp[x], kMaskedLogit) << tag;
+              ASSERT_EQ(got.dzl[x], 0.5f) << tag;
+              ASSERT_EQ(got.dzc[x], 0.5f) << tag;
+            }
+      }
+}
+
+TEST(Distributions, TwoThreadsBitIdenticalToOne) {
+  const int rows = 864, k = 36;
+  const auto z = random_vec<float>(size_t(rows) * k, 64, -4, 4);
+  const auto g = random_vec<float>(size_t(rows) * (k + 2), 65);
+  const auto mask = random_mask(rows, k, 66);
+  std::vector<int32_t> act(rows);
+  for (int i = 0; i < rows; ++i)
+    for (act[i] = i % k; !mask[size_t(i) * k + act[i]];) act[i] = (act[i] + 1) % k;
+  const DistOut one = run_dists(z, &mask, act, g, rows, k, 0, rows, false);
+  DistOut two = one;
+  ThreadPool pool(2);
+  std::vector<DistOut> parts(2);
+  pool.parallel_for(2, [&](int, int64_t b, int64_t e) {
+    for (int64_t w = b; w < e; ++w) parts[w] = run_dists(z, &mask, act, g, rows, k, int(w) * 431, w ? rows : 431, false);
+  });
+  // stitch each worker's rows
+  auto stitch = [&](auto member, int width) {
+    std::vector<float> v = one.*member;
+    for (int w = 0; w < 2; ++w)
+      for (int i = w * 431; i < (w ? rows : 431); ++i)
+        for (int c = 0; c < width; ++c) v[size_t(i) * width + c] = (parts[w].*member)[size_t(i) * width + c];
+    return v;
+  };
+  expect_bitwise(one.p, stitch(&DistOut::p, k), "p");
+  expect_bitwise(one.dzp, stitch(&DistOut::dzp, k), "softmax dz");
+  expect_bitwise(one.lp, stitch(&DistOut::lp, k), "logp");
+  expect_bitwise(one.dzl, stitch(&DistOut::dzl, k), "log_softmax dz");
+  expect_bitwise(one.la, stitch(&DistOut::la, 1), "logp_a");
+  expect_bitwise(one.ent, stitch(&DistOut::ent, 1), "entropy");
+  expect_bitwise(one.dzc, stitch(&DistOut::dzc, k), "categorical dz");
 }
 
 }  // namespace
