@@ -175,7 +175,7 @@ void RefEnv::game_loop() {
         }
       }
       for (int k = 0; k < me.st->attacks; ++k) {
-        strike(t, amount);
+        strike(t, amount, u);
         if (me.kind != kColossus) continue;
         for (int v = 0; v < U; ++v) {
           const Unit& o = units_[v];
@@ -184,7 +184,7 @@ void RefEnv::game_loop() {
           const float along = -uy * rx + ux * ry;
           const float across = ux * rx + uy * ry;
           if (std::fabs(along) <= 1.4f && std::fabs(across) <= o.st->radius)
-            strike(v, (o.st->attrs & me.st->bonus_attr) ? base + me.st->bonus : base + 0.0f);
+            strike(v, (o.st->attrs & me.st->bonus_attr) ? base + me.st->bonus : base + 0.0f, u);
         }
       }
       me.cooldown = me.st->cooldown + static_cast<float>(static_cast<int>(rng_.below(4)) - 1);
@@ -205,6 +205,7 @@ void RefEnv::game_loop() {
       n.shield = 0;
       n.order = 0;
       n.target = -1;
+      n.hit_by = -1;
     }
   move_all();
   // separation from the positions at the start of the pass
@@ -245,9 +246,10 @@ void RefEnv::game_loop() {
   }
 }
 
-void RefEnv::strike(int t, float amount) {
+void RefEnv::strike(int t, float amount, int by) {
   Unit& n = units_[t];
   n.calm = 0;
+  n.hit_by = by;
   if (n.shield >= amount) {
     n.shield -= amount;
     return;
@@ -283,19 +285,33 @@ void RefEnv::pick_target(int u) {
     }
     return;
   }
-  if (me.target >= 0 && (!units_[me.target].alive || d2(units_[me.target]) > s2)) me.target = -1;
-  if (me.target >= 0) return;
-  float best = 0;
-  for (int v = 0; v < map_.n_agents; ++v) {
+  // an armed enemy: allies in sight, and for one second the ally that last hit it, are candidates
+  const int attacker = me.calm < 16 ? me.hit_by : -1;
+  auto candidate = [&](int v) {
     const Unit& o = units_[v];
-    if (!o.alive) continue;
-    if (!(o.st->layer == kLayerAir ? me.st->hits_air : me.st->hits_ground)) continue;
+    if (!o.alive || !(o.st->layer == kLayerAir ? me.st->hits_air : me.st->hits_ground)) return false;
+    return d2(o) < s2 || v == attacker;
+  };
+  auto in_range = [&](const Unit& o) {
+    const float reach = me.st->range + 1e-4f + me.st->radius + o.st->radius;
+    return d2(o) <= reach * reach;
+  };
+  // a target still in weapon range is kept
+  if (me.target >= 0 && candidate(me.target) && in_range(units_[me.target])) return;
+  // else the best candidate: healing healers and armed units, then in weapon range, then nearest
+  me.target = -1;
+  int best_rank = -1;
+  float best_d2 = 0;
+  for (int v = 0; v < map_.n_agents; ++v) {
+    if (!candidate(v)) continue;
+    const Unit& o = units_[v];
+    const bool threat = o.st->healer ? heal_at_[v] >= 0 : true;
+    const int rank = (threat ? 2 : 0) + (in_range(o) ? 1 : 0);
     const float q = d2(o);
-    if (!(q < s2)) continue;
-    const float key = o.st->healer ? q + 1e6f : q + 0.0f;
-    if (me.target < 0 || key < best) {
+    if (rank > best_rank || (rank == best_rank && q < best_d2)) {
       me.target = v;
-      best = key;
+      best_rank = rank;
+      best_d2 = q;
     }
   }
 }

@@ -19,6 +19,7 @@ struct Unit {
   int order = 0;  // 0 idle, 1 move, 2 attack, 3 heal, 4 attack-move
   int target = -1;
   int calm = 0;
+  int hit_by = -1;  // the unit whose attack hit this one last
   const UnitStats* st = nullptr;
   UnitKind kind = kMarine;
   int side = 0;
@@ -53,7 +54,7 @@ class RefEnv {
   void go_for(int u, int t, bool heal);
   void head_to(int u, float tx, float ty, float limit);
   void pick_target(int u);
-  void strike(int t, float amount);
+  void strike(int t, float amount, int by);
   bool is_blocked(const Unit& u, float dx, float dy) const;
   void move_all();
   void write_output();

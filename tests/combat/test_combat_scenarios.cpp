@@ -240,5 +240,56 @@ TEST(CombatScenario, ZerglingsFindTheRampToThePlateau) {
   EXPECT_TRUE(reached) << "the zergling should go around through a ramp and attack";
 }
 
+// The stock enemy's target choice (docs/combat.md "Enemy AI"): a target still in weapon range is
+// kept; once it leaves weapon range the enemy switches to an ally it can shoot at once rather than
+// chase (the session-1 rule chased it anywhere within sight, so a kiting bait held every enemy).
+TEST(CombatScenario, EnemyKeepsATargetInRangeAndRetargetsInsteadOfChasing) {
+  Scene s("3m");
+  const int en = s.A;         // enemy 0, attack-moving
+  s.put(en, 16, 16, /*ai=*/true);
+  s.put(en + 1, 28, 20);      // a second enemy far away, idle, keeps the episode going
+  s.put(0, 11, 16);           // ally 0 at centre 5.0: gap 4.25 <= range 5
+  s.refresh();
+  s.actions[0] = 1;
+  s.step();
+  ASSERT_EQ(s.sim->unit_target()[en], 0) << "the nearest ally in sight is acquired";
+  EXPECT_LT(s.hp(0), 45.0f) << "and shot";
+  // ally 0 steps out of weapon range (centre 7.5, still in sight 9); ally 1 stands in range
+  const float ex = s.x(en), ey = s.y(en);
+  s.sim->set_unit(0, 0, ex - 7.5f, ey, s.hp(0), 0);
+  s.put(1, ex, ey + 5.5f);
+  s.refresh();
+  s.actions[0] = 1;
+  s.actions[1] = 1;
+  s.step();
+  EXPECT_EQ(s.sim->unit_target()[en], 1) << "an ally in weapon range beats chasing the old target";
+  EXPECT_LT(s.hp(1), 45.0f);
+  // a nearer ally walking up does not steal a target that is still in range
+  s.put(2, s.x(en) + 3.0f, s.y(en));
+  s.refresh();
+  for (int i = 0; i < 3; ++i) s.actions[i] = 1;
+  s.step();
+  EXPECT_EQ(s.sim->unit_target()[en], 1);
+}
+
+// An enemy answers an attacker it cannot see: a colossus (range 7 edge to edge) hits a zergling
+// (sight 8) from centre 8.3; the zergling turns on it instead of walking on toward colossus 0.
+TEST(CombatScenario, EnemyRespondsToAnAttackerOutsideItsSight) {
+  Scene s("2c_vs_64zg");
+  const int z = s.A;
+  s.put(0, 2, 8);             // colossus 0: the zerglings' attack-move point, 10 away
+  s.put(1, 17, 8);
+  s.put(z, 12, 8, /*ai=*/true);
+  s.refresh();                // centre 5: the attack on zergling 0 is available
+  ASSERT_EQ(s.out->avail_of(0, 1)[6], 1);
+  s.sim->set_unit(0, 1, 20.3f, 8, 200, 150);  // then colossus 1 stands back at 8.3
+  s.actions[0] = 1;
+  s.actions[1] = 6;
+  s.step();
+  EXPECT_NEAR(s.hp(z), 35.0f - 30.0f, 0.2f) << "one volley of 2 x (10 + 5 light), then < 8 loops of regeneration";
+  EXPECT_EQ(s.sim->unit_target()[z], 1) << "the zergling targets the colossus that hit it";
+  EXPECT_GT(s.x(z), 12.0f) << "and runs at it, away from colossus 0";
+}
+
 }  // namespace
 }  // namespace matgat::combat

@@ -52,6 +52,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_})
     b->resize(U_);
   slot_layer_.resize(U_);
+  slot_reach2_.resize(static_cast<size_t>(U_) * U_);
   for (int u = 0; u < U_; ++u) {
     const UnitStats& s = *map_.slot_stats[u];
     slot_radius_[u] = s.radius;
@@ -62,12 +63,18 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     slot_shield_max_[u] = s.shield_max;
     slot_layer_[u] = s.layer;
   }
+  for (int u = 0; u < U_; ++u)
+    for (int v = 0; v < U_; ++v) {
+      const float reach = slot_range_[u] + kRangeSlack + slot_radius_[u] + slot_radius_[v];
+      slot_reach2_[static_cast<size_t>(u) * U_ + v] = reach * reach;
+    }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
     b->resize(EU);
   unit_alive_.resize(EU);
   unit_order_.resize(EU);
   unit_target_.resize(EU);
+  unit_hit_by_.resize(EU);
   unit_calm_.resize(EU);
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
   agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
@@ -135,6 +142,7 @@ void CombatSim::reset_env(int e) {
     unit_alive_[o + u] = 1;
     unit_order_[o + u] = u < A_ ? kOrderIdle : kOrderAttackMove;  // the map trigger's attack order
     unit_target_[o + u] = -1;
+    unit_hit_by_[o + u] = -1;
     unit_calm_[o + u] = 0;
   }
   for (int i = 0; i < A_; ++i) agent_last_action_[static_cast<size_t>(e) * A_ + i] = -1;
@@ -295,10 +303,12 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   for (int e = b0; e < b1; ++e) regenerate(e);
 }
 
-// Stock enemy AI target choice (spec §6, our exact rule in docs/combat.md): keep the target while
-// it lives, can be hit and stays within sight; else take the nearest attackable ally within sight,
-// armed units before unarmed ones. The medivac takes the nearest injured biological friend.
-void CombatSim::acquire_target(int e, int u) {
+// Stock enemy AI target choice (spec §6 after PYSC2's auto-targeting; the exact rule is in
+// docs/combat.md). Candidates: living allies the weapon can hit within sight, and for one second
+// the ally that last hit the unit (it responds to attacks). A target still in weapon range is
+// kept; otherwise the best candidate by (armed or healing, in weapon range, nearest, lowest slot).
+// The medivac takes the nearest injured biological friend.
+void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
   const size_t o = static_cast<size_t>(e) * U_;
   const UnitStats& st = *map_.slot_stats[u];
   const float x = unit_x_[o + u], y = unit_y_[o + u], sight2 = st.sight * st.sight;
@@ -321,24 +331,30 @@ void CombatSim::acquire_target(int e, int u) {
     }
     return;
   }
+  const int attacker = unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
+  const float* reach2 = &slot_reach2_[static_cast<size_t>(u) * U_];
+  const float* ux = &unit_x_[o];
+  const float* uy = &unit_y_[o];
+  const uint8_t* alive = &unit_alive_[o];
   if (tgt >= 0) {
-    const float dx = unit_x_[o + tgt] - x, dy = unit_y_[o + tgt] - y;
-    if (!unit_alive_[o + tgt] || std::fma(dy, dy, dx * dx) > sight2) tgt = -1;
+    const float dx = ux[tgt] - x, dy = uy[tgt] - y, d2 = std::fma(dy, dy, dx * dx);
+    if (alive[tgt] && (d2 < sight2 || tgt == attacker) && d2 <= reach2[tgt]) return;  // still in weapon range
   }
-  if (tgt >= 0) return;
-  float best = 0;
+  int best = -1, best_rank = -1;
+  float best_d2 = 0;
   for (int v = 0; v < A_; ++v) {
-    if (!unit_alive_[o + v]) continue;
-    const UnitStats& vs = *map_.slot_stats[v];
-    if (!(vs.layer == kLayerAir ? st.hits_air : st.hits_ground)) continue;
-    const float dx = unit_x_[o + v] - x, dy = unit_y_[o + v] - y, d2 = std::fma(dy, dy, dx * dx);
-    if (!(d2 < sight2)) continue;
-    const float key = d2 + (vs.healer ? 1e6f : 0.0f);
-    if (tgt < 0 || key < best) {
-      tgt = static_cast<int16_t>(v);
-      best = key;
+    if (!alive[v] || !(slot_layer_[v] == kLayerAir ? st.hits_air : st.hits_ground)) continue;
+    const float dx = ux[v] - x, dy = uy[v] - y, d2 = std::fma(dy, dy, dx * dx);
+    if (!(d2 < sight2) && v != attacker) continue;
+    const bool threat = map_.slot_stats[v]->healer ? s.heal[r * U_ + v] >= 0 : true;
+    const int rank = (threat ? 2 : 0) + (d2 <= reach2[v] ? 1 : 0);
+    if (rank > best_rank || (rank == best_rank && d2 < best_d2)) {
+      best = v;
+      best_rank = rank;
+      best_d2 = d2;
     }
   }
+  tgt = static_cast<int16_t>(best);
 }
 
 void CombatSim::decide(Scratch& s, int e, int r) {
@@ -354,7 +370,7 @@ void CombatSim::decide(Scratch& s, int e, int r) {
     const UnitStats& st = *map_.slot_stats[u];
     uint8_t& order = unit_order_[o + u];
     if (order == kOrderAttackMove) {
-      acquire_target(e, u);
+      acquire_target(s, e, r, u);
       const int t = unit_target_[o + u];
       if (t >= 0) {
         engage(s, e, r, u, t, st.healer);
@@ -438,11 +454,12 @@ void CombatSim::walk_toward(Scratch& s, int e, int r, int u, float tx, float ty,
 
 // One attack of `damage` (bonus included) on t: shields first (shield armour 0), then hp minus
 // armour, at least 0.5 when the attack reaches hp directly.
-void CombatSim::hit(int e, int t, float damage) {
+void CombatSim::hit(int e, int t, float damage, int by) {
   const size_t o = static_cast<size_t>(e) * U_;
   float& sh = unit_shield_[o + t];
   float& hp = unit_hp_[o + t];
   unit_calm_[o + t] = 0;
+  unit_hit_by_[o + t] = static_cast<int16_t>(by);
   if (sh >= damage) {
     sh -= damage;
     return;
@@ -476,7 +493,7 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
         uy = d > 1e-6f ? dy / d : 0.0f;
       }
       for (int k = 0; k < st.attacks; ++k) {
-        hit(e, t, dmg);
+        hit(e, t, dmg, u);
         if (!splash) continue;
         // Thermal Lances: every other ground unit of the target's side on the line through the
         // target, perpendicular to the shot, within kSplashHalfWidth of it.
@@ -486,7 +503,7 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
           const float rx = unit_x_[o + v] - unit_x_[o + t], ry = unit_y_[o + v] - unit_y_[o + t];
           const float along = -uy * rx + ux * ry, across = ux * rx + uy * ry;
           if (std::fabs(along) <= kSplashHalfWidth && std::fabs(across) <= slot_radius_[v])
-            hit(e, v, st.damage + ((map_.slot_stats[v]->attrs & st.bonus_attr) ? st.bonus : 0.0f));
+            hit(e, v, st.damage + ((map_.slot_stats[v]->attrs & st.bonus_attr) ? st.bonus : 0.0f), u);
         }
       }
       // SC2 weapon randomness: -1..+2 loops on every cooldown (PYSC2 docs)
@@ -511,6 +528,7 @@ void CombatSim::deaths(int e) {
     unit_shield_[o + u] = 0;
     unit_order_[o + u] = kOrderIdle;
     unit_target_[o + u] = -1;
+    unit_hit_by_[o + u] = -1;
   }
 }
 

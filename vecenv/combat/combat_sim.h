@@ -43,6 +43,7 @@ inline constexpr float kShieldRegen = 2.0f / 16.0f;       // ShieldRegenRate 2 /
 inline constexpr float kMinDamage = 0.5f;                 // [LIQ Armor]
 inline constexpr float kSplashHalfWidth = 1.4f;           // colossus line (our approximation)
 inline constexpr float kAttackMoveArrive = 0.5f;          // an attack-move ends this close to its point
+inline constexpr int kRespondLoops = 16;                  // an enemy answers the ally that hit it for 1 s (our choice)
 
 struct CombatStats {
   int64_t rays = 0;             // Embree rays cast
@@ -97,9 +98,9 @@ class CombatSim {
   void decide(Scratch& s, int e, int r);
   void engage(Scratch& s, int e, int r, int u, int t, bool heal);
   void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
-  void acquire_target(int e, int u);
+  void acquire_target(Scratch& s, int e, int r, int u);
   void fire_and_heal(Scratch& s, int e, int r);
-  void hit(int e, int t, float damage);
+  void hit(int e, int t, float damage, int by);
   void deaths(int e);
   void displace_block(Scratch& s, int b0, int b1);
   void separation(Scratch& s, int e, int r);
@@ -130,11 +131,13 @@ class CombatSim {
   // Per-slot constants (U)
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
   Buffer<uint8_t> slot_layer_;
+  Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
 
   // Unit state (E, U)
   Buffer<float> unit_x_, unit_y_, unit_hp_, unit_shield_, unit_energy_, unit_cooldown_, unit_goal_x_, unit_goal_y_;
   Buffer<uint8_t> unit_alive_, unit_order_;
   Buffer<int16_t> unit_target_;
+  Buffer<int16_t> unit_hit_by_;  // the unit whose attack hit this one last, -1 none
   Buffer<int32_t> unit_calm_;  // loops since the unit last took damage
   // Agent and env state
   Buffer<int32_t> agent_last_action_;  // (E, A), -1 = none yet
