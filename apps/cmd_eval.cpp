@@ -3,6 +3,7 @@
 // `matgat render` writes for the evaluated episodes (issue 9): replay.html for smac maps, a GIF
 // or MP4 of the cheetah, into the run dir by default, and links it from the run's report.html.
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -74,9 +75,11 @@ std::string render_target(const EvalArgs& a, const std::string& env, const std::
 }
 
 struct Rendered {
-  std::string caption;
+  std::string caption, report;
+  bool linked = false;  // report.html links it
   uint64_t bytes = 0;
   int episodes = 0, frames = 0;
+  double cheetah_return = NAN;  // summed over the drawn cheetah steps
 };
 
 // The evaluated episodes again, as evaluate() played them (its envs, seed and policy batch).
@@ -106,6 +109,7 @@ Rendered render_evaluated(Trainer& t, const EvalArgs& a, const std::string& out,
   const render::CheetahFile f = render::render_cheetah_file(out, batch, *source, a.render_steps, a.width, a.height);
   r.bytes = f.bytes;
   r.frames = f.render.frames;
+  r.cheetah_return = f.render.episode_return;
   char ret[32];
   std::snprintf(ret, sizeof ret, "%.1f", f.render.episode_return);
   r.caption = cat(r.episodes, " of the evaluated episodes of ", what, ", greedy, ", f.render.frames, " steps: return ", ret);
@@ -145,7 +149,8 @@ int run_eval(EvalArgs& a, CLI::App* cmd) {
     std::error_code ec;
     std::filesystem::path rel = std::filesystem::relative(std::filesystem::absolute(out), std::filesystem::absolute(run), ec);
     if (ec || rel.empty()) rel = std::filesystem::absolute(out);
-    link_replay_in_report((run / "report.html").string(), rel.string(), rendered.caption);
+    rendered.report = (run / "report.html").string();
+    rendered.linked = link_replay_in_report(rendered.report, rel.string(), rendered.caption);
   }
   if (a.json) {
     nlohmann::ordered_json j;
@@ -160,7 +165,10 @@ int run_eval(EvalArgs& a, CLI::App* cmd) {
     j["mean_return"] = s.mean_return;
     j["return_ci95"] = s.return_ci95;
     j["mean_length"] = s.mean_length;
-    if (a.render) j["render"] = {{"file", out}, {"episodes", rendered.episodes}, {"frames", rendered.frames}, {"bytes", rendered.bytes}};
+    if (a.render)
+      j["render"] = {{"file", out},         {"episodes", rendered.episodes}, {"frames", rendered.frames},
+                     {"bytes", rendered.bytes}, {"report", rendered.linked ? rendered.report : ""}};
+    if (a.render && !std::isnan(rendered.cheetah_return)) j["render"]["return"] = rendered.cheetah_return;
     std::printf("%s\n", j.dump(2).c_str());
     return 0;
   }
@@ -169,8 +177,9 @@ int run_eval(EvalArgs& a, CLI::App* cmd) {
   std::printf("greedy, %d episodes: win rate %.3f (95%% CI %.3f - %.3f), return %.3f +- %.3f (95%%), length %.1f\n",
               s.episodes, s.win_rate, s.win_lo, s.win_hi, s.mean_return, s.return_ci95, s.mean_length);
   if (a.render)
-    std::printf("wrote %s: %s; %d frames, %llu bytes\n", out.c_str(), rendered.caption.c_str(), rendered.frames,
-                static_cast<unsigned long long>(rendered.bytes));
+    std::printf("wrote %s: %s; %d frames, %llu bytes; %s %s\n", out.c_str(), rendered.caption.c_str(), rendered.frames,
+                static_cast<unsigned long long>(rendered.bytes), rendered.linked ? "linked from" : "no report to link it from:",
+                rendered.report.c_str());
   return 0;
 #else
   (void)a;

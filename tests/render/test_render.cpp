@@ -252,6 +252,11 @@ TEST(EvalRender, CheetahGifAndMp4OfTheEvaluatedEpisode) {
   EXPECT_EQ(info.width, 64);
   const std::string report = read_file(runp + "/report.html");
   EXPECT_NE(report.find("<img src=\"eval_cheetah.gif\""), std::string::npos);
+  // A whole evaluated episode drawn: its return is the one the evaluation scored.
+  const auto full = nlohmann::json::parse(run(bin + " eval --checkpoint " + runp +
+                                              " --episodes 1 --threads 1 --render --width 32 --height 24 --json"));
+  EXPECT_EQ(full["render"]["frames"], 1000);
+  EXPECT_NEAR(full["render"]["return"].get<double>(), full["mean_return"].get<double>(), 1e-2) << full.dump();
   if (have_ffmpeg()) {
     run(bin + common + " --out " + runp + "/eval.mp4 >/dev/null 2>&1");
     EXPECT_EQ(probe(runp + "/eval.mp4")[0], 25);

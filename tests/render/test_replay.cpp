@@ -342,6 +342,7 @@ TEST(EvalRender, WritesTheEvaluatedEpisodesAndLinksThemFromTheReport) {
   const std::string page = runp + "/eval_replay.html";
   EXPECT_EQ(j["render"]["file"], page);
   EXPECT_EQ(j["render"]["episodes"], 5);
+  EXPECT_EQ(j["render"]["report"], runp + "/report.html");
   const std::string html = slurp(page);
   ASSERT_FALSE(html.empty());
   EXPECT_EQ(j["render"]["bytes"].get<size_t>(), html.size());
