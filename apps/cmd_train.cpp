@@ -34,6 +34,7 @@ struct TrainArgs {
   int32_t eval_interval = 0, eval_episodes = 0, checkpoint_interval = 0, keep_checkpoints = 3;
   bool policy_masks = true, value_masks = false, bootstrap = false, value_norm = true, huber = true, clipped = true;
   bool progress = true, print_config = false;
+  float preempt_fraction = 0.6f, watchdog_seconds = 600;
   // MAT's store_false switches: present = off
   bool mat_no_policy_masks = false, mat_no_value_masks = false, mat_no_valuenorm = false, mat_no_huber = false,
        mat_no_clipped = false;
@@ -204,6 +205,13 @@ void add_train(CLI::App& root, CommandTable& table) {
   fixed(*c, a, "--keep-checkpoints", a.keep_checkpoints, &TrainConfig::keep_checkpoints, "checkpoints kept")
       ->check(CLI::Range(1, 1000));
   bool_opt(*c, a, "progress", a.progress, &TrainConfig::progress, "print a progress line per update");
+  fixed(*c, a, "--preempt-fraction", a.preempt_fraction, &TrainConfig::preempt_fraction,
+        "mpirun: once this fraction of ranks has its rollout, the others stop early keeping >= 25% of it "
+        "(DD-PPO); 0 or 1 = off; needs a fraction of at most (ranks-1)/ranks, so off with 1 rank and, at 0.6, 2 ranks [default: 0.6]")
+      ->check(CLI::Range(0.0f, 1.0f));
+  fixed(*c, a, "--watchdog-seconds", a.watchdog_seconds, &TrainConfig::watchdog_seconds,
+        "end the job (naming the rank and phase) when one phase of an update lasts longer; 0 = off [default: 600]")
+      ->check(CLI::Range(0.0f, 1e6f));
   add_mat_switch(*c, a, "use_policy_active_masks", a.mat_no_policy_masks, &TrainConfig::policy_active_masks);
   add_mat_switch(*c, a, "use_value_active_masks", a.mat_no_value_masks, &TrainConfig::value_active_masks);
   add_mat_switch(*c, a, "use_valuenorm", a.mat_no_valuenorm, &TrainConfig::value_norm);

@@ -86,6 +86,8 @@ void validate(const TrainConfig& c) {
   check_range<int32_t>("eval-episodes", c.eval_episodes, 0, 1 << 20);
   check_range<int32_t>("checkpoint-interval", c.checkpoint_interval, 0, 1 << 30);
   check_range<int32_t>("keep-checkpoints", c.keep_checkpoints, 1, 1000);
+  check_range<float>("preempt-fraction", c.preempt_fraction, 0.f, 1.f);
+  check_range<float>("watchdog-seconds", c.watchdog_seconds, 0.f, 1e6f);
   if (!c.disable_joint.empty() && c.env != "cheetah")
     throw_config_error("disable-joint", c.disable_joint.front(), "only with --env cheetah");
 }
@@ -129,6 +131,8 @@ std::string config_to_json(const TrainConfig& c) {
   j["checkpoint-interval"] = c.checkpoint_interval;
   j["keep-checkpoints"] = c.keep_checkpoints;
   j["progress"] = c.progress;
+  j["preempt-fraction"] = c.preempt_fraction;
+  j["watchdog-seconds"] = c.watchdog_seconds;
   return j.dump(2) + "\n";
 }
 
@@ -188,6 +192,8 @@ TrainConfig config_from_json(const std::string& text, const std::string& source)
   get("checkpoint-interval", c.checkpoint_interval);
   get("keep-checkpoints", c.keep_checkpoints);
   get("progress", c.progress);
+  get("preempt-fraction", c.preempt_fraction);
+  get("watchdog-seconds", c.watchdog_seconds);
   validate(c);
   return c;
 }

@@ -48,6 +48,11 @@ struct TrainConfig {
   int32_t checkpoint_interval = 0;  // updates between checkpoints (0 = only at the end)
   int32_t keep_checkpoints = 3;
   bool progress = true;         // live progress line
+  // data-parallel runs (train/dist/comm.h)
+  float preempt_fraction = 0.6f;  // DD-PPO: stop the other ranks' rollouts once this fraction of
+                                  // ranks is done (>= 25% of rollout kept); 0 or 1 = off
+  float watchdog_seconds = 600;   // a phase (rollout, update, checkpoint ...) longer than this ends
+                                  // the job naming the rank and the phase; 0 = off
 
   int64_t samples_per_update() const { return static_cast<int64_t>(envs) * rollout; }
   int64_t total_updates() const { return (steps + samples_per_update() - 1) / samples_per_update(); }

@@ -81,8 +81,9 @@ CsrView RolloutBuffer::graph(int32_t t) const {
   return {static_cast<int32_t>(EA), rp[EA], rp, col_idx_.data() + static_cast<size_t>(t) * EA * s_.A};
 }
 
-void RolloutBuffer::carry_last_slot() {
-  const size_t EA = static_cast<size_t>(s_.E) * s_.A, T = static_cast<size_t>(s_.T);
+void RolloutBuffer::carry_slot(int32_t t) {
+  MATGAT_CHECK(t >= 1 && t <= s_.T, "carry_slot(", t, ") of a buffer with ", s_.T, " steps");
+  const size_t EA = static_cast<size_t>(s_.E) * s_.A, T = static_cast<size_t>(t);
   std::memcpy(obs_.data(), obs_.data() + T * EA * s_.O, EA * s_.O * sizeof(float));
   if (s_.discrete) std::memcpy(avail_.data(), avail_.data() + T * EA * s_.K, EA * s_.K);
   std::memcpy(active_.data(), active_.data() + T * EA, EA);

@@ -41,7 +41,9 @@ class RolloutBuffer {
   // The agent graph of slot t over E*A nodes (empty view when shape().graph is false).
   CsrView graph(int32_t t) const;
   // Slot T becomes slot 0 of the next rollout.
-  void carry_last_slot();
+  void carry_last_slot() { carry_slot(s_.T); }
+  // Slot t (the state after a rollout cut short at t steps) becomes slot 0.
+  void carry_slot(int32_t t);
 
   const float* obs(int32_t t) const { return obs_.data() + slot(t) * s_.O; }
   const uint8_t* avail(int32_t t) const { return s_.discrete ? avail_.data() + slot(t) * s_.K : nullptr; }

@@ -8,6 +8,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <thread>
 
 #include "core/atomic_file.h"
 #include "core/error.h"
@@ -45,6 +46,26 @@ RolloutShape shape_of(const EnvSpec& s, const TrainConfig& c, int32_t T, int32_t
 }
 
 int32_t eval_env_count(const TrainConfig& c) { return std::max(1, std::min(c.eval_episodes, 32)); }
+
+// Test hooks of the dist tests, read from the environment (a run without them is unaffected):
+//   MATGAT_TEST_SLOW=R:MS    rank R sleeps MS ms after every env step (a straggler)
+//   MATGAT_TEST_HANG=R:P[:U] rank R hangs when it enters phase P in update U (default 1)
+void read_test_hooks(int rank, int32_t* slow_ms, std::string* hang_phase, int64_t* hang_update) {
+  if (const char* v = std::getenv("MATGAT_TEST_SLOW")) {
+    int r = -1, ms = -1;
+    if (std::sscanf(v, "%d:%d", &r, &ms) != 2 || ms < 0)
+      throw Error(cat("MATGAT_TEST_SLOW='", v, "': expected RANK:MILLISECONDS"));
+    if (r == rank) *slow_ms = ms;
+  }
+  if (const char* v = std::getenv("MATGAT_TEST_HANG")) {
+    int r = -1;
+    char p[32] = "";
+    long long u = 1;
+    if (std::sscanf(v, "%d:%31[a-z-]:%lld", &r, p, &u) < 2 || u < 1)
+      throw Error(cat("MATGAT_TEST_HANG='", v, "': expected RANK:PHASE[:UPDATE]"));
+    if (r == rank) *hang_phase = p, *hang_update = u;
+  }
+}
 
 std::unique_ptr<VecEnv> build_env(const TrainConfig& c, int32_t n, uint64_t offset, ThreadPool* pool) {
   validate(c);
@@ -97,6 +118,7 @@ Trainer::Trainer(const TrainConfig& cfg, const std::string& run_dir)
   loss_params_.value_active_masks = cfg.value_active_masks;
   gae_params_ = {cfg.gamma, cfg.gae_lambda, cfg.bootstrap_on_timeout};
   tty_ = ::isatty(STDOUT_FILENO) && !std::getenv("CI");
+  init_data_parallel();
   if (writes_) {
     std::filesystem::create_directories(run_dir_ + "/checkpoints");
     write_file_atomic(run_dir_ + "/config.json", config_to_json(cfg_));
@@ -105,6 +127,29 @@ Trainer::Trainer(const TrainConfig& cfg, const std::string& run_dir)
 }
 
 Trainer::~Trainer() = default;
+
+void Trainer::init_data_parallel() {
+  const int32_t T = shape_.T, E = shape_.E, M = cfg_.num_mini_batch, size = comm_->size();
+  steps_ = T, mb_now_ = mb_size_, it_samples_ = global_samples();
+  // DD-PPO: a rank stops early once `needed` other ranks are done; impossible (off) when that
+  // takes every other rank and itself, e.g. 1 rank, or fraction 0.6 of 2 ranks
+  const double needed = std::ceil(static_cast<double>(cfg_.preempt_fraction) * size - 1e-9);
+  if (size > 1 && cfg_.preempt_fraction > 0 && cfg_.preempt_fraction < 1 && needed <= size - 1) {
+    preempt_needed_ = std::max(1, static_cast<int32_t>(needed));
+    race_ = std::make_unique<RolloutRace>(*comm_);
+  }
+  // a cut rollout keeps >= 25% of T (habitat-lab's short_rollout_threshold) and one sample per minibatch
+  min_steps_ = std::min(T, std::max((T + 3) / 4, (M + E - 1) / E));
+  read_test_hooks(comm_->rank(), &slow_ms_, &hang_phase_, &hang_update_);
+}
+
+void Trainer::phase(const char* name, bool waits_for_others) {
+  if (dog_) waits_for_others ? dog_->wait(name) : dog_->enter(name);
+  if (hang_phase_.empty() || hang_phase_ != name || working_update_ != hang_update_) return;
+  std::fprintf(stderr, "rank %d: MATGAT_TEST_HANG: hanging in phase '%s' of update %lld\n", comm_->rank(), name,
+               static_cast<long long>(working_update_));
+  for (;;) std::this_thread::sleep_for(std::chrono::seconds(1));
+}
 
 void Trainer::reset_envs() { env_->reset(mix_seed(mix_seed(seed_, kSaltEnvReset), env_resets_), buf_.reset_out()); }
 
@@ -116,7 +161,13 @@ void Trainer::collect_rollout() {
   const uint64_t policy_seed = mix_seed(seed_, kSaltPolicy);
   const uint64_t env_offset = static_cast<uint64_t>(comm_->rank()) * static_cast<uint64_t>(E);
   const int64_t vstep = update_ * T;  // vector steps taken before this rollout
-  for (int32_t t = 0; t < T; ++t) {
+  working_update_ = update_ + 1;
+  phase("rollout");
+  if (race_) race_->begin();
+  int32_t t = 0;
+  for (; t < T; ++t) {
+    // DD-PPO preemption: enough other ranks are done, so this straggler stops here
+    if (race_ && t >= min_steps_ && race_->done_ranks() >= preempt_needed_) break;
     const double t0 = now_s();
     const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + t)};
     policy_->act(E, buf_.obs(t), buf_.avail(t), buf_.graph(t), rng, false, buf_.act_out(t));
@@ -134,24 +185,52 @@ void Trainer::collect_rollout() {
       it_return_ += info[e].episode_return;
       it_length_ += info[e].episode_length;
     }
+    if (slow_ms_ > 0) std::this_thread::sleep_for(std::chrono::milliseconds(slow_ms_));
   }
-  // bootstrap values of the state after the last step
+  steps_ = t;
+  if (race_) race_->announce();
+  // bootstrap values of the state after the last step (slot t: GAE of a cut rollout bootstraps
+  // from the state where it stopped, as if the rollout had been t steps long)
   const double t0 = now_s();
-  const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + T)};
-  policy_->act(E, buf_.obs(T), buf_.avail(T), buf_.graph(T), rng, true, buf_.act_out(T));
+  const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + t)};
+  policy_->act(E, buf_.obs(t), buf_.avail(t), buf_.graph(t), rng, true, buf_.act_out(t));
   t_infer_ += now_s() - t0;
+  agree_on_rollout();
+}
+
+void Trainer::agree_on_rollout() {
+  const int32_t T = shape_.T;
+  mb_now_ = static_cast<int32_t>(static_cast<int64_t>(steps_) * shape_.E / cfg_.num_mini_batch);
+  if (!race_) {
+    it_samples_ = global_samples(), it_cut_ranks_ = 0, grad_weight_ = 1;
+    return;
+  }
+  phase("rollout-sync", true);
+  const double t0 = now_s();
+  race_->finish();
+  t_sync_ = now_s() - t0;
+  // every rank does the same M minibatches per epoch, each of its own (possibly smaller) size;
+  // weighting the gradients by minibatch size keeps every sample's weight what one big batch gives
+  int64_t v[3] = {static_cast<int64_t>(steps_) * shape_.E, mb_now_, steps_ < T ? 1 : 0};  // samples, mb, cut
+  comm_->allreduce_sum(v, 3);
+  it_samples_ = v[0], it_cut_ranks_ = v[2];
+  vn_weight_ = static_cast<double>(mb_now_) / static_cast<double>(v[1]);
+  grad_weight_ = it_cut_ranks_ ? static_cast<float>(vn_weight_ * comm_->size()) : 1.0f;
+  if (steps_ < T) ++cut_rollouts_, cut_steps_kept_ += steps_;
 }
 
 void Trainer::compute_targets() {
-  const size_t all = (static_cast<size_t>(shape_.T) + 1) * shape_.E * shape_.A;
+  phase("targets");
+  const size_t all = (static_cast<size_t>(steps_) + 1) * shape_.E * shape_.A;
   if (cfg_.value_norm) vn_.denormalize(buf_.value_.data(), all, buf_.value_denorm_.data());
   else std::memcpy(buf_.value_denorm_.data(), buf_.value_.data(), all * sizeof(float));
-  compute_gae(shape_.T, shape_.E, shape_.A, gae_params_, buf_.value_denorm_.data(), buf_.reward_.data(),
+  compute_gae(steps_, shape_.E, shape_.A, gae_params_, buf_.value_denorm_.data(), buf_.reward_.data(),
               buf_.terminated_.data(), buf_.truncated_.data(), buf_.returns_.data(), buf_.adv_.data());
   // advantage normalisation over every rank's buffer (MAT: the whole buffer, active agents only)
-  const size_t n = static_cast<size_t>(shape_.T) * shape_.E * shape_.A;
+  const size_t n = static_cast<size_t>(steps_) * shape_.E * shape_.A;
   double sums[2];
   advantage_sums(buf_.adv_.data(), buf_.active_.data(), n, sums);
+  phase("allreduce", true);
   comm_->allreduce_sum(sums, 2);
   if (sums[1] == 0) return;
   const double mean = sums[0] / sums[1];
@@ -169,9 +248,11 @@ void Trainer::guard_finite(std::span<const float> x, const char* what, int32_t e
 
 UpdateStats Trainer::update() {
   const double t0 = now_s();
-  const int32_t n = static_cast<int32_t>(cfg_.samples_per_update());
-  const size_t BA = static_cast<size_t>(mb_size_) * shape_.A;
+  const int32_t n = steps_ * shape_.E;  // this rank's samples (T*E unless the rollout was cut)
+  const int32_t mb_size = mb_now_;
+  const size_t BA = static_cast<size_t>(mb_size) * shape_.A;
   const uint64_t mb_seed = mix_seed(seed_, kSaltMinibatch);
+  t_allreduce_ = 0;
   UpdateStats s;
   int32_t steps = 0;
   for (int32_t epoch = 0; epoch < cfg_.ppo_epoch; ++epoch) {
@@ -179,15 +260,23 @@ UpdateStats Trainer::update() {
     minibatch_permutation(mb_seed, static_cast<uint64_t>(update_), static_cast<uint64_t>(epoch) * (n / 4 + 1),
                           perm_.data(), n);
     for (int32_t m = 0; m < cfg_.num_mini_batch; ++m) {
-      mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size_, mb_size_);
+      phase("update");
+      mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size, mb_size);
       // MAT updates the value normaliser with every minibatch's returns, then normalises them
       float* target = scratch_target_.data();
       if (cfg_.value_norm) {
         double mom[2];
         ValueNorm::moments(mb_.returns.data(), BA, &mom[0], &mom[1]);
         if (comm_->size() > 1) {
-          comm_->allreduce_sum(mom, 2);
-          mom[0] /= comm_->size(), mom[1] /= comm_->size();
+          phase("allreduce", true);
+          if (it_cut_ranks_) {
+            mom[0] *= vn_weight_, mom[1] *= vn_weight_;  // minibatch sizes differ: weight by size
+            comm_->allreduce_sum(mom, 2);
+          } else {
+            comm_->allreduce_sum(mom, 2);
+            mom[0] /= comm_->size(), mom[1] /= comm_->size();
+          }
+          phase("update");
         }
         vn_.update_moments(mom[0], mom[1]);
         vn_.normalize(mb_.returns.data(), BA, target);
@@ -205,7 +294,15 @@ UpdateStats Trainer::update() {
       std::span<float> g = policy_->grads();
       std::memset(g.data(), 0, g.size() * sizeof(float));
       policy_->backward(mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data());
-      if (comm_->size() > 1) comm_->allreduce_mean(g.data(), g.size());  // decentralised distributed PPO
+      if (comm_->size() > 1) {  // decentralised distributed PPO
+        if (grad_weight_ != 1.0f)
+          for (float& x : g) x *= grad_weight_;
+        phase("allreduce", true);
+        const double ta = now_s();
+        comm_->allreduce_mean(g.data(), g.size());
+        t_allreduce_ += now_s() - ta;
+        phase("update");
+      }
       guard_finite(g, "gradient", epoch, m);
       const double gn = clip_grad_norm(g, cfg_.max_grad_norm);
       adam_.step(policy_->params(), g);
@@ -224,12 +321,12 @@ UpdateStats Trainer::update() {
 }
 
 double Trainer::batch_loss() {
-  const int32_t n = static_cast<int32_t>(cfg_.samples_per_update());
-  const size_t BA = static_cast<size_t>(mb_size_) * shape_.A;
+  const int32_t n = steps_ * shape_.E;
+  const size_t BA = static_cast<size_t>(mb_now_) * shape_.A;
   for (int32_t i = 0; i < n; ++i) perm_[static_cast<size_t>(i)] = i;
   double total = 0;
   for (int32_t m = 0; m < cfg_.num_mini_batch; ++m) {
-    mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size_, mb_size_);
+    mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_now_, mb_now_);
     float* target = scratch_target_.data();
     if (cfg_.value_norm) vn_.normalize(mb_.returns.data(), BA, target);
     else std::memcpy(target, mb_.returns.data(), BA * sizeof(float));
@@ -242,10 +339,10 @@ double Trainer::batch_loss() {
 }
 
 void Trainer::finish_iteration() {
-  env_steps_ += global_samples();
+  env_steps_ += it_samples_;
   episodes_ += it_episodes_;
   ++update_;
-  buf_.carry_last_slot();
+  buf_.carry_slot(steps_);
 }
 
 EvalSummary Trainer::evaluate(int32_t episodes) {
@@ -332,13 +429,14 @@ void Trainer::save_checkpoint_now() {
 void Trainer::record(const UpdateStats& u, double wall_update, const EvalSummary* ev) {
   // every rank's finished episodes
   double ep[4] = {static_cast<double>(it_episodes_), it_wins_, it_return_, it_length_};
+  phase("allreduce", true);
   comm_->allreduce_sum(ep, 4);
   it_episodes_ = static_cast<int64_t>(ep[0]), it_wins_ = ep[1], it_return_ = ep[2], it_length_ = ep[3];
   MetricsRow r;
   r.update = update_;
   r.env_steps = env_steps_;
   r.wall_s = wall_before_ + now_s() - start_wall_;
-  r.sps = wall_update > 0 ? static_cast<double>(global_samples()) / wall_update : 0;
+  r.sps = wall_update > 0 ? static_cast<double>(it_samples_) / wall_update : 0;
   r.episodes = it_episodes_;
   const double ne = static_cast<double>(it_episodes_);
   r.win_rate = it_episodes_ ? it_wins_ / ne : NAN;
@@ -371,6 +469,12 @@ void Trainer::record(const UpdateStats& u, double wall_update, const EvalSummary
   tb_.flush();
 }
 
+// Updates of the whole run: total_updates(), or more when preemption cut rollouts short.
+int64_t Trainer::updates_estimate(const MetricsRow& r) const {
+  const int64_t gs = global_samples(), left = std::max<int64_t>(cfg_.steps - r.env_steps, 0);
+  return r.update + (left + gs - 1) / gs;
+}
+
 void Trainer::print_progress(const MetricsRow& r, bool final_line) {
   if (!cfg_.progress || !comm_->is_root()) return;
   const double done = static_cast<double>(r.env_steps - steps_at_start_);
@@ -381,9 +485,12 @@ void Trainer::print_progress(const MetricsRow& r, bool final_line) {
   char line[512], win[32] = "";
   if (env_->spec().name.rfind("smac:", 0) == 0) std::snprintf(win, sizeof win, "  win %.2f", shown_win_);
   int n = std::snprintf(line, sizeof line, "update %lld/%lld  steps %lld  %.0f sps%s  ret %.2f  pi %.4f  v %.4f  ent %.3f  kl %.4f",
-                        static_cast<long long>(r.update), static_cast<long long>(total_updates()),
+                        static_cast<long long>(r.update), static_cast<long long>(updates_estimate(r)),
                         static_cast<long long>(r.env_steps), r.sps, win, shown_return_, r.policy_loss,
                         r.value_loss, r.entropy, r.approx_kl);
+  if (it_cut_ranks_ > 0 && n > 0 && n < static_cast<int>(sizeof line))
+    n += std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  cut %lld/%d", static_cast<long long>(it_cut_ranks_),
+                       comm_->size());
   if (std::isfinite(r.eval_win_rate) && n > 0 && n < static_cast<int>(sizeof line))
     n += win[0] ? std::snprintf(line + n, sizeof line - static_cast<size_t>(n), "  eval win %.2f ret %.2f",
                                 r.eval_win_rate, r.eval_return)
@@ -394,6 +501,25 @@ void Trainer::print_progress(const MetricsRow& r, bool final_line) {
   if (tty_) std::printf("\r\033[K%s%s", line, final_line ? "\n" : "");
   else std::printf("%s\n", line);
   std::fflush(stdout);
+}
+
+void Trainer::check_replicas() {
+  if (comm_->size() == 1) return;
+  // every replica must hold the same parameters (same gradients, clip and Adam on every rank)
+  phase("replica-check", true);
+  const std::span<float> p = policy_->params();
+  const uint32_t mine = crc32c(p.data(), p.size() * sizeof(float));
+  uint32_t root = mine;
+  comm_->broadcast(&root, sizeof root);
+  const double kept = cut_rollouts_ ? 100.0 * static_cast<double>(cut_steps_kept_) / (cut_rollouts_ * shape_.T) : 100;
+  std::printf("rank %d/%d: %lld updates, %lld rollouts cut by preemption (%.0f%% of their steps kept), parameters "
+              "crc32c %08x\n",
+              comm_->rank(), comm_->size(), static_cast<long long>(update_), static_cast<long long>(cut_rollouts_),
+              kept, mine);
+  std::fflush(stdout);
+  if (comm_->any(mine != root))
+    throw Error(cat("the ranks' parameter replicas differ after update ", update_, " (this is rank ", comm_->rank(),
+                    "; compare the ranks' crc32c lines)"));
 }
 
 void Trainer::write_report(const EvalSummary* final_eval) {
@@ -412,25 +538,29 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
     tb_.open(run_dir_);
   }
   install_stop_signal_handlers();
-  const int64_t total = total_updates();
+  if (cfg_.watchdog_seconds > 0) dog_ = std::make_unique<Watchdog>(*comm_, cfg_.watchdog_seconds);
   EvalSummary last_eval;
   bool have_eval = false;
-  while (update_ < total) {
+  // until cfg.steps env steps over all ranks (the same count on every rank; without preemption
+  // that is total_updates() updates)
+  while (env_steps_ < cfg_.steps) {
     const double t0 = now_s();
     collect_rollout();
     compute_targets();
     const UpdateStats u = update();
     finish_iteration();
     const double wall_update = now_s() - t0;
-    const bool last = update_ == total;
+    const bool last = env_steps_ >= cfg_.steps;
     EvalSummary ev;
     const bool do_eval = cfg_.eval_episodes > 0 &&
                          (last || (cfg_.eval_interval > 0 && update_ % cfg_.eval_interval == 0));
+    phase("eval");
     if (do_eval) ev = evaluate(cfg_.eval_episodes), last_eval = ev, have_eval = true;
     record(u, wall_update, do_eval ? &ev : nullptr);
     print_progress(history_.back(), last);
     // checkpoint, then start fresh episodes from the next reset seed (a resume does the same)
     const bool saved = last || (cfg_.checkpoint_interval > 0 && update_ % cfg_.checkpoint_interval == 0);
+    phase("checkpoint");
     if (saved) {
       ++env_resets_;
       save_checkpoint_now();
@@ -440,7 +570,9 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
     // Ctrl-C / SIGTERM: every rank stops at this update, with a checkpoint to resume from (the
     // one just written when this update was a checkpoint update, so the resumed run continues
     // exactly as an uninterrupted one would)
+    phase("stop-agreement", true);
     if (!last && comm_->any(stop_requested())) {
+      phase("checkpoint");
       if (!saved) {
         ++env_resets_;
         save_checkpoint_now();
@@ -451,6 +583,8 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
       break;
     }
   }
+  check_replicas();
+  if (dog_) dog_.reset();
   write_report(have_eval ? &last_eval : nullptr);
   csv_.close();
   tb_.close();

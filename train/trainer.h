@@ -79,12 +79,26 @@ class Trainer {
   double t_sim() const { return t_sim_; }
   double t_infer() const { return t_infer_; }
   double t_update() const { return t_update_; }
+  // Of t_update(): seconds in the gradient allreduces (transfer and waiting for slower ranks).
+  double t_allreduce() const { return t_allreduce_; }
+  // Seconds this rank waited after its rollout for the other ranks' (with preemption on).
+  double t_sync() const { return t_sync_; }
+  // Data-parallel runs: steps of this rank's last rollout (T unless DD-PPO preemption cut it),
+  // env steps of the last rollout over all ranks, and this rank's count of cut rollouts.
+  int32_t rollout_steps() const { return steps_; }
+  int64_t iteration_samples() const { return it_samples_; }
+  int64_t cut_rollouts() const { return cut_rollouts_; }
 
  private:
+  void init_data_parallel();
+  void agree_on_rollout();
+  void phase(const char* name, bool waits_for_others = false);
+  void check_replicas();
   void guard_finite(std::span<const float> x, const char* what, int32_t epoch, int32_t mb) const;
   void record(const UpdateStats& u, double wall_update, const EvalSummary* ev);
   void write_report(const EvalSummary* final_eval);
   void print_progress(const MetricsRow& r, bool final_line);
+  int64_t updates_estimate(const MetricsRow& r) const;
 
   TrainConfig cfg_;
   std::string run_dir_;
@@ -115,7 +129,7 @@ class Trainer {
   // this iteration's episode statistics
   int64_t it_episodes_ = 0;
   double it_wins_ = 0, it_return_ = 0, it_length_ = 0;
-  double t_sim_ = 0, t_infer_ = 0, t_update_ = 0;
+  double t_sim_ = 0, t_infer_ = 0, t_update_ = 0, t_allreduce_ = 0, t_sync_ = 0;
   // records
   std::vector<MetricsRow> history_;
   ProgressCsv csv_;
@@ -124,6 +138,23 @@ class Trainer {
   double start_wall_ = 0;
   int64_t steps_at_start_ = 0;
   double shown_return_ = NAN, shown_win_ = NAN;  // progress line: latest finished episodes
+  // data parallel: DD-PPO preemption of stragglers and the hung-rank watchdog
+  std::unique_ptr<RolloutRace> race_;  // null when no rollout can be cut (1 rank, fraction off)
+  std::unique_ptr<Watchdog> dog_;      // during run() when watchdog_seconds > 0
+  int32_t preempt_needed_ = 0;         // other ranks done before this one stops early
+  int32_t min_steps_ = 0;              // steps a cut rollout keeps (>= T/4, >= 1 sample per minibatch)
+  int32_t steps_ = 0;                  // steps of the last rollout (T unless cut)
+  int32_t mb_now_ = 0;                 // minibatch size of the last rollout (mb_size_ unless cut)
+  int64_t it_samples_ = 0;             // env steps of the last rollout over all ranks
+  int64_t it_cut_ranks_ = 0;           // ranks whose last rollout was cut
+  float grad_weight_ = 1;              // this rank's minibatch share x ranks (exactly 1 unless cut)
+  double vn_weight_ = 0;               // this rank's minibatch share (ValueNorm moments when cut)
+  int64_t cut_rollouts_ = 0, cut_steps_kept_ = 0;
+  // test hooks (environment): MATGAT_TEST_SLOW, MATGAT_TEST_HANG (see trainer.cpp)
+  int32_t slow_ms_ = 0;
+  std::string hang_phase_;
+  int64_t hang_update_ = 1;
+  int64_t working_update_ = 0;  // the update in progress (1-based), from its rollout to its checkpoint
 };
 
 // Builds the trainer for a `--resume DIR`: the newest usable checkpoint of DIR (falling back past

@@ -3,6 +3,9 @@
 //  - SIGTERM to the ranks mid-run: both stop at the same update with a checkpoint; resuming continues
 //    exactly as an uninterrupted run
 //  - kill -9 of one rank ends the job non-zero within seconds, and the last checkpoint loads
+//  - DD-PPO preemption: with nothing cut, the results are bit-identical to preemption off; a slow
+//    rank (test hook MATGAT_TEST_SLOW) is cut short, the job finishes, the replicas stay identical
+//  - the watchdog (test hook MATGAT_TEST_HANG) ends a job with a hung rank, naming rank and phase
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -16,6 +19,7 @@
 #include <thread>
 #include <vector>
 
+#include "core/atomic_file.h"
 #include "core/build_info.h"
 #include "train/checkpoint.h"
 
@@ -39,15 +43,53 @@ std::string mpirun(int np) {
 
 // A tiny cheetah run (no dead agents: every rank's loss averages the same number of entries, so
 // averaging the ranks' gradients equals the gradient over all their samples).
-std::string train_cmd(int envs, const std::string& run_dir, int64_t steps, const std::string& extra = "") {
+std::string train_cmd(int envs, const std::string& run_dir, int64_t steps, const std::string& extra = "",
+                      int minibatches = 1) {
   return std::string(MATGAT_BIN) + " train --env cheetah --envs " + std::to_string(envs) + " --rollout 8 --steps " +
-         std::to_string(steps) + " --threads 1 --seed 3 --n-embd 16 --ppo-epoch 2 --num-mini-batch 1" +
+         std::to_string(steps) + " --threads 1 --seed 3 --n-embd 16 --ppo-epoch 2 --num-mini-batch " +
+         std::to_string(minibatches) +
          " --eval-episodes 0 --checkpoint-interval 1 --no-progress --run-dir " + run_dir + " " + extra;
 }
 
 int run_quiet(const std::string& cmd) {
   const int rc = std::system((cmd + " > /dev/null 2>&1").c_str());
   return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
+}
+
+struct Captured {
+  int exit_code = -1;
+  std::string output;  // stdout and stderr of every rank
+};
+
+// Runs `cmd` with the environment assignments `env` ("A=1 B=2", may be empty), at most 120 s.
+Captured run_captured(const std::string& env, const std::string& cmd) {
+  Captured c;
+  FILE* p = ::popen(("timeout 120 env " + env + " " + cmd + " 2>&1").c_str(), "r");
+  if (!p) return c;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) c.output.append(buf, n);
+  const int rc = ::pclose(p);
+  c.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
+  return c;
+}
+
+// The summary line every rank prints at the end of a multi-rank run.
+struct RankLine {
+  long long updates = -1, cut = -1;
+  int kept_percent = -1;
+  unsigned crc = 0;
+};
+
+RankLine rank_line(const std::string& out, int rank) {
+  RankLine l;
+  const std::string key = "rank " + std::to_string(rank) + "/2: ";
+  const size_t p = out.find(key);
+  if (p != std::string::npos)
+    std::sscanf(out.c_str() + p + key.size(),
+                "%lld updates, %lld rollouts cut by preemption (%d%% of their steps kept), parameters crc32c %x",
+                &l.updates, &l.cut, &l.kept_percent, &l.crc);
+  return l;
 }
 
 CheckpointData newest(const std::string& run_dir) {
@@ -174,6 +216,91 @@ TEST_F(TwoRankTraining, KilledRankEndsTheJobAndTheCheckpointLoads) {
   EXPECT_GE(d.update, 1);
   std::printf("kill -9 of a rank: job ended in %.2f s; newest checkpoint (update %lld) loads\n", seconds,
               static_cast<long long>(d.update));
+}
+
+TEST_F(TwoRankTraining, PreemptionWithNothingCutChangesNothing) {
+  // 16 minibatches of 16 samples per rank: a cut rollout would have to keep all 8 steps, so no cut
+  // can happen, but every rollout still runs the whole protocol (done messages, agreement)
+  ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/off", 3 * 32, "--preempt-fraction 0", 16)), 0);
+  const Captured on = run_captured("", mpirun(2) + train_cmd(2, dir_ + "/on", 3 * 32, "--preempt-fraction 0.5", 16));
+  ASSERT_EQ(on.exit_code, 0) << on.output;
+  EXPECT_EQ(rank_line(on.output, 0).cut, 0) << on.output;
+  EXPECT_EQ(rank_line(on.output, 1).cut, 0) << on.output;
+  const CheckpointData a = newest(dir_ + "/off"), b = newest(dir_ + "/on");
+  ASSERT_EQ(a.update, 3);
+  ASSERT_EQ(b.update, 3);
+  EXPECT_EQ(a.env_steps, b.env_steps);
+  EXPECT_EQ(a.params, b.params);
+  EXPECT_EQ(a.adam_m, b.adam_m);
+  EXPECT_EQ(a.vn_mean, b.vn_mean);
+}
+
+TEST_F(TwoRankTraining, SlowRankIsPreemptedAndTheReplicasStayIdentical) {
+  // rank 1 sleeps 20 ms per env step; once rank 0 (1 of 2 ranks = 0.5) is done, rank 1 stops,
+  // keeping >= 4 of its 16 steps; 2 minibatches per epoch on both ranks, of different sizes
+  const std::string run = dir_ + "/slow";
+  const int64_t steps = 6 * 64;  // 6 uncut updates' worth
+  const Captured c = run_captured("MATGAT_TEST_SLOW=1:20", mpirun(2) +
+                                  std::string(MATGAT_BIN) + " train --env cheetah --envs 2 --rollout 16 --steps " +
+                                  std::to_string(steps) + " --threads 1 --seed 3 --n-embd 16 --ppo-epoch 2" +
+                                  " --num-mini-batch 2 --eval-episodes 0 --checkpoint-interval 1 --no-progress" +
+                                  " --preempt-fraction 0.5 --run-dir " + run);
+  ASSERT_EQ(c.exit_code, 0) << c.output;
+  const RankLine fast = rank_line(c.output, 0), slow = rank_line(c.output, 1);
+  ASSERT_GE(fast.updates, 6) << c.output;
+  EXPECT_EQ(fast.updates, slow.updates) << c.output;
+  EXPECT_GE(slow.cut, 1) << c.output;
+  EXPECT_GE(slow.kept_percent, 25) << c.output;
+  EXPECT_LT(slow.kept_percent, 100) << c.output;
+  // the replicas agree, and with the parameters rank 0 checkpointed
+  EXPECT_EQ(fast.crc, slow.crc) << c.output;
+  const CheckpointData d = newest(run);
+  EXPECT_EQ(d.update, fast.updates);
+  EXPECT_EQ(crc32c(d.params.data(), d.params.size() * sizeof(float)), fast.crc);
+  // env steps count what was collected: a full rollout of rank 0 per update, part of rank 1's
+  EXPECT_GE(d.env_steps, steps);
+  EXPECT_LT(d.env_steps, d.update * 64);
+  EXPECT_GE(d.env_steps, d.update * (32 + 8));
+  std::printf("slow rank: %lld of %lld rollouts cut (%d%% of their steps kept); %lld env steps in %lld updates; "
+              "replicas crc32c %08x on both ranks\n",
+              slow.cut, slow.updates, slow.kept_percent, static_cast<long long>(d.env_steps),
+              static_cast<long long>(d.update), fast.crc);
+}
+
+TEST_F(TwoRankTraining, WatchdogEndsTheJobNamingTheHungRankAndPhase) {
+  // rank 1 hangs in its second rollout; rank 0 waits for it in a collective (twice the timeout),
+  // so rank 1's own watchdog fires first and names it
+  const Captured r = run_captured("MATGAT_TEST_HANG=1:rollout:2", mpirun(2) +
+                                  train_cmd(2, dir_ + "/hang", 100 * 32, "--watchdog-seconds 2"));
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.exit_code, 124) << "the job hung until the test's timeout:\n" << r.output;
+  EXPECT_NE(r.output.find("watchdog: rank 1 stuck in phase 'rollout' for more than 2.0 s"), std::string::npos)
+      << r.output;
+  // rank 0 hangs while writing its checkpoint
+  const Captured c = run_captured("MATGAT_TEST_HANG=0:checkpoint:1", mpirun(2) +
+                                  train_cmd(2, dir_ + "/hang0", 100 * 32, "--watchdog-seconds 1"));
+  EXPECT_NE(c.exit_code, 0) << c.output;
+  EXPECT_NE(c.exit_code, 124) << c.output;
+  EXPECT_NE(c.output.find("watchdog: rank 0 stuck in phase 'checkpoint' for more than 1.0 s"), std::string::npos)
+      << c.output;
+}
+
+TEST(SingleProcessTraining, WatchdogEndsAHungRun) {
+  const std::string dir = temp_dir();
+  const Captured r =
+      run_captured("MATGAT_TEST_HANG=0:update:1", train_cmd(2, dir + "/one", 100 * 32, "--watchdog-seconds 1"));
+  EXPECT_EQ(r.exit_code, 4) << r.output;
+  EXPECT_NE(r.output.find("watchdog: rank 0 stuck in phase 'update' for more than 1.0 s"), std::string::npos)
+      << r.output;
+  fs::remove_all(dir);
+}
+
+TEST(SingleProcessTraining, MalformedTestHookIsAOneLineError) {
+  const std::string dir = temp_dir();
+  const Captured r = run_captured("MATGAT_TEST_SLOW=fast", train_cmd(2, dir + "/run", 32));
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("MATGAT_TEST_SLOW='fast': expected RANK:MILLISECONDS"), std::string::npos) << r.output;
+  fs::remove_all(dir);
 }
 
 }  // namespace

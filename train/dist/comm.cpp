@@ -163,22 +163,103 @@ Watchdog::~Watchdog() {
   }
 }
 
-void Watchdog::enter(const char* phase) {
+void Watchdog::set(const char* phase, bool waits) {
+  // phase last: the watchdog thread reads phase first, then the start time and the kind
+  phase_.store(nullptr, std::memory_order_release);
   since_ns_.store(now_ns(), std::memory_order_relaxed);
+  waits_.store(waits, std::memory_order_relaxed);
   phase_.store(phase, std::memory_order_release);
 }
 
 void Watchdog::run() {
   const int64_t limit = static_cast<int64_t>(timeout_ * 1e9);
   while (!stop_.load()) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
     const char* phase = phase_.load(std::memory_order_acquire);
-    if (phase && now_ns() - since_ns_.load(std::memory_order_relaxed) > limit) {
+    if (!phase) continue;
+    const bool waits = waits_.load(std::memory_order_relaxed);
+    if (now_ns() - since_ns_.load(std::memory_order_relaxed) <= (waits ? 2 * limit : limit)) continue;
+    if (waits)
+      std::fprintf(stderr,
+                   "matgat: error: watchdog: rank %d waited more than %.1f s for the other ranks in phase '%s' "
+                   "(another rank is stuck or dead); ending the job\n",
+                   comm_.rank(), 2 * timeout_, phase);
+    else
       std::fprintf(stderr, "matgat: error: watchdog: rank %d stuck in phase '%s' for more than %.1f s; ending the job\n",
                    comm_.rank(), phase, timeout_);
-      comm_.abort(4);
-    }
+    comm_.abort(4);
   }
+}
+
+#if MATGAT_HAVE_MPI
+struct RolloutRace::Impl {
+  std::vector<MPI_Request> recv, send;  // (size - 1) each
+  std::vector<int> recv_buf;            // (size - 1)
+  std::vector<int> index;               // (size - 1) MPI_Testsome's completed indices
+  int send_buf = 1;
+};
+constexpr int kDoneTag = 7301;  // point-to-point tag of "rollout done" (collectives never match it)
+#else
+struct RolloutRace::Impl {};
+#endif
+
+RolloutRace::RolloutRace(Communicator& comm) : comm_(comm) {
+#if MATGAT_HAVE_MPI
+  if (comm_.size() == 1) return;
+  const size_t others = static_cast<size_t>(comm_.size() - 1);
+  impl_ = new Impl{std::vector<MPI_Request>(others, MPI_REQUEST_NULL), std::vector<MPI_Request>(others, MPI_REQUEST_NULL),
+                   std::vector<int>(others, 0), std::vector<int>(others, 0)};
+#endif
+}
+
+RolloutRace::~RolloutRace() { delete impl_; }
+
+void RolloutRace::begin() {
+  done_ = 0;
+#if MATGAT_HAVE_MPI
+  if (!impl_) return;
+  for (int r = 0, k = 0; r < comm_.size(); ++r) {
+    if (r == comm_.rank()) continue;
+    mpi_check(MPI_Irecv(&impl_->recv_buf[static_cast<size_t>(k)], 1, MPI_INT, r, kDoneTag, MPI_COMM_WORLD,
+                        &impl_->recv[static_cast<size_t>(k)]),
+              "MPI_Irecv");
+    ++k;
+  }
+#endif
+}
+
+int RolloutRace::done_ranks() {
+#if MATGAT_HAVE_MPI
+  if (!impl_ || done_ == comm_.size() - 1) return done_;
+  // completed receives become MPI_REQUEST_NULL, so each rank is counted once
+  int completed = 0;
+  mpi_check(MPI_Testsome(static_cast<int>(impl_->recv.size()), impl_->recv.data(), &completed, impl_->index.data(),
+                         MPI_STATUSES_IGNORE),
+            "MPI_Testsome");
+  if (completed != MPI_UNDEFINED) done_ += completed;
+#endif
+  return done_;
+}
+
+void RolloutRace::announce() {
+#if MATGAT_HAVE_MPI
+  if (!impl_) return;
+  for (int r = 0, k = 0; r < comm_.size(); ++r) {
+    if (r == comm_.rank()) continue;
+    mpi_check(MPI_Isend(&impl_->send_buf, 1, MPI_INT, r, kDoneTag, MPI_COMM_WORLD, &impl_->send[static_cast<size_t>(k)]),
+              "MPI_Isend");
+    ++k;
+  }
+#endif
+}
+
+void RolloutRace::finish() {
+#if MATGAT_HAVE_MPI
+  if (!impl_) return;
+  mpi_check(MPI_Waitall(static_cast<int>(impl_->recv.size()), impl_->recv.data(), MPI_STATUSES_IGNORE), "MPI_Waitall");
+  mpi_check(MPI_Waitall(static_cast<int>(impl_->send.size()), impl_->send.data(), MPI_STATUSES_IGNORE), "MPI_Waitall");
+  done_ = comm_.size() - 1;
+#endif
 }
 
 }  // namespace matgat
