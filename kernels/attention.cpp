@@ -1,4 +1,5 @@
-// Multi-head attention through Eigen products on strided per-head views (q/k/v rows of width C,
+// Multi-head attention: on AVX-512 machines the register-tile path of attention_avx512.cpp (L, D <=
+// 64); otherwise Eigen products on strided per-head views (q/k/v rows of width C,
 // head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
 // MATGAT_SIMD=scalar, take the reference loops. The decode step is the reference's online
@@ -9,6 +10,7 @@
 #include <cmath>
 
 #include "core/cpu.h"
+#include "kernels/attention_simd.h"
 #include "kernels/ref/attention_ref.h"
 #include "kernels/simd_math_avx2.h"
 
@@ -46,11 +48,16 @@ void softmax_row(float* a, int32_t n, int32_t L) {
 }
 
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
+// the AVX-512 register-tile path (kernels/attention_avx512.cpp)
+bool use_avx512(int32_t L, int32_t D) {
+  return L <= detail::kAttnMaxL && D <= detail::kAttnMaxD && active_simd() == SimdLevel::Avx512;
+}
 
 }  // namespace
 
 void attention_forward(float* out, float* att, const float* q, const float* k, const float* v, int32_t B, int32_t L,
                        int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1) {
+  if (use_avx512(L, D)) return detail::attention_forward_avx512(out, att, q, k, v, B, L, H, D, causal, b0, b1);
   if (!use_fast(L)) return ref::attention_forward(out, att, q, k, v, B, L, H, D, causal, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
@@ -70,6 +77,8 @@ void attention_forward(float* out, float* att, const float* q, const float* k, c
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                         const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D, bool causal,
                         int32_t b0, int32_t b1) {
+  if (use_avx512(L, D))
+    return detail::attention_backward_avx512(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
   if (!use_fast(L)) return ref::attention_backward(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));

@@ -2,6 +2,7 @@
 // full causal attention, thread split invariance.
 #include "kernels/attention.h"
 
+#include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/attention_ref.h"
 #include "kernel_test_util.h"
@@ -96,29 +97,58 @@ TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
 namespace matgat::test {
 namespace {
 
+// Both fast paths (Eigen tiles at AVX2; register tiles at AVX-512) against the reference, at
+// sequence lengths around the 16-lane vectors and head widths with masked tails (D = 7, 17).
 TEST(Attention, FastMatchesReference) {
-  for (int L : {1, 3, 27, 64})
-    for (int H : {1, 4})
-      for (bool causal : {true, false}) {
-        const int B = 3, D = 64 / H, C = 64;
-        const size_t n = size_t(B) * L * C;
-        const auto q = random_vec<float>(n, 91), k = random_vec<float>(n, 92), v = random_vec<float>(n, 93);
-        const auto dout = random_vec<float>(n, 94);
-        std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f);
-        auto outr = out, attr = att, dqr = dq, dkr = dk, dvr = dv;
-        attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
-        attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
-                           H, D, causal, 0, B);
-        ref::attention_forward(outr.data(), attr.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
-        ref::attention_backward(dqr.data(), dkr.data(), dvr.data(), dout.data(), attr.data(), q.data(), k.data(),
-                                v.data(), B, L, H, D, causal, 0, B);
-        const std::string tag = "L=" + std::to_string(L) + " H=" + std::to_string(H) + (causal ? " causal" : " full");
-        expect_close(out, outr, 1e-5, tag + " out");
-        expect_close(att, attr, 1e-5, tag + " att");
-        expect_close(dq, dqr, 1e-5, tag + " dq");
-        expect_close(dk, dkr, 1e-5, tag + " dk");
-        expect_close(dv, dvr, 1e-5, tag + " dv");
-      }
+  std::vector<SimdLevel> levels = {SimdLevel::Avx2};
+  if (detected_simd() == SimdLevel::Avx512) levels.push_back(SimdLevel::Avx512);
+  struct Shape { int H, D; };
+  for (SimdLevel level : levels)
+    for (int L : {1, 3, 16, 17, 27, 64})
+      for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}})
+        for (bool causal : {true, false}) {
+          const int B = 3, H = hd.H, D = hd.D, C = H * D;
+          const size_t n = size_t(B) * L * C;
+          const auto q = random_vec<float>(n, 91), k = random_vec<float>(n, 92), v = random_vec<float>(n, 93);
+          const auto dout = random_vec<float>(n, 94);
+          std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f);
+          auto outr = out, attr = att, dqr = dq, dkr = dk, dvr = dv;
+          set_simd_override(level);
+          attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+          attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                             L, H, D, causal, 0, B);
+          clear_simd_override();
+          ref::attention_forward(outr.data(), attr.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+          ref::attention_backward(dqr.data(), dkr.data(), dvr.data(), dout.data(), attr.data(), q.data(), k.data(),
+                                  v.data(), B, L, H, D, causal, 0, B);
+          const std::string tag = std::string(level == SimdLevel::Avx512 ? "avx512" : "avx2") + " L=" +
+                                  std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
+                                  (causal ? " causal" : " full");
+          expect_close(out, outr, 1e-5, tag + " out");
+          expect_close(att, attr, 1e-5, tag + " att");
+          expect_close(dq, dqr, 1e-5, tag + " dq");
+          expect_close(dk, dkr, 1e-5, tag + " dk");
+          expect_close(dv, dvr, 1e-5, tag + " dv");
+        }
+}
+
+// A backward with some gradients not wanted (nullptr) gives the others unchanged.
+TEST(Attention, OptionalGradients) {
+  const int B = 2, L = 27, H = 1, D = 64, C = 64;
+  const size_t n = size_t(B) * L * C;
+  const auto q = random_vec<float>(n, 81), k = random_vec<float>(n, 82), v = random_vec<float>(n, 83);
+  const auto dout = random_vec<float>(n, 84);
+  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n), dq1(n), dk1(n), dv1(n);
+  attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+  attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
+                     true, 0, B);
+  attention_backward(dq1.data(), nullptr, nullptr, dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
+                     true, 0, B);
+  attention_backward(nullptr, dk1.data(), dv1.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                     D, true, 0, B);
+  EXPECT_EQ(dq, dq1);
+  EXPECT_EQ(dk, dk1);
+  EXPECT_EQ(dv, dv1);
 }
 
 }  // namespace

@@ -1,0 +1,18 @@
+// Run-time-dispatched attention paths (kernels/attention.cpp picks one). Same contracts as
+// kernels/attention.h; the AVX-512 path takes sequences of L <= 64 and head widths D <= 64.
+#pragma once
+
+#include <cstdint>
+
+namespace matgat::detail {
+
+constexpr int32_t kAttnMaxL = 64;  // longest sequence (agents per env) of the register-tile path
+constexpr int32_t kAttnMaxD = 64;  // widest head of the register-tile path
+
+void attention_forward_avx512(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
+                              int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                               const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
+                               bool causal, int32_t b0, int32_t b1);
+
+}  // namespace matgat::detail
