@@ -58,21 +58,30 @@ double mean_degree(const Trainer& t) {
   return nnz / ((static_cast<double>(s.T) + 1) * s.E * s.A);
 }
 
-nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a, double peak) {
+// The training config of one benchmarked map: MAT's settings for it, overridden by the flags.
+TrainConfig bench_config(const std::string& map, const BenchTrainArgs& a) {
   TrainConfig c = default_config("smac:" + map);
   c.model = a.model;
   c.envs = a.envs, c.rollout = a.rollout, c.ppo_epoch = a.ppo_epoch, c.num_mini_batch = a.num_mini_batch;
   c.threads = a.threads;
   c.eval_episodes = 0;
   c.progress = false;
+  return c;
+}
+
+// One PPO iteration: rollout, targets, update.
+void train_iteration(Trainer& t) {
+  t.collect_rollout();
+  t.compute_targets();
+  t.update();
+  t.finish_iteration();
+}
+
+nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a, double peak) {
+  TrainConfig c = bench_config(map, a);
   c.steps = c.samples_per_update() * (a.updates + 1);
   Trainer t(c, "");
-  const auto iterate = [&t] {
-    t.collect_rollout();
-    t.compute_targets();
-    t.update();
-    t.finish_iteration();
-  };
+  const auto iterate = [&t] { train_iteration(t); };
   iterate();  // warm-up
   double wall = 0, sim = 0, infer = 0, upd = 0;
   for (int32_t u = 0; u < a.updates; ++u) {
@@ -120,20 +129,12 @@ nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a
 int scaling_worker(const BenchTrainArgs& a) {
   Communicator& comm = Communicator::world();
   const std::string map = a.maps.front();
-  TrainConfig c = default_config("smac:" + map);
-  c.model = a.model;
-  c.envs = a.envs, c.rollout = a.rollout, c.ppo_epoch = a.ppo_epoch, c.num_mini_batch = a.num_mini_batch;
-  c.threads = a.threads;
-  c.eval_episodes = 0, c.progress = false, c.watchdog_seconds = 0;
+  TrainConfig c = bench_config(map, a);
+  c.watchdog_seconds = 0;
   c.preempt_fraction = 0;  // every rank collects its whole rollout: the figure is the sync cost itself
   c.steps = c.samples_per_update() * comm.size() * (a.updates + 1);
   Trainer t(c, "");
-  const auto iterate = [&t] {
-    t.collect_rollout();
-    t.compute_targets();
-    t.update();
-    t.finish_iteration();
-  };
+  const auto iterate = [&t] { train_iteration(t); };
   iterate();  // warm-up
   comm.barrier();
   double rollout = 0, upd = 0, allreduce = 0, samples = 0;

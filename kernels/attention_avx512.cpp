@@ -92,12 +92,13 @@ void forward_head(float* out, float* a, const float* q, const float* k, const fl
     score_row<NL>(s, q + int64_t(i) * C, kt, D);
     float m = -INFINITY;
     for (int t = 0; t < NL; ++t) {
+      s[t] = vmul(s[t], vset1(scale));
       const Mask mt = lanes_below(n, t);
-      if (mt) m = std::fmax(m, vhmax(_mm512_mask_blend_ps(mt, vset1(-INFINITY), vmul(s[t], vset1(scale)))));
+      if (mt) m = std::fmax(m, vhmax(_mm512_mask_blend_ps(mt, vset1(-INFINITY), s[t])));
     }
     V sum = vzero();
     for (int t = 0; t < NL; ++t) {
-      s[t] = vkeep(vexp(vsub(vmul(s[t], vset1(scale)), vset1(m))), lanes_below(n, t));
+      s[t] = vkeep(vexp(vsub(s[t], vset1(m))), lanes_below(n, t));
       sum = vadd(sum, s[t]);
     }
     const V inv = vset1(1.f / vhsum(sum));
@@ -173,6 +174,15 @@ void dispatch(int32_t L, int32_t D, F&& fn) {
   }
 }
 
+// fn(o, ao) for every (sample, head) of [b0, b1): o = offset of the head's rows in q/k/v/out
+// (B, L, C), ao = offset of its (L, L) block in att (B, H, L, L)
+template <typename F>
+void for_heads(int32_t L, int32_t H, int32_t D, int32_t b0, int32_t b1, F&& fn) {
+  const int64_t C = int64_t(H) * D;
+  for (int32_t b = b0; b < b1; ++b)
+    for (int32_t h = 0; h < H; ++h) fn(int64_t(b) * L * C + int64_t(h) * D, (int64_t(b) * H + h) * L * L);
+}
+
 }  // namespace
 
 void attention_forward_avx512(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
@@ -181,11 +191,9 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
   dispatch(L, D, [&]<int NL, int ND>() {
-    for (int32_t b = b0; b < b1; ++b)
-      for (int32_t h = 0; h < H; ++h) {
-        const int64_t o = int64_t(b) * L * C + h * D;
-        forward_head<NL, ND>(out + o, att + (int64_t(b) * H + h) * L * L, q + o, k + o, v + o, L, D, C, causal, scale);
-      }
+    for_heads(L, H, D, b0, b1, [&](int64_t o, int64_t ao) {
+      forward_head<NL, ND>(out + o, att + ao, q + o, k + o, v + o, L, D, C, causal, scale);
+    });
   });
 }
 
@@ -196,12 +204,10 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
   dispatch(L, D, [&]<int NL, int ND>() {
-    for (int32_t b = b0; b < b1; ++b)
-      for (int32_t h = 0; h < H; ++h) {
-        const int64_t o = int64_t(b) * L * C + h * D;
-        backward_head<NL, ND>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o,
-                              att + (int64_t(b) * H + h) * L * L, q + o, k + o, v + o, L, D, C, causal, scale);
-      }
+    for_heads(L, H, D, b0, b1, [&](int64_t o, int64_t ao) {
+      backward_head<NL, ND>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o, att + ao,
+                            q + o, k + o, v + o, L, D, C, causal, scale);
+    });
   });
 }
 
