@@ -49,10 +49,11 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     : map_(build_map_info(def)), terrain_(std::make_unique<Terrain>(def)), opt_(opt), pool_(pool), E_(num_envs),
       A_(map_.n_agents), N_(map_.n_enemies), U_(map_.n_units), K_(map_.n_actions), env_offset_(env_offset) {
   const size_t EU = static_cast<size_t>(E_) * U_;
+  MATGAT_CHECK(A_ <= 32, "smac:", map_.def->name, ": ", A_, " agents, at most 32 (graph rows are 32-bit masks)");
   for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_})
     b->resize(U_);
   slot_layer_.resize(U_);
-  slot_reach2_.resize(static_cast<size_t>(U_) * U_);
+  slot_reach2_.resize(static_cast<size_t>(U_) * U_ + 8);  // + 8: 8-wide reads of the last row
   for (int u = 0; u < U_; ++u) {
     const UnitStats& s = *map_.slot_stats[u];
     slot_radius_[u] = s.radius;
@@ -68,10 +69,20 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       const float reach = slot_range_[u] + kRangeSlack + slot_radius_[u] + slot_radius_[v];
       slot_reach2_[static_cast<size_t>(u) * U_ + v] = reach * reach;
     }
+  // lane masks of the enemy target scan: ally v exists and u's weapon hits its layer; v heals
+  const int Apad = (A_ + 7) / 8 * 8;
+  slot_hits_ally_.resize(static_cast<size_t>(U_) * Apad);
+  ally_healer_.resize(Apad);
+  for (int v = 0; v < A_; ++v) ally_healer_[v] = map_.slot_stats[v]->healer ? -1 : 0;
+  for (int u = 0; u < U_; ++u)
+    for (int v = 0; v < A_; ++v) {
+      const UnitStats& s = *map_.slot_stats[u];
+      slot_hits_ally_[static_cast<size_t>(u) * Apad + v] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
+    }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
-    b->resize(EU);
-  unit_alive_.resize(EU);
+    b->resize(EU + 8);  // + 8: 8-wide reads over the last env's units stay in bounds
+  unit_alive_.resize(EU + 8);
   unit_order_.resize(EU);
   unit_target_.resize(EU);
   unit_hit_by_.resize(EU);
@@ -92,7 +103,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->mv_x.resize(kBlock * U_ + 8);  // + 8: separation's 8-wide read-modify-write of the last row
     s->mv_y.resize(kBlock * U_ + 8);
     s->fire.resize(kBlock * U_);
-    s->heal.resize(kBlock * U_);
+    s->heal.resize(kBlock * U_ + 8);
     for (int k = 0; k < 2; ++k) {
       s->pending[k].resize(kBlock * U_);
       s->next[k].resize(kBlock * U_);
@@ -340,6 +351,11 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
     const float dx = ux[tgt] - x, dy = uy[tgt] - y, d2 = std::fma(dy, dy, dx * dx);
     if (alive[tgt] && (d2 < sight2 || tgt == attacker) && d2 <= reach2[tgt]) return;  // still in weapon range
   }
+  if (A_ >= 8) {
+    tgt = static_cast<int16_t>(best_ally(s, e, r, u, attacker));
+    return;
+  }
+  // few allies: the same rule, one ally at a time
   int best = -1, best_rank = -1;
   float best_d2 = 0;
   for (int v = 0; v < A_; ++v) {
@@ -355,6 +371,61 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
     }
   }
   tgt = static_cast<int16_t>(best);
+}
+
+// The best candidate ally for enemy u, 8 allies at a time: rank = 2 * (armed or healing) + (in
+// weapon range) for hittable living allies in sight (or the attacker), -1 otherwise; then the
+// highest rank, the smallest d2 among it, the lowest slot among those (the scalar scan's order).
+int CombatSim::best_ally(const Scratch& s, int e, int r, int u, int attacker) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const UnitStats& st = *map_.slot_stats[u];
+  const int Apad = (A_ + 7) / 8 * 8, chunks = Apad / 8;
+  const __m256 vx = _mm256_set1_ps(unit_x_[o + u]), vy = _mm256_set1_ps(unit_y_[o + u]);
+  const __m256 sight2 = _mm256_set1_ps(st.sight * st.sight);
+  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), minus1 = _mm256_set1_epi32(-1);
+  const __m256i vatt = _mm256_set1_epi32(attacker);
+  const float* reach2 = &slot_reach2_[static_cast<size_t>(u) * U_];
+  const int32_t* hits = &slot_hits_ally_[static_cast<size_t>(u) * Apad];
+  __m256i rank[4];  // (chunks, 8) A <= 32
+  __m256 d2[4];
+  __m256i top = minus1;
+  for (int c = 0; c < chunks; ++c) {
+    const int v = c * 8;
+    const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(&unit_x_[o + v]), vx);
+    const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(&unit_y_[o + v]), vy);
+    d2[c] = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+    const __m256i alive = _mm256_cmpgt_epi32(
+        _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_alive_[o + v]))), _mm256_setzero_si256());
+    const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2[c], sight2, _CMP_LT_OQ)),
+                                         _mm256_cmpeq_epi32(_mm256_add_epi32(lane, _mm256_set1_epi32(v)), vatt));
+    const __m256i cand = _mm256_and_si256(_mm256_and_si256(alive, seen), _mm256_load_si256(reinterpret_cast<const __m256i*>(hits + v)));
+    const __m256i healing = _mm256_cmpgt_epi32(
+        _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&s.heal[r * U_ + v]))), minus1);
+    const __m256i threat = _mm256_or_si256(_mm256_andnot_si256(_mm256_load_si256(reinterpret_cast<const __m256i*>(&ally_healer_[v])), minus1), healing);
+    const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(d2[c], _mm256_loadu_ps(reach2 + v), _CMP_LE_OQ));
+    // rank = 2 * threat + inr for candidates (masks are -1): -(threat + threat + inr)
+    const __m256i rk = _mm256_sub_epi32(_mm256_setzero_si256(), _mm256_add_epi32(_mm256_add_epi32(threat, threat), inr));
+    rank[c] = _mm256_blendv_epi8(minus1, rk, cand);
+    top = _mm256_max_epi32(top, rank[c]);
+  }
+  alignas(32) int32_t lanes_i[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(lanes_i), top);
+  const int best_rank = *std::max_element(lanes_i, lanes_i + 8);
+  if (best_rank < 0) return -1;
+  const __m256i vtop = _mm256_set1_epi32(best_rank);
+  const __m256 inf = _mm256_set1_ps(INFINITY);
+  __m256 near = inf;
+  for (int c = 0; c < chunks; ++c)
+    near = _mm256_min_ps(near, _mm256_blendv_ps(inf, d2[c], _mm256_castsi256_ps(_mm256_cmpeq_epi32(rank[c], vtop))));
+  alignas(32) float lanes_f[8];
+  _mm256_store_ps(lanes_f, near);
+  const __m256 vnear = _mm256_set1_ps(*std::min_element(lanes_f, lanes_f + 8));
+  for (int c = 0; c < chunks; ++c) {
+    const __m256 m = _mm256_and_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(rank[c], vtop)), _mm256_cmp_ps(d2[c], vnear, _CMP_EQ_OQ));
+    const int bits = _mm256_movemask_ps(m);
+    if (bits) return c * 8 + std::countr_zero(static_cast<unsigned>(bits));
+  }
+  return -1;
 }
 
 void CombatSim::decide(Scratch& s, int e, int r) {

@@ -99,6 +99,7 @@ class CombatSim {
   void engage(Scratch& s, int e, int r, int u, int t, bool heal);
   void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
   void acquire_target(Scratch& s, int e, int r, int u);
+  int best_ally(const Scratch& s, int e, int r, int u, int attacker) const;
   void fire_and_heal(Scratch& s, int e, int r);
   void hit(int e, int t, float damage, int by);
   void deaths(int e);
@@ -132,6 +133,8 @@ class CombatSim {
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
   Buffer<uint8_t> slot_layer_;
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
+  Buffer<int32_t> slot_hits_ally_;  // (U, A rounded up to 8) -1: ally v exists and u's weapon hits its layer
+  Buffer<int32_t> ally_healer_;     // (A rounded up to 8) -1: ally v is a healer
 
   // Unit state (E, U)
   Buffer<float> unit_x_, unit_y_, unit_hp_, unit_shield_, unit_energy_, unit_cooldown_, unit_goal_x_, unit_goal_y_;
