@@ -19,6 +19,18 @@ constexpr float kMapMax = static_cast<float>(kMapSize);
 float clamp_map(float v) { return v < 0 ? 0 : v > kMapMax ? kMapMax : v; }
 int chebyshev(int a, int b) { return std::max(std::abs(a % 32 - b % 32), std::abs(a / 32 - b / 32)); }
 
+// clamp_map on 8 lanes with the scalar's selects (v < 0 -> 0, v > 32 -> 32, else v; keeps -0.0)
+__m256 clamp_map8(__m256 v, __m256 zero, __m256 top) {
+  v = _mm256_blendv_ps(v, zero, _mm256_cmp_ps(v, zero, _CMP_LT_OQ));
+  return _mm256_blendv_ps(v, top, _mm256_cmp_ps(v, top, _CMP_GT_OQ));
+}
+// lanes 0..n-1 set (n may exceed 8)
+__m256i lanes_below(int n) { return _mm256_cmpgt_epi32(_mm256_set1_epi32(n), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)); }
+// 8 alive bytes as lane masks
+__m256i alive8(const uint8_t* a) {
+  return _mm256_cmpgt_epi32(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a))), _mm256_setzero_si256());
+}
+
 }  // namespace
 
 // A queued terrain query: unit u of block row r wants to move by the displacement of `stage`
@@ -50,8 +62,11 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       A_(map_.n_agents), N_(map_.n_enemies), U_(map_.n_units), K_(map_.n_actions), env_offset_(env_offset) {
   const size_t EU = static_cast<size_t>(E_) * U_;
   MATGAT_CHECK(A_ <= 32, "smac:", map_.def->name, ": ", A_, " agents, at most 32 (graph rows are 32-bit masks)");
-  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_})
-    b->resize(U_);
+  const int Upad = (U_ + 7) / 8 * 8;  // per-slot arrays padded (zeros) for 8-wide reads
+  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_,
+                           &slot_hp_regen_})
+    b->resize(Upad);
+  for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_}) b->resize(Upad);
   slot_layer_.resize(U_);
   slot_reach2_.resize(static_cast<size_t>(U_) * U_ + 8);  // + 8: 8-wide reads of the last row
   for (int u = 0; u < U_; ++u) {
@@ -63,7 +78,15 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     slot_hp_max_[u] = s.hp_max;
     slot_shield_max_[u] = s.shield_max;
     slot_layer_[u] = s.layer;
+    slot_hp_regen_[u] = s.hp_regen;
+    slot_ground_[u] = s.layer != kLayerAir ? -1 : 0;
+    slot_scene_off_[u] = s.cliff_walker ? kMapSize * kMapSize : 0;
+    slot_healer_[u] = s.healer ? -1 : 0;
   }
+  // clearance of the ground and walker scenes, one table for the 8-wide gathers
+  clear_tab_.resize(2 * kMapSize * kMapSize);
+  for (int k = 0; k < 2; ++k)
+    for (int c = 0; c < kMapSize * kMapSize; ++c) clear_tab_[k * kMapSize * kMapSize + c] = terrain_->clearance(static_cast<SceneKind>(k), c);
   for (int u = 0; u < U_; ++u)
     for (int v = 0; v < U_; ++v) {
       const float reach = slot_range_[u] + kRangeSlack + slot_radius_[u] + slot_radius_[v];
@@ -86,7 +109,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   unit_order_.resize(EU);
   unit_target_.resize(EU);
   unit_hit_by_.resize(EU);
-  unit_calm_.resize(EU);
+  unit_calm_.resize(EU + 8);
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
   agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
   agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
@@ -592,14 +615,19 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
 
 void CombatSim::deaths(int e) {
   const size_t o = static_cast<size_t>(e) * U_;
-  for (int u = 0; u < U_; ++u) {
-    if (!unit_alive_[o + u] || unit_hp_[o + u] > 0) continue;
-    unit_alive_[o + u] = 0;
-    unit_hp_[o + u] = 0;
-    unit_shield_[o + u] = 0;
-    unit_order_[o + u] = kOrderIdle;
-    unit_target_[o + u] = -1;
-    unit_hit_by_[o + u] = -1;
+  for (int u0 = 0; u0 < U_; u0 += 8) {
+    // living units whose hp is not above 0 (8 at a time; NaN counts as dead, as !(hp > 0))
+    const __m256 gone = _mm256_cmp_ps(_mm256_loadu_ps(&unit_hp_[o + u0]), _mm256_setzero_ps(), _CMP_NGT_UQ);
+    const __m256i m = _mm256_and_si256(_mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0])), _mm256_castps_si256(gone));
+    for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(m))); bits; bits &= bits - 1) {
+      const size_t k = o + u0 + std::countr_zero(bits);
+      unit_alive_[k] = 0;
+      unit_hp_[k] = 0;
+      unit_shield_[k] = 0;
+      unit_order_[k] = kOrderIdle;
+      unit_target_[k] = -1;
+      unit_hit_by_[k] = -1;
+    }
   }
 }
 
@@ -685,24 +713,39 @@ void CombatSim::separation(Scratch& s, int e, int r) {
 void CombatSim::displace_block(Scratch& s, int b0, int b1) {
   s.n_pending[0] = s.n_pending[1] = 0;
   s.block_e0 = b0;
+  const __m256 zero = _mm256_setzero_ps(), top = _mm256_set1_ps(kMapMax);
+  const __m256i cell_max = _mm256_set1_epi32(kMapSize - 1);
   for (int e = b0; e < b1; ++e) {
     const int r = e - b0;
     const size_t o = static_cast<size_t>(e) * U_;
-    for (int u = 0; u < U_; ++u) {
-      const float dx = s.mv_x[r * U_ + u], dy = s.mv_y[r * U_ + u];
-      if ((dx == 0 && dy == 0) || !unit_alive_[o + u]) continue;
-      const UnitStats& st = *map_.slot_stats[u];
-      if (st.layer != kLayerAir) {
-        const int scene = st.cliff_walker ? 1 : 0;
-        const float len2 = std::fma(dy, dy, dx * dx);
-        const float clear = terrain_->clearance(static_cast<SceneKind>(scene), Terrain::cell(unit_x_[o + u], unit_y_[o + u]));
-        if (!(len2 < clear * clear)) {
-          s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, dx, dy};
-          continue;
-        }
+    const float* mx = &s.mv_x[r * U_];
+    const float* my = &s.mv_y[r * U_];
+    // 8 units at a time: living movers; ground moves longer than their cell's clearance need a ray
+    for (int u0 = 0; u0 < U_; u0 += 8) {
+      const __m256 dx = _mm256_loadu_ps(mx + u0), dy = _mm256_loadu_ps(my + u0);
+      const __m256 still = _mm256_and_ps(_mm256_cmp_ps(dx, zero, _CMP_EQ_OQ), _mm256_cmp_ps(dy, zero, _CMP_EQ_OQ));
+      const __m256i move = _mm256_andnot_si256(_mm256_castps_si256(still),
+                                               _mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0])));
+      if (_mm256_testz_si256(move, move)) continue;
+      float* px = &unit_x_[o + u0];
+      float* py = &unit_y_[o + u0];
+      const __m256 x = _mm256_loadu_ps(px), y = _mm256_loadu_ps(py);
+      const __m256i ground = _mm256_and_si256(move, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_ground_[u0])));
+      const __m256i ci = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(x), _mm256_setzero_si256()), cell_max);
+      const __m256i cj = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(y), _mm256_setzero_si256()), cell_max);
+      const __m256i idx = _mm256_add_epi32(_mm256_add_epi32(_mm256_slli_epi32(cj, 5), ci),
+                                           _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_scene_off_[u0])));
+      const __m256 clear = _mm256_mask_i32gather_ps(zero, clear_tab_.data(), idx, _mm256_castsi256_ps(ground), 4);
+      const __m256 len2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+      const __m256i ray = _mm256_andnot_si256(_mm256_castps_si256(_mm256_cmp_ps(len2, _mm256_mul_ps(clear, clear), _CMP_LT_OQ)), ground);
+      const __m256i free = _mm256_andnot_si256(ray, move);
+      _mm256_maskstore_ps(px, free, clamp_map8(_mm256_add_ps(x, dx), zero, top));
+      _mm256_maskstore_ps(py, free, clamp_map8(_mm256_add_ps(y, dy), zero, top));
+      for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(ray))); bits; bits &= bits - 1) {
+        const int u = u0 + std::countr_zero(bits);
+        const int scene = slot_scene_off_[u] ? 1 : 0;
+        s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, mx[u], my[u]};
       }
-      unit_x_[o + u] = clamp_map(unit_x_[o + u] + dx);
-      unit_y_[o + u] = clamp_map(unit_y_[o + u] + dy);
     }
   }
   for (int scene = 0; scene < 2; ++scene)
@@ -755,17 +798,39 @@ void CombatSim::flush_rays(Scratch& s, SceneKind scene) {
   s.n_pending[scene] = n_next;
 }
 
+// Per loop, 8 units at a time (living units of env e only; masked stores leave the others):
+// cooldown - 1, calm + 1, shield regen after the delay, zerg hp regen, medivac energy.
 void CombatSim::regenerate(int e) {
   const size_t o = static_cast<size_t>(e) * U_;
-  for (int u = 0; u < U_; ++u) {
-    if (!unit_alive_[o + u]) continue;
-    const UnitStats& st = *map_.slot_stats[u];
-    if (unit_cooldown_[o + u] > 0) unit_cooldown_[o + u] -= 1;
-    if (unit_calm_[o + u] < (1 << 20)) unit_calm_[o + u]++;
-    if (st.shield_max > 0 && unit_calm_[o + u] >= kShieldDelayLoops && unit_shield_[o + u] < st.shield_max)
-      unit_shield_[o + u] = std::min(st.shield_max, unit_shield_[o + u] + kShieldRegen);
-    if (st.hp_regen > 0 && unit_hp_[o + u] < st.hp_max) unit_hp_[o + u] = std::min(st.hp_max, unit_hp_[o + u] + st.hp_regen);
-    if (st.healer) unit_energy_[o + u] = std::min(kEnergyMax, unit_energy_[o + u] + kEnergyRegen);
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
+  const __m256 shield_regen = _mm256_set1_ps(kShieldRegen), energy_regen = _mm256_set1_ps(kEnergyRegen);
+  const __m256 energy_max = _mm256_set1_ps(kEnergyMax);
+  const __m256i calm_cap = _mm256_set1_epi32(1 << 20), delay = _mm256_set1_epi32(kShieldDelayLoops - 1);
+  for (int u0 = 0; u0 < U_; u0 += 8) {
+    const __m256i m = _mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0]));
+    if (_mm256_testz_si256(m, m)) continue;
+    float* cd = &unit_cooldown_[o + u0];
+    const __m256 c = _mm256_loadu_ps(cd);
+    _mm256_maskstore_ps(cd, m, _mm256_blendv_ps(c, _mm256_sub_ps(c, one), _mm256_cmp_ps(c, zero, _CMP_GT_OQ)));
+    int32_t* cl = &unit_calm_[o + u0];
+    const __m256i calm0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(cl));
+    const __m256i calm = _mm256_sub_epi32(calm0, _mm256_cmpgt_epi32(calm_cap, calm0));
+    _mm256_maskstore_epi32(cl, m, calm);
+    const __m256 shmax = _mm256_loadu_ps(&slot_shield_max_[u0]);
+    float* sh = &unit_shield_[o + u0];
+    const __m256 sv = _mm256_loadu_ps(sh);
+    const __m256 regen_sh = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(shmax, zero, _CMP_GT_OQ), _mm256_cmp_ps(sv, shmax, _CMP_LT_OQ)),
+                                          _mm256_castsi256_ps(_mm256_cmpgt_epi32(calm, delay)));
+    _mm256_maskstore_ps(sh, m, _mm256_blendv_ps(sv, _mm256_min_ps(_mm256_add_ps(sv, shield_regen), shmax), regen_sh));
+    const __m256 hpmax = _mm256_loadu_ps(&slot_hp_max_[u0]), hr = _mm256_loadu_ps(&slot_hp_regen_[u0]);
+    float* hp = &unit_hp_[o + u0];
+    const __m256 hv = _mm256_loadu_ps(hp);
+    const __m256 regen_hp = _mm256_and_ps(_mm256_cmp_ps(hr, zero, _CMP_GT_OQ), _mm256_cmp_ps(hv, hpmax, _CMP_LT_OQ));
+    _mm256_maskstore_ps(hp, m, _mm256_blendv_ps(hv, _mm256_min_ps(_mm256_add_ps(hv, hr), hpmax), regen_hp));
+    const __m256i heal = _mm256_and_si256(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_healer_[u0])));
+    if (_mm256_testz_si256(heal, heal)) continue;
+    float* en = &unit_energy_[o + u0];
+    _mm256_maskstore_ps(en, heal, _mm256_min_ps(_mm256_add_ps(_mm256_loadu_ps(en), energy_regen), energy_max));
   }
 }
 

@@ -132,6 +132,11 @@ class CombatSim {
   // Per-slot constants (U)
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
   Buffer<uint8_t> slot_layer_;
+  Buffer<float> slot_hp_regen_;   // (U rounded up to 8) zerg hp per loop
+  Buffer<int32_t> slot_ground_;   // (U rounded up to 8) -1: moves through a terrain scene (not air)
+  Buffer<int32_t> slot_scene_off_;  // (U rounded up to 8) offset of the unit's scene in clear_tab_
+  Buffer<int32_t> slot_healer_;   // (U rounded up to 8) -1: medivac
+  Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
   Buffer<int32_t> slot_hits_ally_;  // (U, A rounded up to 8) -1: ally v exists and u's weapon hits its layer
   Buffer<int32_t> ally_healer_;     // (A rounded up to 8) -1: ally v is a healer
