@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 
 #include "kernels/distributions.h"
 #include "kernels/distributions_simd.h"

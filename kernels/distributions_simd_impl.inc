@@ -4,6 +4,13 @@
 // vectors; availability is a lane mask built from the uint8 mask row (and the row's tail), so
 // unavailable lanes are never branched on: they are loaded as 0, excluded from the max and the
 // sum by selects, and written as exactly 0 (probabilities) or kMaskedLogit (log-probabilities).
+// Rows of up to kGroupMaxNv vectors go four at a time (a group): the four rows' max, sum and log
+// reductions are independent chains the core overlaps (one row alone is a chain of dependent
+// horizontal reductions, ~150 cycles for 36 logits), and exp(z - max) is kept in registers for
+// the probabilities (p = e / Σe: one exp per entry, not two). Wider rows go one at a time
+// (the *_by_row kernels). Each row's arithmetic is the same in every group slot (vhsum4 and
+// vhmax4 reduce each of their four vectors by the same tree), so results do not depend on how
+// [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
 // The references are kernels/ref/distributions_ref.h.
 
 // the lanes of vector v of a row that exist (< K) and are available
@@ -41,7 +48,7 @@ inline float row_lse(float* e, const float* z, const uint8_t* mrow, const Row& r
   return m + logf(vhsum(vs));
 }
 
-void softmax_forward_impl(float* p, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
+void softmax_forward_by_row(float* p, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
@@ -56,7 +63,7 @@ void softmax_forward_impl(float* p, const float* z, const uint8_t* mask, int32_t
   }
 }
 
-void softmax_backward_impl(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1) {
+void softmax_backward_by_row(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
@@ -74,7 +81,7 @@ void softmax_backward_impl(float* dz, const float* dp, const float* p, int32_t K
   }
 }
 
-void log_softmax_forward_impl(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
+void log_softmax_forward_by_row(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
@@ -88,7 +95,7 @@ void log_softmax_forward_impl(float* logp, const float* z, const uint8_t* mask, 
   }
 }
 
-void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
+void log_softmax_backward_by_row(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
                                int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
@@ -105,7 +112,7 @@ void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp,
   }
 }
 
-void categorical_forward_impl(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_by_row(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
@@ -130,23 +137,300 @@ void categorical_forward_impl(float* logp_a, float* entropy, float* probs, const
   }
 }
 
-void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+
+// ---- four rows at a time ----
+
+constexpr int kGroupRows = 4;
+
+// lanes() / avail_lanes() for a row of NV vectors known at compile time (NV = 0: r.nv)
+template <int NV>
+inline int lanes_nv(const Row& r, int v) {
+  return v + 1 < (NV ? NV : r.nv) ? kW : r.tail;
+}
+template <int NV>
+inline Mask avail_lanes_nv(const uint8_t* mrow, const Row& r, int v) {
+  return mrow ? mask_bytes(mrow + v * kW, lanes_nv<NV>(r, v)) : mask_n(lanes_nv<NV>(r, v));
+}
+constexpr int kGroupMaxNv = 5;  // AVX-512: K <= 80, AVX2: K <= 40
+
+// rows i .. i + n - 1 (n <= 4); slots >= n repeat row i (computed, never written)
+struct Group {
+  int64_t o[kGroupRows];  // row offsets (row · K)
+  int n;
+};
+inline Group group_at(int32_t i, int32_t r1, int32_t K) {
+  Group g;
+  g.n = r1 - i < kGroupRows ? int(r1 - i) : kGroupRows;
+  for (int s = 0; s < kGroupRows; ++s) g.o[s] = int64_t(s < g.n ? i + s : i) * K;
+  return g;
+}
+
+// Software prefetch of the rows a prefetch distance ahead of a group, for each array a kernel
+// streams: at the PPO batch (86,400 rows) the hardware prefetchers alone keep 4-6 interleaved
+// streams at ~9 GB/s, a quarter of the measured triad bandwidth.
+constexpr int32_t kPrefetchRows = 32;
+template <typename T>
+inline void prefetch_rows(const T* a, int32_t i, int32_t r1, int32_t K, int32_t n) {
+  const int32_t p = i + kPrefetchRows;
+  if (!a || p >= r1) return;
+  const char* b = reinterpret_cast<const char*>(a + int64_t(p) * K);
+  const char* e = reinterpret_cast<const char*>(a + int64_t(p + n < r1 ? p + n : r1) * K);
+  for (; b < e; b += 64) _mm_prefetch(b, _MM_HINT_T0);
+}
+
+// exp(z - max) of a group's rows over their available lanes, and the rows' log-sum-exp; the
+// per-row scalars live in lanes 0..3 of vectors (no round trip through memory)
+template <int NV>
+struct GroupExp {
+  Mask a[kGroupRows][NV];  // available lanes (none in a row with nothing available)
+  V x[kGroupRows][NV];     // z - max
+  V e[kGroupRows][NV];     // exp(z - max) on available lanes, 0 elsewhere
+  V lsum, inv, lse;        // lane s: log Σe, 1 / Σe, max + log Σe of row s
+  int empty;               // bit s: row s has nothing available (lse = -inf)
+};
+template <int NV>
+inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, const Row& r, const Group& gr) {
+  V mx[kGroupRows];
+  for (int s = 0; s < kGroupRows; ++s) {
+    const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
+    mx[s] = vset1(-INFINITY);
+    for (int v = 0; v < NV; ++v) {
+      G.a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
+      G.x[s][v] = vselect(G.a[s][v], vload_m(z + gr.o[s] + v * kW, G.a[s][v]), vset1(-INFINITY));
+      mx[s] = vmax(mx[s], G.x[s][v]);
+    }
+  }
+  const V m = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
+  G.empty = ~mask_bits(vgt(m, vset1(-INFINITY))) & ((1 << kGroupRows) - 1);
+  V vs[kGroupRows];
+  for (int s = 0; s < kGroupRows; ++s) {
+    const V vm = vbroadcast_lane(m, s);
+    vs[s] = vzero();
+    for (int v = 0; v < NV; ++v) {
+      G.x[s][v] = vsub(G.x[s][v], vm);
+      G.e[s][v] = vkeep(vexp(G.x[s][v]), G.a[s][v]);
+      vs[s] = vadd(vs[s], G.e[s][v]);
+    }
+  }
+  // the four logs and reciprocals in one vector each (lanes beyond the group's rows are unused)
+  const V sum = vselect(mask_n(kGroupRows), vhsum4_v(vs[0], vs[1], vs[2], vs[3]), vset1(1.f));
+  G.lsum = vlog(sum);
+  G.inv = vdiv(vset1(1.f), sum);
+  G.lse = vadd(m, G.lsum);
+  for (int s = 0; s < kGroupRows; ++s)
+    if (G.empty >> s & 1)
+      for (int v = 0; v < NV; ++v) G.a[s][v] = mask_n(0);
+}
+
+template <int NV>
+void softmax_forward_groups(float* p, const float* z, const uint8_t* mask, const Row& r, int32_t r0, int32_t r1) {
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, r.K);
+    prefetch_rows(z, i, r1, r.K, kGroupRows);
+    prefetch_rows(mask, i, r1, r.K, kGroupRows);
+    prefetch_rows(p, i, r1, r.K, kGroupRows);
+    GroupExp<NV> G;
+    group_exp(G, z, mask, r, gr);
+    for (int s = 0; s < gr.n; ++s) {
+      const V vi = vbroadcast_lane(G.inv, s);
+      for (int v = 0; v < NV; ++v)
+        vstore_m(p + gr.o[s] + v * kW, vkeep(vmul(G.e[s][v], vi), G.a[s][v]), mask_n(lanes_nv<NV>(r, v)));
+    }
+  }
+}
+
+template <int NV>
+void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t r0,
+                                int32_t r1) {
+  const V masked = vset1(kMaskedLogit);
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, r.K);
+    prefetch_rows(z, i, r1, r.K, kGroupRows);
+    prefetch_rows(mask, i, r1, r.K, kGroupRows);
+    prefetch_rows(logp, i, r1, r.K, kGroupRows);
+    GroupExp<NV> G;
+    group_exp(G, z, mask, r, gr);
+    for (int s = 0; s < gr.n; ++s) {
+      const V vl = vbroadcast_lane(G.lsum, s);
+      for (int v = 0; v < NV; ++v)
+        vstore_m(logp + gr.o[s] + v * kW, vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), mask_n(lanes_nv<NV>(r, v)));
+    }
+  }
+}
+
+template <int NV>
+void categorical_forward_groups(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+                                const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, r.K);
+    prefetch_rows(z, i, r1, r.K, kGroupRows);
+    prefetch_rows(mask, i, r1, r.K, kGroupRows);
+    prefetch_rows(probs, i, r1, r.K, kGroupRows);
+    GroupExp<NV> G;
+    group_exp(G, z, mask, r, gr);
+    // p = e / Σe, H = -Σ p·(z - lse) over available lanes (none: p = 0, H = 0)
+    V vh[kGroupRows];
+    for (int s = 0; s < kGroupRows; ++s) {
+      const V vi = vbroadcast_lane(G.inv, s), vl = vbroadcast_lane(G.lsum, s);
+      vh[s] = vzero();
+      for (int v = 0; v < NV; ++v) {
+        const V pv = vkeep(vmul(G.e[s][v], vi), G.a[s][v]);
+        vh[s] = vfma(pv, vkeep(vsub(G.x[s][v], vl), G.a[s][v]), vh[s]);
+        if (s < gr.n) vstore_m(probs + gr.o[s] + v * kW, pv, mask_n(lanes_nv<NV>(r, v)));
+      }
+    }
+    const V h = vhsum4_v(vh[0], vh[1], vh[2], vh[3]);
+    for (int s = 0; s < gr.n; ++s) {
+      if (entropy) entropy[i + s] = -vlane(h, s);
+      if (logp_a) {
+        const int32_t act = actions[i + s];
+        const bool ok = (!mask || mask[gr.o[s] + act]) && !(G.empty >> s & 1);
+        logp_a[i + s] = ok ? z[gr.o[s] + act] - vlane(G.lse, s) : kMaskedLogit;
+      }
+    }
+  }
+}
+
+template <int NV>
+void softmax_backward_groups(float* dz, const float* dp, const float* p, const Row& r, int32_t r0, int32_t r1) {
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, r.K);
+    prefetch_rows(p, i, r1, r.K, kGroupRows);
+    prefetch_rows(dp, i, r1, r.K, kGroupRows);
+    prefetch_rows(dz, i, r1, r.K, kGroupRows);
+    // dot_s = Σ p·dp per row, then dz += p ⊙ (dp - dot)
+    V pv[kGroupRows][NV], dv[kGroupRows][NV], vd[kGroupRows];
+    for (int s = 0; s < kGroupRows; ++s) {
+      vd[s] = vzero();
+      for (int v = 0; v < NV; ++v) {
+        const Mask t = mask_n(lanes_nv<NV>(r, v));
+        pv[s][v] = vload_m(p + gr.o[s] + v * kW, t);
+        dv[s][v] = vload_m(dp + gr.o[s] + v * kW, t);
+        vd[s] = vfma(pv[s][v], dv[s][v], vd[s]);
+      }
+    }
+    const V dot = vhsum4_v(vd[0], vd[1], vd[2], vd[3]);
+    for (int s = 0; s < gr.n; ++s) {
+      const V vdot = vbroadcast_lane(dot, s);
+      for (int v = 0; v < NV; ++v) {
+        const Mask t = mask_n(lanes_nv<NV>(r, v));
+        float* d = dz + gr.o[s] + v * kW;
+        vstore_m(d, vfma(pv[s][v], vsub(dv[s][v], vdot), vload_m(d, t)), t);
+      }
+    }
+  }
+}
+
+template <int NV>
+void log_softmax_backward_groups(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, const Row& r,
+                                 int32_t r0, int32_t r1) {
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, r.K);
+    prefetch_rows(dlogp, i, r1, r.K, kGroupRows);
+    prefetch_rows(logp, i, r1, r.K, kGroupRows);
+    prefetch_rows(mask, i, r1, r.K, kGroupRows);
+    prefetch_rows(dz, i, r1, r.K, kGroupRows);
+    // sum_s = Σ dlogp over available lanes, then dz += dlogp - exp(logp)·sum there
+    Mask a[kGroupRows][NV];
+    V g[kGroupRows][NV], vs[kGroupRows];
+    for (int s = 0; s < kGroupRows; ++s) {
+      const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
+      vs[s] = vzero();
+      for (int v = 0; v < NV; ++v) {
+        a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
+        g[s][v] = vload_m(dlogp + gr.o[s] + v * kW, a[s][v]);
+        vs[s] = vadd(vs[s], g[s][v]);
+      }
+    }
+    const V sum = vhsum4_v(vs[0], vs[1], vs[2], vs[3]);
+    for (int s = 0; s < gr.n; ++s) {
+      const V vsum = vbroadcast_lane(sum, s);
+      for (int v = 0; v < NV; ++v) {
+        float* d = dz + gr.o[s] + v * kW;
+        const V gv = vfnma(vexp(vload_m(logp + gr.o[s] + v * kW, a[s][v])), vsum, g[s][v]);
+        vstore_m(d, vadd(vload_m(d, a[s][v]), gv), a[s][v]);
+      }
+    }
+  }
+}
+
+// f(std::integral_constant<int, nv>) for row widths a group holds; false for wider rows
+template <typename F>
+bool with_group_width(int nv, F&& f) {
+  switch (nv) {
+    case 1: f(std::integral_constant<int, 1>{}); return true;
+    case 2: f(std::integral_constant<int, 2>{}); return true;
+    case 3: f(std::integral_constant<int, 3>{}); return true;
+    case 4: f(std::integral_constant<int, 4>{}); return true;
+    case 5: f(std::integral_constant<int, 5>{}); return true;
+    default: return false;
+  }
+}
+static_assert(kGroupMaxNv == 5, "with_group_width lists widths 1..kGroupMaxNv");
+
+void softmax_forward_impl(float* p, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
+  if (!with_group_width(r.nv, [&](auto nv) { softmax_forward_groups<decltype(nv)::value>(p, z, mask, r, r0, r1); }))
+    softmax_forward_by_row(p, z, mask, K, r0, r1);
+}
+void softmax_backward_impl(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1) {
+  const Row r = row_of(K);
+  if (!with_group_width(r.nv, [&](auto nv) { softmax_backward_groups<decltype(nv)::value>(dz, dp, p, r, r0, r1); }))
+    softmax_backward_by_row(dz, dp, p, K, r0, r1);
+}
+void log_softmax_forward_impl(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
+  const Row r = row_of(K);
+  if (!with_group_width(r.nv, [&](auto nv) { log_softmax_forward_groups<decltype(nv)::value>(logp, z, mask, r, r0, r1); }))
+    log_softmax_forward_by_row(logp, z, mask, K, r0, r1);
+}
+void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
+                               int32_t r0, int32_t r1) {
+  const Row r = row_of(K);
+  if (!with_group_width(r.nv,
+                        [&](auto nv) { log_softmax_backward_groups<decltype(nv)::value>(dz, dlogp, logp, mask, r, r0, r1); }))
+    log_softmax_backward_by_row(dz, dlogp, logp, mask, K, r0, r1);
+}
+void categorical_forward_impl(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+                              const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+  const Row r = row_of(K);
+  if (!with_group_width(r.nv, [&](auto nv) {
+        categorical_forward_groups<decltype(nv)::value>(logp_a, entropy, probs, z, mask, actions, r, r0, r1);
+      }))
+    categorical_forward_by_row(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
+}
+
+// dz += -ga·p - gh·p·(log p + H) + ga·onehot(action), where p > 0; rows one at a time (no
+// reduction: rows are independent, the core overlaps them), the onehot folded into the vector;
+// NV = 0: the row width is not a compile-time constant
+template <int NV>
+void categorical_backward_rows(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
+                               const float* entropy, const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
+  const int32_t K = r.K;
+  const int nv = NV ? NV : r.nv;
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
+    prefetch_rows(probs, i, r1, K, 1);
+    prefetch_rows(dz, i, r1, K, 1);
     const float ga = dlogp_a ? dlogp_a[i] : 0.f;
     const float gh = dentropy ? dentropy[i] : 0.f;
-    // dz += -ga·p - gh·p·(log p + H) where p > 0; the onehot part ga is added below
+    const int act = actions ? actions[i] : -1;  // (no action: no onehot lane)
     const V vga = vset1(ga), vgh = vset1(gh), vH = vset1(entropy ? entropy[i] : 0.f);
-    for (int v = 0; v < r.nv; ++v) {
-      const Mask t = mask_n(lanes(r, v));
+    for (int v = 0; v < nv; ++v) {
+      const Mask t = mask_n(lanes_nv<NV>(r, v));
       const V p = vload_m(probs + o + v * kW, t);
       const Mask pos = vgt(p, vzero());
       const V lg = vlog(vselect(pos, p, vset1(1.f)));
       const V g = vmul(p, vfma(vgh, vadd(lg, vH), vga));  // p·(ga + gh·(log p + H))
-      vstore_m(dz + o + v * kW, vsub(vload_m(dz + o + v * kW, t), vkeep(g, pos)), t);
+      const V d = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
+      vstore_m(dz + o + v * kW, vadd(vload_m(dz + o + v * kW, t), vkeep(d, pos)), t);
     }
-    if (actions && probs[o + actions[i]] > 0.f) dz[o + actions[i]] += ga;
   }
+}
+void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
+                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+  const Row r = row_of(K);
+  if (!with_group_width(r.nv, [&](auto nv) {
+        categorical_backward_rows<decltype(nv)::value>(dz, dlogp_a, dentropy, probs, entropy, actions, r, r0, r1);
+      }))
+    categorical_backward_rows<0>(dz, dlogp_a, dentropy, probs, entropy, actions, r, r0, r1);
 }

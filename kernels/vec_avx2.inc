@@ -48,6 +48,28 @@ inline float vhmax(V v) {
   const __m128 t = _mm_max_ps(s, _mm_movehl_ps(s, s));
   return _mm_cvtss_f32(_mm_max_ss(t, _mm_shuffle_ps(t, t, 1)));
 }
+// the horizontal maxima of four vectors at once, in lanes 0..3 of the result (the same reduction
+// tree for each of the four)
+inline V vhmax4_v(V a, V b, V c, V d) {
+  // per 128-bit half: [max(a0,a1), max(a2,a3), max(b0,b1), max(b2,b3)], then of the pairs
+  const V ab = _mm256_max_ps(_mm256_shuffle_ps(a, b, 0x88), _mm256_shuffle_ps(a, b, 0xDD));
+  const V cd = _mm256_max_ps(_mm256_shuffle_ps(c, d, 0x88), _mm256_shuffle_ps(c, d, 0xDD));
+  const V t = _mm256_max_ps(_mm256_shuffle_ps(ab, cd, 0x88), _mm256_shuffle_ps(ab, cd, 0xDD));  // a b c d per half
+  return _mm256_zextps128_ps256(_mm_max_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1)));
+}
+// vhsum4's sums in lanes 0..3 of the result (no round trip through memory)
+inline V vhsum4_v(V a, V b, V c, V d) {
+  const V t = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));  // per 128-bit half: a b c d
+  return _mm256_zextps128_ps256(_mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1)));
+}
+// lane s of v in every lane; lane s of v as a float
+inline V vbroadcast_lane(V v, int s) { return _mm256_permutevar8x32_ps(v, _mm256_set1_epi32(s)); }
+inline float vlane(V v, int s) { return _mm256_cvtss_f32(vbroadcast_lane(v, s)); }
+inline int mask_bits(Mask m) { return _mm256_movemask_ps(_mm256_castsi256_ps(m)); }
+// lane j alone (none when j is outside [0, kW))
+inline Mask lane_eq(int j) {
+  return _mm256_cmpeq_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(j));
+}
 // lanes k < n whose byte p[k] is non-zero (a uint8 availability mask); bytes >= n are not read
 inline Mask mask_bytes(const uint8_t* p, int n) {
   uint64_t bytes = 0;

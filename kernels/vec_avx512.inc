@@ -82,6 +82,33 @@ inline float vhmax(V v) {
   const __m128 t = _mm_max_ps(s, _mm_movehl_ps(s, s));
   return _mm_cvtss_f32(_mm_max_ss(t, _mm_shuffle_ps(t, t, 1)));
 }
+// the horizontal maxima of four vectors at once, in lanes 0..3 of the result (the same reduction
+// tree for each of the four, as vhsum4)
+inline V vhmax4_v(V a, V b, V c, V d) {
+  const V ab = _mm512_maskz_max_ps(kAllLanes, _mm512_shuffle_f32x4(a, b, 0x44), _mm512_shuffle_f32x4(a, b, 0xEE));
+  const V cd = _mm512_maskz_max_ps(kAllLanes, _mm512_shuffle_f32x4(c, d, 0x44), _mm512_shuffle_f32x4(c, d, 0xEE));
+  const V s = _mm512_maskz_max_ps(kAllLanes, _mm512_shuffle_f32x4(ab, cd, 0x88), _mm512_shuffle_f32x4(ab, cd, 0xDD));
+  V t = _mm512_maskz_max_ps(kAllLanes, s, _mm512_permute_ps(s, 0x4E));
+  t = _mm512_maskz_max_ps(kAllLanes, t, _mm512_permute_ps(t, 0xB1));
+  return _mm512_permutexvar_ps(_mm512_setr_epi32(0, 4, 8, 12, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), t);
+}
+// vhsum4's sums in lanes 0..3 of the result (no round trip through memory)
+inline V vhsum4_v(V a, V b, V c, V d) {
+  const V ab = _mm512_add_ps(_mm512_shuffle_f32x4(a, b, 0x44), _mm512_shuffle_f32x4(a, b, 0xEE));
+  const V cd = _mm512_add_ps(_mm512_shuffle_f32x4(c, d, 0x44), _mm512_shuffle_f32x4(c, d, 0xEE));
+  const V s = _mm512_add_ps(_mm512_shuffle_f32x4(ab, cd, 0x88), _mm512_shuffle_f32x4(ab, cd, 0xDD));
+  V t = _mm512_add_ps(s, _mm512_permute_ps(s, 0x4E));
+  t = _mm512_add_ps(t, _mm512_permute_ps(t, 0xB1));
+  return _mm512_permutexvar_ps(_mm512_setr_epi32(0, 4, 8, 12, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), t);
+}
+// lane s of v in every lane; lane s of v as a float
+inline V vbroadcast_lane(V v, int s) { return _mm512_permutexvar_ps(_mm512_set1_epi32(s), v); }
+inline float vlane(V v, int s) { return _mm512_cvtss_f32(vbroadcast_lane(v, s)); }
+inline int mask_bits(Mask m) { return int(m); }
+// lane j alone (none when j is outside [0, kW))
+inline Mask lane_eq(int j) {
+  return _mm512_cmpeq_epi32_mask(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15), _mm512_set1_epi32(j));
+}
 // lanes k < n whose byte p[k] is non-zero (a uint8 availability mask); bytes >= n are not read
 inline Mask mask_bytes(const uint8_t* p, int n) {
   return _mm_mask_cmpneq_epi8_mask(mask_n(n), _mm_maskz_loadu_epi8(mask_n(n), p), _mm_setzero_si128());

@@ -120,7 +120,8 @@ void bm_categorical(benchmark::State& st, int M, int K, bool reference) {
     }
     benchmark::DoNotOptimize(dz.data());
   }
-  set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 8));
+  // bytes: z, mask read; probs written (forward) and read back (backward); dz read + written
+  set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 4 + 8));
 }
 
 // masked log-softmax forward + backward (the decoder's action head at decode time)

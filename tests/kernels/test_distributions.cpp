@@ -179,7 +179,7 @@ void expect_dists_close(const DistOut& a, const DistOut& b, const std::string& t
 TEST(Distributions, SimdMatchesReferenceWithRemainders) {
   const int rows = 29;
   for (SimdLevel level : simd_levels())
-    for (int k : {36, 1, 7, 16, 17, 65})
+    for (int k : {36, 1, 7, 9, 16, 17, 40, 41, 65, 70, 80, 81, 100})
       for (bool masked : {true, false}) {
         const auto z = random_vec<float>(size_t(rows) * k, 61, -4, 4);
         const auto g = random_vec<float>(size_t(rows) * (k + 2), 62);
