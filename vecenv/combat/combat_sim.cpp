@@ -50,7 +50,7 @@ struct CombatSim::Scratch {
   Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache, zero between uses
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
-  Buffer<float> sep_x, sep_y, sep_r, sep_key;  // (U rounded up to 8) separation inputs, padded
+  Buffer<float> sep_key;  // (U rounded up to 8) separation: layer of a living unit, -1 dead or padding
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -67,7 +67,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
                            &slot_hp_regen_})
     b->resize(Upad);
   for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_}) b->resize(Upad);
-  slot_layer_.resize(U_);
+  slot_layer_.resize(Upad + 8);
   slot_reach2_.resize(static_cast<size_t>(U_) * U_ + 8);  // + 8: 8-wide reads of the last row
   for (int u = 0; u < U_; ++u) {
     const UnitStats& s = *map_.slot_stats[u];
@@ -138,7 +138,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
-    for (Buffer<float>* b : {&s->sep_x, &s->sep_y, &s->sep_r, &s->sep_key}) b->resize((U_ + 7) / 8 * 8);
+    s->sep_key.resize((U_ + 7) / 8 * 8);
     scratch_.push_back(std::move(s));
   }
 }
@@ -637,27 +637,23 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const size_t o = static_cast<size_t>(e) * U_;
   float* px = &s.mv_x[r * U_];
   float* py = &s.mv_y[r * U_];
-  for (int u = 0; u < U_; ++u) {
-    px[u] = 0;
-    py[u] = 0;
-  }
-  const float* x = &unit_x_[o];
+  const float* x = &unit_x_[o];  // (U + 8) reads past U are masked by key
   const float* y = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
   const float* sep = slot_sep_.data();
   const uint8_t* layer = slot_layer_.data();
-  // padded copies so 8-wide loads stay in bounds; key = layer of a living unit, -1 if dead
+  // key = layer of a living unit, -1 if dead or padding; pushes start at zero
   const int U = U_, Upad = (U + 7) / 8 * 8;
-  float* xs = s.sep_x.data();
-  float* ys = s.sep_y.data();
-  float* rs = s.sep_r.data();
+  const float* xs = x;
+  const float* ys = y;
+  const float* rs = sep;
   float* key = s.sep_key.data();
-  for (int j = 0; j < Upad; ++j) {
-    const bool in = j < U;
-    xs[j] = in ? x[j] : 0.0f;
-    ys[j] = in ? y[j] : 0.0f;
-    rs[j] = in ? sep[j] : 0.0f;
-    key[j] = in && alive[j] ? static_cast<float>(layer[j]) : -1.0f;
+  for (int j0 = 0; j0 < Upad; j0 += 8) {
+    const __m256i live = _mm256_and_si256(lanes_below(U - j0), alive8(alive + j0));
+    const __m256 lay = _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(layer + j0))));
+    _mm256_storeu_ps(key + j0, _mm256_blendv_ps(_mm256_set1_ps(-1.0f), lay, _mm256_castsi256_ps(live)));
+    _mm256_storeu_ps(px + j0, _mm256_setzero_ps());
+    _mm256_storeu_ps(py + j0, _mm256_setzero_ps());
   }
   const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
   const __m256 one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f), tiny = _mm256_set1_ps(1e-6f);
