@@ -675,8 +675,7 @@ void CombatSim::separation(Scratch& s, int e, int r) {
       if (j0 <= i) m = _mm256_and_ps(m, _mm256_castsi256_ps(_mm256_cmpgt_epi32(
                            _mm256_add_epi32(_mm256_set1_epi32(j0), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
                            _mm256_set1_epi32(i))));
-      if (_mm256_movemask_ps(m) == 0) continue;
-      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));  // one branch per chunk
       m = _mm256_and_ps(m, _mm256_cmp_ps(d2, _mm256_mul_ps(R8, R8), _CMP_LT_OQ));
       unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(m));
       if (bits == 0) continue;
@@ -1004,19 +1003,25 @@ void CombatSim::write_avail(Scratch& s, int e) {
 }
 
 namespace {
-// One unit's row: [lead, dist/9, dx/9, dy/9, hp/max, (shield/max), (type one-hot)].
-float* unit_row(float* p, float lead, float dn, float dxn, float dyn, float hp_frac, int shield_bits, float sh_frac,
-                int utb, int type_id) {
-  p[0] = lead;
-  p[1] = dn;
-  p[2] = dxn;
-  p[3] = dyn;
-  p[4] = hp_frac;
+// v where the mask is all ones, +0 where it is zero (rows start zero, so writing +0 is no change)
+float keep(float v, uint32_t m) { return std::bit_cast<float>(std::bit_cast<uint32_t>(v) & m); }
+
+// One unit's row: [lead, dist/9, dx/9, dy/9, hp/max, (shield/max), (type one-hot)], written
+// whole (m = ~0u) or as zeros (m = 0: the unit is dead or out of sight) without a branch.
+float* unit_row(float* p, uint32_t m, float lead, float dn, float dxn, float dyn, float hp_frac, int shield_bits,
+                float sh_frac, int utb, int type_id) {
+  p[0] = keep(lead, m);
+  p[1] = keep(dn, m);
+  p[2] = keep(dxn, m);
+  p[3] = keep(dyn, m);
+  p[4] = keep(hp_frac, m);
   p += 5;
-  if (shield_bits) *p++ = sh_frac;
-  if (utb) p[type_id] = 1;
+  if (shield_bits) *p++ = keep(sh_frac, m);
+  if (utb) p[type_id] = keep(1.0f, m);
   return p + utb;
 }
+// all ones when unit u of the env is alive and strictly within sight (distance d)
+uint32_t seen_mask(uint8_t alive, float d) { return (alive != 0) & (d < kSightRange) ? ~0u : 0u; }
 }  // namespace
 
 void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const {
@@ -1029,13 +1034,13 @@ void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const 
   float* p = ob + 4;
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
-    if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
-    unit_row(p, av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb, map_.slot_type_id[u]);
+    unit_row(p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb,
+             map_.slot_type_id[u]);
   }
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
-    if (unit_alive_[o + j] && d[j] < kSightRange)
-      unit_row(p, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
+    unit_row(p, seen_mask(unit_alive_[o + j], d[j]), 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb,
+             map_.slot_type_id[j]);
     p += aw;
   }
   p[0] = hp[i];
@@ -1053,20 +1058,19 @@ void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
   float* p = ob;
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
-    if (unit_alive_[o + j] && d[j] < kSightRange) {
-      float* q = unit_row(p, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
-      if (last[j] >= 0) q[last[j]] = 1;
-    }
+    const uint32_t m = seen_mask(unit_alive_[o + j], d[j]);
+    float* q = unit_row(p, m, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
+    if (last[j] >= 0) q[last[j]] = keep(1.0f, m);
     p += aw;
   }
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
-    if (!unit_alive_[o + u] || !(d[u] < kSightRange)) continue;
-    unit_row(p, av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb, map_.slot_type_id[u]);
+    unit_row(p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb,
+             map_.slot_type_id[u]);
   }
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
   p += 4;
-  float* q = unit_row(p, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);
+  float* q = unit_row(p, ~0u, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);
   if (last[i] >= 0) q[last[i]] = 1;
   q[K_ + i] = 1;  // agent id one-hot
 }
