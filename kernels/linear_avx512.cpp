@@ -45,32 +45,38 @@ void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
       _mm512_mask_storeu_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : __mmask16(0xFFFF), acc[r][v]);
 }
 
-// The common full tile (6 rows x 64 columns, no masks) with its 24 accumulators as named
-// variables: GCC 12 does not keep a 6x4 array of __m512 in registers (it stores it every step).
+// The full-width tiles (R <= 6 rows x 64 columns, no masks) with their accumulators as named
+// variables: GCC 12 does not keep an R x 4 array of __m512 in registers (it stores it every step).
+// Rows r >= R are compiled out by `if constexpr`.
 #define MATGAT_ROW_ACC(r) __m512 c##r##0, c##r##1, c##r##2, c##r##3
 #define MATGAT_ROW_INIT(r)                                                                       \
-  if (accumulate) {                                                                              \
-    c##r##0 = _mm512_loadu_ps(c + r * ldc), c##r##1 = _mm512_loadu_ps(c + r * ldc + 16);        \
-    c##r##2 = _mm512_loadu_ps(c + r * ldc + 32), c##r##3 = _mm512_loadu_ps(c + r * ldc + 48);   \
-  } else if (bias) {                                                                             \
-    c##r##0 = _mm512_loadu_ps(bias), c##r##1 = _mm512_loadu_ps(bias + 16);                      \
-    c##r##2 = _mm512_loadu_ps(bias + 32), c##r##3 = _mm512_loadu_ps(bias + 48);                 \
-  } else {                                                                                       \
-    c##r##0 = c##r##1 = c##r##2 = c##r##3 = _mm512_setzero_ps();                                 \
+  if constexpr (R > r) {                                                                         \
+    if (accumulate) {                                                                            \
+      c##r##0 = _mm512_loadu_ps(c + r * ldc), c##r##1 = _mm512_loadu_ps(c + r * ldc + 16);      \
+      c##r##2 = _mm512_loadu_ps(c + r * ldc + 32), c##r##3 = _mm512_loadu_ps(c + r * ldc + 48); \
+    } else if (bias) {                                                                           \
+      c##r##0 = _mm512_loadu_ps(bias), c##r##1 = _mm512_loadu_ps(bias + 16);                    \
+      c##r##2 = _mm512_loadu_ps(bias + 32), c##r##3 = _mm512_loadu_ps(bias + 48);               \
+    } else {                                                                                     \
+      c##r##0 = c##r##1 = c##r##2 = c##r##3 = _mm512_setzero_ps();                               \
+    }                                                                                            \
   }
-#define MATGAT_ROW_FMA(r)                                   \
-  {                                                         \
-    const __m512 av = _mm512_set1_ps(a[r * lda_r + t * lda_t]); \
-    c##r##0 = _mm512_fmadd_ps(av, b0, c##r##0);             \
-    c##r##1 = _mm512_fmadd_ps(av, b1, c##r##1);             \
-    c##r##2 = _mm512_fmadd_ps(av, b2, c##r##2);             \
-    c##r##3 = _mm512_fmadd_ps(av, b3, c##r##3);             \
+#define MATGAT_ROW_FMA(r)                                         \
+  if constexpr (R > r) {                                          \
+    const __m512 av = _mm512_set1_ps(a[r * lda_r + t * lda_t]);   \
+    c##r##0 = _mm512_fmadd_ps(av, b0, c##r##0);                   \
+    c##r##1 = _mm512_fmadd_ps(av, b1, c##r##1);                   \
+    c##r##2 = _mm512_fmadd_ps(av, b2, c##r##2);                   \
+    c##r##3 = _mm512_fmadd_ps(av, b3, c##r##3);                   \
   }
-#define MATGAT_ROW_STORE(r)                                                                     \
-  _mm512_storeu_ps(c + r * ldc, c##r##0), _mm512_storeu_ps(c + r * ldc + 16, c##r##1);         \
-  _mm512_storeu_ps(c + r * ldc + 32, c##r##2), _mm512_storeu_ps(c + r * ldc + 48, c##r##3);
+#define MATGAT_ROW_STORE(r)                                                                       \
+  if constexpr (R > r) {                                                                          \
+    _mm512_storeu_ps(c + r * ldc, c##r##0), _mm512_storeu_ps(c + r * ldc + 16, c##r##1);         \
+    _mm512_storeu_ps(c + r * ldc + 32, c##r##2), _mm512_storeu_ps(c + r * ldc + 48, c##r##3);    \
+  }
 
-void tile_6x64(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+template <int R>
+void tile_rx64(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
                int32_t T, int32_t, bool accumulate, const float* bias) {
   MATGAT_ROW_ACC(0); MATGAT_ROW_ACC(1); MATGAT_ROW_ACC(2); MATGAT_ROW_ACC(3); MATGAT_ROW_ACC(4); MATGAT_ROW_ACC(5);
   MATGAT_ROW_INIT(0) MATGAT_ROW_INIT(1) MATGAT_ROW_INIT(2) MATGAT_ROW_INIT(3) MATGAT_ROW_INIT(4) MATGAT_ROW_INIT(5)
@@ -101,7 +107,16 @@ TileFn tile_for_nv(int nv) {
   }
 }
 TileFn tile_for(int r, int nv, int32_t ncols) {
-  if (r == 6 && ncols == 64) return tile_6x64;
+  if (ncols == 64) {
+    switch (r) {
+      case 1: return tile_rx64<1>;
+      case 2: return tile_rx64<2>;
+      case 3: return tile_rx64<3>;
+      case 4: return tile_rx64<4>;
+      case 5: return tile_rx64<5>;
+      default: return tile_rx64<6>;
+    }
+  }
   switch (r) {
     case 1: return tile_for_nv<1>(nv);
     case 2: return tile_for_nv<2>(nv);

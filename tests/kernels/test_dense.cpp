@@ -36,7 +36,7 @@ std::vector<SimdLevel> linear_levels() {
 
 TEST(Linear, FastMatchesReferenceWithRemainders) {
   for (SimdLevel level : linear_levels())
-  for (int M : {1, 27, 300, 513})
+  for (int M : {1, 2, 16, 27, 300, 513})  // every tile height 1..6 as a remainder
     for (int K : {7, 64, 65})
       for (int N : {7, 64, 65}) {
         const auto x = random_vec<float>(M * K, 5), W = random_vec<float>(K * N, 6), b = random_vec<float>(N, 7);
