@@ -143,29 +143,133 @@ inline void head_sums(const V* prod, float* out) {
   }
 }
 
+// A row's (edges x heads) block (alpha, dpre at p0·H, n = (p1 - p0)·H floats) as vectors whose
+// lane l is head l % H of edge l / H of that vector (H divides kW): per-head totals are lane
+// folds (vfold_heads_*), s_r of every (edge, head) lane is one gather.
+template <int H>
+struct HeadBlock {
+  static constexpr int kLog2H = H == 1 ? 0 : H == 2 ? 1 : H == 4 ? 2 : H == 8 ? 3 : 4;
+  static constexpr int kEdges = kW / H;  // edges per vector
+  VI edge = vi_shr(vi_iota(), kLog2H), head = vi_and(vi_iota(), vi_set1(H - 1));
+  // s_l[i] of every lane
+  V s_l_lanes(const float* s_l, int32_t i) const { return vpermute(vload_n(s_l + int64_t(i) * H, H), head); }
+  // s_r[col[q + l / H]·H + l % H] of the r lanes of the vector starting at edge q (< q1)
+  V s_r_lanes(const float* s_r, const int32_t* col, int32_t q, int32_t q1, int r) const {
+    const int ne = q1 - q < kEdges ? int(q1 - q) : kEdges;
+    VI c = vi_load_n(col + q, ne);
+    if constexpr (H > 1) c = vi_permute(c, edge);
+    return vgather_m(s_r, vi_add(vi_shl(c, kLog2H), head), mask_n(r));
+  }
+};
+
+// alpha of row i for every head, vectorised over the (edges x heads) block: LeakyReLU scores
+// from gathered s_r, per-head max and sum by lane folds, exp, normalisation
+template <int H>
+inline void row_softmax_block(float* alpha, const float* s_l, const float* s_r, const int32_t* col, int32_t i,
+                              int32_t p0, int32_t p1) {
+  const HeadBlock<H> hb;
+  float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
+  const int32_t n = (p1 - p0) * H;
+  const V vsl = hb.s_l_lanes(s_l, i);
+  V vmx = vset1(-INFINITY);
+  for (int32_t k = 0; k < n; k += kW) {
+    const int r = n - k < kW ? int(n - k) : kW;
+    const V pre = vadd(vsl, hb.s_r_lanes(s_r, col, p0 + k / H, p1, r));
+    const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+    vstore_n(a + k, e, r);
+    vmx = vmax(vmx, vselect(mask_n(r), e, vset1(-INFINITY)));
+  }
+  const V vm = vfold_heads_max<H>(vmx);
+  V vs = vzero();
+  for (int32_t k = 0; k < n; k += kW) {
+    const int r = n - k < kW ? int(n - k) : kW;
+    const V e = vkeep(vexp(vsub(vload_n(a + k, r), vm)), mask_n(r));
+    vstore_n(a + k, e, r);
+    vs = vadd(vs, e);
+  }
+  const V vinv = vdiv(vset1(1.f), vfold_heads_sum<H>(vs));
+  for (int32_t k = 0; k < n; k += kW) {
+    const int r = n - k < kW ? int(n - k) : kW;
+    vstore_n(a + k, vmul(vload_n(a + k, r), vinv), r);
+  }
+}
+
+// backward_rows' second pass over row i's block: dpre holds dalpha on entry and the gradient of
+// the pre-LeakyReLU score on exit, dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h) with
+// c_h = Σ_j alpha·dalpha; ds_l[i, h] = Σ_j dpre
+template <int H>
+inline void row_softmax_backward_block(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
+                                       const int32_t* col, int32_t i, int32_t p0, int32_t p1) {
+  const HeadBlock<H> hb;
+  float* d = dpre + int64_t(p0) * H;         // ((p1 - p0) * H)
+  const float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
+  const int32_t n = (p1 - p0) * H;
+  V vc = vzero();
+  for (int32_t k = 0; k < n; k += kW) {
+    const int r = n - k < kW ? int(n - k) : kW;
+    vc = vfma(vload_n(a + k, r), vload_n(d + k, r), vc);
+  }
+  vc = vfold_heads_sum<H>(vc);
+  const V vsl = hb.s_l_lanes(s_l, i);
+  V vsum = vzero();
+  for (int32_t k = 0; k < n; k += kW) {
+    const int r = n - k < kW ? int(n - k) : kW;
+    const V de = vmul(vload_n(a + k, r), vsub(vload_n(d + k, r), vc));
+    const V pre = vadd(vsl, hb.s_r_lanes(s_r, col, p0 + k / H, p1, r));
+    const V g = vkeep(vmul(de, vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope))), mask_n(r));
+    vstore_n(d + k, g, r);
+    vsum = vadd(vsum, g);
+  }
+  vstore_n(ds_l + int64_t(i) * H, vfold_heads_sum<H>(vsum), H);
+}
+
+// accumulator sets of the wide forms' edge loops: two when the vectors of both fit in registers
+template <int NV>
+constexpr int kSets = NV <= 4 ? 2 : 1;
+
+// acc += alpha_j,h · Wh_j for one edge, all heads (alpha (H), x (H·F))
+template <int NV, int VPF>
+inline void edge_fma(V* acc, const float* a, const float* x) {
+  constexpr int H = NV / VPF;
+  V al[H];
+#pragma GCC unroll 8
+  for (int h = 0; h < H; ++h) al[h] = vset1(a[h]);
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v) acc[v] = vfma(al[v / VPF], vload(x + v * kW), acc[v]);
+}
+
+// The row loops are software-pipelined by one row: row i + 1's softmax (a chain of gathers,
+// folds, exp and a division) is issued before row i's edge loop (forward), row i - 1's softmax
+// backward after row i's dot products (backward): each row's dependent chain then overlaps
+// another row's independent FMAs. Each row's arithmetic is unchanged by the order.
 template <int NV, int VPF>
 void aggregate_forward_wide(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,
                             const CsrView& g, int32_t r0, int32_t r1) {
   constexpr int H = NV / VPF, HF = NV * kW;
-  for (int32_t i = r0; i < r1; ++i) {
+  auto softmax_row = [&](int32_t i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
-    if (p1 > p0) row_softmax_all_heads(alpha, s_l, s_r, g.col_idx, i, p0, p1, H);
-    V acc[NV];
+    if (p1 > p0) row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, i, p0, p1);
+  };
+  if (r0 < r1) softmax_row(r0);
+  for (int32_t i = r0; i < r1; ++i) {
+    if (i + 1 < r1) softmax_row(i + 1);
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    // out_i = Σ_j alpha_ij Wh_j, all heads at once; edges alternate between kSets accumulator
+    // sets so the FMA chains are half as long (a row of ~14 edges is otherwise latency-bound)
+    V acc[kSets<NV>][NV];
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) acc[v] = vzero();
-    // out_i = Σ_j alpha_ij Wh_j, all heads at once
-    for (int32_t p = p0; p < p1; ++p) {
-      const float* a = alpha + int64_t(p) * H;           // (H)
-      const float* x = wh + int64_t(g.col_idx[p]) * HF;  // (H·F)
-      V al[H];
-#pragma GCC unroll 8
-      for (int h = 0; h < H; ++h) al[h] = vset1(a[h]);
-#pragma GCC unroll 8
-      for (int v = 0; v < NV; ++v) acc[v] = vfma(al[v / VPF], vload(x + v * kW), acc[v]);
-    }
+    for (int v = 0; v < NV; ++v)
+      for (int k = 0; k < kSets<NV>; ++k) acc[k][v] = vzero();
+    int32_t p = p0;
+    for (; p + kSets<NV> <= p1; p += kSets<NV>)
+#pragma GCC unroll 2
+      for (int k = 0; k < kSets<NV>; ++k)
+        edge_fma<NV, VPF>(acc[k], alpha + int64_t(p + k) * H, wh + int64_t(g.col_idx[p + k]) * HF);
+    if (p < p1) edge_fma<NV, VPF>(acc[0], alpha + int64_t(p) * H, wh + int64_t(g.col_idx[p]) * HF);
     float* o = out + int64_t(i) * HF;  // (H·F)
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) vstore(o + v * kW, acc[v]);
+    for (int v = 0; v < NV; ++v)
+      vstore(o + v * kW, kSets<NV> == 2 ? vadd(acc[0][v], acc[kSets<NV> - 1][v]) : acc[0][v]);
   }
 }
 
@@ -173,40 +277,30 @@ template <int NV, int VPF>
 void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
                                   const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
   constexpr int H = NV / VPF, HF = NV * kW;
+  // through the softmax and the LeakyReLU (row i's dalpha in dpre)
+  auto softmax_backward_row = [&](int32_t i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 > p0)
+      row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
+    else
+      for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
+  };
   for (int32_t i = r0; i < r1; ++i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
     V gi[NV];
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) gi[v] = vload(dout + int64_t(i) * HF + v * kW);
-    // dalpha_ij,h = g_i,h · Wh_j,h for every head, and the alpha-weighted means c_h
-    float c[H] = {};
+    // dalpha_ij,h = g_i,h · Wh_j,h for every head
     for (int32_t p = p0; p < p1; ++p) {
       const float* x = wh + int64_t(g.col_idx[p]) * HF;  // (H·F)
       V prod[NV];
 #pragma GCC unroll 8
       for (int v = 0; v < NV; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
-      float* d = dpre + int64_t(p) * H;  // (H)
-      head_sums<NV, VPF>(prod, d);
-#pragma GCC unroll 8
-      for (int h = 0; h < H; ++h) c[h] += alpha[int64_t(p) * H + h] * d[h];
+      head_sums<NV, VPF>(prod, dpre + int64_t(p) * H);
     }
-    // through the softmax and the LeakyReLU
-    float sl[H] = {};
-    const float* sli = s_l + int64_t(i) * H;  // (H)
-    for (int32_t p = p0; p < p1; ++p) {
-      const float* srj = s_r + int64_t(g.col_idx[p]) * H;  // (H)
-#pragma GCC unroll 8
-      for (int h = 0; h < H; ++h) {
-        const int64_t e = int64_t(p) * H + h;
-        const float de = alpha[e] * (dpre[e] - c[h]);
-        const float d = leaky_grad(sli[h] + srj[h], de);
-        dpre[e] = d;
-        sl[h] += d;
-      }
-    }
-#pragma GCC unroll 8
-    for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = sl[h];
+    if (i > r0) softmax_backward_row(i - 1);
   }
+  if (r0 < r1) softmax_backward_row(r1 - 1);
 }
 
 template <int NV, int VPF>
@@ -218,20 +312,32 @@ void aggregate_backward_cols_wide(float* dwh, float* da_l, float* da_r, const fl
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
     float* dx = dwh + int64_t(j) * HF;      // (H·F)
     const float* x = wh + int64_t(j) * HF;  // (H·F)
-    V acc[NV];
+    // aggregation part over in-edges (i -> j): Σ alpha_ij g_i (edges alternating between kSets
+    // accumulator sets, as in the forward), and ds_r[j] = Σ dpre_ij
+    V acc[NV], acc2[kSets<NV>][NV];
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) acc[v] = vload(dx + v * kW);
-    // aggregation part over in-edges (i -> j): Σ alpha_ij g_i, and ds_r[j] = Σ dpre_ij
-    float sr[H] = {};
-    for (int32_t t = t0; t < t1; ++t) {
-      const int64_t e = int64_t(gt.perm[t]) * H;
-      const float* gi = dout + int64_t(gt.view.col_idx[t]) * HF;  // (H·F)
-      V al[H];
-#pragma GCC unroll 8
-      for (int h = 0; h < H; ++h) al[h] = vset1(alpha[e + h]), sr[h] += dpre[e + h];
-#pragma GCC unroll 8
-      for (int v = 0; v < NV; ++v) acc[v] = vfma(al[v / VPF], vload(gi + v * kW), acc[v]);
+    for (int v = 0; v < NV; ++v) {
+      acc[v] = vload(dx + v * kW);
+      for (int k = 0; k < kSets<NV>; ++k) acc2[k][v] = vzero();
     }
+    float sr[H] = {};
+    int32_t t = t0;
+    for (; t + kSets<NV> <= t1; t += kSets<NV>)
+#pragma GCC unroll 2
+      for (int k = 0; k < kSets<NV>; ++k) {
+        const int64_t e = int64_t(gt.perm[t + k]) * H;
+#pragma GCC unroll 8
+        for (int h = 0; h < H; ++h) sr[h] += dpre[e + h];
+        edge_fma<NV, VPF>(acc2[k], alpha + e, dout + int64_t(gt.view.col_idx[t + k]) * HF);
+      }
+    if (t < t1) {
+      const int64_t e = int64_t(gt.perm[t]) * H;
+#pragma GCC unroll 8
+      for (int h = 0; h < H; ++h) sr[h] += dpre[e + h];
+      edge_fma<NV, VPF>(acc2[0], alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
+    }
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vadd(acc[v], kSets<NV> == 2 ? vadd(acc2[0][v], acc2[kSets<NV> - 1][v]) : acc2[0][v]);
     // score part, then the attention-vector gradients
     const float* sl = ds_l + int64_t(j) * H;  // (H)
 #pragma GCC unroll 8

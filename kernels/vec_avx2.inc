@@ -90,3 +90,34 @@ inline V vlog(V x) {
   m = _mm256_sub_ps(m, _mm256_set1_ps(1.f));
 #include "kernels/vlog_poly.inc"
 }
+// ---- int lanes, gathers, per-head folds (GAT's (edges x heads) blocks) ----
+using VI = __m256i;
+inline VI vi_iota() { return _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7); }
+inline VI vi_set1(int a) { return _mm256_set1_epi32(a); }
+inline VI vi_load_n(const int32_t* p, int n) { return _mm256_maskload_epi32(reinterpret_cast<const int*>(p), mask_n(n)); }
+inline VI vi_add(VI a, VI b) { return _mm256_add_epi32(a, b); }
+inline VI vi_and(VI a, VI b) { return _mm256_and_si256(a, b); }
+inline VI vi_shl(VI a, int k) { return _mm256_sllv_epi32(a, _mm256_set1_epi32(k)); }
+inline VI vi_shr(VI a, int k) { return _mm256_srlv_epi32(a, _mm256_set1_epi32(k)); }
+inline VI vi_permute(VI v, VI idx) { return _mm256_permutevar8x32_epi32(v, idx); }  // lane l = v[idx[l]]
+inline V vpermute(V v, VI idx) { return _mm256_permutevar8x32_ps(v, idx); }         // lane l = v[idx[l]]
+// base[idx[l]] on lanes of m, 0 elsewhere (nothing outside m is read)
+inline V vgather_m(const float* base, VI idx, Mask m) {
+  return _mm256_mask_i32gather_ps(vzero(), base, idx, _mm256_castsi256_ps(m), 4);
+}
+// every lane l = the sum (max) over the lanes l' with l' % H == l % H (H in 1, 2, 4, 8); each lane
+// of a class gets the same value
+template <int H>
+inline V vfold_heads_sum(V v) {
+  if constexpr (H <= 4) v = _mm256_add_ps(v, _mm256_permute2f128_ps(v, v, 1));
+  if constexpr (H <= 2) v = _mm256_add_ps(v, _mm256_permute_ps(v, 0x4E));
+  if constexpr (H <= 1) v = _mm256_add_ps(v, _mm256_permute_ps(v, 0xB1));
+  return v;
+}
+template <int H>
+inline V vfold_heads_max(V v) {
+  if constexpr (H <= 4) v = _mm256_max_ps(v, _mm256_permute2f128_ps(v, v, 1));
+  if constexpr (H <= 2) v = _mm256_max_ps(v, _mm256_permute_ps(v, 0x4E));
+  if constexpr (H <= 1) v = _mm256_max_ps(v, _mm256_permute_ps(v, 0xB1));
+  return v;
+}

@@ -124,3 +124,35 @@ inline V vlog(V x) {
   m = _mm512_sub_ps(m, _mm512_set1_ps(1.f));
 #include "kernels/vlog_poly.inc"
 }
+// ---- int lanes, gathers, per-head folds (GAT's (edges x heads) blocks) ----
+using VI = __m512i;
+inline VI vi_iota() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15); }
+inline VI vi_set1(int a) { return _mm512_set1_epi32(a); }
+inline VI vi_load_n(const int32_t* p, int n) { return _mm512_maskz_loadu_epi32(mask_n(n), p); }
+inline VI vi_add(VI a, VI b) { return _mm512_add_epi32(a, b); }
+inline VI vi_and(VI a, VI b) { return _mm512_and_si512(a, b); }
+inline VI vi_shl(VI a, int k) { return _mm512_sllv_epi32(a, _mm512_set1_epi32(k)); }
+inline VI vi_shr(VI a, int k) { return _mm512_srlv_epi32(a, _mm512_set1_epi32(k)); }
+inline VI vi_permute(VI v, VI idx) { return _mm512_permutexvar_epi32(idx, v); }  // lane l = v[idx[l]]
+inline V vpermute(V v, VI idx) { return _mm512_permutexvar_ps(idx, v); }          // lane l = v[idx[l]]
+// base[idx[l]] on lanes of m, 0 elsewhere (nothing outside m is read)
+inline V vgather_m(const float* base, VI idx, Mask m) { return _mm512_mask_i32gather_ps(vzero(), m, idx, base, 4); }
+// every lane l = the sum (max) over the lanes l' with l' % H == l % H (H in 1, 2, 4, 8, 16): the
+// per-head totals of a block whose lane l belongs to head l % H; each lane of a class gets the
+// same value (pairwise folds are commutative)
+template <int H>
+inline V vfold_heads_sum(V v) {
+  if constexpr (H <= 8) v = _mm512_add_ps(v, _mm512_shuffle_f32x4(v, v, 0x4E));
+  if constexpr (H <= 4) v = _mm512_add_ps(v, _mm512_shuffle_f32x4(v, v, 0xB1));
+  if constexpr (H <= 2) v = _mm512_add_ps(v, _mm512_permute_ps(v, 0x4E));
+  if constexpr (H <= 1) v = _mm512_add_ps(v, _mm512_permute_ps(v, 0xB1));
+  return v;
+}
+template <int H>
+inline V vfold_heads_max(V v) {
+  if constexpr (H <= 8) v = vmax(v, _mm512_shuffle_f32x4(v, v, 0x4E));
+  if constexpr (H <= 4) v = vmax(v, _mm512_shuffle_f32x4(v, v, 0xB1));
+  if constexpr (H <= 2) v = vmax(v, _mm512_permute_ps(v, 0x4E));
+  if constexpr (H <= 1) v = vmax(v, _mm512_permute_ps(v, 0xB1));
+  return v;
+}
