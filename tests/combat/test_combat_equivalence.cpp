@@ -1,12 +1,13 @@
 // The SoA step against the plain array-of-structs reference: bit-identical outputs on thousands
 // of random-action steps on every map, with both obs layouts, all graph modes and both output
-// store paths.
+// store paths, and (cases named *_avx2) the AVX2 twins of the AVX-512 loops.
 #include <gtest/gtest.h>
 
 #include <cstring>
 
 #include "combat_reference.h"
 #include "combat_test_util.h"
+#include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "vecenv/combat/combat_env.h"
 #include "vecenv/combat/combat_sim.h"
@@ -19,6 +20,7 @@ struct Case {
   const char* obs;
   const char* graph;
   int steps;
+  bool avx2 = false;  // force the AVX2 loops (the AVX-512 ones are the default where the CPU has them)
 };
 
 class Equivalence : public ::testing::TestWithParam<Case> {};
@@ -34,7 +36,9 @@ TEST_P(Equivalence, SoaMatchesReference) {
   o.env_offset = offset;
   // the MAT-layout cases write their outputs with streaming stores (the default for large batches)
   o.kv = {{"obs", c.obs}, {"graph", c.graph}, {"stream", std::string(c.obs) == "mat" ? "on" : "off"}};
-  auto env = make_combat_env(o, &pool);
+  if (c.avx2) set_simd_override(SimdLevel::Avx2);
+  auto env = make_combat_env(o, &pool);  // the sim picks its SIMD loops at construction
+  clear_simd_override();
   const EnvSpec& spec = env->spec();
   test::Outputs out(spec, E);
   env->reset(seed, out.out);
@@ -92,8 +96,11 @@ INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,
                                            Case{"2c_vs_64zg", "mat", "los", 500}, Case{"5m_vs_6m", "smac", "los", 500},
                                            Case{"8m_vs_9m", "mat", "sight", 500}, Case{"10m_vs_11m", "smac", "sight", 500},
                                            Case{"27m_vs_30m", "mat", "sight", 400}, Case{"6h_vs_8z", "smac", "los", 500},
-                                           Case{"MMM2", "mat", "full", 500}, Case{"3s5z_vs_3s6z", "smac", "sight", 500}),
-                         [](const auto& info) { return std::string(info.param.map); });
+                                           Case{"MMM2", "mat", "full", 500}, Case{"3s5z_vs_3s6z", "smac", "sight", 500},
+                                           Case{"27m_vs_30m", "smac", "sight", 300, true},
+                                           Case{"2c_vs_64zg", "mat", "sight", 300, true},
+                                           Case{"MMM2", "smac", "los", 300, true}),
+                         [](const auto& info) { return std::string(info.param.map) + (info.param.avx2 ? "_avx2" : ""); });
 
 }  // namespace
 }  // namespace matgat::combat

@@ -7,8 +7,10 @@
 #include <cstring>
 #include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3)
 
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/thread_pool.h"
+#include "vecenv/combat/combat_simd.h"
 
 namespace matgat::combat {
 namespace {
@@ -62,7 +64,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       A_(map_.n_agents), N_(map_.n_enemies), U_(map_.n_units), K_(map_.n_actions), env_offset_(env_offset) {
   const size_t EU = static_cast<size_t>(E_) * U_;
   MATGAT_CHECK(A_ <= 32, "smac:", map_.def->name, ": ", A_, " agents, at most 32 (graph rows are 32-bit masks)");
-  const int Upad = (U_ + 7) / 8 * 8;  // per-slot arrays padded (zeros) for 8-wide reads
+  const int Upad = (U_ + 15) / 16 * 16;  // per-slot arrays padded (zeros) for 8- and 16-wide reads
   for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_,
                            &slot_hp_regen_})
     b->resize(Upad);
@@ -104,8 +106,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
-    b->resize(EU + 8);  // + 8: 8-wide reads over the last env's units stay in bounds
-  unit_alive_.resize(EU + 8);
+    b->resize(EU + 16);  // + 16: 8- and 16-wide reads over the last env's units stay in bounds
+  unit_alive_.resize(EU + 16);
   unit_order_.resize(EU);
   unit_target_.resize(EU);
   unit_hit_by_.resize(EU);
@@ -120,11 +122,12 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   // outputs far larger than the caches go out with streaming stores (no read-for-ownership)
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
+  sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // one 8-wide chunk covers small maps
   const int workers = pool_ ? pool_->size() : 1;
   for (int w = 0; w < workers; ++w) {
     auto s = std::make_unique<Scratch>();
-    s->mv_x.resize(kBlock * U_ + 8);  // + 8: separation's 8-wide read-modify-write of the last row
-    s->mv_y.resize(kBlock * U_ + 8);
+    s->mv_x.resize(kBlock * U_ + 16);  // + 16: separation's wide read-modify-write of the last row
+    s->mv_y.resize(kBlock * U_ + 16);
     s->fire.resize(kBlock * U_);
     s->heal.resize(kBlock * U_ + 8);
     for (int k = 0; k < 2; ++k) {
@@ -138,7 +141,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
-    s->sep_key.resize((U_ + 7) / 8 * 8);
+    s->sep_key.resize((U_ + 15) / 16 * 16);
     scratch_.push_back(std::move(s));
   }
 }
@@ -643,7 +646,7 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const float* sep = slot_sep_.data();
   const uint8_t* layer = slot_layer_.data();
   // key = layer of a living unit, -1 if dead or padding; pushes start at zero
-  const int U = U_, Upad = (U + 7) / 8 * 8;
+  const int U = U_, Upad = (U + 15) / 16 * 16;
   const float* xs = x;
   const float* ys = y;
   const float* rs = sep;
@@ -655,6 +658,7 @@ void CombatSim::separation(Scratch& s, int e, int r) {
     _mm256_storeu_ps(px + j0, _mm256_setzero_ps());
     _mm256_storeu_ps(py + j0, _mm256_setzero_ps());
   }
+  if (sep_avx512_) return separation_pairs_avx512(U, x, y, sep, key, alive, layer, px, py);
   const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
   const __m256 one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f), tiny = _mm256_set1_ps(1e-6f);
   alignas(32) float lane_nx[8], lane_ny[8], lane_push[8];  // (8) the pushes of one chunk

@@ -126,6 +126,7 @@ class CombatSim {
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
+  bool sep_avx512_ = false;      // separation pairs 16 at a time (core/cpu.h active_simd at construction)
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
   bool auto_reset_ = true;
 
