@@ -2,8 +2,9 @@
 // 64); otherwise Eigen products on strided per-head views (q/k/v rows of width C,
 // head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
-// MATGAT_SIMD=scalar, take the reference loops. The decode step is the reference's online
-// softmax (O(i·C) per call, already the cost bound).
+// MATGAT_SIMD=scalar, take the reference loops. The decode step (O(i·C) per call, the cost
+// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64, else the
+// reference's online softmax.
 #include "kernels/attention.h"
 
 #include <Eigen/Core>
@@ -110,6 +111,7 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
 
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
                            int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
+  if (use_avx512(L, D)) return detail::attention_decode_step_avx512(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
   ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);
 }
 

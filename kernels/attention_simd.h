@@ -14,5 +14,8 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
 void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                                const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
                                bool causal, int32_t b0, int32_t b1);
+// attention_decode_step for L <= kAttnMaxL, D <= kAttnMaxD (kernels/attention_decode_avx512.cpp)
+void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
+                                  int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);
 
 }  // namespace matgat::detail

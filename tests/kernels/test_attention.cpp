@@ -132,6 +132,33 @@ TEST(Attention, FastMatchesReference) {
         }
 }
 
+// The AVX-512 decode step against the reference's online softmax at every position of
+// sequences around the 16-lane vectors, head widths with masked tails; rows > i of the caches
+// hold NaN, so reading one would show.
+TEST(Attention, DecodeStepFastMatchesReference) {
+  if (detected_simd() != SimdLevel::Avx512) GTEST_SKIP() << "no AVX-512 on this CPU";
+  struct Shape { int H, D; };
+  for (int L : {1, 4, 17, 27, 64})
+    for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{2, 49}}) {
+      const int B = 3, H = hd.H, D = hd.D, C = H * D;
+      const size_t n = size_t(B) * L * C;
+      const auto q = random_vec<float>(size_t(B) * C, 95), k = random_vec<float>(n, 96), v = random_vec<float>(n, 97);
+      for (int i = 0; i < L; ++i) {
+        auto kc = k, vc = v;
+        for (int b = 0; b < B; ++b)
+          for (int64_t x = (int64_t(b) * L + i + 1) * C; x < int64_t(b + 1) * L * C; ++x) kc[x] = vc[x] = NAN;
+        std::vector<float> got(size_t(B) * C, 3.f), want(size_t(B) * C, 3.f);
+        set_simd_override(SimdLevel::Avx512);
+        attention_decode_step(got.data(), q.data(), kc.data(), vc.data(), B, L, H, D, i, 0, B);
+        clear_simd_override();
+        ref::attention_decode_step(want.data(), q.data(), kc.data(), vc.data(), B, L, H, D, i, 0, B);
+        expect_close(got, want, 1e-5,
+                     "decode L=" + std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
+                         " i=" + std::to_string(i));
+      }
+    }
+}
+
 // A backward with some gradients not wanted (nullptr) gives the others unchanged.
 TEST(Attention, OptionalGradients) {
   const int B = 2, L = 27, H = 1, D = 64, C = 64;
