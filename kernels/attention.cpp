@@ -3,8 +3,9 @@
 // head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
 // MATGAT_SIMD=scalar, take the reference loops. The decode step (O(i·C) per call, the cost
-// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64, else the
-// reference's online softmax.
+// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64; on AVX2 it
+// scores its query against the cached keys 8 lanes at a time, takes softmax_row over them and
+// accumulates the weighted values; beyond kMaxFastL positions, the reference's online softmax.
 #include "kernels/attention.h"
 
 #include <Eigen/Core>
@@ -46,6 +47,30 @@ void softmax_row(float* a, int32_t n, int32_t L) {
   const float inv = 1.f / sum;
   for (j = 0; j < n; ++j) a[j] *= inv;
   for (j = n; j < L; ++j) a[j] = 0.f;
+}
+
+// Σ_d a[d]·b[d] over D floats, 8 lanes at a time
+float dot_d(const float* a, const float* b, int32_t D) {
+  __m256 acc0 = _mm256_setzero_ps(), acc1 = _mm256_setzero_ps();
+  int32_t d = 0;
+  for (; d + 16 <= D; d += 16) {
+    acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0);
+    acc1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d + 8), _mm256_loadu_ps(b + d + 8), acc1);
+  }
+  if (d + 8 <= D) acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0), d += 8;
+  alignas(32) float lane[8];
+  _mm256_store_ps(lane, _mm256_add_ps(acc0, acc1));
+  float s = ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
+  for (; d < D; ++d) s += a[d] * b[d];
+  return s;
+}
+
+// o[0..D) += w·v[0..D)
+void axpy_d(float* o, float w, const float* v, int32_t D) {
+  const __m256 vw = _mm256_set1_ps(w);
+  int32_t d = 0;
+  for (; d + 8 <= D; d += 8) _mm256_storeu_ps(o + d, _mm256_fmadd_ps(vw, _mm256_loadu_ps(v + d), _mm256_loadu_ps(o + d)));
+  for (; d < D; ++d) o[d] += w * v[d];
 }
 
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
@@ -112,7 +137,23 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
                            int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
   if (use_avx512(L, D)) return detail::attention_decode_step_avx512(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
-  ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);
+  const int32_t n = i + 1;  // keys 0..i
+  if (!use_fast(n)) return ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);
+  const int32_t C = H * D;
+  const float scale = 1.f / std::sqrt(float(D));
+  alignas(32) float p[kMaxFastL];  // (n) attention weights of query i
+  for (int32_t b = b0; b < b1; ++b)
+    for (int32_t h = 0; h < H; ++h) {
+      const float* qh = q_i + int64_t(b) * C + h * D;               // (D)
+      const float* kh = k_cache + int64_t(b) * L * C + h * D;       // (L, D) row stride C
+      const float* vh = v_cache + int64_t(b) * L * C + h * D;       // (L, D) row stride C
+      float* o = out_i + int64_t(b) * C + h * D;                     // (D)
+      // scores, softmax, weighted values
+      for (int32_t j = 0; j < n; ++j) p[j] = dot_d(qh, kh + int64_t(j) * C, D) * scale;
+      softmax_row(p, n, n);
+      for (int32_t d = 0; d < D; ++d) o[d] = 0.f;
+      for (int32_t j = 0; j < n; ++j) axpy_d(o, p[j], vh + int64_t(j) * C, D);
+    }
 }
 
 }  // namespace matgat

@@ -2,6 +2,8 @@
 // full causal attention, thread split invariance.
 #include "kernels/attention.h"
 
+#include <array>
+
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/attention_ref.h"
@@ -45,8 +47,9 @@ TEST(Attention, CausalMaskHidesTheFuture) {
 }
 
 TEST(Attention, IncrementalDecodeEqualsFullCausal) {
-  for (int H : {1, 4}) {
-    const int B = 3, L = 27, D = 64 / H, C = 64;
+  // head widths with and without a SIMD remainder; L = 70 crosses the fast path's 64 positions
+  for (const auto [H, D, L] : {std::array{1, 64, 27}, {4, 16, 27}, {1, 7, 27}, {2, 17, 27}, {1, 64, 70}}) {
+    const int B = 3, C = H * D;
     const auto q = random_vec<float>(B * L * C, 71), k = random_vec<float>(B * L * C, 72);
     const auto v = random_vec<float>(B * L * C, 73);
     std::vector<float> out(B * L * C), att(B * H * L * L);
@@ -136,10 +139,12 @@ TEST(Attention, FastMatchesReference) {
 // sequences around the 16-lane vectors, head widths with masked tails; rows > i of the caches
 // hold NaN, so reading one would show.
 TEST(Attention, DecodeStepFastMatchesReference) {
-  if (detected_simd() != SimdLevel::Avx512) GTEST_SKIP() << "no AVX-512 on this CPU";
+  std::vector<SimdLevel> levels{SimdLevel::Avx2};  // the AVX2 path, and AVX-512's where the CPU has it
+  if (detected_simd() == SimdLevel::Avx512) levels.push_back(SimdLevel::Avx512);
   struct Shape { int H, D; };
-  for (int L : {1, 4, 17, 27, 64})
-    for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{2, 49}}) {
+  for (SimdLevel level : levels)
+  for (int L : {1, 4, 17, 27, 64, 70})
+    for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{2, 49}, Shape{2, 16}, Shape{3, 16}}) {
       const int B = 3, H = hd.H, D = hd.D, C = H * D;
       const size_t n = size_t(B) * L * C;
       const auto q = random_vec<float>(size_t(B) * C, 95), k = random_vec<float>(n, 96), v = random_vec<float>(n, 97);
@@ -148,12 +153,12 @@ TEST(Attention, DecodeStepFastMatchesReference) {
         for (int b = 0; b < B; ++b)
           for (int64_t x = (int64_t(b) * L + i + 1) * C; x < int64_t(b + 1) * L * C; ++x) kc[x] = vc[x] = NAN;
         std::vector<float> got(size_t(B) * C, 3.f), want(size_t(B) * C, 3.f);
-        set_simd_override(SimdLevel::Avx512);
+        set_simd_override(level);
         attention_decode_step(got.data(), q.data(), kc.data(), vc.data(), B, L, H, D, i, 0, B);
         clear_simd_override();
         ref::attention_decode_step(want.data(), q.data(), kc.data(), vc.data(), B, L, H, D, i, 0, B);
         expect_close(got, want, 1e-5,
-                     "decode L=" + std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
+                     std::string(simd_name(level)) + " decode L=" + std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
                          " i=" + std::to_string(i));
       }
     }
