@@ -65,10 +65,12 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t EU = static_cast<size_t>(E_) * U_;
   MATGAT_CHECK(A_ <= 32, "smac:", map_.def->name, ": ", A_, " agents, at most 32 (graph rows are 32-bit masks)");
   const int Upad = (U_ + 15) / 16 * 16;  // per-slot arrays padded (zeros) for 8- and 16-wide reads
-  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_, &slot_hp_max_, &slot_shield_max_,
-                           &slot_hp_regen_})
-    b->resize(Upad);
-  for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_}) b->resize(Upad);
+  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_}) b->resize(Upad);
+  // repeated for the kBlock envs of a block (entry k = slot k % U), for the per-unit systems that
+  // run over a whole block's units at once
+  const size_t BU = static_cast<size_t>(kBlock) * U_ + 16;
+  for (Buffer<float>* b : {&slot_hp_max_, &slot_shield_max_, &slot_hp_regen_}) b->resize(BU);
+  for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_}) b->resize(BU);
   slot_layer_.resize(Upad + 8);
   slot_reach2_.resize(static_cast<size_t>(U_) * U_ + 8);  // + 8: 8-wide reads of the last row
   for (int u = 0; u < U_; ++u) {
@@ -84,6 +86,15 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     slot_ground_[u] = s.layer != kLayerAir ? -1 : 0;
     slot_scene_off_[u] = s.cliff_walker ? kMapSize * kMapSize : 0;
     slot_healer_[u] = s.healer ? -1 : 0;
+  }
+  for (size_t k = U_; k < static_cast<size_t>(kBlock) * U_; ++k) {
+    const size_t u = k % U_;
+    slot_hp_max_[k] = slot_hp_max_[u];
+    slot_shield_max_[k] = slot_shield_max_[u];
+    slot_hp_regen_[k] = slot_hp_regen_[u];
+    slot_ground_[k] = slot_ground_[u];
+    slot_scene_off_[k] = slot_scene_off_[u];
+    slot_healer_[k] = slot_healer_[u];
   }
   // clearance of the ground and walker scenes, one table for the 8-wide gathers
   clear_tab_.resize(2 * kMapSize * kMapSize);
@@ -331,13 +342,13 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   for (int e = b0; e < b1; ++e) decide(s, e, e - b0);
   // volleys and heals land, in unit order
   for (int e = b0; e < b1; ++e) fire_and_heal(s, e, e - b0);
-  for (int e = b0; e < b1; ++e) deaths(e);
+  deaths(b0, b1);
   // movement, blocked by the terrain
   displace_block(s, b0, b1);
   // bodies push apart
   for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
   displace_block(s, b0, b1);
-  for (int e = b0; e < b1; ++e) regenerate(e);
+  regenerate(b0, b1);
 }
 
 // Stock enemy AI target choice (spec §6 after PYSC2's auto-targeting; the exact rule is in
@@ -616,12 +627,14 @@ void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
   if (drew) env_rng_[e] = rng.state();
 }
 
-void CombatSim::deaths(int e) {
-  const size_t o = static_cast<size_t>(e) * U_;
-  for (int u0 = 0; u0 < U_; u0 += 8) {
+// Units of envs b0..b1-1 whose hp ran out, 8 (env, unit) slots at a time across the block.
+void CombatSim::deaths(int b0, int b1) {
+  const size_t o = static_cast<size_t>(b0) * U_;
+  const int n = (b1 - b0) * U_;
+  for (int u0 = 0; u0 < n; u0 += 8) {
     // living units whose hp is not above 0 (8 at a time; NaN counts as dead, as !(hp > 0))
     const __m256 gone = _mm256_cmp_ps(_mm256_loadu_ps(&unit_hp_[o + u0]), _mm256_setzero_ps(), _CMP_NGT_UQ);
-    const __m256i m = _mm256_and_si256(_mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0])), _mm256_castps_si256(gone));
+    const __m256i m = _mm256_and_si256(_mm256_and_si256(lanes_below(n - u0), alive8(&unit_alive_[o + u0])), _mm256_castps_si256(gone));
     for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(m))); bits; bits &= bits - 1) {
       const size_t k = o + u0 + std::countr_zero(bits);
       unit_alive_[k] = 0;
@@ -714,37 +727,37 @@ void CombatSim::displace_block(Scratch& s, int b0, int b1) {
   s.block_e0 = b0;
   const __m256 zero = _mm256_setzero_ps(), top = _mm256_set1_ps(kMapMax);
   const __m256i cell_max = _mm256_set1_epi32(kMapSize - 1);
-  for (int e = b0; e < b1; ++e) {
-    const int r = e - b0;
-    const size_t o = static_cast<size_t>(e) * U_;
-    const float* mx = &s.mv_x[r * U_];
-    const float* my = &s.mv_y[r * U_];
-    // 8 units at a time: living movers; ground moves longer than their cell's clearance need a ray
-    for (int u0 = 0; u0 < U_; u0 += 8) {
-      const __m256 dx = _mm256_loadu_ps(mx + u0), dy = _mm256_loadu_ps(my + u0);
-      const __m256 still = _mm256_and_ps(_mm256_cmp_ps(dx, zero, _CMP_EQ_OQ), _mm256_cmp_ps(dy, zero, _CMP_EQ_OQ));
-      const __m256i move = _mm256_andnot_si256(_mm256_castps_si256(still),
-                                               _mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0])));
-      if (_mm256_testz_si256(move, move)) continue;
-      float* px = &unit_x_[o + u0];
-      float* py = &unit_y_[o + u0];
-      const __m256 x = _mm256_loadu_ps(px), y = _mm256_loadu_ps(py);
-      const __m256i ground = _mm256_and_si256(move, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_ground_[u0])));
-      const __m256i ci = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(x), _mm256_setzero_si256()), cell_max);
-      const __m256i cj = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(y), _mm256_setzero_si256()), cell_max);
-      const __m256i idx = _mm256_add_epi32(_mm256_add_epi32(_mm256_slli_epi32(cj, 5), ci),
-                                           _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_scene_off_[u0])));
-      const __m256 clear = _mm256_mask_i32gather_ps(zero, clear_tab_.data(), idx, _mm256_castsi256_ps(ground), 4);
-      const __m256 len2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
-      const __m256i ray = _mm256_andnot_si256(_mm256_castps_si256(_mm256_cmp_ps(len2, _mm256_mul_ps(clear, clear), _CMP_LT_OQ)), ground);
-      const __m256i free = _mm256_andnot_si256(ray, move);
-      _mm256_maskstore_ps(px, free, clamp_map8(_mm256_add_ps(x, dx), zero, top));
-      _mm256_maskstore_ps(py, free, clamp_map8(_mm256_add_ps(y, dy), zero, top));
-      for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(ray))); bits; bits &= bits - 1) {
-        const int u = u0 + std::countr_zero(bits);
-        const int scene = slot_scene_off_[u] ? 1 : 0;
-        s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, mx[u], my[u]};
-      }
+  const size_t o = static_cast<size_t>(b0) * U_;
+  const int n = (b1 - b0) * U_;
+  const float* mx = s.mv_x.data();  // (kBlock, U) contiguous like the block's units
+  const float* my = s.mv_y.data();
+  // 8 (env, unit) slots of the block at a time: living movers; ground moves longer than their
+  // cell's clearance need a ray (queued in (env, unit) order)
+  for (int u0 = 0; u0 < n; u0 += 8) {
+    const __m256 dx = _mm256_loadu_ps(mx + u0), dy = _mm256_loadu_ps(my + u0);
+    const __m256 still = _mm256_and_ps(_mm256_cmp_ps(dx, zero, _CMP_EQ_OQ), _mm256_cmp_ps(dy, zero, _CMP_EQ_OQ));
+    const __m256i move = _mm256_andnot_si256(_mm256_castps_si256(still),
+                                             _mm256_and_si256(lanes_below(n - u0), alive8(&unit_alive_[o + u0])));
+    if (_mm256_testz_si256(move, move)) continue;
+    float* px = &unit_x_[o + u0];
+    float* py = &unit_y_[o + u0];
+    const __m256 x = _mm256_loadu_ps(px), y = _mm256_loadu_ps(py);
+    const __m256i ground = _mm256_and_si256(move, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_ground_[u0])));
+    const __m256i ci = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(x), _mm256_setzero_si256()), cell_max);
+    const __m256i cj = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(y), _mm256_setzero_si256()), cell_max);
+    const __m256i idx = _mm256_add_epi32(_mm256_add_epi32(_mm256_slli_epi32(cj, 5), ci),
+                                         _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_scene_off_[u0])));
+    const __m256 clear = _mm256_mask_i32gather_ps(zero, clear_tab_.data(), idx, _mm256_castsi256_ps(ground), 4);
+    const __m256 len2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+    const __m256i ray = _mm256_andnot_si256(_mm256_castps_si256(_mm256_cmp_ps(len2, _mm256_mul_ps(clear, clear), _CMP_LT_OQ)), ground);
+    const __m256i free = _mm256_andnot_si256(ray, move);
+    _mm256_maskstore_ps(px, free, clamp_map8(_mm256_add_ps(x, dx), zero, top));
+    _mm256_maskstore_ps(py, free, clamp_map8(_mm256_add_ps(y, dy), zero, top));
+    for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(ray))); bits; bits &= bits - 1) {
+      const int k = u0 + std::countr_zero(bits);
+      const int r = k / U_, u = k - r * U_;
+      const int scene = slot_scene_off_[k] ? 1 : 0;
+      s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, mx[k], my[k]};
     }
   }
   for (int scene = 0; scene < 2; ++scene)
@@ -797,16 +810,18 @@ void CombatSim::flush_rays(Scratch& s, SceneKind scene) {
   s.n_pending[scene] = n_next;
 }
 
-// Per loop, 8 units at a time (living units of env e only; masked stores leave the others):
-// cooldown - 1, calm + 1, shield regen after the delay, zerg hp regen, medivac energy.
-void CombatSim::regenerate(int e) {
-  const size_t o = static_cast<size_t>(e) * U_;
+// Per loop, 8 (env, unit) slots of the block at a time (living units of envs b0..b1-1 only;
+// masked stores leave the others): cooldown - 1, calm + 1, shield regen after the delay, zerg hp
+// regen, medivac energy.
+void CombatSim::regenerate(int b0, int b1) {
+  const size_t o = static_cast<size_t>(b0) * U_;
+  const int n = (b1 - b0) * U_;
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
   const __m256 shield_regen = _mm256_set1_ps(kShieldRegen), energy_regen = _mm256_set1_ps(kEnergyRegen);
   const __m256 energy_max = _mm256_set1_ps(kEnergyMax);
   const __m256i calm_cap = _mm256_set1_epi32(1 << 20), delay = _mm256_set1_epi32(kShieldDelayLoops - 1);
-  for (int u0 = 0; u0 < U_; u0 += 8) {
-    const __m256i m = _mm256_and_si256(lanes_below(U_ - u0), alive8(&unit_alive_[o + u0]));
+  for (int u0 = 0; u0 < n; u0 += 8) {
+    const __m256i m = _mm256_and_si256(lanes_below(n - u0), alive8(&unit_alive_[o + u0]));
     if (_mm256_testz_si256(m, m)) continue;
     float* cd = &unit_cooldown_[o + u0];
     const __m256 c = _mm256_loadu_ps(cd);

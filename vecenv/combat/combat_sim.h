@@ -102,10 +102,10 @@ class CombatSim {
   int best_ally(const Scratch& s, int e, int r, int u, int attacker) const;
   void fire_and_heal(Scratch& s, int e, int r);
   void hit(int e, int t, float damage, int by);
-  void deaths(int e);
+  void deaths(int b0, int b1);
   void displace_block(Scratch& s, int b0, int b1);
   void separation(Scratch& s, int e, int r);
-  void regenerate(int e);
+  void regenerate(int b0, int b1);
   void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
   void write_outputs(Scratch& s, int e, const StepOut& out);
   void move_out(float* dst, float* row, int n) const;
@@ -131,12 +131,14 @@ class CombatSim {
   bool auto_reset_ = true;
 
   // Per-slot constants (U)
-  Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_, slot_hp_max_, slot_shield_max_;
+  Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_;  // (U rounded up to 16)
+  Buffer<float> slot_hp_max_, slot_shield_max_;                       // (kBlock * U + 16) repeated per env
   Buffer<uint8_t> slot_layer_;
-  Buffer<float> slot_hp_regen_;   // (U rounded up to 8) zerg hp per loop
-  Buffer<int32_t> slot_ground_;   // (U rounded up to 8) -1: moves through a terrain scene (not air)
-  Buffer<int32_t> slot_scene_off_;  // (U rounded up to 8) offset of the unit's scene in clear_tab_
-  Buffer<int32_t> slot_healer_;   // (U rounded up to 8) -1: medivac
+  // (kBlock * U + 16): slot k % U, repeated for the envs of a block (also hp_max, shield_max)
+  Buffer<float> slot_hp_regen_;   // zerg hp per loop
+  Buffer<int32_t> slot_ground_;   // -1: moves through a terrain scene (not air)
+  Buffer<int32_t> slot_scene_off_;  // offset of the unit's scene in clear_tab_
+  Buffer<int32_t> slot_healer_;   // -1: medivac
   Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
   Buffer<int32_t> slot_hits_ally_;  // (U, A rounded up to 8) -1: ally v exists and u's weapon hits its layer
