@@ -3,7 +3,8 @@
 // (one vhsum4 per four keys), the softmax over them as up to four vectors, and the weighted sum
 // of values as broadcast x vector FMAs over ND = ceil(D / 16) vectors (two accumulator sets).
 // Two passes over the cached rows 0..i instead of the reference's online rescaling: the scores
-// fit in registers, and no exp is taken per key twice. Rows > i of the caches are never read.
+// fit in registers, and no exp is taken per key twice. Several heads of whole-vector width take
+// all heads of a sample at once (decode_sample_wide). Rows > i of the caches are never read.
 // No Eigen here (ODR, HELPER_RULES).
 #include <immintrin.h>
 
@@ -89,10 +90,78 @@ void decode_step(float* out_i, const float* q_i, const float* k_cache, const flo
     }
 }
 
+// All H heads of one sample at once when the heads are whole vectors (D = VPF·16, C = NV·16 <=
+// 64, H = NV / VPF in {2, 4}): per key one pass over the C-wide row (the heads' products reduced
+// together), the scores stored key-major (s[j·H + h]) so that lane l of a score vector is head
+// l % H, one softmax over that block (per-head max and sum by lane folds) instead of H small
+// ones, and the values as one C-wide pass per key with each head's probability broadcast to its
+// vectors (the GAT wide form's layout, kernels/gat_simd_impl.inc).
+template <int NV, int VPF>
+void decode_sample_wide(float* o, const float* q_i, const float* k, const float* v, int32_t n, float scale) {
+  constexpr int H = NV / VPF, C = NV * kW;
+  V q[NV];
+  for (int t = 0; t < NV; ++t) q[t] = vmul(vload(q_i + t * kW), vset1(scale));
+  alignas(64) float s[kAttnMaxL * H + kW];  // (n, H) scores, then probabilities
+  for (int32_t j = 0; j < n; ++j) {
+    const float* kr = k + int64_t(j) * C;  // (C)
+    V hs[4];
+    for (int h = 0; h < 4; ++h) hs[h] = vzero();
+    for (int t = 0; t < NV; ++t) hs[t / VPF] = vfma(q[t], vload(kr + t * kW), hs[t / VPF]);
+    float t4[4];
+    vhsum4(hs[0], hs[1], hs[2], hs[3], t4);
+    for (int h = 0; h < H; ++h) s[j * H + h] = t4[h];
+  }
+  // softmax over keys for every head at once
+  const int32_t m = n * H;
+  V mx = vset1(-INFINITY);
+  for (int32_t x = 0; x < m; x += kW) {
+    const Mask a = mask_n(m - x < kW ? int(m - x) : kW);
+    mx = vmax(mx, vselect(a, vload_m(s + x, a), vset1(-INFINITY)));
+  }
+  const V vm = vfold_heads_max<H>(mx);
+  V sum = vzero();
+  for (int32_t x = 0; x < m; x += kW) {
+    const Mask a = mask_n(m - x < kW ? int(m - x) : kW);
+    const V e = vkeep(vexp(vsub(vload_m(s + x, a), vm)), a);
+    vstore(s + x, e);
+    sum = vadd(sum, e);
+  }
+  const V inv = vdiv(vset1(1.f), vfold_heads_sum<H>(sum));
+  for (int32_t x = 0; x < m; x += kW) vstore(s + x, vmul(vload(s + x), inv));
+  // o = Σ_j p_j,h v_j,h, keys alternating between two accumulator sets
+  V acc[2][NV];
+  for (int t = 0; t < NV; ++t) acc[0][t] = vzero(), acc[1][t] = vzero();
+  for (int32_t j = 0; j < n; ++j) {
+    const float* vr = v + int64_t(j) * C;  // (C)
+    V al[H];
+    for (int h = 0; h < H; ++h) al[h] = vset1(s[j * H + h]);
+    for (int t = 0; t < NV; ++t) acc[j & 1][t] = vfma(al[t / VPF], vload(vr + t * kW), acc[j & 1][t]);
+  }
+  for (int t = 0; t < NV; ++t) vstore(o + t * kW, vadd(acc[0][t], acc[1][t]));
+}
+
+template <int NV, int VPF>
+void decode_step_wide(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L,
+                      int32_t i, int32_t b0, int32_t b1) {
+  constexpr int C = NV * kW;
+  const float scale = 1.f / std::sqrt(float(VPF * kW));
+  for (int32_t b = b0; b < b1; ++b) {
+    const int64_t base = int64_t(b) * L * C;
+    decode_sample_wide<NV, VPF>(out_i + int64_t(b) * C, q_i + int64_t(b) * C, k_cache + base, v_cache + base, i + 1,
+                                scale);
+  }
+}
+
 }  // namespace
 
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
+  // whole-vector heads, several per sample: all heads at once
+  if (H > 1 && D % kW == 0 && H * D <= 4 * kW) {
+    if (H * D == 4 * kW && D == kW) return decode_step_wide<4, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+    if (H * D == 4 * kW && D == 2 * kW) return decode_step_wide<4, 2>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+    if (H * D == 2 * kW) return decode_step_wide<2, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+  }
   switch ((D + kW - 1) / kW) {
     case 1: return decode_step<1>(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
     case 2: return decode_step<2>(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
