@@ -46,7 +46,8 @@ void linear_backward(float* dx, float* dW, float* db, const float* dy, const flo
                      int32_t K, int32_t N, int32_t r0, int32_t r1) {
   MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M);
   (void)M;
-  if (active_simd() == SimdLevel::Avx512 && int64_t(K) * N <= detail::kLinearAvx512MaxWeights)
+  // the micro-kernel's dx product needs Wᵀ in a stack tile; dW and db alone work at any size
+  if (active_simd() == SimdLevel::Avx512 && (!dx || int64_t(K) * N <= detail::kLinearAvx512MaxWeights))
     return detail::linear_backward_avx512(dx, dW, db, dy, x, W, K, N, r0, r1);
   const CMapR w(W, K, N);
   for (int32_t i = r0; i < r1; i += kLinearBlockRows) {

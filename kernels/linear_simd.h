@@ -5,7 +5,8 @@
 
 namespace matgat::detail {
 
-// Largest K·N the backward's stack copy of Wᵀ takes (64 KiB); larger layers use Eigen.
+// Largest K·N the backward's stack copy of Wᵀ takes (64 KiB); larger layers use Eigen for dx
+// (dW and db alone, dx == nullptr, use the micro-kernel at any size: the obs layer, O up to 1288).
 constexpr int32_t kLinearAvx512MaxWeights = 16384;
 
 void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,

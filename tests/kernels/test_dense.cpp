@@ -57,6 +57,26 @@ TEST(Linear, FastMatchesReferenceWithRemainders) {
       }
 }
 
+// The obs layer's shape (K = 1288 > the stack Wᵀ tile): dW and db alone (dx == nullptr), as the
+// model's obs-embedding backward calls it, and with dx.
+TEST(Linear, WideInputBackwardMatchesReference) {
+  const int M = 300, K = 1288, N = 64;
+  const auto x = random_vec<float>(M * K, 15), W = random_vec<float>(K * N, 16), dy = random_vec<float>(M * N, 17);
+  for (SimdLevel level : linear_levels())
+    for (bool with_dx : {false, true}) {
+      std::vector<float> dx(M * K, 0.5f), dW(K * N, 0.25f), db(N, 1.f);
+      auto dxr = dx, dWr = dW, dbr = db;
+      set_simd_override(level);
+      linear_backward(with_dx ? dx.data() : nullptr, dW.data(), db.data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
+      clear_simd_override();
+      ref::linear_backward(with_dx ? dxr.data() : nullptr, dWr.data(), dbr.data(), dy.data(), x.data(), W.data(), M, K,
+                           N, 0, M);
+      expect_close(dx, dxr, 1e-4, "dx");
+      expect_close(dW, dWr, 1e-4, "dW");
+      expect_close(db, dbr, 1e-4, "db");
+    }
+}
+
 TEST(Linear, RowSplitIsBitIdentical) {
   for (SimdLevel level : linear_levels()) {
   set_simd_override(level);
