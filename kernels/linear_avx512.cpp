@@ -141,6 +141,37 @@ void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
   }
 }
 
+// dst[c * ldd + r] = src[r * lds + c] for a 16 x 16 block: 32-bit, 64-bit, then two 128-bit lane
+// interleaving stages in registers
+void transpose_16x16(float* dst, int64_t ldd, const float* src, int64_t lds) {
+  __m512 r[16], t[16];
+  for (int i = 0; i < 16; ++i) r[i] = _mm512_loadu_ps(src + i * lds);
+  for (int i = 0; i < 16; i += 2) t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  for (int i = 0; i < 16; i += 4) {
+    r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
+    r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
+  }
+  for (int h = 0; h < 16; h += 8)
+    for (int i = 0; i < 4; ++i) {
+      t[h + i] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0x88);
+      t[h + i + 4] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0xDD);
+    }
+  for (int i = 0; i < 8; ++i) {
+    r[i] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0x88);
+    r[i + 8] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0xDD);
+  }
+  for (int i = 0; i < 16; ++i) _mm512_storeu_ps(dst + i * ldd, r[i]);
+}
+
+// wt (N, K) = Wᵀ of W (K, N): whole 16 x 16 blocks in registers, the remainder strips per element
+void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
+  const int32_t K16 = K & ~15, N16 = N & ~15;
+  for (int32_t k0 = 0; k0 < K16; k0 += 16)
+    for (int32_t n0 = 0; n0 < N16; n0 += 16) transpose_16x16(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
+  for (int32_t k = 0; k < K; ++k)
+    for (int32_t n = k < K16 ? N16 : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
+}
+
 constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
 
 }  // namespace
@@ -155,8 +186,7 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
   if (dx) {
     // Wᵀ (N, K) in a stack tile
     alignas(64) float wt[kLinearAvx512MaxWeights];
-    for (int32_t k = 0; k < K; ++k)
-      for (int32_t n = 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
+    transpose_weights(wt, W, K, N);
     gemm(dx + int64_t(r0) * K, K, dy + int64_t(r0) * N, N, 1, wt, K, r1 - r0, N, K, true, nullptr);
   }
   for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
