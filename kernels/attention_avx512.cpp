@@ -55,6 +55,21 @@ inline void row_add_to(float* p, const Row<ND>& r, Mask tail) {
   vstore_m(p + (ND - 1) * kW, vadd(vload_m(p + (ND - 1) * kW, tail), r.v[ND - 1]), tail);
 }
 
+// Σ_{j in [j0, j1)} w(j) · row(j) in two accumulator sets (even and odd j, added at the end), so
+// consecutive FMAs into one vector do not wait on each other's latency.
+template <int ND, typename Wf, typename Rf>
+inline Row<ND> weighted_rows(int32_t j0, int32_t j1, Wf&& w, Rf&& row, Mask tail) {
+  Row<ND> a = row_zero<ND>(), b = row_zero<ND>();
+  int32_t j = j0;
+  for (; j + 1 < j1; j += 2) {
+    row_fma(a, w(j), row(j), tail);
+    row_fma(b, w(j + 1), row(j + 1), tail);
+  }
+  if (j < j1) row_fma(a, w(j), row(j), tail);
+  for (int t = 0; t < ND; ++t) a.v[t] = vadd(a.v[t], b.v[t]);
+  return a;
+}
+
 // xt (D, kPad) = x (L, D; row stride C) transposed, columns [L, NL*16) zero.
 template <int NL>
 void transpose_head(float* xt, const float* x, int32_t L, int32_t D, int32_t C) {
@@ -63,14 +78,29 @@ void transpose_head(float* xt, const float* x, int32_t L, int32_t D, int32_t C) 
     for (int32_t d = 0; d < D; ++d) xt[d * kPad + j] = x[int64_t(j) * C + d];
 }
 
-// s (NL vectors) = x_i (D) · xt (D, kPad): one score row before scaling.
+// s (NL vectors) = x_i (D) · xt (D, kPad): one score row before scaling. The D products are split
+// over kSplit independent FMA chains (d mod kSplit), summed pairwise at the end: one chain of D
+// dependent FMAs was latency-bound (4 cycles each) at the few keys of small maps.
 template <int NL>
 inline void score_row(V* s, const float* xi, const float* xt, int32_t D) {
-  for (int t = 0; t < NL; ++t) s[t] = vzero();
-  for (int32_t d = 0; d < D; ++d) {
+  constexpr int kSplit = NL == 1 ? 8 : NL == 2 ? 4 : 2;  // kSplit * NL >= 8 chains
+  V acc[kSplit][NL];
+  for (int p = 0; p < kSplit; ++p)
+    for (int t = 0; t < NL; ++t) acc[p][t] = vzero();
+  int32_t d = 0;
+  for (; d + kSplit <= D; d += kSplit)
+    for (int p = 0; p < kSplit; ++p) {
+      const V a = vset1(xi[d + p]);
+      for (int t = 0; t < NL; ++t) acc[p][t] = vfma(a, vload(xt + (d + p) * kPad + t * kW), acc[p][t]);
+    }
+  for (; d < D; ++d) {
     const V a = vset1(xi[d]);
-    for (int t = 0; t < NL; ++t) s[t] = vfma(a, vload(xt + d * kPad + t * kW), s[t]);
+    for (int t = 0; t < NL; ++t) acc[0][t] = vfma(a, vload(xt + d * kPad + t * kW), acc[0][t]);
   }
+  for (int w = kSplit / 2; w >= 1; w /= 2)
+    for (int p = 0; p < w; ++p)
+      for (int t = 0; t < NL; ++t) acc[p][t] = vadd(acc[p][t], acc[p + w][t]);
+  for (int t = 0; t < NL; ++t) s[t] = acc[0][t];
 }
 
 // lanes [0, n) of vector t of a row of NL vectors
@@ -105,8 +135,8 @@ void forward_head(float* out, float* a, const float* q, const float* k, const fl
     float* ar = a + int64_t(i) * L;  // (L)
     for (int t = 0; t < NL; ++t) vstore_m(ar + t * kW, vmul(s[t], inv), lanes_below(L, t));
     // out_i = sum_j a_ij v_j
-    Row<ND> o = row_zero<ND>();
-    for (int32_t j = 0; j < n; ++j) row_fma(o, ar[j], v + int64_t(j) * C, tail);
+    const Row<ND> o = weighted_rows<ND>(
+        0, n, [&](int32_t j) { return ar[j]; }, [&](int32_t j) { return v + int64_t(j) * C; }, tail);
     row_store(out + int64_t(i) * C, o, tail);
   }
 }
@@ -134,13 +164,14 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
   for (int32_t j = 0; j < L; ++j) {
     const int32_t i0 = causal ? j : 0;
     if (dv) {
-      Row<ND> acc = row_zero<ND>();
-      for (int32_t i = i0; i < L; ++i) row_fma(acc, a[int64_t(i) * L + j], dout + int64_t(i) * C, tail);
+      const Row<ND> acc = weighted_rows<ND>(
+          i0, L, [&](int32_t i) { return a[int64_t(i) * L + j]; }, [&](int32_t i) { return dout + int64_t(i) * C; },
+          tail);
       row_add_to(dv + int64_t(j) * C, acc, tail);
     }
     if (dk) {
-      Row<ND> acc = row_zero<ND>();
-      for (int32_t i = i0; i < L; ++i) row_fma(acc, ds[i * kPad + j], q + int64_t(i) * C, tail);
+      const Row<ND> acc = weighted_rows<ND>(
+          i0, L, [&](int32_t i) { return ds[i * kPad + j]; }, [&](int32_t i) { return q + int64_t(i) * C; }, tail);
       row_add_to(dk + int64_t(j) * C, acc, tail);
     }
   }
@@ -148,8 +179,8 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
   if (dq)
     for (int32_t i = 0; i < L; ++i) {
       const int32_t n = causal ? i + 1 : L;
-      Row<ND> acc = row_zero<ND>();
-      for (int32_t j = 0; j < n; ++j) row_fma(acc, ds[i * kPad + j], k + int64_t(j) * C, tail);
+      const Row<ND> acc = weighted_rows<ND>(
+          0, n, [&](int32_t j) { return ds[i * kPad + j]; }, [&](int32_t j) { return k + int64_t(j) * C; }, tail);
       row_add_to(dq + int64_t(i) * C, acc, tail);
     }
 }
