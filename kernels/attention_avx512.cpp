@@ -73,7 +73,10 @@ inline Row<ND> weighted_rows(int32_t j0, int32_t j1, Wf&& w, Rf&& row, Mask tail
 // xt (D, kPad) = x (L, D; row stride C) transposed, columns [L, NL*16) zero.
 template <int NL>
 void transpose_head(float* xt, const float* x, int32_t L, int32_t D, int32_t C) {
-  for (int32_t d = 0; d < D; ++d) std::memset(xt + d * kPad + L, 0, sizeof(float) * (NL * kW - L));
+  // the vectors from the one holding column L on are zeroed whole (D vector stores, not D calls
+  // of memset), then columns [0, L) are written over
+  for (int32_t d = 0; d < D; ++d)
+    for (int t = L / kW; t < NL; ++t) vstore(xt + d * kPad + t * kW, vzero());
   for (int32_t j = 0; j < L; ++j)
     for (int32_t d = 0; d < D; ++d) xt[d * kPad + j] = x[int64_t(j) * C + d];
 }
