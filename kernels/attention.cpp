@@ -28,6 +28,13 @@ using CTile = Eigen::Map<const MatR>;
 
 constexpr int32_t kMaxFastL = 64;
 
+// the sum of 8 lanes in a fixed pairwise order
+float hsum8(__m256 v) {
+  alignas(32) float lane[8];
+  _mm256_store_ps(lane, v);
+  return ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
+}
+
 // a[0..n) = softmax(a[0..n)), a[n..L) = 0
 void softmax_row(float* a, int32_t n, int32_t L) {
   float m = a[0];
@@ -40,9 +47,7 @@ void softmax_row(float* a, int32_t n, int32_t L) {
     _mm256_storeu_ps(a + j, e);
     vs = _mm256_add_ps(vs, e);
   }
-  alignas(32) float lane[8];
-  _mm256_store_ps(lane, vs);
-  float sum = ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
+  float sum = hsum8(vs);
   for (; j < n; ++j) sum += (a[j] = std::exp(a[j] - m));
   const float inv = 1.f / sum;
   for (j = 0; j < n; ++j) a[j] *= inv;
@@ -58,9 +63,7 @@ float dot_d(const float* a, const float* b, int32_t D) {
     acc1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d + 8), _mm256_loadu_ps(b + d + 8), acc1);
   }
   if (d + 8 <= D) acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0), d += 8;
-  alignas(32) float lane[8];
-  _mm256_store_ps(lane, _mm256_add_ps(acc0, acc1));
-  float s = ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
+  float s = hsum8(_mm256_add_ps(acc0, acc1));
   for (; d < D; ++d) s += a[d] * b[d];
   return s;
 }
