@@ -15,6 +15,7 @@
 #include "core/error.h"
 #include "core/thread_pool.h"
 #include "train/config.h"
+#include "train/dist/comm.h"
 #include "vecenv/vecenv.h"
 #ifdef MATGAT_HAVE_TRAINER
 #include "train/trainer.h"
@@ -76,7 +77,10 @@ std::string default_run_dir(const TrainConfig& c) {
   for (char& ch : env)
     if (ch == ':' || ch == '/') ch = '_';
   char t[32];
-  const std::time_t now = std::time(nullptr);
+  // under mpirun every rank names the run by rank 0's clock
+  int64_t stamp = std::time(nullptr);
+  Communicator::world().broadcast(&stamp, sizeof stamp);
+  const std::time_t now = static_cast<std::time_t>(stamp);
   std::strftime(t, sizeof t, "%Y%m%d-%H%M%S", std::gmtime(&now));
   return cat("runs/", env, "__", c.model, "__", c.seed, "__", t);
 }
@@ -100,8 +104,10 @@ TrainConfig resolve(const TrainArgs& a) {
     c.env_opts.emplace_back(kv.substr(0, p), kv.substr(p + 1));
   }
   if (c.seed < 0) {
+    // drawn once by rank 0 and shared: every replica must start from the same parameters
     c.seed = static_cast<int64_t>(std::random_device{}() & 0x7fffffff);
-    std::printf("seed: %lld (drawn at random)\n", static_cast<long long>(c.seed));
+    Communicator::world().broadcast(&c.seed, sizeof c.seed);
+    if (Communicator::world().is_root()) std::printf("seed: %lld (drawn at random)\n", static_cast<long long>(c.seed));
   }
   c.run_dir = a.run_dir.empty() ? default_run_dir(c) : a.run_dir;
   validate(c);
@@ -118,7 +124,7 @@ int run_train(TrainArgs& a, CLI::App* cmd) {
     auto t = resume_trainer(a.resume, cmd->get_option("--steps")->count() ? a.steps : 0,
                             cmd->get_option("--threads")->count() ? a.threads : 0);
     t->run();
-    std::printf("run directory: %s\n", a.resume.c_str());
+    if (Communicator::world().is_root()) std::printf("run directory: %s\n", a.resume.c_str());
     return 0;
   }
   const TrainConfig c = resolve(a);
@@ -126,13 +132,16 @@ int run_train(TrainArgs& a, CLI::App* cmd) {
     std::printf("%s", config_to_json(c).c_str());
     return 0;
   }
-  std::printf("matgat train: %s on %s, %lld env steps, %d envs x %d steps per update, %d threads, seed %lld\n",
-              c.model.c_str(), c.env.c_str(), static_cast<long long>(c.steps), c.envs, c.rollout, c.threads,
-              static_cast<long long>(c.seed));
-  std::printf("run directory: %s\n", c.run_dir.c_str());
+  // the run's header and footer once, from rank 0 (every rank prints its own replica check)
+  const bool root = Communicator::world().is_root();
+  if (root)
+    std::printf("matgat train: %s on %s, %lld env steps, %d envs x %d steps per update, %d threads, seed %lld\n",
+                c.model.c_str(), c.env.c_str(), static_cast<long long>(c.steps), c.envs, c.rollout, c.threads,
+                static_cast<long long>(c.seed));
+  if (root) std::printf("run directory: %s\n", c.run_dir.c_str());
   Trainer t(c, c.run_dir);
   t.run();
-  std::printf("report: %s/report.html\n", c.run_dir.c_str());
+  if (root) std::printf("report: %s/report.html\n", c.run_dir.c_str());
   return 0;
 #else
   (void)cmd;

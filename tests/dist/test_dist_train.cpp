@@ -218,6 +218,25 @@ TEST_F(TwoRankTraining, KilledRankEndsTheJobAndTheCheckpointLoads) {
               static_cast<long long>(d.update));
 }
 
+TEST_F(TwoRankTraining, RandomSeedIsDrawnOnceAndSharedByEveryRank) {
+  // --seed -1 draws the seed at random: rank 0 draws it and every rank uses it, so the replicas
+  // start equal and the end-of-run check passes; the run's header is printed once, not per rank
+  std::string cmd = train_cmd(2, dir_ + "/random", 32);
+  cmd.replace(cmd.find(" --seed 3 "), 10, " --seed -1 ");
+  const Captured c = run_captured("", mpirun(2) + cmd);
+  ASSERT_EQ(c.exit_code, 0) << c.output;
+  auto count = [&](const std::string& key) {
+    size_t n = 0;
+    for (size_t p = c.output.find(key); p != std::string::npos; p = c.output.find(key, p + 1)) ++n;
+    return n;
+  };
+  EXPECT_EQ(count("(drawn at random)"), 1u) << c.output;
+  EXPECT_EQ(count("matgat train: "), 1u) << c.output;
+  const RankLine r0 = rank_line(c.output, 0), r1 = rank_line(c.output, 1);
+  ASSERT_EQ(r0.updates, 1) << c.output;
+  EXPECT_EQ(r0.crc, r1.crc) << c.output;
+}
+
 TEST_F(TwoRankTraining, PreemptionWithNothingCutChangesNothing) {
   // 16 minibatches of 16 samples per rank: a cut rollout would have to keep all 8 steps, so no cut
   // can happen, but every rollout still runs the whole protocol (done messages, agreement)
