@@ -96,8 +96,10 @@ void attention_forward(float* out, float* att, const float* q, const float* k, c
       const CHeadView Q(q + o, L, D, Stride(C)), K(k + o, L, D, Stride(C)), V(v + o, L, D, Stride(C));
       float* a = att + (int64_t(b) * H + h) * L * L;  // (L, L)
       Tile A(a, L, L);
-      // scores, masked row softmax, weighted values
-      A.noalias() = (Q * K.transpose()) * scale;
+      // scores, masked row softmax, weighted values (the scale as its own pass: Eigen evaluates a
+      // scaled small product into a heap temporary)
+      A.noalias() = Q * K.transpose();
+      A *= scale;
       for (int32_t i = 0; i < L; ++i) softmax_row(a + int64_t(i) * L, causal ? i + 1 : L, L);
       HeadView(out + o, L, D, Stride(C)).noalias() = A * V;
     }

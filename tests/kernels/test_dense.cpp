@@ -188,11 +188,11 @@ TEST(Gelu, SimdMatchesReference) {
 namespace matgat::test {
 namespace {
 
-// The SIMD levels this CPU can run, the reference first excluded.
+// The SIMD levels this CPU can run (capped by MATGAT_SIMD), the reference excluded.
 std::vector<SimdLevel> simd_levels() {
   std::vector<SimdLevel> v;
   for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(detected_simd())) v.push_back(s);
+    if (int(s) <= int(active_simd())) v.push_back(s);
   return v;
 }
 

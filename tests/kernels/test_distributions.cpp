@@ -118,7 +118,7 @@ namespace {
 std::vector<SimdLevel> simd_levels() {
   std::vector<SimdLevel> v;
   for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(detected_simd())) v.push_back(s);
+    if (int(s) <= int(active_simd())) v.push_back(s);
   return v;
 }
 

@@ -127,8 +127,8 @@ TEST(Gat, SimdMatchesReferenceWithRemainders) {
   const TestGraph g = random_graph(40, {0, 1, 2, 27, 5}, 101);
   std::vector<SimdLevel> levels;
   for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(detected_simd())) levels.push_back(s);
-  ASSERT_FALSE(levels.empty()) << "this CPU has no AVX2; nothing to test";
+    if (int(s) <= int(active_simd())) levels.push_back(s);
+  if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
   for (SimdLevel level : levels)
     for (int H : {1, 2, 4})
       for (int F : {64, 65, 7, 16, 32})  // 16, 32, 64: concatenated heads as one wide vector

@@ -6,7 +6,8 @@
 
 namespace matgat::test {
 
-// Allocations (operator new / malloc via new) on the calling thread since program start.
+// Allocations on the calling thread since program start: operator new, and also malloc and its
+// relatives except under AddressSanitizer (see alloc_counter.cpp).
 int64_t thread_allocations();
 
 // RAII: allocations on this thread between construction and count().
