@@ -145,7 +145,7 @@ TEST(Attention, DecodeStepFastMatchesReference) {
   for (SimdLevel level : levels)
   for (int L : {1, 4, 17, 27, 64, 70})
     for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{2, 49}, Shape{2, 16}, Shape{3, 16}}) {
-      const int B = 3, H = hd.H, D = hd.D, C = H * D;
+      const int B = 5, H = hd.H, D = hd.D, C = H * D;  // B = 5: groups of 2 and 4 samples and a single one
       const size_t n = size_t(B) * L * C;
       const auto q = random_vec<float>(size_t(B) * C, 95), k = random_vec<float>(n, 96), v = random_vec<float>(n, 97);
       for (int i = 0; i < L; ++i) {
@@ -162,6 +162,28 @@ TEST(Attention, DecodeStepFastMatchesReference) {
                          " i=" + std::to_string(i));
       }
     }
+}
+
+// The decode step takes samples in groups of 2-4 per pass; a sample's result must not depend on
+// the group it falls in: one call over the batch, one call per sample and an odd split agree
+// bit for bit (the model splits envs over threads).
+TEST(Attention, DecodeStepBatchSplitIsBitIdentical) {
+  struct Shape { int H, D; };
+  for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 17}, Shape{2, 16}, Shape{1, 16}}) {
+    const int B = 11, L = 27, H = hd.H, D = hd.D, C = H * D;
+    const size_t n = size_t(B) * L * C;
+    const auto q = random_vec<float>(size_t(B) * C, 98), k = random_vec<float>(n, 99), v = random_vec<float>(n, 100);
+    for (int i : {0, 3, 16, 26}) {
+      std::vector<float> whole(size_t(B) * C), single(size_t(B) * C), split(size_t(B) * C);
+      attention_decode_step(whole.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, B);
+      for (int b = 0; b < B; ++b) attention_decode_step(single.data(), q.data(), k.data(), v.data(), B, L, H, D, i, b, b + 1);
+      attention_decode_step(split.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, 5);
+      attention_decode_step(split.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 5, B);
+      const std::string at = " H=" + std::to_string(H) + " D=" + std::to_string(D) + " i=" + std::to_string(i);
+      expect_bitwise(whole, single, "decode whole vs per sample" + at);
+      expect_bitwise(whole, split, "decode whole vs split" + at);
+    }
+  }
 }
 
 // A backward with some gradients not wanted (nullptr) gives the others unchanged.
