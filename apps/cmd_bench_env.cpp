@@ -13,6 +13,7 @@
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"
+#include "vecenv/step_buffers.h"
 #include "vecenv/vecenv.h"
 
 #ifdef MATGAT_HAVE_COMBAT
@@ -59,38 +60,6 @@ std::vector<int> split_ints(const std::string& s, const char* key, int lo, int h
   return v;
 }
 
-// Caller-owned outputs for one env batch.
-struct Slots {
-  std::vector<float> obs, state, reward;
-  std::vector<uint8_t> avail, active, term, trunc;
-  std::vector<EpisodeInfo> info;
-  std::vector<int32_t> rp, ci;
-  StepOut out;
-  Slots(const EnvSpec& s, int E, bool graph) {
-    obs.resize(static_cast<size_t>(E) * s.n_agents * s.obs_dim);
-    state.resize(static_cast<size_t>(E) * std::max(1, s.state_dim));
-    reward.resize(E);
-    if (s.discrete) avail.resize(static_cast<size_t>(E) * s.n_agents * s.action_dim);
-    active.resize(static_cast<size_t>(E) * s.n_agents);
-    term.resize(E);
-    trunc.resize(E);
-    info.resize(E);
-    out.obs = obs.data();
-    out.state = s.state_dim > 0 ? state.data() : nullptr;
-    out.avail = s.discrete ? avail.data() : nullptr;
-    out.active = active.data();
-    out.reward = reward.data();
-    out.terminated = term.data();
-    out.truncated = trunc.data();
-    out.info = info.data();
-    if (graph) {
-      rp.resize(static_cast<size_t>(E) * s.n_agents + 1);
-      ci.resize(static_cast<size_t>(E) * s.n_agents * s.n_agents);
-      out.graph = CsrOut{E * s.n_agents, E * s.n_agents * s.n_agents, rp.data(), ci.data()};
-    }
-  }
-};
-
 struct Measured {
   double env_steps_per_s = 0, seconds = 0;
   int64_t env_steps = 0;
@@ -103,7 +72,7 @@ Measured run(const EnvOptions& o, ThreadPool& pool, const BenchEnvArgs& a) {
   auto env = make_vecenv(o, &pool);
   const EnvSpec& s = env->spec();
   const int E = o.num_envs, A = s.n_agents, K = s.action_dim;
-  Slots slot(s, E, a.graph);
+  StepBuffers slot(s, E, a.graph);  // caller-owned outputs for the batch
   Rng rng(42, rng_stream(RngDomain::Test, 7));
   std::vector<int32_t> disc;
   std::vector<float> cont;

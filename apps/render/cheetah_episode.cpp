@@ -25,7 +25,7 @@ CheetahRenderResult render_cheetah(const EpisodeBatch& batch, ActionSource& sour
   MATGAT_CHECK(batch.episodes >= 1 && batch.episodes <= E, "render of ", batch.episodes, " episodes from a batch of ",
                E, " envs");
   EnvBatch b(env->spec(), E);
-  const StepOut out = b.out();  // the graph too: MAT-GAT checkpoints read the chain
+  const StepOut out = b.out;  // the graph too: MAT-GAT checkpoints read the chain
   CheetahRenderer renderer(cheetah->model(), width, height);
   CheetahRenderResult result;
   const size_t per_env = static_cast<size_t>(b.A) * b.K;

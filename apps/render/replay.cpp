@@ -116,7 +116,7 @@ Replay record_smac_replay(const EpisodeBatch& batch, ActionSource& source, const
                " episodes from a batch of ", env->num_envs(), " envs");
   const int E = env->num_envs(), N = batch.episodes, U = sim->map().n_units;
   EnvBatch b(env->spec(), E);
-  const StepOut out = b.out();
+  const StepOut out = b.out;
   env->reset(batch.seed, out);
 
   // per recorded episode: its frames, return and outcome

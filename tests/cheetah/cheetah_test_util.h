@@ -7,34 +7,22 @@
 
 #include "core/rng.h"
 #include "vecenv/cheetah/cheetah_sim.h"
+#include "vecenv/step_buffers.h"
 
 namespace matgat::cheetah::test {
 
-// Owns every StepOut buffer for E envs.
-struct Outputs {
-  int E, O;
-  std::vector<float> obs, state, reward;       // (E, A, O), (E, S), (E)
-  std::vector<uint8_t> active, terminated, truncated;
-  std::vector<EpisodeInfo> info;               // (E)
-  std::vector<int32_t> row_ptr, col_idx;       // (E*A + 1), (E*A*A)
-  StepOut out;
-  Outputs(int e, int o, bool graph = true)
-      : E(e), O(o), obs(size_t(e) * kAgents * o), state(size_t(e) * kStateDim), reward(e), active(size_t(e) * kAgents),
-        terminated(e), truncated(e), info(e), row_ptr(size_t(e) * kAgents + 1), col_idx(size_t(e) * kAgents * kAgents) {
-    out.obs = obs.data();
-    out.state = state.data();
-    out.active = active.data();
-    out.reward = reward.data();
-    out.terminated = terminated.data();
-    out.truncated = truncated.data();
-    out.info = info.data();
-    if (graph) {
-      out.graph.n_rows = e * kAgents;
-      out.graph.capacity = e * kAgents * kAgents;
-      out.graph.row_ptr = row_ptr.data();
-      out.graph.col_idx = col_idx.data();
-    }
-  }
+// Every StepOut buffer for E cheetah envs with obs width o (the shared owner type).
+inline EnvSpec outputs_spec(int o) {
+  EnvSpec s;
+  s.n_agents = kAgents;
+  s.obs_dim = o;
+  s.state_dim = kStateDim;
+  s.action_dim = 1;
+  s.discrete = false;
+  return s;
+}
+struct Outputs : StepBuffers {
+  Outputs(int e, int o, bool graph = true) : StepBuffers(outputs_spec(o), e, graph) {}
 };
 
 inline EnvOptions cheetah_options(int envs, std::vector<std::pair<std::string, std::string>> kv = {}) {

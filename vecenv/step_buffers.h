@@ -1,0 +1,48 @@
+// Caller-owned outputs of a batched env: every StepOut buffer for E envs, sized from the env's
+// spec (tests, benches and renders all step an env into these). Movable, not copyable: `out`
+// points into the vectors.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "vecenv/vecenv.h"
+
+namespace matgat {
+
+struct StepBuffers {
+  // graph = false leaves out.graph empty (the env then writes no agent graph)
+  StepBuffers(const EnvSpec& s, int num_envs, bool graph = true)
+      : E(num_envs), A(s.n_agents), O(s.obs_dim), S(s.state_dim), K(s.action_dim),
+        obs(size_t(E) * A * O), state(size_t(E) * S), reward(size_t(E)),
+        avail(s.discrete ? size_t(E) * A * K : 0), active(size_t(E) * A), terminated(size_t(E)),
+        truncated(size_t(E)), info(size_t(E)), row_ptr(graph ? size_t(E) * A + 1 : 0),
+        col_idx(graph ? size_t(E) * A * A : 0) {
+    out.obs = obs.data();
+    out.state = S > 0 ? state.data() : nullptr;
+    out.avail = avail.empty() ? nullptr : avail.data();
+    out.active = active.data();
+    out.reward = reward.data();
+    out.terminated = terminated.data();
+    out.truncated = truncated.data();
+    out.info = info.data();
+    if (graph) out.graph = CsrOut{E * A, E * A * A, row_ptr.data(), col_idx.data()};
+  }
+  StepBuffers(StepBuffers&&) = default;
+  StepBuffers(const StepBuffers&) = delete;
+  StepBuffers& operator=(const StepBuffers&) = delete;
+
+  const float* obs_of(int e, int i) const { return &obs[(size_t(e) * A + i) * O]; }
+  const uint8_t* avail_of(int e, int i) const { return &avail[(size_t(e) * A + i) * K]; }
+
+  int E, A, O, S, K;
+  std::vector<float> obs, state, reward;          // (E, A, O), (E, S), (E)
+  std::vector<uint8_t> avail, active;             // (E, A, K) discrete only, (E, A)
+  std::vector<uint8_t> terminated, truncated;     // (E), (E)
+  std::vector<EpisodeInfo> info;                  // (E)
+  std::vector<int32_t> row_ptr, col_idx;          // (E*A + 1), (E*A*A) when graph
+  StepOut out;
+};
+
+}  // namespace matgat
