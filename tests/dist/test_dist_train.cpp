@@ -22,9 +22,13 @@
 #include "core/atomic_file.h"
 #include "core/build_info.h"
 #include "train/checkpoint.h"
+#include "tests/support/run_command.h"
 
 namespace matgat {
 namespace {
+
+using test::CommandResult;
+using test::run_command;
 
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
@@ -56,22 +60,10 @@ int run_quiet(const std::string& cmd) {
   return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
 }
 
-struct Captured {
-  int exit_code = -1;
-  std::string output;  // stdout and stderr of every rank
-};
-
-// Runs `cmd` with the environment assignments `env` ("A=1 B=2", may be empty), at most 120 s.
-Captured run_captured(const std::string& env, const std::string& cmd) {
-  Captured c;
-  FILE* p = ::popen(("timeout 120 env " + env + " " + cmd + " 2>&1").c_str(), "r");
-  if (!p) return c;
-  char buf[4096];
-  size_t n;
-  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) c.output.append(buf, n);
-  const int rc = ::pclose(p);
-  c.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
-  return c;
+// Runs `cmd` with the environment assignments `env` ("A=1 B=2", may be empty), at most 120 s;
+// the output is stdout and stderr of every rank.
+CommandResult run_captured(const std::string& env, const std::string& cmd) {
+  return run_command("timeout 120 env " + env + " " + cmd + " 2>&1");
 }
 
 // The summary line every rank prints at the end of a multi-rank run.
@@ -223,7 +215,7 @@ TEST_F(TwoRankTraining, RandomSeedIsDrawnOnceAndSharedByEveryRank) {
   // start equal and the end-of-run check passes; the run's header is printed once, not per rank
   std::string cmd = train_cmd(2, dir_ + "/random", 32);
   cmd.replace(cmd.find(" --seed 3 "), 10, " --seed -1 ");
-  const Captured c = run_captured("", mpirun(2) + cmd);
+  const CommandResult c = run_captured("", mpirun(2) + cmd);
   ASSERT_EQ(c.exit_code, 0) << c.output;
   auto count = [&](const std::string& key) {
     size_t n = 0;
@@ -241,7 +233,7 @@ TEST_F(TwoRankTraining, PreemptionWithNothingCutChangesNothing) {
   // 16 minibatches of 16 samples per rank: a cut rollout would have to keep all 8 steps, so no cut
   // can happen, but every rollout still runs the whole protocol (done messages, agreement)
   ASSERT_EQ(run_quiet(mpirun(2) + train_cmd(2, dir_ + "/off", 3 * 32, "--preempt-fraction 0", 16)), 0);
-  const Captured on = run_captured("", mpirun(2) + train_cmd(2, dir_ + "/on", 3 * 32, "--preempt-fraction 0.5", 16));
+  const CommandResult on = run_captured("", mpirun(2) + train_cmd(2, dir_ + "/on", 3 * 32, "--preempt-fraction 0.5", 16));
   ASSERT_EQ(on.exit_code, 0) << on.output;
   EXPECT_EQ(rank_line(on.output, 0).cut, 0) << on.output;
   EXPECT_EQ(rank_line(on.output, 1).cut, 0) << on.output;
@@ -259,7 +251,7 @@ TEST_F(TwoRankTraining, SlowRankIsPreemptedAndTheReplicasStayIdentical) {
   // keeping >= 4 of its 16 steps; 2 minibatches per epoch on both ranks, of different sizes
   const std::string run = dir_ + "/slow";
   const int64_t steps = 6 * 64;  // 6 uncut updates' worth
-  const Captured c = run_captured("MATGAT_TEST_SLOW=1:20", mpirun(2) +
+  const CommandResult c = run_captured("MATGAT_TEST_SLOW=1:20", mpirun(2) +
                                   std::string(MATGAT_BIN) + " train --env cheetah --envs 2 --rollout 16 --steps " +
                                   std::to_string(steps) + " --threads 1 --seed 3 --n-embd 16 --ppo-epoch 2" +
                                   " --num-mini-batch 2 --eval-episodes 0 --checkpoint-interval 1 --no-progress" +
@@ -289,14 +281,14 @@ TEST_F(TwoRankTraining, SlowRankIsPreemptedAndTheReplicasStayIdentical) {
 TEST_F(TwoRankTraining, WatchdogEndsTheJobNamingTheHungRankAndPhase) {
   // rank 1 hangs in its second rollout; rank 0 waits for it in a collective (twice the timeout),
   // so rank 1's own watchdog fires first and names it
-  const Captured r = run_captured("MATGAT_TEST_HANG=1:rollout:2", mpirun(2) +
+  const CommandResult r = run_captured("MATGAT_TEST_HANG=1:rollout:2", mpirun(2) +
                                   train_cmd(2, dir_ + "/hang", 100 * 32, "--watchdog-seconds 2"));
   EXPECT_NE(r.exit_code, 0) << r.output;
   EXPECT_NE(r.exit_code, 124) << "the job hung until the test's timeout:\n" << r.output;
   EXPECT_NE(r.output.find("watchdog: rank 1 stuck in phase 'rollout' for more than 2.0 s"), std::string::npos)
       << r.output;
   // rank 0 hangs while writing its checkpoint
-  const Captured c = run_captured("MATGAT_TEST_HANG=0:checkpoint:1", mpirun(2) +
+  const CommandResult c = run_captured("MATGAT_TEST_HANG=0:checkpoint:1", mpirun(2) +
                                   train_cmd(2, dir_ + "/hang0", 100 * 32, "--watchdog-seconds 1"));
   EXPECT_NE(c.exit_code, 0) << c.output;
   EXPECT_NE(c.exit_code, 124) << c.output;
@@ -306,7 +298,7 @@ TEST_F(TwoRankTraining, WatchdogEndsTheJobNamingTheHungRankAndPhase) {
 
 TEST(SingleProcessTraining, WatchdogEndsAHungRun) {
   const std::string dir = temp_dir();
-  const Captured r =
+  const CommandResult r =
       run_captured("MATGAT_TEST_HANG=0:update:1", train_cmd(2, dir + "/one", 100 * 32, "--watchdog-seconds 1"));
   EXPECT_EQ(r.exit_code, 4) << r.output;
   EXPECT_NE(r.output.find("watchdog: rank 0 stuck in phase 'update' for more than 1.0 s"), std::string::npos)
@@ -316,7 +308,7 @@ TEST(SingleProcessTraining, WatchdogEndsAHungRun) {
 
 TEST(SingleProcessTraining, MalformedTestHookIsAOneLineError) {
   const std::string dir = temp_dir();
-  const Captured r = run_captured("MATGAT_TEST_SLOW=fast", train_cmd(2, dir + "/run", 32));
+  const CommandResult r = run_captured("MATGAT_TEST_SLOW=fast", train_cmd(2, dir + "/run", 32));
   EXPECT_NE(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("MATGAT_TEST_SLOW='fast': expected RANK:MILLISECONDS"), std::string::npos) << r.output;
   fs::remove_all(dir);

@@ -18,10 +18,14 @@
 #ifdef MATGAT_HAVE_TRAINER
 #include "train/config.h"
 #include "train/trainer.h"
+#include "tests/support/run_command.h"
 #endif
 
 namespace matgat::render {
 namespace {
+
+using test::CommandResult;
+using test::run_command;
 
 std::string temp_dir() {
   char tmpl[] = "/tmp/matgat_replay_XXXXXX";
@@ -36,16 +40,7 @@ nlohmann::json data_of(const std::string& html) {
   return nlohmann::json::parse(html.substr(b, e - b));
 }
 
-std::string run(const std::string& cmd) {
-  std::string out;
-  FILE* p = ::popen(cmd.c_str(), "r");
-  if (!p) return out;
-  char buf[4096];
-  size_t n;
-  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
-  ::pclose(p);
-  return out;
-}
+std::string run(const std::string& cmd) { return run_command(cmd).output; }
 
 std::string chromium() {
   for (const char* c : {"/usr/bin/chromium", "/usr/bin/chromium-browser"})
