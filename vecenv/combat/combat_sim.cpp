@@ -53,6 +53,7 @@ struct CombatSim::Scratch {
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
   Buffer<float> sep_key;  // (U rounded up to 8) separation: layer of a living unit, -1 dead or padding
+  Buffer<int32_t> enemy_attacker, enemy_scan;  // (N rounded up to 8) enemy_targets: respond-to slot, -1: scan
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -105,16 +106,21 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       const float reach = slot_range_[u] + kRangeSlack + slot_radius_[u] + slot_radius_[v];
       slot_reach2_[static_cast<size_t>(u) * U_ + v] = reach * reach;
     }
-  // lane masks of the enemy target scan: ally v exists and u's weapon hits its layer; v heals
-  const int Apad = (A_ + 7) / 8 * 8;
-  slot_hits_ally_.resize(static_cast<size_t>(U_) * Apad);
-  ally_healer_.resize(Apad);
-  for (int v = 0; v < A_; ++v) ally_healer_[v] = map_.slot_stats[v]->healer ? -1 : 0;
-  for (int u = 0; u < U_; ++u)
+  // enemy_targets' tables as enemy columns (8 enemies per lane vector): sight^2, reach^2 to ally
+  // v, -1 where enemy k's weapon hits ally v's layer
+  const int Npad = (N_ + 7) / 8 * 8;
+  enemy_batch_ = A_ >= 8;  // with fewer allies the per-enemy scan is shorter than the batch's pre-pass
+  enemy_sight2_.resize(Npad);
+  ally_reach2_.resize(static_cast<size_t>(A_) * Npad);
+  ally_hit_by_.resize(static_cast<size_t>(A_) * Npad);
+  for (int k = 0; k < N_; ++k) {
+    const UnitStats& s = *map_.slot_stats[A_ + k];
+    enemy_sight2_[k] = s.sight * s.sight;
     for (int v = 0; v < A_; ++v) {
-      const UnitStats& s = *map_.slot_stats[u];
-      slot_hits_ally_[static_cast<size_t>(u) * Apad + v] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
+      ally_reach2_[static_cast<size_t>(v) * Npad + k] = slot_reach2_[static_cast<size_t>(A_ + k) * U_ + v];
+      ally_hit_by_[static_cast<size_t>(v) * Npad + k] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
     }
+  }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
     b->resize(EU + 16);  // + 16: 8- and 16-wide reads over the last env's units stay in bounds
@@ -153,6 +159,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
     s->sep_key.resize((U_ + 15) / 16 * 16);
+    s->enemy_attacker.resize((N_ + 7) / 8 * 8);
+    s->enemy_scan.resize((N_ + 7) / 8 * 8);
     scratch_.push_back(std::move(s));
   }
 }
@@ -388,11 +396,7 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
     const float dx = ux[tgt] - x, dy = uy[tgt] - y, d2 = std::fma(dy, dy, dx * dx);
     if (alive[tgt] && (d2 < sight2 || tgt == attacker) && d2 <= reach2[tgt]) return;  // still in weapon range
   }
-  if (A_ >= 8) {
-    tgt = static_cast<int16_t>(best_ally(s, e, r, u, attacker));
-    return;
-  }
-  // few allies: the same rule, one ally at a time
+  // few allies (>= 8: enemy_targets, the same rule 8 enemies at a time): one ally at a time
   int best = -1, best_rank = -1;
   float best_d2 = 0;
   for (int v = 0; v < A_; ++v) {
@@ -410,59 +414,70 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
   tgt = static_cast<int16_t>(best);
 }
 
-// The best candidate ally for enemy u, 8 allies at a time: rank = 2 * (armed or healing) + (in
-// weapon range) for hittable living allies in sight (or the attacker), -1 otherwise; then the
-// highest rank, the smallest d2 among it, the lowest slot among those (the scalar scan's order).
-int CombatSim::best_ally(const Scratch& s, int e, int r, int u, int attacker) const {
+// acquire_target for all non-healer enemies on attack-move at once: the kept targets first (one
+// enemy at a time), then the scans of the others with 8 enemies per lane vector, allies in
+// ascending slot order and the scalar rule's strict update (higher rank, or equal rank and
+// smaller d2), so ties keep the lowest slot as in acquire_target's scan.
+void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   const size_t o = static_cast<size_t>(e) * U_;
-  const UnitStats& st = *map_.slot_stats[u];
-  const int Apad = (A_ + 7) / 8 * 8, chunks = Apad / 8;
-  const __m256 vx = _mm256_set1_ps(unit_x_[o + u]), vy = _mm256_set1_ps(unit_y_[o + u]);
-  const __m256 sight2 = _mm256_set1_ps(st.sight * st.sight);
-  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), minus1 = _mm256_set1_epi32(-1);
-  const __m256i vatt = _mm256_set1_epi32(attacker);
-  const float* reach2 = &slot_reach2_[static_cast<size_t>(u) * U_];
-  const int32_t* hits = &slot_hits_ally_[static_cast<size_t>(u) * Apad];
-  __m256i rank[4];  // (chunks, 8) A <= 32
-  __m256 d2[4];
-  __m256i top = minus1;
-  for (int c = 0; c < chunks; ++c) {
-    const int v = c * 8;
-    const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(&unit_x_[o + v]), vx);
-    const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(&unit_y_[o + v]), vy);
-    d2[c] = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
-    const __m256i alive = _mm256_cmpgt_epi32(
-        _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_alive_[o + v]))), _mm256_setzero_si256());
-    const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2[c], sight2, _CMP_LT_OQ)),
-                                         _mm256_cmpeq_epi32(_mm256_add_epi32(lane, _mm256_set1_epi32(v)), vatt));
-    const __m256i cand = _mm256_and_si256(_mm256_and_si256(alive, seen), _mm256_load_si256(reinterpret_cast<const __m256i*>(hits + v)));
-    const __m256i healing = _mm256_cmpgt_epi32(
-        _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&s.heal[r * U_ + v]))), minus1);
-    const __m256i threat = _mm256_or_si256(_mm256_andnot_si256(_mm256_load_si256(reinterpret_cast<const __m256i*>(&ally_healer_[v])), minus1), healing);
-    const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(d2[c], _mm256_loadu_ps(reach2 + v), _CMP_LE_OQ));
-    // rank = 2 * threat + inr for candidates (masks are -1): -(threat + threat + inr)
-    const __m256i rk = _mm256_sub_epi32(_mm256_setzero_si256(), _mm256_add_epi32(_mm256_add_epi32(threat, threat), inr));
-    rank[c] = _mm256_blendv_epi8(minus1, rk, cand);
-    top = _mm256_max_epi32(top, rank[c]);
+  const int Npad = (N_ + 7) / 8 * 8;
+  int32_t* scan = s.enemy_scan.data();     // (Npad) -1: enemy k needs a scan
+  int32_t* att = s.enemy_attacker.data();  // (Npad) the ally it responds to, -1 none
+  const float* ux = &unit_x_[o];
+  const float* uy = &unit_y_[o];
+  const uint8_t* alive = &unit_alive_[o];
+  bool any = false;
+  for (int k = 0; k < Npad; ++k) {
+    const int u = A_ + k;
+    scan[k] = 0;
+    att[k] = -1;
+    if (k >= N_ || !alive[u] || unit_order_[o + u] != kOrderAttackMove || map_.slot_stats[u]->healer) continue;
+    const int attacker = unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
+    const int tgt = unit_target_[o + u];
+    if (tgt >= 0) {
+      const float dx = ux[tgt] - ux[u], dy = uy[tgt] - uy[u], d2 = std::fma(dy, dy, dx * dx);
+      if (alive[tgt] && (d2 < enemy_sight2_[k] || tgt == attacker) && d2 <= slot_reach2_[static_cast<size_t>(u) * U_ + tgt])
+        continue;  // still in weapon range
+    }
+    scan[k] = -1;
+    att[k] = attacker;
+    any = true;
   }
-  alignas(32) int32_t lanes_i[8];
-  _mm256_store_si256(reinterpret_cast<__m256i*>(lanes_i), top);
-  const int best_rank = *std::max_element(lanes_i, lanes_i + 8);
-  if (best_rank < 0) return -1;
-  const __m256i vtop = _mm256_set1_epi32(best_rank);
-  const __m256 inf = _mm256_set1_ps(INFINITY);
-  __m256 near = inf;
-  for (int c = 0; c < chunks; ++c)
-    near = _mm256_min_ps(near, _mm256_blendv_ps(inf, d2[c], _mm256_castsi256_ps(_mm256_cmpeq_epi32(rank[c], vtop))));
-  alignas(32) float lanes_f[8];
-  _mm256_store_ps(lanes_f, near);
-  const __m256 vnear = _mm256_set1_ps(*std::min_element(lanes_f, lanes_f + 8));
-  for (int c = 0; c < chunks; ++c) {
-    const __m256 m = _mm256_and_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(rank[c], vtop)), _mm256_cmp_ps(d2[c], vnear, _CMP_EQ_OQ));
-    const int bits = _mm256_movemask_ps(m);
-    if (bits) return c * 8 + std::countr_zero(static_cast<unsigned>(bits));
+  if (!any) return;
+  const __m256i minus1 = _mm256_set1_epi32(-1), two = _mm256_set1_epi32(2);
+  for (int k0 = 0; k0 < N_; k0 += 8) {
+    const __m256i need = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(scan + k0));
+    if (_mm256_testz_si256(need, need)) continue;
+    const __m256 ex = _mm256_loadu_ps(ux + A_ + k0), ey = _mm256_loadu_ps(uy + A_ + k0);
+    const __m256 sight2 = _mm256_loadu_ps(&enemy_sight2_[k0]);
+    const __m256i vatt = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(att + k0));
+    __m256i best = minus1, best_rank = minus1;
+    __m256 best_d2 = _mm256_setzero_ps();
+    for (int v = 0; v < A_; ++v) {
+      if (!alive[v]) continue;
+      const bool threat = map_.slot_stats[v]->healer ? s.heal[r * U_ + v] >= 0 : true;
+      const __m256 dx = _mm256_sub_ps(_mm256_set1_ps(ux[v]), ex), dy = _mm256_sub_ps(_mm256_set1_ps(uy[v]), ey);
+      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+      const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2, sight2, _CMP_LT_OQ)),
+                                           _mm256_cmpeq_epi32(vatt, _mm256_set1_epi32(v)));
+      const __m256i cand = _mm256_and_si256(seen, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&ally_hit_by_[static_cast<size_t>(v) * Npad + k0])));
+      const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(d2, _mm256_loadu_ps(&ally_reach2_[static_cast<size_t>(v) * Npad + k0]), _CMP_LE_OQ));
+      // rank = 2 * threat + in range for candidates, -1 otherwise
+      const __m256i rk = _mm256_blendv_epi8(minus1, _mm256_sub_epi32(threat ? two : _mm256_setzero_si256(), inr), cand);
+      const __m256i better = _mm256_or_si256(_mm256_cmpgt_epi32(rk, best_rank),
+                                             _mm256_and_si256(_mm256_cmpeq_epi32(rk, best_rank),
+                                                              _mm256_castps_si256(_mm256_cmp_ps(d2, best_d2, _CMP_LT_OQ))));
+      best = _mm256_blendv_epi8(best, _mm256_set1_epi32(v), better);
+      best_rank = _mm256_blendv_epi8(best_rank, rk, better);
+      best_d2 = _mm256_blendv_ps(best_d2, d2, _mm256_castsi256_ps(better));
+    }
+    alignas(32) int32_t lanes[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(lanes), best);
+    for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(need))); bits; bits &= bits - 1) {
+      const int l = std::countr_zero(bits);
+      unit_target_[o + A_ + k0 + l] = static_cast<int16_t>(lanes[l]);
+    }
   }
-  return -1;
 }
 
 void CombatSim::decide(Scratch& s, int e, int r) {
@@ -470,6 +485,8 @@ void CombatSim::decide(Scratch& s, int e, int r) {
   float* mvx = &s.mv_x[r * U_];
   float* mvy = &s.mv_y[r * U_];
   for (int u = 0; u < U_; ++u) {
+    // the allies' intents (their heals) are final here: the enemies' target scans, 8 at a time
+    if (u == A_ && enemy_batch_) enemy_targets(s, e, r);
     mvx[u] = 0;
     mvy[u] = 0;
     s.fire[r * U_ + u] = -1;
@@ -478,7 +495,7 @@ void CombatSim::decide(Scratch& s, int e, int r) {
     const UnitStats& st = *map_.slot_stats[u];
     uint8_t& order = unit_order_[o + u];
     if (order == kOrderAttackMove) {
-      acquire_target(s, e, r, u);
+      if (!enemy_batch_ || st.healer) acquire_target(s, e, r, u);
       const int t = unit_target_[o + u];
       if (t >= 0) {
         engage(s, e, r, u, t, st.healer);

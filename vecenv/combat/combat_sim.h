@@ -99,7 +99,7 @@ class CombatSim {
   void engage(Scratch& s, int e, int r, int u, int t, bool heal);
   void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
   void acquire_target(Scratch& s, int e, int r, int u);
-  int best_ally(const Scratch& s, int e, int r, int u, int attacker) const;
+  void enemy_targets(Scratch& s, int e, int r);
   void fire_and_heal(Scratch& s, int e, int r);
   void hit(int e, int t, float damage, int by);
   void deaths(int b0, int b1);
@@ -127,6 +127,7 @@ class CombatSim {
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
   bool sep_avx512_ = false;      // separation pairs 16 at a time (core/cpu.h active_simd at construction)
+  bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
   bool auto_reset_ = true;
 
@@ -141,8 +142,10 @@ class CombatSim {
   Buffer<int32_t> slot_healer_;   // -1: medivac
   Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
-  Buffer<int32_t> slot_hits_ally_;  // (U, A rounded up to 8) -1: ally v exists and u's weapon hits its layer
-  Buffer<int32_t> ally_healer_;     // (A rounded up to 8) -1: ally v is a healer
+  // enemy_targets' per-enemy columns (N rounded up to 8, per ally v for the (A, ...) tables)
+  Buffer<float> enemy_sight2_;       // (N) sight^2
+  Buffer<float> ally_reach2_;        // (A, N) slot_reach2_ of enemy k on ally v, transposed
+  Buffer<int32_t> ally_hit_by_;      // (A, N) -1: enemy k's weapon hits ally v's layer
 
   // Unit state (E, U)
   Buffer<float> unit_x_, unit_y_, unit_hp_, unit_shield_, unit_energy_, unit_cooldown_, unit_goal_x_, unit_goal_y_;
