@@ -134,11 +134,12 @@ int run_train(TrainArgs& a, CLI::App* cmd) {
   }
   // the run's header and footer once, from rank 0 (every rank prints its own replica check)
   const bool root = Communicator::world().is_root();
-  if (root)
+  if (root) {
     std::printf("matgat train: %s on %s, %lld env steps, %d envs x %d steps per update, %d threads, seed %lld\n",
                 c.model.c_str(), c.env.c_str(), static_cast<long long>(c.steps), c.envs, c.rollout, c.threads,
                 static_cast<long long>(c.seed));
-  if (root) std::printf("run directory: %s\n", c.run_dir.c_str());
+    std::printf("run directory: %s\n", c.run_dir.c_str());
+  }
   Trainer t(c, c.run_dir);
   t.run();
   if (root) std::printf("report: %s/report.html\n", c.run_dir.c_str());

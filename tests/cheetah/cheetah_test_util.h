@@ -11,19 +11,8 @@
 
 namespace matgat::cheetah::test {
 
-// Every StepOut buffer for E cheetah envs with obs width o (the shared owner type).
-inline EnvSpec outputs_spec(int o) {
-  EnvSpec s;
-  s.n_agents = kAgents;
-  s.obs_dim = o;
-  s.state_dim = kStateDim;
-  s.action_dim = 1;
-  s.discrete = false;
-  return s;
-}
-struct Outputs : StepBuffers {
-  Outputs(int e, int o, bool graph = true) : StepBuffers(outputs_spec(o), e, graph) {}
-};
+// Every StepOut buffer for E envs of a cheetah spec (the shared owner type).
+using Outputs = StepBuffers;
 
 inline EnvOptions cheetah_options(int envs, std::vector<std::pair<std::string, std::string>> kv = {}) {
   EnvOptions o;

@@ -131,7 +131,7 @@ TEST(CheetahEnv, ObsDefaultIsZscoredMatLayout) {
 
 TEST(CheetahEnv, RewardIsForwardVelocityMinusCtrlCost) {
   CheetahEnv env(cheetah_options(2), nullptr);
-  Outputs o(2, env.spec().obs_dim);
+  Outputs o(env.spec(), 2);
   env.reset(5, o.out);
   // reference copies taken right after reset
   DataPtr ref(mj_makeData(env.model()));
@@ -156,7 +156,7 @@ void expect_batched_equals_plain(int threads, std::vector<std::pair<std::string,
   const int E = 5, T = 40;
   std::unique_ptr<ThreadPool> pool = std::make_unique<ThreadPool>(threads);
   CheetahEnv env(cheetah_options(E, kv), pool.get());
-  Outputs o(E, env.spec().obs_dim);
+  Outputs o(env.spec(), E);
   env.reset(11, o.out);
   std::vector<DataPtr> ref;
   for (int e = 0; e < E; ++e) {
@@ -191,7 +191,7 @@ TEST(CheetahEnv, BatchedEqualsPlainMjStepMatMapDisabled) {
 std::vector<uint8_t> rollout_bytes(int threads, uint64_t seed, int E, int T) {
   ThreadPool pool(threads);
   CheetahEnv env(cheetah_options(E, {{"obsk", "1"}}), &pool);
-  Outputs o(E, env.spec().obs_dim);
+  Outputs o(env.spec(), E);
   env.reset(seed, o.out);
   std::vector<uint8_t> bytes;
   auto add = [&](const void* p, size_t n) {
@@ -224,7 +224,7 @@ TEST(CheetahEnv, EnvOffsetSelectsTheGlobalStream) {
   EnvOptions ob = cheetah_options(2);
   ob.env_offset = 3;
   CheetahEnv b(ob, nullptr);
-  Outputs oa(5, a.spec().obs_dim), obb(2, b.spec().obs_dim);
+  Outputs oa(a.spec(), 5), obb(b.spec(), 2);
   a.reset(8, oa.out);
   b.reset(8, obb.out);
   EXPECT_EQ(std::memcmp(a.env_data(3)->qpos, b.env_data(0)->qpos, 9 * sizeof(double)), 0);
@@ -234,7 +234,7 @@ TEST(CheetahEnv, EnvOffsetSelectsTheGlobalStream) {
 
 TEST(CheetahEnv, ResetNoiseWithinSpecBounds) {
   CheetahEnv env(cheetah_options(100), nullptr);
-  Outputs o(100, env.spec().obs_dim);
+  Outputs o(env.spec(), 100);
   env.reset(1, o.out);
   double qvel_sq = 0;
   for (int e = 0; e < 100; ++e)
@@ -249,7 +249,7 @@ TEST(CheetahEnv, DisabledJointGetsExactlyZeroCtrl) {
   for (const char* map : {"mamujoco", "mat"})
     for (int u = 0; u < 6; ++u) {
       CheetahEnv env(cheetah_options(2, {{"disable_joint", kPaperJointNames[u]}, {"actuator_map", map}}), nullptr);
-      Outputs o(2, env.spec().obs_dim);
+      Outputs o(env.spec(), 2);
       env.reset(2, o.out);
       std::vector<float> act(12, 0.7f);
       env.step({nullptr, act.data()}, o.out);
@@ -264,7 +264,7 @@ TEST(CheetahEnv, DisabledJointGetsExactlyZeroCtrl) {
 TEST(CheetahEnv, SeveralDisabledJointsAccumulate) {
   CheetahEnv env(cheetah_options(1, {{"disable_joint", "back_foot"}, {"disable_joint", "fore_thigh,fore_foot"}}), nullptr);
   EXPECT_EQ(env.config().disabled_mask, (1u << 2) | (1u << 3) | (1u << 5));
-  Outputs o(1, env.spec().obs_dim);
+  Outputs o(env.spec(), 1);
   env.reset(2, o.out);
   std::vector<float> act(6, -0.6f);
   env.step({nullptr, act.data()}, o.out);
@@ -282,7 +282,7 @@ TEST(CheetahEnv, MaskedDisabledAgentHasZeroObsAndOnlySelfLoop) {
   // back_foot = actuator 2 (bfoot) = agent 0 in the MAMUJOCO map
   CheetahEnv env(cheetah_options(2, {{"disable_joint", "back_foot"}, {"mask_disabled_obs", "1"}, {"zscore", "0"}}),
                  nullptr);
-  Outputs o(2, env.spec().obs_dim);
+  Outputs o(env.spec(), 2);
   env.reset(2, o.out);
   const int O = env.spec().obs_dim;
   for (int e = 0; e < 2; ++e) {
@@ -301,7 +301,7 @@ TEST(CheetahEnv, MaskedDisabledAgentHasZeroObsAndOnlySelfLoop) {
 
 TEST(CheetahEnv, GraphIsChainPlusSelfLoopsSorted) {
   CheetahEnv env(cheetah_options(3), nullptr);
-  Outputs o(3, env.spec().obs_dim);
+  Outputs o(env.spec(), 3);
   env.reset(2, o.out);
   const std::vector<std::vector<int>> rows = {{0, 1}, {0, 1, 2}, {1, 2, 5}, {3, 4}, {3, 4, 5}, {2, 4, 5}};
   int pos = 0;
@@ -324,7 +324,7 @@ TEST(CheetahEnv, GraphIsChainPlusSelfLoopsSorted) {
 
 TEST(CheetahEnv, NonFiniteActionsRejectedNamingEnvAndAgent) {
   CheetahEnv env(cheetah_options(5), nullptr);
-  Outputs o(5, env.spec().obs_dim);
+  Outputs o(env.spec(), 5);
   env.reset(2, o.out);
   double before[9];
   std::memcpy(before, env.env_data(0)->qpos, sizeof(before));
@@ -347,7 +347,7 @@ TEST(CheetahEnv, NonFiniteActionsRejectedNamingEnvAndAgent) {
 
 TEST(CheetahEnv, OutOfRangeActionsClippedAndCounted) {
   CheetahEnv env(cheetah_options(2), nullptr);
-  Outputs o(2, env.spec().obs_dim);
+  Outputs o(env.spec(), 2);
   env.reset(2, o.out);
   std::vector<float> act = {3.f, -1e30f, 1.f, -1.f, 0.5f, 1.0001f, 0, 0, 0, 0, 0, 0};
   env.step({nullptr, act.data()}, o.out);
@@ -367,7 +367,7 @@ TEST(CheetahEnv, OutOfRangeActionsClippedAndCounted) {
 
 TEST(CheetahEnv, TimeLimitTruncatesAt1000WithReturn) {
   CheetahEnv env(cheetah_options(2), nullptr);
-  Outputs o(2, env.spec().obs_dim);
+  Outputs o(env.spec(), 2);
   env.reset(4, o.out);
   Rng rng(1, rng_stream(RngDomain::Test, 3));
   std::vector<float> act(12);
@@ -395,7 +395,7 @@ TEST(CheetahEnv, TimeLimitTruncatesAt1000WithReturn) {
 
 TEST(CheetahEnv, InstabilityTruncatesWithSimUnstable) {
   CheetahEnv env(cheetah_options(3), nullptr);
-  Outputs o(3, env.spec().obs_dim);
+  Outputs o(env.spec(), 3);
   env.reset(4, o.out);
   std::vector<float> act(18, 0.3f);
   env.step({nullptr, act.data()}, o.out);
@@ -423,7 +423,7 @@ TEST(CheetahEnv, InstabilityTruncatesWithSimUnstable) {
 TEST(CheetahEnv, StepAllocatesNothingAfterWarmUp) {
   ThreadPool pool(2);
   CheetahEnv env(cheetah_options(8), &pool);
-  Outputs o(8, env.spec().obs_dim);
+  Outputs o(env.spec(), 8);
   env.reset(1, o.out);
   std::vector<float> act(48, 0.2f);
   env.step({nullptr, act.data()}, o.out);
@@ -434,10 +434,10 @@ TEST(CheetahEnv, StepAllocatesNothingAfterWarmUp) {
 
 TEST(CheetahEnv, BadOutputBuffersRejected) {
   CheetahEnv env(cheetah_options(2), nullptr);
-  Outputs o(2, env.spec().obs_dim);
+  Outputs o(env.spec(), 2);
   o.out.graph.capacity = 10;
   EXPECT_THROW(env.reset(1, o.out), Error);
-  Outputs p(2, env.spec().obs_dim);
+  Outputs p(env.spec(), 2);
   p.out.obs = nullptr;
   EXPECT_THROW(env.reset(1, p.out), Error);
 }

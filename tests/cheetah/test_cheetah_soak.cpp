@@ -24,7 +24,7 @@ TEST(CheetahSoak, MillionRandomActionsStayFinite) {
   const int E = 64, T = soak_steps();
   ThreadPool pool(2);
   CheetahEnv env(test::cheetah_options(E, {{"obsk", "1"}}), &pool);
-  test::Outputs o(E, env.spec().obs_dim);
+  test::Outputs o(env.spec(), E);
   env.reset(2026, o.out);
   Rng rng(5, rng_stream(RngDomain::Test, 4));
   std::vector<float> act(E * 6);  // (E, A, 1)

@@ -15,6 +15,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -55,10 +56,7 @@ std::string train_cmd(int envs, const std::string& run_dir, int64_t steps, const
          " --eval-episodes 0 --checkpoint-interval 1 --no-progress --run-dir " + run_dir + " " + extra;
 }
 
-int run_quiet(const std::string& cmd) {
-  const int rc = std::system((cmd + " > /dev/null 2>&1").c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
-}
+int run_quiet(const std::string& cmd) { return run_command(cmd + " > /dev/null 2>&1").exit_code; }
 
 // Runs `cmd` with the environment assignments `env` ("A=1 B=2", may be empty), at most 120 s;
 // the output is stdout and stderr of every rank.
@@ -114,10 +112,8 @@ void wait_for_checkpoints(const std::string& run, size_t n) {
 std::vector<long> rank_pids(const std::string& run) {
   const std::string cmd = "pgrep -f '^" + std::string(MATGAT_BIN) + " train .*" + run + "'";
   std::vector<long> pids;
-  FILE* p = ::popen(cmd.c_str(), "r");
-  long pid = 0;
-  while (p && std::fscanf(p, "%ld", &pid) == 1) pids.push_back(pid);
-  if (p) ::pclose(p);
+  std::istringstream out(run_command(cmd).output);
+  for (long pid = 0; out >> pid;) pids.push_back(pid);
   return pids;
 }
 

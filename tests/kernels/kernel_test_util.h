@@ -11,7 +11,18 @@
 #include <string>
 #include <vector>
 
+#include "core/cpu.h"
+
 namespace matgat::test {
+
+// The SIMD levels to test a fast path at: AVX2 and AVX-512 as far as this CPU runs them, capped
+// by MATGAT_SIMD (the reference level excluded).
+inline std::vector<SimdLevel> simd_levels() {
+  std::vector<SimdLevel> v;
+  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
+    if (int(s) <= int(active_simd())) v.push_back(s);
+  return v;
+}
 
 template <typename T>
 std::vector<T> random_vec(size_t n, uint32_t seed, double lo = -1.0, double hi = 1.0) {

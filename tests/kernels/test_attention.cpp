@@ -103,8 +103,7 @@ namespace {
 // Both fast paths (Eigen tiles at AVX2; register tiles at AVX-512) against the reference, at
 // sequence lengths around the 16-lane vectors and head widths with masked tails (D = 7, 17).
 TEST(Attention, FastMatchesReference) {
-  std::vector<SimdLevel> levels = {SimdLevel::Avx2};
-  if (detected_simd() == SimdLevel::Avx512) levels.push_back(SimdLevel::Avx512);
+  const std::vector<SimdLevel> levels = simd_levels();
   struct Shape { int H, D; };
   for (SimdLevel level : levels)
     for (int L : {1, 3, 16, 17, 27, 64})
@@ -139,8 +138,7 @@ TEST(Attention, FastMatchesReference) {
 // sequences around the 16-lane vectors, head widths with masked tails; rows > i of the caches
 // hold NaN, so reading one would show.
 TEST(Attention, DecodeStepFastMatchesReference) {
-  std::vector<SimdLevel> levels{SimdLevel::Avx2};  // the AVX2 path, and AVX-512's where the CPU has it
-  if (detected_simd() == SimdLevel::Avx512) levels.push_back(SimdLevel::Avx512);
+  const std::vector<SimdLevel> levels = simd_levels();  // the AVX2 path, and AVX-512's where the CPU has it
   struct Shape { int H, D; };
   for (SimdLevel level : levels)
   for (int L : {1, 4, 17, 27, 64, 70})

@@ -28,11 +28,7 @@ TEST(Linear, FiniteDifferenceGradients) {
 }
 
 // Every linear path the CPU can take: Eigen (AVX2 level) and the AVX-512 micro-kernel.
-std::vector<SimdLevel> linear_levels() {
-  std::vector<SimdLevel> v = {SimdLevel::Avx2};
-  if (detected_simd() == SimdLevel::Avx512) v.push_back(SimdLevel::Avx512);
-  return v;
-}
+std::vector<SimdLevel> linear_levels() { return simd_levels(); }
 
 TEST(Linear, FastMatchesReferenceWithRemainders) {
   for (SimdLevel level : linear_levels())
@@ -187,14 +183,6 @@ TEST(Gelu, SimdMatchesReference) {
 
 namespace matgat::test {
 namespace {
-
-// The SIMD levels this CPU can run (capped by MATGAT_SIMD), the reference excluded.
-std::vector<SimdLevel> simd_levels() {
-  std::vector<SimdLevel> v;
-  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(active_simd())) v.push_back(s);
-  return v;
-}
 
 struct LnGrads {
   std::vector<float> dx, dg, db;

@@ -115,13 +115,6 @@ TEST(Gaussian, FiniteDifferenceMeanAndStd) {
 namespace matgat::test {
 namespace {
 
-std::vector<SimdLevel> simd_levels() {
-  std::vector<SimdLevel> v;
-  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(active_simd())) v.push_back(s);
-  return v;
-}
-
 // rows of random availability, each with >= 1 available entry; row 0 all available, row 1 only
 // the last entry, row 2 none masked but via the mask (all ones)
 std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {

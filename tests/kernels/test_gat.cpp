@@ -125,9 +125,7 @@ GatResult run_ref(const GatCase& c, const std::vector<float>& al, const std::vec
 TEST(Gat, SimdMatchesReferenceWithRemainders) {
   // rows of 0, 1, 2 and 27 neighbours; feature widths with remainders
   const TestGraph g = random_graph(40, {0, 1, 2, 27, 5}, 101);
-  std::vector<SimdLevel> levels;
-  for (SimdLevel s : {SimdLevel::Avx2, SimdLevel::Avx512})
-    if (int(s) <= int(active_simd())) levels.push_back(s);
+  const std::vector<SimdLevel> levels = simd_levels();
   if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
   for (SimdLevel level : levels)
     for (int H : {1, 2, 4})

@@ -11,8 +11,9 @@ namespace {
 TEST(GatOracle, FusedEqualsGraphBlas) {
   const TestGraph g = random_graph(45, {0, 1, 2, 27, 9}, 501);  // includes empty rows
   GatGraphBlas oracle(g.view());
-  for (SimdLevel level : {SimdLevel::Scalar, SimdLevel::Avx2, SimdLevel::Avx512}) {
-    if (int(level) > int(detected_simd())) continue;
+  std::vector<SimdLevel> levels = simd_levels();
+  levels.insert(levels.begin(), SimdLevel::Scalar);
+  for (SimdLevel level : levels) {
     for (int H : {1, 4})
       for (bool mean : {false, true}) {
         const int F = mean ? 64 : 64 / H, out_w = mean ? F : H * F;

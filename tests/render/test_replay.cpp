@@ -18,13 +18,12 @@
 #ifdef MATGAT_HAVE_TRAINER
 #include "train/config.h"
 #include "train/trainer.h"
-#include "tests/support/run_command.h"
 #endif
+#include "tests/support/run_command.h"
 
 namespace matgat::render {
 namespace {
 
-using test::CommandResult;
 using test::run_command;
 
 std::string temp_dir() {
