@@ -364,6 +364,18 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
 // the ally that last hit the unit (it responds to attacks). A target still in weapon range is
 // kept; otherwise the best candidate by (armed or healing, in weapon range, nearest, lowest slot).
 // The medivac takes the nearest injured biological friend.
+// The unit u responds to (the last one that hit it, while u is not yet calm), -1 none.
+int CombatSim::responds_to(size_t o, int u) const {
+  return unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
+}
+
+// u keeps its target tgt: alive, seen (or the unit u responds to) and still in weapon range.
+bool CombatSim::keeps_target(size_t o, int u, int tgt, int attacker, float sight2) const {
+  const float dx = unit_x_[o + tgt] - unit_x_[o + u], dy = unit_y_[o + tgt] - unit_y_[o + u];
+  const float d2 = std::fma(dy, dy, dx * dx);
+  return unit_alive_[o + tgt] && (d2 < sight2 || tgt == attacker) && d2 <= slot_reach2_[static_cast<size_t>(u) * U_ + tgt];
+}
+
 void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
   const size_t o = static_cast<size_t>(e) * U_;
   const UnitStats& st = *map_.slot_stats[u];
@@ -387,15 +399,12 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
     }
     return;
   }
-  const int attacker = unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
+  const int attacker = responds_to(o, u);
+  if (tgt >= 0 && keeps_target(o, u, tgt, attacker, sight2)) return;
   const float* reach2 = &slot_reach2_[static_cast<size_t>(u) * U_];
   const float* ux = &unit_x_[o];
   const float* uy = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
-  if (tgt >= 0) {
-    const float dx = ux[tgt] - x, dy = uy[tgt] - y, d2 = std::fma(dy, dy, dx * dx);
-    if (alive[tgt] && (d2 < sight2 || tgt == attacker) && d2 <= reach2[tgt]) return;  // still in weapon range
-  }
   // few allies (>= 8: enemy_targets, the same rule 8 enemies at a time): one ally at a time
   int best = -1, best_rank = -1;
   float best_d2 = 0;
@@ -432,13 +441,9 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
     scan[k] = 0;
     att[k] = -1;
     if (k >= N_ || !alive[u] || unit_order_[o + u] != kOrderAttackMove || map_.slot_stats[u]->healer) continue;
-    const int attacker = unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
+    const int attacker = responds_to(o, u);
     const int tgt = unit_target_[o + u];
-    if (tgt >= 0) {
-      const float dx = ux[tgt] - ux[u], dy = uy[tgt] - uy[u], d2 = std::fma(dy, dy, dx * dx);
-      if (alive[tgt] && (d2 < enemy_sight2_[k] || tgt == attacker) && d2 <= slot_reach2_[static_cast<size_t>(u) * U_ + tgt])
-        continue;  // still in weapon range
-    }
+    if (tgt >= 0 && keeps_target(o, u, tgt, attacker, enemy_sight2_[k])) continue;
     scan[k] = -1;
     att[k] = attacker;
     any = true;

@@ -98,6 +98,8 @@ class CombatSim {
   void decide(Scratch& s, int e, int r);
   void engage(Scratch& s, int e, int r, int u, int t, bool heal);
   void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
+  int responds_to(size_t o, int u) const;
+  bool keeps_target(size_t o, int u, int tgt, int attacker, float sight2) const;
   void acquire_target(Scratch& s, int e, int r, int u);
   void enemy_targets(Scratch& s, int e, int r);
   void fire_and_heal(Scratch& s, int e, int r);
