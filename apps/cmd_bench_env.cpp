@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <functional>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -22,6 +23,7 @@
 #endif
 #ifdef MATGAT_HAVE_CHEETAH
 #include "vecenv/cheetah/cheetah_env.h"
+#include "vecenv/cheetah/cheetah_model.h"
 #endif
 
 namespace matgat {
@@ -64,11 +66,27 @@ struct Measured {
   double env_steps_per_s = 0, seconds = 0;
   int64_t env_steps = 0;
   double embree_share = -1, rays_per_env_step = -1;
+  std::vector<double> baseline_rate;  // (slices) the baseline's rate in each slice
+  std::vector<double> slice_ratio;    // (slices) env steps/s of a slice over the baseline's rate after it
 };
 
+// A baseline measured in slices between the env's: given seconds, runs that long, returns its rate.
+using BaselineSlice = std::function<double(double)>;
+constexpr double kSliceSeconds = 0.1;
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const size_t h = v.size() / 2;
+  return v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+}
+
 // Records `steps` random valid actions from seed 1, then replays them (reset + steps) until the
-// time budget is spent; only the steps are timed.
-Measured run(const EnvOptions& o, ThreadPool& pool, const BenchEnvArgs& a) {
+// time budget is spent; only the steps are timed. With a baseline, the timed steps are cut into
+// slices of ~0.1 s and the baseline runs for as long as each slice right after it, so every ratio
+// compares the two on the same machine state (this VM's speed drifts by tens of percent within
+// seconds, far more than the differences we measure).
+Measured run(const EnvOptions& o, ThreadPool& pool, const BenchEnvArgs& a, const BaselineSlice* baseline = nullptr) {
   auto env = make_vecenv(o, &pool);
   const EnvSpec& s = env->spec();
   const int E = o.num_envs, A = s.n_agents, K = s.action_dim;
@@ -102,19 +120,32 @@ Measured run(const EnvOptions& o, ThreadPool& pool, const BenchEnvArgs& a) {
     env->step(in, slot.out);
   }
   Measured m;
-  double timed = 0;
+  double timed = 0, slice = 0;
+  int64_t slice_steps = 0;
+  auto close_slice = [&] {
+    const double rate = (*baseline)(slice);
+    m.baseline_rate.push_back(rate);
+    m.slice_ratio.push_back(rate > 0 ? static_cast<double>(slice_steps) / slice / rate : 0);
+    slice = 0;
+    slice_steps = 0;
+  };
   while (timed < a.seconds) {
     env->reset(1, slot.out);
-    const auto t0 = std::chrono::steady_clock::now();
     for (int t = 0; t < a.steps; ++t) {
       ActionsIn in;
       if (s.discrete) in.discrete = &disc[per * t];
       else in.continuous = &cont[per * t];
+      const auto t0 = std::chrono::steady_clock::now();
       env->step(in, slot.out);
+      const double dt = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      timed += dt;
+      slice += dt;
+      slice_steps += E;
+      if (baseline && slice >= kSliceSeconds) close_slice();
     }
-    timed += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     m.env_steps += static_cast<int64_t>(E) * a.steps;
   }
+  if (baseline && slice_steps > 0) close_slice();
   m.seconds = timed;
   m.env_steps_per_s = static_cast<double>(m.env_steps) / timed;
 #ifdef MATGAT_HAVE_COMBAT
@@ -143,6 +174,14 @@ int bench_env(const BenchEnvArgs& a) {
     if (p == std::string::npos) throw Error(cat("--env-opt '", s, "': expected key=value"));
     kv.emplace_back(s.substr(0, p), s.substr(p + 1));
   }
+  // every env id and option checked before anything is measured or printed
+  for (const auto& id : ids) {
+    EnvOptions o;
+    o.id = id;
+    o.num_envs = 1;
+    o.kv = kv;
+    make_vecenv(o, nullptr);
+  }
   const int max_threads = *std::max_element(threads.begin(), threads.end());
   ThreadPool roof_pool(max_threads);
   const Roofline roof = measure_roofline(roof_pool, 0.5);
@@ -166,7 +205,11 @@ int bench_env(const BenchEnvArgs& a) {
         auto probe = make_vecenv(o, nullptr);
         const EnvSpec spec = probe->spec();
         probe.reset();
-        const Measured m = run(o, pool, a);
+        BaselineSlice raw_slice;
+#ifdef MATGAT_HAVE_CHEETAH
+        if (id == "cheetah") raw_slice = [&pool](double sec) { return cheetah_raw_mj_step_rate(pool, sec); };
+#endif
+        const Measured m = run(o, pool, a, raw_slice ? &raw_slice : nullptr);
         const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
         const double gbs = m.env_steps_per_s * bytes * 1e-9;
         if (T == threads.front()) base = m.env_steps_per_s;
@@ -199,11 +242,15 @@ int bench_env(const BenchEnvArgs& a) {
 #endif
 #ifdef MATGAT_HAVE_CHEETAH
         if (id == "cheetah") {
-          const double raw = cheetah_raw_mj_step_rate(pool, std::min(a.seconds, 1.0));
+          // the plain mj_step loop ran in slices alternating with the env's; median of the pairs
+          const double raw = median(m.baseline_rate);
+          const double ratio = median(m.slice_ratio) * cheetah::kFrameSkip;
           r["raw_mj_step_per_s"] = raw;
-          r["env_vs_raw_mj_step"] = raw > 0 ? m.env_steps_per_s * 5 / raw : 0;
-          char buf[96];
-          std::snprintf(buf, sizeof buf, "raw mj_step/s %.0f, env*5/raw %.3f", raw, raw > 0 ? m.env_steps_per_s * 5 / raw : 0);
+          r["env_vs_raw_mj_step"] = ratio;
+          r["slices"] = m.slice_ratio.size();
+          char buf[128];
+          std::snprintf(buf, sizeof buf, "raw mj_step/s %.0f, env*5/raw %.3f (median of %zu slice pairs)", raw, ratio,
+                        m.slice_ratio.size());
           extra = buf;
         }
 #endif

@@ -1,0 +1,87 @@
+// The command line as a user runs it: `matgat bench env` and `matgat info` print what they promise,
+// and bad input gives a one-line error and a non-zero exit before anything is measured.
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "tests/support/run_command.h"
+
+namespace matgat {
+namespace {
+
+using test::run_command;
+
+const std::string kBin = MATGAT_BIN;
+
+nlohmann::json run_json(const std::string& args) {
+  const auto r = run_command(kBin + " " + args);
+  EXPECT_EQ(r.exit_code, 0) << args << "\n" << r.output;
+  return nlohmann::json::parse(r.output);
+}
+
+#if MATGAT_HAVE_CHEETAH_TESTS
+TEST(BenchEnvCli, CheetahReportsItsRatioToRawMjStepFromInterleavedSlices) {
+  const auto j = run_json("bench env --env cheetah --envs 2 --threads 1,2 --seconds 0.05 --steps 4 --json");
+  ASSERT_EQ(j["results"].size(), 2u);
+  for (const auto& r : j["results"]) {
+    EXPECT_EQ(r["env"], "cheetah");
+    EXPECT_EQ(r["envs"], 2);
+    EXPECT_GT(r["env_steps_per_s"].get<double>(), 0);
+    EXPECT_EQ(r["agent_steps_per_s"].get<double>(), 6 * r["env_steps_per_s"].get<double>());
+    EXPECT_GT(r["raw_mj_step_per_s"].get<double>(), 0);
+    EXPECT_GE(r["slices"].get<int>(), 1);
+    // env steps x frame_skip over mj_step/s: a real ratio, not a placeholder
+    EXPECT_GT(r["env_vs_raw_mj_step"].get<double>(), 0.01);
+    EXPECT_LT(r["env_vs_raw_mj_step"].get<double>(), 100.0);
+  }
+  EXPECT_EQ(j["results"][0]["threads"], 1);
+  EXPECT_EQ(j["results"][1]["threads"], 2);
+}
+
+TEST(BenchEnvCli, TextTableHasOneRowPerPointAndTheBandwidthLine) {
+  const auto r = run_command(kBin + " bench env --env cheetah --envs 2,3 --threads 1 --seconds 0.02 --steps 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  size_t rows = 0;
+  for (size_t p = 0; (p = r.output.find("\ncheetah ", p)) != std::string::npos; ++p) ++rows;
+  EXPECT_EQ(rows, 2u) << r.output;
+  EXPECT_NE(r.output.find("slice pairs"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("machine write bandwidth"), std::string::npos) << r.output;
+}
+#endif
+
+#if MATGAT_HAVE_COMBAT_TESTS
+TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
+  const auto j = run_json("bench env --map 3m --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
+  ASSERT_EQ(j["results"].size(), 1u);
+  const auto& r = j["results"][0];
+  EXPECT_EQ(r["env"], "smac:3m");
+  EXPECT_EQ(r["obs_dim"], 64);  // MAT's layout for 3m
+  EXPECT_GT(r["env_steps_per_s"].get<double>(), 0);
+  EXPECT_GE(r["embree_share_of_step"].get<double>(), 0);
+  EXPECT_GT(j["machine"]["write_gbs"].get<double>(), 0);
+}
+
+TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
+  const auto r = run_command(kBin + " bench env --map 3mm --envs 4 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("unknown map '3mm'; did you mean '3m'?"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("env_steps/s"), std::string::npos) << "printed a table header first:\n" << r.output;
+}
+
+TEST(InfoCli, MapSpecAsJson) {
+  const auto j = run_json("info --env smac:27m_vs_30m --json");
+  EXPECT_EQ(j["agents"], 27);
+  EXPECT_EQ(j["action_dim"], 36);  // 6 + 30 enemies (SMAC)
+  EXPECT_EQ(j["episode_limit"], 180);
+}
+#endif
+
+TEST(BenchEnvCli, BadEnvCountNamesTheKey) {
+  const auto r = run_command(kBin + " bench env --env cheetah --envs 0 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("config key 'envs': got 0"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace matgat
