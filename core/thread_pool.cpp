@@ -2,6 +2,8 @@
 
 #include <sched.h>
 
+#include "core/error.h"
+
 namespace matgat {
 
 
@@ -12,7 +14,8 @@ int ThreadPool::hardware_cores() {
   return n ? static_cast<int>(n) : 1;
 }
 
-ThreadPool::ThreadPool(int workers) : n_(workers > 0 ? workers : hardware_cores()) {
+ThreadPool::ThreadPool(int workers)
+    : n_(workers > 0 ? workers : hardware_cores()), ranges_(std::make_unique<StealRange[]>(n_)) {
   threads_.reserve(n_ - 1);
   for (int i = 1; i < n_; ++i) threads_.emplace_back([this, i] { worker_loop(i); });
 }
@@ -46,6 +49,30 @@ void ThreadPool::run(FunctionRef<void(int)> fn) {
     }
   }
   job_ = nullptr;
+}
+
+void ThreadPool::check_balanced_size(int64_t n) {
+  if (n >= (int64_t{1} << 31)) throw Error(cat("ThreadPool::parallel_for_balanced: ", n, " items; at most 2^31 - 1"));
+}
+
+int64_t ThreadPool::claim_front(int w) {
+  std::atomic<uint64_t>& r = ranges_[w].lo_hi;
+  uint64_t x = r.load(std::memory_order_relaxed);
+  for (;;) {
+    const int64_t lo = static_cast<int64_t>(x & 0xffffffffu), hi = static_cast<int64_t>(x >> 32);
+    if (lo >= hi) return -1;
+    if (r.compare_exchange_weak(x, pack_range(lo + 1, hi), std::memory_order_relaxed)) return lo;
+  }
+}
+
+int64_t ThreadPool::claim_back(int w) {
+  std::atomic<uint64_t>& r = ranges_[w].lo_hi;
+  uint64_t x = r.load(std::memory_order_relaxed);
+  for (;;) {
+    const int64_t lo = static_cast<int64_t>(x & 0xffffffffu), hi = static_cast<int64_t>(x >> 32);
+    if (lo >= hi) return -1;
+    if (r.compare_exchange_weak(x, pack_range(lo, hi - 1), std::memory_order_relaxed)) return hi - 1;
+  }
 }
 
 void ThreadPool::worker_loop(int id) {

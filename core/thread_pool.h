@@ -1,9 +1,11 @@
 // The one thread pool of the process: a fixed number of workers, static deterministic
-// partitions, no allocation per call. The caller's thread is worker 0.
+// partitions (and a balanced form for independent items), no allocation per call. The caller's
+// thread is worker 0.
 #pragma once
 
 #include <atomic>
 #include <cstdint>
+#include <memory>
 #include <thread>
 #include <utility>
 #include <vector>
@@ -63,13 +65,50 @@ class ThreadPool {
     run(FunctionRef<void(int)>(body));
   }
 
+  // fn(worker, i) once for every i in [0, n), for items whose results do not depend on which
+  // worker runs them (each writes only its own outputs). Worker w starts on its static chunk,
+  // front to back; a worker that runs out takes the remaining items of the others from the back,
+  // so one slow core (a shared VM, a longer episode) no longer holds up the whole batch. Which
+  // worker runs an item depends on timing; what the item computes must not. Called from inside a
+  // worker, runs every item inline on that thread.
+  template <typename F>
+  void parallel_for_balanced(int64_t n, F&& fn) {
+    if (n <= 0) return;
+    if (n_ == 1 || in_worker_ || n == 1) {
+      for (int64_t i = 0; i < n; ++i) fn(in_worker_ ? worker_id_ : 0, i);
+      return;
+    }
+    check_balanced_size(n);
+    for (int w = 0; w < n_; ++w) {
+      const auto [b, e] = static_chunk(n, n_, w);
+      ranges_[w].lo_hi.store(pack_range(b, e), std::memory_order_relaxed);
+    }
+    auto body = [&](int w) {
+      for (int64_t i; (i = claim_front(w)) >= 0;) fn(w, i);
+      for (int k = 1; k < n_; ++k)
+        for (int64_t i; (i = claim_back((w + k) % n_)) >= 0;) fn(w, i);
+    };
+    run(FunctionRef<void(int)>(body));
+  }
+
   static int hardware_cores();
 
  private:
+  // A worker's unclaimed items [lo, hi) as one word (lo low, hi high 32 bits), on its own line.
+  struct alignas(64) StealRange {
+    std::atomic<uint64_t> lo_hi{0};
+  };
+  static uint64_t pack_range(int64_t lo, int64_t hi) {
+    return static_cast<uint64_t>(lo) | (static_cast<uint64_t>(hi) << 32);
+  }
+  static void check_balanced_size(int64_t n);
+  int64_t claim_front(int w);  // the lowest unclaimed item of range w, or -1
+  int64_t claim_back(int w);   // the highest unclaimed item of range w, or -1
   void worker_loop(int id);
 
   int n_ = 1;
   std::vector<std::thread> threads_;
+  std::unique_ptr<StealRange[]> ranges_;  // (workers) for parallel_for_balanced
   FunctionRef<void(int)>* job_ = nullptr;
   std::atomic<uint64_t> generation_{0};
   std::atomic<int> pending_{0};

@@ -1,6 +1,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
+#include <thread>
 #include <vector>
 
 #include "core/thread_pool.h"
@@ -71,6 +73,58 @@ TEST(ThreadPool, NoAllocationPerCall) {
   test::AllocationScope scope;
   for (int i = 0; i < 100; ++i) pool.parallel_for(10, [&](int, int64_t, int64_t) { sink.fetch_add(1); });
   EXPECT_EQ(scope.count(), 0);
+}
+
+TEST(ThreadPool, BalancedForCoversEveryIndexOnce) {
+  for (int workers : {1, 2, 3, 4, 7}) {
+    ThreadPool pool(workers);
+    for (int64_t n : {0, 1, 2, 3, 5, 8, 13, 100, 1000, 4097}) {
+      std::vector<std::atomic<int>> hits(static_cast<size_t>(n));
+      pool.parallel_for_balanced(n, [&](int w, int64_t i) {
+        ASSERT_GE(w, 0);
+        ASSERT_LT(w, workers);
+        hits[static_cast<size_t>(i)].fetch_add(1);
+      });
+      for (int64_t i = 0; i < n; ++i) ASSERT_EQ(hits[static_cast<size_t>(i)].load(), 1) << "n=" << n << " i=" << i;
+    }
+  }
+}
+
+TEST(ThreadPool, BalancedForHandsAStalledWorkersItemsToTheOthers) {
+  // Worker 0 holds its first item until worker 1 has run an item of worker 0's static chunk,
+  // which only stealing can give it; without stealing this would wait out the deadline.
+  ThreadPool pool(2);
+  const int64_t n = 64;
+  std::atomic<bool> stolen{false};
+  std::vector<int> runner(static_cast<size_t>(n), -1);
+  pool.parallel_for_balanced(n, [&](int w, int64_t i) {
+    runner[static_cast<size_t>(i)] = w;
+    if (w == 1 && i < n / 2) stolen.store(true);
+    if (w == 0 && i == 0) {
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+      while (!stolen.load() && std::chrono::steady_clock::now() < deadline) std::this_thread::yield();
+    }
+  });
+  EXPECT_TRUE(stolen.load());
+  EXPECT_EQ(runner[0], 0);                 // a worker starts at the front of its own chunk
+  EXPECT_EQ(runner[n / 2 - 1], 1);         // and steals from the back of the others'
+  for (int64_t i = n / 2; i < n; ++i) EXPECT_EQ(runner[static_cast<size_t>(i)], 1) << i;
+}
+
+TEST(ThreadPool, BalancedForNestsInlineAndDoesNotAllocate) {
+  ThreadPool pool(2);
+  std::atomic<int64_t> total{0};
+  pool.parallel_for_balanced(8, [&](int, int64_t) {});  // warm-up
+  test::AllocationScope scope;
+  for (int rep = 0; rep < 200; ++rep)
+    pool.parallel_for_balanced(6, [&](int w, int64_t) {
+      pool.parallel_for_balanced(3, [&](int inner, int64_t) {
+        EXPECT_EQ(inner, w);
+        total.fetch_add(1);
+      });
+    });
+  EXPECT_EQ(scope.count(), 0);
+  EXPECT_EQ(total.load(), 200 * 6 * 3);
 }
 
 }  // namespace

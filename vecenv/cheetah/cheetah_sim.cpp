@@ -86,15 +86,19 @@ CheetahEnv::CheetahEnv(const EnvOptions& opts, ThreadPool* pool)
 
 template <typename F>
 void CheetahEnv::for_each_env(F&& fn) {
-  auto range = [&](int w, int64_t b, int64_t e) {
+  // Envs are independent (own mjData, own RNG, own output rows), so any worker may step any env:
+  // the balanced form lets a core that finishes early take the other's last envs.
+  auto one = [&](int w, int64_t e) {
+    if (worker_error_[w]) return;
     try {
-      for (int64_t i = b; i < e; ++i) fn(static_cast<int>(i));
+      fn(static_cast<int>(e));
     } catch (...) {
       worker_error_[w] = std::current_exception();
     }
   };
-  if (pool_) pool_->parallel_for(n_envs_, range);
-  else range(0, 0, n_envs_);
+  if (pool_) pool_->parallel_for_balanced(n_envs_, one);
+  else
+    for (int e = 0; e < n_envs_; ++e) one(0, e);
   for (auto& err : worker_error_)
     if (err) std::rethrow_exception(std::exchange(err, nullptr));
 }

@@ -46,7 +46,7 @@ class CheetahEnv final : public VecEnv {
   void write_graph_rows(int e, const StepOut& out) const;
   void agent_obs(const mjData* d, int j, double* v) const;
   template <typename F>
-  void for_each_env(F&& fn);  // fn(e) over all envs on the pool's static partition
+  void for_each_env(F&& fn);  // fn(e) over all envs, balanced over the pool's workers
   void check_out(const StepOut& out) const;
 
   CheetahConfig cfg_;
