@@ -73,25 +73,29 @@ TEST(Attention, IncrementalDecodeEqualsFullCausal) {
 }
 
 TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
-  const int B = 9, L = 27, H = 4, D = 16, C = 64;
-  const auto q = random_vec<float>(B * L * C, 81), k = random_vec<float>(B * L * C, 82);
-  const auto v = random_vec<float>(B * L * C, 83), dout = random_vec<float>(B * L * C, 84);
-  auto run = [&](int threads, std::vector<float>& out, std::vector<float>& dq) {
-    ThreadPool pool(threads);
-    std::vector<float> att(B * H * L * L), dk(B * L * C), dv(B * L * C);
-    out.assign(B * L * C, 0.f);
-    dq.assign(B * L * C, 0.f);
-    pool.parallel_for(B, [&](int, int64_t b0, int64_t b1) {
-      attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, b0, b1);
-      attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
-                         H, D, true, b0, b1);
-    });
-  };
-  std::vector<float> o1, o2, dq1, dq2;
-  run(1, o1, dq1);
-  run(2, o2, dq2);
-  expect_bitwise(o1, o2, "out");
-  expect_bitwise(dq1, dq2, "dq");
+  for (const auto [H, D] : {std::array{4, 16}, {1, 64}}) {
+    const int B = 9, L = 27, C = 64;
+    const auto q = random_vec<float>(B * L * C, 81), k = random_vec<float>(B * L * C, 82);
+    const auto v = random_vec<float>(B * L * C, 83), dout = random_vec<float>(B * L * C, 84);
+    struct Grads { std::vector<float> out, dq, dk, dv; };
+    auto run = [&](int threads) {
+      ThreadPool pool(threads);
+      std::vector<float> att(B * H * L * L);
+      Grads g{std::vector<float>(B * L * C), std::vector<float>(B * L * C), std::vector<float>(B * L * C),
+              std::vector<float>(B * L * C)};
+      pool.parallel_for(B, [&](int, int64_t b0, int64_t b1) {
+        attention_forward(g.out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, b0, b1);
+        attention_backward(g.dq.data(), g.dk.data(), g.dv.data(), dout.data(), att.data(), q.data(), k.data(),
+                           v.data(), B, L, H, D, true, b0, b1);
+      });
+      return g;
+    };
+    const Grads g1 = run(1), g2 = run(2);
+    expect_bitwise(g1.out, g2.out, "out");
+    expect_bitwise(g1.dq, g2.dq, "dq");
+    expect_bitwise(g1.dk, g2.dk, "dk");
+    expect_bitwise(g1.dv, g2.dv, "dv");
+  }
 }
 
 }  // namespace
@@ -101,13 +105,15 @@ namespace matgat::test {
 namespace {
 
 // Both fast paths (Eigen tiles at AVX2; register tiles at AVX-512) against the reference, at
-// sequence lengths around the 16-lane vectors and head widths with masked tails (D = 7, 17).
+// sequence lengths around the 16-lane vectors and head widths with masked tails (D = 7, 17);
+// every (C, D) of the AVX-512 all-heads form (C = 16..64, D a multiple of 16) is among them.
 TEST(Attention, FastMatchesReference) {
   const std::vector<SimdLevel> levels = simd_levels();
   struct Shape { int H, D; };
   for (SimdLevel level : levels)
     for (int L : {1, 3, 16, 17, 27, 64})
-      for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}})
+      for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{1, 16}, Shape{2, 16},
+                       Shape{1, 32}, Shape{3, 16}, Shape{1, 48}})
         for (bool causal : {true, false}) {
           const int B = 3, H = hd.H, D = hd.D, C = H * D;
           const size_t n = size_t(B) * L * C;
@@ -186,21 +192,23 @@ TEST(Attention, DecodeStepBatchSplitIsBitIdentical) {
 
 // A backward with some gradients not wanted (nullptr) gives the others unchanged.
 TEST(Attention, OptionalGradients) {
-  const int B = 2, L = 27, H = 1, D = 64, C = 64;
-  const size_t n = size_t(B) * L * C;
-  const auto q = random_vec<float>(n, 81), k = random_vec<float>(n, 82), v = random_vec<float>(n, 83);
-  const auto dout = random_vec<float>(n, 84);
-  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n), dq1(n), dk1(n), dv1(n);
-  attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
-  attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
-                     true, 0, B);
-  attention_backward(dq1.data(), nullptr, nullptr, dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
-                     true, 0, B);
-  attention_backward(nullptr, dk1.data(), dv1.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
-                     D, true, 0, B);
-  EXPECT_EQ(dq, dq1);
-  EXPECT_EQ(dk, dk1);
-  EXPECT_EQ(dv, dv1);
+  for (const auto [H, D] : {std::array{1, 64}, {4, 16}}) {
+    const int B = 2, L = 27, C = 64;
+    const size_t n = size_t(B) * L * C;
+    const auto q = random_vec<float>(n, 81), k = random_vec<float>(n, 82), v = random_vec<float>(n, 83);
+    const auto dout = random_vec<float>(n, 84);
+    std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n), dq1(n), dk1(n), dv1(n);
+    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+    attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                       D, true, 0, B);
+    attention_backward(dq1.data(), nullptr, nullptr, dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
+                       true, 0, B);
+    attention_backward(nullptr, dk1.data(), dv1.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                       D, true, 0, B);
+    EXPECT_EQ(dq, dq1);
+    EXPECT_EQ(dk, dk1);
+    EXPECT_EQ(dv, dv1);
+  }
 }
 
 }  // namespace
