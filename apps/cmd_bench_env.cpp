@@ -1,6 +1,7 @@
 // `matgat bench env`: batched env throughput (env steps/s, agent steps/s, obs+state bytes/s
 // against the machine's measured write bandwidth) at each thread count, with random valid
-// actions recorded outside the timed loop and replayed from the same seed inside it.
+// actions recorded outside the timed loop and replayed from the same seed inside it. The thread
+// counts of one point run in alternating slices, so their ratio sees one machine state.
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -62,17 +63,7 @@ std::vector<int> split_ints(const std::string& s, const char* key, int lo, int h
   return v;
 }
 
-struct Measured {
-  double env_steps_per_s = 0, seconds = 0;
-  int64_t env_steps = 0;
-  double embree_share = -1, rays_per_env_step = -1;
-  std::vector<double> baseline_rate;  // (slices) the baseline's rate in each slice
-  std::vector<double> slice_ratio;    // (slices) env steps/s of a slice over the baseline's rate after it
-};
-
-// A baseline measured in slices between the env's: given seconds, runs that long, returns its rate.
-using BaselineSlice = std::function<double(double)>;
-constexpr double kSliceSeconds = 0.1;
+constexpr double kSliceSeconds = 0.1;  // one timed slice of a point (and of its baseline)
 
 double median(std::vector<double> v) {
   if (v.empty()) return 0;
@@ -81,85 +72,159 @@ double median(std::vector<double> v) {
   return v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]);
 }
 
-// Records `steps` random valid actions from seed 1, then replays them (reset + steps) until the
-// time budget is spent; only the steps are timed. With a baseline, the timed steps are cut into
-// slices of ~0.1 s and the baseline runs for as long as each slice right after it, so every ratio
-// compares the two on the same machine state (this VM's speed drifts by tens of percent within
-// seconds, far more than the differences we measure).
-Measured run(const EnvOptions& o, ThreadPool& pool, const BenchEnvArgs& a, const BaselineSlice* baseline = nullptr) {
-  auto env = make_vecenv(o, &pool);
-  const EnvSpec& s = env->spec();
-  const int E = o.num_envs, A = s.n_agents, K = s.action_dim;
-  StepBuffers slot(s, E, a.graph);  // caller-owned outputs for the batch
-  Rng rng(42, rng_stream(RngDomain::Test, 7));
-  std::vector<int32_t> disc;
-  std::vector<float> cont;
-  const size_t per = static_cast<size_t>(E) * A * (s.discrete ? 1 : K);
-  (s.discrete ? static_cast<void>(disc.resize(per * a.steps)) : static_cast<void>(cont.resize(per * a.steps)));
-  env->reset(1, slot.out);
-  for (int t = 0; t < a.steps; ++t) {
-    ActionsIn in;
-    if (s.discrete) {
-      int32_t* act = &disc[per * t];
-      for (int64_t i = 0; i < static_cast<int64_t>(E) * A; ++i) {
-        const uint8_t* av = &slot.avail[i * K];
-        int n = 0;
-        for (int k = 0; k < K; ++k) n += av[k];
-        int pick = static_cast<int>(rng.below(static_cast<uint32_t>(n)));
-        for (int k = 0; k < K; ++k)
-          if (av[k] && pick-- == 0) {
-            act[i] = k;
-            break;
-          }
-      }
-      in.discrete = act;
-    } else {
-      for (size_t i = 0; i < per; ++i) cont[per * t + i] = rng.uniform(-1.0f, 1.0f);
-      in.continuous = &cont[per * t];
-    }
-    env->step(in, slot.out);
+// One measured point: E envs on a pool of T workers. Records `steps` random valid actions from
+// seed 1, then replays them (reset + steps, over and over) in timed slices; only steps are timed.
+class Replay {
+ public:
+  Replay(const EnvOptions& o, int threads, const BenchEnvArgs& a)
+      : pool_(threads), env_(make_vecenv(o, &pool_)), slot_(env_->spec(), o.num_envs, a.graph), steps_(a.steps) {
+    record();
   }
-  Measured m;
-  double timed = 0, slice = 0;
-  int64_t slice_steps = 0;
-  auto close_slice = [&] {
-    const double rate = (*baseline)(slice);
-    m.baseline_rate.push_back(rate);
-    m.slice_ratio.push_back(rate > 0 ? static_cast<double>(slice_steps) / slice / rate : 0);
-    slice = 0;
-    slice_steps = 0;
-  };
-  while (timed < a.seconds) {
-    env->reset(1, slot.out);
-    for (int t = 0; t < a.steps; ++t) {
-      ActionsIn in;
-      if (s.discrete) in.discrete = &disc[per * t];
-      else in.continuous = &cont[per * t];
+
+  // Steps until at least `seconds` of stepping are timed; returns the slice's env steps/s.
+  double slice(double seconds) {
+    double t = 0;
+    int64_t n = 0;
+    while (t < seconds) {
+      if (next_ == 0) env_->reset(1, slot_.out);
+      const ActionsIn in = actions(next_);
       const auto t0 = std::chrono::steady_clock::now();
-      env->step(in, slot.out);
-      const double dt = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      timed += dt;
-      slice += dt;
-      slice_steps += E;
-      if (baseline && slice >= kSliceSeconds) close_slice();
+      env_->step(in, slot_.out);
+      t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      n += slot_.E;
+      next_ = (next_ + 1) % steps_;
     }
-    m.env_steps += static_cast<int64_t>(E) * a.steps;
+    timed_ += t;
+    env_steps_ += n;
+    last_seconds_ = t;
+    return static_cast<double>(n) / t;
   }
-  if (baseline && slice_steps > 0) close_slice();
-  m.seconds = timed;
-  m.env_steps_per_s = static_cast<double>(m.env_steps) / timed;
-#ifdef MATGAT_HAVE_COMBAT
-  if (auto* sim = combat_sim_of(env.get())) {
-    const combat::CombatStats st = sim->stats();
-    m.rays_per_env_step = static_cast<double>(st.rays) / static_cast<double>(m.env_steps + static_cast<int64_t>(E) * a.steps);
-    // embree_seconds is summed over workers and covers the recording pass too
-    const double all = timed * static_cast<double>(m.env_steps + static_cast<int64_t>(E) * a.steps) /
-                       static_cast<double>(m.env_steps) * pool.size();
-    m.embree_share = st.embree_seconds / all;
+
+  ThreadPool& pool() { return pool_; }
+  VecEnv& env() { return *env_; }
+  double timed() const { return timed_; }
+  double last_seconds() const { return last_seconds_; }
+  int64_t env_steps() const { return env_steps_; }                                // timed
+  int64_t recorded_env_steps() const { return int64_t{slot_.E} * steps_; }          // untimed
+  double env_steps_per_s() const { return timed_ > 0 ? static_cast<double>(env_steps_) / timed_ : 0; }
+
+ private:
+  ActionsIn actions(int t) const {
+    ActionsIn in;
+    if (env_->spec().discrete) in.discrete = &disc_[per_step() * t];
+    else in.continuous = &cont_[per_step() * t];
+    return in;
   }
-#endif
-  return m;
+  size_t per_step() const {
+    const EnvSpec& s = env_->spec();
+    return static_cast<size_t>(slot_.E) * s.n_agents * (s.discrete ? 1 : s.action_dim);
+  }
+  void record() {
+    const EnvSpec& s = env_->spec();
+    const int K = s.action_dim;
+    Rng rng(42, rng_stream(RngDomain::Test, 7));
+    const size_t per = per_step();
+    if (s.discrete) disc_.resize(per * steps_);
+    else cont_.resize(per * steps_);
+    env_->reset(1, slot_.out);
+    for (int t = 0; t < steps_; ++t) {
+      if (s.discrete) {
+        int32_t* act = &disc_[per * t];
+        for (size_t i = 0; i < per; ++i) {
+          const uint8_t* av = &slot_.avail[i * K];
+          int n = 0;
+          for (int k = 0; k < K; ++k) n += av[k];
+          int pick = static_cast<int>(rng.below(static_cast<uint32_t>(n)));
+          for (int k = 0; k < K; ++k)
+            if (av[k] && pick-- == 0) {
+              act[i] = k;
+              break;
+            }
+        }
+      } else {
+        for (size_t i = 0; i < per; ++i) cont_[per * t + i] = rng.uniform(-1.0f, 1.0f);
+      }
+      env_->step(actions(t), slot_.out);
+    }
+  }
+
+  ThreadPool pool_;
+  std::unique_ptr<VecEnv> env_;
+  StepBuffers slot_;  // caller-owned outputs for the batch
+  int steps_;
+  std::vector<int32_t> disc_;  // (steps, E, A) recorded discrete actions
+  std::vector<float> cont_;    // (steps, E, A, K) recorded continuous actions
+  int next_ = 0;               // next recorded step to replay (0: reset first)
+  double timed_ = 0, last_seconds_ = 0;
+  int64_t env_steps_ = 0;
+};
+
+// A baseline measured on a point's own workers right after each of its slices: given the pool
+// and seconds, runs that long and returns its rate (cheetah: a plain mj_step loop).
+using Baseline = std::function<double(ThreadPool&, double)>;
+
+// Every thread count of one (env, E), measured in rounds: each round runs one ~0.1 s slice of
+// every point (and of its baseline right after it), so the thread-count ratios and the baseline
+// ratios compare slices taken on the same machine state. This VM's speed drifts by tens of
+// percent within seconds, far more than the differences we measure; medians over rounds.
+struct Point {
+  std::unique_ptr<Replay> rep;
+  std::vector<double> rate;           // (rounds) env steps/s of each slice
+  std::vector<double> baseline_rate;  // (rounds)
+  std::vector<double> vs_baseline;    // (rounds) rate / baseline_rate
+};
+
+std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& threads, const BenchEnvArgs& a,
+                                  const Baseline& baseline) {
+  std::vector<Point> pts;
+  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}});
+  auto unfinished = [&] {
+    return std::any_of(pts.begin(), pts.end(), [&](const Point& p) { return p.rep->timed() < a.seconds; });
+  };
+  while (unfinished())
+    for (Point& p : pts) {
+      p.rate.push_back(p.rep->slice(std::min(kSliceSeconds, a.seconds)));
+      if (!baseline) continue;
+      const double b = baseline(p.rep->pool(), p.rep->last_seconds());
+      p.baseline_rate.push_back(b);
+      p.vs_baseline.push_back(b > 0 ? p.rate.back() / b : 0);
+    }
+  return pts;
 }
+
+// Median over rounds of point k's slice rate over the first point's.
+double ratio_to_first(const std::vector<Point>& pts, size_t k) {
+  std::vector<double> r;
+  for (size_t i = 0; i < pts[k].rate.size(); ++i) r.push_back(pts[k].rate[i] / pts[0].rate[i]);
+  return median(r);
+}
+
+#ifdef MATGAT_HAVE_COMBAT
+// rays per env step from the measured replay, and Embree's share of step time from a short
+// replay of the same point with profile=1 (which times every ray packet)
+void add_embree_figures(const EnvOptions& o, int threads, const BenchEnvArgs& a, Replay& rep, nlohmann::ordered_json& r,
+                        std::string& extra) {
+  combat::CombatSim* sim = combat_sim_of(&rep.env());
+  if (!sim) return;
+  const int64_t all_steps = rep.env_steps() + rep.recorded_env_steps();
+  const double rays = static_cast<double>(sim->stats().rays) / static_cast<double>(all_steps);
+  EnvOptions p = o;
+  p.kv.emplace_back("profile", "1");
+  BenchEnvArgs b = a;
+  b.seconds = std::min(a.seconds, 0.3);
+  Replay prof(p, threads, b);
+  prof.slice(b.seconds);
+  // embree_seconds is summed over workers and covers the recording pass too
+  const int64_t prof_steps = prof.env_steps() + prof.recorded_env_steps();
+  const double all = prof.timed() * static_cast<double>(prof_steps) / static_cast<double>(prof.env_steps()) * threads;
+  const double share = combat_sim_of(&prof.env())->stats().embree_seconds / all;
+  r["rays_per_env_step"] = rays;
+  r["embree_share_of_step"] = share;
+  char buf[96];
+  std::snprintf(buf, sizeof buf, "rays/step %.3f, embree %.2f%% of step", rays, 100 * share);
+  extra = buf;
+}
+#endif
 
 int bench_env(const BenchEnvArgs& a) {
   std::vector<std::string> ids;
@@ -195,76 +260,64 @@ int bench_env(const BenchEnvArgs& a) {
                 "obs+st GB/s", "of_write", "2t/1t", "extra");
   for (const auto& id : ids) {
     for (const int E : envs) {
-      double base = 0;
-      for (const int T : threads) {
-        ThreadPool pool(T);
-        EnvOptions o;
-        o.id = id;
-        o.num_envs = E;
-        o.kv = kv;
-        auto probe = make_vecenv(o, nullptr);
-        const EnvSpec spec = probe->spec();
-        probe.reset();
-        BaselineSlice raw_slice;
+      EnvOptions o;
+      o.id = id;
+      o.num_envs = E;
+      o.kv = kv;
+      Baseline baseline;
 #ifdef MATGAT_HAVE_CHEETAH
-        if (id == "cheetah") raw_slice = [&pool](double sec) { return cheetah_raw_mj_step_rate(pool, sec); };
+      if (id == "cheetah") baseline = [](ThreadPool& pool, double sec) { return cheetah_raw_mj_step_rate(pool, sec); };
 #endif
-        const Measured m = run(o, pool, a, raw_slice ? &raw_slice : nullptr);
+      std::vector<Point> pts = measure_points(o, threads, a, baseline);
+      for (size_t k = 0; k < pts.size(); ++k) {
+        Replay& rep = *pts[k].rep;
+        const int T = threads[k];
+        const EnvSpec& spec = rep.env().spec();
+        const double rate = rep.env_steps_per_s();
         const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
-        const double gbs = m.env_steps_per_s * bytes * 1e-9;
-        if (T == threads.front()) base = m.env_steps_per_s;
+        const double gbs = rate * bytes * 1e-9;
+        const double vs_first = ratio_to_first(pts, k);
         nlohmann::ordered_json r;
         r["env"] = id;
         r["envs"] = E;
         r["threads"] = T;
         r["obs_dim"] = spec.obs_dim;
         r["state_dim"] = spec.state_dim;
-        r["env_steps_per_s"] = m.env_steps_per_s;
-        r["agent_steps_per_s"] = m.env_steps_per_s * spec.n_agents;
+        r["env_steps_per_s"] = rate;
+        r["agent_steps_per_s"] = rate * spec.n_agents;
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
-        r["ratio_to_first_thread_count"] = base > 0 ? m.env_steps_per_s / base : 0;
+        r["ratio_to_first_thread_count"] = vs_first;
+        r["rounds"] = pts[k].rate.size();
         std::string extra;
 #ifdef MATGAT_HAVE_COMBAT
-        if (m.rays_per_env_step >= 0) {
-          // Embree's share: the same replay with profile=1, which times every ray packet
-          EnvOptions p = o;
-          p.kv.emplace_back("profile", "1");
-          BenchEnvArgs b = a;
-          b.seconds = std::min(a.seconds, 0.3);
-          const Measured pm = run(p, pool, b);
-          r["rays_per_env_step"] = m.rays_per_env_step;
-          r["embree_share_of_step"] = pm.embree_share;
-          char buf[96];
-          std::snprintf(buf, sizeof buf, "rays/step %.3f, embree %.2f%% of step", m.rays_per_env_step, 100 * pm.embree_share);
-          extra = buf;
-        }
+        add_embree_figures(o, T, a, rep, r, extra);
 #endif
 #ifdef MATGAT_HAVE_CHEETAH
         if (id == "cheetah") {
-          // the plain mj_step loop ran in slices alternating with the env's; median of the pairs
-          const double raw = median(m.baseline_rate);
-          const double ratio = median(m.slice_ratio) * cheetah::kFrameSkip;
+          // env steps x frame_skip over the plain mj_step loop's rate, median over the rounds
+          const double raw = median(pts[k].baseline_rate);
+          const double ratio = median(pts[k].vs_baseline) * cheetah::kFrameSkip;
           r["raw_mj_step_per_s"] = raw;
           r["env_vs_raw_mj_step"] = ratio;
-          r["slices"] = m.slice_ratio.size();
           char buf[128];
-          std::snprintf(buf, sizeof buf, "raw mj_step/s %.0f, env*5/raw %.3f (median of %zu slice pairs)", raw, ratio,
-                        m.slice_ratio.size());
+          std::snprintf(buf, sizeof buf, "raw mj_step/s %.0f, env*5/raw %.3f", raw, ratio);
           extra = buf;
         }
 #endif
         if (!a.json)
-          std::printf("%-22s %7d %3d %14.0f %14.0f %9.3f %8.3f %8.2f %s\n", id.c_str(), E, T, m.env_steps_per_s,
-                      m.env_steps_per_s * spec.n_agents, gbs, roof.write_gbs > 0 ? gbs / roof.write_gbs : 0,
-                      base > 0 ? m.env_steps_per_s / base : 0, extra.c_str());
+          std::printf("%-22s %7d %3d %14.0f %14.0f %9.3f %8.3f %8.2f %s\n", id.c_str(), E, T, rate,
+                      rate * spec.n_agents, gbs, roof.write_gbs > 0 ? gbs / roof.write_gbs : 0, vs_first, extra.c_str());
         rows.push_back(r);
       }
     }
   }
   j["results"] = rows;
   if (a.json) std::printf("%s\n", j.dump(2).c_str());
-  else std::printf("machine write bandwidth %.1f GB/s (%d threads, %s)\n", roof.write_gbs, max_threads, roof.simd);
+  else
+    std::printf("machine write bandwidth %.1f GB/s (%d threads, %s); thread counts (and cheetah's raw loop) measured in "
+                "alternating %.1f s slices, ratios are medians over the rounds\n",
+                roof.write_gbs, max_threads, roof.simd, kSliceSeconds);
   return 0;
 }
 

@@ -21,7 +21,7 @@ nlohmann::json run_json(const std::string& args) {
 }
 
 #if MATGAT_HAVE_CHEETAH_TESTS
-TEST(BenchEnvCli, CheetahReportsItsRatioToRawMjStepFromInterleavedSlices) {
+TEST(BenchEnvCli, CheetahReportsItsRatiosFromInterleavedRounds) {
   const auto j = run_json("bench env --env cheetah --envs 2 --threads 1,2 --seconds 0.05 --steps 4 --json");
   ASSERT_EQ(j["results"].size(), 2u);
   for (const auto& r : j["results"]) {
@@ -30,13 +30,16 @@ TEST(BenchEnvCli, CheetahReportsItsRatioToRawMjStepFromInterleavedSlices) {
     EXPECT_GT(r["env_steps_per_s"].get<double>(), 0);
     EXPECT_EQ(r["agent_steps_per_s"].get<double>(), 6 * r["env_steps_per_s"].get<double>());
     EXPECT_GT(r["raw_mj_step_per_s"].get<double>(), 0);
-    EXPECT_GE(r["slices"].get<int>(), 1);
+    EXPECT_GE(r["rounds"].get<int>(), 1);
     // env steps x frame_skip over mj_step/s: a real ratio, not a placeholder
     EXPECT_GT(r["env_vs_raw_mj_step"].get<double>(), 0.01);
     EXPECT_LT(r["env_vs_raw_mj_step"].get<double>(), 100.0);
   }
   EXPECT_EQ(j["results"][0]["threads"], 1);
   EXPECT_EQ(j["results"][1]["threads"], 2);
+  EXPECT_EQ(j["results"][0]["ratio_to_first_thread_count"], 1.0);
+  EXPECT_GT(j["results"][1]["ratio_to_first_thread_count"].get<double>(), 0);
+  EXPECT_EQ(j["results"][0]["rounds"], j["results"][1]["rounds"]);  // measured in the same rounds
 }
 
 TEST(BenchEnvCli, TextTableHasOneRowPerPointAndTheBandwidthLine) {
@@ -45,7 +48,7 @@ TEST(BenchEnvCli, TextTableHasOneRowPerPointAndTheBandwidthLine) {
   size_t rows = 0;
   for (size_t p = 0; (p = r.output.find("\ncheetah ", p)) != std::string::npos; ++p) ++rows;
   EXPECT_EQ(rows, 2u) << r.output;
-  EXPECT_NE(r.output.find("slice pairs"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("medians over the rounds"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("machine write bandwidth"), std::string::npos) << r.output;
 }
 #endif
