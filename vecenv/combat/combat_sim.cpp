@@ -71,7 +71,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   // run over a whole block's units at once
   const size_t BU = static_cast<size_t>(kBlock) * U_ + 16;
   for (Buffer<float>* b : {&slot_hp_max_, &slot_shield_max_, &slot_hp_regen_}) b->resize(BU);
-  for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_}) b->resize(BU);
+  for (Buffer<int32_t>* b : {&slot_ground_, &slot_scene_off_, &slot_healer_, &slot_unit_}) b->resize(BU);
+  for (Buffer<float>* b : {&slot_radius_rep_, &slot_range_rep_, &slot_speed_rep_, &slot_sight2_rep_}) b->resize(BU);
   slot_layer_.resize(Upad + 8);
   slot_reach2_.resize(static_cast<size_t>(U_) * U_ + 8);  // + 8: 8-wide reads of the last row
   for (int u = 0; u < U_; ++u) {
@@ -88,8 +89,15 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     slot_scene_off_[u] = s.cliff_walker ? kMapSize * kMapSize : 0;
     slot_healer_[u] = s.healer ? -1 : 0;
   }
-  for (size_t k = U_; k < static_cast<size_t>(kBlock) * U_; ++k) {
+  for (size_t k = 0; k < static_cast<size_t>(kBlock) * U_; ++k) {
     const size_t u = k % U_;
+    const UnitStats& st = *map_.slot_stats[u];
+    slot_unit_[k] = static_cast<int32_t>(u);
+    slot_radius_rep_[k] = st.radius;
+    slot_range_rep_[k] = st.range;
+    slot_speed_rep_[k] = st.speed;
+    slot_sight2_rep_[k] = st.sight * st.sight;
+    if (k < static_cast<size_t>(U_)) continue;
     slot_hp_max_[k] = slot_hp_max_[u];
     slot_shield_max_[k] = slot_shield_max_[u];
     slot_hp_regen_[k] = slot_hp_regen_[u];
@@ -106,6 +114,11 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       const float reach = slot_range_[u] + kRangeSlack + slot_radius_[u] + slot_radius_[v];
       slot_reach2_[static_cast<size_t>(u) * U_ + v] = reach * reach;
     }
+  // decide_block's scan tables: slot_reach2_ of the block slot's unit on ally v, (A, kBlock * U + 16)
+  slot_reach2_ally_.resize(static_cast<size_t>(A_) * kBlock * U_ + 16);
+  for (int v = 0; v < A_; ++v)
+    for (int k = 0; k < kBlock * U_; ++k)
+      slot_reach2_ally_[static_cast<size_t>(v) * kBlock * U_ + k] = slot_reach2_[static_cast<size_t>(k % U_) * U_ + v];
   // enemy_targets' tables as enemy columns (8 enemies per lane vector): sight^2, reach^2 to ally
   // v, -1 where enemy k's weapon hits ally v's layer
   const int Npad = (N_ + 7) / 8 * 8;
@@ -125,9 +138,9 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
                            &unit_goal_y_})
     b->resize(EU + 16);  // + 16: 8- and 16-wide reads over the last env's units stay in bounds
   unit_alive_.resize(EU + 16);
-  unit_order_.resize(EU);
-  unit_target_.resize(EU);
-  unit_hit_by_.resize(EU);
+  unit_order_.resize(EU + 16);  // + 16: decide_block's 8-wide reads
+  unit_target_.resize(EU + 16);
+  unit_hit_by_.resize(EU + 16);
   unit_calm_.resize(EU + 8);
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
   agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
@@ -140,12 +153,25 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // one 8-wide chunk covers small maps
+  // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
+  // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
+  // every enemy weapon hits every ally (the slot scan does not test layers)
+  decide_wide_ = !map_.def->attack_colossi;
+  for (int k0 = 0; k0 < kBlock * U_; k0 += 8)
+    if (k0 % U_ + 7 >= 2 * U_) decide_wide_ = false;  // an 8-slot vector would span 3 envs
+  for (int u = 0; u < U_; ++u) {
+    const UnitStats& st = *map_.slot_stats[u];
+    if (st.healer || (terrain_->has_cliffs() && st.layer == kLayerGround && !st.cliff_walker)) decide_wide_ = false;
+    if (u >= A_)
+      for (int v = 0; v < A_; ++v)
+        if (!(slot_layer_[v] == kLayerAir ? st.hits_air : st.hits_ground)) decide_wide_ = false;
+  }
   const int workers = pool_ ? pool_->size() : 1;
   for (int w = 0; w < workers; ++w) {
     auto s = std::make_unique<Scratch>();
     s->mv_x.resize(kBlock * U_ + 16);  // + 16: separation's wide read-modify-write of the last row
     s->mv_y.resize(kBlock * U_ + 16);
-    s->fire.resize(kBlock * U_);
+    s->fire.resize(kBlock * U_ + 8);
     s->heal.resize(kBlock * U_ + 8);
     for (int k = 0; k < 2; ++k) {
       s->pending[k].resize(kBlock * U_);
@@ -347,7 +373,9 @@ void CombatSim::apply_commands(Scratch&, int e, const int32_t* actions) {
 
 void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   // decide every unit's intent from the positions at the start of the loop
-  for (int e = b0; e < b1; ++e) decide(s, e, e - b0);
+  if (decide_wide_) decide_block(s, b0, b1);
+  else
+    for (int e = b0; e < b1; ++e) decide(s, e, e - b0);
   // volleys and heals land, in unit order
   for (int e = b0; e < b1; ++e) fire_and_heal(s, e, e - b0);
   deaths(b0, b1);
@@ -537,6 +565,144 @@ void CombatSim::decide(Scratch& s, int e, int r) {
       }
       engage(s, e, r, u, t, order == kOrderHeal);
     }
+  }
+}
+
+// decide for all (env, unit) slots of the block, 8 at a time (decide_wide_ maps): slot k is unit
+// k % U of env b0 + k / U. The same formulas as decide, acquire_target, engage and walk_toward,
+// their branches as lane masks; no unit's intent reads another's, so the order does not matter.
+void CombatSim::decide_block(Scratch& s, int b0, int b1) {
+  if (enemy_batch_)
+    for (int e = b0; e < b1; ++e) enemy_targets(s, e, e - b0);
+  const size_t o = static_cast<size_t>(b0) * U_;
+  const int n = (b1 - b0) * U_;
+  const float* X = &unit_x_[o];  // gathers at (slot of unit 0 of the lane's env) + unit
+  const float* Y = &unit_y_[o];
+  const int* alive4 = reinterpret_cast<const int*>(&unit_alive_[o]);  // byte gathers (4 bytes read, padded)
+  const __m256i minus1 = _mm256_set1_epi32(-1), two = _mm256_set1_epi32(2), byte = _mm256_set1_epi32(0xFF);
+  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), zi = _mm256_setzero_si256();
+  const __m256 zero = _mm256_setzero_ps(), tiny = _mm256_set1_ps(1e-6f), arrive_d = _mm256_set1_ps(kAttackMoveArrive);
+  const __m256 slack = _mm256_set1_ps(kRangeSlack);
+  auto alive_at = [&](__m256i idx, __m256i m) {  // unit_alive_ of block slots idx as lane masks
+    const __m256i b = _mm256_and_si256(_mm256_mask_i32gather_epi32(zi, alive4, idx, m, 1), byte);
+    return _mm256_and_si256(m, _mm256_cmpgt_epi32(b, zi));
+  };
+  auto gather = [&](const float* base, __m256i idx, __m256i m) {
+    return _mm256_mask_i32gather_ps(zero, base, idx, _mm256_castsi256_ps(m), 4);
+  };
+  auto d2_of = [](__m256 dx, __m256 dy) { return _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)); };
+  alignas(32) int32_t lanes[8];
+  for (int k0 = 0; k0 < n; k0 += 8) {
+    const __m256i live = _mm256_and_si256(lanes_below(n - k0), alive8(&unit_alive_[o + k0]));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(&s.heal[k0]), _mm_set1_epi16(-1));
+    if (_mm256_testz_si256(live, live)) {
+      _mm256_storeu_ps(&s.mv_x[k0], zero);
+      _mm256_storeu_ps(&s.mv_y[k0], zero);
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(&s.fire[k0]), _mm_set1_epi16(-1));
+      continue;
+    }
+    const __m256i ord = _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_order_[o + k0])));
+    __m256i tgt = _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&unit_target_[o + k0])));
+    const __m256i unit = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_unit_[k0]));
+    const __m256i row = _mm256_sub_epi32(_mm256_add_epi32(_mm256_set1_epi32(k0), lane), unit);  // (8) slot of unit 0
+    const __m256i reach_row = _mm256_mullo_epi32(unit, _mm256_set1_epi32(U_));  // (8) u * U into slot_reach2_
+    const __m256 x = _mm256_loadu_ps(X + k0), y = _mm256_loadu_ps(Y + k0);
+    const __m256i am = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderAttackMove)));
+    // acquire_target (enemies on attack-move, few allies): keep the target, else scan the allies
+    if (!enemy_batch_ && !_mm256_testz_si256(am, am)) {
+      const __m256i calm = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&unit_calm_[o + k0]));
+      const __m256i hb = _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&unit_hit_by_[o + k0])));
+      const __m256i attacker = _mm256_blendv_epi8(minus1, hb, _mm256_cmpgt_epi32(_mm256_set1_epi32(kRespondLoops), calm));
+      const __m256 sight2 = _mm256_loadu_ps(&slot_sight2_rep_[k0]);
+      const __m256i has = _mm256_and_si256(am, _mm256_cmpgt_epi32(tgt, minus1));
+      const __m256i ti = _mm256_add_epi32(row, tgt);
+      const __m256 d2 = d2_of(_mm256_sub_ps(gather(X, ti, has), x), _mm256_sub_ps(gather(Y, ti, has), y));
+      const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2, sight2, _CMP_LT_OQ)), _mm256_cmpeq_epi32(tgt, attacker));
+      const __m256 reach = gather(slot_reach2_.data(), _mm256_add_epi32(reach_row, tgt), has);
+      const __m256i keep = _mm256_and_si256(_mm256_and_si256(alive_at(ti, has), seen),
+                                            _mm256_castps_si256(_mm256_cmp_ps(d2, reach, _CMP_LE_OQ)));
+      const __m256i scan = _mm256_andnot_si256(keep, am);
+      if (!_mm256_testz_si256(scan, scan)) {
+        // allies v ascending, the scalar's strict update; non-candidates rank -1 (all are threats).
+        // The 8 lanes span at most two envs (decide_wide_): ally v is one of two broadcasts.
+        const int r0 = k0 - slot_unit_[k0], r1 = r0 + U_ < n ? r0 + U_ : r0;  // rows of the first and second env
+        const __m256 second = _mm256_castsi256_ps(_mm256_cmpgt_epi32(row, _mm256_set1_epi32(r0)));
+        __m256i best = minus1, best_rank = minus1;
+        __m256 best_d2 = zero;
+        for (int v = 0; v < A_; ++v) {
+          const __m256 vx = _mm256_blendv_ps(_mm256_set1_ps(X[r0 + v]), _mm256_set1_ps(X[r1 + v]), second);
+          const __m256 vy = _mm256_blendv_ps(_mm256_set1_ps(Y[r0 + v]), _mm256_set1_ps(Y[r1 + v]), second);
+          const __m256 valive = _mm256_blendv_ps(_mm256_castsi256_ps(_mm256_set1_epi32(unit_alive_[o + r0 + v] ? -1 : 0)),
+                                                 _mm256_castsi256_ps(_mm256_set1_epi32(unit_alive_[o + r1 + v] ? -1 : 0)), second);
+          const __m256 vd2 = d2_of(_mm256_sub_ps(vx, x), _mm256_sub_ps(vy, y));
+          const __m256i vseen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(vd2, sight2, _CMP_LT_OQ)),
+                                                _mm256_cmpeq_epi32(attacker, _mm256_set1_epi32(v)));
+          const __m256i cand = _mm256_and_si256(_mm256_castps_si256(valive), vseen);
+          const __m256 vreach = _mm256_loadu_ps(&slot_reach2_ally_[static_cast<size_t>(v) * kBlock * U_ + k0]);
+          const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(vd2, vreach, _CMP_LE_OQ));
+          const __m256i rk = _mm256_blendv_epi8(minus1, _mm256_sub_epi32(two, inr), cand);
+          const __m256i better = _mm256_or_si256(_mm256_cmpgt_epi32(rk, best_rank),
+                                                 _mm256_and_si256(_mm256_cmpeq_epi32(rk, best_rank),
+                                                                  _mm256_castps_si256(_mm256_cmp_ps(vd2, best_d2, _CMP_LT_OQ))));
+          best = _mm256_blendv_epi8(best, _mm256_set1_epi32(v), better);
+          best_rank = _mm256_blendv_epi8(best_rank, rk, better);
+          best_d2 = _mm256_blendv_ps(best_d2, vd2, _mm256_castsi256_ps(better));
+        }
+        tgt = _mm256_blendv_epi8(tgt, best, scan);
+        _mm256_store_si256(reinterpret_cast<__m256i*>(lanes), tgt);
+        for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(scan))); bits; bits &= bits - 1) {
+          const int l = std::countr_zero(bits);
+          unit_target_[o + k0 + l] = static_cast<int16_t>(lanes[l]);
+        }
+      }
+    }
+    // engage: attack-move with a target, or an attack order on a living target
+    const __m256i am_t = _mm256_and_si256(am, _mm256_cmpgt_epi32(tgt, minus1));
+    const __m256i atk = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderAttack)));
+    const __m256i ti = _mm256_add_epi32(row, tgt);
+    const __m256i atk_live = alive_at(ti, atk);
+    const __m256i eng = _mm256_or_si256(am_t, atk_live);
+    const __m256 tx = gather(X, ti, eng), ty = gather(Y, ti, eng);
+    const __m256 edx = _mm256_sub_ps(tx, x), edy = _mm256_sub_ps(ty, y);
+    const __m256 ed = _mm256_sqrt_ps(d2_of(edx, edy));
+    const __m256 range = _mm256_loadu_ps(&slot_range_rep_[k0]);
+    const __m256 edge = _mm256_sub_ps(_mm256_sub_ps(ed, _mm256_loadu_ps(&slot_radius_rep_[k0])), gather(slot_radius_.data(), tgt, eng));
+    const __m256i in_range = _mm256_castps_si256(_mm256_cmp_ps(edge, _mm256_add_ps(range, slack), _CMP_LE_OQ));
+    const __m256i ready = _mm256_castps_si256(_mm256_cmp_ps(_mm256_loadu_ps(&unit_cooldown_[o + k0]), zero, _CMP_LE_OQ));
+    const __m256i fire = _mm256_blendv_epi8(minus1, tgt, _mm256_and_si256(_mm256_and_si256(eng, in_range), ready));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(&s.fire[k0]),
+                     _mm_packs_epi32(_mm256_castsi256_si128(fire), _mm256_extracti128_si256(fire, 1)));
+    // the goal of an attack-move without a target or of a move order
+    const __m256 gx = _mm256_loadu_ps(&unit_goal_x_[o + k0]), gy = _mm256_loadu_ps(&unit_goal_y_[o + k0]);
+    const __m256 gdx = _mm256_sub_ps(gx, x), gdy = _mm256_sub_ps(gy, y);
+    const __m256 gd = _mm256_sqrt_ps(d2_of(gdx, gdy));
+    const __m256 speed = _mm256_loadu_ps(&slot_speed_rep_[k0]);
+    const __m256i walk_goal = _mm256_and_si256(_mm256_andnot_si256(am_t, am), _mm256_castps_si256(_mm256_cmp_ps(gd, arrive_d, _CMP_GT_OQ)));
+    const __m256i mov = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderMove)));
+    const __m256i arrive = _mm256_and_si256(mov, _mm256_castps_si256(_mm256_cmp_ps(gd, speed, _CMP_LE_OQ)));
+    // walk_toward: into weapon range (edge - range), to the attack-move goal (its distance), a
+    // move order's goal (speed)
+    const __m256i walk_eng = _mm256_andnot_si256(in_range, eng);
+    const __m256 wx = _mm256_blendv_ps(gx, tx, _mm256_castsi256_ps(walk_eng));
+    const __m256 wy = _mm256_blendv_ps(gy, ty, _mm256_castsi256_ps(walk_eng));
+    __m256 max_step = _mm256_blendv_ps(speed, gd, _mm256_castsi256_ps(walk_goal));
+    max_step = _mm256_blendv_ps(max_step, _mm256_sub_ps(edge, range), _mm256_castsi256_ps(walk_eng));
+    const __m256i walk = _mm256_or_si256(_mm256_or_si256(walk_eng, walk_goal), _mm256_andnot_si256(arrive, mov));
+    __m256 step = _mm256_blendv_ps(speed, max_step, _mm256_cmp_ps(max_step, speed, _CMP_LT_OQ));  // std::min(speed, max_step)
+    const __m256 wdx = _mm256_sub_ps(wx, x), wdy = _mm256_sub_ps(wy, y);
+    const __m256 wd = _mm256_sqrt_ps(d2_of(wdx, wdy));
+    const __m256 go = _mm256_and_ps(_mm256_castsi256_ps(walk), _mm256_and_ps(_mm256_cmp_ps(wd, tiny, _CMP_GT_OQ), _mm256_cmp_ps(step, zero, _CMP_GT_OQ)));
+    step = _mm256_blendv_ps(step, wd, _mm256_cmp_ps(wd, step, _CMP_LT_OQ));  // std::min(step, d)
+    __m256 mx = _mm256_and_ps(go, _mm256_mul_ps(_mm256_div_ps(wdx, wd), step));
+    __m256 my = _mm256_and_ps(go, _mm256_mul_ps(_mm256_div_ps(wdy, wd), step));
+    mx = _mm256_blendv_ps(mx, gdx, _mm256_castsi256_ps(arrive));
+    my = _mm256_blendv_ps(my, gdy, _mm256_castsi256_ps(arrive));
+    _mm256_storeu_ps(&s.mv_x[k0], mx);
+    _mm256_storeu_ps(&s.mv_y[k0], my);
+    // orders that end: a move that arrives, an attack whose target is gone (allies are Passive)
+    const __m256i idle = _mm256_or_si256(arrive, _mm256_andnot_si256(atk_live, atk));
+    for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(idle))); bits; bits &= bits - 1)
+      unit_order_[o + k0 + std::countr_zero(bits)] = kOrderIdle;
   }
 }
 

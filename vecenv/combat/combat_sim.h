@@ -96,6 +96,7 @@ class CombatSim {
   void apply_commands(Scratch& s, int e, const int32_t* actions);
   void game_loop_block(Scratch& s, int b0, int b1);
   void decide(Scratch& s, int e, int r);
+  void decide_block(Scratch& s, int b0, int b1);
   void engage(Scratch& s, int e, int r, int u, int t, bool heal);
   void walk_toward(Scratch& s, int e, int r, int u, float tx, float ty, float max_step);
   int responds_to(size_t o, int u) const;
@@ -130,6 +131,7 @@ class CombatSim {
   bool stream_outputs_ = false;  // SimOptions::stream resolved
   bool sep_avx512_ = false;      // separation pairs 16 at a time (core/cpu.h active_simd at construction)
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
+  bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
   bool auto_reset_ = true;
 
@@ -142,8 +144,11 @@ class CombatSim {
   Buffer<int32_t> slot_ground_;   // -1: moves through a terrain scene (not air)
   Buffer<int32_t> slot_scene_off_;  // offset of the unit's scene in clear_tab_
   Buffer<int32_t> slot_healer_;   // -1: medivac
+  Buffer<int32_t> slot_unit_;     // the slot k % U itself (decide_block's gathers)
+  Buffer<float> slot_radius_rep_, slot_range_rep_, slot_speed_rep_, slot_sight2_rep_;  // radius, range, speed, sight^2
   Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
+  Buffer<float> slot_reach2_ally_;  // (A, kBlock * U + 16) slot_reach2_ of block slot k's unit on ally v
   // enemy_targets' per-enemy columns (N rounded up to 8, per ally v for the (A, ...) tables)
   Buffer<float> enemy_sight2_;       // (N) sight^2
   Buffer<float> ally_reach2_;        // (A, N) slot_reach2_ of enemy k on ally v, transposed
