@@ -591,8 +591,13 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
     return _mm256_mask_i32gather_ps(zero, base, idx, _mm256_castsi256_ps(m), 4);
   };
   auto d2_of = [](__m256 dx, __m256 dy) { return _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)); };
+  // U <= 8: a unit t of the lane's env is lane t of an 8-wide window at its env's row (a permute
+  // per env instead of a gather)
+  const bool small = U_ <= 8;
+  const __m256 radius8 = _mm256_loadu_ps(slot_radius_.data());
   alignas(32) int32_t lanes[8];
   for (int k0 = 0; k0 < n; k0 += 8) {
+    const int r0 = k0 - slot_unit_[k0], r1 = r0 + U_ < n ? r0 + U_ : r0;  // rows of the (at most) two envs of the lanes
     const __m256i live = _mm256_and_si256(lanes_below(n - k0), alive8(&unit_alive_[o + k0]));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(&s.heal[k0]), _mm_set1_epi16(-1));
     if (_mm256_testz_si256(live, live)) {
@@ -607,6 +612,24 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
     const __m256i row = _mm256_sub_epi32(_mm256_add_epi32(_mm256_set1_epi32(k0), lane), unit);  // (8) slot of unit 0
     const __m256i reach_row = _mm256_mullo_epi32(unit, _mm256_set1_epi32(U_));  // (8) u * U into slot_reach2_
     const __m256 x = _mm256_loadu_ps(X + k0), y = _mm256_loadu_ps(Y + k0);
+    const __m256 second = _mm256_castsi256_ps(_mm256_cmpgt_epi32(row, _mm256_set1_epi32(r0)));  // lanes of the second env
+    // unit t of each lane's env: x / y, alive (as masks under m), radius
+    auto coord_of = [&](const float* a, __m256i ti, __m256i t, __m256i m) {
+      if (!small) return gather(a, ti, m);
+      return _mm256_blendv_ps(_mm256_permutevar8x32_ps(_mm256_loadu_ps(a + r0), t),
+                              _mm256_permutevar8x32_ps(_mm256_loadu_ps(a + r1), t), second);
+    };
+    auto alive_of = [&](__m256i ti, __m256i t, __m256i m) {
+      if (!small) return alive_at(ti, m);
+      const __m256i a0 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_alive_[o + r0])));
+      const __m256i a1 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_alive_[o + r1])));
+      const __m256i a = _mm256_blendv_epi8(_mm256_permutevar8x32_epi32(a0, t), _mm256_permutevar8x32_epi32(a1, t),
+                                           _mm256_castps_si256(second));
+      return _mm256_and_si256(m, _mm256_cmpgt_epi32(a, zi));
+    };
+    auto radius_of = [&](__m256i t, __m256i m) {
+      return small ? _mm256_permutevar8x32_ps(radius8, t) : gather(slot_radius_.data(), t, m);
+    };
     const __m256i am = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderAttackMove)));
     // acquire_target (enemies on attack-move, few allies): keep the target, else scan the allies
     if (!enemy_batch_ && !_mm256_testz_si256(am, am)) {
@@ -616,17 +639,22 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
       const __m256 sight2 = _mm256_loadu_ps(&slot_sight2_rep_[k0]);
       const __m256i has = _mm256_and_si256(am, _mm256_cmpgt_epi32(tgt, minus1));
       const __m256i ti = _mm256_add_epi32(row, tgt);
-      const __m256 d2 = d2_of(_mm256_sub_ps(gather(X, ti, has), x), _mm256_sub_ps(gather(Y, ti, has), y));
+      const __m256 d2 = d2_of(_mm256_sub_ps(coord_of(X, ti, tgt, has), x), _mm256_sub_ps(coord_of(Y, ti, tgt, has), y));
       const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2, sight2, _CMP_LT_OQ)), _mm256_cmpeq_epi32(tgt, attacker));
-      const __m256 reach = gather(slot_reach2_.data(), _mm256_add_epi32(reach_row, tgt), has);
-      const __m256i keep = _mm256_and_si256(_mm256_and_si256(alive_at(ti, has), seen),
+      __m256 reach;
+      if (small) {  // slot_reach2_'s formula: (range_u + slack + r_u + r_t)^2, the same additions in order
+        reach = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(_mm256_loadu_ps(&slot_range_rep_[k0]), slack),
+                                            _mm256_loadu_ps(&slot_radius_rep_[k0])), radius_of(tgt, has));
+        reach = _mm256_mul_ps(reach, reach);
+      } else {
+        reach = gather(slot_reach2_.data(), _mm256_add_epi32(reach_row, tgt), has);
+      }
+      const __m256i keep = _mm256_and_si256(_mm256_and_si256(alive_of(ti, tgt, has), seen),
                                             _mm256_castps_si256(_mm256_cmp_ps(d2, reach, _CMP_LE_OQ)));
       const __m256i scan = _mm256_andnot_si256(keep, am);
       if (!_mm256_testz_si256(scan, scan)) {
         // allies v ascending, the scalar's strict update; non-candidates rank -1 (all are threats).
         // The 8 lanes span at most two envs (decide_wide_): ally v is one of two broadcasts.
-        const int r0 = k0 - slot_unit_[k0], r1 = r0 + U_ < n ? r0 + U_ : r0;  // rows of the first and second env
-        const __m256 second = _mm256_castsi256_ps(_mm256_cmpgt_epi32(row, _mm256_set1_epi32(r0)));
         __m256i best = minus1, best_rank = minus1;
         __m256 best_d2 = zero;
         for (int v = 0; v < A_; ++v) {
@@ -660,13 +688,13 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
     const __m256i am_t = _mm256_and_si256(am, _mm256_cmpgt_epi32(tgt, minus1));
     const __m256i atk = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderAttack)));
     const __m256i ti = _mm256_add_epi32(row, tgt);
-    const __m256i atk_live = alive_at(ti, atk);
+    const __m256i atk_live = alive_of(ti, tgt, atk);
     const __m256i eng = _mm256_or_si256(am_t, atk_live);
-    const __m256 tx = gather(X, ti, eng), ty = gather(Y, ti, eng);
+    const __m256 tx = coord_of(X, ti, tgt, eng), ty = coord_of(Y, ti, tgt, eng);
     const __m256 edx = _mm256_sub_ps(tx, x), edy = _mm256_sub_ps(ty, y);
     const __m256 ed = _mm256_sqrt_ps(d2_of(edx, edy));
     const __m256 range = _mm256_loadu_ps(&slot_range_rep_[k0]);
-    const __m256 edge = _mm256_sub_ps(_mm256_sub_ps(ed, _mm256_loadu_ps(&slot_radius_rep_[k0])), gather(slot_radius_.data(), tgt, eng));
+    const __m256 edge = _mm256_sub_ps(_mm256_sub_ps(ed, _mm256_loadu_ps(&slot_radius_rep_[k0])), radius_of(tgt, eng));
     const __m256i in_range = _mm256_castps_si256(_mm256_cmp_ps(edge, _mm256_add_ps(range, slack), _CMP_LE_OQ));
     const __m256i ready = _mm256_castps_si256(_mm256_cmp_ps(_mm256_loadu_ps(&unit_cooldown_[o + k0]), zero, _CMP_LE_OQ));
     const __m256i fire = _mm256_blendv_epi8(minus1, tgt, _mm256_and_si256(_mm256_and_si256(eng, in_range), ready));
