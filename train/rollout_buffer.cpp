@@ -4,6 +4,7 @@
 
 #include "core/error.h"
 #include "core/rng.h"
+#include "core/thread_pool.h"
 
 namespace matgat {
 
@@ -104,38 +105,56 @@ Minibatch::Minibatch(const RolloutShape& s, int32_t max_batch) : s_(s), max_(max
   active.resize(BA);
 }
 
-void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B) {
+void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B, ThreadPool* pool) {
   MATGAT_CHECK(B > 0 && B <= max_, "minibatch of ", B, " samples, sized for ", max_);
   B_ = B;
-  const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), K = static_cast<size_t>(s_.K);
-  const size_t kd = static_cast<size_t>(s_.kd()), E = static_cast<size_t>(s_.E);
-  if (s_.graph) row_ptr[0] = 0;
-  for (int32_t b = 0; b < B; ++b) {
-    const size_t t = static_cast<size_t>(idx[b]) / E, e = static_cast<size_t>(idx[b]) % E;
-    const size_t src = t * E * A + e * A, dst = static_cast<size_t>(b) * A;  // agent-entry offsets
-    std::memcpy(obs.data() + dst * O, buf.obs_.data() + src * O, A * O * sizeof(float));
-    if (s_.discrete) {
-      std::memcpy(avail.data() + dst * K, buf.avail_.data() + src * K, A * K);
-      std::memcpy(actions.data() + dst, buf.actions_.data() + src, A * sizeof(int32_t));
-    } else {
-      std::memcpy(actions_cont.data() + dst * K, buf.actions_cont_.data() + src * K, A * K * sizeof(float));
-    }
-    std::memcpy(old_logp.data() + dst * kd, buf.logp_.data() + src * kd, A * kd * sizeof(float));
-    std::memcpy(old_value.data() + dst, buf.value_.data() + src, A * sizeof(float));
-    std::memcpy(returns.data() + dst, buf.returns_.data() + src, A * sizeof(float));
-    std::memcpy(adv.data() + dst, buf.adv_.data() + src, A * sizeof(float));
-    std::memcpy(active.data() + dst, buf.active_.data() + src, A);
-    if (!s_.graph) continue;
-    // this sample's rows of slot t, with node ids moved from e*A+i to b*A+i
-    const CsrView g = buf.graph(static_cast<int32_t>(t));
-    const int32_t shift = static_cast<int32_t>(dst) - static_cast<int32_t>(e * A);
-    for (size_t i = 0; i < A; ++i) {
-      const int32_t r0 = g.row_ptr[e * A + i], r1 = g.row_ptr[e * A + i + 1];
-      int32_t out = row_ptr[dst + i];
-      for (int32_t k = r0; k < r1; ++k) col_idx[static_cast<size_t>(out++)] = g.col_idx[k] + shift;
-      row_ptr[dst + i + 1] = out;
+  const size_t A = static_cast<size_t>(s_.A), E = static_cast<size_t>(s_.E);
+  // each sample's first graph entry: a prefix sum over the samples' edge counts
+  if (s_.graph) {
+    row_ptr[0] = 0;
+    for (int32_t b = 0; b < B; ++b) {
+      const size_t t = static_cast<size_t>(idx[b]) / E, e = static_cast<size_t>(idx[b]) % E;
+      const CsrView g = buf.graph(static_cast<int32_t>(t));
+      row_ptr[static_cast<size_t>(b + 1) * A] = row_ptr[static_cast<size_t>(b) * A] + g.row_ptr[(e + 1) * A] - g.row_ptr[e * A];
     }
   }
+  // then the samples' copies, which write disjoint rows, split over the workers
+  auto copy = [&](int, int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b) copy_sample(buf, idx[b], static_cast<int32_t>(b));
+  };
+  if (pool) pool->parallel_for(B, copy);
+  else copy(0, 0, B);
+}
+
+void Minibatch::copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b) {
+  const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), K = static_cast<size_t>(s_.K);
+  const size_t kd = static_cast<size_t>(s_.kd()), E = static_cast<size_t>(s_.E);
+  const size_t t = static_cast<size_t>(sample) / E, e = static_cast<size_t>(sample) % E;
+  const size_t src = t * E * A + e * A, dst = static_cast<size_t>(b) * A;  // agent-entry offsets
+  std::memcpy(obs.data() + dst * O, buf.obs_.data() + src * O, A * O * sizeof(float));
+  if (s_.discrete) {
+    std::memcpy(avail.data() + dst * K, buf.avail_.data() + src * K, A * K);
+    std::memcpy(actions.data() + dst, buf.actions_.data() + src, A * sizeof(int32_t));
+  } else {
+    std::memcpy(actions_cont.data() + dst * K, buf.actions_cont_.data() + src * K, A * K * sizeof(float));
+  }
+  std::memcpy(old_logp.data() + dst * kd, buf.logp_.data() + src * kd, A * kd * sizeof(float));
+  std::memcpy(old_value.data() + dst, buf.value_.data() + src, A * sizeof(float));
+  std::memcpy(returns.data() + dst, buf.returns_.data() + src, A * sizeof(float));
+  std::memcpy(adv.data() + dst, buf.adv_.data() + src, A * sizeof(float));
+  std::memcpy(active.data() + dst, buf.active_.data() + src, A);
+  if (!s_.graph) return;
+  // this sample's rows of slot t, with node ids moved from e*A+i to b*A+i; row_ptr[dst] and
+  // row_ptr[dst + A] came from the prefix sum (the next sample reads the latter: not rewritten)
+  const CsrView g = buf.graph(static_cast<int32_t>(t));
+  const int32_t shift = static_cast<int32_t>(dst) - static_cast<int32_t>(e * A);
+  int32_t out = row_ptr[dst];
+  for (size_t i = 0; i < A; ++i) {
+    const int32_t r0 = g.row_ptr[e * A + i], r1 = g.row_ptr[e * A + i + 1];
+    for (int32_t k = r0; k < r1; ++k) col_idx[static_cast<size_t>(out++)] = g.col_idx[k] + shift;
+    if (i + 1 < A) row_ptr[dst + i + 1] = out;
+  }
+  MATGAT_DCHECK(out == row_ptr[dst + A]);
 }
 
 EvalIn Minibatch::eval_in() const {

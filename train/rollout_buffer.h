@@ -15,6 +15,8 @@
 
 namespace matgat {
 
+class ThreadPool;
+
 struct RolloutShape {
   int32_t T = 0;  // steps per rollout
   int32_t E = 0;  // envs
@@ -78,8 +80,9 @@ class RolloutBuffer {
 class Minibatch {
  public:
   Minibatch(const RolloutShape& s, int32_t max_batch);
-  // Copies samples idx[0..B) (sample = t*E + e) out of the buffer.
-  void gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B);
+  // Copies samples idx[0..B) (sample = t*E + e) out of the buffer, split over the pool's
+  // workers when one is given (the result is the same either way).
+  void gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B, ThreadPool* pool = nullptr);
   EvalIn eval_in() const;
   int32_t batch() const { return B_; }
 
@@ -103,6 +106,8 @@ class Minibatch {
   Buffer<float> dvalue;       // (B, A)
 
  private:
+  void copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b);  // into rows b*A..
+
   RolloutShape s_;
   int32_t max_ = 0;
   int32_t B_ = 0;

@@ -261,7 +261,7 @@ UpdateStats Trainer::update() {
                           perm_.data(), n);
     for (int32_t m = 0; m < cfg_.num_mini_batch; ++m) {
       phase("update");
-      mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size, mb_size);
+      mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size, mb_size, &pool_);
       // MAT updates the value normaliser with every minibatch's returns, then normalises them
       float* target = scratch_target_.data();
       if (cfg_.value_norm) {
@@ -326,7 +326,7 @@ double Trainer::batch_loss() {
   for (int32_t i = 0; i < n; ++i) perm_[static_cast<size_t>(i)] = i;
   double total = 0;
   for (int32_t m = 0; m < cfg_.num_mini_batch; ++m) {
-    mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_now_, mb_now_);
+    mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_now_, mb_now_, &pool_);
     float* target = scratch_target_.data();
     if (cfg_.value_norm) vn_.normalize(mb_.returns.data(), BA, target);
     else std::memcpy(target, mb_.returns.data(), BA * sizeof(float));

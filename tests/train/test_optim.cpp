@@ -5,6 +5,8 @@
 #include <cmath>
 #include <vector>
 
+#include "core/rng.h"
+#include "core/thread_pool.h"
 #include "train/optim.h"
 #include "train/rollout_buffer.h"
 
@@ -114,6 +116,57 @@ TEST(RolloutBuffer, SlotsAndGatherRemapGraph) {
   buf.carry_last_slot();
   EXPECT_EQ(buf.obs(0)[0], 200.f);
   EXPECT_EQ(buf.graph(0).nnz, 12);
+}
+
+TEST(RolloutBuffer, GatherOnThePoolEqualsTheSerialGather) {
+  // random contents and random per-env graphs; 2 workers split the samples, 1 copies them all
+  RolloutShape sh{5, 7, 3, 9, 6, true, true};
+  RolloutBuffer buf(sh);
+  Rng rng(3, 4);
+  const int EA = sh.E * sh.A;
+  for (int t = 0; t <= sh.T; ++t) {
+    StepOut o = t == 0 ? buf.reset_out() : buf.step_out(t - 1);
+    for (int i = 0; i < EA * sh.O; ++i) o.obs[i] = rng.uniform(-1.0f, 1.0f);
+    for (int i = 0; i < EA * sh.K; ++i) o.avail[i] = static_cast<uint8_t>(rng.below(2));
+    for (int i = 0; i < EA; ++i) o.active[i] = static_cast<uint8_t>(rng.below(2));
+    int32_t nnz = 0;
+    o.graph.row_ptr[0] = 0;
+    for (int n = 0; n < EA; ++n) {
+      const int base = n / sh.A * sh.A;
+      for (int j = 0; j < sh.A; ++j)
+        if (j == n - base || rng.below(2)) o.graph.col_idx[nnz++] = base + j;
+      o.graph.row_ptr[n + 1] = nnz;
+    }
+    if (t == sh.T) break;
+    ActOut a = buf.act_out(t);
+    for (int n = 0; n < EA; ++n)
+      a.actions[n] = static_cast<int32_t>(rng.below(6)), a.logp[n] = rng.uniform(-3.0f, 0.0f), a.value[n] = rng.uniform(-1.0f, 1.0f);
+  }
+  for (int i = 0; i < sh.T * EA; ++i) buf.returns_[i] = rng.uniform(-1.0f, 1.0f), buf.adv_[i] = rng.uniform(-1.0f, 1.0f);
+  std::vector<int32_t> perm(static_cast<size_t>(sh.T * sh.E));
+  minibatch_permutation(11, 0, 0, perm.data(), static_cast<int32_t>(perm.size()));
+  const int32_t B = 23;
+  Minibatch serial(sh, B), pooled(sh, B);
+  ThreadPool pool(2);
+  serial.gather(buf, perm.data(), B);
+  pooled.gather(buf, perm.data(), B, &pool);
+  auto same = [](const auto& x, const auto& y) {
+    return x.size() == y.size() && std::equal(x.data(), x.data() + x.size(), y.data());
+  };
+  EXPECT_TRUE(same(serial.obs, pooled.obs));
+  EXPECT_TRUE(same(serial.avail, pooled.avail));
+  EXPECT_TRUE(same(serial.actions, pooled.actions));
+  EXPECT_TRUE(same(serial.old_logp, pooled.old_logp));
+  EXPECT_TRUE(same(serial.old_value, pooled.old_value));
+  EXPECT_TRUE(same(serial.returns, pooled.returns));
+  EXPECT_TRUE(same(serial.adv, pooled.adv));
+  EXPECT_TRUE(same(serial.active, pooled.active));
+  const EvalIn a = serial.eval_in(), b = pooled.eval_in();
+  ASSERT_EQ(a.graph.nnz, b.graph.nnz);
+  EXPECT_GT(a.graph.nnz, B * sh.A);  // more than the self-loops
+  EXPECT_TRUE(std::equal(a.graph.row_ptr, a.graph.row_ptr + B * sh.A + 1, b.graph.row_ptr));
+  EXPECT_TRUE(std::equal(a.graph.col_idx, a.graph.col_idx + a.graph.nnz, b.graph.col_idx));
+  EXPECT_EQ(a.graph.row_ptr[B * sh.A], a.graph.nnz);
 }
 
 }  // namespace
