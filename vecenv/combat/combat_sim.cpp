@@ -124,11 +124,13 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const int Npad = (N_ + 7) / 8 * 8;
   enemy_batch_ = A_ >= 8;  // with fewer allies the per-enemy scan is shorter than the batch's pre-pass
   enemy_sight2_.resize(Npad);
+  enemy_armed_.resize(Npad);
   ally_reach2_.resize(static_cast<size_t>(A_) * Npad);
   ally_hit_by_.resize(static_cast<size_t>(A_) * Npad);
   for (int k = 0; k < N_; ++k) {
     const UnitStats& s = *map_.slot_stats[A_ + k];
     enemy_sight2_[k] = s.sight * s.sight;
+    enemy_armed_[k] = s.healer ? 0 : -1;
     for (int v = 0; v < A_; ++v) {
       ally_reach2_[static_cast<size_t>(v) * Npad + k] = slot_reach2_[static_cast<size_t>(A_ + k) * U_ + v];
       ally_hit_by_[static_cast<size_t>(v) * Npad + k] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
@@ -463,21 +465,40 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   const float* ux = &unit_x_[o];
   const float* uy = &unit_y_[o];
   const uint8_t* alive = &unit_alive_[o];
-  bool any = false;
-  for (int k = 0; k < Npad; ++k) {
-    const int u = A_ + k;
-    scan[k] = 0;
-    att[k] = -1;
-    if (k >= N_ || !alive[u] || unit_order_[o + u] != kOrderAttackMove || map_.slot_stats[u]->healer) continue;
-    const int attacker = responds_to(o, u);
-    const int tgt = unit_target_[o + u];
-    if (tgt >= 0 && keeps_target(o, u, tgt, attacker, enemy_sight2_[k])) continue;
-    scan[k] = -1;
-    att[k] = attacker;
-    any = true;
+  const __m256i minus1 = _mm256_set1_epi32(-1), two = _mm256_set1_epi32(2), zi = _mm256_setzero_si256();
+  // 8 enemies at a time: the living armed ones on attack-move that do not keep their target
+  // (keeps_target's test with gathers at the targets) need a scan; att = responds_to
+  const int* alive4 = reinterpret_cast<const int*>(alive);  // byte gathers (4 bytes read, padded)
+  __m256i any = zi;
+  for (int k0 = 0; k0 < Npad; k0 += 8) {
+    const int u0 = A_ + k0;
+    const __m256i ord = _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_order_[o + u0])));
+    const __m256i live = _mm256_and_si256(_mm256_and_si256(lanes_below(N_ - k0), alive8(alive + u0)),
+                                          _mm256_and_si256(_mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderAttackMove)),
+                                                           _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&enemy_armed_[k0]))));
+    const __m256i calm = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&unit_calm_[o + u0]));
+    const __m256i hb = _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&unit_hit_by_[o + u0])));
+    const __m256i attacker = _mm256_blendv_epi8(minus1, hb, _mm256_cmpgt_epi32(_mm256_set1_epi32(kRespondLoops), calm));
+    const __m256i tgt = _mm256_cvtepi16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(&unit_target_[o + u0])));
+    const __m256i has = _mm256_and_si256(live, _mm256_cmpgt_epi32(tgt, minus1));
+    const __m256 hm = _mm256_castsi256_ps(has), zero = _mm256_setzero_ps();
+    const __m256 dx = _mm256_sub_ps(_mm256_mask_i32gather_ps(zero, ux, tgt, hm, 4), _mm256_loadu_ps(ux + u0));
+    const __m256 dy = _mm256_sub_ps(_mm256_mask_i32gather_ps(zero, uy, tgt, hm, 4), _mm256_loadu_ps(uy + u0));
+    const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+    const __m256i seen = _mm256_or_si256(_mm256_castps_si256(_mm256_cmp_ps(d2, _mm256_loadu_ps(&enemy_sight2_[k0]), _CMP_LT_OQ)),
+                                         _mm256_cmpeq_epi32(tgt, attacker));
+    const __m256i ri = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_add_epi32(_mm256_set1_epi32(u0), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
+                                                           _mm256_set1_epi32(U_)), tgt);
+    const __m256 reach = _mm256_mask_i32gather_ps(zero, slot_reach2_.data(), ri, hm, 4);
+    const __m256i talive = _mm256_cmpgt_epi32(_mm256_and_si256(_mm256_mask_i32gather_epi32(zi, alive4, tgt, has, 1), _mm256_set1_epi32(0xFF)), zi);
+    const __m256i keep = _mm256_and_si256(_mm256_and_si256(has, talive),
+                                          _mm256_and_si256(seen, _mm256_castps_si256(_mm256_cmp_ps(d2, reach, _CMP_LE_OQ))));
+    const __m256i need = _mm256_andnot_si256(keep, live);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(scan + k0), need);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(att + k0), attacker);
+    any = _mm256_or_si256(any, need);
   }
-  if (!any) return;
-  const __m256i minus1 = _mm256_set1_epi32(-1), two = _mm256_set1_epi32(2);
+  if (_mm256_testz_si256(any, any)) return;
   for (int k0 = 0; k0 < N_; k0 += 8) {
     const __m256i need = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(scan + k0));
     if (_mm256_testz_si256(need, need)) continue;

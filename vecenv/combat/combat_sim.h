@@ -151,6 +151,7 @@ class CombatSim {
   Buffer<float> slot_reach2_ally_;  // (A, kBlock * U + 16) slot_reach2_ of block slot k's unit on ally v
   // enemy_targets' per-enemy columns (N rounded up to 8, per ally v for the (A, ...) tables)
   Buffer<float> enemy_sight2_;       // (N) sight^2
+  Buffer<int32_t> enemy_armed_;      // (N) -1: not a healer
   Buffer<float> ally_reach2_;        // (A, N) slot_reach2_ of enemy k on ally v, transposed
   Buffer<int32_t> ally_hit_by_;      // (A, N) -1: enemy k's weapon hits ally v's layer
 
