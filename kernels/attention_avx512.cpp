@@ -9,6 +9,7 @@
 // HELPER_RULES).
 #include <immintrin.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -194,9 +195,12 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
 // ---- all heads of a sample in one pass (heads of whole-vector width, C = H·D <= 64) ----
 // The per-head form walks the sample's rows once per head, touching one cache line of each row
 // per pass; here every row of q/k/v/dout/out/dq/dk/dv is read or written once per sample, whole
-// (the rows stream in order, which the hardware prefetcher follows), and the weighted sums of all
-// heads run as one C-wide row (vector t belongs to head t / DV), so H = 4 heads of one vector give
-// four independent FMA chains per accumulator set instead of one.
+// (the rows stream in order, which the hardware prefetcher follows). Every product is a register
+// tile of four rows: a score tile (4 rows x NT key vectors) loads each transposed-key vector once
+// for four broadcast FMAs, and a weighted-sum tile (4 rows x C, vector t weighted by its head
+// t / DV) loads each value / gradient row once for four rows, so loads per FMA drop from about
+// two to below one, and 8-16 independent accumulators hide the FMA latency. Causal tiles stop at
+// the tile's last row (the probabilities and dS are 0 above the diagonal).
 
 // r[l] lane k -> r[k] lane l (16 x 16 floats): 32-bit interleave, 64-bit shuffle, then two
 // 128-bit block shuffles
@@ -240,150 +244,202 @@ void transpose_sample(float* xt, const float* x, int32_t L) {
     }
 }
 
-// score_row for a head width D known at compile time (a multiple of 16: no remainder loop)
-template <int NL, int D>
-inline void score_row_c(V* s, const float* xi, const float* xt) {
-  constexpr int kSplit = NL == 1 ? 8 : NL == 2 ? 4 : 2;  // as score_row
-  static_assert(D % kSplit == 0);
-  V acc[kSplit][NL];
-  for (int p = 0; p < kSplit; ++p)
-    for (int t = 0; t < NL; ++t) acc[p][t] = vzero();
-  for (int d = 0; d < D; d += kSplit)
-    for (int p = 0; p < kSplit; ++p) {
-      const V a = vset1(xi[d + p]);
-      for (int t = 0; t < NL; ++t) acc[p][t] = vfma(a, vload(xt + (d + p) * kPad + t * kW), acc[p][t]);
-    }
-  for (int w = kSplit / 2; w >= 1; w /= 2)
-    for (int p = 0; p < w; ++p)
-      for (int t = 0; t < NL; ++t) acc[p][t] = vadd(acc[p][t], acc[p + w][t]);
-  for (int t = 0; t < NL; ++t) s[t] = acc[0][t];
-}
+constexpr int kR = 4;  // rows of a register tile
 
-// score_row_c over the first nt <= NL vectors only (a causal row i < 16·(NL - 1) needs fewer
-// keys); the vectors from nt on are zero
-template <int NL, int D>
-inline void score_row_n(V* s, const float* xi, const float* xt, int nt) {
+// f.template operator()<NT>() for the nt <= NL at hand
+template <int NL, typename F>
+inline void with_nt(int nt, F&& f) {
   if constexpr (NL > 1)
-    if (nt < NL) {
-      score_row_n<NL - 1, D>(s, xi, xt, nt);
-      s[NL - 1] = vzero();
-      return;
+    if (nt < NL) return with_nt<NL - 1>(nt, f);
+  f.template operator()<NL>();
+}
+
+// s (4 rows x NT vectors) = x_r (D) · xt (D, kPad) for the four rows x_r: one tile of scores,
+// per d one load of each xt vector and a broadcast per row; two accumulator sets (even and odd
+// d) when NT = 1, so there are >= 8 independent FMA chains
+template <int NT, int D>
+inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
+  constexpr int P = NT == 1 ? 2 : 1;
+  V acc[P][kR][NT];
+  for (int p = 0; p < P; ++p)
+    for (int r = 0; r < kR; ++r)
+      for (int t = 0; t < NT; ++t) acc[p][r][t] = vzero();
+  for (int d = 0; d < D; d += P)
+    for (int p = 0; p < P; ++p) {
+      V kv[NT];
+      for (int t = 0; t < NT; ++t) kv[t] = vload(xt + (d + p) * kPad + t * kW);
+      for (int r = 0; r < kR; ++r) {
+        const V a = vset1(x[r][d + p]);
+        for (int t = 0; t < NT; ++t) acc[p][r][t] = vfma(a, kv[t], acc[p][r][t]);
+      }
     }
-  score_row_c<NL, D>(s, xi, xt);
+  for (int r = 0; r < kR; ++r)
+    for (int t = 0; t < NT; ++t) s[r][t] = P == 1 ? acc[0][r][t] : vadd(acc[0][r][t], acc[P - 1][r][t]);
 }
 
-// Σ_{j in [j0, j1)} w(h, j) · x_j over C-wide rows x_j (row stride C), vector t weighted by its
-// head h = t / DV; two accumulator sets (even and odd j) as weighted_rows
-template <int NC, int DV, typename Wf>
-inline Row<NC> weighted_rows_wide(int32_t j0, int32_t j1, Wf&& w, const float* x) {
-  constexpr int H = NC / DV, C = NC * kW;
-  Row<NC> a = row_zero<NC>(), b = row_zero<NC>();
-  auto fma_row = [&](Row<NC>& acc, int32_t j) {
-    V wh[H];
-    for (int h = 0; h < H; ++h) wh[h] = vset1(w(h, j));
-    const float* xj = x + int64_t(j) * C;
-    for (int t = 0; t < NC; ++t) acc.v[t] = vfma(wh[t / DV], vload(xj + t * kW), acc.v[t]);
-  };
-  int32_t j = j0;
-  for (; j + 1 < j1; j += 2) {
-    fma_row(a, j);
-    fma_row(b, j + 1);
+// s[r] (NT vectors) = softmax over the first n[r] lanes of scale · s[r] for the four rows of a
+// tile (their maxima and sums in one vhmax4 / vhsum4 tree, one division); lanes from n[r] on 0
+template <int NT>
+inline void softmax_tile(V (*s)[NT], const int32_t* n, float scale) {
+  V mx[kR];
+  for (int r = 0; r < kR; ++r) {
+    mx[r] = vset1(-INFINITY);
+    for (int t = 0; t < NT; ++t) {
+      s[r][t] = vmul(s[r][t], vset1(scale));
+      mx[r] = vmax(mx[r], _mm512_mask_blend_ps(lanes_below(n[r], t), vset1(-INFINITY), s[r][t]));
+    }
   }
-  if (j < j1) fma_row(a, j);
-  for (int t = 0; t < NC; ++t) a.v[t] = vadd(a.v[t], b.v[t]);
-  return a;
+  const V m4 = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
+  V sum[kR];
+  for (int r = 0; r < kR; ++r) {
+    const V mr = vbroadcast_lane(m4, r);
+    sum[r] = vzero();
+    for (int t = 0; t < NT; ++t) {
+      s[r][t] = vkeep(vexp(vsub(s[r][t], mr)), lanes_below(n[r], t));
+      sum[r] = vadd(sum[r], s[r][t]);
+    }
+  }
+  const V inv4 = vdiv(vset1(1.f), vhsum4_v(sum[0], sum[1], sum[2], sum[3]));
+  for (int r = 0; r < kR; ++r) {
+    const V ir = vbroadcast_lane(inv4, r);
+    for (int t = 0; t < NT; ++t) s[r][t] = vmul(s[r][t], ir);
+  }
 }
 
-// the C-wide row at p += r
+// acc (4 rows x NC vectors) = Σ_{i in [i0, i1)} w(r, h, i) · x_i over C-wide rows x_i, vector t
+// of row r weighted by its head h = t / DV, w(r, h, i) = w[i·step + r·RS + h·HS]: per i one load
+// of each x_i vector and a broadcast per (row, head)
+template <int NC, int DV, int RS, int HS>
+inline void weighted_tile(V (*acc)[NC], int32_t i0, int32_t i1, const float* w, int64_t step, const float* x) {
+  constexpr int H = NC / DV, C = NC * kW;
+  for (int r = 0; r < kR; ++r)
+    for (int t = 0; t < NC; ++t) acc[r][t] = vzero();
+  for (int32_t i = i0; i < i1; ++i) {
+    const float* xi = x + int64_t(i) * C;
+    const float* wi = w + i * step;
+    V xv[NC];
+    for (int t = 0; t < NC; ++t) xv[t] = vload(xi + t * kW);
+    for (int r = 0; r < kR; ++r)
+      for (int h = 0; h < H; ++h) {
+        const V wv = vset1(wi[r * RS + h * HS]);
+        for (int u = 0; u < DV; ++u) acc[r][h * DV + u] = vfma(wv, xv[h * DV + u], acc[r][h * DV + u]);
+      }
+  }
+}
+
+// rows r0 + r (< L) of g (L, C) op= acc[r]: store (add = false) or accumulate
 template <int NC>
-inline void row_add_wide(float* p, const Row<NC>& r) {
-  for (int t = 0; t < NC; ++t) vstore(p + t * kW, vadd(vload(p + t * kW), r.v[t]));
+inline void tile_to_rows(float* g, const V (*acc)[NC], int32_t r0, int32_t L, bool add) {
+  for (int r = 0; r < kR && r0 + r < L; ++r) {
+    float* gr = g + int64_t(r0 + r) * (NC * kW);
+    for (int t = 0; t < NC; ++t) vstore(gr + t * kW, add ? vadd(vload(gr + t * kW), acc[r][t]) : acc[r][t]);
+  }
 }
 
-// forward of one sample, all H = NC / DV heads: per query row the H score rows and softmaxes,
-// then out_i as one C-wide weighted sum. q/k/v/out (L, C), a (H, L, L).
+// row r of a tile at r0 as a pointer into x (L, C), clamped to row L - 1 (rows past L are
+// computed and dropped)
+inline const float* tile_row(const float* x, int32_t r0, int r, int32_t L, int32_t C) {
+  return x + int64_t(std::min(r0 + r, L - 1)) * C;
+}
+
+// forward of one sample, all H = NC / DV heads, four query rows at a time: per head a 4-row
+// score tile and its softmaxes (probabilities into att and a stack tile), then the four output
+// rows as one 4 x C register tile. q/k/v/out (L, C), a (H, L, L).
 template <int NL, int NC, int DV>
 void forward_sample(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
                     float scale) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW;
-  alignas(64) float kt[C * kPad];  // (C, kPad) K transposed, all heads
-  alignas(64) float p[H * kPad];   // (H, kPad) probabilities of the current query row
+  alignas(64) float kt[C * kPad];         // (C, kPad) K transposed, all heads
+  alignas(64) float p[kR * H * kPad];     // (4, H, kPad) probabilities of the tile's rows
   transpose_sample<NL, NC>(kt, k, L);
-  for (int32_t i = 0; i < L; ++i) {
-    const int32_t n = causal ? i + 1 : L;
-    const int nt = (n + kW - 1) / kW;
-    for (int h = 0; h < H; ++h) {
-      // scores, then the softmax over the first n keys (the rest are 0)
-      V s[NL];
-      score_row_n<NL, D>(s, q + int64_t(i) * C + h * D, kt + h * D * kPad, nt);
-      float m = -INFINITY;
-      for (int t = 0; t < nt; ++t) {
-        s[t] = vmul(s[t], vset1(scale));
-        m = std::fmax(m, vhmax(_mm512_mask_blend_ps(lanes_below(n, t), vset1(-INFINITY), s[t])));
+  for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    int32_t n[kR];  // keys of each row's softmax
+    for (int r = 0; r < kR; ++r) n[r] = causal ? std::min(i0 + r + 1, L) : L;
+    with_nt<NL>((n[kR - 1] + kW - 1) / kW, [&]<int NT>() {
+      for (int h = 0; h < H; ++h) {
+        const float* qr[kR];
+        for (int r = 0; r < kR; ++r) qr[r] = tile_row(q, i0, r, L, C) + h * D;
+        V s[kR][NT];
+        score_tile<NT, D>(s, qr, kt + h * D * kPad);
+        softmax_tile<NT>(s, n, scale);
+        for (int r = 0; r < kR; ++r)
+          for (int t = 0; t < NL; ++t) {
+            const V pt = t < NT ? s[r][t] : vzero();
+            vstore(p + (r * H + h) * kPad + t * kW, pt);
+            if (i0 + r < L) vstore_m(a + (int64_t(h) * L + i0 + r) * L + t * kW, pt, lanes_below(L, t));
+          }
       }
-      V sum = vzero();
-      for (int t = 0; t < nt; ++t) {
-        s[t] = vkeep(vexp(vsub(s[t], vset1(m))), lanes_below(n, t));
-        sum = vadd(sum, s[t]);
-      }
-      const V inv = vset1(1.f / vhsum(sum));
-      float* ar = a + (int64_t(h) * L + i) * L;  // (L)
-      for (int t = 0; t < NL; ++t) {
-        const V pt = t < nt ? vmul(s[t], inv) : vzero();
-        vstore(p + h * kPad + t * kW, pt);
-        vstore_m(ar + t * kW, pt, lanes_below(L, t));
-      }
-    }
-    // out_i = Σ_j a_ij v_j, every head at once
-    const Row<NC> o = weighted_rows_wide<NC, DV>(0, n, [&](int h, int32_t j) { return p[h * kPad + j]; }, v);
-    for (int t = 0; t < NC; ++t) vstore(out + int64_t(i) * C + t * kW, o.v[t]);
+    });
+    // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
+    V o[kR][NC];
+    weighted_tile<NC, DV, H * kPad, kPad>(o, 0, n[kR - 1], p, 1, v);
+    tile_to_rows<NC>(out, o, i0, L, false);
   }
 }
 
-// backward of one sample, all heads: dS for every head and row (stack tile), then dV and dK row
-// by row and dQ row by row, each row of every gradient updated once, C wide
+// backward of one sample, all heads, in 4-row register tiles: dS for every (row, head) into a
+// stack tile (with a copy of the probabilities in the same layout), then dV and dK four rows at
+// a time and dQ four rows at a time; each row of every gradient is updated once, C wide
 template <int NL, int NC, int DV>
 void backward_sample(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
                      const float* k, const float* v, int32_t L, bool causal, float scale) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW, S = NL * kW;
-  alignas(64) float vt[C * kPad];          // (C, kPad) V transposed, all heads
-  alignas(64) float ds[H * kAttnMaxL * S];  // (H, L, S) score gradients
+  constexpr int64_t kRow = H * S;             // row stride of ds and at
+  alignas(64) float vt[C * kPad];             // (C, kPad) V transposed, all heads
+  alignas(64) float ds[kAttnMaxL * H * S];    // (L, H, S) score gradients, rows past L zero
+  alignas(64) float at[kAttnMaxL * H * S];    // (L, H, S) probabilities (att) in the same layout
   transpose_sample<NL, NC>(vt, v, L);
   // dS = A .* (dO V^T - rowsum(A .* dO V^T)) * scale; zero outside the causal band
-  for (int32_t i = 0; i < L; ++i) {
-    const int nt = causal ? (i + kW) / kW : NL;
-    for (int h = 0; h < H; ++h) {
-      V dp[NL];
-      score_row_n<NL, D>(dp, dout + int64_t(i) * C + h * D, vt + h * D * kPad, nt);
-      const float* ar = a + (int64_t(h) * L + i) * L;  // (L)
-      V art[NL], dot = vzero();
-      for (int t = 0; t < nt; ++t) {
-        art[t] = vload_m(ar + t * kW, lanes_below(L, t));
-        dot = vfma(art[t], dp[t], dot);
+  const V sc = vset1(scale);
+  for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    const int32_t nmax = causal ? std::min(i0 + kR, L) : L;
+    with_nt<NL>((nmax + kW - 1) / kW, [&]<int NT>() {
+      for (int h = 0; h < H; ++h) {
+        const float* dr[kR];
+        for (int r = 0; r < kR; ++r) dr[r] = tile_row(dout, i0, r, L, C) + h * D;
+        V dp[kR][NT], art[kR][NT], dot[kR];
+        score_tile<NT, D>(dp, dr, vt + h * D * kPad);
+        for (int r = 0; r < kR; ++r) {
+          const float* ar = a + (int64_t(h) * L + std::min(i0 + r, L - 1)) * L;  // (L)
+          dot[r] = vzero();
+          for (int t = 0; t < NT; ++t) {
+            art[r][t] = i0 + r < L ? vload_m(ar + t * kW, lanes_below(L, t)) : vzero();
+            dot[r] = vfma(art[r][t], dp[r][t], dot[r]);
+          }
+        }
+        const V dot4 = vhsum4_v(dot[0], dot[1], dot[2], dot[3]);
+        for (int r = 0; r < kR; ++r) {
+          const V dr4 = vbroadcast_lane(dot4, r);
+          float* dsr = ds + (i0 + r) * kRow + h * S;  // (S)
+          float* atr = at + (i0 + r) * kRow + h * S;  // (S)
+          for (int t = 0; t < NL; ++t) {
+            vstore(dsr + t * kW, t < NT ? vmul(vmul(art[r][t], vsub(dp[r][t], dr4)), sc) : vzero());
+            vstore(atr + t * kW, t < NT ? art[r][t] : vzero());
+          }
+        }
       }
-      const V dotv = vset1(vhsum(dot)), sc = vset1(scale);
-      float* dsr = ds + (h * L + i) * S;  // (S)
-      for (int t = 0; t < NL; ++t)
-        vstore(dsr + t * kW, t < nt ? vmul(vmul(art[t], vsub(dp[t], dotv)), sc) : vzero());
+    });
+  }
+  V acc[kR][NC];
+  // dV_j += Σ_i a_ij dO_i; dK_j += Σ_i ds_ij q_i (i >= j when causal; a and ds are 0 above the
+  // diagonal, so a tile's rows share its first row's range)
+  for (int32_t j0 = 0; j0 < L; j0 += kR) {
+    const int32_t i0 = causal ? j0 : 0;
+    if (dv) {
+      weighted_tile<NC, DV, 1, S>(acc, i0, L, at + j0, kRow, dout);
+      tile_to_rows<NC>(dv, acc, j0, L, true);
+    }
+    if (dk) {
+      weighted_tile<NC, DV, 1, S>(acc, i0, L, ds + j0, kRow, q);
+      tile_to_rows<NC>(dk, acc, j0, L, true);
     }
   }
-  // dV_j += Σ_i a_ij dO_i; dK_j += Σ_i ds_ij q_i (i >= j when causal)
-  for (int32_t j = 0; j < L; ++j) {
-    const int32_t i0 = causal ? j : 0;
-    if (dv)
-      row_add_wide(dv + int64_t(j) * C,
-                   weighted_rows_wide<NC, DV>(
-                       i0, L, [&](int h, int32_t i) { return a[(int64_t(h) * L + i) * L + j]; }, dout));
-    if (dk)
-      row_add_wide(dk + int64_t(j) * C,
-                   weighted_rows_wide<NC, DV>(i0, L, [&](int h, int32_t i) { return ds[(h * L + i) * S + j]; }, q));
-  }
-  // dQ_i += Σ_j ds_ij k_j (j <= i when causal)
+  // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
   if (dq)
-    for (int32_t i = 0; i < L; ++i)
-      row_add_wide(dq + int64_t(i) * C,
-                   weighted_rows_wide<NC, DV>(0, causal ? i + 1 : L,
-                                              [&](int h, int32_t j) { return ds[(h * L + i) * S + j]; }, k));
+    for (int32_t i0 = 0; i0 < L; i0 += kR) {
+      weighted_tile<NC, DV, kRow, S>(acc, 0, causal ? std::min(i0 + kR, L) : L, ds + i0 * kRow, 1, k);
+      tile_to_rows<NC>(dq, acc, i0, L, true);
+    }
 }
 
 // fn.template operator()<NL, NC, DV>() for the sequence length, width C = NC·16 and head width
