@@ -442,6 +442,12 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
     }
 }
 
+// prefetch [p, p + bytes) into L2, one hint per cache line
+inline void prefetch_l2(const void* p, int64_t bytes) {
+  const char* c = static_cast<const char*>(p);
+  for (int64_t o = 0; o < bytes; o += 64) _mm_prefetch(c + o, _MM_HINT_T1);
+}
+
 // fn.template operator()<NL, NC, DV>() for the sequence length, width C = NC·16 and head width
 // D = DV·16 at hand (the wide form's shapes: DV divides NC, NC <= 4)
 template <typename F>
@@ -530,6 +536,15 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
     return dispatch_wide(L, C, D, [&]<int NL, int NC, int DV>() {
       for (int32_t b = b0; b < b1; ++b) {
         const int64_t o = int64_t(b) * L * C, ao = int64_t(b) * H * L * L;
+        // the next sample's blocks (all eight arrays, ~80 KB) into L2 while this one computes:
+        // at B3200 the backward waited on DRAM (the same hint in the forward did not help)
+        if (b + 1 < b1) {
+          const int64_t ob = int64_t(L) * C * 4, ab = int64_t(H) * L * L * 4;
+          for (const float* x : {dout, q, k, v, static_cast<const float*>(dq), static_cast<const float*>(dk),
+                                 static_cast<const float*>(dv)})
+            if (x) prefetch_l2(x + o + L * C, ob);
+          prefetch_l2(att + ao + H * L * L, ab);
+        }
         backward_sample<NL, NC, DV>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o,
                                     att + ao, q + o, k + o, v + o, L, causal, scale);
       }
