@@ -179,7 +179,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       s->pending[k].resize(kBlock * U_);
       s->next[k].resize(kBlock * U_);
     }
-    for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_);
+    for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_ + 8);  // + 8: 8-wide reads of the last row
     s->hp_frac.resize(U_);
     s->sh_frac.resize(U_);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
@@ -1372,9 +1372,13 @@ void CombatSim::write_graph_bits(Scratch& s, int e) {
       continue;
     }
     uint32_t b = 1u << i;
+    // 8 allies j at a time: alive and strictly within sight (j = i sets the self-loop bit again)
     if (unit_alive_[o + i])
-      for (int j = 0; j < A_; ++j)
-        if (j != i && unit_alive_[o + j] && s.dist[i * U_ + j] < kSightRange) b |= 1u << j;
+      for (int j0 = 0; j0 < A_; j0 += 8) {
+        const __m256i near = _mm256_castps_si256(_mm256_cmp_ps(_mm256_loadu_ps(&s.dist[i * U_ + j0]), _mm256_set1_ps(kSightRange), _CMP_LT_OQ));
+        const __m256i m = _mm256_and_si256(_mm256_and_si256(lanes_below(A_ - j0), alive8(&unit_alive_[o + j0])), near);
+        b |= static_cast<uint32_t>(_mm256_movemask_ps(_mm256_castsi256_ps(m))) << j0;
+      }
     bits[i] = b;
   }
   if (opt_.graph != kGraphLos) return;
