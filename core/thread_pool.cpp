@@ -55,23 +55,14 @@ void ThreadPool::check_balanced_size(int64_t n) {
   if (n >= (int64_t{1} << 31)) throw Error(cat("ThreadPool::parallel_for_balanced: ", n, " items; at most 2^31 - 1"));
 }
 
-int64_t ThreadPool::claim_front(int w) {
+int64_t ThreadPool::claim(int w, bool from_back) {
   std::atomic<uint64_t>& r = ranges_[w].lo_hi;
   uint64_t x = r.load(std::memory_order_relaxed);
   for (;;) {
     const int64_t lo = static_cast<int64_t>(x & 0xffffffffu), hi = static_cast<int64_t>(x >> 32);
     if (lo >= hi) return -1;
-    if (r.compare_exchange_weak(x, pack_range(lo + 1, hi), std::memory_order_relaxed)) return lo;
-  }
-}
-
-int64_t ThreadPool::claim_back(int w) {
-  std::atomic<uint64_t>& r = ranges_[w].lo_hi;
-  uint64_t x = r.load(std::memory_order_relaxed);
-  for (;;) {
-    const int64_t lo = static_cast<int64_t>(x & 0xffffffffu), hi = static_cast<int64_t>(x >> 32);
-    if (lo >= hi) return -1;
-    if (r.compare_exchange_weak(x, pack_range(lo, hi - 1), std::memory_order_relaxed)) return hi - 1;
+    const uint64_t rest = from_back ? pack_range(lo, hi - 1) : pack_range(lo + 1, hi);
+    if (r.compare_exchange_weak(x, rest, std::memory_order_relaxed)) return from_back ? hi - 1 : lo;
   }
 }
 

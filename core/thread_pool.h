@@ -84,9 +84,9 @@ class ThreadPool {
       ranges_[w].lo_hi.store(pack_range(b, e), std::memory_order_relaxed);
     }
     auto body = [&](int w) {
-      for (int64_t i; (i = claim_front(w)) >= 0;) fn(w, i);
+      for (int64_t i; (i = claim(w, false)) >= 0;) fn(w, i);
       for (int k = 1; k < n_; ++k)
-        for (int64_t i; (i = claim_back((w + k) % n_)) >= 0;) fn(w, i);
+        for (int64_t i; (i = claim((w + k) % n_, true)) >= 0;) fn(w, i);
     };
     run(FunctionRef<void(int)>(body));
   }
@@ -102,8 +102,8 @@ class ThreadPool {
     return static_cast<uint64_t>(lo) | (static_cast<uint64_t>(hi) << 32);
   }
   static void check_balanced_size(int64_t n);
-  int64_t claim_front(int w);  // the lowest unclaimed item of range w, or -1
-  int64_t claim_back(int w);   // the highest unclaimed item of range w, or -1
+  // The lowest (or, from_back, the highest) unclaimed item of range w, or -1 when none is left.
+  int64_t claim(int w, bool from_back);
   void worker_loop(int id);
 
   int n_ = 1;

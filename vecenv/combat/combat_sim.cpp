@@ -15,6 +15,17 @@
 namespace matgat::combat {
 namespace {
 
+// The target scans' strict update, 8 lanes at once: ally v becomes a lane's best where its rank
+// is higher, or equal with a smaller d2 (acquire_target's scalar rule: ties keep the lower slot).
+inline void take_better(int v, __m256i rk, __m256 d2, __m256i& best, __m256i& best_rank, __m256& best_d2) {
+  const __m256i better = _mm256_or_si256(_mm256_cmpgt_epi32(rk, best_rank),
+                                         _mm256_and_si256(_mm256_cmpeq_epi32(rk, best_rank),
+                                                          _mm256_castps_si256(_mm256_cmp_ps(d2, best_d2, _CMP_LT_OQ))));
+  best = _mm256_blendv_epi8(best, _mm256_set1_epi32(v), better);
+  best_rank = _mm256_blendv_epi8(best_rank, rk, better);
+  best_d2 = _mm256_blendv_ps(best_d2, d2, _mm256_castsi256_ps(better));
+}
+
 constexpr int kBlock = 16;  // envs stepped together, system by system, inside one worker
 constexpr float kMapMax = static_cast<float>(kMapSize);
 
@@ -518,12 +529,7 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
       const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(d2, _mm256_loadu_ps(&ally_reach2_[static_cast<size_t>(v) * Npad + k0]), _CMP_LE_OQ));
       // rank = 2 * threat + in range for candidates, -1 otherwise
       const __m256i rk = _mm256_blendv_epi8(minus1, _mm256_sub_epi32(threat ? two : _mm256_setzero_si256(), inr), cand);
-      const __m256i better = _mm256_or_si256(_mm256_cmpgt_epi32(rk, best_rank),
-                                             _mm256_and_si256(_mm256_cmpeq_epi32(rk, best_rank),
-                                                              _mm256_castps_si256(_mm256_cmp_ps(d2, best_d2, _CMP_LT_OQ))));
-      best = _mm256_blendv_epi8(best, _mm256_set1_epi32(v), better);
-      best_rank = _mm256_blendv_epi8(best_rank, rk, better);
-      best_d2 = _mm256_blendv_ps(best_d2, d2, _mm256_castsi256_ps(better));
+      take_better(v, rk, d2, best, best_rank, best_d2);
     }
     alignas(32) int32_t lanes[8];
     _mm256_store_si256(reinterpret_cast<__m256i*>(lanes), best);
@@ -690,12 +696,7 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
           const __m256 vreach = _mm256_loadu_ps(&slot_reach2_ally_[static_cast<size_t>(v) * kBlock * U_ + k0]);
           const __m256i inr = _mm256_castps_si256(_mm256_cmp_ps(vd2, vreach, _CMP_LE_OQ));
           const __m256i rk = _mm256_blendv_epi8(minus1, _mm256_sub_epi32(two, inr), cand);
-          const __m256i better = _mm256_or_si256(_mm256_cmpgt_epi32(rk, best_rank),
-                                                 _mm256_and_si256(_mm256_cmpeq_epi32(rk, best_rank),
-                                                                  _mm256_castps_si256(_mm256_cmp_ps(vd2, best_d2, _CMP_LT_OQ))));
-          best = _mm256_blendv_epi8(best, _mm256_set1_epi32(v), better);
-          best_rank = _mm256_blendv_epi8(best_rank, rk, better);
-          best_d2 = _mm256_blendv_ps(best_d2, vd2, _mm256_castsi256_ps(better));
+          take_better(v, rk, vd2, best, best_rank, best_d2);
         }
         tgt = _mm256_blendv_epi8(tgt, best, scan);
         _mm256_store_si256(reinterpret_cast<__m256i*>(lanes), tgt);
