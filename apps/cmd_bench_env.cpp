@@ -170,32 +170,28 @@ using Baseline = std::function<double(ThreadPool&, double)>;
 struct Point {
   std::unique_ptr<Replay> rep;
   std::vector<double> rate;           // (rounds) env steps/s of each slice
-  std::vector<double> baseline_rate;  // (rounds)
-  std::vector<double> vs_baseline;    // (rounds) rate / baseline_rate
+  std::vector<double> baseline_rate;  // (rounds) the baseline's rate right after each slice
 };
 
 std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& threads, const BenchEnvArgs& a,
                                   const Baseline& baseline) {
   std::vector<Point> pts;
-  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}});
+  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}});
   auto unfinished = [&] {
     return std::any_of(pts.begin(), pts.end(), [&](const Point& p) { return p.rep->timed() < a.seconds; });
   };
   while (unfinished())
     for (Point& p : pts) {
       p.rate.push_back(p.rep->slice(std::min(kSliceSeconds, a.seconds)));
-      if (!baseline) continue;
-      const double b = baseline(p.rep->pool(), p.rep->last_seconds());
-      p.baseline_rate.push_back(b);
-      p.vs_baseline.push_back(b > 0 ? p.rate.back() / b : 0);
+      if (baseline) p.baseline_rate.push_back(baseline(p.rep->pool(), p.rep->last_seconds()));
     }
   return pts;
 }
 
-// Median over rounds of point k's slice rate over the first point's.
-double ratio_to_first(const std::vector<Point>& pts, size_t k) {
+// Median over rounds of num[i] / den[i] (0 where den[i] is 0).
+double median_ratio(const std::vector<double>& num, const std::vector<double>& den) {
   std::vector<double> r;
-  for (size_t i = 0; i < pts[k].rate.size(); ++i) r.push_back(pts[k].rate[i] / pts[0].rate[i]);
+  for (size_t i = 0; i < num.size() && i < den.size(); ++i) r.push_back(den[i] > 0 ? num[i] / den[i] : 0);
   return median(r);
 }
 
@@ -276,7 +272,7 @@ int bench_env(const BenchEnvArgs& a) {
         const double rate = rep.env_steps_per_s();
         const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
         const double gbs = rate * bytes * 1e-9;
-        const double vs_first = ratio_to_first(pts, k);
+        const double vs_first = median_ratio(pts[k].rate, pts[0].rate);  // per round
         nlohmann::ordered_json r;
         r["env"] = id;
         r["envs"] = E;
@@ -297,7 +293,7 @@ int bench_env(const BenchEnvArgs& a) {
         if (id == "cheetah") {
           // env steps x frame_skip over the plain mj_step loop's rate, median over the rounds
           const double raw = median(pts[k].baseline_rate);
-          const double ratio = median(pts[k].vs_baseline) * cheetah::kFrameSkip;
+          const double ratio = median_ratio(pts[k].rate, pts[k].baseline_rate) * cheetah::kFrameSkip;
           r["raw_mj_step_per_s"] = raw;
           r["env_vs_raw_mj_step"] = ratio;
           char buf[128];

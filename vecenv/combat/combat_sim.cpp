@@ -400,11 +400,6 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   regenerate(b0, b1);
 }
 
-// Stock enemy AI target choice (spec §6 after PYSC2's auto-targeting; the exact rule is in
-// docs/combat.md). Candidates: living allies the weapon can hit within sight, and for one second
-// the ally that last hit the unit (it responds to attacks). A target still in weapon range is
-// kept; otherwise the best candidate by (armed or healing, in weapon range, nearest, lowest slot).
-// The medivac takes the nearest injured biological friend.
 // The unit u responds to (the last one that hit it, while u is not yet calm), -1 none.
 int CombatSim::responds_to(size_t o, int u) const {
   return unit_calm_[o + u] < kRespondLoops ? unit_hit_by_[o + u] : -1;
@@ -417,6 +412,11 @@ bool CombatSim::keeps_target(size_t o, int u, int tgt, int attacker, float sight
   return unit_alive_[o + tgt] && (d2 < sight2 || tgt == attacker) && d2 <= slot_reach2_[static_cast<size_t>(u) * U_ + tgt];
 }
 
+// Stock enemy AI target choice (spec §6 after PYSC2's auto-targeting; the exact rule is in
+// docs/combat.md). Candidates: living allies the weapon can hit within sight, and for one second
+// the ally that last hit the unit (it responds to attacks). A target still in weapon range is
+// kept; otherwise the best candidate by (armed or healing, in weapon range, nearest, lowest slot).
+// The medivac takes the nearest injured biological friend.
 void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
   const size_t o = static_cast<size_t>(e) * U_;
   const UnitStats& st = *map_.slot_stats[u];
