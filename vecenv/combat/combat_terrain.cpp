@@ -163,22 +163,17 @@ void Terrain::build_scenes() {
 }
 
 bool Terrain::blocked(SceneKind scene, float x0, float y0, float z, float dx, float dy) const {
-  RTCIntersectContext ctx;
-  rtcInitIntersectContext(&ctx);
-  RTCRay r{};
-  r.org_x = x0;
-  r.org_y = y0;
-  r.org_z = z;
-  r.dir_x = dx;
-  r.dir_y = dy;
-  r.dir_z = 0;
-  r.tnear = 0;
-  r.tfar = 1;
-  r.mask = 0xFFFFFFFFu;
-  r.time = 0;
-  r.flags = 0;
-  rtcOccluded1(scene_[scene], &ctx, &r);
-  return r.tfar < 0;
+  // A packet of one: Embree's single-ray and packet kernels may decide a grazing ray differently
+  // (seen on AVX2 Embree at map edges), and the simulator asks every query through the packets.
+  RayPacket p;
+  p.x0[0] = x0;
+  p.y0[0] = y0;
+  p.z[0] = z;
+  p.dx[0] = dx;
+  p.dy[0] = dy;
+  p.n = 1;
+  blocked16(scene, p);
+  return p.hit[0] != 0;
 }
 
 void Terrain::blocked16(SceneKind scene, RayPacket& p) const {

@@ -52,7 +52,8 @@ class Terrain {
   float clearance(SceneKind scene, int c) const { return clearance_[scene][c]; }
   bool has_cliffs() const { return has_cliffs_; }
 
-  // Is the segment (x0, y0, z) -> (x0 + dx, y0 + dy, z) blocked? One ray.
+  // Is the segment (x0, y0, z) -> (x0 + dx, y0 + dy, z) blocked? One ray, asked as a packet of
+  // one so that it gets the same answer as the same ray in a blocked16 packet.
   bool blocked(SceneKind scene, float x0, float y0, float z, float dx, float dy) const;
   // The same for a packet of p.n rays (rtcOccluded16).
   void blocked16(SceneKind scene, RayPacket& p) const;
