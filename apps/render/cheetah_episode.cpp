@@ -43,6 +43,7 @@ CheetahRenderResult render_cheetah(const EpisodeBatch& batch, ActionSource& sour
       for (int e = 0; e < E; ++e) done[static_cast<size_t>(e)] |= b.info[static_cast<size_t>(e)].finished;
       const float r = b.reward[static_cast<size_t>(k)];
       ret += r;
+      cheetah->update_derived(k);                // body poses of the state to draw
       const mjData* d = cheetah->env_data(k);  // kept at the terminal state on the last step
       char values[160];
       std::snprintf(values, sizeof values, "%d\n%.2f m/s\n%.2f\n%.1f", t + 1, d->qvel[0], r, ret);

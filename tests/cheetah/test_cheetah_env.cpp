@@ -151,9 +151,10 @@ TEST(CheetahEnv, RewardIsForwardVelocityMinusCtrlCost) {
   EXPECT_EQ(env.clipped_total(), 1);
 }
 
-// Batched stepping == each env stepped alone by plain MuJoCo calls, bit for bit.
-void expect_batched_equals_plain(int threads, std::vector<std::pair<std::string, std::string>> kv) {
-  const int E = 5, T = 40;
+// Batched stepping == each env stepped alone by plain MuJoCo calls, bit for bit (the batch runs
+// every env's steps in its worker's mjData; more envs than workers make them take turns there).
+void expect_batched_equals_plain(int threads, std::vector<std::pair<std::string, std::string>> kv, int E = 5,
+                                 int T = 40) {
   std::unique_ptr<ThreadPool> pool = std::make_unique<ThreadPool>(threads);
   CheetahEnv env(cheetah_options(E, kv), pool.get());
   Outputs o(env.spec(), E);
@@ -179,10 +180,20 @@ void expect_batched_equals_plain(int threads, std::vector<std::pair<std::string,
       ASSERT_EQ(o.truncated[e], 0);
     }
   }
+  // update_derived: the env's derived fields then equal the plain env's after mj_forward
+  for (int e = 0; e < E; ++e) {
+    env.update_derived(e);
+    mj_forward(env.model(), ref[e].get());
+    const int nbody = env.model()->nbody;
+    EXPECT_EQ(std::memcmp(ref[e]->xpos, env.env_data(e)->xpos, 3 * nbody * sizeof(double)), 0) << "e " << e;
+    EXPECT_EQ(std::memcmp(ref[e]->xquat, env.env_data(e)->xquat, 4 * nbody * sizeof(double)), 0) << "e " << e;
+    EXPECT_EQ(std::memcmp(ref[e]->qpos, env.env_data(e)->qpos, 9 * sizeof(double)), 0) << "e " << e;
+  }
 }
 
 TEST(CheetahEnv, BatchedEqualsPlainMjStep1Thread) { expect_batched_equals_plain(1, {}); }
 TEST(CheetahEnv, BatchedEqualsPlainMjStep2Threads) { expect_batched_equals_plain(2, {}); }
+TEST(CheetahEnv, BatchedEqualsPlainMjStepLongInterleaved) { expect_batched_equals_plain(2, {}, 7, 400); }
 TEST(CheetahEnv, BatchedEqualsPlainMjStepMatMapDisabled) {
   expect_batched_equals_plain(2, {{"actuator_map", "mat"}, {"disable_joint", "fore_shin"}});
 }

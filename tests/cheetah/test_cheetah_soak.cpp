@@ -29,7 +29,6 @@ TEST(CheetahSoak, MillionRandomActionsStayFinite) {
   Rng rng(5, rng_stream(RngDomain::Test, 4));
   std::vector<float> act(E * 6);  // (E, A, 1)
   int64_t out_of_range = 0, episodes = 0;
-  int max_stack = 0, max_nefc = 0;  // peak MuJoCo stack use (mjtNums) and constraint rows
   for (int t = 0; t < T; ++t) {
     for (auto& a : act) {
       const uint32_t r = rng.below(100);
@@ -40,8 +39,6 @@ TEST(CheetahSoak, MillionRandomActionsStayFinite) {
     for (float x : o.obs) ASSERT_TRUE(std::isfinite(x)) << "step " << t;
     for (float x : o.state) ASSERT_TRUE(std::isfinite(x)) << "step " << t;
     for (int e = 0; e < E; ++e) {
-      max_stack = std::max(max_stack, env.env_data(e)->maxuse_stack);
-      max_nefc = std::max(max_nefc, env.env_data(e)->nefc);
       ASSERT_TRUE(std::isfinite(o.reward[e])) << "step " << t << " env " << e;
       ASSERT_EQ(o.terminated[e], 0);
       if (o.info[e].finished) {
@@ -55,6 +52,14 @@ TEST(CheetahSoak, MillionRandomActionsStayFinite) {
   EXPECT_EQ(env.clipped_total(), out_of_range);
   EXPECT_GT(out_of_range, 0);
   EXPECT_EQ(env.unstable_total(), 0);
+  // peak MuJoCo stack use (mjtNums) and constraint rows over every step: the steps run in the
+  // workers' mjData, whose maxuse_* counters cover all of them
+  int max_stack = 0, max_nefc = 0;
+  for (int w = 0; w < env.num_workers(); ++w) {
+    max_stack = std::max(max_stack, env.worker_data(w)->maxuse_stack);
+    max_nefc = std::max(max_nefc, env.worker_data(w)->maxuse_efc);
+  }
+  EXPECT_GT(max_nefc, 0) << "the cheetah touches the floor";
   EXPECT_LT(max_stack, env.model()->nstack / 10) << "nstack margin (cheetah_model.cpp)";
   EXPECT_LE(max_nefc, 70) << "njmax margin (cheetah_model.cpp)";
   EXPECT_EQ(episodes, int64_t{E} * (T / 1000));

@@ -27,6 +27,24 @@ bool finite_state(const mjModel* m, const mjData* d) {
   return true;
 }
 
+// What mj_step carries from one call to the next (MuJoCo's integration state: time, qpos, qvel,
+// act, the solver's warm start, controls, applied forces, mocap, user data) and the warning
+// counters the env reads after a step; everything else in mjData is recomputed by each mj_step.
+void copy_step_state(const mjModel* m, const mjData* src, mjData* dst) {
+  dst->time = src->time;
+  mju_copy(dst->qpos, src->qpos, m->nq);
+  mju_copy(dst->qvel, src->qvel, m->nv);
+  mju_copy(dst->act, src->act, m->na);
+  mju_copy(dst->qacc_warmstart, src->qacc_warmstart, m->nv);
+  mju_copy(dst->ctrl, src->ctrl, m->nu);
+  mju_copy(dst->qfrc_applied, src->qfrc_applied, m->nv);
+  mju_copy(dst->xfrc_applied, src->xfrc_applied, 6 * m->nbody);
+  mju_copy(dst->mocap_pos, src->mocap_pos, 3 * m->nmocap);
+  mju_copy(dst->mocap_quat, src->mocap_quat, 4 * m->nmocap);
+  mju_copy(dst->userdata, src->userdata, m->nuserdata);
+  std::memcpy(dst->warning, src->warning, sizeof(src->warning));
+}
+
 // (v - mean(v)) / std(v) over the n elements (population std, as numpy's np.std); a constant
 // vector only loses its mean.
 void zscore(double* v, int n) {
@@ -82,6 +100,10 @@ CheetahEnv::CheetahEnv(const EnvOptions& opts, ThreadPool* pool)
   env_clipped_total_.assign(n_envs_, 0);
   env_unstable_total_.assign(n_envs_, 0);
   worker_error_.resize(pool_ ? pool_->size() : 1);
+  for (size_t w = 0; w < worker_error_.size(); ++w) {
+    worker_data_.emplace_back(mj_makeData(m_));
+    if (!worker_data_.back()) throw Error(cat("cheetah: MuJoCo could not allocate the mjData of worker ", w));
+  }
 }
 
 template <typename F>
@@ -91,7 +113,7 @@ void CheetahEnv::for_each_env(F&& fn) {
   auto one = [&](int w, int64_t e) {
     if (worker_error_[w]) return;
     try {
-      fn(static_cast<int>(e));
+      fn(w, static_cast<int>(e));
     } catch (...) {
       worker_error_[w] = std::current_exception();
     }
@@ -130,7 +152,7 @@ void CheetahEnv::reset_env(int e) {
 void CheetahEnv::reset(uint64_t seed, const StepOut& out) {
   check_out(out);
   for (int e = 0; e < n_envs_; ++e) env_rng_[e] = Rng(seed, rng_stream(RngDomain::Env, env_offset_ + e));
-  for_each_env([&](int e) {
+  for_each_env([&](int, int e) {
     reset_env(e);
     out.reward[e] = 0;
     out.terminated[e] = 0;
@@ -152,11 +174,11 @@ void CheetahEnv::step(const ActionsIn& actions, const StepOut& out) {
       throw Error(cat("cheetah: action of env ", e, " (global ", env_offset_ + e, ") agent ", j, " (",
                       kAgentJoints[j], ") is ", act[i], "; expected a finite number"));
     }
-  for_each_env([&](int e) { step_env(e, act + int64_t{e} * kAgents, out); });
+  for_each_env([&](int w, int e) { step_env(worker_data_[w].get(), e, act + int64_t{e} * kAgents, out); });
   if (out.graph.row_ptr) out.graph.row_ptr[n_envs_ * kAgents] = n_envs_ * nnz_per_env_;
 }
 
-void CheetahEnv::step_env(int e, const float* act, const StepOut& out) {
+void CheetahEnv::step_env(mjData* hot, int e, const float* act, const StepOut& out) {
   mjData* d = env_data_[e].get();
   // controls: clip to [-1, 1] (counted), the disabled actuator gets exactly 0 (MAT's faulty_action)
   double sq = 0;
@@ -177,9 +199,14 @@ void CheetahEnv::step_env(int e, const float* act, const StepOut& out) {
   }
   // physics: frame_skip mj_steps, then MuJoCo's warnings and the state's finiteness
   // (the counters start at 0 each episode: mj_resetData clears them, and any warning ends it)
+  // The steps run in the worker's own mjData with the env's state copied in and back out: the
+  // env's working set is then a few hundred bytes, not MuJoCo's ~25 KB of per-step arrays spread
+  // over its buffer, which at 256 envs no longer stay in cache between an env's visits.
   const double x_before = d->qpos[0];
-  for (int k = 0; k < kFrameSkip; ++k) mj_step(m_, d);
-  const bool unstable = warning_count(d) > 0 || !finite_state(m_, d);
+  copy_step_state(m_, d, hot);
+  for (int k = 0; k < kFrameSkip; ++k) mj_step(m_, hot);
+  const bool unstable = warning_count(hot) > 0 || !finite_state(m_, hot);
+  copy_step_state(m_, hot, d);
   // reward: forward velocity minus control cost; an unstable step gets no velocity term
   // (MuJoCo has already reset the state, so x_after is meaningless)
   const double forward = unstable ? 0.0 : (d->qpos[0] - x_before) / kDt;

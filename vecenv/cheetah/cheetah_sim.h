@@ -31,7 +31,16 @@ class CheetahEnv final : public VecEnv {
 
   const CheetahConfig& config() const { return cfg_; }
   const mjModel* model() const { return m_; }
+  // Env e's mjData. step() keeps its state current (time, qpos, qvel, warm start, ctrl, warnings:
+  // what the next mj_step reads) but runs MuJoCo in a per-worker mjData, so the derived fields
+  // (xpos, contacts, efc_*, ...) are those of the last reset until update_derived(e).
   mjData* env_data(int e) { return env_data_[e].get(); }
+  // Recomputes env e's derived fields from its state (mj_forward), e.g. before drawing it; the
+  // state and so the env's future steps are unchanged.
+  void update_derived(int e) { mj_forward(m_, env_data_[e].get()); }
+  // Worker w's mjData: its maxuse_* counters cover every step that worker ran.
+  const mjData* worker_data(int w) const { return worker_data_[w].get(); }
+  int num_workers() const { return static_cast<int>(worker_data_.size()); }
   // Env e's per-agent obs (A, O) and state (S) from its current qpos/qvel.
   void observe(int e, float* obs, float* state) const;
   // Action values clipped to [-1, 1] since construction, over all envs.
@@ -41,12 +50,12 @@ class CheetahEnv final : public VecEnv {
 
  private:
   void reset_env(int e);
-  void step_env(int e, const float* act, const StepOut& out);
+  void step_env(mjData* hot, int e, const float* act, const StepOut& out);  // steps env e in `hot`
   void write_outputs(int e, const StepOut& out) const;
   void write_graph_rows(int e, const StepOut& out) const;
   void agent_obs(const mjData* d, int j, double* v) const;
   template <typename F>
-  void for_each_env(F&& fn);  // fn(e) over all envs, balanced over the pool's workers
+  void for_each_env(F&& fn);  // fn(worker, e) over all envs, balanced over the pool's workers
   void check_out(const StepOut& out) const;
 
   CheetahConfig cfg_;
@@ -63,7 +72,8 @@ class CheetahEnv final : public VecEnv {
   std::array<int, kAgents * 3> graph_cols_{};     // (nnz_per_env) local agent ids, rows sorted
   std::array<int, kAgents> nbr_count_{};          // (A) obsk=1 neighbours
   std::array<std::array<int, 2>, kAgents> nbr_{}; // (A, 2) neighbours sorted by label
-  std::vector<DataPtr> env_data_;                 // (E)
+  std::vector<DataPtr> env_data_;                 // (E) each env's state (derived fields: see env_data)
+  std::vector<DataPtr> worker_data_;              // (workers) the mjData each worker steps its envs in
   std::vector<Rng> env_rng_;                      // (E)
   std::vector<double> env_return_;                // (E) running episode return
   std::vector<int32_t> env_length_;               // (E) env steps in the running episode
