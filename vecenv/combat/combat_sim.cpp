@@ -39,6 +39,17 @@ __m256 clamp_map8(__m256 v, __m256 zero, __m256 top) {
 }
 // lanes 0..n-1 set (n may exceed 8)
 __m256i lanes_below(int n) { return _mm256_cmpgt_epi32(_mm256_set1_epi32(n), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)); }
+// v into the lanes of p under mask m: on a vector wholly inside the caller's slots (whole) a
+// blend with the loaded old value and a plain store (masked stores are slow on some cores, e.g.
+// ~12 cycles each on Zen 1), else a masked store, which never writes the lanes outside m
+inline void store_lanes(float* p, __m256 old, __m256 v, __m256i m, bool whole) {
+  if (whole) _mm256_storeu_ps(p, _mm256_blendv_ps(old, v, _mm256_castsi256_ps(m)));
+  else _mm256_maskstore_ps(p, m, v);
+}
+inline void store_lanes(int32_t* p, __m256i old, __m256i v, __m256i m, bool whole) {
+  if (whole) _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), _mm256_blendv_epi8(old, v, m));
+  else _mm256_maskstore_epi32(p, m, v);
+}
 // 8 alive bytes as lane masks
 __m256i alive8(const uint8_t* a) {
   return _mm256_cmpgt_epi32(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(a))), _mm256_setzero_si256());
@@ -989,8 +1000,9 @@ void CombatSim::displace_block(Scratch& s, int b0, int b1) {
     const __m256 len2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
     const __m256i ray = _mm256_andnot_si256(_mm256_castps_si256(_mm256_cmp_ps(len2, _mm256_mul_ps(clear, clear), _CMP_LT_OQ)), ground);
     const __m256i free = _mm256_andnot_si256(ray, move);
-    _mm256_maskstore_ps(px, free, clamp_map8(_mm256_add_ps(x, dx), zero, top));
-    _mm256_maskstore_ps(py, free, clamp_map8(_mm256_add_ps(y, dy), zero, top));
+    const bool whole = n - u0 >= 8;  // the block's own slots only (the next block may be another worker's)
+    store_lanes(px, x, clamp_map8(_mm256_add_ps(x, dx), zero, top), free, whole);
+    store_lanes(py, y, clamp_map8(_mm256_add_ps(y, dy), zero, top), free, whole);
     for (unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(ray))); bits; bits &= bits - 1) {
       const int k = u0 + std::countr_zero(bits);
       const int r = k / U_, u = k - r * U_;
@@ -1049,7 +1061,7 @@ void CombatSim::flush_rays(Scratch& s, SceneKind scene) {
 }
 
 // Per loop, 8 (env, unit) slots of the block at a time (living units of envs b0..b1-1 only;
-// masked stores leave the others): cooldown - 1, calm + 1, shield regen after the delay, zerg hp
+// store_lanes leaves the others): cooldown - 1, calm + 1, shield regen after the delay, zerg hp
 // regen, medivac energy.
 void CombatSim::regenerate(int b0, int b1) {
   const size_t o = static_cast<size_t>(b0) * U_;
@@ -1061,28 +1073,30 @@ void CombatSim::regenerate(int b0, int b1) {
   for (int u0 = 0; u0 < n; u0 += 8) {
     const __m256i m = _mm256_and_si256(lanes_below(n - u0), alive8(&unit_alive_[o + u0]));
     if (_mm256_testz_si256(m, m)) continue;
+    const bool whole = n - u0 >= 8;  // the block's own slots only (the next block may be another worker's)
     float* cd = &unit_cooldown_[o + u0];
     const __m256 c = _mm256_loadu_ps(cd);
-    _mm256_maskstore_ps(cd, m, _mm256_blendv_ps(c, _mm256_sub_ps(c, one), _mm256_cmp_ps(c, zero, _CMP_GT_OQ)));
+    store_lanes(cd, c, _mm256_blendv_ps(c, _mm256_sub_ps(c, one), _mm256_cmp_ps(c, zero, _CMP_GT_OQ)), m, whole);
     int32_t* cl = &unit_calm_[o + u0];
     const __m256i calm0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(cl));
     const __m256i calm = _mm256_sub_epi32(calm0, _mm256_cmpgt_epi32(calm_cap, calm0));
-    _mm256_maskstore_epi32(cl, m, calm);
+    store_lanes(cl, calm0, calm, m, whole);
     const __m256 shmax = _mm256_loadu_ps(&slot_shield_max_[u0]);
     float* sh = &unit_shield_[o + u0];
     const __m256 sv = _mm256_loadu_ps(sh);
     const __m256 regen_sh = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(shmax, zero, _CMP_GT_OQ), _mm256_cmp_ps(sv, shmax, _CMP_LT_OQ)),
                                           _mm256_castsi256_ps(_mm256_cmpgt_epi32(calm, delay)));
-    _mm256_maskstore_ps(sh, m, _mm256_blendv_ps(sv, _mm256_min_ps(_mm256_add_ps(sv, shield_regen), shmax), regen_sh));
+    store_lanes(sh, sv, _mm256_blendv_ps(sv, _mm256_min_ps(_mm256_add_ps(sv, shield_regen), shmax), regen_sh), m, whole);
     const __m256 hpmax = _mm256_loadu_ps(&slot_hp_max_[u0]), hr = _mm256_loadu_ps(&slot_hp_regen_[u0]);
     float* hp = &unit_hp_[o + u0];
     const __m256 hv = _mm256_loadu_ps(hp);
     const __m256 regen_hp = _mm256_and_ps(_mm256_cmp_ps(hr, zero, _CMP_GT_OQ), _mm256_cmp_ps(hv, hpmax, _CMP_LT_OQ));
-    _mm256_maskstore_ps(hp, m, _mm256_blendv_ps(hv, _mm256_min_ps(_mm256_add_ps(hv, hr), hpmax), regen_hp));
+    store_lanes(hp, hv, _mm256_blendv_ps(hv, _mm256_min_ps(_mm256_add_ps(hv, hr), hpmax), regen_hp), m, whole);
     const __m256i heal = _mm256_and_si256(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&slot_healer_[u0])));
     if (_mm256_testz_si256(heal, heal)) continue;
     float* en = &unit_energy_[o + u0];
-    _mm256_maskstore_ps(en, heal, _mm256_min_ps(_mm256_add_ps(_mm256_loadu_ps(en), energy_regen), energy_max));
+    const __m256 ev = _mm256_loadu_ps(en);
+    store_lanes(en, ev, _mm256_min_ps(_mm256_add_ps(ev, energy_regen), energy_max), heal, whole);
   }
 }
 
