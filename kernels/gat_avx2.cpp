@@ -1,4 +1,5 @@
-// AVX2 + FMA instantiation of the fused GAT kernels (gat_simd_impl.inc).
+// AVX2 + FMA instantiation of the fused GAT kernels (gat_simd_impl.inc); the model's shapes
+// (H·F = 64, H = 1 or 4, concatenated) take the row tiles of gat_tiles_avx2.inc.
 #include <immintrin.h>
 #include <math.h>
 
@@ -12,22 +13,43 @@ namespace {
 constexpr float kSlope = kGatNegativeSlope;
 #include "kernels/vec_avx2.inc"
 #include "kernels/gat_simd_impl.inc"
+#include "kernels/gat_tiles_avx2.inc"
+
+// calls fn.template operator()<VPF>() when the tiled kernels take (H, F, heads)
+template <typename Fn>
+bool with_tile_shape(int32_t H, int32_t F, bool mean_heads, Fn&& fn) {
+  switch (tile_vpf(H, F, mean_heads)) {
+    case 8: fn.template operator()<8>(); return true;
+    case 2: fn.template operator()<2>(); return true;
+    default: return false;
+  }
+}
 
 }  // namespace
 
 void gat_aggregate_forward_avx2(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,
                                 const CsrView& g, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() { tile_forward<VPF>(out, alpha, wh, s_l, s_r, g, r0, r1); }))
+    return;
   aggregate_forward(out, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
 }
 void gat_aggregate_backward_rows_avx2(float* dpre, float* ds_l, const float* dout, const float* alpha,
                                       const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                                       int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
+        tile_backward_rows<VPF>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
+      }))
+    return;
   aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
 }
 void gat_aggregate_backward_cols_avx2(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
                                       const float* dpre, const float* ds_l, const float* wh, const float* a_l,
                                       const float* a_r, const CsrTransposeView& gt, int32_t H, int32_t F,
                                       bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
+        tile_backward_cols<VPF>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1);
+      }))
+    return;
   aggregate_backward_cols(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1);
 }
 

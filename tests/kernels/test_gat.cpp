@@ -150,6 +150,54 @@ TEST(Gat, SimdMatchesReferenceWithRemainders) {
         }
 }
 
+// Rows longer than the AVX2 row tile (H1: 256 edges, H4: 64) beside short and empty ones, at the
+// model's shapes: SIMD == reference, and doing the later half of the rows before the earlier
+// half gives the whole-range result bitwise (a row's tail vector may be stored whole only over
+// later rows of the same call, never over another range's rows).
+TEST(Gat, LongRowsAndRangeOrder) {
+  const TestGraph g = random_graph(300, {0, 1, 300, 14, 70, 2, 27}, 131);
+  const std::vector<SimdLevel> levels = simd_levels();
+  if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
+  for (SimdLevel level : levels)
+    for (int H : {1, 4}) {
+      const GatCase c(g, H, 64 / H, false, 600 + H);
+      const auto al = random_vec<float>(64, 13), ar = random_vec<float>(64, 14);
+      const GatResult want = run_ref(c, al, ar);
+      set_simd_override(level);
+      const GatResult whole = run_fast(c, 0, g.n, al, ar);
+      GatResult split = whole;
+      std::fill(split.out.begin(), split.out.end(), 7.f), std::fill(split.alpha.begin(), split.alpha.end(), 7.f);
+      std::fill(split.dpre.begin(), split.dpre.end(), 7.f), std::fill(split.dsl.begin(), split.dsl.end(), 7.f);
+      std::fill(split.dwh.begin(), split.dwh.end(), 0.5f);
+      const int32_t cut = 151;  // row 150 (14 neighbours) ends the first range; rows 149 (300), 151 (70) are long
+      const int32_t ranges[2][2] = {{cut, g.n}, {0, cut}};
+      for (const auto& r : ranges)
+        gat_aggregate_forward(split.out.data(), split.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), g.view(),
+                              H, c.F, c.heads(), r[0], r[1]);
+      for (const auto& r : ranges)
+        gat_aggregate_backward_rows(split.dpre.data(), split.dsl.data(), c.dout.data(), split.alpha.data(),
+                                    c.wh.data(), c.sl.data(), c.sr.data(), g.view(), H, c.F, c.heads(), r[0], r[1]);
+      for (const auto& r : ranges)
+        gat_aggregate_backward_cols(split.dwh.data(), nullptr, nullptr, c.dout.data(), split.alpha.data(),
+                                    split.dpre.data(), split.dsl.data(), c.wh.data(), al.data(), ar.data(), g.tview(),
+                                    H, c.F, c.heads(), r[0], r[1]);
+      clear_simd_override();
+      const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H);
+      expect_close(whole.out, want.out, 1e-5, tag + " out");
+      expect_close(whole.alpha, want.alpha, 1e-5, tag + " alpha");
+      expect_close(whole.dpre, want.dpre, 1e-5, tag + " dpre");
+      expect_close(whole.dsl, want.dsl, 1e-5, tag + " ds_l");
+      expect_close(whole.dwh, want.dwh, 1e-5, tag + " dwh");
+      expect_close(whole.dal, want.dal, 1e-5, tag + " da_l");
+      expect_close(whole.dar, want.dar, 1e-5, tag + " da_r");
+      expect_bitwise(split.out, whole.out, tag + " out, ranges reversed");
+      expect_bitwise(split.alpha, whole.alpha, tag + " alpha, ranges reversed");
+      expect_bitwise(split.dpre, whole.dpre, tag + " dpre, ranges reversed");
+      expect_bitwise(split.dsl, whole.dsl, tag + " ds_l, ranges reversed");
+      expect_bitwise(split.dwh, whole.dwh, tag + " dwh, ranges reversed");
+    }
+}
+
 TEST(Gat, TwoThreadsBitIdenticalToOne) {
   const TestGraph g = block_graph(32, 27, 0.5, 111);
   for (int H : {1, 4}) {

@@ -1,0 +1,281 @@
+// AVX2 row tiles for the wide GAT shapes with one 8-vector row (NV = 8: H = 1, F = 64 and
+// H = 4, F = 16, the model's shapes at C = 64). Included by gat_avx2.cpp after gat_simd_impl.inc,
+// inside its anonymous namespace. Same arithmetic, operation for operation, as the wide form of
+// gat_simd_impl.inc as GCC compiles it (the products' sums written as the FMAs it contracts them
+// to), so results are bitwise those of aggregate_*_wide<8, VPF>; what changes is where the
+// values live:
+// - a row's (edges x heads) block goes through the softmax in an aligned stack tile with whole
+//   vector stores (the wide form wrote and re-read it in alpha / dpre with masked stores, which
+//   are slow on AMD cores, three times per row), and alpha / dpre are stored once;
+// - s_r of a vector's lanes: one 8-lane gather (H = 1) or two 4-float loads (H = 4, two edges);
+// - backward_rows' per-edge dot products are reduced eight at a time into one vector of the
+//   block (the vhsum / vhsum4 trees laid out across lanes), so dalpha never leaves registers;
+// - backward_cols keeps only the in-edge sums in registers (16 ymm: the wide form also held the
+//   dWh row there and spilled ds_r to the stack every edge).
+// The tail vector of a row is stored whole when the lanes past the row belong to later rows of
+// the caller's range [r0, r1) (they are overwritten when those rows are done); else masked.
+
+constexpr int kTileVecs = 32;  // rows of up to 32 block vectors (H1: 256 edges, H4: 64) use a tile
+
+// s_l[i] of every lane of a block vector (lane l: head l % H)
+template <int H>
+inline V tile_s_l(const float* s_l, int32_t i) {
+  if constexpr (H == 1) return _mm256_set1_ps(s_l[i]);
+  else return _mm256_broadcast_ps(reinterpret_cast<const __m128*>(s_l + int64_t(i) * 4));
+}
+
+// s_r of the lanes of the block vector starting at edge q of a row ending at p1 (lanes past the
+// row hold s_r of a valid node; callers mask them)
+template <int H>
+inline V tile_s_r(const float* s_r, const int32_t* col, int32_t q, int32_t p1) {
+  if constexpr (H == 1) {
+    if (q + kW <= p1) return _mm256_i32gather_ps(s_r, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(col + q)), 4);
+    return vgather_m(s_r, vi_load_n(col + q, p1 - q), mask_n(p1 - q));
+  } else {
+    const int32_t q1 = q + 1 < p1 ? q + 1 : q;
+    const __m128 lo = _mm_loadu_ps(s_r + int64_t(col[q]) * 4), hi = _mm_loadu_ps(s_r + int64_t(col[q1]) * 4);
+    return _mm256_insertf128_ps(_mm256_castps128_ps256(lo), hi, 1);
+  }
+}
+
+// store block vector k of a row (n lanes, first lane at dst) whole when lanes up to lim may be
+// written, else its lanes below n
+inline void tile_store(float* dst, int32_t k, int32_t n, int64_t room, V x) {
+  if (k + kW <= n || k + kW <= room) vstore(dst + k, x);
+  else vstore_n(dst + k, x, n - k);
+}
+
+// row i's alpha (all heads) into tile t and alpha: aggregate_forward_wide's row_softmax_block
+template <int H>
+inline void tile_softmax(float* t, float* alpha, const float* s_l, const float* s_r, const int32_t* col, int32_t i,
+                         int32_t p0, int32_t p1, int64_t lim) {
+  const int32_t n = (p1 - p0) * H;
+  const V vsl = tile_s_l<H>(s_l, i);
+  V vmx = vset1(-INFINITY);
+  for (int32_t k = 0; k < n; k += kW) {
+    const V pre = vadd(vsl, tile_s_r<H>(s_r, col, p0 + k / H, p1));
+    const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+    vstore(t + k, e);
+    vmx = vmax(vmx, k + kW <= n ? e : vselect(mask_n(n - k), e, vset1(-INFINITY)));
+  }
+  const V vm = vfold_heads_max<H>(vmx);
+  V vs = vzero();
+  for (int32_t k = 0; k < n; k += kW) {
+    V e = vexp(vsub(vload(t + k), vm));
+    if (k + kW > n) e = vkeep(e, mask_n(n - k));
+    vstore(t + k, e);
+    vs = vadd(vs, e);
+  }
+  const V vinv = vdiv(vset1(1.f), vfold_heads_sum<H>(vs));
+  float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
+  const int64_t room = lim - int64_t(p0) * H;
+  for (int32_t k = 0; k < n; k += kW) {
+    const V x = vmul(vload(t + k), vinv);
+    vstore(t + k, x);
+    tile_store(a, k, n, room, x);
+  }
+}
+
+template <int VPF>
+void tile_forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
+                  int32_t r0, int32_t r1) {
+  constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
+  alignas(32) float tiles[2][kTileVecs * kW];
+  const int64_t lim = int64_t(g.row_ptr[r1]) * H;
+  // row i's alpha: in a tile when it fits, else (long rows) in alpha only
+  auto softmax_row = [&](int32_t i) -> const float* {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 == p0) return nullptr;
+    if ((p1 - p0) * H > kTileVecs * kW) {
+      row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, i, p0, p1);
+      return alpha + int64_t(p0) * H;
+    }
+    tile_softmax<H>(tiles[i & 1], alpha, s_l, s_r, g.col_idx, i, p0, p1, lim);
+    return tiles[i & 1];
+  };
+  const float* next = r0 < r1 ? softmax_row(r0) : nullptr;
+  for (int32_t i = r0; i < r1; ++i) {
+    const float* a = next;  // ((p1 - p0) * H)
+    if (i + 1 < r1) next = softmax_row(i + 1);
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    V acc[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vzero();
+    for (int32_t p = p0; p < p1; ++p)
+      edge_fma<NV, VPF>(acc, a + int64_t(p - p0) * H, wh + int64_t(g.col_idx[p]) * HF);
+    float* o = out + int64_t(i) * HF;  // (H·F)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) vstore(o + v * kW, acc[v]);
+  }
+}
+
+// lo + hi halves of one vector (the first step of vhsum)
+inline __m128 half_sum(V v) { return _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1)); }
+inline V pair(__m128 lo, __m128 hi) { return _mm256_insertf128_ps(_mm256_castps128_ps256(lo), hi, 1); }
+
+// H = 1: the dot products of gi with the rows of edges q.. (up to 8, fewer at the row's end) as
+// one vector, lane l = vhsum(Σ_v gi_v·x_v) of edge q + l, by vhsum's tree in lanes
+inline V dots8_h1(const V* gi, const float* wh, const int32_t* col, int32_t q, int32_t p1) {
+  __m128 s[kW];
+#pragma GCC unroll 8
+  for (int l = 0; l < kW; ++l) {
+    if (q + l >= p1) {
+      s[l] = _mm_setzero_ps();
+      continue;
+    }
+    const float* x = wh + int64_t(col[q + l]) * 64;  // (64)
+    V hs = vfma(gi[0], vload(x), vmul(gi[1], vload(x + kW)));
+#pragma GCC unroll 8
+    for (int v = 2; v < 8; ++v) hs = vfma(gi[v], vload(x + v * kW), hs);
+    s[l] = half_sum(hs);
+  }
+  // lanes (e0 | e4), (e1 | e5), (e2 | e6), (e3 | e7): s0 + s2, s1 + s3, then their sum
+  const V w04 = pair(s[0], s[4]), w15 = pair(s[1], s[5]), w26 = pair(s[2], s[6]), w37 = pair(s[3], s[7]);
+  const V x0 = vadd(_mm256_shuffle_ps(w04, w15, 0x44), _mm256_shuffle_ps(w04, w15, 0xEE));
+  const V x1 = vadd(_mm256_shuffle_ps(w26, w37, 0x44), _mm256_shuffle_ps(w26, w37, 0xEE));
+  return vadd(_mm256_shuffle_ps(x0, x1, 0x88), _mm256_shuffle_ps(x0, x1, 0xDD));
+}
+
+// H = 4 (F = 16): the per-head dot products of edges q and q + 1 (if < p1) as one vector, lanes
+// 4e + h, by vhsum4's tree
+inline V dots2_h4(const V* gi, const float* wh, const int32_t* col, int32_t q, int32_t p1) {
+  __m128 s[2];
+#pragma GCC unroll 2
+  for (int e = 0; e < 2; ++e) {
+    if (q + e >= p1) {
+      s[e] = _mm_setzero_ps();
+      continue;
+    }
+    const float* x = wh + int64_t(col[q + e]) * 64;  // (64)
+    V hs[4];
+#pragma GCC unroll 4
+    for (int h = 0; h < 4; ++h) hs[h] = vfma(gi[2 * h], vload(x + 2 * h * kW), vmul(gi[2 * h + 1], vload(x + (2 * h + 1) * kW)));
+    s[e] = half_sum(_mm256_hadd_ps(_mm256_hadd_ps(hs[0], hs[1]), _mm256_hadd_ps(hs[2], hs[3])));
+  }
+  return pair(s[0], s[1]);
+}
+
+// row i's dalpha block into tile d: aggregate_backward_rows_wide's dot products
+template <int H>
+inline void tile_dots(float* d, const float* dout, const float* wh, const int32_t* col, int32_t i, int32_t p0,
+                      int32_t p1) {
+  V gi[8];
+#pragma GCC unroll 8
+  for (int v = 0; v < 8; ++v) gi[v] = vload(dout + int64_t(i) * 64 + v * kW);
+  const int32_t n = (p1 - p0) * H;
+  for (int32_t k = 0; k < n; k += kW) {
+    const int32_t q = p0 + k / H;
+    vstore(d + k, H == 1 ? dots8_h1(gi, wh, col, q, p1) : dots2_h4(gi, wh, col, q, p1));
+  }
+}
+
+// through the softmax and the LeakyReLU from tile d (row i's dalpha): row_softmax_backward_block
+template <int H>
+inline void tile_softmax_backward(float* dpre, float* ds_l, const float* d, const float* alpha, const float* s_l,
+                                  const float* s_r, const int32_t* col, int32_t i, int32_t p0, int32_t p1, int64_t lim) {
+  const int32_t n = (p1 - p0) * H;
+  const float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
+  auto alpha_at = [&](int32_t k) { return k + kW <= n ? vload(a + k) : vload_n(a + k, n - k); };
+  V vc = vzero();
+  for (int32_t k = 0; k < n; k += kW) vc = vfma(alpha_at(k), vload(d + k), vc);
+  vc = vfold_heads_sum<H>(vc);
+  const V vsl = tile_s_l<H>(s_l, i);
+  float* o = dpre + int64_t(p0) * H;  // ((p1 - p0) * H)
+  const int64_t room = lim - int64_t(p0) * H;
+  V vsum = vzero();
+  for (int32_t k = 0; k < n; k += kW) {
+    const V de = vmul(alpha_at(k), vsub(vload(d + k), vc));
+    const V pre = vadd(vsl, tile_s_r<H>(s_r, col, p0 + k / H, p1));
+    V gr = vmul(de, vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope)));
+    if (k + kW > n) gr = vkeep(gr, mask_n(n - k));
+    tile_store(o, k, n, room, gr);
+    vsum = vadd(vsum, gr);
+  }
+  const V sl = vfold_heads_sum<H>(vsum);
+  if constexpr (H == 1) ds_l[i] = _mm256_cvtss_f32(sl);
+  else _mm_storeu_ps(ds_l + int64_t(i) * 4, _mm256_castps256_ps128(sl));
+}
+
+template <int VPF>
+void tile_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
+                        const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+  constexpr int H = 8 / VPF;
+  alignas(32) float tiles[2][kTileVecs * kW];
+  const int64_t lim = int64_t(g.row_ptr[r1]) * H;
+  auto fits = [&](int32_t i) { return (g.row_ptr[i + 1] - g.row_ptr[i]) * H <= kTileVecs * kW; };
+  // row i's second pass (its dalpha in tile i & 1, or in dpre for long rows)
+  auto softmax_backward_row = [&](int32_t i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (p1 == p0)
+      for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
+    else if (fits(i))
+      // a long next row already holds its dalpha in dpre: no whole-vector tail over it
+      tile_softmax_backward<H>(dpre, ds_l, tiles[i & 1], alpha, s_l, s_r, g.col_idx, i, p0, p1,
+                               i + 1 < r1 && !fits(i + 1) ? int64_t(p1) * H : lim);
+    else
+      row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
+  };
+  for (int32_t i = r0; i < r1; ++i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if (fits(i)) {
+      tile_dots<H>(tiles[i & 1], dout, wh, g.col_idx, i, p0, p1);
+    } else {
+      // long row: the wide form's dot products straight into dpre
+      V gi[8];
+#pragma GCC unroll 8
+      for (int v = 0; v < 8; ++v) gi[v] = vload(dout + int64_t(i) * 64 + v * kW);
+      for (int32_t p = p0; p < p1; ++p) {
+        const float* x = wh + int64_t(g.col_idx[p]) * 64;  // (64)
+        V prod[8];
+#pragma GCC unroll 8
+        for (int v = 0; v < 8; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
+        head_sums<8, VPF>(prod, dpre + int64_t(p) * H);
+      }
+    }
+    if (i > r0) softmax_backward_row(i - 1);
+  }
+  if (r0 < r1) softmax_backward_row(r1 - 1);
+}
+
+template <int VPF>
+void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
+                        const float* dpre, const float* ds_l, const float* wh, const float* a_l, const float* a_r,
+                        const CsrTransposeView& gt, int32_t r0, int32_t r1) {
+  constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
+  for (int32_t j = r0; j < r1; ++j) {
+    const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+    // Σ alpha_ij g_i over in-edges (i -> j), and ds_r[j] = Σ dpre_ij (per head)
+    V acc[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vzero();
+    float sr1 = 0.f;
+    __m128 sr4 = _mm_setzero_ps();
+    for (int32_t t = t0; t < t1; ++t) {
+      const int64_t e = int64_t(gt.perm[t]) * H;
+      if constexpr (H == 1) sr1 += dpre[e];
+      else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + e));
+      edge_fma<NV, VPF>(acc, alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
+    }
+    alignas(16) float sr[4];
+    if constexpr (H == 1) sr[0] = sr1;
+    else _mm_store_ps(sr, sr4);
+    // score part, then the attention-vector gradients
+    float* dx = dwh + int64_t(j) * HF;      // (H·F)
+    const float* x = wh + int64_t(j) * HF;  // (H·F)
+    const float* sl = ds_l + int64_t(j) * H;  // (H)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) {
+      const V vsl = vset1(sl[v / VPF]), vsr = vset1(sr[v / VPF]);
+      const V y = vfma(vsl, vload(a_l + v * kW), vadd(vload(dx + v * kW), acc[v]));
+      vstore(dx + v * kW, vfma(vsr, vload(a_r + v * kW), y));
+      if (da_l) vstore(da_l + v * kW, vfma(vsl, vload(x + v * kW), vload(da_l + v * kW)));
+      if (da_r) vstore(da_r + v * kW, vfma(vsr, vload(x + v * kW), vload(da_r + v * kW)));
+    }
+  }
+}
+
+// the tiled kernels take concatenated heads with H·F = 64, H = 1 or 4
+inline int tile_vpf(int32_t H, int32_t F, bool mean_heads) {
+  if (mean_heads || H * F != 64) return 0;
+  return H == 1 ? 8 : H == 4 ? 2 : 0;
+}
