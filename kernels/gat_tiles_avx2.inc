@@ -7,7 +7,7 @@
 // - a row's (edges x heads) block goes through the softmax in an aligned stack tile with whole
 //   vector stores (the wide form wrote and re-read it in alpha / dpre with masked stores, which
 //   are slow on AMD cores, three times per row), and alpha / dpre are stored once;
-// - s_r of a vector's lanes: one 8-lane gather (H = 1) or two 4-float loads (H = 4, two edges);
+// - s_r of a vector's lanes: eight scalar loads (H = 1) or two 4-float loads (H = 4, two edges);
 // - backward_rows' per-edge dot products are reduced eight at a time into one vector of the
 //   block (the vhsum / vhsum4 trees laid out across lanes), so dalpha never leaves registers;
 // - backward_cols keeps only the in-edge sums in registers (16 ymm: the wide form also held the
@@ -16,6 +16,7 @@
 // the caller's range [r0, r1) (they are overwritten when those rows are done); else masked.
 
 constexpr int kTileVecs = 32;  // rows of up to 32 block vectors (H1: 256 edges, H4: 64) use a tile
+constexpr int kBatch = 4;      // rows per batch: their softmax chains, then their edge loops
 
 // s_l[i] of every lane of a block vector (lane l: head l % H)
 template <int H>
@@ -29,8 +30,13 @@ inline V tile_s_l(const float* s_l, int32_t i) {
 template <int H>
 inline V tile_s_r(const float* s_r, const int32_t* col, int32_t q, int32_t p1) {
   if constexpr (H == 1) {
-    if (q + kW <= p1) return _mm256_i32gather_ps(s_r, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(col + q)), 4);
-    return vgather_m(s_r, vi_load_n(col + q, p1 - q), mask_n(p1 - q));
+    // eight scalar loads (cheaper than vgatherdps on AMD cores); past the row, its last edge again
+    const int32_t* c = col + q;
+    if (q + kW <= p1)
+      return _mm256_setr_ps(s_r[c[0]], s_r[c[1]], s_r[c[2]], s_r[c[3]], s_r[c[4]], s_r[c[5]], s_r[c[6]], s_r[c[7]]);
+    const int32_t m = p1 - q - 1;  // last edge of the row, in [0, 7)
+    auto at = [&](int l) { return s_r[c[l < m ? l : m]]; };
+    return _mm256_setr_ps(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7));
   } else {
     const int32_t q1 = q + 1 < p1 ? q + 1 : q;
     const __m128 lo = _mm_loadu_ps(s_r + int64_t(col[q]) * 4), hi = _mm_loadu_ps(s_r + int64_t(col[q1]) * 4);
@@ -80,32 +86,33 @@ template <int VPF>
 void tile_forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                   int32_t r0, int32_t r1) {
   constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
-  alignas(32) float tiles[2][kTileVecs * kW];
+  alignas(32) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
-  // row i's alpha: in a tile when it fits, else (long rows) in alpha only
-  auto softmax_row = [&](int32_t i) -> const float* {
+  // row i's alpha: in tile t when it fits, else (long rows) in alpha only
+  auto softmax_row = [&](int32_t i, float* t) -> const float* {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
-    if (p1 == p0) return nullptr;
     if ((p1 - p0) * H > kTileVecs * kW) {
       row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, i, p0, p1);
       return alpha + int64_t(p0) * H;
     }
-    tile_softmax<H>(tiles[i & 1], alpha, s_l, s_r, g.col_idx, i, p0, p1, lim);
-    return tiles[i & 1];
+    if (p1 > p0) tile_softmax<H>(t, alpha, s_l, s_r, g.col_idx, i, p0, p1, lim);
+    return t;
   };
-  const float* next = r0 < r1 ? softmax_row(r0) : nullptr;
-  for (int32_t i = r0; i < r1; ++i) {
-    const float* a = next;  // ((p1 - p0) * H)
-    if (i + 1 < r1) next = softmax_row(i + 1);
-    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
-    V acc[NV];
+  for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
+    const int32_t b1 = b0 + kBatch < r1 ? b0 + kBatch : r1;
+    const float* a[kBatch];  // row b0 + r's ((p1 - p0) * H) alpha
+    for (int32_t i = b0; i < b1; ++i) a[i - b0] = softmax_row(i, tiles[i - b0]);
+    for (int32_t i = b0; i < b1; ++i) {
+      const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+      V acc[NV];
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) acc[v] = vzero();
-    for (int32_t p = p0; p < p1; ++p)
-      edge_fma<NV, VPF>(acc, a + int64_t(p - p0) * H, wh + int64_t(g.col_idx[p]) * HF);
-    float* o = out + int64_t(i) * HF;  // (H·F)
+      for (int v = 0; v < NV; ++v) acc[v] = vzero();
+      for (int32_t p = p0; p < p1; ++p)
+        edge_fma<NV, VPF>(acc, a[i - b0] + int64_t(p - p0) * H, wh + int64_t(g.col_idx[p]) * HF);
+      float* o = out + int64_t(i) * HF;  // (H·F)
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) vstore(o + v * kW, acc[v]);
+      for (int v = 0; v < NV; ++v) vstore(o + v * kW, acc[v]);
+    }
   }
 }
 
@@ -200,77 +207,99 @@ template <int VPF>
 void tile_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
                         const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
   constexpr int H = 8 / VPF;
-  alignas(32) float tiles[2][kTileVecs * kW];
+  alignas(32) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
   auto fits = [&](int32_t i) { return (g.row_ptr[i + 1] - g.row_ptr[i]) * H <= kTileVecs * kW; };
-  // row i's second pass (its dalpha in tile i & 1, or in dpre for long rows)
-  auto softmax_backward_row = [&](int32_t i) {
+  // a long row, in place: the wide form's dot products into dpre, then its second pass there
+  auto long_row = [&](int32_t i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
-    if (p1 == p0)
-      for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
-    else if (fits(i))
-      // a long next row already holds its dalpha in dpre: no whole-vector tail over it
-      tile_softmax_backward<H>(dpre, ds_l, tiles[i & 1], alpha, s_l, s_r, g.col_idx, i, p0, p1,
-                               i + 1 < r1 && !fits(i + 1) ? int64_t(p1) * H : lim);
-    else
-      row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
-  };
-  for (int32_t i = r0; i < r1; ++i) {
-    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
-    if (fits(i)) {
-      tile_dots<H>(tiles[i & 1], dout, wh, g.col_idx, i, p0, p1);
-    } else {
-      // long row: the wide form's dot products straight into dpre
-      V gi[8];
+    V gi[8];
 #pragma GCC unroll 8
-      for (int v = 0; v < 8; ++v) gi[v] = vload(dout + int64_t(i) * 64 + v * kW);
-      for (int32_t p = p0; p < p1; ++p) {
-        const float* x = wh + int64_t(g.col_idx[p]) * 64;  // (64)
-        V prod[8];
+    for (int v = 0; v < 8; ++v) gi[v] = vload(dout + int64_t(i) * 64 + v * kW);
+    for (int32_t p = p0; p < p1; ++p) {
+      const float* x = wh + int64_t(g.col_idx[p]) * 64;  // (64)
+      V prod[8];
 #pragma GCC unroll 8
-        for (int v = 0; v < 8; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
-        head_sums<8, VPF>(prod, dpre + int64_t(p) * H);
-      }
+      for (int v = 0; v < 8; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
+      head_sums<8, VPF>(prod, dpre + int64_t(p) * H);
     }
-    if (i > r0) softmax_backward_row(i - 1);
+    row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
+  };
+  for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
+    const int32_t b1 = b0 + kBatch < r1 ? b0 + kBatch : r1;
+    for (int32_t i = b0; i < b1; ++i)
+      if (fits(i)) tile_dots<H>(tiles[i - b0], dout, wh, g.col_idx, i, g.row_ptr[i], g.row_ptr[i + 1]);
+    // dpre is written in row order (a tail vector stored whole is overwritten by the next rows)
+    for (int32_t i = b0; i < b1; ++i) {
+      const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+      if (p1 == p0)
+        for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
+      else if (fits(i))
+        tile_softmax_backward<H>(dpre, ds_l, tiles[i - b0], alpha, s_l, s_r, g.col_idx, i, p0, p1, lim);
+      else
+        long_row(i);
+    }
   }
-  if (r0 < r1) softmax_backward_row(r1 - 1);
 }
+
+// da[v] += s[j, head of v]·x_j[v] over nodes j = 0..n of a chunk, in node order, in registers
+template <int VPF>
+inline void attention_vector_grad(float* da, const float* s, const float* x, int32_t n) {
+  constexpr int NV = 8, H = NV / VPF;
+  V acc[NV];
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v) acc[v] = vload(da + v * kW);
+  for (int32_t j = 0; j < n; ++j) {
+    V sh[H];
+#pragma GCC unroll 4
+    for (int h = 0; h < H; ++h) sh[h] = vset1(s[j * H + h]);
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[v] = vfma(sh[v / VPF], vload(x + int64_t(j) * 64 + v * kW), acc[v]);
+  }
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v) vstore(da + v * kW, acc[v]);
+}
+
+constexpr int kColChunk = 64;  // nodes per chunk of backward_cols (their ds_r on the stack)
 
 template <int VPF>
 void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
                         const float* dpre, const float* ds_l, const float* wh, const float* a_l, const float* a_r,
                         const CsrTransposeView& gt, int32_t r0, int32_t r1) {
   constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
-  for (int32_t j = r0; j < r1; ++j) {
-    const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
-    // Σ alpha_ij g_i over in-edges (i -> j), and ds_r[j] = Σ dpre_ij (per head)
-    V acc[NV];
+  alignas(16) float ds_r[kColChunk * H];  // (chunk, H)
+  for (int32_t c0 = r0; c0 < r1; c0 += kColChunk) {
+    const int32_t c1 = c0 + kColChunk < r1 ? c0 + kColChunk : r1;
+    for (int32_t j = c0; j < c1; ++j) {
+      const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+      // Σ alpha_ij g_i over in-edges (i -> j), and ds_r[j] = Σ dpre_ij (per head)
+      V acc[NV];
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) acc[v] = vzero();
-    float sr1 = 0.f;
-    __m128 sr4 = _mm_setzero_ps();
-    for (int32_t t = t0; t < t1; ++t) {
-      const int64_t e = int64_t(gt.perm[t]) * H;
-      if constexpr (H == 1) sr1 += dpre[e];
-      else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + e));
-      edge_fma<NV, VPF>(acc, alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
-    }
-    alignas(16) float sr[4];
-    if constexpr (H == 1) sr[0] = sr1;
-    else _mm_store_ps(sr, sr4);
-    // score part, then the attention-vector gradients
-    float* dx = dwh + int64_t(j) * HF;      // (H·F)
-    const float* x = wh + int64_t(j) * HF;  // (H·F)
-    const float* sl = ds_l + int64_t(j) * H;  // (H)
+      for (int v = 0; v < NV; ++v) acc[v] = vzero();
+      float sr1 = 0.f;
+      __m128 sr4 = _mm_setzero_ps();
+      for (int32_t t = t0; t < t1; ++t) {
+        const int64_t e = int64_t(gt.perm[t]) * H;
+        if constexpr (H == 1) sr1 += dpre[e];
+        else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + e));
+        edge_fma<NV, VPF>(acc, alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
+      }
+      float* sr = ds_r + (j - c0) * H;  // (H)
+      if constexpr (H == 1) sr[0] = sr1;
+      else _mm_store_ps(sr, sr4);
+      // score part
+      float* dx = dwh + int64_t(j) * HF;        // (H·F)
+      const float* sl = ds_l + int64_t(j) * H;  // (H)
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) {
-      const V vsl = vset1(sl[v / VPF]), vsr = vset1(sr[v / VPF]);
-      const V y = vfma(vsl, vload(a_l + v * kW), vadd(vload(dx + v * kW), acc[v]));
-      vstore(dx + v * kW, vfma(vsr, vload(a_r + v * kW), y));
-      if (da_l) vstore(da_l + v * kW, vfma(vsl, vload(x + v * kW), vload(da_l + v * kW)));
-      if (da_r) vstore(da_r + v * kW, vfma(vsr, vload(x + v * kW), vload(da_r + v * kW)));
+      for (int v = 0; v < NV; ++v) {
+        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(vload(dx + v * kW), acc[v]));
+        vstore(dx + v * kW, vfma(vset1(sr[v / VPF]), vload(a_r + v * kW), y));
+      }
     }
+    // the attention-vector gradients of the chunk's nodes (the wide form's per-node updates, in
+    // the same order, kept in registers instead of reloaded from da_l / da_r per node)
+    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0) * H, wh + int64_t(c0) * HF, c1 - c0);
+    if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * HF, c1 - c0);
   }
 }
 
