@@ -76,6 +76,57 @@ void axpy_d(float* o, float w, const float* v, int32_t D) {
   for (; d < D; ++d) o[d] += w * v[d];
 }
 
+// dot_d(a, b, D) before its final hsum8, for D a multiple of 8 (the same FMAs)
+inline __m256 dot_d_vec(const float* a, const float* b, int32_t D) {
+  __m256 acc0 = _mm256_setzero_ps(), acc1 = _mm256_setzero_ps();
+  int32_t d = 0;
+  for (; d + 16 <= D; d += 16) {
+    acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0);
+    acc1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d + 8), _mm256_loadu_ps(b + d + 8), acc1);
+  }
+  if (d + 8 <= D) acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0);
+  return _mm256_add_ps(acc0, acc1);
+}
+
+// hsum8 of four vectors in the lanes of one: the same pairwise order, by two hadds and a half sum
+inline __m128 hsum8_x4(__m256 a, __m256 b, __m256 c, __m256 d) {
+  const __m256 t = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+  return _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1));
+}
+
+// One (sample, head) of the AVX2 decode step for D = 8·NV: the loop below in attention_decode_step
+// with four keys' scores reduced together and the weighted values in NV registers (the same
+// operations in the same order, so the results are those of the memory form bit for bit).
+template <int NV>
+void decode_head(float* o, float* p, const float* qh, const float* kh, const float* vh, int32_t n, int32_t C,
+                 float scale) {
+  constexpr int32_t D = 8 * NV;
+  const __m128 vscale = _mm_set1_ps(scale);
+  for (int32_t j = 0; j < n; j += 4) {
+    __m256 s[4];
+    for (int32_t k = 0; k < 4; ++k)
+      s[k] = j + k < n ? dot_d_vec(qh, kh + int64_t(j + k) * C, D) : _mm256_setzero_ps();
+    _mm_storeu_ps(p + j, _mm_mul_ps(hsum8_x4(s[0], s[1], s[2], s[3]), vscale));  // p has 3 floats of room
+  }
+  softmax_row(p, n, n);
+  __m256 acc[NV];
+  for (int v = 0; v < NV; ++v) acc[v] = _mm256_setzero_ps();
+  for (int32_t j = 0; j < n; ++j) {
+    const __m256 w = _mm256_set1_ps(p[j]);
+    const float* x = vh + int64_t(j) * C;  // (D)
+    for (int v = 0; v < NV; ++v) acc[v] = _mm256_fmadd_ps(w, _mm256_loadu_ps(x + 8 * v), acc[v]);
+  }
+  for (int v = 0; v < NV; ++v) _mm256_storeu_ps(o + 8 * v, acc[v]);
+}
+
+using DecodeHeadFn = void (*)(float*, float*, const float*, const float*, const float*, int32_t, int32_t, float);
+// decode_head<D / 8> when D is 8..64 and a multiple of 8, else nullptr
+DecodeHeadFn decode_head_for(int32_t D) {
+  static constexpr DecodeHeadFn fns[8] = {decode_head<1>, decode_head<2>, decode_head<3>, decode_head<4>,
+                                          decode_head<5>, decode_head<6>, decode_head<7>, decode_head<8>};
+  return D % 8 == 0 && D >= 8 && D <= 64 ? fns[D / 8 - 1] : nullptr;
+}
+
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
 // the AVX-512 register-tile path (kernels/attention_avx512.cpp)
 bool use_avx512(int32_t L, int32_t D) {
@@ -146,7 +197,14 @@ void attention_decode_step(float* out_i, const float* q_i, const float* k_cache,
   if (!use_fast(n)) return ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
-  alignas(32) float p[kMaxFastL];  // (n) attention weights of query i
+  alignas(32) float p[kMaxFastL + 4];  // (n) attention weights of query i
+  if (const DecodeHeadFn head = decode_head_for(D)) {
+    for (int32_t b = b0; b < b1; ++b)
+      for (int32_t h = 0; h < H; ++h)
+        head(out_i + int64_t(b) * C + h * D, p, q_i + int64_t(b) * C + h * D, k_cache + int64_t(b) * L * C + h * D,
+             v_cache + int64_t(b) * L * C + h * D, n, C, scale);
+    return;
+  }
   for (int32_t b = b0; b < b1; ++b)
     for (int32_t h = 0; h < H; ++h) {
       const float* qh = q_i + int64_t(b) * C + h * D;               // (D)
