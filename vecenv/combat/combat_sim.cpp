@@ -70,7 +70,7 @@ struct CombatSim::Scratch {
   Buffer<int16_t> fire, heal;        // (kBlock, U) volley / heal target, -1 none
   Buffer<PendingRay> pending[2], next[2];  // (kBlock * U) per scene (ground, walker)
   Buffer<float> dist, dist_n, dx_n, dy_n;  // (A, U) agent-unit distance, and distance, dx, dy over 9
-  Buffer<float> hp_frac, sh_frac;    // (U) hp / max, shield / max of the env being written
+  Buffer<float> hp_frac, sh_frac;    // (U + 8) hp / max, shield / max of the env being written
   Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache, zero between uses
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
@@ -202,8 +202,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       s->next[k].resize(kBlock * U_);
     }
     for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_ + 8);  // + 8: 8-wide reads of the last row
-    s->hp_frac.resize(U_);
-    s->sh_frac.resize(U_);
+    s->hp_frac.resize(U_ + 8);  // + 8: unit_fractions' 8-wide tail
+    s->sh_frac.resize(U_ + 8);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
@@ -1210,9 +1210,14 @@ void CombatSim::move_out(float* dst, float* row, int n) const {
 // hp / max and shield / max of every unit of env e (U), divided once for all observers.
 void CombatSim::unit_fractions(Scratch& s, int e) {
   const size_t o = static_cast<size_t>(e) * U_;
-  for (int u = 0; u < U_; ++u) {
-    s.hp_frac[u] = unit_hp_[o + u] / slot_hp_max_[u];
-    s.sh_frac[u] = slot_shield_max_[u] > 0 ? unit_shield_[o + u] / slot_shield_max_[u] : 0.0f;
+  // 8 units at a time (the last vector's lanes past U divide padding: hp_max of slot k % U of
+  // the block table, never zero; shield 0 / 0 lanes are selected away)
+  const __m256 zero = _mm256_setzero_ps();
+  for (int u = 0; u < U_; u += 8) {
+    const __m256 hmax = _mm256_loadu_ps(&slot_hp_max_[u]), smax = _mm256_loadu_ps(&slot_shield_max_[u]);
+    _mm256_storeu_ps(&s.hp_frac[u], _mm256_div_ps(_mm256_loadu_ps(&unit_hp_[o + u]), hmax));
+    const __m256 has = _mm256_cmp_ps(smax, zero, _CMP_GT_OQ);
+    _mm256_storeu_ps(&s.sh_frac[u], _mm256_and_ps(_mm256_div_ps(_mm256_loadu_ps(&unit_shield_[o + u]), smax), has));
   }
 }
 
@@ -1238,12 +1243,15 @@ void CombatSim::agent_geometry(Scratch& s, int e) {
       _mm256_storeu_ps(dxn + u, _mm256_div_ps(dx, nine));
       _mm256_storeu_ps(dyn + u, _mm256_div_ps(dy, nine));
     }
-    for (; u < U_; ++u) {
-      const float dx = x[u] - xi, dy = y[u] - yi;
-      d[u] = std::sqrt(std::fma(dy, dy, dx * dx));
-      dn[u] = d[u] / kSightRange;
-      dxn[u] = dx / kSightRange;
-      dyn[u] = dy / kSightRange;
+    if (u < U_) {
+      // the last U % 8 units as one vector too: its lanes past U spill into row i + 1, which is
+      // written next (the last row into the + 8 padding)
+      const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(x + u), vx), dy = _mm256_sub_ps(_mm256_loadu_ps(y + u), vy);
+      const __m256 dd = _mm256_sqrt_ps(_mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
+      _mm256_storeu_ps(d + u, dd);
+      _mm256_storeu_ps(dn + u, _mm256_div_ps(dd, nine));
+      _mm256_storeu_ps(dxn + u, _mm256_div_ps(dx, nine));
+      _mm256_storeu_ps(dyn + u, _mm256_div_ps(dy, nine));
     }
   }
 }
