@@ -4,6 +4,7 @@
 // counts of one point run in alternating slices, so their ratio sees one machine state.
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <functional>
 #include <memory>
@@ -63,6 +64,13 @@ std::vector<int> split_ints(const std::string& s, const char* key, int lo, int h
   return v;
 }
 
+// CPU time of the whole process (every thread), in seconds.
+double process_cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
+
 constexpr double kSliceSeconds = 0.1;  // one timed slice of a point (and of its baseline)
 
 double median(std::vector<double> v) {
@@ -89,8 +97,10 @@ class Replay {
       if (next_ == 0) env_->reset(1, slot_.out);
       const ActionsIn in = actions(next_);
       const auto t0 = std::chrono::steady_clock::now();
+      const double c0 = process_cpu_seconds();
       env_->step(in, slot_.out);
       t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      cpu_ += process_cpu_seconds() - c0;
       n += slot_.E;
       next_ = (next_ + 1) % steps_;
     }
@@ -107,6 +117,9 @@ class Replay {
   int64_t env_steps() const { return env_steps_; }                                // timed
   int64_t recorded_env_steps() const { return int64_t{slot_.E} * steps_; }          // untimed
   double env_steps_per_s() const { return timed_ > 0 ? static_cast<double>(env_steps_) / timed_ : 0; }
+  // per second of the process's CPU time during the timed steps (all its threads, the pool's
+  // waits included): on a shared machine the other processes' load does not count
+  double env_steps_per_cpu_s() const { return cpu_ > 0 ? static_cast<double>(env_steps_) / cpu_ : 0; }
 
  private:
   ActionsIn actions(int t) const {
@@ -155,7 +168,7 @@ class Replay {
   std::vector<int32_t> disc_;  // (steps, E, A) recorded discrete actions
   std::vector<float> cont_;    // (steps, E, A, K) recorded continuous actions
   int next_ = 0;               // next recorded step to replay (0: reset first)
-  double timed_ = 0, last_seconds_ = 0;
+  double timed_ = 0, last_seconds_ = 0, cpu_ = 0;
   int64_t env_steps_ = 0;
 };
 
@@ -280,6 +293,7 @@ int bench_env(const BenchEnvArgs& a) {
         r["obs_dim"] = spec.obs_dim;
         r["state_dim"] = spec.state_dim;
         r["env_steps_per_s"] = rate;
+        r["env_steps_per_cpu_s"] = rep.env_steps_per_cpu_s();
         r["agent_steps_per_s"] = rate * spec.n_agents;
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
