@@ -11,7 +11,8 @@
 // - backward_rows' per-edge dot products are reduced eight at a time into one vector of the
 //   block (the vhsum / vhsum4 trees laid out across lanes), so dalpha never leaves registers;
 // - backward_cols keeps only the in-edge sums in registers (16 ymm: the wide form also held the
-//   dWh row there and spilled ds_r to the stack every edge).
+//   dWh row there and spilled ds_r to the stack every edge), in chunks of nodes after which
+//   da_l / da_r are accumulated in registers (not loaded and stored per node).
 // The tail vector of a row is stored whole when the lanes past the row belong to later rows of
 // the caller's range [r0, r1) (they are overwritten when those rows are done); else masked.
 
