@@ -1234,18 +1234,9 @@ void CombatSim::agent_geometry(Scratch& s, int e) {
     float* dyn = &s.dy_n[i * U_];
     const float xi = x[i], yi = y[i];
     const __m256 vx = _mm256_set1_ps(xi), vy = _mm256_set1_ps(yi);
-    int u = 0;
-    for (; u + 8 <= U_; u += 8) {
-      const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(x + u), vx), dy = _mm256_sub_ps(_mm256_loadu_ps(y + u), vy);
-      const __m256 dd = _mm256_sqrt_ps(_mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
-      _mm256_storeu_ps(d + u, dd);
-      _mm256_storeu_ps(dn + u, _mm256_div_ps(dd, nine));
-      _mm256_storeu_ps(dxn + u, _mm256_div_ps(dx, nine));
-      _mm256_storeu_ps(dyn + u, _mm256_div_ps(dy, nine));
-    }
-    if (u < U_) {
-      // the last U % 8 units as one vector too: its lanes past U spill into row i + 1, which is
-      // written next (the last row into the + 8 padding)
+    // whole vectors, the last U % 8 units too: that vector's lanes past U spill into row i + 1,
+    // which is written next (the last row into the + 8 padding)
+    for (int u = 0; u < U_; u += 8) {
       const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(x + u), vx), dy = _mm256_sub_ps(_mm256_loadu_ps(y + u), vy);
       const __m256 dd = _mm256_sqrt_ps(_mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
       _mm256_storeu_ps(d + u, dd);
