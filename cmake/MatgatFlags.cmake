@@ -28,7 +28,8 @@ if(MATGAT_SANITIZE)
   if("thread" IN_LIST _san_list AND "address" IN_LIST _san_list)
     message(FATAL_ERROR "MATGAT_SANITIZE: 'thread' cannot be combined with 'address'")
   endif()
-  target_compile_options(matgat_flags INTERFACE -fsanitize=${MATGAT_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  target_compile_options(matgat_flags INTERFACE -fsanitize=${MATGAT_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all
+                                                 ${MATGAT_SANITIZE_DEBUG})
   target_link_options(matgat_flags INTERFACE -fsanitize=${MATGAT_SANITIZE})
 endif()
 
