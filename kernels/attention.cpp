@@ -54,29 +54,8 @@ void softmax_row(float* a, int32_t n, int32_t L) {
   for (j = n; j < L; ++j) a[j] = 0.f;
 }
 
-// Σ_d a[d]·b[d] over D floats, 8 lanes at a time
-float dot_d(const float* a, const float* b, int32_t D) {
-  __m256 acc0 = _mm256_setzero_ps(), acc1 = _mm256_setzero_ps();
-  int32_t d = 0;
-  for (; d + 16 <= D; d += 16) {
-    acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0);
-    acc1 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d + 8), _mm256_loadu_ps(b + d + 8), acc1);
-  }
-  if (d + 8 <= D) acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0), d += 8;
-  float s = hsum8(_mm256_add_ps(acc0, acc1));
-  for (; d < D; ++d) s += a[d] * b[d];
-  return s;
-}
-
-// o[0..D) += w·v[0..D)
-void axpy_d(float* o, float w, const float* v, int32_t D) {
-  const __m256 vw = _mm256_set1_ps(w);
-  int32_t d = 0;
-  for (; d + 8 <= D; d += 8) _mm256_storeu_ps(o + d, _mm256_fmadd_ps(vw, _mm256_loadu_ps(v + d), _mm256_loadu_ps(o + d)));
-  for (; d < D; ++d) o[d] += w * v[d];
-}
-
-// dot_d(a, b, D) before its final hsum8, for D a multiple of 8 (the same FMAs)
+// Σ_d a[d]·b[d] over the first D floats, D a multiple of 8, before the final hsum8: two FMA
+// chains over 16 floats at a time, then one more vector into the first
 inline __m256 dot_d_vec(const float* a, const float* b, int32_t D) {
   __m256 acc0 = _mm256_setzero_ps(), acc1 = _mm256_setzero_ps();
   int32_t d = 0;
@@ -86,6 +65,22 @@ inline __m256 dot_d_vec(const float* a, const float* b, int32_t D) {
   }
   if (d + 8 <= D) acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(b + d), acc0);
   return _mm256_add_ps(acc0, acc1);
+}
+
+// Σ_d a[d]·b[d] over D floats: the whole vectors by dot_d_vec, the rest one by one
+float dot_d(const float* a, const float* b, int32_t D) {
+  const int32_t D8 = D / 8 * 8;
+  float s = hsum8(dot_d_vec(a, b, D8));
+  for (int32_t d = D8; d < D; ++d) s += a[d] * b[d];
+  return s;
+}
+
+// o[0..D) += w·v[0..D)
+void axpy_d(float* o, float w, const float* v, int32_t D) {
+  const __m256 vw = _mm256_set1_ps(w);
+  int32_t d = 0;
+  for (; d + 8 <= D; d += 8) _mm256_storeu_ps(o + d, _mm256_fmadd_ps(vw, _mm256_loadu_ps(v + d), _mm256_loadu_ps(o + d)));
+  for (; d < D; ++d) o[d] += w * v[d];
 }
 
 // hsum8 of four vectors in the lanes of one: the same pairwise order, by two hadds and a half sum

@@ -197,11 +197,11 @@ void CheetahEnv::step_env(mjData* hot, int e, const float* act, const StepOut& o
     const double r = std::clamp(static_cast<double>(a), -1e6, 1e6);
     sq += r * r;
   }
-  // physics: frame_skip mj_steps, then MuJoCo's warnings and the state's finiteness
-  // (the counters start at 0 each episode: mj_resetData clears them, and any warning ends it)
-  // The steps run in the worker's own mjData with the env's state copied in and back out: the
-  // env's working set is then a few hundred bytes, not MuJoCo's ~25 KB of per-step arrays spread
-  // over its buffer, which at 256 envs no longer stay in cache between an env's visits.
+  // physics: frame_skip mj_steps in the worker's hot mjData with the env's step state copied in
+  // and back out (the env's working set between visits is then < 1 KB, not MuJoCo's ~25 KB of
+  // per-step arrays, which at 256 envs fell out of cache), then MuJoCo's warnings and the state's
+  // finiteness (the counters start at 0 each episode: mj_resetData clears them, and any warning
+  // ends it)
   const double x_before = d->qpos[0];
   copy_step_state(m_, d, hot);
   for (int k = 0; k < kFrameSkip; ++k) mj_step(m_, hot);
