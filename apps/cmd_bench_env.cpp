@@ -1,18 +1,22 @@
 // `matgat bench env`: batched env throughput (env steps/s, agent steps/s, obs+state bytes/s
-// against the machine's measured write bandwidth) at each thread count, with random valid
-// actions recorded outside the timed loop and replayed from the same seed inside it. The thread
-// counts of one point run in alternating slices, so their ratio sees one machine state.
+// against the machine's measured write bandwidth, and the env-steps/s ceiling that bandwidth
+// implies) at each thread count, with random valid actions recorded outside the timed loop and
+// replayed from the same seed inside it. The thread counts of one point run in alternating
+// slices, so their ratio sees one machine state; each slice is followed by a streaming-store
+// probe on the same workers, so the ceiling is measured beside the rate it bounds.
 #include <algorithm>
 #include <chrono>
 #include <ctime>
 #include <cstdio>
 #include <functional>
+#include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3): the probe's streaming stores
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
 #include "apps/cli.h"
 #include "bench/roofline.h"
+#include "core/buffer.h"
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"
@@ -172,6 +176,24 @@ class Replay {
   int64_t env_steps_ = 0;
 };
 
+// Store bandwidth of the pool's workers, in GB/s: each streams its static share of buf with
+// 32-byte non-temporal stores (the instruction the combat sim writes large outputs with), one
+// pass. buf is far larger than the last-level cache, so the stores reach memory.
+double streaming_write_gbs(ThreadPool& pool, Buffer<float>& buf) {
+  const int64_t n = static_cast<int64_t>(buf.size()) / 8 * 8;
+  const int W = pool.size();
+  auto body = [&](int w) {
+    const auto [lo, hi] = static_chunk(n / 8, W, w);
+    const __m256 v = _mm256_set1_ps(static_cast<float>(w + 1));
+    for (int64_t i = lo * 8; i < hi * 8; i += 8) _mm256_stream_ps(buf.data() + i, v);
+    _mm_sfence();
+  };
+  const auto t0 = std::chrono::steady_clock::now();
+  pool.run(FunctionRef<void(int)>(body));
+  const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return static_cast<double>(n) * sizeof(float) / t * 1e-9;
+}
+
 // A baseline measured on a point's own workers right after each of its slices: given the pool
 // and seconds, runs that long and returns its rate (cheetah: a plain mj_step loop).
 using Baseline = std::function<double(ThreadPool&, double)>;
@@ -184,12 +206,13 @@ struct Point {
   std::unique_ptr<Replay> rep;
   std::vector<double> rate;           // (rounds) env steps/s of each slice
   std::vector<double> baseline_rate;  // (rounds) the baseline's rate right after each slice
+  std::vector<double> write_gbs;      // (rounds) streaming_write_gbs on the point's workers after each slice
 };
 
 std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& threads, const BenchEnvArgs& a,
-                                  const Baseline& baseline) {
+                                  const Baseline& baseline, Buffer<float>& probe) {
   std::vector<Point> pts;
-  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}});
+  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}});
   auto unfinished = [&] {
     return std::any_of(pts.begin(), pts.end(), [&](const Point& p) { return p.rep->timed() < a.seconds; });
   };
@@ -197,6 +220,7 @@ std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& t
     for (Point& p : pts) {
       p.rate.push_back(p.rep->slice(std::min(kSliceSeconds, a.seconds)));
       if (baseline) p.baseline_rate.push_back(baseline(p.rep->pool(), p.rep->last_seconds()));
+      p.write_gbs.push_back(streaming_write_gbs(p.rep->pool(), probe));
     }
   return pts;
 }
@@ -259,14 +283,15 @@ int bench_env(const BenchEnvArgs& a) {
   const int max_threads = *std::max_element(threads.begin(), threads.end());
   ThreadPool roof_pool(max_threads);
   const Roofline roof = measure_roofline(roof_pool, 0.5);
+  Buffer<float> probe(size_t{64} << 18);  // 64 MiB, 8x this VM's L3; zeroed, so its pages are mapped
   nlohmann::ordered_json j;
   j["machine"] = {{"threads", max_threads}, {"simd", roof.simd}, {"write_gbs", roof.write_gbs}, {"triad_gbs", roof.triad_gbs}};
   j["seconds_per_point"] = a.seconds;
   j["graph"] = a.graph;
   nlohmann::ordered_json rows = nlohmann::ordered_json::array();
   if (!a.json)
-    std::printf("%-22s %7s %3s %14s %14s %9s %8s %8s %s\n", "env", "envs", "thr", "env_steps/s", "agent_steps/s",
-                "obs+st GB/s", "of_write", "2t/1t", "extra");
+    std::printf("%-22s %7s %3s %13s %14s %8s %11s %8s %13s %7s %6s %s\n", "env", "envs", "thr", "env_steps/s",
+                "agent_steps/s", "B/step", "obs+st GB/s", "wr GB/s", "wr_ceiling/s", "of_ceil", "2t/1t", "extra");
   for (const auto& id : ids) {
     for (const int E : envs) {
       EnvOptions o;
@@ -277,7 +302,7 @@ int bench_env(const BenchEnvArgs& a) {
 #ifdef MATGAT_HAVE_CHEETAH
       if (id == "cheetah") baseline = [](ThreadPool& pool, double sec) { return cheetah_raw_mj_step_rate(pool, sec); };
 #endif
-      std::vector<Point> pts = measure_points(o, threads, a, baseline);
+      std::vector<Point> pts = measure_points(o, threads, a, baseline, probe);
       for (size_t k = 0; k < pts.size(); ++k) {
         Replay& rep = *pts[k].rep;
         const int T = threads[k];
@@ -286,6 +311,10 @@ int bench_env(const BenchEnvArgs& a) {
         const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
         const double gbs = rate * bytes * 1e-9;
         const double vs_first = median_ratio(pts[k].rate, pts[0].rate);  // per round
+        // the env steps/s at which the obs + state stores alone would use all of the write
+        // bandwidth measured on these workers in the same rounds (an upper bound on the rate)
+        const double wr = median(pts[k].write_gbs);
+        const double ceiling = wr * 1e9 / bytes;
         nlohmann::ordered_json r;
         r["env"] = id;
         r["envs"] = E;
@@ -297,6 +326,10 @@ int bench_env(const BenchEnvArgs& a) {
         r["agent_steps_per_s"] = rate * spec.n_agents;
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
+        r["obs_state_bytes_per_env_step"] = bytes;
+        r["write_gbs_at_threads"] = wr;
+        r["write_ceiling_env_steps_per_s"] = ceiling;
+        r["fraction_of_write_ceiling"] = rate / ceiling;
         r["ratio_to_first_thread_count"] = vs_first;
         r["rounds"] = pts[k].rate.size();
         std::string extra;
@@ -316,8 +349,8 @@ int bench_env(const BenchEnvArgs& a) {
         }
 #endif
         if (!a.json)
-          std::printf("%-22s %7d %3d %14.0f %14.0f %9.3f %8.3f %8.2f %s\n", id.c_str(), E, T, rate,
-                      rate * spec.n_agents, gbs, roof.write_gbs > 0 ? gbs / roof.write_gbs : 0, vs_first, extra.c_str());
+          std::printf("%-22s %7d %3d %13.0f %14.0f %8.0f %11.3f %8.2f %13.0f %7.3f %6.2f %s\n", id.c_str(), E, T, rate,
+                      rate * spec.n_agents, bytes, gbs, wr, ceiling, rate / ceiling, vs_first, extra.c_str());
         rows.push_back(r);
       }
     }
@@ -326,7 +359,10 @@ int bench_env(const BenchEnvArgs& a) {
   if (a.json) std::printf("%s\n", j.dump(2).c_str());
   else
     std::printf("machine write bandwidth %.1f GB/s (%d threads, %s); thread counts (and cheetah's raw loop) measured in "
-                "alternating %.1f s slices, ratios are medians over the rounds\n",
+                "alternating %.1f s slices, ratios are medians over the rounds\n"
+                "B/step = obs + state bytes per env step; wr GB/s = streaming stores of the point's threads after each "
+                "slice (median); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
+                "env_steps/s / wr_ceiling/s\n",
                 roof.write_gbs, max_threads, roof.simd, kSliceSeconds);
   return 0;
 }
