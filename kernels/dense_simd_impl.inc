@@ -4,59 +4,85 @@
 // each ISA keeps its own copy. The plain references are kernels/ref/dense_ref.h.
 //
 // Layernorm rows: a row of C floats is nv = ceil(C / kW) vectors, the last one under a lane mask
-// (loaded as zeros beyond C, stored masked), so there is no per-element branch. Rows that fit in
-// 8 vectors (forward) / 4 vectors (backward) stay in registers (a template on nv); wider rows (e.g. the 1288-wide
-// observation) stream over the row from L1 in two (forward: three) passes.
+// (loaded as zeros beyond C, stored masked) unless C is a multiple of kW, so there is no
+// per-element branch. The forward of rows up to 8 vectors (a template on nv) and the backward of
+// rows wider than 4 take kLnGroup rows at a time, interleaved (below); the backward of rows up to
+// 4 vectors keeps a row and the parameter gradients in registers; the forward of wider rows (e.g.
+// the 1288-wide observation) streams over the row from L1 in three passes.
 
 // ---- layernorm ---------------------------------------------------------------------------
 
-// the shape of a row: nv vectors, the last one holds `last` lanes (mask)
+// the shape of a row: nv vectors, the last one holds `last` lanes (mask). Vectors v + 1 < nm are
+// whole: nm = nv, or nv + 1 when C is a multiple of kW, so that a full row takes no masked load or
+// store (a masked store costs ~12 cycles on Zen 1).
 struct LnRow {
-  int32_t nv;
+  int32_t nv, nm;
   Mask last;
 };
+inline int32_t ln_whole(int32_t C, int32_t nv) { return nv + (C % kW == 0); }
 inline LnRow ln_row(int32_t C) {
   const int32_t nv = (C + kW - 1) / kW;
-  return {nv, mask_n(C - (nv - 1) * kW)};
+  return {nv, ln_whole(C, nv), mask_n(C - (nv - 1) * kW)};
 }
-inline V ln_load(const float* p, int v, int nv, Mask last) { return v + 1 < nv ? vload(p + v * kW) : vload_m(p + v * kW, last); }
-inline void ln_store(float* p, V x, int v, int nv, Mask last) {
-  if (v + 1 < nv)
+inline V ln_load(const float* p, int v, int nm, Mask last) { return v + 1 < nm ? vload(p + v * kW) : vload_m(p + v * kW, last); }
+inline void ln_store(float* p, V x, int v, int nm, Mask last) {
+  if (v + 1 < nm)
     vstore(p + v * kW, x);
   else
     vstore_m(p + v * kW, x, last);
 }
 
-// forward over rows [r0, r1) of NV-vector rows held in registers
+// Rows are taken kLnGroup at a time with each row's operations in its one-row order, interleaved
+// across the group, so the rows' reduction chains (serial adds over the row's vectors, then the
+// horizontal sum and the square root) overlap instead of running back to back; a row's vectors
+// are re-read from L1 where a pass needs them again. Results are those of one row at a time.
+constexpr int32_t kLnGroup = 4;
+
+// forward of G rows from row i, NV-vector rows
+template <int NV, int G>
+void ln_forward_rows(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
+                     int32_t C, Mask last, int32_t i) {
+  const float inv_c = 1.f / float(C);
+  const int nm = ln_whole(C, NV);
+  const float* xr[G];  // (G)(C)
+  V s[G], q[G], vm[G], vrs[G];
+  for (int g = 0; g < G; ++g) xr[g] = x + int64_t(i + g) * C, s[g] = vzero(), q[g] = vzero();
+  // row sums, then the centred sums of squares (zero beyond C)
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v)
+    for (int g = 0; g < G; ++g) s[g] = vadd(s[g], ln_load(xr[g], v, nm, last));
+  float m[G];
+  for (int g = 0; g < G; ++g) m[g] = vhsum(s[g]) * inv_c, vm[g] = vset1(m[g]);
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v)
+    for (int g = 0; g < G; ++g) {
+      V d = vsub(ln_load(xr[g], v, nm, last), vm[g]);
+      if (v + 1 == nm) d = vkeep(d, last);
+      q[g] = vfma(d, d, q[g]);
+    }
+  for (int g = 0; g < G; ++g) {
+    const float rs = 1.f / fsqrt(vhsum(q[g]) * inv_c + kEps);
+    vrs[g] = vset1(rs), mean[i + g] = m[g], rstd[i + g] = rs;
+  }
+  // y = x̂·γ + β
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v) {
+    const V gv = ln_load(gamma, v, nm, last), bv = ln_load(beta, v, nm, last);
+    for (int g = 0; g < G; ++g) {
+      V d = vsub(ln_load(xr[g], v, nm, last), vm[g]);
+      if (v + 1 == nm) d = vkeep(d, last);
+      ln_store(y + int64_t(i + g) * C, vfma(vmul(d, vrs[g]), gv, bv), v, nm, last);
+    }
+  }
+}
+
+// forward over rows [r0, r1) of NV-vector rows: groups of kLnGroup, then single rows
 template <int NV>
 void ln_forward_reg(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
                     int32_t C, Mask last, int32_t r0, int32_t r1) {
-  const float inv_c = 1.f / float(C);
-  for (int32_t i = r0; i < r1; ++i) {
-    const float* xi = x + int64_t(i) * C;  // (C)
-    V xv[NV];
-    V s = vzero();
-#pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) xv[v] = ln_load(xi, v, NV, last), s = vadd(s, xv[v]);
-    const float m = vhsum(s) * inv_c;
-    // centred row (zero beyond C) and its variance
-    const V vm = vset1(m);
-    V q = vzero();
-#pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) {
-      xv[v] = vsub(xv[v], vm);
-      if (v + 1 == NV) xv[v] = vkeep(xv[v], last);
-      q = vfma(xv[v], xv[v], q);
-    }
-    const float rs = 1.f / fsqrt(vhsum(q) * inv_c + kEps);
-    const V vrs = vset1(rs);
-    float* yi = y + int64_t(i) * C;  // (C)
-#pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v)
-      ln_store(yi, vfma(vmul(xv[v], vrs), ln_load(gamma, v, NV, last), ln_load(beta, v, NV, last)), v, NV, last);
-    mean[i] = m;
-    rstd[i] = rs;
-  }
+  int32_t i = r0;
+  for (; i + kLnGroup <= r1; i += kLnGroup) ln_forward_rows<NV, kLnGroup>(y, mean, rstd, x, gamma, beta, C, last, i);
+  for (; i < r1; ++i) ln_forward_rows<NV, 1>(y, mean, rstd, x, gamma, beta, C, last, i);
 }
 
 // forward over rows wider than the register path: sum, centred sum of squares, output
@@ -68,7 +94,7 @@ void ln_forward_stream(float* y, float* mean, float* rstd, const float* x, const
     V s0 = vzero(), s1 = vzero();
     int v = 0;
     for (; v + 2 < r.nv; v += 2) s0 = vadd(s0, vload(xi + v * kW)), s1 = vadd(s1, vload(xi + (v + 1) * kW));
-    for (; v < r.nv; ++v) s0 = vadd(s0, ln_load(xi, v, r.nv, r.last));
+    for (; v < r.nv; ++v) s0 = vadd(s0, ln_load(xi, v, r.nm, r.last));
     const float m = vhsum(vadd(s0, s1)) * inv_c;
     const V vm = vset1(m);
     V q0 = vzero(), q1 = vzero();
@@ -77,18 +103,58 @@ void ln_forward_stream(float* y, float* mean, float* rstd, const float* x, const
       q0 = vfma(d0, d0, q0), q1 = vfma(d1, d1, q1);
     }
     for (; v < r.nv; ++v) {
-      const V d = v + 1 < r.nv ? vsub(vload(xi + v * kW), vm) : vkeep(vsub(vload_m(xi + v * kW, r.last), vm), r.last);
+      const V d = v + 1 < r.nm ? vsub(vload(xi + v * kW), vm) : vkeep(vsub(vload_m(xi + v * kW, r.last), vm), r.last);
       q0 = vfma(d, d, q0);
     }
     const float rs = 1.f / fsqrt(vhsum(vadd(q0, q1)) * inv_c + kEps);
     const V vrs = vset1(rs);
     float* yi = y + int64_t(i) * C;  // (C)
     for (v = 0; v < r.nv; ++v) {
-      const V xh = vmul(vsub(ln_load(xi, v, r.nv, r.last), vm), vrs);
-      ln_store(yi, vfma(xh, ln_load(gamma, v, r.nv, r.last), ln_load(beta, v, r.nv, r.last)), v, r.nv, r.last);
+      const V xh = vmul(vsub(ln_load(xi, v, r.nm, r.last), vm), vrs);
+      ln_store(yi, vfma(xh, ln_load(gamma, v, r.nm, r.last), ln_load(beta, v, r.nm, r.last)), v, r.nm, r.last);
     }
     mean[i] = m;
     rstd[i] = rs;
+  }
+}
+
+// The rows of one backward group: pointers, mean and rstd broadcast, and the two row reductions
+// mean(dx̂) and mean(dx̂·x̂) (dx̂ = dy·γ) once summed.
+template <int G>
+struct LnBackRows {
+  const float* x[G];   // (G)(C)
+  const float* dy[G];  // (G)(C)
+  V vm[G], vrs[G], s1[G], s2[G];
+  LnBackRows(const float* xs, const float* dys, const float* mean, const float* rstd, int32_t C, int32_t i) {
+    for (int g = 0; g < G; ++g) {
+      x[g] = xs + int64_t(i + g) * C, dy[g] = dys + int64_t(i + g) * C;
+      vm[g] = vset1(mean[i + g]), vrs[g] = vset1(rstd[i + g]), s1[g] = vzero(), s2[g] = vzero();
+    }
+  }
+  V xhat(int g, int v, int nm, Mask last) const { return vmul(vsub(ln_load(x[g], v, nm, last), vm[g]), vrs[g]); }
+};
+
+// dx += rstd·(dx̂ − mean(dx̂) − x̂·mean(dx̂·x̂)) for the G rows of b, their sums reduced by vhsum4
+// (two rows per call; a row's sums do not depend on the other row's)
+template <int G>
+void ln_backward_dx(float* dx, const LnBackRows<G>& b, const float* gamma, int32_t C, LnRow r, int32_t i) {
+  const float inv_c = 1.f / float(C);
+  V m1[G], m2[G];
+  for (int g = 0; g < G; g += 2) {
+    float sums[4];
+    if (g + 1 < G) vhsum4(b.s1[g], b.s2[g], b.s1[g + 1], b.s2[g + 1], sums);
+    else vhsum4(b.s1[g], b.s2[g], vzero(), vzero(), sums);
+    m1[g] = vset1(sums[0] * inv_c), m2[g] = vset1(sums[1] * inv_c);
+    if (g + 1 < G) m1[g + 1] = vset1(sums[2] * inv_c), m2[g + 1] = vset1(sums[3] * inv_c);
+  }
+#pragma GCC unroll 8
+  for (int v = 0; v < r.nv; ++v) {
+    const V gv = ln_load(gamma, v, r.nm, r.last);
+    for (int g = 0; g < G; ++g) {
+      float* dxi = dx + int64_t(i + g) * C;  // (C)
+      const V t = vfnma(b.xhat(g, v, r.nm, r.last), m2[g], vsub(vmul(ln_load(b.dy[g], v, r.nm, r.last), gv), m1[g]));
+      ln_store(dxi, vfma(b.vrs[g], t, ln_load(dxi, v, r.nm, r.last)), v, r.nm, r.last);
+    }
   }
 }
 
@@ -98,9 +164,10 @@ template <int NV>
 void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                      const float* rstd, const float* gamma, int32_t C, Mask last, int32_t r0, int32_t r1) {
   const float inv_c = 1.f / float(C);
+  const int nm = ln_whole(C, NV);
   V dg[NV], db[NV], g[NV];
 #pragma GCC unroll 8
-  for (int v = 0; v < NV; ++v) dg[v] = vzero(), db[v] = vzero(), g[v] = ln_load(gamma, v, NV, last);
+  for (int v = 0; v < NV; ++v) dg[v] = vzero(), db[v] = vzero(), g[v] = ln_load(gamma, v, nm, last);
   for (int32_t i = r0; i < r1; ++i) {
     const float* xi = x + int64_t(i) * C;    // (C)
     const float* dyi = dy + int64_t(i) * C;  // (C)
@@ -110,8 +177,8 @@ void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, co
     // x̂ and dx̂ = dy·γ; the lanes beyond C have dy = 0, so they add nothing anywhere
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
-      const V d = ln_load(dyi, v, NV, last);
-      xh[v] = vmul(vsub(ln_load(xi, v, NV, last), vm), vrs);
+      const V d = ln_load(dyi, v, nm, last);
+      xh[v] = vmul(vsub(ln_load(xi, v, nm, last), vm), vrs);
       dg[v] = vfma(d, xh[v], dg[v]);
       db[v] = vadd(db[v], d);
       dxh[v] = vmul(d, g[v]);
@@ -127,54 +194,49 @@ void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, co
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const V t = vfnma(xh[v], m2, vsub(dxh[v], m1));
-      ln_store(dxi, vfma(vrs, t, ln_load(dxi, v, NV, last)), v, NV, last);
+      ln_store(dxi, vfma(vrs, t, ln_load(dxi, v, nm, last)), v, nm, last);
     }
   }
 #pragma GCC unroll 8
   for (int v = 0; v < NV; ++v) {
-    if (dgamma) ln_store(dgamma, vadd(ln_load(dgamma, v, NV, last), dg[v]), v, NV, last);
-    if (dbeta) ln_store(dbeta, vadd(ln_load(dbeta, v, NV, last), db[v]), v, NV, last);
+    if (dgamma) ln_store(dgamma, vadd(ln_load(dgamma, v, nm, last), dg[v]), v, nm, last);
+    if (dbeta) ln_store(dbeta, vadd(ln_load(dbeta, v, nm, last), db[v]), v, nm, last);
   }
 }
 
-// dgamma += dy·x̂, dbeta += dy of one row, in memory (streaming rows)
-inline void ln_param_grads_row(float* dgamma, float* dbeta, const float* dyi, const float* xi, V vm, V vrs, LnRow r) {
+// backward of G rows from row i over rows wider than the register path: dgamma / dbeta in memory,
+// each vector loaded and stored once per group with the rows added in order
+template <int G>
+void ln_backward_stream_rows(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
+                             const float* mean, const float* rstd, const float* gamma, int32_t C, LnRow r,
+                             int32_t i) {
+  LnBackRows<G> b(x, dy, mean, rstd, C, i);
   for (int v = 0; v < r.nv; ++v) {
-    const V d = ln_load(dyi, v, r.nv, r.last);
-    const V xh = vmul(vsub(ln_load(xi, v, r.nv, r.last), vm), vrs);
-    if (dgamma) ln_store(dgamma, vfma(d, xh, ln_load(dgamma, v, r.nv, r.last)), v, r.nv, r.last);
-    if (dbeta) ln_store(dbeta, vadd(ln_load(dbeta, v, r.nv, r.last), d), v, r.nv, r.last);
+    const V gv = ln_load(gamma, v, r.nm, r.last);
+    V dgv = dgamma ? ln_load(dgamma, v, r.nm, r.last) : vzero();
+    V dbv = dbeta ? ln_load(dbeta, v, r.nm, r.last) : vzero();
+    for (int g = 0; g < G; ++g) {
+      const V d = ln_load(b.dy[g], v, r.nm, r.last), xh = b.xhat(g, v, r.nm, r.last);
+      dgv = vfma(d, xh, dgv);
+      dbv = vadd(dbv, d);
+      if (!dx) continue;
+      const V dxh = vmul(d, gv);
+      b.s1[g] = vadd(b.s1[g], dxh);
+      b.s2[g] = vfma(dxh, xh, b.s2[g]);
+    }
+    if (dgamma) ln_store(dgamma, dgv, v, r.nm, r.last);
+    if (dbeta) ln_store(dbeta, dbv, v, r.nm, r.last);
   }
+  if (dx) ln_backward_dx<G>(dx, b, gamma, C, r, i);
 }
 
-// backward over rows wider than the register path: reductions, then dx; parameter gradients
-// accumulate in memory row by row
+// backward over rows wider than the register path: groups of kLnGroup, then single rows
 void ln_backward_stream(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                         const float* rstd, const float* gamma, int32_t C, LnRow r, int32_t r0, int32_t r1) {
-  const float inv_c = 1.f / float(C);
-  for (int32_t i = r0; i < r1; ++i) {
-    const float* xi = x + int64_t(i) * C;    // (C)
-    const float* dyi = dy + int64_t(i) * C;  // (C)
-    const V vm = vset1(mean[i]), vrs = vset1(rstd[i]);
-    if (dgamma || dbeta) ln_param_grads_row(dgamma, dbeta, dyi, xi, vm, vrs, r);
-    if (!dx) continue;
-    // mean(dx̂) and mean(dx̂·x̂)
-    V s1 = vzero(), s2 = vzero();
-    for (int v = 0; v < r.nv; ++v) {
-      const V dxh = vmul(ln_load(dyi, v, r.nv, r.last), ln_load(gamma, v, r.nv, r.last));
-      s1 = vadd(s1, dxh);
-      s2 = vfma(dxh, vmul(vsub(ln_load(xi, v, r.nv, r.last), vm), vrs), s2);
-    }
-    float sums[4];
-    vhsum4(s1, s2, vzero(), vzero(), sums);
-    const V m1 = vset1(sums[0] * inv_c), m2 = vset1(sums[1] * inv_c);
-    float* dxi = dx + int64_t(i) * C;  // (C)
-    for (int v = 0; v < r.nv; ++v) {
-      const V dxh = vmul(ln_load(dyi, v, r.nv, r.last), ln_load(gamma, v, r.nv, r.last));
-      const V xh = vmul(vsub(ln_load(xi, v, r.nv, r.last), vm), vrs);
-      ln_store(dxi, vfma(vrs, vfnma(xh, m2, vsub(dxh, m1)), ln_load(dxi, v, r.nv, r.last)), v, r.nv, r.last);
-    }
-  }
+  int32_t i = r0;
+  for (; i + kLnGroup <= r1; i += kLnGroup)
+    ln_backward_stream_rows<kLnGroup>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
+  for (; i < r1; ++i) ln_backward_stream_rows<1>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
 }
 
 void layernorm_forward_impl(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
