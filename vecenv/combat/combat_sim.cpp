@@ -190,6 +190,14 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       for (int v = 0; v < A_; ++v)
         if (!(slot_layer_[v] == kLayerAir ? st.hits_air : st.hits_ground)) decide_wide_ = false;
   }
+  // small maps: separation with lane = env over the same-layer pairs, listed row-major
+  sep_envs_ = U_ <= 8;
+  for (int i = 0; i < U_; ++i)
+    for (int j = i + 1; j < U_; ++j)
+      if (slot_layer_[i] == slot_layer_[j]) {
+        const float R = slot_sep_[i] + slot_sep_[j];
+        sep_pairs_.push_back(SepPair{i, j, R, R * R});
+      }
   const int workers = pool_ ? pool_->size() : 1;
   for (int w = 0; w < workers; ++w) {
     auto s = std::make_unique<Scratch>();
@@ -406,7 +414,9 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   // movement, blocked by the terrain
   displace_block(s, b0, b1);
   // bodies push apart
-  for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
+  if (sep_envs_) separation_envs(s, b0, b1);
+  else
+    for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
   displace_block(s, b0, b1);
   regenerate(b0, b1);
 }
@@ -966,6 +976,73 @@ void CombatSim::separation(Scratch& s, int e, int r) {
     }
     px[i] = pxi;
     py[i] = pyi;
+  }
+}
+
+// separation for maps with U <= 8, 8 envs of the block per lane vector: every same-layer pair
+// (i < j, row-major as in separation's loops) is one vector over the envs, so each unit still
+// adds its pushes in ascending partner order (pairs (v, u) for v < u, then (u, j)) with the
+// same IEEE operations. d2 < R^2 implies separation's box test (|dx| < R and |dy| < R: squares
+// and their fused sum round monotonically), so it is not repeated. The pushes go to mv_x / mv_y.
+void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
+  const int n = b1 - b0;
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f);
+  const __m256 tiny = _mm256_set1_ps(1e-6f);
+  const __m256i zi = _mm256_setzero_si256();
+  __m256 x[8], y[8], px[8], py[8];  // (U) unit u of the 8 envs
+  __m256i alive[8];
+  alignas(32) float tx[8][8], ty[8][8];  // (U, 8 envs) the pushes, transposed back below
+  for (int g = 0; g < n; g += 8) {
+    // unit u of envs b0 + g .. + 7 (lanes past the block read env 0 and count as dead)
+    const __m256i in = lanes_below(n - g);
+    const size_t o = static_cast<size_t>(b0 + g) * U_;
+    int off[8];  // env l's row (envs past the block read env 0's, dead by `in`)
+    for (int l = 0; l < 8; ++l) off[l] = l < n - g ? l * U_ : 0;
+    const float* X = &unit_x_[o];
+    const float* Y = &unit_y_[o];
+    const uint8_t* AL = &unit_alive_[o];
+    for (int u = 0; u < U_; ++u) {
+      x[u] = _mm256_setr_ps(X[off[0] + u], X[off[1] + u], X[off[2] + u], X[off[3] + u], X[off[4] + u], X[off[5] + u],
+                            X[off[6] + u], X[off[7] + u]);
+      y[u] = _mm256_setr_ps(Y[off[0] + u], Y[off[1] + u], Y[off[2] + u], Y[off[3] + u], Y[off[4] + u], Y[off[5] + u],
+                            Y[off[6] + u], Y[off[7] + u]);
+      const __m256i a = _mm256_setr_epi32(AL[off[0] + u], AL[off[1] + u], AL[off[2] + u], AL[off[3] + u], AL[off[4] + u],
+                                          AL[off[5] + u], AL[off[6] + u], AL[off[7] + u]);
+      alive[u] = _mm256_and_si256(in, _mm256_cmpgt_epi32(a, zi));
+      px[u] = zero;
+      py[u] = zero;
+    }
+    for (const SepPair& p : sep_pairs_) {
+      const __m256 dx = _mm256_sub_ps(x[p.j], x[p.i]), dy = _mm256_sub_ps(y[p.j], y[p.i]);
+      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
+      const __m256 m = _mm256_and_ps(_mm256_castsi256_ps(_mm256_and_si256(alive[p.i], alive[p.j])),
+                                     _mm256_cmp_ps(d2, _mm256_set1_ps(p.R2), _CMP_LT_OQ));
+      if (_mm256_testz_ps(m, m)) continue;
+      const __m256 d = _mm256_sqrt_ps(d2);
+      const __m256 far = _mm256_cmp_ps(d, tiny, _CMP_GT_OQ);
+      const __m256 nx = _mm256_blendv_ps(one, _mm256_div_ps(dx, d), far);
+      const __m256 ny = _mm256_and_ps(_mm256_div_ps(dy, d), far);
+      const __m256 push = _mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(p.R), d), half);
+      // i gets -n * push, j gets +n * push
+      px[p.i] = _mm256_blendv_ps(px[p.i], _mm256_fnmadd_ps(nx, push, px[p.i]), m);
+      py[p.i] = _mm256_blendv_ps(py[p.i], _mm256_fnmadd_ps(ny, push, py[p.i]), m);
+      px[p.j] = _mm256_blendv_ps(px[p.j], _mm256_fmadd_ps(nx, push, px[p.j]), m);
+      py[p.j] = _mm256_blendv_ps(py[p.j], _mm256_fmadd_ps(ny, push, py[p.j]), m);
+    }
+    // back to the (kBlock, U) displacement rows
+    for (int u = 0; u < U_; ++u) {
+      _mm256_store_ps(tx[u], px[u]);
+      _mm256_store_ps(ty[u], py[u]);
+    }
+    const int envs = std::min(8, n - g);
+    for (int l = 0; l < envs; ++l) {
+      float* mx = &s.mv_x[(g + l) * U_];
+      float* my = &s.mv_y[(g + l) * U_];
+      for (int u = 0; u < U_; ++u) {
+        mx[u] = tx[u][l];
+        my[u] = ty[u][l];
+      }
+    }
   }
 }
 
