@@ -1,6 +1,7 @@
 // Multi-head attention: on AVX-512 machines the register-tile path of attention_avx512.cpp (L, D <=
-// 64); otherwise Eigen products on strided per-head views (q/k/v rows of width C,
-// head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
+// 64); on AVX2 the register tiles of attention_avx2.cpp when heads are whole 8-lane vectors (D % 8
+// == 0, H <= 4, C <= 64: the model's shapes); otherwise Eigen products on strided per-head views
+// (q/k/v rows of width C, head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
 // MATGAT_SIMD=scalar, take the reference loops. The decode step (O(i·C) per call, the cost
 // bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64; on AVX2 it
@@ -123,6 +124,10 @@ DecodeHeadFn decode_head_for(int32_t D) {
 }
 
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
+// the AVX2 register-tile path (kernels/attention_avx2.cpp)
+bool use_avx2_tile(int32_t L, int32_t H, int32_t D) {
+  return active_simd() == SimdLevel::Avx2 && detail::attention_avx2_tile_shape(L, H, D);
+}
 // the AVX-512 register-tile path (kernels/attention_avx512.cpp)
 bool use_avx512(int32_t L, int32_t D) {
   return L <= detail::kAttnMaxL && D <= detail::kAttnMaxD && active_simd() == SimdLevel::Avx512;
@@ -133,6 +138,7 @@ bool use_avx512(int32_t L, int32_t D) {
 void attention_forward(float* out, float* att, const float* q, const float* k, const float* v, int32_t B, int32_t L,
                        int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1) {
   if (use_avx512(L, D)) return detail::attention_forward_avx512(out, att, q, k, v, B, L, H, D, causal, b0, b1);
+  if (use_avx2_tile(L, H, D)) return detail::attention_forward_avx2(out, att, q, k, v, L, H, D, causal, b0, b1);
   if (!use_fast(L)) return ref::attention_forward(out, att, q, k, v, B, L, H, D, causal, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
@@ -156,6 +162,8 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
                         int32_t b0, int32_t b1) {
   if (use_avx512(L, D))
     return detail::attention_backward_avx512(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
+  if (use_avx2_tile(L, H, D))
+    return detail::attention_backward_avx2(dq, dk, dv, dout, att, q, k, v, L, H, D, causal, b0, b1);
   if (!use_fast(L)) return ref::attention_backward(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));

@@ -1,5 +1,6 @@
 // Run-time-dispatched attention paths (kernels/attention.cpp picks one). Same contracts as
-// kernels/attention.h; the AVX-512 path takes sequences of L <= 64 and head widths D <= 64.
+// kernels/attention.h; the AVX-512 path takes sequences of L <= 64 and head widths D <= 64, the
+// AVX2 tile the shapes attention_avx2_tile_shape accepts.
 #pragma once
 
 #include <cstdint>
@@ -14,6 +15,14 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
 void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                                const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
                                bool causal, int32_t b0, int32_t b1);
+// the AVX2 register-tile path (kernels/attention_avx2.cpp) takes this shape: L <= kAttnMaxL and
+// heads of whole 8-lane vectors, H <= 4, C = H·D <= kAttnMaxD
+bool attention_avx2_tile_shape(int32_t L, int32_t H, int32_t D);
+void attention_forward_avx2(float* out, float* att, const float* q, const float* k, const float* v, int32_t L,
+                            int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+void attention_backward_avx2(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                             const float* k, const float* v, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0,
+                             int32_t b1);
 // attention_decode_step for L <= kAttnMaxL, D <= kAttnMaxD (kernels/attention_decode_avx512.cpp)
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);

@@ -104,16 +104,20 @@ TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
 namespace matgat::test {
 namespace {
 
-// Both fast paths (Eigen tiles at AVX2; register tiles at AVX-512) against the reference, at
-// sequence lengths around the 16-lane vectors and head widths with masked tails (D = 7, 17);
-// every (C, D) of the AVX-512 all-heads form (C = 16..64, D a multiple of 16) is among them.
+// The fast paths (AVX2: register tiles for heads of whole 8-lane vectors, H <= 4, C <= 64, else
+// Eigen; AVX-512: register tiles) against the reference, at sequence lengths around the 8- and
+// 16-lane vectors and the 4-row tiles, and head widths with masked tails (D = 7, 17, which take
+// the Eigen path at AVX2, as does H = 8); every (C, D) of the AVX-512 all-heads form (C = 16..64,
+// D a multiple of 16) is among them, and the AVX2 tile's odd vector counts (C / 8 = 1, 3, 5: the
+// single-vector weighted tiles) and heads of one vector (D = 8: two heads per tile chunk).
 TEST(Attention, FastMatchesReference) {
   const std::vector<SimdLevel> levels = simd_levels();
   struct Shape { int H, D; };
   for (SimdLevel level : levels)
-    for (int L : {1, 3, 16, 17, 27, 64})
+    for (int L : {1, 2, 3, 8, 9, 16, 17, 27, 64})
       for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{1, 16}, Shape{2, 16},
-                       Shape{1, 32}, Shape{3, 16}, Shape{1, 48}})
+                       Shape{1, 32}, Shape{3, 16}, Shape{1, 48}, Shape{1, 8}, Shape{4, 8}, Shape{3, 8}, Shape{1, 24},
+                       Shape{1, 40}, Shape{8, 8}})
         for (bool causal : {true, false}) {
           const int B = 3, H = hd.H, D = hd.D, C = H * D;
           const size_t n = size_t(B) * L * C;
