@@ -734,40 +734,39 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
     const __m256i atk_live = alive_of(ti, tgt, atk);
     const __m256i eng = _mm256_or_si256(am_t, atk_live);
     const __m256 tx = coord_of(X, ti, tgt, eng), ty = coord_of(Y, ti, tgt, eng);
-    const __m256 edx = _mm256_sub_ps(tx, x), edy = _mm256_sub_ps(ty, y);
-    const __m256 ed = _mm256_sqrt_ps(d2_of(edx, edy));
+    // one point per lane: the target when engaging, else the goal of an attack-move without a
+    // target or of a move order (no lane needs both), so one square root serves both distances
+    const __m256 gx = _mm256_loadu_ps(&unit_goal_x_[o + k0]), gy = _mm256_loadu_ps(&unit_goal_y_[o + k0]);
+    const __m256 wx = _mm256_blendv_ps(gx, tx, _mm256_castsi256_ps(eng));
+    const __m256 wy = _mm256_blendv_ps(gy, ty, _mm256_castsi256_ps(eng));
+    const __m256 wdx = _mm256_sub_ps(wx, x), wdy = _mm256_sub_ps(wy, y);
+    const __m256 wd = _mm256_sqrt_ps(d2_of(wdx, wdy));  // engage's d on eng lanes, the goal's elsewhere
     const __m256 range = _mm256_loadu_ps(&slot_range_rep_[k0]);
-    const __m256 edge = _mm256_sub_ps(_mm256_sub_ps(ed, _mm256_loadu_ps(&slot_radius_rep_[k0])), radius_of(tgt, eng));
+    const __m256 edge = _mm256_sub_ps(_mm256_sub_ps(wd, _mm256_loadu_ps(&slot_radius_rep_[k0])), radius_of(tgt, eng));
     const __m256i in_range = _mm256_castps_si256(_mm256_cmp_ps(edge, _mm256_add_ps(range, slack), _CMP_LE_OQ));
     const __m256i ready = _mm256_castps_si256(_mm256_cmp_ps(_mm256_loadu_ps(&unit_cooldown_[o + k0]), zero, _CMP_LE_OQ));
     const __m256i fire = _mm256_blendv_epi8(minus1, tgt, _mm256_and_si256(_mm256_and_si256(eng, in_range), ready));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(&s.fire[k0]),
                      _mm_packs_epi32(_mm256_castsi256_si128(fire), _mm256_extracti128_si256(fire, 1)));
-    // the goal of an attack-move without a target or of a move order
-    const __m256 gx = _mm256_loadu_ps(&unit_goal_x_[o + k0]), gy = _mm256_loadu_ps(&unit_goal_y_[o + k0]);
-    const __m256 gdx = _mm256_sub_ps(gx, x), gdy = _mm256_sub_ps(gy, y);
-    const __m256 gd = _mm256_sqrt_ps(d2_of(gdx, gdy));
+    // the goal: an attack-move without a target walks on unless within kAttackMoveArrive, a move
+    // order arrives when within its speed
     const __m256 speed = _mm256_loadu_ps(&slot_speed_rep_[k0]);
-    const __m256i walk_goal = _mm256_and_si256(_mm256_andnot_si256(am_t, am), _mm256_castps_si256(_mm256_cmp_ps(gd, arrive_d, _CMP_GT_OQ)));
+    const __m256i walk_goal = _mm256_and_si256(_mm256_andnot_si256(am_t, am), _mm256_castps_si256(_mm256_cmp_ps(wd, arrive_d, _CMP_GT_OQ)));
     const __m256i mov = _mm256_and_si256(live, _mm256_cmpeq_epi32(ord, _mm256_set1_epi32(kOrderMove)));
-    const __m256i arrive = _mm256_and_si256(mov, _mm256_castps_si256(_mm256_cmp_ps(gd, speed, _CMP_LE_OQ)));
+    const __m256i arrive = _mm256_and_si256(mov, _mm256_castps_si256(_mm256_cmp_ps(wd, speed, _CMP_LE_OQ)));
     // walk_toward: into weapon range (edge - range), to the attack-move goal (its distance), a
     // move order's goal (speed)
     const __m256i walk_eng = _mm256_andnot_si256(in_range, eng);
-    const __m256 wx = _mm256_blendv_ps(gx, tx, _mm256_castsi256_ps(walk_eng));
-    const __m256 wy = _mm256_blendv_ps(gy, ty, _mm256_castsi256_ps(walk_eng));
-    __m256 max_step = _mm256_blendv_ps(speed, gd, _mm256_castsi256_ps(walk_goal));
+    __m256 max_step = _mm256_blendv_ps(speed, wd, _mm256_castsi256_ps(walk_goal));
     max_step = _mm256_blendv_ps(max_step, _mm256_sub_ps(edge, range), _mm256_castsi256_ps(walk_eng));
     const __m256i walk = _mm256_or_si256(_mm256_or_si256(walk_eng, walk_goal), _mm256_andnot_si256(arrive, mov));
     __m256 step = _mm256_blendv_ps(speed, max_step, _mm256_cmp_ps(max_step, speed, _CMP_LT_OQ));  // std::min(speed, max_step)
-    const __m256 wdx = _mm256_sub_ps(wx, x), wdy = _mm256_sub_ps(wy, y);
-    const __m256 wd = _mm256_sqrt_ps(d2_of(wdx, wdy));
     const __m256 go = _mm256_and_ps(_mm256_castsi256_ps(walk), _mm256_and_ps(_mm256_cmp_ps(wd, tiny, _CMP_GT_OQ), _mm256_cmp_ps(step, zero, _CMP_GT_OQ)));
     step = _mm256_blendv_ps(step, wd, _mm256_cmp_ps(wd, step, _CMP_LT_OQ));  // std::min(step, d)
     __m256 mx = _mm256_and_ps(go, _mm256_mul_ps(_mm256_div_ps(wdx, wd), step));
     __m256 my = _mm256_and_ps(go, _mm256_mul_ps(_mm256_div_ps(wdy, wd), step));
-    mx = _mm256_blendv_ps(mx, gdx, _mm256_castsi256_ps(arrive));
-    my = _mm256_blendv_ps(my, gdy, _mm256_castsi256_ps(arrive));
+    mx = _mm256_blendv_ps(mx, wdx, _mm256_castsi256_ps(arrive));  // an arriving move takes the rest of the way
+    my = _mm256_blendv_ps(my, wdy, _mm256_castsi256_ps(arrive));
     _mm256_storeu_ps(&s.mv_x[k0], mx);
     _mm256_storeu_ps(&s.mv_y[k0], my);
     // orders that end: a move that arrives, an attack whose target is gone (allies are Passive)
