@@ -1,5 +1,7 @@
-// Dense layers: linear through our AVX-512 micro-kernel (linear_avx512.cpp) when the CPU has it,
-// else Eigen's GEMM over row-major Maps (blocked by rows so a block of activations stays in L2);
+// Dense layers: linear through our AVX-512 / AVX2 micro-kernels (linear_avx512.cpp,
+// linear_avx2.cpp); MATGAT_SIMD=scalar, and the input gradient of layers wider than the
+// micro-kernel's stack tile, through Eigen's GEMM over row-major Maps (blocked by rows so a block of
+// activations stays in L2);
 // layernorm and GELU through the AVX-512 / AVX2 kernels (dense_avx512.cpp, dense_avx2.cpp);
 // MATGAT_SIMD=scalar takes the references in kernels/ref/dense_ref.h.
 #include "kernels/dense.h"
@@ -31,7 +33,11 @@ void linear_forward(float* y, const float* x, const float* W, const float* b, in
                     int32_t r0, int32_t r1) {
   MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M);
   (void)M;
-  if (active_simd() == SimdLevel::Avx512) return detail::linear_forward_avx512(y, x, W, b, K, N, r0, r1);
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::linear_forward_avx512(y, x, W, b, K, N, r0, r1);
+    case SimdLevel::Avx2: return detail::linear_forward_avx2(y, x, W, b, K, N, r0, r1);
+    case SimdLevel::Scalar: break;
+  }
   const CMapR w(W, K, N);
   for (int32_t i = r0; i < r1; i += kLinearBlockRows) {
     const int32_t n = std::min(kLinearBlockRows, r1 - i);
@@ -47,8 +53,13 @@ void linear_backward(float* dx, float* dW, float* db, const float* dy, const flo
   MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M);
   (void)M;
   // the micro-kernel's dx product needs Wᵀ in a stack tile; dW and db alone work at any size
-  if (active_simd() == SimdLevel::Avx512 && (!dx || int64_t(K) * N <= detail::kLinearAvx512MaxWeights))
-    return detail::linear_backward_avx512(dx, dW, db, dy, x, W, K, N, r0, r1);
+  if (!dx || int64_t(K) * N <= detail::kLinearSimdMaxWeights) {
+    switch (active_simd()) {
+      case SimdLevel::Avx512: return detail::linear_backward_avx512(dx, dW, db, dy, x, W, K, N, r0, r1);
+      case SimdLevel::Avx2: return detail::linear_backward_avx2(dx, dW, db, dy, x, W, K, N, r0, r1);
+      case SimdLevel::Scalar: break;
+    }
+  }
   const CMapR w(W, K, N);
   for (int32_t i = r0; i < r1; i += kLinearBlockRows) {
     const int32_t n = std::min(kLinearBlockRows, r1 - i);

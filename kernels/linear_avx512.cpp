@@ -185,7 +185,7 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
                             int32_t K, int32_t N, int32_t r0, int32_t r1) {
   if (dx) {
     // Wᵀ (N, K) in a stack tile
-    alignas(64) float wt[kLinearAvx512MaxWeights];
+    alignas(64) float wt[kLinearSimdMaxWeights];
     transpose_weights(wt, W, K, N);
     gemm(dx + int64_t(r0) * K, K, dy + int64_t(r0) * N, N, 1, wt, K, r1 - r0, N, K, true, nullptr);
   }

@@ -1,4 +1,4 @@
-// Internal: the AVX-512 linear micro-kernel (linear_avx512.cpp), chosen in dense.cpp.
+// Internal: the linear micro-kernels (linear_avx512.cpp, linear_avx2.cpp), chosen in dense.cpp.
 #pragma once
 
 #include <cstdint>
@@ -7,11 +7,15 @@ namespace matgat::detail {
 
 // Largest K·N the backward's stack copy of Wᵀ takes (64 KiB); larger layers use Eigen for dx
 // (dW and db alone, dx == nullptr, use the micro-kernel at any size: the obs layer, O up to 1288).
-constexpr int32_t kLinearAvx512MaxWeights = 16384;
+constexpr int32_t kLinearSimdMaxWeights = 16384;
 
 void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
                            int32_t r1);
 void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                             int32_t K, int32_t N, int32_t r0, int32_t r1);
+void linear_forward_avx2(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
+                         int32_t r1);
+void linear_backward_avx2(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
+                          int32_t N, int32_t r0, int32_t r1);
 
 }  // namespace matgat::detail

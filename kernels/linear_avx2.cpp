@@ -1,0 +1,176 @@
+// AVX2 + FMA GEMM micro-kernel for linear at our shapes (K, N ~ 64), the twin of linear_avx512.cpp
+// at 8 lanes: a register tile of R <= 6 rows x NV <= 2 8-float vectors (12 of the 16 ymm
+// registers accumulate, two hold the B row, one the broadcast A element). The three products of
+// linear use it with different strides:
+//   forward  y  = x·W + b      a(r, t) = x[r, t],   B row t = W[t, :]
+//   backward dx += dy·Wᵀ        a(r, t) = dy[r, t],  B row t = Wᵀ[t, :] (transposed into a stack tile)
+//   backward dW += xᵀ·dy        a(r, t) = x[t, r],   B row t = dy[t, :]  (rows in chunks kept in L2)
+// Each output element is accumulated over t in order, so results do not depend on the row split.
+// Versus Eigen's GEMM at these shapes there is no packing of either operand: W (16 KiB at 64 x 64)
+// and a tile's rows of x stay in L1 while the tile walks the 16-column strips.
+// No Eigen here (ODR rule); everything has internal linkage except the entry points.
+#include <immintrin.h>
+
+#include <cstdint>
+
+#include "kernels/linear_simd.h"
+
+namespace matgat::detail {
+namespace {
+
+constexpr int kMaxR = 6, kMaxNV = 2, kLanes = 8;
+
+// lanes [0, n) of a vector, n in [0, 8]
+alignas(32) constexpr int32_t kTailBits[16] = {-1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0};
+inline __m256i lane_mask(int32_t n) {
+  return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - (n < kLanes ? n : kLanes)));
+}
+
+// c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*8, the
+// last vector under a lane mask (the narrow layers: action logits, the value head)
+template <int R, int NV>
+void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb, int32_t T,
+          int32_t ncols, bool accumulate, const float* bias) {
+  const __m256i all = _mm256_set1_epi32(-1), last = lane_mask(ncols - (NV - 1) * kLanes);
+  __m256 acc[R][NV];
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) {
+      const __m256i m = v == NV - 1 ? last : all;
+      acc[r][v] = accumulate ? _mm256_maskload_ps(c + r * ldc + v * kLanes, m)
+                             : (bias ? _mm256_maskload_ps(bias + v * kLanes, m) : _mm256_setzero_ps());
+    }
+  for (int32_t t = 0; t < T; ++t) {
+    __m256 bv[NV];
+    for (int v = 0; v < NV; ++v) bv[v] = _mm256_maskload_ps(b + t * ldb + v * kLanes, v == NV - 1 ? last : all);
+    for (int r = 0; r < R; ++r) {
+      const __m256 av = _mm256_broadcast_ss(a + r * lda_r + t * lda_t);
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) _mm256_maskstore_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : all, acc[r][v]);
+}
+
+// The full 16-column tiles (R <= 6 rows, no masks) with their accumulators as named variables, so
+// GCC keeps all twelve in registers across the t loop. Rows r >= R are compiled out.
+#define MATGAT_ROW_ACC(r) __m256 c##r##0 = _mm256_setzero_ps(), c##r##1 = _mm256_setzero_ps()
+#define MATGAT_ROW_INIT(r)                                                              \
+  if constexpr (R > r) {                                                                \
+    if (accumulate) {                                                                   \
+      c##r##0 = _mm256_loadu_ps(c + r * ldc), c##r##1 = _mm256_loadu_ps(c + r * ldc + 8); \
+    } else if (bias) {                                                                  \
+      c##r##0 = _mm256_loadu_ps(bias), c##r##1 = _mm256_loadu_ps(bias + 8);             \
+    }                                                                                   \
+  }
+#define MATGAT_ROW_FMA(r)                                           \
+  if constexpr (R > r) {                                            \
+    const __m256 av = _mm256_broadcast_ss(a + r * lda_r + t * lda_t); \
+    c##r##0 = _mm256_fmadd_ps(av, b0, c##r##0);                     \
+    c##r##1 = _mm256_fmadd_ps(av, b1, c##r##1);                     \
+  }
+#define MATGAT_ROW_STORE(r) \
+  if constexpr (R > r) _mm256_storeu_ps(c + r * ldc, c##r##0), _mm256_storeu_ps(c + r * ldc + 8, c##r##1);
+
+template <int R>
+void tile_rx16(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+               int32_t T, int32_t, bool accumulate, const float* bias) {
+  MATGAT_ROW_ACC(0); MATGAT_ROW_ACC(1); MATGAT_ROW_ACC(2); MATGAT_ROW_ACC(3); MATGAT_ROW_ACC(4); MATGAT_ROW_ACC(5);
+  MATGAT_ROW_INIT(0) MATGAT_ROW_INIT(1) MATGAT_ROW_INIT(2) MATGAT_ROW_INIT(3) MATGAT_ROW_INIT(4) MATGAT_ROW_INIT(5)
+  for (int32_t t = 0; t < T; ++t) {
+    const __m256 b0 = _mm256_loadu_ps(b + t * ldb), b1 = _mm256_loadu_ps(b + t * ldb + 8);
+    MATGAT_ROW_FMA(0) MATGAT_ROW_FMA(1) MATGAT_ROW_FMA(2) MATGAT_ROW_FMA(3) MATGAT_ROW_FMA(4) MATGAT_ROW_FMA(5)
+  }
+  MATGAT_ROW_STORE(0) MATGAT_ROW_STORE(1) MATGAT_ROW_STORE(2) MATGAT_ROW_STORE(3) MATGAT_ROW_STORE(4)
+  MATGAT_ROW_STORE(5)
+}
+#undef MATGAT_ROW_ACC
+#undef MATGAT_ROW_INIT
+#undef MATGAT_ROW_FMA
+#undef MATGAT_ROW_STORE
+
+using TileFn = void (*)(float*, int64_t, const float*, int64_t, int64_t, const float*, int64_t, int32_t, int32_t, bool,
+                        const float*);
+
+template <int R>
+TileFn tile_of_height(int32_t ncols) {
+  if (ncols == kMaxNV * kLanes) return tile_rx16<R>;
+  return ncols > kLanes ? tile<R, 2> : tile<R, 1>;
+}
+TileFn tile_for(int r, int32_t ncols) {
+  switch (r) {
+    case 1: return tile_of_height<1>(ncols);
+    case 2: return tile_of_height<2>(ncols);
+    case 3: return tile_of_height<3>(ncols);
+    case 4: return tile_of_height<4>(ncols);
+    case 5: return tile_of_height<5>(ncols);
+    default: return tile_of_height<6>(ncols);
+  }
+}
+
+// C[rows, N] (op)= A·B over T steps: 6-row bands, each walking the 16-column strips (its rows of
+// A stay in L1 across the strips)
+void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+          int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
+  constexpr int32_t kStrip = kMaxNV * kLanes;
+  for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
+    const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
+    for (int32_t n0 = 0; n0 < N; n0 += kStrip) {
+      const int32_t ncols = N - n0 < kStrip ? N - n0 : kStrip;
+      tile_for(r, ncols)(c + r0 * ldc + n0, ldc, a + r0 * lda_r, lda_r, lda_t, b + n0, ldb, T, ncols, accumulate,
+                         bias ? bias + n0 : nullptr);
+    }
+  }
+}
+
+// dst[c * ldd + r] = src[r * lds + c] for an 8 x 8 block: 32-bit and 64-bit interleaves within the
+// 128-bit lanes, then the 128-bit halves exchanged
+void transpose_8x8(float* dst, int64_t ldd, const float* src, int64_t lds) {
+  __m256 r[8], t[8];
+  for (int i = 0; i < 8; ++i) r[i] = _mm256_loadu_ps(src + i * lds);
+  for (int i = 0; i < 8; i += 2) t[i] = _mm256_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm256_unpackhi_ps(r[i], r[i + 1]);
+  for (int i = 0; i < 8; i += 4) {
+    r[i] = _mm256_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm256_shuffle_ps(t[i], t[i + 2], 0xEE);
+    r[i + 2] = _mm256_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm256_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
+  }
+  for (int i = 0; i < 4; ++i) {
+    t[i] = _mm256_permute2f128_ps(r[i], r[i + 4], 0x20);
+    t[i + 4] = _mm256_permute2f128_ps(r[i], r[i + 4], 0x31);
+  }
+  for (int i = 0; i < 8; ++i) _mm256_storeu_ps(dst + i * ldd, t[i]);
+}
+
+// wt (N, K) = Wᵀ of W (K, N): whole 8 x 8 blocks in registers, the remainder strips per element
+void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
+  const int32_t K8 = K & ~7, N8 = N & ~7;
+  for (int32_t k0 = 0; k0 < K8; k0 += 8)
+    for (int32_t n0 = 0; n0 < N8; n0 += 8) transpose_8x8(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
+  for (int32_t k = 0; k < K; ++k)
+    for (int32_t n = k < K8 ? N8 : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
+}
+
+constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
+
+}  // namespace
+
+void linear_forward_avx2(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
+                         int32_t r1) {
+  gemm(y + int64_t(r0) * N, N, x + int64_t(r0) * K, K, 1, W, N, r1 - r0, K, N, false, b);
+}
+
+void linear_backward_avx2(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
+                          int32_t N, int32_t r0, int32_t r1) {
+  // Wᵀ (N, K) in a stack tile
+  alignas(32) float wt[kLinearSimdMaxWeights];
+  if (dx) transpose_weights(wt, W, K, N);
+  // a chunk's dx, then its dW and db while its rows of dy are still in L2
+  for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
+    const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
+    if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, true, nullptr);
+    if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
+    if (db)
+      for (int32_t t = t0; t < t0 + T; ++t)
+        for (int32_t n = 0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
+  }
+}
+
+}  // namespace matgat::detail
