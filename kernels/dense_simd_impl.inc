@@ -5,10 +5,10 @@
 //
 // Layernorm rows: a row of C floats is nv = ceil(C / kW) vectors, the last one under a lane mask
 // (loaded as zeros beyond C, stored masked) unless C is a multiple of kW, so there is no
-// per-element branch. The forward of rows up to 8 vectors (a template on nv) and the backward of
-// rows wider than 4 take kLnGroup rows at a time, interleaved (below); the backward of rows up to
-// 4 vectors keeps a row and the parameter gradients in registers; the forward of wider rows (e.g.
-// the 1288-wide observation) streams over the row from L1 in three passes.
+// per-element branch. The forward (a template on nv up to 8 vectors; wider rows, e.g. the 1288-wide
+// observation, in three passes over the row from L1) and the backward of rows wider than 4 vectors
+// take kLnGroup rows at a time, interleaved (below); the backward of rows up to 4 vectors keeps a
+// row and the parameter gradients in registers.
 
 // ---- layernorm ---------------------------------------------------------------------------
 
@@ -85,37 +85,56 @@ void ln_forward_reg(float* y, float* mean, float* rstd, const float* x, const fl
   for (; i < r1; ++i) ln_forward_rows<NV, 1>(y, mean, rstd, x, gamma, beta, C, last, i);
 }
 
-// forward over rows wider than the register path: sum, centred sum of squares, output
+// forward of G rows from row i, rows wider than the register path: sum, centred sum of squares,
+// output, each over the row from L1 (two accumulators per row)
+template <int G>
+void ln_forward_stream_rows(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
+                            int32_t C, LnRow r, int32_t i) {
+  const float inv_c = 1.f / float(C);
+  const float* xr[G];  // (G)(C)
+  V s0[G], s1[G], vm[G], vrs[G];
+  for (int g = 0; g < G; ++g) xr[g] = x + int64_t(i + g) * C, s0[g] = vzero(), s1[g] = vzero();
+  int v = 0;
+  for (; v + 2 < r.nv; v += 2)
+    for (int g = 0; g < G; ++g)
+      s0[g] = vadd(s0[g], vload(xr[g] + v * kW)), s1[g] = vadd(s1[g], vload(xr[g] + (v + 1) * kW));
+  for (; v < r.nv; ++v)
+    for (int g = 0; g < G; ++g) s0[g] = vadd(s0[g], ln_load(xr[g], v, r.nm, r.last));
+  float m[G];
+  for (int g = 0; g < G; ++g) m[g] = vhsum(vadd(s0[g], s1[g])) * inv_c, vm[g] = vset1(m[g]);
+  // the centred sums of squares reuse the accumulators
+  for (int g = 0; g < G; ++g) s0[g] = vzero(), s1[g] = vzero();
+  for (v = 0; v + 2 < r.nv; v += 2)
+    for (int g = 0; g < G; ++g) {
+      const V d0 = vsub(vload(xr[g] + v * kW), vm[g]), d1 = vsub(vload(xr[g] + (v + 1) * kW), vm[g]);
+      s0[g] = vfma(d0, d0, s0[g]), s1[g] = vfma(d1, d1, s1[g]);
+    }
+  for (; v < r.nv; ++v)
+    for (int g = 0; g < G; ++g) {
+      const V d = v + 1 < r.nm ? vsub(vload(xr[g] + v * kW), vm[g])
+                               : vkeep(vsub(vload_m(xr[g] + v * kW, r.last), vm[g]), r.last);
+      s0[g] = vfma(d, d, s0[g]);
+    }
+  for (int g = 0; g < G; ++g) {
+    const float rs = 1.f / fsqrt(vhsum(vadd(s0[g], s1[g])) * inv_c + kEps);
+    vrs[g] = vset1(rs), mean[i + g] = m[g], rstd[i + g] = rs;
+  }
+  // y = x̂·γ + β
+  for (v = 0; v < r.nv; ++v) {
+    const V gv = ln_load(gamma, v, r.nm, r.last), bv = ln_load(beta, v, r.nm, r.last);
+    for (int g = 0; g < G; ++g) {
+      const V xh = vmul(vsub(ln_load(xr[g], v, r.nm, r.last), vm[g]), vrs[g]);
+      ln_store(y + int64_t(i + g) * C, vfma(xh, gv, bv), v, r.nm, r.last);
+    }
+  }
+}
+
+// forward over rows wider than the register path: groups of kLnGroup, then single rows
 void ln_forward_stream(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
                        int32_t C, LnRow r, int32_t r0, int32_t r1) {
-  const float inv_c = 1.f / float(C);
-  for (int32_t i = r0; i < r1; ++i) {
-    const float* xi = x + int64_t(i) * C;  // (C)
-    V s0 = vzero(), s1 = vzero();
-    int v = 0;
-    for (; v + 2 < r.nv; v += 2) s0 = vadd(s0, vload(xi + v * kW)), s1 = vadd(s1, vload(xi + (v + 1) * kW));
-    for (; v < r.nv; ++v) s0 = vadd(s0, ln_load(xi, v, r.nm, r.last));
-    const float m = vhsum(vadd(s0, s1)) * inv_c;
-    const V vm = vset1(m);
-    V q0 = vzero(), q1 = vzero();
-    for (v = 0; v + 2 < r.nv; v += 2) {
-      const V d0 = vsub(vload(xi + v * kW), vm), d1 = vsub(vload(xi + (v + 1) * kW), vm);
-      q0 = vfma(d0, d0, q0), q1 = vfma(d1, d1, q1);
-    }
-    for (; v < r.nv; ++v) {
-      const V d = v + 1 < r.nm ? vsub(vload(xi + v * kW), vm) : vkeep(vsub(vload_m(xi + v * kW, r.last), vm), r.last);
-      q0 = vfma(d, d, q0);
-    }
-    const float rs = 1.f / fsqrt(vhsum(vadd(q0, q1)) * inv_c + kEps);
-    const V vrs = vset1(rs);
-    float* yi = y + int64_t(i) * C;  // (C)
-    for (v = 0; v < r.nv; ++v) {
-      const V xh = vmul(vsub(ln_load(xi, v, r.nm, r.last), vm), vrs);
-      ln_store(yi, vfma(xh, ln_load(gamma, v, r.nm, r.last), ln_load(beta, v, r.nm, r.last)), v, r.nm, r.last);
-    }
-    mean[i] = m;
-    rstd[i] = rs;
-  }
+  int32_t i = r0;
+  for (; i + kLnGroup <= r1; i += kLnGroup) ln_forward_stream_rows<kLnGroup>(y, mean, rstd, x, gamma, beta, C, r, i);
+  for (; i < r1; ++i) ln_forward_stream_rows<1>(y, mean, rstd, x, gamma, beta, C, r, i);
 }
 
 // The rows of one backward group: pointers, mean and rstd broadcast, and the two row reductions
