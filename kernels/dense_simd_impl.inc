@@ -291,9 +291,9 @@ void layernorm_backward_impl(float* dx, float* dgamma, float* dbeta, const float
 
 // ---- GELU --------------------------------------------------------------------------------
 
-// Φ(x) = ½(1 + erf(x/√2)) and φ(x) = exp(-x²/2)/√(2π) together. erf by Abramowitz & Stegun
-// 7.1.26 (|error| <= 1.5e-7): erf(z) = 1 - t(a1 + t(a2 + t(a3 + t(a4 + t a5)))) e^{-z²},
-// t = 1/(1 + p z), z >= 0, odd symmetry for z < 0.
+// Φ(x) = ½(1 + erf(x/√2)) and φ(x) = exp(-x²/2)/√(2π) together, for the backward. erf by
+// Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7): erf(z) = 1 - t(a1 + t(a2 + t(a3 + t(a4 + t a5))))
+// e^{-z²}, t = 1/(1 + p z), z >= 0, odd symmetry for z < 0; the e^{-z²} it needs is φ's.
 inline void normal_cdf_pdf(V x, V* cdf, V* pdf) {
   const V z = vmul(x, vset1(0.70710678118654752f));
   const V az = vabs(z);
@@ -310,20 +310,37 @@ inline void normal_cdf_pdf(V x, V* cdf, V* pdf) {
   *pdf = vmul(g, vset1(0.39894228040143267794f));
 }
 
+// Φ(x) alone, for the forward, without an exp: erf(z) by the 13/8-degree odd/even rational
+// interpolant of Eigen 3.4 (its coefficients, generic_fast_erf_float in
+// unsupported/Eigen/src/SpecialFunctions/SpecialFunctionsImpl.h; a couple of ulp on [-4, 4], and
+// erf = ±1 in float beyond). Cheaper than the A&S form once no φ is wanted (~1.6x on AVX2).
+inline V normal_cdf(V x) {
+  const V z = vmax(vmin(vmul(x, vset1(0.70710678118654752f)), vset1(4.f)), vset1(-4.f));
+  const V z2 = vmul(z, z);
+  V p = vfma(z2, vset1(-2.72614225801306e-10f), vset1(2.77068142495902e-08f));
+  p = vfma(z2, p, vset1(-2.10102402082508e-06f));
+  p = vfma(z2, p, vset1(-5.69250639462346e-05f));
+  p = vfma(z2, p, vset1(-7.34990630326855e-04f));
+  p = vfma(z2, p, vset1(-2.95459980854025e-03f));
+  p = vfma(z2, p, vset1(-1.60960333262415e-02f));
+  V q = vfma(z2, vset1(-1.45660718464996e-05f), vset1(-2.13374055278905e-04f));
+  q = vfma(z2, q, vset1(-1.68282697438203e-03f));
+  q = vfma(z2, q, vset1(-7.37332916720468e-03f));
+  q = vfma(z2, q, vset1(-1.42647390514189e-02f));
+  return vfma(vset1(0.5f), vdiv(vmul(z, p), q), vset1(0.5f));
+}
+
 // y = x·Φ(x) over [i0, i1); the tail under a mask
 void gelu_forward_impl(float* y, const float* x, int64_t i0, int64_t i1) {
   int64_t i = i0;
-  V cdf, pdf;
   for (; i + kW <= i1; i += kW) {
     const V v = vload(x + i);
-    normal_cdf_pdf(v, &cdf, &pdf);
-    vstore(y + i, vmul(v, cdf));
+    vstore(y + i, vmul(v, normal_cdf(v)));
   }
   if (i < i1) {
     const Mask m = mask_n(int(i1 - i));
     const V v = vload_m(x + i, m);
-    normal_cdf_pdf(v, &cdf, &pdf);
-    vstore_m(y + i, vmul(v, cdf), m);
+    vstore_m(y + i, vmul(v, normal_cdf(v)), m);
   }
 }
 

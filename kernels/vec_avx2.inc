@@ -17,6 +17,7 @@ inline V vsub(V a, V b) { return _mm256_sub_ps(a, b); }
 inline V vmul(V a, V b) { return _mm256_mul_ps(a, b); }
 inline V vdiv(V a, V b) { return _mm256_div_ps(a, b); }
 inline V vmax(V a, V b) { return _mm256_max_ps(a, b); }
+inline V vmin(V a, V b) { return _mm256_min_ps(a, b); }
 inline V vabs(V a) { return _mm256_andnot_ps(_mm256_set1_ps(-0.f), a); }
 inline V vcopysign(V a, V s) { return _mm256_or_ps(vabs(a), _mm256_and_ps(s, _mm256_set1_ps(-0.f))); }
 inline V vexp(V x) { return simd_avx2::exp_ps(x); }

@@ -18,6 +18,7 @@ inline V vsub(V a, V b) { return _mm512_sub_ps(a, b); }
 inline V vmul(V a, V b) { return _mm512_mul_ps(a, b); }
 inline V vdiv(V a, V b) { return _mm512_div_ps(a, b); }
 inline V vmax(V a, V b) { return _mm512_maskz_max_ps(kAllLanes, a, b); }
+inline V vmin(V a, V b) { return _mm512_maskz_min_ps(kAllLanes, a, b); }
 inline V vabs(V a) { return _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(a), _mm512_set1_epi32(0x7FFFFFFF))); }
 // sign bit of s onto |a|
 inline V vcopysign(V a, V s) {
