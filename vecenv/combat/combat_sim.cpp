@@ -71,7 +71,10 @@ struct CombatSim::Scratch {
   Buffer<PendingRay> pending[2], next[2];  // (kBlock * U) per scene (ground, walker)
   Buffer<float> dist, dist_n, dx_n, dy_n;  // (A, U) agent-unit distance, and distance, dx, dy over 9
   Buffer<float> hp_frac, sh_frac;    // (U + 8) hp / max, shield / max of the env being written
-  Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache, zero between uses
+  Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache
+  Buffer<float> zero_row;            // (obs_dim) all zero: a dead agent's observation
+  Buffer<int32_t> hot;               // (2 U + 4) offsets of the one-hot entries written into obs_row
+  int n_hot = 0;
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
   Buffer<float> sep_key;  // (U rounded up to 8) separation: layer of a living unit, -1 dead or padding
@@ -213,6 +216,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->hp_frac.resize(U_ + 8);  // + 8: unit_fractions' 8-wide tail
     s->sh_frac.resize(U_ + 8);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
+    s->zero_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
+    s->hot.resize(2 * U_ + 4);  // per unit row a type and a last-action one-hot; own row + agent id
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
@@ -1238,49 +1243,58 @@ void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t
 // ---- outputs (spec §4) -------------------------------------------------------------------------
 
 // The outputs of env e: every row is composed in the worker's cache and then copied out whole.
+// An observation row's writes cover every entry except the one-hots (type, last action, agent
+// id), whose entries vary between agents: those are listed as written and zeroed after the
+// copy, so the row is never cleared whole. A dead agent's observation is copied from zero_row.
 void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
   const size_t o = static_cast<size_t>(e) * U_;
   unit_fractions(s, e);
   agent_geometry(s, e);
   write_avail(s, e);
   const int O = obs_dim();
-  float* row = s.obs_row.data();  // (O) all zero between outputs
+  float* row = s.obs_row.data();  // (O) zero but for the entries every row write sets
   for (int i = 0; i < A_; ++i) {
-    if (unit_alive_[o + i]) {
-      if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
-      else write_obs_mat(s, e, i, row);
-    }
-    move_out(out.obs + (static_cast<size_t>(e) * A_ + i) * O, row, O);
+    float* dst = out.obs + (static_cast<size_t>(e) * A_ + i) * O;
     out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
+    if (!unit_alive_[o + i]) {
+      move_out(dst, s.zero_row.data(), O, false);
+      continue;
+    }
+    if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
+    else write_obs_mat(s, e, i, row);
+    move_out(dst, row, O, false);
+    for (int k = 0; k < s.n_hot; ++k) row[s.hot[k]] = 0;
+    s.n_hot = 0;
   }
   if (out.avail)
     std::memcpy(out.avail + static_cast<size_t>(e) * A_ * K_, &agent_avail_[static_cast<size_t>(e) * A_ * K_],
                 static_cast<size_t>(A_) * K_);
   if (out.state) {
     write_state(e, s.state_row.data());
-    move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim);
+    move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim, true);
   }
   if (out.graph.row_ptr) write_graph_bits(s, e);
 }
 
-// n floats of the composed row to dst, zeroing the row behind for the next output (rows start
-// zero); 32-byte streaming stores when the outputs exceed the caches.
-void CombatSim::move_out(float* dst, float* row, int n) const {
+// n floats of the composed row to dst, and with `clear` the row zeroed behind for the next
+// output (the state row: its writes skip dead units); 32-byte streaming stores when the outputs
+// exceed the caches.
+void CombatSim::move_out(float* dst, float* row, int n, bool clear) const {
   const __m256 zero = _mm256_setzero_ps();
   int k = 0;
   if (stream_outputs_) {
-    for (; k < n && (reinterpret_cast<uintptr_t>(dst + k) & 31u) != 0; ++k) dst[k] = row[k], row[k] = 0;
+    for (; k < n && (reinterpret_cast<uintptr_t>(dst + k) & 31u) != 0; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
     for (; k + 8 <= n; k += 8) {
       _mm256_stream_ps(dst + k, _mm256_loadu_ps(row + k));
-      _mm256_storeu_ps(row + k, zero);
+      if (clear) _mm256_storeu_ps(row + k, zero);
     }
   } else {
     for (; k + 8 <= n; k += 8) {
       _mm256_storeu_ps(dst + k, _mm256_loadu_ps(row + k));
-      _mm256_storeu_ps(row + k, zero);
+      if (clear) _mm256_storeu_ps(row + k, zero);
     }
   }
-  for (; k < n; ++k) dst[k] = row[k], row[k] = 0;
+  for (; k < n; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
 }
 
 // hp / max and shield / max of every unit of env e (U), divided once for all observers.
@@ -1349,13 +1363,25 @@ void CombatSim::write_avail(Scratch& s, int e) {
 }
 
 namespace {
-// v where the mask is all ones, +0 where it is zero (rows start zero, so writing +0 is no change)
+// v where the mask is all ones, +0 where it is zero
 float keep(float v, uint32_t m) { return std::bit_cast<float>(std::bit_cast<uint32_t>(v) & m); }
+
+// The one-hot entries written into an observation row (offsets from row), for zeroing after it
+// is copied out; every other entry of a row is written by every row write.
+struct HotList {
+  float* row;
+  int32_t* at;
+  int n;
+  void set(float* p, float v) {
+    *p = v;
+    at[n++] = static_cast<int32_t>(p - row);
+  }
+};
 
 // One unit's row: [lead, dist/9, dx/9, dy/9, hp/max, (shield/max), (type one-hot)], written
 // whole (m = ~0u) or as zeros (m = 0: the unit is dead or out of sight) without a branch.
-float* unit_row(float* p, uint32_t m, float lead, float dn, float dxn, float dyn, float hp_frac, int shield_bits,
-                float sh_frac, int utb, int type_id) {
+float* unit_row(HotList& hot, float* p, uint32_t m, float lead, float dn, float dxn, float dyn, float hp_frac,
+                int shield_bits, float sh_frac, int utb, int type_id) {
   p[0] = keep(lead, m);
   p[1] = keep(dn, m);
   p[2] = keep(dxn, m);
@@ -1363,15 +1389,16 @@ float* unit_row(float* p, uint32_t m, float lead, float dn, float dxn, float dyn
   p[4] = keep(hp_frac, m);
   p += 5;
   if (shield_bits) *p++ = keep(sh_frac, m);
-  if (utb) p[type_id] = keep(1.0f, m);
+  if (utb) hot.set(p + type_id, keep(1.0f, m));
   return p + utb;
 }
 // all ones when unit u of the env is alive and strictly within sight (distance d)
 uint32_t seen_mask(uint8_t alive, float d) { return (alive != 0) & (d < kSightRange) ? ~0u : 0u; }
 }  // namespace
 
-void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const {
+void CombatSim::write_obs_smac(Scratch& s, int e, int i, float* ob) const {
   const size_t o = static_cast<size_t>(e) * U_;
+  HotList hot{ob, s.hot.data(), 0};
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
   const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
   const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
@@ -1380,22 +1407,24 @@ void CombatSim::write_obs_smac(const Scratch& s, int e, int i, float* ob) const 
   float* p = ob + 4;
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
-    unit_row(p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb,
-             map_.slot_type_id[u]);
+    unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
+             map_.utb, map_.slot_type_id[u]);
   }
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
-    unit_row(p, seen_mask(unit_alive_[o + j], d[j]), 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb,
+    unit_row(hot, p, seen_mask(unit_alive_[o + j], d[j]), 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb,
              map_.slot_type_id[j]);
     p += aw;
   }
   p[0] = hp[i];
   if (map_.sh_a) p[1] = sh[i];
-  if (map_.utb) p[1 + map_.sh_a + map_.slot_type_id[i]] = 1;
+  if (map_.utb) hot.set(p + 1 + map_.sh_a + map_.slot_type_id[i], 1);
+  s.n_hot = hot.n;
 }
 
-void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
+void CombatSim::write_obs_mat(Scratch& s, int e, int i, float* ob) const {
   const size_t o = static_cast<size_t>(e) * U_;
+  HotList hot{ob, s.hot.data(), 0};
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
   const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
   const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
@@ -1405,20 +1434,21 @@ void CombatSim::write_obs_mat(const Scratch& s, int e, int i, float* ob) const {
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
     const uint32_t m = seen_mask(unit_alive_[o + j], d[j]);
-    float* q = unit_row(p, m, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
-    if (last[j] >= 0) q[last[j]] = keep(1.0f, m);
+    float* q = unit_row(hot, p, m, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
+    if (last[j] >= 0) hot.set(q + last[j], keep(1.0f, m));
     p += aw;
   }
   for (int k = 0; k < N_; ++k, p += ew) {
     const int u = A_ + k;
-    unit_row(p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u], map_.utb,
-             map_.slot_type_id[u]);
+    unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
+             map_.utb, map_.slot_type_id[u]);
   }
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
   p += 4;
-  float* q = unit_row(p, ~0u, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);
-  if (last[i] >= 0) q[last[i]] = 1;
-  q[K_ + i] = 1;  // agent id one-hot
+  float* q = unit_row(hot, p, ~0u, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);
+  if (last[i] >= 0) hot.set(q + last[i], 1);
+  hot.set(q + K_ + i, 1);  // agent id one-hot
+  s.n_hot = hot.n;
 }
 
 void CombatSim::write_state(int e, float* st) const {

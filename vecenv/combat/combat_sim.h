@@ -112,12 +112,12 @@ class CombatSim {
   void regenerate(int b0, int b1);
   void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
   void write_outputs(Scratch& s, int e, const StepOut& out);
-  void move_out(float* dst, float* row, int n) const;
+  void move_out(float* dst, float* row, int n, bool clear) const;
   void unit_fractions(Scratch& s, int e);
   void agent_geometry(Scratch& s, int e);
   void write_avail(Scratch& s, int e);
-  void write_obs_smac(const Scratch& s, int e, int i, float* o) const;
-  void write_obs_mat(const Scratch& s, int e, int i, float* o) const;
+  void write_obs_smac(Scratch& s, int e, int i, float* o) const;
+  void write_obs_mat(Scratch& s, int e, int i, float* o) const;
   void write_state(int e, float* st) const;
   void write_graph_bits(Scratch& s, int e);
   void write_graph(const StepOut& out);
