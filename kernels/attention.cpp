@@ -4,9 +4,11 @@
 // (q/k/v rows of width C, head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
 // MATGAT_SIMD=scalar, take the reference loops. The decode step (O(i·C) per call, the cost
-// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64; on AVX2 it
-// scores its query against the cached keys 8 lanes at a time, takes softmax_row over them and
-// accumulates the weighted values; beyond kMaxFastL positions, the reference's online softmax.
+// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64; on AVX2
+// attention_avx2.cpp's (sample, head) units in lockstep when D is whole 8-lane vectors, else
+// (D = 7, 17) it scores its query against the cached keys 8 lanes at a time, takes softmax_row
+// over them and accumulates the weighted values; beyond kMaxFastL positions, the reference's
+// online softmax.
 #include "kernels/attention.h"
 
 #include <Eigen/Core>
@@ -84,45 +86,6 @@ void axpy_d(float* o, float w, const float* v, int32_t D) {
   for (; d < D; ++d) o[d] += w * v[d];
 }
 
-// hsum8 of four vectors in the lanes of one: the same pairwise order, by two hadds and a half sum
-inline __m128 hsum8_x4(__m256 a, __m256 b, __m256 c, __m256 d) {
-  const __m256 t = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
-  return _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1));
-}
-
-// One (sample, head) of the AVX2 decode step for D = 8·NV: the loop below in attention_decode_step
-// with four keys' scores reduced together and the weighted values in NV registers (the same
-// operations in the same order, so the results are those of the memory form bit for bit).
-template <int NV>
-void decode_head(float* o, float* p, const float* qh, const float* kh, const float* vh, int32_t n, int32_t C,
-                 float scale) {
-  constexpr int32_t D = 8 * NV;
-  const __m128 vscale = _mm_set1_ps(scale);
-  for (int32_t j = 0; j < n; j += 4) {
-    __m256 s[4];
-    for (int32_t k = 0; k < 4; ++k)
-      s[k] = j + k < n ? dot_d_vec(qh, kh + int64_t(j + k) * C, D) : _mm256_setzero_ps();
-    _mm_storeu_ps(p + j, _mm_mul_ps(hsum8_x4(s[0], s[1], s[2], s[3]), vscale));  // p has 3 floats of room
-  }
-  softmax_row(p, n, n);
-  __m256 acc[NV];
-  for (int v = 0; v < NV; ++v) acc[v] = _mm256_setzero_ps();
-  for (int32_t j = 0; j < n; ++j) {
-    const __m256 w = _mm256_set1_ps(p[j]);
-    const float* x = vh + int64_t(j) * C;  // (D)
-    for (int v = 0; v < NV; ++v) acc[v] = _mm256_fmadd_ps(w, _mm256_loadu_ps(x + 8 * v), acc[v]);
-  }
-  for (int v = 0; v < NV; ++v) _mm256_storeu_ps(o + 8 * v, acc[v]);
-}
-
-using DecodeHeadFn = void (*)(float*, float*, const float*, const float*, const float*, int32_t, int32_t, float);
-// decode_head<D / 8> when D is 8..64 and a multiple of 8, else nullptr
-DecodeHeadFn decode_head_for(int32_t D) {
-  static constexpr DecodeHeadFn fns[8] = {decode_head<1>, decode_head<2>, decode_head<3>, decode_head<4>,
-                                          decode_head<5>, decode_head<6>, decode_head<7>, decode_head<8>};
-  return D % 8 == 0 && D >= 8 && D <= 64 ? fns[D / 8 - 1] : nullptr;
-}
-
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
 // the AVX2 register-tile path (kernels/attention_avx2.cpp)
 bool use_avx2_tile(int32_t L, int32_t H, int32_t D) {
@@ -198,16 +161,11 @@ void attention_decode_step(float* out_i, const float* q_i, const float* k_cache,
   if (use_avx512(L, D)) return detail::attention_decode_step_avx512(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
   const int32_t n = i + 1;  // keys 0..i
   if (!use_fast(n)) return ref::attention_decode_step(out_i, q_i, k_cache, v_cache, B, L, H, D, i, b0, b1);
+  if (active_simd() == SimdLevel::Avx2 && detail::attention_decode_avx2_shape(i, D))
+    return detail::attention_decode_step_avx2(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
-  alignas(32) float p[kMaxFastL + 4];  // (n) attention weights of query i
-  if (const DecodeHeadFn head = decode_head_for(D)) {
-    for (int32_t b = b0; b < b1; ++b)
-      for (int32_t h = 0; h < H; ++h)
-        head(out_i + int64_t(b) * C + h * D, p, q_i + int64_t(b) * C + h * D, k_cache + int64_t(b) * L * C + h * D,
-             v_cache + int64_t(b) * L * C + h * D, n, C, scale);
-    return;
-  }
+  alignas(32) float p[kMaxFastL];  // (n) attention weights of query i
   for (int32_t b = b0; b < b1; ++b)
     for (int32_t h = 0; h < H; ++h) {
       const float* qh = q_i + int64_t(b) * C + h * D;               // (D)

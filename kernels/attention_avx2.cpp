@@ -328,7 +328,130 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
       weighted_rows4(dq, i0, L, C, D, 0, causal ? std::min(i0 + kR, L) : L, ds + i0 * kRow, 1, kRow, S, k, true);
 }
 
+// ---- the decode step: the query of position i against cached keys / values 0..i ----
+// Units are (sample, head) pairs, decoded U at a time in lockstep (U·NV <= 8 accumulators), so
+// the short dependent chains of one head (its n-key softmax, its n FMAs per value vector) overlap
+// those of the others: at H = 4 one head alone was latency-bound (perf: the value FMA chain 30%,
+// a scalar max / exp-tail / normalise softmax 43%). The softmax is whole vectors with lanes past
+// n selected away; the values are weighted by exp(s - max) and divided by the sum at the end,
+// as in the reference. A unit's operations do not depend on its group, so results do not depend
+// on [b0, b1).
+
+// hsum of four vectors in the lanes of one (pairwise: two hadds, then the halves)
+inline __m128 vhsum_x4(V a, V b, V c, V d) {
+  const V t = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+  return _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps(t, 1));
+}
+
+// Σ_d x[d]·y[d] over D = 8·NV floats before the horizontal sum: two FMA chains
+template <int NV>
+inline V dot_vec(const float* x, const float* y) {
+  V a = vmul(vload(x), vload(y)), b = NV > 1 ? vmul(vload(x + kW), vload(y + kW)) : vzero();
+  for (int t = 2; t < NV; ++t) {
+    if (t % 2 == 0) a = vfma(vload(x + t * kW), vload(y + t * kW), a);
+    else b = vfma(vload(x + t * kW), vload(y + t * kW), b);
+  }
+  return vadd(a, b);
+}
+
+struct DecodeUnit {
+  float* o;        // (D) output row of the head
+  const float* q;  // (D) query
+  const float* k;  // (n, D) cached keys, row stride C
+  const float* v;  // (n, D) cached values, row stride C
+};
+
+template <int NV, int U>
+void decode_units(const DecodeUnit* u, int32_t n, int32_t C, float scale) {
+  alignas(32) float p[U][kAttnMaxL + kW];  // (U, n) scores, then exp(s - max), whole vectors
+  const int nv = vectors_for(n);
+  // scores, four keys per hsum tree (keys past n score 0 and are selected away below)
+  for (int x = 0; x < U; ++x) vstore(p[x] + (nv - 1) * kW, vzero());
+  const __m128 vs = _mm_set1_ps(scale);
+  for (int32_t j = 0; j < n; j += 4)
+    for (int x = 0; x < U; ++x) {
+      V d[4];
+      for (int m = 0; m < 4; ++m) d[m] = j + m < n ? dot_vec<NV>(u[x].q, u[x].k + int64_t(j + m) * C) : vzero();
+      _mm_storeu_ps(p[x] + j, _mm_mul_ps(vhsum_x4(d[0], d[1], d[2], d[3]), vs));
+    }
+  // softmax numerators and sums over the whole vectors
+  const V ninf = vset1(-INFINITY), nf = vset1(float(n));
+  V mx[U], sum[U];
+  for (int x = 0; x < U; ++x) mx[x] = ninf, sum[x] = vzero();
+  for (int t = 0; t < nv; ++t) {
+    const V live = _mm256_cmp_ps(vadd(_mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), vset1(float(t * kW))), nf, _CMP_LT_OQ);
+    for (int x = 0; x < U; ++x) mx[x] = vmax(mx[x], _mm256_blendv_ps(ninf, vload(p[x] + t * kW), live));
+  }
+  for (int x = 0; x < U; ++x) mx[x] = vset1(vhmax(mx[x]));
+  for (int t = 0; t < nv; ++t) {
+    const V live = _mm256_cmp_ps(vadd(_mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), vset1(float(t * kW))), nf, _CMP_LT_OQ);
+    for (int x = 0; x < U; ++x) {
+      const V e = _mm256_and_ps(vexp(vsub(vload(p[x] + t * kW), mx[x])), live);
+      vstore(p[x] + t * kW, e);
+      sum[x] = vadd(sum[x], e);
+    }
+  }
+  // o = Σ_j e_j v_j / Σ_j e_j
+  V acc[U][NV];
+  for (int x = 0; x < U; ++x)
+    for (int t = 0; t < NV; ++t) acc[x][t] = vzero();
+  for (int32_t j = 0; j < n; ++j)
+    for (int x = 0; x < U; ++x) {
+      const V w = vset1(p[x][j]);
+      const float* vj = u[x].v + int64_t(j) * C;  // (D)
+      for (int t = 0; t < NV; ++t) acc[x][t] = vfma(w, vload(vj + t * kW), acc[x][t]);
+    }
+  for (int x = 0; x < U; ++x) {
+    const V inv = vset1(1.f / vhsum(sum[x]));
+    for (int t = 0; t < NV; ++t) vstore(u[x].o + t * kW, vmul(acc[x][t], inv));
+  }
+}
+
+// every (sample, head) of [b0, b1) in groups of U, the rest one at a time
+template <int NV>
+void decode_all(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L, int32_t H,
+                int32_t i, int32_t b0, int32_t b1) {
+  constexpr int U = NV <= 2 ? 4 : NV <= 4 ? 2 : 1;
+  constexpr int32_t D = NV * kW;
+  const int32_t C = H * D, n = i + 1;
+  const float scale = 1.f / std::sqrt(float(D));
+  const int64_t units = int64_t(b1 - b0) * H;
+  auto unit = [&](int64_t x) {
+    const int32_t b = b0 + int32_t(x / H), h = int32_t(x % H);
+    const int64_t kv = int64_t(b) * L * C + h * D;
+    return DecodeUnit{out_i + int64_t(b) * C + h * D, q_i + int64_t(b) * C + h * D, k_cache + kv, v_cache + kv};
+  };
+  int64_t x = 0;
+  for (; x + U <= units; x += U) {
+    DecodeUnit g[U];
+    for (int m = 0; m < U; ++m) g[m] = unit(x + m);
+    decode_units<NV, U>(g, n, C, scale);
+  }
+  for (; x < units; ++x) {
+    const DecodeUnit g = unit(x);
+    decode_units<NV, 1>(&g, n, C, scale);
+  }
+}
+
 }  // namespace
+
+bool attention_decode_avx2_shape(int32_t i, int32_t D) {
+  return i >= 0 && i < kAttnMaxL && D % kW == 0 && D >= kW && D <= kAttnMaxD;
+}
+
+void attention_decode_step_avx2(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L,
+                                int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
+  switch (D / kW) {
+    case 1: return decode_all<1>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 2: return decode_all<2>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 3: return decode_all<3>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 4: return decode_all<4>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 5: return decode_all<5>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 6: return decode_all<6>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    case 7: return decode_all<7>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+    default: return decode_all<8>(out_i, q_i, k_cache, v_cache, L, H, i, b0, b1);
+  }
+}
 
 bool attention_avx2_tile_shape(int32_t L, int32_t H, int32_t D) {
   return L >= 1 && L <= kAttnMaxL && D % kW == 0 && D >= kW && H >= 1 && H <= kMaxH && H * D <= kAttnMaxD;

@@ -23,6 +23,11 @@ void attention_forward_avx2(float* out, float* att, const float* q, const float*
 void attention_backward_avx2(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                              const float* k, const float* v, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0,
                              int32_t b1);
+// attention_decode_step on AVX2 (kernels/attention_avx2.cpp) for positions i < kAttnMaxL and head
+// widths D of whole 8-lane vectors up to kAttnMaxD, any H
+bool attention_decode_avx2_shape(int32_t i, int32_t D);
+void attention_decode_step_avx2(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L,
+                                int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);
 // attention_decode_step for L <= kAttnMaxL, D <= kAttnMaxD (kernels/attention_decode_avx512.cpp)
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);
