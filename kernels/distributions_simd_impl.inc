@@ -26,6 +26,23 @@ inline int lanes(const Row& r, int v) { return v + 1 < r.nv ? kW : r.tail; }
 inline Mask avail_lanes(const uint8_t* mrow, const Row& r, int v) {
   return mrow ? mask_bytes(mrow + v * kW, lanes(r, v)) : mask_n(lanes(r, v));
 }
+// Vector v of a row in memory: whole vectors with plain loads and stores, only a last vector the
+// row ends inside under the tail mask (an AVX2 masked store costs ~12 cycles on Zen 1). Lanes a
+// row does not have available are selected away after the load, or keep their old value by a
+// select before the store, never skipped by the memory access. NV = 0: the width is r.nv.
+template <int NV = 0>
+inline bool whole(const Row& r, int v) { return v + 1 < (NV ? NV : r.nv) || r.tail == kW; }
+template <int NV = 0>
+inline V row_load(const float* p, const Row& r, int v) {
+  return whole<NV>(r, v) ? vload(p + v * kW) : vload_n(p + v * kW, r.tail);
+}
+template <int NV = 0>
+inline void row_store(float* p, V x, const Row& r, int v) {
+  if (whole<NV>(r, v))
+    vstore(p + v * kW, x);
+  else
+    vstore_n(p + v * kW, x, r.tail);
+}
 
 // log-sum-exp of the available entries of z (K); e (K) receives exp(z - max) (0 where
 // unavailable or beyond K is not written). Returns -inf when nothing is available.
@@ -33,7 +50,7 @@ inline float row_lse(float* e, const float* z, const uint8_t* mrow, const Row& r
   V vmx = vset1(-INFINITY);
   for (int v = 0; v < r.nv; ++v) {
     const Mask a = avail_lanes(mrow, r, v);
-    vmx = vmax(vmx, vselect(a, vload_m(z + v * kW, a), vset1(-INFINITY)));
+    vmx = vmax(vmx, vselect(a, row_load(z, r, v), vset1(-INFINITY)));
   }
   const float m = vhmax(vmx);
   if (m == -INFINITY) return m;
@@ -41,8 +58,8 @@ inline float row_lse(float* e, const float* z, const uint8_t* mrow, const Row& r
   V vs = vzero();
   for (int v = 0; v < r.nv; ++v) {
     const Mask a = avail_lanes(mrow, r, v);
-    const V x = vkeep(vexp(vsub(vload_m(z + v * kW, a), vm)), a);
-    vstore_m(e + v * kW, x, mask_n(lanes(r, v)));
+    const V x = vkeep(vexp(vsub(row_load(z, r, v), vm)), a);
+    row_store(e, x, r, v);
     vs = vadd(vs, x);
   }
   return m + logf(vhsum(vs));
@@ -58,7 +75,7 @@ void softmax_forward_by_row(float* p, const float* z, const uint8_t* mask, int32
     const V vl = vset1(lse);
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
-      vstore_m(p + o + v * kW, vkeep(vexp(vsub(vload_m(z + o + v * kW, a), vl)), a), mask_n(lanes(r, v)));
+      row_store(p + o, vkeep(vexp(vsub(row_load(z + o, r, v), vl)), a), r, v);
     }
   }
 }
@@ -68,16 +85,10 @@ void softmax_backward_by_row(float* dz, const float* dp, const float* p, int32_t
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
     V vd = vzero();
-    for (int v = 0; v < r.nv; ++v) {
-      const Mask t = mask_n(lanes(r, v));
-      vd = vfma(vload_m(p + o + v * kW, t), vload_m(dp + o + v * kW, t), vd);
-    }
+    for (int v = 0; v < r.nv; ++v) vd = vfma(row_load(p + o, r, v), row_load(dp + o, r, v), vd);
     const V dot = vset1(vhsum(vd));
-    for (int v = 0; v < r.nv; ++v) {
-      const Mask t = mask_n(lanes(r, v));
-      const V pv = vload_m(p + o + v * kW, t);
-      vstore_m(dz + o + v * kW, vfma(pv, vsub(vload_m(dp + o + v * kW, t), dot), vload_m(dz + o + v * kW, t)), t);
-    }
+    for (int v = 0; v < r.nv; ++v)
+      row_store(dz + o, vfma(row_load(p + o, r, v), vsub(row_load(dp + o, r, v), dot), row_load(dz + o, r, v)), r, v);
   }
 }
 
@@ -90,7 +101,7 @@ void log_softmax_forward_by_row(float* logp, const float* z, const uint8_t* mask
     const V vl = vset1(lse), masked = vset1(kMaskedLogit);
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = avail_lanes(mrow, r, v);
-      vstore_m(logp + o + v * kW, vselect(a, vsub(vload_m(z + o + v * kW, a), vl), masked), mask_n(lanes(r, v)));
+      row_store(logp + o, vselect(a, vsub(row_load(z + o, r, v), vl), masked), r, v);
     }
   }
 }
@@ -102,12 +113,13 @@ void log_softmax_backward_by_row(float* dz, const float* dlogp, const float* log
     const int64_t o = int64_t(i) * K;
     const uint8_t* mrow = mask ? mask + o : nullptr;
     V vs = vzero();
-    for (int v = 0; v < r.nv; ++v) vs = vadd(vs, vload_m(dlogp + o + v * kW, avail_lanes(mrow, r, v)));
+    for (int v = 0; v < r.nv; ++v) vs = vadd(vs, vkeep(row_load(dlogp + o, r, v), avail_lanes(mrow, r, v)));
     const V sum = vset1(vhsum(vs));
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = avail_lanes(mrow, r, v);
-      const V g = vfnma(vexp(vload_m(logp + o + v * kW, a)), sum, vload_m(dlogp + o + v * kW, a));
-      vstore_m(dz + o + v * kW, vadd(vload_m(dz + o + v * kW, a), g), a);
+      const V g = vfnma(vexp(row_load(logp + o, r, v)), sum, row_load(dlogp + o, r, v));
+      const V d = row_load(dz + o, r, v);
+      row_store(dz + o, vselect(a, vadd(d, g), d), r, v);
     }
   }
 }
@@ -124,10 +136,10 @@ void categorical_forward_by_row(float* logp_a, float* entropy, float* probs, con
     V vh = vzero();
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
-      const V lp = vsub(vload_m(z + o + v * kW, a), vl);
+      const V lp = vsub(row_load(z + o, r, v), vl);
       const V p = vkeep(vexp(lp), a);
       vh = vfma(p, vkeep(lp, a), vh);
-      vstore_m(probs + o + v * kW, p, mask_n(lanes(r, v)));
+      row_store(probs + o, p, r, v);
     }
     if (entropy) entropy[i] = -vhsum(vh);
     if (logp_a) {
@@ -196,7 +208,7 @@ inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, cons
     mx[s] = vset1(-INFINITY);
     for (int v = 0; v < NV; ++v) {
       G.a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
-      G.x[s][v] = vselect(G.a[s][v], vload_m(z + gr.o[s] + v * kW, G.a[s][v]), vset1(-INFINITY));
+      G.x[s][v] = vselect(G.a[s][v], row_load<NV>(z + gr.o[s], r, v), vset1(-INFINITY));
       mx[s] = vmax(mx[s], G.x[s][v]);
     }
   }
@@ -234,7 +246,7 @@ void softmax_forward_groups(float* p, const float* z, const uint8_t* mask, const
     for (int s = 0; s < gr.n; ++s) {
       const V vi = vbroadcast_lane(G.inv, s);
       for (int v = 0; v < NV; ++v)
-        vstore_m(p + gr.o[s] + v * kW, vkeep(vmul(G.e[s][v], vi), G.a[s][v]), mask_n(lanes_nv<NV>(r, v)));
+        row_store<NV>(p + gr.o[s], vkeep(vmul(G.e[s][v], vi), G.a[s][v]), r, v);
     }
   }
 }
@@ -253,7 +265,7 @@ void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask
     for (int s = 0; s < gr.n; ++s) {
       const V vl = vbroadcast_lane(G.lsum, s);
       for (int v = 0; v < NV; ++v)
-        vstore_m(logp + gr.o[s] + v * kW, vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), mask_n(lanes_nv<NV>(r, v)));
+        row_store<NV>(logp + gr.o[s], vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), r, v);
     }
   }
 }
@@ -276,7 +288,7 @@ void categorical_forward_groups(float* logp_a, float* entropy, float* probs, con
       for (int v = 0; v < NV; ++v) {
         const V pv = vkeep(vmul(G.e[s][v], vi), G.a[s][v]);
         vh[s] = vfma(pv, vkeep(vsub(G.x[s][v], vl), G.a[s][v]), vh[s]);
-        if (s < gr.n) vstore_m(probs + gr.o[s] + v * kW, pv, mask_n(lanes_nv<NV>(r, v)));
+        if (s < gr.n) row_store<NV>(probs + gr.o[s], pv, r, v);
       }
     }
     const V h = vhsum4_v(vh[0], vh[1], vh[2], vh[3]);
@@ -303,20 +315,16 @@ void softmax_backward_groups(float* dz, const float* dp, const float* p, const R
     for (int s = 0; s < kGroupRows; ++s) {
       vd[s] = vzero();
       for (int v = 0; v < NV; ++v) {
-        const Mask t = mask_n(lanes_nv<NV>(r, v));
-        pv[s][v] = vload_m(p + gr.o[s] + v * kW, t);
-        dv[s][v] = vload_m(dp + gr.o[s] + v * kW, t);
+        pv[s][v] = row_load<NV>(p + gr.o[s], r, v);
+        dv[s][v] = row_load<NV>(dp + gr.o[s], r, v);
         vd[s] = vfma(pv[s][v], dv[s][v], vd[s]);
       }
     }
     const V dot = vhsum4_v(vd[0], vd[1], vd[2], vd[3]);
     for (int s = 0; s < gr.n; ++s) {
       const V vdot = vbroadcast_lane(dot, s);
-      for (int v = 0; v < NV; ++v) {
-        const Mask t = mask_n(lanes_nv<NV>(r, v));
-        float* d = dz + gr.o[s] + v * kW;
-        vstore_m(d, vfma(pv[s][v], vsub(dv[s][v], vdot), vload_m(d, t)), t);
-      }
+      for (int v = 0; v < NV; ++v)
+        row_store<NV>(dz + gr.o[s], vfma(pv[s][v], vsub(dv[s][v], vdot), row_load<NV>(dz + gr.o[s], r, v)), r, v);
     }
   }
 }
@@ -338,7 +346,7 @@ void log_softmax_backward_groups(float* dz, const float* dlogp, const float* log
       vs[s] = vzero();
       for (int v = 0; v < NV; ++v) {
         a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
-        g[s][v] = vload_m(dlogp + gr.o[s] + v * kW, a[s][v]);
+        g[s][v] = vkeep(row_load<NV>(dlogp + gr.o[s], r, v), a[s][v]);
         vs[s] = vadd(vs[s], g[s][v]);
       }
     }
@@ -346,9 +354,9 @@ void log_softmax_backward_groups(float* dz, const float* dlogp, const float* log
     for (int s = 0; s < gr.n; ++s) {
       const V vsum = vbroadcast_lane(sum, s);
       for (int v = 0; v < NV; ++v) {
-        float* d = dz + gr.o[s] + v * kW;
-        const V gv = vfnma(vexp(vload_m(logp + gr.o[s] + v * kW, a[s][v])), vsum, g[s][v]);
-        vstore_m(d, vadd(vload_m(d, a[s][v]), gv), a[s][v]);
+        const V gv = vfnma(vexp(row_load<NV>(logp + gr.o[s], r, v)), vsum, g[s][v]);
+        const V d = row_load<NV>(dz + gr.o[s], r, v);
+        row_store<NV>(dz + gr.o[s], vselect(a[s][v], vadd(d, gv), d), r, v);
       }
     }
   }
@@ -416,13 +424,12 @@ void categorical_backward_rows(float* dz, const float* dlogp_a, const float* den
     const int act = actions ? actions[i] : -1;  // (no action: no onehot lane)
     const V vga = vset1(ga), vgh = vset1(gh), vH = vset1(entropy ? entropy[i] : 0.f);
     for (int v = 0; v < nv; ++v) {
-      const Mask t = mask_n(lanes_nv<NV>(r, v));
-      const V p = vload_m(probs + o + v * kW, t);
+      const V p = row_load<NV>(probs + o, r, v);
       const Mask pos = vgt(p, vzero());
       const V lg = vlog(vselect(pos, p, vset1(1.f)));
       const V g = vmul(p, vfma(vgh, vadd(lg, vH), vga));  // p·(ga + gh·(log p + H))
       const V d = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
-      vstore_m(dz + o + v * kW, vadd(vload_m(dz + o + v * kW, t), vkeep(d, pos)), t);
+      row_store<NV>(dz + o, vadd(row_load<NV>(dz + o, r, v), vkeep(d, pos)), r, v);
     }
   }
 }

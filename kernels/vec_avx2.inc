@@ -74,7 +74,10 @@ inline Mask lane_eq(int j) {
 // lanes k < n whose byte p[k] is non-zero (a uint8 availability mask); bytes >= n are not read
 inline Mask mask_bytes(const uint8_t* p, int n) {
   uint64_t bytes = 0;
-  __builtin_memcpy(&bytes, p, size_t(n));
+  if (n == 8)
+    __builtin_memcpy(&bytes, p, 8);  // one load (a memcpy of a variable size is a library call)
+  else
+    for (int k = 0; k < n; ++k) bytes |= uint64_t(p[k]) << (8 * k);
   const __m256i wide = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(int64_t(bytes)));
   return _mm256_andnot_si256(_mm256_cmpeq_epi32(wide, _mm256_setzero_si256()), mask_n(n));
 }
