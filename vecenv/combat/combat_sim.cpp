@@ -27,6 +27,7 @@ inline void take_better(int v, __m256i rk, __m256 d2, __m256i& best, __m256i& be
 }
 
 constexpr int kBlock = 16;  // envs stepped together, system by system, inside one worker
+constexpr int kSepEnvsUnits = 72;  // separation_envs' register tiles (the 12 maps have at most 66 units)
 constexpr float kMapMax = static_cast<float>(kMapSize);
 
 float clamp_map(float v) { return v < 0 ? 0 : v > kMapMax ? kMapMax : v; }
@@ -193,8 +194,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       for (int v = 0; v < A_; ++v)
         if (!(slot_layer_[v] == kLayerAir ? st.hits_air : st.hits_ground)) decide_wide_ = false;
   }
-  // small maps: separation with lane = env over the same-layer pairs, listed row-major
-  sep_envs_ = U_ <= 8;
+  // separation_envs' same-layer pairs, listed row-major
+  MATGAT_CHECK(U_ <= kSepEnvsUnits, "smac:", map_.def->name, ": ", U_, " units, at most ", kSepEnvsUnits);
   for (int i = 0; i < U_; ++i)
     for (int j = i + 1; j < U_; ++j)
       if (slot_layer_[i] == slot_layer_[j]) {
@@ -419,9 +420,10 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   // movement, blocked by the terrain
   displace_block(s, b0, b1);
   // bodies push apart
-  if (sep_envs_) separation_envs(s, b0, b1);
-  else
+  if (sep_avx512_)
     for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
+  else
+    separation_envs(s, b0, b1);
   displace_block(s, b0, b1);
   regenerate(b0, b1);
 }
@@ -911,7 +913,9 @@ void CombatSim::deaths(int b0, int b1) {
 }
 
 // Soft bodies: every overlapping pair of one layer (ground, colossi, air) is pushed apart by half
-// the overlap each, from the positions at the start of the pass (order independent).
+// the overlap each, from the positions at the start of the pass (order independent). This is the
+// AVX-512 path (core/cpu.h reports AVX-512 and U > 8): one env, 16 partners at a time
+// (combat_simd_avx512.cpp); every other case runs separation_envs.
 void CombatSim::separation(Scratch& s, int e, int r) {
   const size_t o = static_cast<size_t>(e) * U_;
   float* px = &s.mv_x[r * U_];
@@ -923,9 +927,6 @@ void CombatSim::separation(Scratch& s, int e, int r) {
   const uint8_t* layer = slot_layer_.data();
   // key = layer of a living unit, -1 if dead or padding; pushes start at zero
   const int U = U_, Upad = (U + 15) / 16 * 16;
-  const float* xs = x;
-  const float* ys = y;
-  const float* rs = sep;
   float* key = s.sep_key.data();
   for (int j0 = 0; j0 < Upad; j0 += 8) {
     const __m256i live = _mm256_and_si256(lanes_below(U - j0), alive8(alive + j0));
@@ -934,68 +935,23 @@ void CombatSim::separation(Scratch& s, int e, int r) {
     _mm256_storeu_ps(px + j0, _mm256_setzero_ps());
     _mm256_storeu_ps(py + j0, _mm256_setzero_ps());
   }
-  if (sep_avx512_) return separation_pairs_avx512(U, x, y, sep, key, alive, layer, px, py);
-  const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
-  const __m256 one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f), tiny = _mm256_set1_ps(1e-6f);
-  alignas(32) float lane_nx[8], lane_ny[8], lane_push[8];  // (8) the pushes of one chunk
-  for (int i = 0; i < U; ++i) {
-    if (!alive[i]) continue;
-    const float si = sep[i];
-    const __m256 vx = _mm256_set1_ps(x[i]), vy = _mm256_set1_ps(y[i]), vs = _mm256_set1_ps(si);
-    const __m256 vk = _mm256_set1_ps(static_cast<float>(layer[i]));
-    float pxi = px[i], pyi = py[i];
-    // 8 partners j > i at a time: same layer, alive, overlapping; the push of every lane in SIMD
-    for (int j0 = (i + 1) & ~7; j0 < U; j0 += 8) {
-      const __m256 R8 = _mm256_add_ps(vs, _mm256_loadu_ps(rs + j0));
-      const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(xs + j0), vx);
-      const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(ys + j0), vy);
-      const __m256 box = _mm256_and_ps(_mm256_cmp_ps(_mm256_and_ps(dx, abs_mask), R8, _CMP_LT_OQ),
-                                       _mm256_cmp_ps(_mm256_and_ps(dy, abs_mask), R8, _CMP_LT_OQ));
-      __m256 m = _mm256_and_ps(box, _mm256_cmp_ps(_mm256_loadu_ps(key + j0), vk, _CMP_EQ_OQ));
-      if (j0 <= i) m = _mm256_and_ps(m, _mm256_castsi256_ps(_mm256_cmpgt_epi32(
-                           _mm256_add_epi32(_mm256_set1_epi32(j0), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)),
-                           _mm256_set1_epi32(i))));
-      const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));  // one branch per chunk
-      m = _mm256_and_ps(m, _mm256_cmp_ps(d2, _mm256_mul_ps(R8, R8), _CMP_LT_OQ));
-      unsigned bits = static_cast<unsigned>(_mm256_movemask_ps(m));
-      if (bits == 0) continue;
-      const __m256 d = _mm256_sqrt_ps(d2);
-      const __m256 far = _mm256_cmp_ps(d, tiny, _CMP_GT_OQ);
-      const __m256 nx = _mm256_blendv_ps(one, _mm256_div_ps(dx, d), far);
-      const __m256 ny = _mm256_and_ps(_mm256_div_ps(dy, d), far);
-      const __m256 push = _mm256_mul_ps(_mm256_sub_ps(R8, d), half);
-      // partners j get +n * push (one lane each); i sums -n * push over its partners in j order
-      _mm256_storeu_ps(px + j0, _mm256_blendv_ps(_mm256_loadu_ps(px + j0),
-                                                 _mm256_fmadd_ps(nx, push, _mm256_loadu_ps(px + j0)), m));
-      _mm256_storeu_ps(py + j0, _mm256_blendv_ps(_mm256_loadu_ps(py + j0),
-                                                 _mm256_fmadd_ps(ny, push, _mm256_loadu_ps(py + j0)), m));
-      _mm256_store_ps(lane_nx, nx);
-      _mm256_store_ps(lane_ny, ny);
-      _mm256_store_ps(lane_push, push);
-      for (; bits; bits &= bits - 1) {
-        const int k = std::countr_zero(bits);
-        pxi = std::fma(-lane_nx[k], lane_push[k], pxi);
-        pyi = std::fma(-lane_ny[k], lane_push[k], pyi);
-      }
-    }
-    px[i] = pxi;
-    py[i] = pyi;
-  }
+  separation_pairs_avx512(U, x, y, sep, key, alive, layer, px, py);
 }
 
-// separation for maps with U <= 8, 8 envs of the block per lane vector: every same-layer pair
-// (i < j, row-major as in separation's loops) is one vector over the envs, so each unit still
-// adds its pushes in ascending partner order (pairs (v, u) for v < u, then (u, j)) with the
-// same IEEE operations. d2 < R^2 implies separation's box test (|dx| < R and |dy| < R: squares
-// and their fused sum round monotonically), so it is not repeated. The pushes go to mv_x / mv_y.
+// separation with 8 envs of the block per lane vector (the AVX2 path, every map): every
+// same-layer pair (i < j, row-major as in the reference) is one vector over the envs, so each
+// unit adds its pushes in ascending partner order (pairs (v, u) for v < u, then (u, j)) with the
+// reference's IEEE operations; a pair vector with no overlapping lane is skipped. d2 < R^2
+// implies the reference's box test (|dx| < R and |dy| < R: squares and their fused sum round
+// monotonically), so it is not repeated. The pushes go to mv_x / mv_y.
 void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
   const int n = b1 - b0;
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f);
   const __m256 tiny = _mm256_set1_ps(1e-6f);
   const __m256i zi = _mm256_setzero_si256();
-  __m256 x[8], y[8], px[8], py[8];  // (U) unit u of the 8 envs
-  __m256i alive[8];
-  alignas(32) float tx[8][8], ty[8][8];  // (U, 8 envs) the pushes, transposed back below
+  __m256 x[kSepEnvsUnits], y[kSepEnvsUnits], px[kSepEnvsUnits], py[kSepEnvsUnits];  // (U) unit u of the 8 envs
+  __m256i alive[kSepEnvsUnits];
+  alignas(32) float tx[kSepEnvsUnits][8], ty[kSepEnvsUnits][8];  // (U, 8 envs) the pushes, transposed back below
   for (int g = 0; g < n; g += 8) {
     // unit u of envs b0 + g .. + 7 (lanes past the block read env 0 and count as dead)
     const __m256i in = lanes_below(n - g);

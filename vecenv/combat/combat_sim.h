@@ -130,10 +130,9 @@ class CombatSim {
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
-  bool sep_avx512_ = false;      // separation pairs 16 at a time (core/cpu.h active_simd at construction)
+  bool sep_avx512_ = false;      // separation pairs 16 at a time per env (core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
-  bool sep_envs_ = false;        // U <= 8: separation over 8 envs per lane vector (separation_envs)
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
   bool auto_reset_ = true;
 

@@ -1,4 +1,4 @@
-// AVX-512 separation pair pass (combat_simd.h); its AVX2 twin is CombatSim::separation.
+// AVX-512 separation pair pass (combat_simd.h); the AVX2 path is CombatSim::separation_envs (lane = env, same results).
 #include <immintrin.h>
 
 #include <bit>
