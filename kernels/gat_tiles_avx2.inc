@@ -261,7 +261,8 @@ inline void attention_vector_grad(float* da, const float* s, const float* x, int
   for (int v = 0; v < NV; ++v) vstore(da + v * kW, acc[v]);
 }
 
-constexpr int kColChunk = 64;  // nodes per chunk of backward_cols (their ds_r on the stack)
+constexpr int kColChunk = 64;       // nodes per chunk of backward_cols (their ds_r on the stack)
+constexpr int kColPrefetch = 16;    // in-edges ahead whose alpha / dpre backward_cols prefetches
 
 template <int VPF>
 void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
@@ -269,6 +270,7 @@ void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout,
                         const CsrTransposeView& gt, int32_t r0, int32_t r1) {
   constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
   alignas(16) float ds_r[kColChunk * H];  // (chunk, H)
+  const int32_t t_last = gt.view.row_ptr[r1] - 1;  // the range's last in-edge
   for (int32_t c0 = r0; c0 < r1; c0 += kColChunk) {
     const int32_t c1 = c0 + kColChunk < r1 ? c0 + kColChunk : r1;
     for (int32_t j = c0; j < c1; ++j) {
@@ -280,6 +282,15 @@ void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout,
       float sr1 = 0.f;
       __m128 sr4 = _mm_setzero_ps();
       for (int32_t t = t0; t < t1; ++t) {
+        // alpha / dpre are read in the permuted (forward) edge order, which the hardware
+        // prefetchers do not follow: at E3200 H4 (4 edges per cache line) this pass took 40% of
+        // the time, 24% at E32; prefetch the edge kColPrefetch in-edges ahead (H1, 16 edges per
+        // line, gained nothing)
+        if constexpr (H > 1) {
+          const int64_t ep = int64_t(gt.perm[t + kColPrefetch < t_last ? t + kColPrefetch : t_last]) * H;
+          _mm_prefetch(reinterpret_cast<const char*>(alpha + ep), _MM_HINT_T0);
+          _mm_prefetch(reinterpret_cast<const char*>(dpre + ep), _MM_HINT_T0);
+        }
         const int64_t e = int64_t(gt.perm[t]) * H;
         if constexpr (H == 1) sr1 += dpre[e];
         else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + e));
