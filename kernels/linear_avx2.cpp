@@ -27,28 +27,33 @@ inline __m256i lane_mask(int32_t n) {
 }
 
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*8, the
-// last vector under a lane mask (the narrow layers: action logits, the value head)
+// last vector under a lane mask (the narrow layers: action logits, the value head); the others
+// plainly (a masked store costs ~12 cycles on Zen 1)
 template <int R, int NV>
 void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb, int32_t T,
           int32_t ncols, bool accumulate, const float* bias) {
-  const __m256i all = _mm256_set1_epi32(-1), last = lane_mask(ncols - (NV - 1) * kLanes);
+  const __m256i last = lane_mask(ncols - (NV - 1) * kLanes);
+  auto load = [&](const float* p, int v) { return v == NV - 1 ? _mm256_maskload_ps(p, last) : _mm256_loadu_ps(p); };
   __m256 acc[R][NV];
   for (int r = 0; r < R; ++r)
-    for (int v = 0; v < NV; ++v) {
-      const __m256i m = v == NV - 1 ? last : all;
-      acc[r][v] = accumulate ? _mm256_maskload_ps(c + r * ldc + v * kLanes, m)
-                             : (bias ? _mm256_maskload_ps(bias + v * kLanes, m) : _mm256_setzero_ps());
-    }
+    for (int v = 0; v < NV; ++v)
+      acc[r][v] = accumulate ? load(c + r * ldc + v * kLanes, v)
+                             : (bias ? load(bias + v * kLanes, v) : _mm256_setzero_ps());
   for (int32_t t = 0; t < T; ++t) {
     __m256 bv[NV];
-    for (int v = 0; v < NV; ++v) bv[v] = _mm256_maskload_ps(b + t * ldb + v * kLanes, v == NV - 1 ? last : all);
+    for (int v = 0; v < NV; ++v) bv[v] = load(b + t * ldb + v * kLanes, v);
     for (int r = 0; r < R; ++r) {
       const __m256 av = _mm256_broadcast_ss(a + r * lda_r + t * lda_t);
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
     }
   }
   for (int r = 0; r < R; ++r)
-    for (int v = 0; v < NV; ++v) _mm256_maskstore_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : all, acc[r][v]);
+    for (int v = 0; v < NV; ++v) {
+      if (v == NV - 1)
+        _mm256_maskstore_ps(c + r * ldc + v * kLanes, last, acc[r][v]);
+      else
+        _mm256_storeu_ps(c + r * ldc + v * kLanes, acc[r][v]);
+    }
 }
 
 // The full 16-column tiles (R <= 6 rows, no masks) with their accumulators as named variables, so
