@@ -63,6 +63,12 @@ TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
   EXPECT_GT(r["env_steps_per_s"].get<double>(), 0);
   EXPECT_GE(r["embree_share_of_step"].get<double>(), 0);
   EXPECT_GT(j["machine"]["write_gbs"].get<double>(), 0);
+  // the write-bandwidth ceiling: 3 x 64 obs + 48 state floats per env step
+  EXPECT_EQ(r["obs_state_bytes_per_env_step"].get<double>(), (3 * 64 + 48) * 4.0);
+  const double wr = r["write_gbs_at_threads"].get<double>(), ceiling = r["write_ceiling_env_steps_per_s"].get<double>();
+  EXPECT_GT(wr, 0);
+  EXPECT_NEAR(ceiling, wr * 1e9 / 960.0, 1e-6 * ceiling);
+  EXPECT_NEAR(r["fraction_of_write_ceiling"].get<double>(), r["env_steps_per_s"].get<double>() / ceiling, 1e-9);
 }
 
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
