@@ -31,34 +31,13 @@ constexpr int kMaxH = 4;             // most heads of the tile path
 // lanes [0, n) of vector t of a row of vectors
 inline Mask lanes_below(int32_t n, int t) { return mask_n(std::clamp(n - t * kW, 0, kW)); }
 
-// r[l] lane k -> r[k] lane l (8 x 8 floats): 32-bit interleave, 64-bit shuffle, 128-bit swap
-inline void transpose8(V* r) {
-  V t[kW], u[kW];
-  for (int k = 0; k < kW; k += 2) {
-    t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]);
-    t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
-  }
-  // u[4g + c] = column c (low half) and column c + 4 (high half) of rows 4g .. 4g + 3
-  for (int g = 0; g < 2; ++g) {
-    const V* tg = t + 4 * g;
-    u[4 * g + 0] = _mm256_shuffle_ps(tg[0], tg[2], 0x44);
-    u[4 * g + 1] = _mm256_shuffle_ps(tg[0], tg[2], 0xEE);
-    u[4 * g + 2] = _mm256_shuffle_ps(tg[1], tg[3], 0x44);
-    u[4 * g + 3] = _mm256_shuffle_ps(tg[1], tg[3], 0xEE);
-  }
-  for (int c = 0; c < 4; ++c) {
-    r[c] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x20);
-    r[c + 4] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x31);
-  }
-}
-
 // xt (C, kPad) = x (L, C) transposed by 8 x 8 blocks, columns [L, 8·ceil(L/8)) zero; C % 8 == 0
 void transpose_sample(float* xt, const float* x, int32_t L, int32_t C) {
   for (int32_t j0 = 0; j0 < L; j0 += kW)
     for (int32_t c0 = 0; c0 < C; c0 += kW) {
       V r[kW];
       for (int l = 0; l < kW; ++l) r[l] = j0 + l < L ? vload(x + int64_t(j0 + l) * C + c0) : vzero();
-      transpose8(r);
+      vtranspose8(r);
       for (int d = 0; d < kW; ++d) vstore(xt + (c0 + d) * kPad + j0, r[d]);
     }
 }

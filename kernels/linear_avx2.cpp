@@ -14,17 +14,14 @@
 #include <cstdint>
 
 #include "kernels/linear_simd.h"
+#include "kernels/simd_math_avx2.h"
 
 namespace matgat::detail {
 namespace {
 
-constexpr int kMaxR = 6, kMaxNV = 2, kLanes = 8;
+#include "kernels/vec_avx2.inc"
 
-// lanes [0, n) of a vector, n in [0, 8]
-alignas(32) constexpr int32_t kTailBits[16] = {-1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0};
-inline __m256i lane_mask(int32_t n) {
-  return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - (n < kLanes ? n : kLanes)));
-}
+constexpr int kMaxR = 6, kMaxNV = 2, kLanes = kW;
 
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*8, the
 // last vector under a lane mask (the narrow layers: action logits, the value head); the others
@@ -32,7 +29,7 @@ inline __m256i lane_mask(int32_t n) {
 template <int R, int NV>
 void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb, int32_t T,
           int32_t ncols, bool accumulate, const float* bias) {
-  const __m256i last = lane_mask(ncols - (NV - 1) * kLanes);
+  const Mask last = mask_n(ncols - (NV - 1) * kLanes);  // 1..8 lanes
   auto load = [&](const float* p, int v) { return v == NV - 1 ? _mm256_maskload_ps(p, last) : _mm256_loadu_ps(p); };
   __m256 acc[R][NV];
   for (int r = 0; r < R; ++r)
@@ -127,21 +124,12 @@ void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
   }
 }
 
-// dst[c * ldd + r] = src[r * lds + c] for an 8 x 8 block: 32-bit and 64-bit interleaves within the
-// 128-bit lanes, then the 128-bit halves exchanged
+// dst[c * ldd + r] = src[r * lds + c] for an 8 x 8 block, in registers
 void transpose_8x8(float* dst, int64_t ldd, const float* src, int64_t lds) {
-  __m256 r[8], t[8];
-  for (int i = 0; i < 8; ++i) r[i] = _mm256_loadu_ps(src + i * lds);
-  for (int i = 0; i < 8; i += 2) t[i] = _mm256_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm256_unpackhi_ps(r[i], r[i + 1]);
-  for (int i = 0; i < 8; i += 4) {
-    r[i] = _mm256_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm256_shuffle_ps(t[i], t[i + 2], 0xEE);
-    r[i + 2] = _mm256_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm256_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
-  }
-  for (int i = 0; i < 4; ++i) {
-    t[i] = _mm256_permute2f128_ps(r[i], r[i + 4], 0x20);
-    t[i + 4] = _mm256_permute2f128_ps(r[i], r[i + 4], 0x31);
-  }
-  for (int i = 0; i < 8; ++i) _mm256_storeu_ps(dst + i * ldd, t[i]);
+  V r[kW];
+  for (int i = 0; i < kW; ++i) r[i] = vload(src + i * lds);
+  vtranspose8(r);
+  for (int i = 0; i < kW; ++i) vstore(dst + i * ldd, r[i]);
 }
 
 // wt (N, K) = Wᵀ of W (K, N): whole 8 x 8 blocks in registers, the remainder strips per element

@@ -125,3 +125,24 @@ inline V vfold_heads_max(V v) {
   if constexpr (H <= 1) v = _mm256_max_ps(v, _mm256_permute_ps(v, 0xB1));
   return v;
 }
+// ---- 8 x 8 transpose (attention tiles, the linear backward's Wᵀ) ----
+// r[l] lane k -> r[k] lane l (8 x 8 floats): 32-bit interleave, 64-bit shuffle, 128-bit swap
+inline void vtranspose8(V* r) {
+  V t[kW], u[kW];
+  for (int k = 0; k < kW; k += 2) {
+    t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]);
+    t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
+  }
+  // u[4g + c] = column c (low half) and column c + 4 (high half) of rows 4g .. 4g + 3
+  for (int g = 0; g < 2; ++g) {
+    const V* tg = t + 4 * g;
+    u[4 * g + 0] = _mm256_shuffle_ps(tg[0], tg[2], 0x44);
+    u[4 * g + 1] = _mm256_shuffle_ps(tg[0], tg[2], 0xEE);
+    u[4 * g + 2] = _mm256_shuffle_ps(tg[1], tg[3], 0x44);
+    u[4 * g + 3] = _mm256_shuffle_ps(tg[1], tg[3], 0xEE);
+  }
+  for (int c = 0; c < 4; ++c) {
+    r[c] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x20);
+    r[c + 4] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x31);
+  }
+}
