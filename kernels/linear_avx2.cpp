@@ -8,7 +8,8 @@
 // Each output element is accumulated over t in order, so results do not depend on the row split.
 // Versus Eigen's GEMM at these shapes there is no packing of either operand: W (16 KiB at 64 x 64)
 // and a tile's rows of x stay in L1 while the tile walks the 16-column strips.
-// No Eigen here (ODR rule); everything has internal linkage except the entry points.
+// The band / strip walk, Wᵀ and the entry bodies are kernels/linear_driver.inc, shared with the
+// other ISA. No Eigen here (ODR rule); everything has internal linkage except the entry points.
 #include <immintrin.h>
 
 #include <cstdint>
@@ -90,80 +91,32 @@ void tile_rx16(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda
 #undef MATGAT_ROW_FMA
 #undef MATGAT_ROW_STORE
 
-using TileFn = void (*)(float*, int64_t, const float*, int64_t, int64_t, const float*, int64_t, int32_t, int32_t, bool,
-                        const float*);
-
 template <int R>
 TileFn tile_of_height(int32_t ncols) {
   if (ncols == kMaxNV * kLanes) return tile_rx16<R>;
   return ncols > kLanes ? tile<R, 2> : tile<R, 1>;
 }
-TileFn tile_for(int r, int32_t ncols) {
-  switch (r) {
-    case 1: return tile_of_height<1>(ncols);
-    case 2: return tile_of_height<2>(ncols);
-    case 3: return tile_of_height<3>(ncols);
-    case 4: return tile_of_height<4>(ncols);
-    case 5: return tile_of_height<5>(ncols);
-    default: return tile_of_height<6>(ncols);
-  }
-}
-
-// C[rows, N] (op)= A·B over T steps: 6-row bands, each walking the 16-column strips (its rows of
-// A stay in L1 across the strips)
-void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
-          int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
-  constexpr int32_t kStrip = kMaxNV * kLanes;
-  for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
-    const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
-    for (int32_t n0 = 0; n0 < N; n0 += kStrip) {
-      const int32_t ncols = N - n0 < kStrip ? N - n0 : kStrip;
-      tile_for(r, ncols)(c + r0 * ldc + n0, ldc, a + r0 * lda_r, lda_r, lda_t, b + n0, ldb, T, ncols, accumulate,
-                         bias ? bias + n0 : nullptr);
-    }
-  }
-}
 
 // dst[c * ldd + r] = src[r * lds + c] for an 8 x 8 block, in registers
-void transpose_8x8(float* dst, int64_t ldd, const float* src, int64_t lds) {
+void transpose_block(float* dst, int64_t ldd, const float* src, int64_t lds) {
   V r[kW];
   for (int i = 0; i < kW; ++i) r[i] = vload(src + i * lds);
   vtranspose8(r);
   for (int i = 0; i < kW; ++i) vstore(dst + i * ldd, r[i]);
 }
 
-// wt (N, K) = Wᵀ of W (K, N): whole 8 x 8 blocks in registers, the remainder strips per element
-void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
-  const int32_t K8 = K & ~7, N8 = N & ~7;
-  for (int32_t k0 = 0; k0 < K8; k0 += 8)
-    for (int32_t n0 = 0; n0 < N8; n0 += 8) transpose_8x8(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
-  for (int32_t k = 0; k < K; ++k)
-    for (int32_t n = k < K8 ? N8 : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
-}
-
-constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
+#include "kernels/linear_driver.inc"
 
 }  // namespace
 
 void linear_forward_avx2(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
                          int32_t r1) {
-  gemm(y + int64_t(r0) * N, N, x + int64_t(r0) * K, K, 1, W, N, r1 - r0, K, N, false, b);
+  linear_forward_rows(y, x, W, b, K, N, r0, r1);
 }
 
 void linear_backward_avx2(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
                           int32_t N, int32_t r0, int32_t r1) {
-  // Wᵀ (N, K) in a stack tile
-  alignas(32) float wt[kLinearSimdMaxWeights];
-  if (dx) transpose_weights(wt, W, K, N);
-  // a chunk's dx, then its dW and db while its rows of dy are still in L2
-  for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
-    const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
-    if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, true, nullptr);
-    if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
-    if (db)
-      for (int32_t t = t0; t < t0 + T; ++t)
-        for (int32_t n = 0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
-  }
+  linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1);
 }
 
 }  // namespace matgat::detail

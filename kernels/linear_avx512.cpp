@@ -5,7 +5,8 @@
 //   backward dx += dy·Wᵀ        a(r, t) = dy[r, t],  B row t = Wᵀ[t, :] (transposed into a stack tile)
 //   backward dW += xᵀ·dy        a(r, t) = x[t, r],   B row t = dy[t, :]  (rows in chunks kept in L2)
 // Each output element is accumulated over t in order, so results do not depend on the row split.
-// No Eigen here (ODR rule); everything has internal linkage except the entry points.
+// The band / strip walk, Wᵀ and the entry bodies are kernels/linear_driver.inc, shared with the
+// other ISA. No Eigen here (ODR rule); everything has internal linkage except the entry points.
 #include <immintrin.h>
 
 #include <cstdint>
@@ -94,56 +95,20 @@ void tile_rx64(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda
 #undef MATGAT_ROW_FMA
 #undef MATGAT_ROW_STORE
 
-using TileFn = void (*)(float*, int64_t, const float*, int64_t, int64_t, const float*, int64_t, int32_t, int32_t, bool,
-                        const float*);
-
 template <int R>
-TileFn tile_for_nv(int nv) {
-  switch (nv) {
+TileFn tile_of_height(int32_t ncols) {
+  if (ncols == kMaxNV * kLanes) return tile_rx64<R>;
+  switch ((ncols + kLanes - 1) / kLanes) {
     case 1: return tile<R, 1>;
     case 2: return tile<R, 2>;
     case 3: return tile<R, 3>;
     default: return tile<R, 4>;
   }
 }
-TileFn tile_for(int r, int nv, int32_t ncols) {
-  if (ncols == 64) {
-    switch (r) {
-      case 1: return tile_rx64<1>;
-      case 2: return tile_rx64<2>;
-      case 3: return tile_rx64<3>;
-      case 4: return tile_rx64<4>;
-      case 5: return tile_rx64<5>;
-      default: return tile_rx64<6>;
-    }
-  }
-  switch (r) {
-    case 1: return tile_for_nv<1>(nv);
-    case 2: return tile_for_nv<2>(nv);
-    case 3: return tile_for_nv<3>(nv);
-    case 4: return tile_for_nv<4>(nv);
-    case 5: return tile_for_nv<5>(nv);
-    default: return tile_for_nv<6>(nv);
-  }
-}
-
-// C[rows, N] (op)= A·B over T steps, tiled R x 64
-void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
-          int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
-  for (int32_t n0 = 0; n0 < N; n0 += kMaxNV * kLanes) {
-    const int32_t ncols = N - n0 < kMaxNV * kLanes ? N - n0 : kMaxNV * kLanes;
-    const int nv = (ncols + kLanes - 1) / kLanes;
-    for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
-      const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
-      tile_for(r, nv, ncols)(c + r0 * ldc + n0, ldc, a + r0 * lda_r, lda_r, lda_t, b + n0, ldb, T, ncols, accumulate,
-                      bias ? bias + n0 : nullptr);
-    }
-  }
-}
 
 // dst[c * ldd + r] = src[r * lds + c] for a 16 x 16 block: 32-bit, 64-bit, then two 128-bit lane
 // interleaving stages in registers
-void transpose_16x16(float* dst, int64_t ldd, const float* src, int64_t lds) {
+void transpose_block(float* dst, int64_t ldd, const float* src, int64_t lds) {
   __m512 r[16], t[16];
   for (int i = 0; i < 16; ++i) r[i] = _mm512_loadu_ps(src + i * lds);
   for (int i = 0; i < 16; i += 2) t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
@@ -163,39 +128,18 @@ void transpose_16x16(float* dst, int64_t ldd, const float* src, int64_t lds) {
   for (int i = 0; i < 16; ++i) _mm512_storeu_ps(dst + i * ldd, r[i]);
 }
 
-// wt (N, K) = Wᵀ of W (K, N): whole 16 x 16 blocks in registers, the remainder strips per element
-void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
-  const int32_t K16 = K & ~15, N16 = N & ~15;
-  for (int32_t k0 = 0; k0 < K16; k0 += 16)
-    for (int32_t n0 = 0; n0 < N16; n0 += 16) transpose_16x16(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
-  for (int32_t k = 0; k < K; ++k)
-    for (int32_t n = k < K16 ? N16 : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
-}
-
-constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
+#include "kernels/linear_driver.inc"
 
 }  // namespace
 
 void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
                            int32_t r1) {
-  gemm(y + int64_t(r0) * N, N, x + int64_t(r0) * K, K, 1, W, N, r1 - r0, K, N, false, b);
+  linear_forward_rows(y, x, W, b, K, N, r0, r1);
 }
 
 void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                             int32_t K, int32_t N, int32_t r0, int32_t r1) {
-  if (dx) {
-    // Wᵀ (N, K) in a stack tile
-    alignas(64) float wt[kLinearSimdMaxWeights];
-    transpose_weights(wt, W, K, N);
-    gemm(dx + int64_t(r0) * K, K, dy + int64_t(r0) * N, N, 1, wt, K, r1 - r0, N, K, true, nullptr);
-  }
-  for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
-    const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
-    if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
-    if (db)
-      for (int32_t t = t0; t < t0 + T; ++t)
-        for (int32_t n = 0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
-  }
+  linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1);
 }
 
 }  // namespace matgat::detail

@@ -1,0 +1,67 @@
+// The linear micro-kernels' driver, shared by linear_avx512.cpp and linear_avx2.cpp: the tile
+// choice by height, the band / strip walk of one GEMM, Wᵀ by register blocks, and the forward
+// and backward entry bodies. Included inside each TU's anonymous namespace after it defines
+//   kMaxR, kMaxNV, kLanes                 its tile height and width (in vectors of kLanes)
+//   template <int R> TileFn tile_of_height(int32_t ncols)   its R-row tile for a strip width
+//   transpose_block(dst, ldd, src, lds)  a kLanes x kLanes transpose in registers
+// Each output element is accumulated over t in order by one tile, so neither the walk order nor
+// the row split changes a result.
+
+TileFn tile_for(int r, int32_t ncols) {
+  switch (r) {
+    case 1: return tile_of_height<1>(ncols);
+    case 2: return tile_of_height<2>(ncols);
+    case 3: return tile_of_height<3>(ncols);
+    case 4: return tile_of_height<4>(ncols);
+    case 5: return tile_of_height<5>(ncols);
+    default: return tile_of_height<6>(ncols);
+  }
+}
+
+// C[rows, N] (op)= A·B over T steps: kMaxR-row bands, each walking the column strips (its rows of
+// A stay in L1 across the strips)
+void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+          int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
+  constexpr int32_t kStrip = kMaxNV * kLanes;
+  for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
+    const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
+    for (int32_t n0 = 0; n0 < N; n0 += kStrip) {
+      const int32_t ncols = N - n0 < kStrip ? N - n0 : kStrip;
+      tile_for(r, ncols)(c + r0 * ldc + n0, ldc, a + r0 * lda_r, lda_r, lda_t, b + n0, ldb, T, ncols, accumulate,
+                         bias ? bias + n0 : nullptr);
+    }
+  }
+}
+
+// wt (N, K) = Wᵀ of W (K, N): whole blocks in registers, the remainder strips per element
+void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
+  const int32_t Kb = K / kLanes * kLanes, Nb = N / kLanes * kLanes;
+  for (int32_t k0 = 0; k0 < Kb; k0 += kLanes)
+    for (int32_t n0 = 0; n0 < Nb; n0 += kLanes)
+      transpose_block(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
+  for (int32_t k = 0; k < K; ++k)
+    for (int32_t n = k < Kb ? Nb : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
+}
+
+constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
+
+void linear_forward_rows(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
+                         int32_t r1) {
+  gemm(y + int64_t(r0) * N, N, x + int64_t(r0) * K, K, 1, W, N, r1 - r0, K, N, false, b);
+}
+
+void linear_backward_rows(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
+                          int32_t N, int32_t r0, int32_t r1) {
+  // Wᵀ (N, K) in a stack tile
+  alignas(64) float wt[kLinearSimdMaxWeights];
+  if (dx) transpose_weights(wt, W, K, N);
+  // a chunk's dx, then its dW and db while its rows of dy are still in L2
+  for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
+    const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
+    if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, true, nullptr);
+    if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
+    if (db)
+      for (int32_t t = t0; t < t0 + T; ++t)
+        for (int32_t n = 0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
+  }
+}
