@@ -105,7 +105,7 @@ inline void softmax_tile(float* p, float* s, const int32_t* n, int nv, int32_t H
     for (int t = 0; t < nv; ++t)
       for (int r = 0; r < kR; ++r) {
         float* st = sh + r * kPad + t * kW;
-        const V e = vkeep(vexp(vsub(vmul(vload(st), vs), mr[r])), lanes_below(n[r], t));
+        const V e = vkeep(vexp_fast(vsub(vmul(vload(st), vs), mr[r])), lanes_below(n[r], t));
         vstore(st, e);
         sum[r] = vadd(sum[r], e);
       }
@@ -365,7 +365,7 @@ void decode_units(const DecodeUnit* u, int32_t n, int32_t C, float scale) {
   for (int t = 0; t < nv; ++t) {
     const V live = _mm256_cmp_ps(vadd(_mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), vset1(float(t * kW))), nf, _CMP_LT_OQ);
     for (int x = 0; x < U; ++x) {
-      const V e = _mm256_and_ps(vexp(vsub(vload(p[x] + t * kW), mx[x])), live);
+      const V e = _mm256_and_ps(vexp_fast(vsub(vload(p[x] + t * kW), mx[x])), live);
       vstore(p[x] + t * kW, e);
       sum[x] = vadd(sum[x], e);
     }

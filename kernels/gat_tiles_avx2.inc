@@ -2,8 +2,9 @@
 // H = 4, F = 16, the model's shapes at C = 64). Included by gat_avx2.cpp after gat_simd_impl.inc,
 // inside its anonymous namespace. Same arithmetic, operation for operation, as the wide form of
 // gat_simd_impl.inc as GCC compiles it (the products' sums written as the FMAs it contracts them
-// to), so results are bitwise those of aggregate_*_wide<8, VPF>; what changes is where the
-// values live:
+// to), so results are bitwise those of aggregate_*_wide<8, VPF> but for the softmax's exp,
+// which is exp_fast_ps here (session 8: ~3 ulp, within the tests' 1e-5 of the reference); what
+// changes is where the values live:
 // - a row's (edges x heads) block goes through the softmax in an aligned stack tile with whole
 //   vector stores (the wide form wrote and re-read it in alpha / dpre with masked stores, which
 //   are slow on AMD cores, three times per row), and alpha / dpre are stored once;
@@ -68,7 +69,7 @@ inline void tile_softmax(float* t, float* alpha, const float* s_l, const float* 
   const V vm = vfold_heads_max<H>(vmx);
   V vs = vzero();
   for (int32_t k = 0; k < n; k += kW) {
-    V e = vexp(vsub(vload(t + k), vm));
+    V e = vexp_fast(vsub(vload(t + k), vm));
     if (k + kW > n) e = vkeep(e, mask_n(n - k));
     vstore(t + k, e);
     vs = vadd(vs, e);

@@ -21,6 +21,7 @@ inline V vmin(V a, V b) { return _mm256_min_ps(a, b); }
 inline V vabs(V a) { return _mm256_andnot_ps(_mm256_set1_ps(-0.f), a); }
 inline V vcopysign(V a, V s) { return _mm256_or_ps(vabs(a), _mm256_and_ps(s, _mm256_set1_ps(-0.f))); }
 inline V vexp(V x) { return simd_avx2::exp_ps(x); }
+inline V vexp_fast(V x) { return simd_avx2::exp_fast_ps(x); }  // ~3 ulp, two FMAs and the round / convert fewer
 // lanes [0, n) of a vector, n in [0, kW]
 inline Mask mask_n(int n) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(kTailBits + 8 - n)); }
 inline V vload_m(const float* p, Mask m) { return _mm256_maskload_ps(p, m); }

@@ -3,10 +3,12 @@
 #include "kernels/attention.h"
 
 #include <array>
+#include <cmath>
 
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/attention_ref.h"
+#include "kernels/simd_math_avx2.h"
 #include "kernel_test_util.h"
 #include "tests/support/alloc_counter.h"
 
@@ -110,6 +112,30 @@ namespace {
 // the Eigen path at AVX2, as does H = 8); every (C, D) of the AVX-512 all-heads form (C = 16..64,
 // D a multiple of 16) is among them, and the AVX2 tile's odd vector counts (C / 8 = 1, 3, 5: the
 // single-vector weighted tiles) and heads of one vector (D = 8: two heads per tile chunk).
+// exp_fast_ps (the AVX2 attention and GAT softmaxes) against double exp over its whole clamped
+// range, every lane: relative error within 4e-7 (~3 ulp); the ends of the range, 0, and -inf
+// (a masked-away score) give finite values.
+TEST(Attention, FastExpIsAccurate) {
+  if (detected_simd() == SimdLevel::Scalar) GTEST_SKIP() << "no AVX2";
+  double worst = 0, at = 0;
+  for (int k = 0; k <= 200000; ++k) {
+    alignas(32) float x[8], y[8];
+    for (int l = 0; l < 8; ++l) x[l] = -87.3f + 175.6f * float(k * 8 + l) / (200001.f * 8.f);
+    _mm256_store_ps(y, simd_avx2::exp_fast_ps(_mm256_load_ps(x)));
+    for (int l = 0; l < 8; ++l) {
+      const double err = std::fabs(double(y[l]) / std::exp(double(x[l])) - 1.0);
+      if (err > worst) worst = err, at = x[l];
+    }
+  }
+  EXPECT_LT(worst, 4e-7) << "at x = " << at;
+  alignas(32) float y[8];
+  _mm256_store_ps(y, simd_avx2::exp_fast_ps(_mm256_setr_ps(0.f, 1.f, -1.f, 88.3f, -87.3f, -INFINITY, -1e30f, 10.f)));
+  EXPECT_EQ(y[0], 1.f);
+  EXPECT_NEAR(y[1], 2.718281828, 3e-7 * 2.72);
+  EXPECT_NEAR(y[2], 0.367879441, 3e-7 * 0.37);
+  for (float z : y) EXPECT_TRUE(std::isfinite(z) && z > 0.f) << z;
+}
+
 TEST(Attention, FastMatchesReference) {
   const std::vector<SimdLevel> levels = simd_levels();
   struct Shape { int H, D; };
