@@ -43,6 +43,23 @@ void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
     for (int32_t n = k < Kb ? Nb : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
 }
 
+// db (N) += Σ_t dy[t, :] over T rows, each column summed over t in order: 64 columns at a time in
+// a local block the compiler keeps in registers (summing into db itself stalls every row on the
+// store of the row before)
+void sum_rows(float* db, const float* dy, int32_t T, int32_t N) {
+  constexpr int32_t kBlock = 64;
+  int32_t n0 = 0;
+  for (; n0 + kBlock <= N; n0 += kBlock) {
+    float acc[kBlock];
+    for (int32_t n = 0; n < kBlock; ++n) acc[n] = db[n0 + n];
+    for (int32_t t = 0; t < T; ++t)
+      for (int32_t n = 0; n < kBlock; ++n) acc[n] += dy[int64_t(t) * N + n0 + n];
+    for (int32_t n = 0; n < kBlock; ++n) db[n0 + n] = acc[n];
+  }
+  for (int32_t t = 0; t < T && n0 < N; ++t)
+    for (int32_t n = n0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
+}
+
 constexpr int32_t kRowChunk = 256;  // rows of x / dy per dW pass (64 KiB at width 64: stays in L2)
 
 void linear_forward_rows(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
@@ -60,8 +77,6 @@ void linear_backward_rows(float* dx, float* dW, float* db, const float* dy, cons
     const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
     if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, true, nullptr);
     if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
-    if (db)
-      for (int32_t t = t0; t < t0 + T; ++t)
-        for (int32_t n = 0; n < N; ++n) db[n] += dy[int64_t(t) * N + n];
+    if (db) sum_rows(db, dy + int64_t(t0) * N, T, N);
   }
 }
