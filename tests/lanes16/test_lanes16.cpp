@@ -1,0 +1,275 @@
+// The shared SIMD kernel templates at the AVX-512 width on any CPU: dense_simd_impl.inc
+// (layernorm, GELU) and distributions_simd_impl.inc (softmax family, categorical) instantiated
+// over the plain 16-lane vocabulary of vec_lanes16.inc and checked against the references, at
+// row widths around every multiple of 16 and over row sub-ranges. Where the CPU has AVX-512 the
+// kernels tests run the real instantiation as well; these keep its template logic tested where
+// it does not.
+#include <gtest/gtest.h>
+#include <immintrin.h>
+#include <math.h>
+
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <type_traits>
+#include <vector>
+
+#include "kernels/dense.h"
+#include "kernels/distributions.h"
+#include "kernels/ref/dense_ref.h"
+#include "kernels/ref/distributions_ref.h"
+#include "tests/kernels/kernel_test_util.h"
+
+namespace matgat::lanes16_dense {
+namespace {
+constexpr float kEps = kLayerNormEps;
+#include "tests/lanes16/vec_lanes16.inc"
+#include "kernels/dense_simd_impl.inc"
+}  // namespace
+void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const float* g, const float* b, int32_t C,
+                       int32_t r0, int32_t r1) {
+  layernorm_forward_impl(y, mean, rstd, x, g, b, C, r0, r1);
+}
+void layernorm_backward(float* dx, float* dg, float* db, const float* dy, const float* x, const float* mean,
+                        const float* rstd, const float* g, int32_t C, int32_t r0, int32_t r1) {
+  layernorm_backward_impl(dx, dg, db, dy, x, mean, rstd, g, C, r0, r1);
+}
+void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1) { gelu_forward_impl(y, x, i0, i1); }
+void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
+  gelu_backward_impl(dx, dy, x, i0, i1);
+}
+}  // namespace matgat::lanes16_dense
+
+namespace matgat::lanes16_dist {
+namespace {
+#include "tests/lanes16/vec_lanes16.inc"
+#include "kernels/distributions_simd_impl.inc"
+}  // namespace
+void softmax_forward(float* p, const float* z, const uint8_t* m, int32_t K, int32_t r0, int32_t r1) {
+  softmax_forward_impl(p, z, m, K, r0, r1);
+}
+void softmax_backward(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1) {
+  softmax_backward_impl(dz, dp, p, K, r0, r1);
+}
+void log_softmax_forward(float* lp, const float* z, const uint8_t* m, int32_t K, int32_t r0, int32_t r1) {
+  log_softmax_forward_impl(lp, z, m, K, r0, r1);
+}
+void log_softmax_backward(float* dz, const float* g, const float* lp, const uint8_t* m, int32_t K, int32_t r0,
+                          int32_t r1) {
+  log_softmax_backward_impl(dz, g, lp, m, K, r0, r1);
+}
+void categorical_forward(float* la, float* ent, float* p, const float* z, const uint8_t* m, const int32_t* a,
+                         int32_t K, int32_t r0, int32_t r1) {
+  categorical_forward_impl(la, ent, p, z, m, a, K, r0, r1);
+}
+void categorical_backward(float* dz, const float* ga, const float* gh, const float* p, const float* ent,
+                          const int32_t* a, int32_t K, int32_t r0, int32_t r1) {
+  categorical_backward_impl(dz, ga, gh, p, ent, a, K, r0, r1);
+}
+}  // namespace matgat::lanes16_dist
+
+namespace matgat::test {
+namespace {
+
+// widths around the multiples of 16 (whole / masked last vectors, the register paths of 1..8
+// vectors and the streaming ones beyond), the model width and the 27m_vs_30m obs width (not C = 1:
+// x̂ = 0 there, and all that is left to compare is the float reference's rounding)
+const std::vector<int> kLnWidths = {2, 5, 15, 16, 17, 31, 32, 33, 48, 63, 64, 65, 80, 127, 128, 129, 200, 1288};
+
+// row ranges of M rows: all, from row 1, and a middle piece (groups of 4 cut anywhere)
+std::vector<std::pair<int, int>> row_ranges(int M) { return {{0, M}, {1, M}, {M / 3, M - M / 4}}; }
+
+struct LnOut {
+  std::vector<float> y, mean, rstd, dx, dg, db;
+};
+
+LnOut run_ln(const std::vector<float>& x, const std::vector<float>& g, const std::vector<float>& b,
+             const std::vector<float>& dy, int M, int C, int r0, int r1, bool with_dx, bool with_params, bool reference) {
+  LnOut o{std::vector<float>(size_t(M) * C, 9.f), std::vector<float>(M, 7.f), std::vector<float>(M, 7.f),
+          std::vector<float>(size_t(M) * C, 0.5f), std::vector<float>(C, 0.25f), std::vector<float>(C, -1.f)};
+  float* dx = with_dx ? o.dx.data() : nullptr;
+  float* dg = with_params ? o.dg.data() : nullptr;
+  float* db = with_params ? o.db.data() : nullptr;
+  if (reference) {
+    ref::layernorm_forward(o.y.data(), o.mean.data(), o.rstd.data(), x.data(), g.data(), b.data(), M, C, r0, r1,
+                           kLayerNormEps);
+    ref::layernorm_backward(dx, dg, db, dy.data(), x.data(), o.mean.data(), o.rstd.data(), g.data(), M, C, r0, r1);
+  } else {
+    lanes16_dense::layernorm_forward(o.y.data(), o.mean.data(), o.rstd.data(), x.data(), g.data(), b.data(), C, r0,
+                                     r1);
+    lanes16_dense::layernorm_backward(dx, dg, db, dy.data(), x.data(), o.mean.data(), o.rstd.data(), g.data(), C, r0,
+                                      r1);
+  }
+  return o;
+}
+
+TEST(Lanes16, LayerNormMatchesReference) {
+  for (int C : kLnWidths)
+    for (int M : {1, 4, 9, 13}) {
+      const auto x = random_vec<float>(size_t(M) * C, 71, -3, 5), g = random_vec<float>(C, 72, 0.5, 1.5);
+      const auto b = random_vec<float>(C, 73), dy = random_vec<float>(size_t(M) * C, 74);
+      for (auto [r0, r1] : row_ranges(M))
+        for (int w = 0; w < 3; ++w) {
+          const bool with_dx = w != 1, with_params = w != 2;
+          const std::string tag = "C=" + std::to_string(C) + " M=" + std::to_string(M) + " rows [" +
+                                  std::to_string(r0) + "," + std::to_string(r1) + ") w=" + std::to_string(w);
+          const LnOut want = run_ln(x, g, b, dy, M, C, r0, r1, with_dx, with_params, true);
+          const LnOut got = run_ln(x, g, b, dy, M, C, r0, r1, with_dx, with_params, false);
+          expect_close(got.y, want.y, 1e-5, tag + " y");
+          expect_close(got.mean, want.mean, 1e-5, tag + " mean");
+          expect_close(got.rstd, want.rstd, 1e-5, tag + " rstd");
+          expect_close(got.dx, want.dx, 1e-5, tag + " dx");
+          expect_close(got.dg, want.dg, 1e-5, tag + " dgamma");
+          expect_close(got.db, want.db, 1e-5, tag + " dbeta");
+          // rows outside [r0, r1) untouched
+          for (int i = 0; i < M; ++i)
+            if (i < r0 || i >= r1) {
+              ASSERT_EQ(got.mean[i], 7.f) << tag;
+              for (int c = 0; c < C; ++c) ASSERT_EQ(got.y[size_t(i) * C + c], 9.f) << tag;
+              for (int c = 0; c < C; ++c) ASSERT_EQ(got.dx[size_t(i) * C + c], 0.5f) << tag;
+            }
+        }
+    }
+}
+
+// The row split does not change a bit: groups of four rows compute each row as one row alone.
+TEST(Lanes16, LayerNormRowSplitIsBitIdentical) {
+  const int M = 23;
+  for (int C : {16, 64, 65, 1288}) {
+    const auto x = random_vec<float>(size_t(M) * C, 75, -3, 5), g = random_vec<float>(C, 76, 0.5, 1.5);
+    const auto b = random_vec<float>(C, 77), dy = random_vec<float>(size_t(M) * C, 78);
+    const LnOut one = run_ln(x, g, b, dy, M, C, 0, M, true, false, false);
+    LnOut two = one;
+    for (auto [r0, r1] : {std::pair{0, 10}, std::pair{10, M}}) {
+      const LnOut part = run_ln(x, g, b, dy, M, C, r0, r1, true, false, false);
+      for (int i = r0; i < r1; ++i) {
+        two.mean[i] = part.mean[i], two.rstd[i] = part.rstd[i];
+        for (int c = 0; c < C; ++c) {
+          const size_t k = size_t(i) * C + c;
+          two.y[k] = part.y[k], two.dx[k] = part.dx[k];
+        }
+      }
+    }
+    expect_bitwise(two.y, one.y, "C=" + std::to_string(C) + " y");
+    expect_bitwise(two.mean, one.mean, "mean");
+    expect_bitwise(two.rstd, one.rstd, "rstd");
+    expect_bitwise(two.dx, one.dx, "C=" + std::to_string(C) + " dx");
+  }
+}
+
+TEST(Lanes16, GeluMatchesReference) {
+  for (int n : {1, 15, 16, 17, 31, 33, 64, 65, 1005}) {
+    const int off = 3;  // an unaligned start
+    const auto x = random_vec<float>(n + off, 79, -6, 6), dy = random_vec<float>(n + off, 80);
+    std::vector<float> y(n + off, 9.f), yr(y), dx(n + off, 0.25f), dxr(dx);
+    lanes16_dense::gelu_forward(y.data(), x.data(), off, off + n);
+    lanes16_dense::gelu_backward(dx.data(), dy.data(), x.data(), off, off + n);
+    ref::gelu_forward(yr.data(), x.data(), off, off + n);
+    ref::gelu_backward(dxr.data(), dy.data(), x.data(), off, off + n);
+    // the tolerances of the kernels tests (erf approximations: absolute errors)
+    for (int i = 0; i < n + off; ++i) {
+      ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << "n=" << n << " " << i;
+      ASSERT_NEAR(dx[i], dxr[i], 4e-6) << "n=" << n << " " << i;
+    }
+  }
+}
+
+std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {
+  auto u = random_vec<double>(size_t(rows) * k, seed, 0, 1);
+  std::vector<uint8_t> m(u.size());
+  for (size_t x = 0; x < u.size(); ++x) m[x] = u[x] < 0.6 ? 1 : 0;
+  for (int i = 0; i < rows; ++i) m[size_t(i) * k + size_t(i * 7) % k] = 1;  // one available per row at least
+  for (int c = 0; c < k; ++c) m[c] = 1, m[size_t(k) + c] = c == k - 1;    // a full row and a one-entry row
+  return m;
+}
+
+struct DistOut {
+  std::vector<float> p, dzp, lp, dzl, la, ent, probs, dzc;
+};
+
+DistOut run_dists(const std::vector<float>& z, const uint8_t* m, const std::vector<int32_t>& act,
+                  const std::vector<float>& g, int rows, int k, int r0, int r1, bool reference) {
+  const size_t n = size_t(rows) * k;
+  DistOut o{std::vector<float>(n, 3.f),    std::vector<float>(n, 0.5f), std::vector<float>(n, 3.f),
+            std::vector<float>(n, 0.5f),   std::vector<float>(rows, 3.f), std::vector<float>(rows, 3.f),
+            std::vector<float>(n, 3.f),    std::vector<float>(n, 0.5f)};
+  const float* gk = g.data();             // (rows, k) upstream gradients
+  const float* ga = g.data() + n;         // (rows) dlogp_a
+  const float* gh = g.data() + n + rows;  // (rows) dentropy
+  if (reference) {
+    ref::softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
+    ref::softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
+    ref::log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
+    ref::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
+    ref::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
+    ref::categorical_backward(o.dzc.data(), ga, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
+  } else {
+    lanes16_dist::softmax_forward(o.p.data(), z.data(), m, k, r0, r1);
+    lanes16_dist::softmax_backward(o.dzp.data(), gk, o.p.data(), k, r0, r1);
+    lanes16_dist::log_softmax_forward(o.lp.data(), z.data(), m, k, r0, r1);
+    lanes16_dist::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, k, r0, r1);
+    lanes16_dist::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), k, r0, r1);
+    lanes16_dist::categorical_backward(o.dzc.data(), ga, gh, o.probs.data(), o.ent.data(), act.data(), k, r0, r1);
+  }
+  return o;
+}
+
+// K: 1, around 16, MAT's 9 / 36 SMAC action counts, the group limit (5 vectors = 80) and past it
+TEST(Lanes16, DistributionsMatchReference) {
+  const int rows = 29;
+  for (int k : {1, 9, 15, 16, 17, 36, 47, 64, 79, 80, 81, 100, 129})
+    for (bool masked : {true, false})
+      for (auto [r0, r1] : row_ranges(rows)) {
+        const auto z = random_vec<float>(size_t(rows) * k, 81, -4, 4);
+        const auto g = random_vec<float>(size_t(rows) * (k + 2), 82);
+        const auto mask = random_mask(rows, k, 83);
+        std::vector<int32_t> act(rows);
+        for (int i = 0; i < rows; ++i) {
+          act[i] = (i * 5) % k;
+          while (masked && !mask[size_t(i) * k + act[i]]) act[i] = (act[i] + 1) % k;
+        }
+        const uint8_t* m = masked ? mask.data() : nullptr;
+        const DistOut want = run_dists(z, m, act, g, rows, k, r0, r1, true);
+        const DistOut got = run_dists(z, m, act, g, rows, k, r0, r1, false);
+        const std::string tag = "K=" + std::to_string(k) + (masked ? " masked" : "") + " rows [" +
+                                std::to_string(r0) + "," + std::to_string(r1) + ")";
+        expect_close(got.p, want.p, 1e-5, tag + " softmax p");
+        expect_close(got.dzp, want.dzp, 1e-5, tag + " softmax dz");
+        expect_close(got.lp, want.lp, 1e-5, tag + " log_softmax");
+        expect_close(got.dzl, want.dzl, 1e-5, tag + " log_softmax dz");
+        expect_close(got.la, want.la, 1e-5, tag + " logp_a");
+        expect_close(got.ent, want.ent, 1e-5, tag + " entropy");
+        expect_close(got.probs, want.probs, 1e-5, tag + " probs");
+        expect_close(got.dzc, want.dzc, 1e-5, tag + " categorical dz");
+        // masked entries: probability exactly 0, log-probability kMaskedLogit, gradients untouched
+        for (size_t x = 0; masked && x < mask.size(); ++x)
+          if (!mask[x] && int(x / k) >= r0 && int(x / k) < r1) {
+            ASSERT_EQ(got.p[x], 0.f) << tag;
+            ASSERT_EQ(got.probs[x], 0.f) << tag;
+            ASSERT_EQ(got.lp[x], kMaskedLogit) << tag;
+            ASSERT_EQ(got.dzl[x], 0.5f) << tag;
+            ASSERT_EQ(got.dzc[x], 0.5f) << tag;
+          }
+      }
+}
+
+// A row with nothing available: probabilities 0, log-probabilities kMaskedLogit, no NaN.
+TEST(Lanes16, SoftmaxOfAnEmptyRowIsZero) {
+  for (int k : {9, 16, 36, 100}) {
+    const int rows = 6;
+    const auto z = random_vec<float>(size_t(rows) * k, 84, -4, 4);
+    std::vector<uint8_t> mask(size_t(rows) * k, 1);
+    for (int c = 0; c < k; ++c) mask[size_t(2) * k + c] = 0;
+    std::vector<float> p(z.size(), 3.f), lp(z.size(), 3.f);
+    lanes16_dist::softmax_forward(p.data(), z.data(), mask.data(), k, 0, rows);
+    lanes16_dist::log_softmax_forward(lp.data(), z.data(), mask.data(), k, 0, rows);
+    for (int c = 0; c < k; ++c) {
+      ASSERT_EQ(p[size_t(2) * k + c], 0.f) << "K=" << k;
+      ASSERT_EQ(lp[size_t(2) * k + c], kMaskedLogit) << "K=" << k;
+    }
+    for (float v : p) ASSERT_TRUE(std::isfinite(v)) << "K=" << k;
+  }
+}
+
+}  // namespace
+}  // namespace matgat::test
