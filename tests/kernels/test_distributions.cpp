@@ -5,6 +5,7 @@
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/distributions_ref.h"
+#include "dist_test_util.h"
 #include "kernel_test_util.h"
 
 namespace matgat::test {
@@ -115,58 +116,10 @@ TEST(Gaussian, FiniteDifferenceMeanAndStd) {
 namespace matgat::test {
 namespace {
 
-// rows of random availability, each with >= 1 available entry; row 0 all available, row 1 only
-// the last entry, row 2 none masked but via the mask (all ones)
-std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {
-  auto u = random_vec<double>(size_t(rows) * k, seed, 0, 1);
-  std::vector<uint8_t> m(u.size());
-  for (size_t x = 0; x < u.size(); ++x) m[x] = u[x] < 0.6 ? 1 : 0;
-  for (int i = 0; i < rows; ++i) m[size_t(i) * k + size_t(i * 7) % k] = 1;
-  for (int c = 0; c < k; ++c) m[c] = 1, m[size_t(k) + c] = c == k - 1;
-  return m;
-}
-
-// every output of the softmax family and categorical at one level
-struct DistOut {
-  std::vector<float> p, dzp, lp, dzl, la, ent, probs, dzc;
-};
+// the public kernels at the active level, or the float references
 DistOut run_dists(const std::vector<float>& z, const std::vector<uint8_t>* mask, const std::vector<int32_t>& act,
                   const std::vector<float>& g, int rows, int k, int r0, int r1, bool reference) {
-  const size_t n = size_t(rows) * k;
-  DistOut o{std::vector<float>(n, 3.f), std::vector<float>(n, 0.5f), std::vector<float>(n, 3.f),
-            std::vector<float>(n, 0.5f), std::vector<float>(rows, 3.f), std::vector<float>(rows, 3.f),
-            std::vector<float>(n, 3.f), std::vector<float>(n, 0.5f)};
-  const uint8_t* m = mask ? mask->data() : nullptr;
-  const float* gk = g.data();         // (rows, k) upstream gradients
-  const float* gr = g.data() + n;     // (rows) dlogp_a
-  const float* gh = g.data() + n + rows;  // (rows) dentropy
-  if (reference) {
-    ref::softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
-    ref::softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
-    ref::log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
-    ref::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
-    ref::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
-    ref::categorical_backward(o.dzc.data(), gr, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
-  } else {
-    softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
-    softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
-    log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
-    log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
-    categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
-    categorical_backward(o.dzc.data(), gr, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
-  }
-  return o;
-}
-
-void expect_dists_close(const DistOut& a, const DistOut& b, const std::string& tag) {
-  expect_close(a.p, b.p, 1e-5, tag + " softmax p");
-  expect_close(a.dzp, b.dzp, 1e-5, tag + " softmax dz");
-  expect_close(a.lp, b.lp, 1e-5, tag + " log_softmax");
-  expect_close(a.dzl, b.dzl, 1e-5, tag + " log_softmax dz");
-  expect_close(a.la, b.la, 1e-5, tag + " logp_a");
-  expect_close(a.ent, b.ent, 1e-5, tag + " entropy");
-  expect_close(a.probs, b.probs, 1e-5, tag + " probs");
-  expect_close(a.dzc, b.dzc, 1e-5, tag + " categorical dz");
+  return run_dists(reference ? reference_dists() : public_dists(), z, mask, act, g, rows, k, r0, r1);
 }
 
 TEST(Distributions, SimdMatchesReferenceWithRemainders) {

@@ -18,6 +18,7 @@
 #include "kernels/distributions.h"
 #include "kernels/ref/dense_ref.h"
 #include "kernels/ref/distributions_ref.h"
+#include "tests/kernels/dist_test_util.h"
 #include "tests/kernels/kernel_test_util.h"
 
 namespace matgat::lanes16_dense {
@@ -45,25 +46,26 @@ namespace {
 #include "tests/lanes16/vec_lanes16.inc"
 #include "kernels/distributions_simd_impl.inc"
 }  // namespace
-void softmax_forward(float* p, const float* z, const uint8_t* m, int32_t K, int32_t r0, int32_t r1) {
+// the public signatures (M unused), for the tests' kernel tables
+void softmax_forward(float* p, const float* z, const uint8_t* m, int32_t, int32_t K, int32_t r0, int32_t r1) {
   softmax_forward_impl(p, z, m, K, r0, r1);
 }
-void softmax_backward(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1) {
+void softmax_backward(float* dz, const float* dp, const float* p, int32_t, int32_t K, int32_t r0, int32_t r1) {
   softmax_backward_impl(dz, dp, p, K, r0, r1);
 }
-void log_softmax_forward(float* lp, const float* z, const uint8_t* m, int32_t K, int32_t r0, int32_t r1) {
+void log_softmax_forward(float* lp, const float* z, const uint8_t* m, int32_t, int32_t K, int32_t r0, int32_t r1) {
   log_softmax_forward_impl(lp, z, m, K, r0, r1);
 }
-void log_softmax_backward(float* dz, const float* g, const float* lp, const uint8_t* m, int32_t K, int32_t r0,
+void log_softmax_backward(float* dz, const float* g, const float* lp, const uint8_t* m, int32_t, int32_t K, int32_t r0,
                           int32_t r1) {
   log_softmax_backward_impl(dz, g, lp, m, K, r0, r1);
 }
-void categorical_forward(float* la, float* ent, float* p, const float* z, const uint8_t* m, const int32_t* a,
+void categorical_forward(float* la, float* ent, float* p, const float* z, const uint8_t* m, const int32_t* a, int32_t,
                          int32_t K, int32_t r0, int32_t r1) {
   categorical_forward_impl(la, ent, p, z, m, a, K, r0, r1);
 }
 void categorical_backward(float* dz, const float* ga, const float* gh, const float* p, const float* ent,
-                          const int32_t* a, int32_t K, int32_t r0, int32_t r1) {
+                          const int32_t* a, int32_t, int32_t K, int32_t r0, int32_t r1) {
   categorical_backward_impl(dz, ga, gh, p, ent, a, K, r0, r1);
 }
 }  // namespace matgat::lanes16_dist
@@ -174,44 +176,9 @@ TEST(Lanes16, GeluMatchesReference) {
   }
 }
 
-std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {
-  auto u = random_vec<double>(size_t(rows) * k, seed, 0, 1);
-  std::vector<uint8_t> m(u.size());
-  for (size_t x = 0; x < u.size(); ++x) m[x] = u[x] < 0.6 ? 1 : 0;
-  for (int i = 0; i < rows; ++i) m[size_t(i) * k + size_t(i * 7) % k] = 1;  // one available per row at least
-  for (int c = 0; c < k; ++c) m[c] = 1, m[size_t(k) + c] = c == k - 1;    // a full row and a one-entry row
-  return m;
-}
-
-struct DistOut {
-  std::vector<float> p, dzp, lp, dzl, la, ent, probs, dzc;
-};
-
-DistOut run_dists(const std::vector<float>& z, const uint8_t* m, const std::vector<int32_t>& act,
-                  const std::vector<float>& g, int rows, int k, int r0, int r1, bool reference) {
-  const size_t n = size_t(rows) * k;
-  DistOut o{std::vector<float>(n, 3.f),    std::vector<float>(n, 0.5f), std::vector<float>(n, 3.f),
-            std::vector<float>(n, 0.5f),   std::vector<float>(rows, 3.f), std::vector<float>(rows, 3.f),
-            std::vector<float>(n, 3.f),    std::vector<float>(n, 0.5f)};
-  const float* gk = g.data();             // (rows, k) upstream gradients
-  const float* ga = g.data() + n;         // (rows) dlogp_a
-  const float* gh = g.data() + n + rows;  // (rows) dentropy
-  if (reference) {
-    ref::softmax_forward(o.p.data(), z.data(), m, rows, k, r0, r1);
-    ref::softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
-    ref::log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
-    ref::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
-    ref::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
-    ref::categorical_backward(o.dzc.data(), ga, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
-  } else {
-    lanes16_dist::softmax_forward(o.p.data(), z.data(), m, k, r0, r1);
-    lanes16_dist::softmax_backward(o.dzp.data(), gk, o.p.data(), k, r0, r1);
-    lanes16_dist::log_softmax_forward(o.lp.data(), z.data(), m, k, r0, r1);
-    lanes16_dist::log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, k, r0, r1);
-    lanes16_dist::categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), k, r0, r1);
-    lanes16_dist::categorical_backward(o.dzc.data(), ga, gh, o.probs.data(), o.ent.data(), act.data(), k, r0, r1);
-  }
-  return o;
+DistKernels lanes16_dists() {
+  return {lanes16_dist::softmax_forward,     lanes16_dist::softmax_backward,    lanes16_dist::log_softmax_forward,
+          lanes16_dist::log_softmax_backward, lanes16_dist::categorical_forward, lanes16_dist::categorical_backward};
 }
 
 // K: 1, around 16, MAT's 9 / 36 SMAC action counts, the group limit (5 vectors = 80) and past it
@@ -228,19 +195,12 @@ TEST(Lanes16, DistributionsMatchReference) {
           act[i] = (i * 5) % k;
           while (masked && !mask[size_t(i) * k + act[i]]) act[i] = (act[i] + 1) % k;
         }
-        const uint8_t* m = masked ? mask.data() : nullptr;
-        const DistOut want = run_dists(z, m, act, g, rows, k, r0, r1, true);
-        const DistOut got = run_dists(z, m, act, g, rows, k, r0, r1, false);
+        const std::vector<uint8_t>* m = masked ? &mask : nullptr;
+        const DistOut want = run_dists(reference_dists(), z, m, act, g, rows, k, r0, r1);
+        const DistOut got = run_dists(lanes16_dists(), z, m, act, g, rows, k, r0, r1);
         const std::string tag = "K=" + std::to_string(k) + (masked ? " masked" : "") + " rows [" +
                                 std::to_string(r0) + "," + std::to_string(r1) + ")";
-        expect_close(got.p, want.p, 1e-5, tag + " softmax p");
-        expect_close(got.dzp, want.dzp, 1e-5, tag + " softmax dz");
-        expect_close(got.lp, want.lp, 1e-5, tag + " log_softmax");
-        expect_close(got.dzl, want.dzl, 1e-5, tag + " log_softmax dz");
-        expect_close(got.la, want.la, 1e-5, tag + " logp_a");
-        expect_close(got.ent, want.ent, 1e-5, tag + " entropy");
-        expect_close(got.probs, want.probs, 1e-5, tag + " probs");
-        expect_close(got.dzc, want.dzc, 1e-5, tag + " categorical dz");
+        expect_dists_close(got, want, tag);
         // masked entries: probability exactly 0, log-probability kMaskedLogit, gradients untouched
         for (size_t x = 0; masked && x < mask.size(); ++x)
           if (!mask[x] && int(x / k) >= r0 && int(x / k) < r1) {
@@ -261,8 +221,8 @@ TEST(Lanes16, SoftmaxOfAnEmptyRowIsZero) {
     std::vector<uint8_t> mask(size_t(rows) * k, 1);
     for (int c = 0; c < k; ++c) mask[size_t(2) * k + c] = 0;
     std::vector<float> p(z.size(), 3.f), lp(z.size(), 3.f);
-    lanes16_dist::softmax_forward(p.data(), z.data(), mask.data(), k, 0, rows);
-    lanes16_dist::log_softmax_forward(lp.data(), z.data(), mask.data(), k, 0, rows);
+    lanes16_dist::softmax_forward(p.data(), z.data(), mask.data(), rows, k, 0, rows);
+    lanes16_dist::log_softmax_forward(lp.data(), z.data(), mask.data(), rows, k, 0, rows);
     for (int c = 0; c < k; ++c) {
       ASSERT_EQ(p[size_t(2) * k + c], 0.f) << "K=" << k;
       ASSERT_EQ(lp[size_t(2) * k + c], kMaskedLogit) << "K=" << k;
