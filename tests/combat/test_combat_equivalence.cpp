@@ -102,5 +102,57 @@ INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,
                                            Case{"MMM2", "smac", "los", 300, true}),
                          [](const auto& info) { return std::string(info.param.map) + (info.param.avx2 ? "_avx2" : ""); });
 
+// Bodies of both sides overlapping (rare in random play: the sides fight at weapon range): on
+// 27m_vs_30m separation_envs tests the ally-enemy pairs only where the (ally group, enemy group)
+// boxes touch in some env of the 8 of a pass; the pushes must match the reference's. 16 envs
+// (two passes): every enemy k < 27 put at 0.2, 0.5 or 0.7 from ally k (all inside the marines'
+// 0.75), or left at its spawn, so a pass mixes envs with and without overlapping sides.
+TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
+  const int E = 16;
+  const uint64_t seed = 99;
+  const MapDef& def = *find_map("27m_vs_30m");
+  SimOptions so;
+  CombatSim sim(def, E, 0, so, nullptr);
+  const MapInfo& mi = sim.map();
+  const int A = mi.n_agents, U = mi.n_units;
+  EnvSpec spec;
+  spec.n_agents = A;
+  spec.obs_dim = sim.obs_dim();
+  spec.state_dim = mi.state_dim;
+  spec.action_dim = mi.n_actions;
+  test::Outputs out(spec, E);
+  sim.reset(seed, out.out);
+  std::vector<std::unique_ptr<ref::RefEnv>> refs;
+  for (int e = 0; e < E; ++e) refs.push_back(std::make_unique<ref::RefEnv>(def, true, kGraphSight, seed, rng_stream(RngDomain::Env, e)));
+  const float offset[4] = {0.2f, 0.5f, 0.7f, 0};  // marines push apart below 0.75; 0: left at its spawn
+  for (int e = 0; e < E; ++e) {
+    const float d = offset[(e + e / 4) % 4];
+    if (d == 0) continue;
+    for (int k = 0; k < A && A + k < U; ++k) {
+      ref::Unit& ally = refs[e]->units()[k];
+      ref::Unit& enemy = refs[e]->units()[A + k];
+      enemy.x = ally.x + d * 0.8f;
+      enemy.y = ally.y - d * 0.6f;
+      sim.set_unit(e, A + k, enemy.x, enemy.y, enemy.hp, enemy.shield);
+    }
+    refs[e]->refresh_output();
+  }
+  sim.refresh(out.out);
+  std::vector<int32_t> actions(static_cast<size_t>(E) * A);
+  for (int t = 0; t < 4; ++t) {
+    for (int e = 0; e < E; ++e)
+      for (int i = 0; i < A; ++i) actions[static_cast<size_t>(e) * A + i] = refs[e]->units()[i].alive ? 1 : 0;  // stop
+    sim.step(actions.data(), out.out);
+    for (int e = 0; e < E; ++e) {
+      refs[e]->step(&actions[static_cast<size_t>(e) * A]);
+      for (int u = 0; u < U; ++u) {
+        SCOPED_TRACE(testing::Message() << "step " << t << " env " << e << " unit " << u);
+        ASSERT_EQ(refs[e]->units()[u].x, sim.unit_x()[static_cast<size_t>(e) * U + u]);
+        ASSERT_EQ(refs[e]->units()[u].y, sim.unit_y()[static_cast<size_t>(e) * U + u]);
+      }
+    }
+  }
+}
+
 }  // namespace
 }  // namespace matgat::combat
