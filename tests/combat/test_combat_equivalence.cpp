@@ -102,11 +102,11 @@ INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,
                                            Case{"MMM2", "smac", "los", 300, true}),
                          [](const auto& info) { return std::string(info.param.map) + (info.param.avx2 ? "_avx2" : ""); });
 
-// Bodies of both sides overlapping (rare in random play: the sides fight at weapon range): on
-// 27m_vs_30m separation_envs tests the ally-enemy pairs only where the (ally group, enemy group)
-// boxes touch in some env of the 8 of a pass; the pushes must match the reference's. 16 envs
-// (two passes): every enemy k < 27 put at 0.2, 0.5 or 0.7 from ally k (all inside the marines'
-// 0.75), or left at its spawn, so a pass mixes envs with and without overlapping sides.
+// Bodies of both sides overlapping (rare in random play: the sides fight at weapon range, so the
+// Equivalence cases never exercise separation_envs' ally-enemy pairs); the pushes must match the
+// reference's. 16 envs (two 8-env passes): every enemy k < 27 put at 0.2, 0.5 or 0.7 from ally k
+// (all inside the marines' 0.75), or left at its spawn, so a pass mixes envs with and without
+// overlapping sides.
 TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
   const int E = 16;
   const uint64_t seed = 99;

@@ -11,7 +11,6 @@ struct V {
   float l[kW];
 };
 using Mask = uint32_t;  // bit k = lane k
-constexpr Mask kAllLanes = 0xFFFF;
 
 template <typename F>
 inline V vmap(F f) {
