@@ -10,6 +10,7 @@ set(MATGAT_SANITIZE "" CACHE STRING "Sanitizers: '' | address,undefined | thread
 # Debug info of sanitizer builds, after the build type's flags: '' keeps the build type's (-g in
 # RelWithDebInfo); -g1 keeps only line tables (reports still name file:line; CI, ~20% faster to build).
 set(MATGAT_SANITIZE_DEBUG "" CACHE STRING "Debug-info flag of sanitizer builds: '' | -g1 | -g")
+option(MATGAT_UNITY "Compile the JSON-heavy targets (apps, train) in unity batches: each batch instantiates nlohmann::json once" ON)
 set(MATGAT_MPI "AUTO" CACHE STRING "Data-parallel training over MPI: AUTO (on when found) | ON | OFF")
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)

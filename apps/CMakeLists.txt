@@ -13,4 +13,5 @@ foreach(part matgat_model matgat_train matgat_bench_kernels)
   endif()
 endforeach()
 matgat_simd_sources(${MATGAT_COMMAND_SOURCES})
+matgat_unity(matgat BATCH 6)  # 11 files: two batches, one per core
 set_target_properties(matgat PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -43,10 +43,6 @@ struct EvalArgs {
 };
 
 #ifdef MATGAT_HAVE_TRAINER
-bool ends_with(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
-
 // The run directory of a checkpoint file (RUN/checkpoints/ckpt_*.bin), else the file's folder.
 std::filesystem::path run_dir_of(const std::string& checkpoint) {
   std::filesystem::path dir = std::filesystem::path(checkpoint).parent_path();
@@ -60,11 +56,11 @@ std::string render_target(const EvalArgs& a, const std::string& env, const std::
   const bool smac = env.rfind("smac:", 0) == 0;
   std::string out = a.out;
   if (out.empty()) out = (run_dir_of(chosen) / (smac ? "eval_replay.html" : "eval_cheetah.gif")).string();
-  if (smac && !ends_with(out, ".html")) throw Error(cat("--out '", out, "': expected an .html file for a battle replay"));
-  if (!smac && !ends_with(out, ".gif") && !ends_with(out, ".mp4"))
+  if (smac && !out.ends_with(".html")) throw Error(cat("--out '", out, "': expected an .html file for a battle replay"));
+  if (!smac && !out.ends_with(".gif") && !out.ends_with(".mp4"))
     throw Error(cat("--out '", out, "': expected a .gif or .mp4 file for the cheetah"));
 #ifdef MATGAT_HAVE_CHEETAH_RENDER
-  if (ends_with(out, ".mp4") && render::find_ffmpeg().empty())
+  if (out.ends_with(".mp4") && render::find_ffmpeg().empty())
     throw Error(cat("--out '", out, "': MP4 output needs ffmpeg, which is not on PATH: apt-get install ffmpeg"));
 #endif
   std::error_code ec;

@@ -32,10 +32,6 @@ struct RenderArgs {
   bool print_config = false;
 };
 
-[[maybe_unused]] bool ends_with(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
-
 #ifdef MATGAT_HAVE_CHEETAH_RENDER
 int render_cheetah_gif(const RenderArgs& a) {
   render::CheetahRenderOptions o;
@@ -61,7 +57,7 @@ int render_cheetah_gif(const RenderArgs&) { return not_built_yet("matgat render 
 
 #ifdef MATGAT_HAVE_REPLAY
 int render_smac_replay(const RenderArgs& a) {
-  if (!ends_with(a.out, ".html")) throw Error(cat("--out '", a.out, "': expected an .html file for a battle replay"));
+  if (!a.out.ends_with(".html")) throw Error(cat("--out '", a.out, "': expected an .html file for a battle replay"));
   render::ReplayOptions o;
   o.map = a.env.substr(5);
   o.policy = a.policy;

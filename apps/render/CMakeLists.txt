@@ -15,6 +15,7 @@ endif()
 matgat_library(matgat_render SOURCES ${render_sources}
   DEPS matgat_core matgat_vecenv mujoco::mujoco GIF::GIF nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS})
 target_compile_definitions(matgat_render PUBLIC ${render_defs})
+matgat_unity(matgat_render BATCH 4)
 if(TARGET matgat_train)
   target_link_libraries(matgat_render PUBLIC matgat_train)  # --checkpoint plays a trained policy
 endif()
