@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3)
 
 #include "core/cpu.h"
@@ -50,6 +51,24 @@ inline void store_lanes(float* p, __m256 old, __m256 v, __m256i m, bool whole) {
 inline void store_lanes(int32_t* p, __m256i old, __m256i v, __m256i m, bool whole) {
   if (whole) _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), _mm256_blendv_epi8(old, v, m));
   else _mm256_maskstore_epi32(p, m, v);
+}
+// 8 x 8 transpose in registers: r[i] lane j becomes r[j] lane i
+inline void transpose8(__m256* r) {
+  __m256 t[8], u[8];
+  for (int k = 0; k < 8; k += 2) {
+    t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]);      // r[k]0 r[k+1]0 r[k]1 r[k+1]1 | lanes 4, 5
+    t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);  // lanes 2, 3 | 6, 7
+  }
+  for (int h = 0; h < 8; h += 4) {
+    u[h + 0] = _mm256_shuffle_ps(t[h], t[h + 2], 0x44);
+    u[h + 1] = _mm256_shuffle_ps(t[h], t[h + 2], 0xEE);
+    u[h + 2] = _mm256_shuffle_ps(t[h + 1], t[h + 3], 0x44);
+    u[h + 3] = _mm256_shuffle_ps(t[h + 1], t[h + 3], 0xEE);
+  }
+  for (int c = 0; c < 4; ++c) {
+    r[c] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x20);
+    r[c + 4] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x31);
+  }
 }
 // 8 alive bytes as lane masks
 __m256i alive8(const uint8_t* a) {
@@ -943,41 +962,41 @@ void CombatSim::separation(Scratch& s, int e, int r) {
 // unit adds its pushes in ascending partner order (pairs (v, u) for v < u, then (u, j)) with the
 // reference's IEEE operations; a pair vector with no overlapping lane is skipped. d2 < R^2
 // implies the reference's box test (|dx| < R and |dy| < R: squares and their fused sum round
-// monotonically), so it is not repeated. The pushes go to mv_x / mv_y.
+// monotonically), so it is not repeated. A dead unit's x enters as NaN, so every d2 with it is
+// NaN and fails d2 < R^2 (no alive mask per pair). The pushes go to mv_x / mv_y.
 void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
   const int n = b1 - b0;
+  const int C = (U_ + 7) / 8;  // 8-unit chunks of a row
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f), half = _mm256_set1_ps(0.5f);
-  const __m256 tiny = _mm256_set1_ps(1e-6f);
+  const __m256 tiny = _mm256_set1_ps(1e-6f), nan = _mm256_set1_ps(std::numeric_limits<float>::quiet_NaN());
   const __m256i zi = _mm256_setzero_si256();
-  __m256 x[kSepEnvsUnits], y[kSepEnvsUnits], px[kSepEnvsUnits], py[kSepEnvsUnits];  // (U) unit u of the 8 envs
-  __m256i alive[kSepEnvsUnits];
-  alignas(32) float tx[kSepEnvsUnits][8], ty[kSepEnvsUnits][8];  // (U, 8 envs) the pushes, transposed back below
+  __m256 x[kSepEnvsUnits], y[kSepEnvsUnits], px[kSepEnvsUnits], py[kSepEnvsUnits];  // (C * 8) unit u of the 8 envs
   for (int g = 0; g < n; g += 8) {
-    // unit u of envs b0 + g .. + 7 (lanes past the block read env 0 and count as dead)
-    const __m256i in = lanes_below(n - g);
+    const int envs = std::min(8, n - g);
     const size_t o = static_cast<size_t>(b0 + g) * U_;
-    int off[8];  // env l's row (envs past the block read env 0's, dead by `in`)
-    for (int l = 0; l < 8; ++l) off[l] = l < n - g ? l * U_ : 0;
-    const float* X = &unit_x_[o];
-    const float* Y = &unit_y_[o];
-    const uint8_t* AL = &unit_alive_[o];
-    for (int u = 0; u < U_; ++u) {
-      x[u] = _mm256_setr_ps(X[off[0] + u], X[off[1] + u], X[off[2] + u], X[off[3] + u], X[off[4] + u], X[off[5] + u],
-                            X[off[6] + u], X[off[7] + u]);
-      y[u] = _mm256_setr_ps(Y[off[0] + u], Y[off[1] + u], Y[off[2] + u], Y[off[3] + u], Y[off[4] + u], Y[off[5] + u],
-                            Y[off[6] + u], Y[off[7] + u]);
-      const __m256i a = _mm256_setr_epi32(AL[off[0] + u], AL[off[1] + u], AL[off[2] + u], AL[off[3] + u], AL[off[4] + u],
-                                          AL[off[5] + u], AL[off[6] + u], AL[off[7] + u]);
-      alive[u] = _mm256_and_si256(in, _mm256_cmpgt_epi32(a, zi));
-      px[u] = zero;
-      py[u] = zero;
+    // unit u of envs b0 + g .. + 7 by 8 x 8 register transposes of the env rows' 8-unit chunks
+    // (lanes past a row read the next row's units, never paired; envs past the block are all NaN)
+    for (int c = 0; c < C; ++c) {
+      __m256* xc = x + 8 * c;
+      __m256* yc = y + 8 * c;
+      for (int l = 0; l < 8; ++l) {
+        const size_t k = o + static_cast<size_t>(l < envs ? l : 0) * U_ + 8 * c;
+        const __m256i live = l < envs ? alive8(&unit_alive_[k]) : zi;
+        xc[l] = _mm256_blendv_ps(nan, _mm256_loadu_ps(&unit_x_[k]), _mm256_castsi256_ps(live));
+        yc[l] = _mm256_loadu_ps(&unit_y_[k]);
+        px[8 * c + l] = zero;
+        py[8 * c + l] = zero;
+      }
+      transpose8(xc);
+      transpose8(yc);
     }
+    __m256 touched = zero;
     for (const SepPair& p : sep_pairs_) {
       const __m256 dx = _mm256_sub_ps(x[p.j], x[p.i]), dy = _mm256_sub_ps(y[p.j], y[p.i]);
       const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
-      const __m256 m = _mm256_and_ps(_mm256_castsi256_ps(_mm256_and_si256(alive[p.i], alive[p.j])),
-                                     _mm256_cmp_ps(d2, _mm256_set1_ps(p.R2), _CMP_LT_OQ));
+      const __m256 m = _mm256_cmp_ps(d2, _mm256_set1_ps(p.R2), _CMP_LT_OQ);
       if (_mm256_testz_ps(m, m)) continue;
+      touched = _mm256_or_ps(touched, m);
       const __m256 d = _mm256_sqrt_ps(d2);
       const __m256 far = _mm256_cmp_ps(d, tiny, _CMP_GT_OQ);
       const __m256 nx = _mm256_blendv_ps(one, _mm256_div_ps(dx, d), far);
@@ -989,18 +1008,25 @@ void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
       px[p.j] = _mm256_blendv_ps(px[p.j], _mm256_fmadd_ps(nx, push, px[p.j]), m);
       py[p.j] = _mm256_blendv_ps(py[p.j], _mm256_fmadd_ps(ny, push, py[p.j]), m);
     }
-    // back to the (kBlock, U) displacement rows
-    for (int u = 0; u < U_; ++u) {
-      _mm256_store_ps(tx[u], px[u]);
-      _mm256_store_ps(ty[u], py[u]);
+    float* mx = &s.mv_x[static_cast<size_t>(g) * U_];
+    float* my = &s.mv_y[static_cast<size_t>(g) * U_];
+    if (_mm256_testz_ps(touched, touched)) {
+      // no pushes: the pass's (env, unit) slots are zero (8-slot vectors; the last may run into
+      // the next pass's rows, written after, or the + 16 padding)
+      for (int k = 0; k < envs * U_; k += 8) {
+        _mm256_storeu_ps(mx + k, zero);
+        _mm256_storeu_ps(my + k, zero);
+      }
+      continue;
     }
-    const int envs = std::min(8, n - g);
-    for (int l = 0; l < envs; ++l) {
-      float* mx = &s.mv_x[(g + l) * U_];
-      float* my = &s.mv_y[(g + l) * U_];
-      for (int u = 0; u < U_; ++u) {
-        mx[u] = tx[u][l];
-        my[u] = ty[u][l];
+    // back to the (kBlock, U) displacement rows by the inverse transposes; a row's last chunk
+    // spills into the next row's first chunk, so chunks go last to first and rows ascending
+    for (int c = C - 1; c >= 0; --c) {
+      transpose8(px + 8 * c);
+      transpose8(py + 8 * c);
+      for (int l = 0; l < envs; ++l) {
+        _mm256_storeu_ps(mx + l * U_ + 8 * c, px[8 * c + l]);
+        _mm256_storeu_ps(my + l * U_ + 8 * c, py[8 * c + l]);
       }
     }
   }
