@@ -114,6 +114,24 @@ void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64
   ref::gelu_backward(dx, dy, x, i0, i1);
 }
 
+void gelu_forward_train(float* y, float* x_slope, int64_t i0, int64_t i1) {
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::gelu_forward_train_avx512(y, x_slope, i0, i1);
+    case SimdLevel::Avx2: return detail::gelu_forward_train_avx2(y, x_slope, i0, i1);
+    case SimdLevel::Scalar: break;
+  }
+  ref::gelu_forward_train(y, x_slope, i0, i1);
+}
+
+void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+  switch (active_simd()) {
+    case SimdLevel::Avx512: return detail::gelu_backward_slope_avx512(dx, dy, slope, i0, i1);
+    case SimdLevel::Avx2: return detail::gelu_backward_slope_avx2(dx, dy, slope, i0, i1);
+    case SimdLevel::Scalar: break;
+  }
+  ref::gelu_backward_slope(dx, dy, slope, i0, i1);
+}
+
 void add_inplace(float* y, const float* x, int64_t i0, int64_t i1) {
   for (int64_t i = i0; i < i1; ++i) y[i] += x[i];
 }

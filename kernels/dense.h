@@ -41,6 +41,12 @@ void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy,
 void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1);
 // dx += dy·gelu'(x)
 void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1);
+// The training pair. Forward: y = GELU(x), then x is overwritten with gelu'(x) (the slope), which
+// is all the backward needs: the erf and exp the slope takes are the ones the forward computes, so
+// the backward becomes dx += dy·slope, a stream. x_slope (n): x in, gelu'(x) out.
+void gelu_forward_train(float* y, float* x_slope, int64_t i0, int64_t i1);
+// dx += dy·slope over [i0, i1) (slope from gelu_forward_train)
+void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1);
 
 // Elementwise residual helper: y += x over [i0, i1).
 void add_inplace(float* y, const float* x, int64_t i0, int64_t i1);

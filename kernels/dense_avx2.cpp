@@ -30,5 +30,11 @@ void gelu_forward_avx2(float* y, const float* x, int64_t i0, int64_t i1) { gelu_
 void gelu_backward_avx2(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
   gelu_backward_impl(dx, dy, x, i0, i1);
 }
+void gelu_forward_train_avx2(float* y, float* x_slope, int64_t i0, int64_t i1) {
+  gelu_forward_train_impl(y, x_slope, i0, i1);
+}
+void gelu_backward_slope_avx2(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+  gelu_backward_slope_impl(dx, dy, slope, i0, i1);
+}
 
 }  // namespace matgat::detail

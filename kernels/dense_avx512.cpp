@@ -29,5 +29,11 @@ void gelu_forward_avx512(float* y, const float* x, int64_t i0, int64_t i1) { gel
 void gelu_backward_avx512(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
   gelu_backward_impl(dx, dy, x, i0, i1);
 }
+void gelu_forward_train_avx512(float* y, float* x_slope, int64_t i0, int64_t i1) {
+  gelu_forward_train_impl(y, x_slope, i0, i1);
+}
+void gelu_backward_slope_avx512(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+  gelu_backward_slope_impl(dx, dy, slope, i0, i1);
+}
 
 }  // namespace matgat::detail

@@ -20,5 +20,9 @@ void gelu_forward_avx512(float* y, const float* x, int64_t i0, int64_t i1);
 void gelu_forward_avx2(float* y, const float* x, int64_t i0, int64_t i1);
 void gelu_backward_avx512(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1);
 void gelu_backward_avx2(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1);
+void gelu_forward_train_avx512(float* y, float* x_slope, int64_t i0, int64_t i1);
+void gelu_forward_train_avx2(float* y, float* x_slope, int64_t i0, int64_t i1);
+void gelu_backward_slope_avx512(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1);
+void gelu_backward_slope_avx2(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1);
 
 }  // namespace matgat::detail

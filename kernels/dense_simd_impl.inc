@@ -360,3 +360,32 @@ void gelu_backward_impl(float* dx, const float* dy, const float* x, int64_t i0, 
     vstore_m(dx + i, vfma(vload_m(dy + i, m), vfma(v, pdf, cdf), vload_m(dx + i, m)), m);
   }
 }
+
+// y = x·Φ(x) and x ← Φ(x) + x·φ(x) over [i0, i1): Φ by the A&S form, whose e^{-x²/2} is φ's
+void gelu_forward_train_impl(float* y, float* x_slope, int64_t i0, int64_t i1) {
+  int64_t i = i0;
+  V cdf, pdf;
+  for (; i + kW <= i1; i += kW) {
+    const V v = vload(x_slope + i);
+    normal_cdf_pdf(v, &cdf, &pdf);
+    vstore(y + i, vmul(v, cdf));
+    vstore(x_slope + i, vfma(v, pdf, cdf));
+  }
+  if (i < i1) {
+    const Mask m = mask_n(int(i1 - i));
+    const V v = vload_m(x_slope + i, m);
+    normal_cdf_pdf(v, &cdf, &pdf);
+    vstore_m(y + i, vmul(v, cdf), m);
+    vstore_m(x_slope + i, vfma(v, pdf, cdf), m);
+  }
+}
+
+// dx += dy·slope over [i0, i1)
+void gelu_backward_slope_impl(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+  int64_t i = i0;
+  for (; i + kW <= i1; i += kW) vstore(dx + i, vfma(vload(dy + i), vload(slope + i), vload(dx + i)));
+  if (i < i1) {
+    const Mask m = mask_n(int(i1 - i));
+    vstore_m(dx + i, vfma(vload_m(dy + i, m), vload_m(slope + i, m), vload_m(dx + i, m)), m);
+  }
+}

@@ -23,7 +23,7 @@ struct EncoderBlockActs {
   float* r1 = nullptr;                                           // (N, C) x + Mix(x)
   LnCache ln1;
   float* x1 = nullptr;                                           // (N, C)
-  float *f1 = nullptr, *g1 = nullptr, *r2 = nullptr;             // (N, C) MLP pre-GELU, GELU, x1 + MLP
+  float *f1 = nullptr, *g1 = nullptr, *r2 = nullptr;             // (N, C) MLP pre-GELU (gelu' after evaluate), GELU, x1 + MLP
   LnCache ln2;
   float* x2 = nullptr;                                           // (N, C) block output
 };
@@ -39,7 +39,7 @@ struct DecoderBlockActs {
   float* r2 = nullptr;                                               // (N, C) rep + CrossAttn
   LnCache ln2;
   float* x2 = nullptr;                                               // (N, C)
-  float *f1 = nullptr, *g1 = nullptr, *r3 = nullptr;                 // (N, C)
+  float *f1 = nullptr, *g1 = nullptr, *r3 = nullptr;                 // (N, C) MLP pre-GELU (then gelu'), GELU, x2 + MLP
   LnCache ln3;
   float* x3 = nullptr;                                               // (N, C) block output
 };
@@ -64,9 +64,11 @@ struct GradActs {
   float* ds_l = nullptr;    // (N, H) MAT-GAT
 };
 
+// evaluate()'s buffers, read by backward(). Each pre-GELU buffer holds the linear's output until its
+// GELU runs, then gelu'(x) (gelu_forward_train): the backward needs the slope, never x itself.
 struct Acts {
   LnCache obs_ln;                                     // (N) obs LN statistics (its output is recomputed in chunks)
-  float *obs_fc = nullptr, *emb = nullptr;            // (N, C) pre-GELU, GELU
+  float *obs_fc = nullptr, *emb = nullptr;            // (N, C) pre-GELU (then gelu'), GELU
   LnCache enc_ln;
   float* x0 = nullptr;                                // (N, C) encoder stream input
   std::vector<EncoderBlockActs> enc;
@@ -75,7 +77,7 @@ struct Acts {
   float* value = nullptr;                             // (N)
   int32_t* tokens = nullptr;                          // (N) discrete shifted-action token ids
   float* shifted = nullptr;                           // (N, K) continuous shifted actions
-  float *ae = nullptr, *ag = nullptr;                 // (N, C) action embedding pre-GELU, GELU
+  float *ae = nullptr, *ag = nullptr;                 // (N, C) action embedding pre-GELU (then gelu'), GELU
   LnCache dec_ln;
   float* d0 = nullptr;                                // (N, C)
   std::vector<DecoderBlockActs> dec;

@@ -68,8 +68,12 @@ void ln_back(float* dx, const LayerNormW& g, const float* dy, const float* x, co
 void gelu(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
   gelu_forward(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
 }
-void gelu_back(float* dx, const float* dy, const float* x, int32_t width, int32_t r0, int32_t r1) {
-  gelu_backward(dx, dy, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+// The training forward: y = GELU(x) and x ← gelu'(x), the slope gelu_back reads.
+void gelu_train(float* y, float* x_slope, int32_t width, int32_t r0, int32_t r1) {
+  gelu_forward_train(y, x_slope, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+}
+void gelu_back(float* dx, const float* dy, const float* slope, int32_t width, int32_t r0, int32_t r1) {
+  gelu_backward_slope(dx, dy, slope, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
 }
 void add_rows(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
   add_inplace(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
@@ -100,7 +104,8 @@ class MatPolicy final : public Policy {
   void build_transpose(const CsrView& g, int32_t N);
 
   // forward pieces over the samples [s0, s1) of a batch of B
-  void encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1);
+  // train: the GELUs keep their slopes for backward() (evaluate); act() needs only the outputs.
+  void encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1, bool train);
   void obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1);
   void mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1);
   void shift_actions(const int32_t* actions, const float* actions_cont, int32_t s0, int32_t s1);
@@ -233,12 +238,14 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
   lin(a.r1, a.y, w.attn.proj, N, r0, r1);
 }
 
-void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1) {
+void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1,
+                                bool train) {
   const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
   Acts& a = acts_;
+  const auto act_gelu = [&](float* y, float* x) { train ? gelu_train(y, x, C_, r0, r1) : gelu(y, x, C_, r0, r1); };
   // obs embedding: LN -> Linear -> GELU, then the encoder's LN
   obs_embed_forward(B, obs, shard, r0, r1);
-  gelu(a.emb, a.obs_fc, C_, r0, r1);
+  act_gelu(a.emb, a.obs_fc);
   ln(a.x0, a.enc_ln, a.emb, w_.enc_ln, N, r0, r1);
   // encoder blocks: x = LN(x + Mix(x)); x = LN(x + MLP(x))
   const float* x = a.x0;
@@ -249,7 +256,7 @@ void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, i
     add_rows(b.r1, x, C_, r0, r1);
     ln(b.x1, b.ln1, b.r1, w.ln1, N, r0, r1);
     lin(b.f1, b.x1, w.fc1, N, r0, r1);
-    gelu(b.g1, b.f1, C_, r0, r1);
+    act_gelu(b.g1, b.f1);
     lin(b.r2, b.g1, w.fc2, N, r0, r1);
     add_rows(b.r2, b.x1, C_, r0, r1);
     ln(b.x2, b.ln2, b.r2, w.ln2, N, r0, r1);
@@ -257,7 +264,7 @@ void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, i
   }
   // value head: Linear -> GELU -> LN -> Linear(C -> 1)
   lin(a.vh1, x, w_.vhead_fc1, N, r0, r1);
-  gelu(a.vg, a.vh1, C_, r0, r1);
+  act_gelu(a.vg, a.vh1);
   ln(a.vln, a.vhead_ln, a.vg, w_.vhead_ln, N, r0, r1);
   lin(a.value, a.vln, w_.vhead_fc2, N, r0, r1);
 }
@@ -288,7 +295,7 @@ void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
   } else {
     lin(a.ae, a.shifted, w_.act_emb, N, r0, r1);
   }
-  gelu(a.ag, a.ae, C_, r0, r1);
+  gelu_train(a.ag, a.ae, C_, r0, r1);
   ln(a.d0, a.dec_ln, a.ag, w_.dec_ln, N, r0, r1);
   // decoder blocks
   const float* x = a.d0;
@@ -313,7 +320,7 @@ void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
     ln(b.x2, b.ln2, b.r2, w.ln2, N, r0, r1);
     // x3 = LN(x2 + MLP(x2))
     lin(b.f1, b.x2, w.fc1, N, r0, r1);
-    gelu(b.g1, b.f1, C_, r0, r1);
+    gelu_train(b.g1, b.f1, C_, r0, r1);
     lin(b.r3, b.g1, w.fc2, N, r0, r1);
     add_rows(b.r3, b.x2, C_, r0, r1);
     ln(b.x3, b.ln3, b.r3, w.ln3, N, r0, r1);
@@ -321,7 +328,7 @@ void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
   }
   // policy head: Linear -> GELU -> LN -> Linear(C -> K)
   lin(a.ph1, x, w_.phead_fc1, N, r0, r1);
-  gelu(a.pg, a.ph1, C_, r0, r1);
+  gelu_train(a.pg, a.ph1, C_, r0, r1);
   ln(a.pln, a.phead_ln, a.pg, w_.phead_ln, N, r0, r1);
   lin(a.logits, a.pln, w_.phead_fc2, N, r0, r1);
 }
@@ -354,7 +361,7 @@ void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
   if (gat_) build_transpose(in.graph, B * A_);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      encoder_forward(B, in.obs, in.graph, shard, c0, c1);
+      encoder_forward(B, in.obs, in.graph, shard, c0, c1, /*train=*/true);
       shift_actions(in.actions, in.actions_cont, c0, c1);
       decoder_forward(B, c0, c1);
       distribution_forward(B, in.avail, in.actions, in.actions_cont, c0, c1);
@@ -742,7 +749,7 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     const int32_t N = B * A_;
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      encoder_forward(B, obs, graph, shard, c0, c1);
+      encoder_forward(B, obs, graph, shard, c0, c1, /*train=*/false);
       for (int l = 0; l < cfg_.n_block; ++l)
         lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, c0 * A_, c1 * A_);
     });

@@ -104,6 +104,27 @@ void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
   set_counters(st, 50.0 * n, 4.0 * n * 5);
 }
 
+// The pair evaluate() / backward() run: the forward leaves gelu'(x) in x's place (restored from
+// x0 each iteration, a copy counted in the bytes), the backward streams dx += dy·slope.
+void bm_gelu_train(benchmark::State& st, int64_t n, bool reference) {
+  const auto x0 = random_floats(n, 8, -3, 3), dy = random_floats(n, 9);
+  std::vector<float> y(n), s(n), dx(n);
+  for (auto _ : st) {
+    std::copy(x0.begin(), x0.end(), s.begin());
+    if (reference) {
+      ref::gelu_forward_train(y.data(), s.data(), 0, n);
+      ref::gelu_backward_slope(dx.data(), dy.data(), s.data(), 0, n);
+    } else {
+      gelu_forward_train(y.data(), s.data(), 0, n);
+      gelu_backward_slope(dx.data(), dy.data(), s.data(), 0, n);
+    }
+    benchmark::DoNotOptimize(dx.data());
+  }
+  // one erf and one exp (~20 flop each) and ~6 more; bytes: the copy (2), x read, y and the slope
+  // written (3), dy, slope, dx read and dx written (4)
+  set_counters(st, 46.0 * n, 4.0 * n * 9);
+}
+
 void bm_categorical(benchmark::State& st, int M, int K, bool reference) {
   const auto z = random_floats(size_t(M) * K, 10, -3, 3);
   std::vector<uint8_t> avail(size_t(M) * K, 1);
@@ -330,6 +351,8 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     add("layernorm_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, true); });
     add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, false); });
     add("gelu_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, true); });
+    add("gelu_train_pair/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu_train(st, int64_t(M) * 64, false); });
+    add("gelu_train_pair_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu_train(st, int64_t(M) * 64, true); });
     add("categorical_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36, false); });
     add("categorical_fwd_bwd_ref/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_categorical(st, M, 36, true); });
     add("log_softmax_fwd_bwd/M" + s(M) + "/K36", t, [M](benchmark::State& st) { bm_log_softmax(st, M, 36, false); });

@@ -105,5 +105,17 @@ template <typename T>
 void gelu_backward(T* dx, const T* dy, const T* x, int64_t i0, int64_t i1) {
   for (int64_t i = i0; i < i1; ++i) dx[i] += dy[i] * gelu_grad(x[i]);
 }
+template <typename T>
+void gelu_forward_train(T* y, T* x_slope, int64_t i0, int64_t i1) {
+  for (int64_t i = i0; i < i1; ++i) {
+    const T x = x_slope[i];
+    y[i] = gelu(x);
+    x_slope[i] = gelu_grad(x);
+  }
+}
+template <typename T>
+void gelu_backward_slope(T* dx, const T* dy, const T* slope, int64_t i0, int64_t i1) {
+  for (int64_t i = i0; i < i1; ++i) dx[i] += dy[i] * slope[i];
+}
 
 }  // namespace matgat::ref

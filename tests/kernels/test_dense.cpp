@@ -2,6 +2,8 @@
 // thread-split invariance.
 #include "kernels/dense.h"
 
+#include <string>
+
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/dense_ref.h"
@@ -314,6 +316,43 @@ TEST(Gelu, EverySimdLevelMatchesReferenceAtRemainders) {
       for (int i = 0; i < n + off; ++i) {
         ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << simd_name(level) << " n=" << n << " " << i;
         ASSERT_NEAR(dx[i], dxr[i], 4e-6) << simd_name(level) << " n=" << n << " " << i;
+      }
+    }
+}
+
+// The training pair: y and the slope it leaves in x's place, then dx += dy·slope, at every level
+// against the reference pair and against the classic forward + backward it replaces; elements
+// outside [i0, i1) untouched.
+TEST(Gelu, TrainingPairMatchesReferenceAndTheClassicPair) {
+  for (SimdLevel level : simd_levels())
+    for (int n : {1, 7, 16, 17, 64, 65, 1005}) {
+      const int off = 3, pad = 2;  // unaligned start, untouched elements on both sides
+      const int len = off + n + pad;
+      const auto x = random_vec<float>(len, 37, -6, 6), dy = random_vec<float>(len, 38);
+      std::vector<float> y(len, 9.f), yr(y), yc(y), s(x), sr(x), dx(len, 0.25f), dxr(dx), dxc(dx);
+      set_simd_override(level);
+      gelu_forward_train(y.data(), s.data(), off, off + n);
+      gelu_backward_slope(dx.data(), dy.data(), s.data(), off, off + n);
+      clear_simd_override();
+      ref::gelu_forward_train(yr.data(), sr.data(), off, off + n);
+      ref::gelu_backward_slope(dxr.data(), dy.data(), sr.data(), off, off + n);
+      ref::gelu_forward(yc.data(), x.data(), off, off + n);
+      ref::gelu_backward(dxc.data(), dy.data(), x.data(), off, off + n);
+      for (int i = 0; i < len; ++i) {
+        const bool in = i >= off && i < off + n;
+        const std::string at = std::string(simd_name(level)) + " n=" + std::to_string(n) + " i=" + std::to_string(i);
+        ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << at;
+        ASSERT_NEAR(s[i], sr[i], 4e-6) << at;
+        ASSERT_NEAR(dx[i], dxr[i], 4e-6) << at;
+        ASSERT_EQ(yr[i], yc[i]) << at;    // the reference pair is the classic pair's arithmetic
+        ASSERT_EQ(dxr[i], dxc[i]) << at;
+        if (!in) {
+          ASSERT_EQ(y[i], 9.f) << at;
+          ASSERT_EQ(s[i], x[i]) << at;
+          ASSERT_EQ(dx[i], 0.25f) << at;
+        } else {
+          ASSERT_NE(s[i], x[i]) << at << ": the slope must replace x";
+        }
       }
     }
 }
