@@ -15,6 +15,7 @@ namespace matgat::detail {
 namespace {
 
 #include "kernels/vec_avx2.inc"
+inline V vexp_dist(V x) { return vexp_fast(x); }  // the exp of the template's kernels
 #include "kernels/distributions_simd_impl.inc"
 
 }  // namespace

@@ -14,6 +14,7 @@ namespace matgat::detail {
 namespace {
 
 #include "kernels/vec_avx512.inc"
+inline V vexp_dist(V x) { return vexp(x); }  // the exp of the template's kernels
 #include "kernels/distributions_simd_impl.inc"
 
 }  // namespace

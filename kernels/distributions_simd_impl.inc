@@ -11,6 +11,11 @@
 // (the *_by_row kernels). Each row's arithmetic is the same in every group slot (vhsum4 and
 // vhmax4 reduce each of their four vectors by the same tree), so results do not depend on how
 // [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
+// Rows follow each other in memory, so a row's last vector is loaded and stored whole wherever
+// the next row of [r0, r1) comes after it (Spill below): only the range's last row goes through
+// the tail mask (rows shorter than a vector: every row). Spilled lanes are cut away before any
+// arithmetic reaches the row's lanes, so both ways give the same bits. The including TU defines
+// vexp_dist(V), the exp these kernels use (AVX2: exp_fast_ps, AVX-512 and lanes16: vexp).
 // The references are kernels/ref/distributions_ref.h.
 
 // the lanes of vector v of a row that exist (< K) and are available
@@ -30,18 +35,27 @@ inline Mask avail_lanes(const uint8_t* mrow, const Row& r, int v) {
 // row ends inside under the tail mask (an AVX2 masked store costs ~12 cycles on Zen 1). Lanes a
 // row does not have available are selected away after the load, or keep their old value by a
 // select before the store, never skipped by the memory access. NV = 0: the width is r.nv.
-template <int NV = 0>
-inline bool whole(const Row& r, int v) { return v + 1 < (NV ? NV : r.nv) || r.tail == kW; }
-template <int NV = 0>
+// Spill: the row is followed by a row of the same call at least a vector long (K >= kW), so its
+// last vector is accessed whole (lanes past K are the next row's: selected away after the load; a
+// store over them comes before that row's own store, or writes them back unchanged).
+template <int NV = 0, bool Spill = false>
+inline bool whole(const Row& r, int v) { return Spill || v + 1 < (NV ? NV : r.nv) || r.tail == kW; }
+template <int NV = 0, bool Spill = false>
 inline V row_load(const float* p, const Row& r, int v) {
-  return whole<NV>(r, v) ? vload(p + v * kW) : vload_n(p + v * kW, r.tail);
+  return whole<NV, Spill>(r, v) ? vload(p + v * kW) : vload_n(p + v * kW, r.tail);
 }
-template <int NV = 0>
+template <int NV = 0, bool Spill = false>
 inline void row_store(float* p, V x, const Row& r, int v) {
-  if (whole<NV>(r, v))
+  if (whole<NV, Spill>(r, v))
     vstore(p + v * kW, x);
   else
     vstore_n(p + v * kW, x, r.tail);
+}
+// x on the lanes of vector v that the row has, d past its end (a spilled store writes the next
+// row's d back unchanged)
+template <int NV = 0, bool Spill = false>
+inline V row_keep(V x, V d, const Row& r, int v) {
+  return Spill && v + 1 == (NV ? NV : r.nv) && r.tail < kW ? vselect(mask_n(r.tail), x, d) : x;
 }
 
 // log-sum-exp of the available entries of z (K); e (K) receives exp(z - max) (0 where
@@ -58,7 +72,7 @@ inline float row_lse(float* e, const float* z, const uint8_t* mrow, const Row& r
   V vs = vzero();
   for (int v = 0; v < r.nv; ++v) {
     const Mask a = avail_lanes(mrow, r, v);
-    const V x = vkeep(vexp(vsub(row_load(z, r, v), vm)), a);
+    const V x = vkeep(vexp_dist(vsub(row_load(z, r, v), vm)), a);
     row_store(e, x, r, v);
     vs = vadd(vs, x);
   }
@@ -75,7 +89,7 @@ void softmax_forward_by_row(float* p, const float* z, const uint8_t* mask, int32
     const V vl = vset1(lse);
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
-      row_store(p + o, vkeep(vexp(vsub(row_load(z + o, r, v), vl)), a), r, v);
+      row_store(p + o, vkeep(vexp_dist(vsub(row_load(z + o, r, v), vl)), a), r, v);
     }
   }
 }
@@ -117,7 +131,7 @@ void log_softmax_backward_by_row(float* dz, const float* dlogp, const float* log
     const V sum = vset1(vhsum(vs));
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = avail_lanes(mrow, r, v);
-      const V g = vfnma(vexp(row_load(logp + o, r, v)), sum, row_load(dlogp + o, r, v));
+      const V g = vfnma(vexp_dist(row_load(logp + o, r, v)), sum, row_load(dlogp + o, r, v));
       const V d = row_load(dz + o, r, v);
       row_store(dz + o, vselect(a, vadd(d, g), d), r, v);
     }
@@ -137,7 +151,7 @@ void categorical_forward_by_row(float* logp_a, float* entropy, float* probs, con
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
       const V lp = vsub(row_load(z + o, r, v), vl);
-      const V p = vkeep(vexp(lp), a);
+      const V p = vkeep(vexp_dist(lp), a);
       vh = vfma(p, vkeep(lp, a), vh);
       row_store(probs + o, p, r, v);
     }
@@ -159,9 +173,14 @@ template <int NV>
 inline int lanes_nv(const Row& r, int v) {
   return v + 1 < (NV ? NV : r.nv) ? kW : r.tail;
 }
-template <int NV>
+// Spill: the mask row's last vector is read as kW bytes (the next row's follow it) and cut to the
+// row's lanes, instead of byte by byte
+template <int NV, bool Spill = false>
 inline Mask avail_lanes_nv(const uint8_t* mrow, const Row& r, int v) {
-  return mrow ? mask_bytes(mrow + v * kW, lanes_nv<NV>(r, v)) : mask_n(lanes_nv<NV>(r, v));
+  const int n = lanes_nv<NV>(r, v);
+  if (!mrow) return mask_n(n);
+  if (Spill && n < kW) return mand(mask_bytes(mrow + v * kW, kW), mask_n(n));
+  return mask_bytes(mrow + v * kW, n);
 }
 constexpr int kGroupMaxNv = 5;  // AVX-512: K <= 80, AVX2: K <= 40
 
@@ -200,15 +219,15 @@ struct GroupExp {
   V lsum, inv, lse;        // lane s: log Σe, 1 / Σe, max + log Σe of row s
   int empty;               // bit s: row s has nothing available (lse = -inf)
 };
-template <int NV>
+template <int NV, bool S>
 inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, const Row& r, const Group& gr) {
   V mx[kGroupRows];
   for (int s = 0; s < kGroupRows; ++s) {
     const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
     mx[s] = vset1(-INFINITY);
     for (int v = 0; v < NV; ++v) {
-      G.a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
-      G.x[s][v] = vselect(G.a[s][v], row_load<NV>(z + gr.o[s], r, v), vset1(-INFINITY));
+      G.a[s][v] = avail_lanes_nv<NV, S>(mrow, r, v);
+      G.x[s][v] = vselect(G.a[s][v], row_load<NV, S>(z + gr.o[s], r, v), vset1(-INFINITY));
       mx[s] = vmax(mx[s], G.x[s][v]);
     }
   }
@@ -220,7 +239,7 @@ inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, cons
     vs[s] = vzero();
     for (int v = 0; v < NV; ++v) {
       G.x[s][v] = vsub(G.x[s][v], vm);
-      G.e[s][v] = vkeep(vexp(G.x[s][v]), G.a[s][v]);
+      G.e[s][v] = vkeep(vexp_dist(G.x[s][v]), G.a[s][v]);
       vs[s] = vadd(vs[s], G.e[s][v]);
     }
   }
@@ -234,52 +253,65 @@ inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, cons
       for (int v = 0; v < NV; ++v) G.a[s][v] = mask_n(0);
 }
 
+// f(group, its first row, spill) over [r0, r1) a group at a time; spill is std::true_type when
+// a row of the call (K >= kW) follows the group's last row (its rows' last vectors are accessed whole)
+template <typename F>
+void for_groups(int32_t r0, int32_t r1, int32_t K, F&& f) {
+  for (int32_t i = r0; i < r1; i += kGroupRows) {
+    const Group gr = group_at(i, r1, K);
+    if (i + kGroupRows < r1 && K >= kW)
+      f(gr, i, std::true_type{});
+    else
+      f(gr, i, std::false_type{});
+  }
+}
+
 template <int NV>
 void softmax_forward_groups(float* p, const float* z, const uint8_t* mask, const Row& r, int32_t r0, int32_t r1) {
-  for (int32_t i = r0; i < r1; i += kGroupRows) {
-    const Group gr = group_at(i, r1, r.K);
+  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
+    constexpr bool S = decltype(spill)::value;
     prefetch_rows(z, i, r1, r.K, kGroupRows);
     prefetch_rows(mask, i, r1, r.K, kGroupRows);
     prefetch_rows(p, i, r1, r.K, kGroupRows);
     GroupExp<NV> G;
-    group_exp(G, z, mask, r, gr);
+    group_exp<NV, S>(G, z, mask, r, gr);
     for (int s = 0; s < gr.n; ++s) {
       const V vi = vbroadcast_lane(G.inv, s);
       for (int v = 0; v < NV; ++v)
-        row_store<NV>(p + gr.o[s], vkeep(vmul(G.e[s][v], vi), G.a[s][v]), r, v);
+        row_store<NV, S>(p + gr.o[s], vkeep(vmul(G.e[s][v], vi), G.a[s][v]), r, v);
     }
-  }
+  });
 }
 
 template <int NV>
 void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t r0,
                                 int32_t r1) {
   const V masked = vset1(kMaskedLogit);
-  for (int32_t i = r0; i < r1; i += kGroupRows) {
-    const Group gr = group_at(i, r1, r.K);
+  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
+    constexpr bool S = decltype(spill)::value;
     prefetch_rows(z, i, r1, r.K, kGroupRows);
     prefetch_rows(mask, i, r1, r.K, kGroupRows);
     prefetch_rows(logp, i, r1, r.K, kGroupRows);
     GroupExp<NV> G;
-    group_exp(G, z, mask, r, gr);
+    group_exp<NV, S>(G, z, mask, r, gr);
     for (int s = 0; s < gr.n; ++s) {
       const V vl = vbroadcast_lane(G.lsum, s);
       for (int v = 0; v < NV; ++v)
-        row_store<NV>(logp + gr.o[s], vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), r, v);
+        row_store<NV, S>(logp + gr.o[s], vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), r, v);
     }
-  }
+  });
 }
 
 template <int NV>
 void categorical_forward_groups(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
                                 const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
-  for (int32_t i = r0; i < r1; i += kGroupRows) {
-    const Group gr = group_at(i, r1, r.K);
+  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
+    constexpr bool S = decltype(spill)::value;
     prefetch_rows(z, i, r1, r.K, kGroupRows);
     prefetch_rows(mask, i, r1, r.K, kGroupRows);
     prefetch_rows(probs, i, r1, r.K, kGroupRows);
     GroupExp<NV> G;
-    group_exp(G, z, mask, r, gr);
+    group_exp<NV, S>(G, z, mask, r, gr);
     // p = e / Σe, H = -Σ p·(z - lse) over available lanes (none: p = 0, H = 0)
     V vh[kGroupRows];
     for (int s = 0; s < kGroupRows; ++s) {
@@ -288,7 +320,7 @@ void categorical_forward_groups(float* logp_a, float* entropy, float* probs, con
       for (int v = 0; v < NV; ++v) {
         const V pv = vkeep(vmul(G.e[s][v], vi), G.a[s][v]);
         vh[s] = vfma(pv, vkeep(vsub(G.x[s][v], vl), G.a[s][v]), vh[s]);
-        if (s < gr.n) row_store<NV>(probs + gr.o[s], pv, r, v);
+        if (s < gr.n) row_store<NV, S>(probs + gr.o[s], pv, r, v);
       }
     }
     const V h = vhsum4_v(vh[0], vh[1], vh[2], vh[3]);
@@ -300,40 +332,42 @@ void categorical_forward_groups(float* logp_a, float* entropy, float* probs, con
         logp_a[i + s] = ok ? z[gr.o[s] + act] - vlane(G.lse, s) : kMaskedLogit;
       }
     }
-  }
+  });
 }
 
 template <int NV>
 void softmax_backward_groups(float* dz, const float* dp, const float* p, const Row& r, int32_t r0, int32_t r1) {
-  for (int32_t i = r0; i < r1; i += kGroupRows) {
-    const Group gr = group_at(i, r1, r.K);
+  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
+    constexpr bool S = decltype(spill)::value;
     prefetch_rows(p, i, r1, r.K, kGroupRows);
     prefetch_rows(dp, i, r1, r.K, kGroupRows);
     prefetch_rows(dz, i, r1, r.K, kGroupRows);
-    // dot_s = Σ p·dp per row, then dz += p ⊙ (dp - dot)
+    // dot_s = Σ p·dp per row, then dz += p ⊙ (dp - dot) (p cut to the row's lanes)
     V pv[kGroupRows][NV], dv[kGroupRows][NV], vd[kGroupRows];
     for (int s = 0; s < kGroupRows; ++s) {
       vd[s] = vzero();
       for (int v = 0; v < NV; ++v) {
-        pv[s][v] = row_load<NV>(p + gr.o[s], r, v);
-        dv[s][v] = row_load<NV>(dp + gr.o[s], r, v);
+        pv[s][v] = row_keep<NV, S>(row_load<NV, S>(p + gr.o[s], r, v), vzero(), r, v);
+        dv[s][v] = row_keep<NV, S>(row_load<NV, S>(dp + gr.o[s], r, v), vzero(), r, v);
         vd[s] = vfma(pv[s][v], dv[s][v], vd[s]);
       }
     }
     const V dot = vhsum4_v(vd[0], vd[1], vd[2], vd[3]);
     for (int s = 0; s < gr.n; ++s) {
       const V vdot = vbroadcast_lane(dot, s);
-      for (int v = 0; v < NV; ++v)
-        row_store<NV>(dz + gr.o[s], vfma(pv[s][v], vsub(dv[s][v], vdot), row_load<NV>(dz + gr.o[s], r, v)), r, v);
+      for (int v = 0; v < NV; ++v) {
+        const V d = row_load<NV, S>(dz + gr.o[s], r, v);
+        row_store<NV, S>(dz + gr.o[s], row_keep<NV, S>(vfma(pv[s][v], vsub(dv[s][v], vdot), d), d, r, v), r, v);
+      }
     }
-  }
+  });
 }
 
 template <int NV>
 void log_softmax_backward_groups(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, const Row& r,
                                  int32_t r0, int32_t r1) {
-  for (int32_t i = r0; i < r1; i += kGroupRows) {
-    const Group gr = group_at(i, r1, r.K);
+  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
+    constexpr bool S = decltype(spill)::value;
     prefetch_rows(dlogp, i, r1, r.K, kGroupRows);
     prefetch_rows(logp, i, r1, r.K, kGroupRows);
     prefetch_rows(mask, i, r1, r.K, kGroupRows);
@@ -345,8 +379,8 @@ void log_softmax_backward_groups(float* dz, const float* dlogp, const float* log
       const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
       vs[s] = vzero();
       for (int v = 0; v < NV; ++v) {
-        a[s][v] = avail_lanes_nv<NV>(mrow, r, v);
-        g[s][v] = vkeep(row_load<NV>(dlogp + gr.o[s], r, v), a[s][v]);
+        a[s][v] = avail_lanes_nv<NV, S>(mrow, r, v);
+        g[s][v] = vkeep(row_load<NV, S>(dlogp + gr.o[s], r, v), a[s][v]);
         vs[s] = vadd(vs[s], g[s][v]);
       }
     }
@@ -354,12 +388,12 @@ void log_softmax_backward_groups(float* dz, const float* dlogp, const float* log
     for (int s = 0; s < gr.n; ++s) {
       const V vsum = vbroadcast_lane(sum, s);
       for (int v = 0; v < NV; ++v) {
-        const V gv = vfnma(vexp(row_load<NV>(logp + gr.o[s], r, v)), vsum, g[s][v]);
-        const V d = row_load<NV>(dz + gr.o[s], r, v);
-        row_store<NV>(dz + gr.o[s], vselect(a[s][v], vadd(d, gv), d), r, v);
+        const V gv = vfnma(vexp_dist(row_load<NV, S>(logp + gr.o[s], r, v)), vsum, g[s][v]);
+        const V d = row_load<NV, S>(dz + gr.o[s], r, v);
+        row_store<NV, S>(dz + gr.o[s], vselect(a[s][v], vadd(d, gv), d), r, v);
       }
     }
-  }
+  });
 }
 
 // f(std::integral_constant<int, nv>) for row widths a group holds; false for wider rows
@@ -407,30 +441,40 @@ void categorical_forward_impl(float* logp_a, float* entropy, float* probs, const
     categorical_forward_by_row(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
 }
 
-// dz += -ga·p - gh·p·(log p + H) + ga·onehot(action), where p > 0; rows one at a time (no
-// reduction: rows are independent, the core overlaps them), the onehot folded into the vector;
-// NV = 0: the row width is not a compile-time constant
+// dz += -ga·p - gh·p·(log p + H) + ga·onehot(action), where p > 0, for one row (no reduction:
+// rows are independent, the core overlaps them), the onehot folded into the vector; lanes with
+// p = 0 (masked, or past the row under Spill) keep dz exactly. NV = 0: the row width is r.nv.
+template <int NV, bool S>
+inline void categorical_backward_row(float* dz, const float* probs, float ga, float gh, float H, int act,
+                                     const Row& r) {
+  const int nv = NV ? NV : r.nv;
+  const V vga = vset1(ga), vgh = vset1(gh), vH = vset1(H);
+  for (int v = 0; v < nv; ++v) {
+    const V p = row_load<NV, S>(probs, r, v);
+    const Mask pos = vgt(row_keep<NV, S>(p, vzero(), r, v), vzero());
+    const V lg = vlog(vselect(pos, p, vset1(1.f)));
+    const V g = vmul(p, vfma(vgh, vadd(lg, vH), vga));  // p·(ga + gh·(log p + H))
+    const V u = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
+    const V d = row_load<NV, S>(dz, r, v);
+    row_store<NV, S>(dz, vselect(pos, vadd(d, u), d), r, v);
+  }
+}
 template <int NV>
 void categorical_backward_rows(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
                                const float* entropy, const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
   const int32_t K = r.K;
-  const int nv = NV ? NV : r.nv;
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
     prefetch_rows(probs, i, r1, K, 1);
     prefetch_rows(dz, i, r1, K, 1);
     const float ga = dlogp_a ? dlogp_a[i] : 0.f;
     const float gh = dentropy ? dentropy[i] : 0.f;
+    const float H = entropy ? entropy[i] : 0.f;
     const int act = actions ? actions[i] : -1;  // (no action: no onehot lane)
-    const V vga = vset1(ga), vgh = vset1(gh), vH = vset1(entropy ? entropy[i] : 0.f);
-    for (int v = 0; v < nv; ++v) {
-      const V p = row_load<NV>(probs + o, r, v);
-      const Mask pos = vgt(p, vzero());
-      const V lg = vlog(vselect(pos, p, vset1(1.f)));
-      const V g = vmul(p, vfma(vgh, vadd(lg, vH), vga));  // p·(ga + gh·(log p + H))
-      const V d = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
-      row_store<NV>(dz + o, vadd(row_load<NV>(dz + o, r, v), vkeep(d, pos)), r, v);
-    }
+    if (i + 1 < r1 && K >= kW)
+      categorical_backward_row<NV, true>(dz + o, probs + o, ga, gh, H, act, r);
+    else
+      categorical_backward_row<NV, false>(dz + o, probs + o, ga, gh, H, act, r);
   }
 }
 void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,

@@ -2,6 +2,8 @@
 // mask semantics, known values.
 #include "kernels/distributions.h"
 
+#include <utility>
+
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/distributions_ref.h"
@@ -153,6 +155,35 @@ TEST(Distributions, SimdMatchesReferenceWithRemainders) {
               ASSERT_EQ(got.dzc[x], 0.5f) << tag;
             }
       }
+}
+
+// a row range inside a batch: the range's rows as the reference's, every other row untouched (the
+// SIMD kernels access a row's last vector whole when a row of the range follows it, never past r1)
+TEST(Distributions, RowRangesMatchReferenceAndLeaveOtherRows) {
+  const int rows = 29;
+  for (int k : {9, 36, 7, 17, 70})
+    for (auto [r0, r1] : {std::pair{3, 17}, {0, 5}, {24, 29}, {5, 6}, {4, 12}, {10, 15}}) {
+      const auto z = random_vec<float>(size_t(rows) * k, 67, -4, 4);
+      const auto g = random_vec<float>(size_t(rows) * (k + 2), 68);
+      const auto mask = random_mask(rows, k, 69);
+      std::vector<int32_t> act(rows);
+      for (int i = 0; i < rows; ++i)
+        for (act[i] = (i * 3) % k; !mask[size_t(i) * k + act[i]];) act[i] = (act[i] + 1) % k;
+      const DistOut want = run_dists(z, &mask, act, g, rows, k, r0, r1, true);
+      const DistOut got = run_dists(z, &mask, act, g, rows, k, r0, r1, false);
+      const std::string tag = "K=" + std::to_string(k) + " rows [" + std::to_string(r0) + "," + std::to_string(r1) + ")";
+      expect_dists_close(got, want, tag);
+      for (size_t x = 0; x < size_t(rows) * k; ++x) {
+        const int i = int(x / size_t(k));
+        if (i >= r0 && i < r1) continue;
+        ASSERT_EQ(got.p[x], 3.f) << tag;
+        ASSERT_EQ(got.dzp[x], 0.5f) << tag;
+        ASSERT_EQ(got.lp[x], 3.f) << tag;
+        ASSERT_EQ(got.dzl[x], 0.5f) << tag;
+        ASSERT_EQ(got.probs[x], 3.f) << tag;
+        ASSERT_EQ(got.dzc[x], 0.5f) << tag;
+      }
+    }
 }
 
 TEST(Distributions, TwoThreadsBitIdenticalToOne) {

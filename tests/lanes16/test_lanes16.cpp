@@ -44,6 +44,7 @@ void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64
 namespace matgat::lanes16_dist {
 namespace {
 #include "tests/lanes16/vec_lanes16.inc"
+inline V vexp_dist(V x) { return vexp(x); }  // the exp of the template's kernels
 #include "kernels/distributions_simd_impl.inc"
 }  // namespace
 // the public signatures (M unused), for the tests' kernel tables
