@@ -39,6 +39,10 @@ void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1) { gelu_forwa
 void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
   gelu_backward_impl(dx, dy, x, i0, i1);
 }
+void gelu_forward_train(float* y, float* s, int64_t i0, int64_t i1) { gelu_forward_train_impl(y, s, i0, i1); }
+void gelu_backward_slope(float* dx, const float* dy, const float* s, int64_t i0, int64_t i1) {
+  gelu_backward_slope_impl(dx, dy, s, i0, i1);
+}
 }  // namespace matgat::lanes16_dense
 
 namespace matgat::lanes16_dist {
@@ -173,6 +177,26 @@ TEST(Lanes16, GeluMatchesReference) {
     for (int i = 0; i < n + off; ++i) {
       ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << "n=" << n << " " << i;
       ASSERT_NEAR(dx[i], dxr[i], 4e-6) << "n=" << n << " " << i;
+    }
+  }
+}
+
+TEST(Lanes16, GeluTrainingPairMatchesReference) {
+  for (int n : {1, 15, 16, 17, 31, 33, 64, 65, 1005}) {
+    const int off = 3, len = off + n + 2;  // unaligned start; two untouched elements after the range
+    const auto x = random_vec<float>(len, 81, -6, 6), dy = random_vec<float>(len, 82);
+    std::vector<float> y(len, 9.f), yr(y), s(x), sr(x), dx(len, 0.25f), dxr(dx);
+    lanes16_dense::gelu_forward_train(y.data(), s.data(), off, off + n);
+    lanes16_dense::gelu_backward_slope(dx.data(), dy.data(), s.data(), off, off + n);
+    ref::gelu_forward_train(yr.data(), sr.data(), off, off + n);
+    ref::gelu_backward_slope(dxr.data(), dy.data(), sr.data(), off, off + n);
+    for (int i = 0; i < len; ++i) {
+      ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << "n=" << n << " " << i;
+      ASSERT_NEAR(s[i], sr[i], 4e-6) << "n=" << n << " " << i;
+      ASSERT_NEAR(dx[i], dxr[i], 4e-6) << "n=" << n << " " << i;
+      if (i < off || i >= off + n) {
+        ASSERT_EQ(s[i], x[i]) << "n=" << n << " " << i << " outside the range";
+      }
     }
   }
 }
