@@ -3,6 +3,9 @@
 // backward accumulates). Masks are uint8 (M, K), nonzero = available; nullptr = all available.
 // A masked entry gets probability exactly 0 and log-probability kMaskedLogit (as MAT sets
 // unavailable logits to -1e10); its gradient is exactly 0. A row must have >= 1 available entry.
+// Outputs must not alias inputs: the SIMD paths access a row's last vector whole when the next row
+// of the call follows it, so an output store may reach the next row's first lanes before that row
+// is read (rewritten there by its own store later).
 #pragma once
 
 #include <cstdint>
