@@ -35,18 +35,11 @@ endfunction()
 # matgat_unity(target BATCH n): compile target's sources n at a time as one translation unit
 # (MATGAT_UNITY). For targets whose files each instantiate the same heavy templates (nlohmann::json,
 # CLI11): the apps' commands took 20 s each at -O2 and 50-80 s under ASan, nearly all of it the same
-# instantiations; in batches they are compiled once per batch. Sources with ISA flags of their own
-# (matgat_simd_sources) stay separate.
+# instantiations; in batches they are compiled once per batch. Not for targets with per-file ISA
+# flags (matgat_simd_sources): a batch has one set of flags.
 function(matgat_unity target)
   cmake_parse_arguments(ARG "" "BATCH" "" ${ARGN})
-  if(NOT MATGAT_UNITY)
-    return()
+  if(MATGAT_UNITY)
+    set_target_properties(${target} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE ${ARG_BATCH})
   endif()
-  get_target_property(srcs ${target} SOURCES)
-  foreach(f IN LISTS srcs)
-    if(f MATCHES "_avx(2|512)\\.cpp$")
-      set_source_files_properties(${f} TARGET_DIRECTORY ${target} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
-    endif()
-  endforeach()
-  set_target_properties(${target} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE ${ARG_BATCH})
 endfunction()
