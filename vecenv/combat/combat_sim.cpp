@@ -29,6 +29,7 @@ inline void take_better(int v, __m256i rk, __m256 d2, __m256i& best, __m256i& be
 
 constexpr int kBlock = 16;  // envs stepped together, system by system, inside one worker
 constexpr int kSepEnvsUnits = 72;  // separation_envs' register tiles (the 12 maps have at most 66 units)
+static_assert(kSepEnvsUnits <= kSepEnvs16Units);
 constexpr float kMapMax = static_cast<float>(kMapSize);
 
 float clamp_map(float v) { return v < 0 ? 0 : v > kMapMax ? kMapMax : v; }
@@ -97,7 +98,6 @@ struct CombatSim::Scratch {
   int n_hot = 0;
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
-  Buffer<float> sep_key;  // (U rounded up to 8) separation: layer of a living unit, -1 dead or padding
   Buffer<int32_t> enemy_attacker, enemy_scan;  // (N rounded up to 8) enemy_targets: respond-to slot, -1: scan
   RayPacket packet;
   int n_pending[2] = {0, 0};
@@ -199,7 +199,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   // outputs far larger than the caches go out with streaming stores (no read-for-ownership)
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
-  sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // one 8-wide chunk covers small maps
+  sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
   // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
   // every enemy weapon hits every ally (the slot scan does not test layers)
@@ -241,7 +241,6 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
-    s->sep_key.resize((U_ + 15) / 16 * 16);
     s->enemy_attacker.resize((N_ + 7) / 8 * 8);
     s->enemy_scan.resize((N_ + 7) / 8 * 8);
     scratch_.push_back(std::move(s));
@@ -440,7 +439,9 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   displace_block(s, b0, b1);
   // bodies push apart
   if (sep_avx512_)
-    for (int e = b0; e < b1; ++e) separation(s, e, e - b0);
+    separation_envs_avx512(b1 - b0, U_, &unit_x_[static_cast<size_t>(b0) * U_], &unit_y_[static_cast<size_t>(b0) * U_],
+                           &unit_alive_[static_cast<size_t>(b0) * U_], sep_pairs_.data(), static_cast<int>(sep_pairs_.size()),
+                           s.mv_x.data(), s.mv_y.data());
   else
     separation_envs(s, b0, b1);
   displace_block(s, b0, b1);
@@ -932,31 +933,7 @@ void CombatSim::deaths(int b0, int b1) {
 }
 
 // Soft bodies: every overlapping pair of one layer (ground, colossi, air) is pushed apart by half
-// the overlap each, from the positions at the start of the pass (order independent). This is the
-// AVX-512 path (core/cpu.h reports AVX-512 and U > 8): one env, 16 partners at a time
-// (combat_simd_avx512.cpp); every other case runs separation_envs.
-void CombatSim::separation(Scratch& s, int e, int r) {
-  const size_t o = static_cast<size_t>(e) * U_;
-  float* px = &s.mv_x[r * U_];
-  float* py = &s.mv_y[r * U_];
-  const float* x = &unit_x_[o];  // (U + 8) reads past U are masked by key
-  const float* y = &unit_y_[o];
-  const uint8_t* alive = &unit_alive_[o];
-  const float* sep = slot_sep_.data();
-  const uint8_t* layer = slot_layer_.data();
-  // key = layer of a living unit, -1 if dead or padding; pushes start at zero
-  const int U = U_, Upad = (U + 15) / 16 * 16;
-  float* key = s.sep_key.data();
-  for (int j0 = 0; j0 < Upad; j0 += 8) {
-    const __m256i live = _mm256_and_si256(lanes_below(U - j0), alive8(alive + j0));
-    const __m256 lay = _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(layer + j0))));
-    _mm256_storeu_ps(key + j0, _mm256_blendv_ps(_mm256_set1_ps(-1.0f), lay, _mm256_castsi256_ps(live)));
-    _mm256_storeu_ps(px + j0, _mm256_setzero_ps());
-    _mm256_storeu_ps(py + j0, _mm256_setzero_ps());
-  }
-  separation_pairs_avx512(U, x, y, sep, key, alive, layer, px, py);
-}
-
+// the overlap each, from the positions at the start of the pass (order independent).
 // separation with 8 envs of the block per lane vector (the AVX2 path, every map): every
 // same-layer pair (i < j, row-major as in the reference) is one vector over the envs, so each
 // unit adds its pushes in ascending partner order (pairs (v, u) for v < u, then (u, j)) with the

@@ -12,6 +12,7 @@
 #include "core/buffer.h"
 #include "core/rng.h"
 #include "vecenv/combat/combat_data.h"
+#include "vecenv/combat/combat_simd.h"
 #include "vecenv/combat/combat_terrain.h"
 #include "vecenv/vecenv.h"
 
@@ -107,7 +108,6 @@ class CombatSim {
   void hit(int e, int t, float damage, int by);
   void deaths(int b0, int b1);
   void displace_block(Scratch& s, int b0, int b1);
-  void separation(Scratch& s, int e, int r);
   void separation_envs(Scratch& s, int b0, int b1);
   void regenerate(int b0, int b1);
   void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
@@ -130,7 +130,7 @@ class CombatSim {
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
-  bool sep_avx512_ = false;      // separation pairs 16 at a time per env (core/cpu.h active_simd at construction), else separation_envs
+  bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
@@ -148,11 +148,7 @@ class CombatSim {
   Buffer<int32_t> slot_unit_;     // the slot k % U itself (decide_block's gathers)
   Buffer<float> slot_radius_rep_, slot_range_rep_, slot_speed_rep_, slot_sight2_rep_;  // radius, range, speed, sight^2
   Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
-  struct SepPair {
-    int32_t i, j;  // units i < j of one layer
-    float R, R2;   // sep_i + sep_j, R * R
-  };
-  std::vector<SepPair> sep_pairs_;  // separation_envs' pairs in row-major order
+  std::vector<SepPair> sep_pairs_;  // separation's same-layer pairs in row-major order (combat_simd.h)
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
   Buffer<float> slot_reach2_ally_;  // (A, kBlock * U + 16) slot_reach2_ of block slot k's unit on ally v
   // enemy_targets' per-enemy columns (N rounded up to 8, per ally v for the (A, ...) tables)

@@ -6,11 +6,19 @@
 
 namespace matgat::combat {
 
-// The separation pair pass of one env, 16 partners at a time: for every living i, the pushes of
-// its overlapping same-layer partners j > i; px/py (U) start zero and get the sums (i in partner
-// order). x, y, sep, key, px, py are readable and writable up to U rounded up to 16; key = layer
-// of a living unit, -1 if dead or padding.
-void separation_pairs_avx512(int U, const float* x, const float* y, const float* sep, const float* key,
-                             const uint8_t* alive, const uint8_t* layer, float* px, float* py);
+// A separation pair: units i < j of one layer, R = sep_i + sep_j, R2 = R * R.
+struct SepPair {
+  int32_t i, j;
+  float R, R2;
+};
+
+inline constexpr int kSepEnvs16Units = 80;  // separation_envs_avx512's register tiles (5 chunks of 16; the maps have <= 66 units)
+
+// CombatSim::separation_envs with the 16 envs of a block per lane vector: the pushes of every
+// overlapping pair (pairs in row-major order, so each unit sums in ascending partner order) of
+// envs 0..envs-1 (envs <= 16) of the (envs, U) rows at x / y / alive (readable up to envs * U
+// + 16), into the (16, U) rows mx / my (+ 16 writable padding). A dead unit enters as x = NaN.
+void separation_envs_avx512(int envs, int U, const float* x, const float* y, const uint8_t* alive, const SepPair* pairs,
+                            int n_pairs, float* mx, float* my);
 
 }  // namespace matgat::combat

@@ -1,54 +1,98 @@
-// AVX-512 separation pair pass (combat_simd.h); the AVX2 path is CombatSim::separation_envs (lane = env, same results).
+// AVX-512 separation pass over 16 envs (combat_simd.h); the AVX2 path is CombatSim::separation_envs (8 envs, same results).
 #include <immintrin.h>
 
-#include <bit>
-#include <cmath>
 #include <cstdint>
+#include <limits>
 
 #include "vecenv/combat/combat_simd.h"
 
 namespace matgat::combat {
+namespace {
 
-void separation_pairs_avx512(int U, const float* x, const float* y, const float* sep, const float* key,
-                             const uint8_t* alive, const uint8_t* layer, float* px, float* py) {
-  const __m512 one = _mm512_set1_ps(1.0f), half = _mm512_set1_ps(0.5f), tiny = _mm512_set1_ps(1e-6f);
-  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-  alignas(64) float lane_nx[16], lane_ny[16], lane_push[16];  // (16) the pushes of one chunk
-  for (int i = 0; i < U; ++i) {
-    if (!alive[i]) continue;
-    const __m512 vx = _mm512_set1_ps(x[i]), vy = _mm512_set1_ps(y[i]), vs = _mm512_set1_ps(sep[i]);
-    const __m512 vk = _mm512_set1_ps(static_cast<float>(layer[i]));
-    float pxi = px[i], pyi = py[i];
-    // 16 partners j > i at a time: same layer, alive, overlapping; the push of every lane in SIMD
-    for (int j0 = (i + 1) & ~15; j0 < U; j0 += 16) {
-      const __m512 R = _mm512_add_ps(vs, _mm512_loadu_ps(sep + j0));
-      const __m512 dx = _mm512_sub_ps(_mm512_loadu_ps(x + j0), vx);
-      const __m512 dy = _mm512_sub_ps(_mm512_loadu_ps(y + j0), vy);
-      __mmask16 m = _mm512_cmp_ps_mask(_mm512_abs_ps(dx), R, _CMP_LT_OQ) & _mm512_cmp_ps_mask(_mm512_abs_ps(dy), R, _CMP_LT_OQ) &
-                    _mm512_cmp_ps_mask(_mm512_loadu_ps(key + j0), vk, _CMP_EQ_OQ);
-      if (j0 <= i) m &= _mm512_cmpgt_epi32_mask(_mm512_add_epi32(_mm512_set1_epi32(j0), lane), _mm512_set1_epi32(i));
-      const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
-      m &= _mm512_cmp_ps_mask(d2, _mm512_mul_ps(R, R), _CMP_LT_OQ);
-      if (m == 0) continue;
-      const __m512 d = _mm512_sqrt_ps(d2);
-      const __mmask16 far = _mm512_cmp_ps_mask(d, tiny, _CMP_GT_OQ);
-      const __m512 nx = _mm512_mask_div_ps(one, far, dx, d);
-      const __m512 ny = _mm512_maskz_div_ps(far, dy, d);
-      const __m512 push = _mm512_mul_ps(_mm512_sub_ps(R, d), half);
-      // partners j get +n * push (one lane each); i sums -n * push over its partners in j order
-      _mm512_mask_storeu_ps(px + j0, m, _mm512_fmadd_ps(nx, push, _mm512_loadu_ps(px + j0)));
-      _mm512_mask_storeu_ps(py + j0, m, _mm512_fmadd_ps(ny, push, _mm512_loadu_ps(py + j0)));
-      _mm512_store_ps(lane_nx, nx);
-      _mm512_store_ps(lane_ny, ny);
-      _mm512_store_ps(lane_push, push);
-      for (unsigned bits = m; bits; bits &= bits - 1) {
-        const int k = std::countr_zero(bits);
-        pxi = std::fma(-lane_nx[k], lane_push[k], pxi);
-        pyi = std::fma(-lane_ny[k], lane_push[k], pyi);
-      }
+// 16 x 16 transpose in registers: r[i] lane j becomes r[j] lane i
+inline void transpose16(__m512* r) {
+  __m512 t[16], u[16];
+  for (int k = 0; k < 16; k += 2) {
+    t[k] = _mm512_unpacklo_ps(r[k], r[k + 1]);      // per 128-bit lane q: r[k] 4q, r[k+1] 4q, r[k] 4q+1, r[k+1] 4q+1
+    t[k + 1] = _mm512_unpackhi_ps(r[k], r[k + 1]);  // elements 4q+2, 4q+3
+  }
+  for (int k = 0; k < 16; k += 4) {  // u[k + m] lane q: element 4q + m of rows k..k+3
+    u[k + 0] = _mm512_shuffle_ps(t[k], t[k + 2], 0x44);
+    u[k + 1] = _mm512_shuffle_ps(t[k], t[k + 2], 0xEE);
+    u[k + 2] = _mm512_shuffle_ps(t[k + 1], t[k + 3], 0x44);
+    u[k + 3] = _mm512_shuffle_ps(t[k + 1], t[k + 3], 0xEE);
+  }
+  for (int m = 0; m < 4; ++m) {  // gather the 128-bit lanes q of u[m], u[4+m], u[8+m], u[12+m] into row 4q + m
+    const __m512 v0 = _mm512_shuffle_f32x4(u[m], u[4 + m], 0x44), v1 = _mm512_shuffle_f32x4(u[m], u[4 + m], 0xEE);
+    const __m512 w0 = _mm512_shuffle_f32x4(u[8 + m], u[12 + m], 0x44), w1 = _mm512_shuffle_f32x4(u[8 + m], u[12 + m], 0xEE);
+    r[m] = _mm512_shuffle_f32x4(v0, w0, 0x88);
+    r[4 + m] = _mm512_shuffle_f32x4(v0, w0, 0xDD);
+    r[8 + m] = _mm512_shuffle_f32x4(v1, w1, 0x88);
+    r[12 + m] = _mm512_shuffle_f32x4(v1, w1, 0xDD);
+  }
+}
+
+}  // namespace
+
+void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y_rows, const uint8_t* alive,
+                            const SepPair* pairs, int n_pairs, float* mx, float* my) {
+  const int C = (U + 15) / 16;  // 16-unit chunks of a row
+  const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.0f), half = _mm512_set1_ps(0.5f);
+  const __m512 tiny = _mm512_set1_ps(1e-6f), nan = _mm512_set1_ps(std::numeric_limits<float>::quiet_NaN());
+  __m512 x[kSepEnvs16Units], y[kSepEnvs16Units], px[kSepEnvs16Units], py[kSepEnvs16Units];  // (C * 16) unit u of the 16 envs
+  // unit u of the envs by 16 x 16 register transposes of the env rows' 16-unit chunks (lanes past
+  // a row read the next row's units, never paired; envs past `envs` are all NaN)
+  for (int c = 0; c < C; ++c) {
+    __m512* xc = x + 16 * c;
+    __m512* yc = y + 16 * c;
+    for (int l = 0; l < 16; ++l) {
+      const int k = (l < envs ? l : 0) * U + 16 * c;
+      const __mmask16 live = l < envs ? _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k)),
+                                                          _mm_set1_epi8(-1)) : 0;
+      xc[l] = _mm512_mask_loadu_ps(nan, live, x_rows + k);
+      yc[l] = _mm512_loadu_ps(y_rows + k);
+      px[16 * c + l] = zero;
+      py[16 * c + l] = zero;
     }
-    px[i] = pxi;
-    py[i] = pyi;
+    transpose16(xc);
+    transpose16(yc);
+  }
+  __mmask16 touched = 0;
+  for (int q = 0; q < n_pairs; ++q) {
+    const SepPair& p = pairs[q];
+    const __m512 dx = _mm512_sub_ps(x[p.j], x[p.i]), dy = _mm512_sub_ps(y[p.j], y[p.i]);
+    const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+    const __mmask16 m = _mm512_cmp_ps_mask(d2, _mm512_set1_ps(p.R2), _CMP_LT_OQ);
+    if (m == 0) continue;
+    touched |= m;
+    const __m512 d = _mm512_sqrt_ps(d2);
+    const __mmask16 far = _mm512_cmp_ps_mask(d, tiny, _CMP_GT_OQ);
+    const __m512 nx = _mm512_mask_div_ps(one, far, dx, d);
+    const __m512 ny = _mm512_maskz_div_ps(far, dy, d);
+    const __m512 push = _mm512_mul_ps(_mm512_sub_ps(_mm512_set1_ps(p.R), d), half);
+    // i gets -n * push, j gets +n * push (lanes of m only)
+    px[p.i] = _mm512_mask3_fnmadd_ps(nx, push, px[p.i], m);
+    py[p.i] = _mm512_mask3_fnmadd_ps(ny, push, py[p.i], m);
+    px[p.j] = _mm512_mask3_fmadd_ps(nx, push, px[p.j], m);
+    py[p.j] = _mm512_mask3_fmadd_ps(ny, push, py[p.j], m);
+  }
+  if (touched == 0) {
+    // no pushes: the (env, unit) slots are zero (16-slot vectors; the last runs into the padding)
+    for (int k = 0; k < envs * U; k += 16) {
+      _mm512_storeu_ps(mx + k, zero);
+      _mm512_storeu_ps(my + k, zero);
+    }
+    return;
+  }
+  // back to the (16, U) rows by the inverse transposes; a row's last chunk spills into the next
+  // row's first chunk, so chunks go last to first and rows ascending
+  for (int c = C - 1; c >= 0; --c) {
+    transpose16(px + 16 * c);
+    transpose16(py + 16 * c);
+    for (int l = 0; l < envs; ++l) {
+      _mm512_storeu_ps(mx + l * U + 16 * c, px[16 * c + l]);
+      _mm512_storeu_ps(my + l * U + 16 * c, py[16 * c + l]);
+    }
   }
 }
 
