@@ -1,6 +1,8 @@
 // Direct CSR builders, validation and transposition (no allocation): counting sorts over the
 // caller's arrays. The SuiteSparse twins are in csr_suitesparse.cpp.
 #include <algorithm>
+#include <bit>
+#include <cstring>
 
 #include "core/error.h"
 #include "kernels/csr.h"
@@ -25,6 +27,41 @@ int32_t sort_unique_row(int32_t* c, int32_t n) {
   for (int32_t a = 0; a < n; ++a)
     if (m == 0 || c[m - 1] != c[a]) c[m++] = c[a];
   return m;
+}
+
+// Bit k of the result: byte k of the 8 in x is non-zero. SWAR: the high bit of each byte becomes
+// "byte != 0", then one multiply gathers the 8 high bits into the top byte (little-endian).
+uint64_t nonzero_byte_bits(uint64_t x) {
+  const uint64_t lo7 = 0x7f7f7f7f7f7f7f7fULL;
+  const uint64_t hi = (x | ((x & lo7) + lo7)) & ~lo7;  // 0x80 in each non-zero byte
+  return ((hi >> 7) * 0x0102040810204080ULL) >> 56;
+}
+
+// Bit j of the result: row[j] != 0, for j < n <= 64: whole 8-byte words, then the tail bytes.
+uint64_t adjacency_bits(const uint8_t* row, int32_t n) {
+  uint64_t m = 0;
+  int32_t j = 0;
+  for (; j + 8 <= n; j += 8) {
+    uint64_t x;
+    std::memcpy(&x, row + j, 8);
+    m |= nonzero_byte_bits(x) << j;
+  }
+  for (; j < n; ++j) m |= uint64_t(row[j] != 0) << j;
+  return m;
+}
+
+// Appends the columns base + j of one adjacency row (A bytes; j == self forced on) at col + nnz,
+// 64 columns per mask, set bits in ascending order; returns the new nnz. The loop branches once
+// per kept edge and mispredicts about once per 64 columns, whatever the mask's density.
+int32_t append_adjacency_row(int32_t* col, int32_t nnz, const uint8_t* row, int32_t A, int32_t base,
+                             int32_t self) {
+  for (int32_t j0 = 0; j0 < A; j0 += 64) {
+    const int32_t n = std::min<int32_t>(64, A - j0);
+    uint64_t m = adjacency_bits(row + j0, n);
+    if (self >= j0 && self < j0 + n) m |= uint64_t(1) << (self - j0);
+    for (; m; m &= m - 1) col[nnz++] = base + j0 + std::countr_zero(m);
+  }
+  return nnz;
 }
 
 }  // namespace
@@ -57,10 +94,16 @@ void csr_from_adjacency(CsrOut& out, const uint8_t* adj, int32_t E, int32_t A, b
   for (int32_t e = 0; e < E; ++e)
     for (int32_t i = 0; i < A; ++i) {
       const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
-      for (int32_t j = 0; j < A; ++j) {
-        if (!row[j] && !(add_self_loops && i == j)) continue;
-        check_capacity(out, int64_t(nnz) + 1, "csr_from_adjacency");
-        out.col_idx[nnz++] = e * A + j;
+      const int32_t self = add_self_loops ? i : -1;
+      if (int64_t(nnz) + A <= out.capacity) {  // room for the whole row: no check per edge
+        nnz = append_adjacency_row(out.col_idx, nnz, row, A, e * A, self);
+      } else {
+        // near capacity: the checked loop, which names the overflow instead of writing past it
+        for (int32_t j = 0; j < A; ++j) {
+          if (!row[j] && j != self) continue;
+          check_capacity(out, int64_t(nnz) + 1, "csr_from_adjacency");
+          out.col_idx[nnz++] = e * A + j;
+        }
       }
       out.row_ptr[e * A + i + 1] = nnz;
     }

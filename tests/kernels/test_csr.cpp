@@ -3,6 +3,8 @@
 
 #include <gmock/gmock.h>
 
+#include <random>
+
 #include "core/error.h"
 #include "graph_util.h"
 #include "kernel_test_util.h"
@@ -85,6 +87,63 @@ TEST(Csr, AdjacencyBuilderIsBlockDiagonalWithSelfLoops) {
   EXPECT_EQ(rp, (std::vector<int32_t>{0, 2, 3, 4, 5, 6, 8}));
   EXPECT_EQ(std::vector<int32_t>(col.begin(), col.begin() + 8), (std::vector<int32_t>{0, 2, 1, 2, 3, 4, 4, 5}));
   csr_validate(out.view(), E * A);
+}
+
+// The test's own plain builder: every (e, i, j) in order, kept when the byte is non-zero.
+std::vector<int32_t> plain_adjacency_csr(const std::vector<uint8_t>& adj, int E, int A, bool self,
+                                         std::vector<int32_t>& rp) {
+  std::vector<int32_t> col;
+  rp.assign(size_t(E) * A + 1, 0);
+  for (int e = 0; e < E; ++e)
+    for (int i = 0; i < A; ++i) {
+      for (int j = 0; j < A; ++j)
+        if (adj[(size_t(e) * A + i) * A + j] != 0 || (self && i == j)) col.push_back(e * A + j);
+      rp[size_t(e) * A + i + 1] = int32_t(col.size());
+    }
+  return col;
+}
+
+TEST(Csr, AdjacencyBuilderMatchesPlainLoopAtAllWidths) {
+  // byte values beyond 0/1 (0x80, 0xff) count as edges; widths around the 8-byte words and the
+  // 64-column masks; self-loops on and off
+  std::mt19937 rng(5);
+  for (int A : {1, 2, 7, 8, 9, 27, 63, 64, 65, 130})
+    for (bool self : {false, true}) {
+      const int E = 3;
+      std::vector<uint8_t> adj(size_t(E) * A * A);
+      for (auto& b : adj) b = rng() % 2 ? uint8_t(1 + rng() % 255) : 0;
+      std::vector<int32_t> want_rp;
+      const std::vector<int32_t> want = plain_adjacency_csr(adj, E, A, self, want_rp);
+      std::vector<int32_t> rp(E * A + 1), col(size_t(E) * A * A + 1, -7);
+      CsrOut out{E * A, int32_t(col.size()), rp.data(), col.data()};
+      csr_from_adjacency(out, adj.data(), E, A, self);
+      ASSERT_EQ(rp, want_rp) << "A " << A << " self " << self;
+      ASSERT_EQ(std::vector<int32_t>(col.begin(), col.begin() + rp.back()), want) << "A " << A;
+    }
+}
+
+TEST(Csr, AdjacencyBuilderAtExactCapacityAndOverflowNamed) {
+  // capacity == nnz takes the checked path near the end and succeeds, writing nothing past it;
+  // one slot less is an error naming the builder
+  const int E = 2, A = 27;
+  std::mt19937 rng(9);
+  std::vector<uint8_t> adj(size_t(E) * A * A);
+  for (auto& b : adj) b = uint8_t(rng() % 2);
+  std::vector<int32_t> want_rp;
+  const std::vector<int32_t> want = plain_adjacency_csr(adj, E, A, true, want_rp);
+  const int32_t nnz = want_rp.back();
+  std::vector<int32_t> rp(E * A + 1), col(nnz + 1, -7);
+  CsrOut exact{E * A, nnz, rp.data(), col.data()};
+  csr_from_adjacency(exact, adj.data(), E, A, true);
+  EXPECT_EQ(std::vector<int32_t>(col.begin(), col.begin() + nnz), want);
+  EXPECT_EQ(col[nnz], -7);
+  CsrOut small{E * A, nnz - 1, rp.data(), col.data()};
+  try {
+    csr_from_adjacency(small, adj.data(), E, A, true);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_THAT(e.what(), HasSubstr("csr_from_adjacency"));
+  }
 }
 
 }  // namespace
