@@ -1,5 +1,7 @@
-// AVX-512 instantiation of the fused GAT kernels (gat_simd_impl.inc). No Eigen, no shared
-// inline/template code: everything ISA-compiled here is in an anonymous namespace.
+// AVX-512 instantiation of the fused GAT kernels (gat_simd_impl.inc); the model's shapes
+// (H·F = 64, H = 1 or 4, concatenated) take the row tiles of gat_tiles_avx512.inc (backward_rows:
+// H = 4 only). No Eigen, no
+// shared inline/template code: everything ISA-compiled here is in an anonymous namespace.
 #include <immintrin.h>
 #include <math.h>
 
@@ -12,22 +14,42 @@ namespace {
 constexpr float kSlope = kGatNegativeSlope;
 #include "kernels/vec_avx512.inc"
 #include "kernels/gat_simd_impl.inc"
+#include "kernels/gat_tiles_avx512.inc"
+
+// calls fn.template operator()<VPF>() when the tiled kernels take (H, F, heads)
+template <typename Fn>
+bool with_tile_shape(int32_t H, int32_t F, bool mean_heads, Fn&& fn) {
+  switch (tile512::tile_vpf(H, F, mean_heads)) {
+    case 4: fn.template operator()<4>(); return true;
+    case 1: fn.template operator()<1>(); return true;
+    default: return false;
+  }
+}
 
 }  // namespace
 
 void gat_aggregate_forward_avx512(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,
                                   const CsrView& g, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_tile_shape(H, F, mean_heads,
+                      [&]<int VPF>() { tile512::forward<VPF>(out, alpha, wh, s_l, s_r, g, r0, r1); }))
+    return;
   aggregate_forward(out, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
 }
 void gat_aggregate_backward_rows_avx512(float* dpre, float* ds_l, const float* dout, const float* alpha,
                                         const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                                         int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (tile512::tile_vpf(H, F, mean_heads) == 1)
+    return tile512::backward_rows<1>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
   aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
 }
 void gat_aggregate_backward_cols_avx512(float* dwh, float* da_l, float* da_r, const float* dout,
                                         const float* alpha, const float* dpre, const float* ds_l, const float* wh,
                                         const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t H,
                                         int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
+        tile512::backward_cols<VPF>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1);
+      }))
+    return;
   aggregate_backward_cols(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1);
 }
 

@@ -1,0 +1,378 @@
+// AVX-512 row tiles for the model's GAT shapes, concatenated heads with H·F = 64 (one row of Wh
+// is NV = 4 vectors): H = 1, F = 64 (VPF = 4 vectors per head) and H = 4, F = 16 (VPF = 1).
+// Included by gat_avx512.cpp after gat_simd_impl.inc, inside its anonymous namespace (session 10).
+// perf of the wide form on Zen 5 put most of the forward in the row softmax's dependent chain
+// (gather -> LeakyReLU -> max fold -> exp -> sum fold -> division, ~100 cycles a row), which its
+// one-row software pipelining could not hide behind a row's ~30 cycles of FMAs, and most of
+// backward_rows in one horizontal sum and scalar store per (edge, head). Here:
+// - rows go in batches of kBatch; each softmax stage (scores and max, exp and sum, normalisation)
+//   runs for every row of the batch before the next stage, so the rows' chains overlap; then the
+//   batch's edge loops. A row's (edges x heads) block lives in an aligned stack tile (whole
+//   vector stores) and alpha / dpre are stored once;
+// - backward_rows (H = 4) reduces the 16 dot products of a block vector (4 edges x 4 heads) into
+//   that vector by one transpose-and-add tree (hsum16), so dalpha never leaves registers; its
+//   softmax backward runs stage by stage over the batch too (H = 1 keeps the wide form's);
+// - backward_cols keeps the in-edge sums in two accumulator sets (8 chains) and accumulates
+//   da_l / da_r in registers over chunks of nodes (the same FMA sequence as one update per node).
+// Each row's (node's) arithmetic is one fixed sequence whatever the batch or range, so results do
+// not depend on [r0, r1) or the thread count. The tail vector of a row is stored whole when the
+// lanes past the row belong to later rows of the caller's range (overwritten when those rows are
+// done), else masked; rows are done in order.
+
+namespace tile512 {
+
+constexpr int kNV = 4;          // vectors per row of Wh / dout (H·F = 64)
+constexpr int kRowF = kNV * kW;  // 64
+constexpr int kTileVecs = 16;   // rows of up to 16 block vectors (H1: 256 edges, H4: 64) use a tile
+constexpr int kBatch = 8;       // rows per batch
+
+// s_l[i] of every lane of a block vector (lane l: head l % H)
+template <int H>
+inline V s_l_lanes(const float* s_l, int32_t i) {
+  if constexpr (H == 1) return vset1(s_l[i]);
+  else return _mm512_broadcast_f32x4(_mm_loadu_ps(s_l + int64_t(i) * 4));
+}
+
+// s_r of the lanes of the block vector starting at edge q of a row ending at p1 (lanes past the
+// row: 0 at H = 1, the row's last edge at H = 4; callers mask them)
+template <int H>
+inline V s_r_lanes(const float* s_r, const int32_t* col, int32_t q, int32_t p1) {
+  if constexpr (H == 1) {
+    const int n = p1 - q < kW ? int(p1 - q) : kW;
+    return vgather_m(s_r, vi_load_n(col + q, n), mask_n(n));
+  } else {
+    // four edges x four heads: four 4-float loads
+    auto at = [&](int e) { return _mm_loadu_ps(s_r + int64_t(col[q + e < p1 ? q + e : p1 - 1]) * 4); };
+    const __m256 lo = _mm256_insertf128_ps(_mm256_castps128_ps256(at(0)), at(1), 1);
+    const __m256 hi = _mm256_insertf128_ps(_mm256_castps128_ps256(at(2)), at(3), 1);
+    return _mm512_insertf32x8(_mm512_castps256_ps512(lo), hi, 1);
+  }
+}
+
+// store block vector k of a row (n lanes, first at dst) whole when lanes up to room may be written
+inline void store_block(float* dst, int32_t k, int32_t n, int64_t room, V x) {
+  if (k + kW <= n || k + kW <= room) vstore(dst + k, x);
+  else vstore_n(dst + k, x, n - k);
+}
+
+// one row of a batch: its edges [p0, p1), block length n = (p1 - p0)·H, and whether it is tiled
+struct BatchRow {
+  int32_t i, p0, p1, n;
+  bool tiled;
+};
+
+template <int H>
+inline int fill_batch(BatchRow* rows, const CsrView& g, int32_t b0, int32_t b1) {
+  for (int32_t i = b0; i < b1; ++i) {
+    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1], n = (p1 - p0) * H;
+    rows[i - b0] = {i, p0, p1, n, n > 0 && n <= kTileVecs * kW};
+  }
+  return int(b1 - b0);
+}
+
+// the batch's alpha into its tiles and alpha, stage by stage (row_softmax_block's arithmetic)
+template <int H>
+inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const BatchRow* rows, int nb,
+                          const float* s_l, const float* s_r, const int32_t* col, int64_t lim) {
+  V vm[kBatch], vinv[kBatch];
+  // scores, LeakyReLU and the per-head max
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow& b = rows[r];
+    if (!b.tiled) continue;
+    const V vsl = s_l_lanes<H>(s_l, b.i);
+    V vmx = vset1(-INFINITY);
+    for (int32_t k = 0; k < b.n; k += kW) {
+      const V pre = vadd(vsl, s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1));
+      const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+      vstore(tiles[r] + k, e);
+      vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
+    }
+    vm[r] = vfold_heads_max<H>(vmx);
+  }
+  // exp and the per-head sum
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow& b = rows[r];
+    if (!b.tiled) continue;
+    V vs = vzero();
+    for (int32_t k = 0; k < b.n; k += kW) {
+      V e = vexp(vsub(vload(tiles[r] + k), vm[r]));
+      if (k + kW > b.n) e = vkeep(e, mask_n(b.n - k));
+      vstore(tiles[r] + k, e);
+      vs = vadd(vs, e);
+    }
+    vinv[r] = vdiv(vset1(1.f), vfold_heads_sum<H>(vs));
+  }
+  // normalisation, into the tile and alpha
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow& b = rows[r];
+    if (!b.tiled) continue;
+    float* a = alpha + int64_t(b.p0) * H;  // ((p1 - p0) * H)
+    const int64_t room = lim - int64_t(b.p0) * H;
+    for (int32_t k = 0; k < b.n; k += kW) {
+      const V x = vmul(vload(tiles[r] + k), vinv[r]);
+      vstore(tiles[r] + k, x);
+      store_block(a, k, b.n, room, x);
+    }
+  }
+}
+
+// out_i = Σ_p a[p]·Wh_col[p], all heads; edges alternate between two accumulator sets
+template <int VPF>
+inline void row_aggregate(float* o, const float* a, const float* wh, const int32_t* col, int32_t p0, int32_t p1) {
+  constexpr int H = kNV / VPF;
+  V acc[2][kNV];
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
+  int32_t p = p0;
+  for (; p + 2 <= p1; p += 2) {
+    edge_fma<kNV, VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
+    edge_fma<kNV, VPF>(acc[1], a + int64_t(p + 1 - p0) * H, wh + int64_t(col[p + 1]) * kRowF);
+  }
+  if (p < p1) edge_fma<kNV, VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) vstore(o + v * kW, vadd(acc[0][v], acc[1][v]));
+}
+
+template <int VPF>
+void forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
+             int32_t r0, int32_t r1) {
+  constexpr int H = kNV / VPF;
+  alignas(64) float tiles[kBatch][kTileVecs * kW];
+  const int64_t lim = int64_t(g.row_ptr[r1]) * H;
+  BatchRow rows[kBatch];
+  for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
+    const int nb = fill_batch<H>(rows, g, b0, b0 + kBatch < r1 ? b0 + kBatch : r1);
+    batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, lim);
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow& b = rows[r];
+      // long rows: the wide form's softmax in alpha, read from there
+      if (!b.tiled && b.n > 0) row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
+      const float* a = b.tiled ? tiles[r] : alpha + int64_t(b.p0) * H;
+      row_aggregate<VPF>(out + int64_t(b.i) * kRowF, a, wh, g.col_idx, b.p0, b.p1);
+    }
+  }
+}
+
+// lane l = the sum of the lanes of p[l], l < 16, by one transpose-and-add tree: 128-bit block
+// pairs, then blocks, then a 4 x 4 transpose within blocks
+inline V hsum16(const V* p) {
+  auto pair_blocks = [](V x, V y) {  // blocks [x0+x2, x1+x3, y0+y2, y1+y3]
+    return vadd(_mm512_shuffle_f32x4(x, y, 0x44), _mm512_shuffle_f32x4(x, y, 0xEE));
+  };
+  auto fold_blocks = [](V x, V y) {  // blocks [x0+x1, x2+x3, y0+y1, y2+y3]
+    return vadd(_mm512_shuffle_f32x4(x, y, 0x88), _mm512_shuffle_f32x4(x, y, 0xDD));
+  };
+  V b[4];
+#pragma GCC unroll 4
+  for (int m = 0; m < 4; ++m)  // b[m] blocks: the partial sums of p[m], p[4 + m], p[8 + m], p[12 + m]
+    b[m] = fold_blocks(pair_blocks(p[m], p[4 + m]), pair_blocks(p[8 + m], p[12 + m]));
+  const V u01 = vadd(_mm512_unpacklo_ps(b[0], b[1]), _mm512_unpackhi_ps(b[0], b[1]));
+  const V u23 = vadd(_mm512_unpacklo_ps(b[2], b[3]), _mm512_unpackhi_ps(b[2], b[3]));
+  return vadd(_mm512_shuffle_ps(u01, u23, 0x44), _mm512_shuffle_ps(u01, u23, 0xEE));
+}
+
+// H = 4: the dalpha of the block vector starting at edge q (< p1) of a row with dout gi, lane
+// l = gi_h·Wh_h of edge q + l / 4, head h = l % 4; 0 past the row
+inline V block_dots_h4(const V* gi, const float* wh, const int32_t* col, int32_t q, int32_t p1) {
+  V p[kW];
+#pragma GCC unroll 4
+  for (int e = 0; e < 4; ++e) {
+    if (q + e >= p1) {
+#pragma GCC unroll 4
+      for (int h = 0; h < 4; ++h) p[4 * e + h] = vzero();
+      continue;
+    }
+    const float* x = wh + int64_t(col[q + e]) * kRowF;  // (64)
+#pragma GCC unroll 4
+    for (int h = 0; h < 4; ++h) p[4 * e + h] = vmul(gi[h], vload(x + h * kW));
+  }
+  return hsum16(p);
+}
+
+// the batch's softmax and LeakyReLU backward from its dalpha tiles, stage by stage
+// (row_softmax_backward_block's arithmetic): dpre and ds_l
+template <int H>
+inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTileVecs * kW], const BatchRow* rows,
+                                   int nb, const float* alpha, const float* s_l, const float* s_r, const int32_t* col,
+                                   int64_t lim) {
+  V vc[kBatch];
+  auto alpha_at = [&](const BatchRow& b, int32_t k) {
+    const float* a = alpha + int64_t(b.p0) * H + k;
+    return k + kW <= b.n ? vload(a) : vload_n(a, b.n - k);
+  };
+  // c_h = Σ alpha·dalpha per head
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow& b = rows[r];
+    if (!b.tiled) continue;
+    V c = vzero();
+    for (int32_t k = 0; k < b.n; k += kW) c = vfma(alpha_at(b, k), vload(tiles[r] + k), c);
+    vc[r] = vfold_heads_sum<H>(c);
+  }
+  // dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h), ds_l = Σ dpre per head
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow& b = rows[r];
+    if (!b.tiled) continue;
+    const V vsl = s_l_lanes<H>(s_l, b.i);
+    float* o = dpre + int64_t(b.p0) * H;  // ((p1 - p0) * H)
+    const int64_t room = lim - int64_t(b.p0) * H;
+    V vsum = vzero();
+    for (int32_t k = 0; k < b.n; k += kW) {
+      const V de = vmul(alpha_at(b, k), vsub(vload(tiles[r] + k), vc[r]));
+      const V pre = vadd(vsl, s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1));
+      V gr = vmul(de, vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope)));
+      if (k + kW > b.n) gr = vkeep(gr, mask_n(b.n - k));
+      store_block(o, k, b.n, room, gr);
+      vsum = vadd(vsum, gr);
+    }
+    const V sl = vfold_heads_sum<H>(vsum);
+    if constexpr (H == 1) ds_l[b.i] = _mm512_cvtss_f32(sl);
+    else _mm_storeu_ps(ds_l + int64_t(b.i) * 4, _mm512_castps512_ps128(sl));
+  }
+}
+
+// H = 4 only: at H = 1 the same tiles (16 edges per hsum16) measured 28.8 vs 26.9 us at E32 A27
+// sight and 5.5 vs 4.5 ms at E3200 against the wide form's per-edge sums, which H = 1 keeps
+template <int VPF>
+void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh, const float* s_l,
+                   const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+  static_assert(VPF == 1, "backward_rows tiles are for H = 4, F = 16");
+  constexpr int H = kNV / VPF;
+  alignas(64) float tiles[kBatch][kTileVecs * kW];
+  const int64_t lim = int64_t(g.row_ptr[r1]) * H;
+  BatchRow rows[kBatch];
+  // a long row, in place: the wide form's dot products into dpre, then its second pass there
+  auto long_row = [&](const BatchRow& b) {
+    V gi[kNV];
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) gi[v] = vload(dout + int64_t(b.i) * kRowF + v * kW);
+    for (int32_t p = b.p0; p < b.p1; ++p) {
+      const float* x = wh + int64_t(g.col_idx[p]) * kRowF;  // (64)
+      V prod[kNV];
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
+      head_sums<kNV, VPF>(prod, dpre + int64_t(p) * H);
+    }
+    row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
+  };
+  for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
+    const int nb = fill_batch<H>(rows, g, b0, b0 + kBatch < r1 ? b0 + kBatch : r1);
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow& b = rows[r];
+      if (!b.tiled) continue;
+      V gi[kNV];
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) gi[v] = vload(dout + int64_t(b.i) * kRowF + v * kW);
+      for (int32_t k = 0; k < b.n; k += kW) vstore(tiles[r] + k, block_dots_h4(gi, wh, g.col_idx, b.p0 + k / H, b.p1));
+    }
+    batch_softmax_backward<H>(dpre, ds_l, tiles, rows, nb, alpha, s_l, s_r, g.col_idx, lim);
+    // empty and long rows, in row order after the batch's tiled rows: a long row's dpre is
+    // written in place, a tiled row's tail stored whole reaches at most into later rows
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow& b = rows[r];
+      if (b.n == 0)
+        for (int h = 0; h < H; ++h) ds_l[int64_t(b.i) * H + h] = 0.f;
+      else if (!b.tiled)
+        long_row(b);
+    }
+  }
+}
+
+// da[v] += s[j, head of v]·x_j[v] over the nodes j = 0..n of a chunk, in node order, in registers
+template <int VPF>
+inline void attention_vector_grad(float* da, const float* s, const float* x, int32_t n) {
+  constexpr int H = kNV / VPF;
+  V acc[kNV];
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) acc[v] = vload(da + v * kW);
+  for (int32_t j = 0; j < n; ++j) {
+    V sh[H];
+#pragma GCC unroll 4
+    for (int h = 0; h < H; ++h) sh[h] = vset1(s[j * H + h]);
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) acc[v] = vfma(sh[v / VPF], vload(x + int64_t(j) * kRowF + v * kW), acc[v]);
+  }
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) vstore(da + v * kW, acc[v]);
+}
+
+constexpr int kColChunk = 64;     // nodes per chunk of backward_cols (their ds_r on the stack)
+constexpr int kColPrefetch = 16;  // in-edges ahead whose alpha / dpre backward_cols prefetches (H = 4)
+
+// ds_r partial sum of one in-edge's dpre (H floats at e)
+template <int H>
+inline __m128 dpre_at(const float* dpre, int64_t e) {
+  if constexpr (H == 1) return _mm_load_ss(dpre + e);
+  else return _mm_loadu_ps(dpre + e);
+}
+
+template <int VPF>
+void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* dpre,
+                   const float* ds_l, const float* wh, const float* a_l, const float* a_r, const CsrTransposeView& gt,
+                   int32_t r0, int32_t r1) {
+  constexpr int H = kNV / VPF;
+  alignas(16) float ds_r[kColChunk * 4];  // (chunk, H)
+  const int32_t t_last = gt.view.row_ptr[r1] - 1;  // the range's last in-edge
+  const int32_t* perm = gt.perm;
+  const int32_t* src = gt.view.col_idx;
+  auto prefetch = [&](int32_t t) {
+    // alpha / dpre are read in the permuted (forward) edge order, which the hardware prefetchers
+    // do not follow (at H = 4, 4 edges per cache line; H = 1, 16 per line, gained nothing on AVX2)
+    if constexpr (H > 1) {
+      const int64_t ep = int64_t(perm[t + kColPrefetch < t_last ? t + kColPrefetch : t_last]) * H;
+      _mm_prefetch(reinterpret_cast<const char*>(alpha + ep), _MM_HINT_T0);
+      _mm_prefetch(reinterpret_cast<const char*>(dpre + ep), _MM_HINT_T0);
+    }
+  };
+  for (int32_t c0 = r0; c0 < r1; c0 += kColChunk) {
+    const int32_t c1 = c0 + kColChunk < r1 ? c0 + kColChunk : r1;
+    for (int32_t j = c0; j < c1; ++j) {
+      const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+      // Σ alpha_ij g_i over in-edges (i -> j) and ds_r[j] = Σ dpre_ij (per head), edges
+      // alternating between two accumulator sets
+      V acc[2][kNV];
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
+      __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
+      int32_t t = t0;
+      for (; t + 2 <= t1; t += 2) {
+        prefetch(t);
+        prefetch(t + 1);
+#pragma GCC unroll 2
+        for (int k = 0; k < 2; ++k) {
+          const int64_t e = int64_t(perm[t + k]) * H;
+          sr[k] = _mm_add_ps(sr[k], dpre_at<H>(dpre, e));
+          edge_fma<kNV, VPF>(acc[k], alpha + e, dout + int64_t(src[t + k]) * kRowF);
+        }
+      }
+      if (t < t1) {
+        const int64_t e = int64_t(perm[t]) * H;
+        sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, e));
+        edge_fma<kNV, VPF>(acc[0], alpha + e, dout + int64_t(src[t]) * kRowF);
+      }
+      float* srj = ds_r + (j - c0) * H;  // (H)
+      const __m128 s = _mm_add_ps(sr[0], sr[1]);
+      if constexpr (H == 1) _mm_store_ss(srj, s);
+      else _mm_store_ps(srj, s);
+      // score part
+      float* dx = dwh + int64_t(j) * kRowF;     // (H·F)
+      const float* sl = ds_l + int64_t(j) * H;  // (H)
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) {
+        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(vload(dx + v * kW), vadd(acc[0][v], acc[1][v])));
+        vstore(dx + v * kW, vfma(vset1(srj[v / VPF]), vload(a_r + v * kW), y));
+      }
+    }
+    // the attention-vector gradients of the chunk's nodes (the wide form's per-node updates, in
+    // the same order, kept in registers)
+    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
+    if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * kRowF, c1 - c0);
+  }
+}
+
+// the tiles take concatenated heads with H·F = 64 and H = 1 (VPF 4) or H = 4 (VPF 1); else 0
+inline int tile_vpf(int32_t H, int32_t F, bool mean_heads) {
+  if (mean_heads || H * F != kRowF) return 0;
+  return H == 1 ? 4 : H == 4 ? 1 : 0;
+}
+
+}  // namespace tile512
