@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <memory>
+#include <new>
 #include <random>
 #include <string>
 #include <vector>
@@ -25,10 +26,26 @@ namespace {
 
 constexpr int kC = 64;  // model width (MAT n_embd)
 
-std::vector<float> random_floats(size_t n, uint32_t seed, float lo = -1.f, float hi = 1.f) {
+// 64-byte aligned float storage, as the model's activation arena hands out (model/acts.cpp): a
+// std::vector's 16-byte alignment makes every 64-byte row load of the AVX-512 kernels split two
+// cache lines (the fused GAT at E32 A27 H1 sight: 82.6 us aligned, 108.4 us at 16 bytes)
+template <typename T>
+struct Aligned64 {
+  using value_type = T;
+  Aligned64() = default;
+  template <typename U>
+  Aligned64(const Aligned64<U>&) {}
+  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
+  void deallocate(T* p, size_t) { ::operator delete(p, std::align_val_t(64)); }
+  template <typename U>
+  bool operator==(const Aligned64<U>&) const { return true; }
+};
+using Floats = std::vector<float, Aligned64<float>>;
+
+Floats random_floats(size_t n, uint32_t seed, float lo = -1.f, float hi = 1.f) {
   std::mt19937 gen(seed);
   std::uniform_real_distribution<float> u(lo, hi);
-  std::vector<float> v(n);
+  Floats v(n);
   for (auto& x : v) x = u(gen);
   return v;
 }
@@ -42,7 +59,7 @@ void set_counters(benchmark::State& st, double flop, double byte) {
 
 void bm_linear_forward(benchmark::State& st, int M, int K, int N) {
   const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), b = random_floats(N, 3);
-  std::vector<float> y(size_t(M) * N);
+  Floats y(size_t(M) * N);
   for (auto _ : st) {
     linear_forward(y.data(), x.data(), W.data(), b.data(), M, K, N, 0, M);
     benchmark::DoNotOptimize(y.data());
@@ -52,7 +69,7 @@ void bm_linear_forward(benchmark::State& st, int M, int K, int N) {
 
 void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
   const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), dy = random_floats(size_t(M) * N, 3);
-  std::vector<float> dx(size_t(M) * K), dW(size_t(K) * N), db(N);
+  Floats dx(size_t(M) * K), dW(size_t(K) * N), db(N);
   for (auto _ : st) {
     linear_backward(dx.data(), dW.data(), db.data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
     benchmark::DoNotOptimize(dx.data());
@@ -67,7 +84,7 @@ void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
 void bm_layernorm(benchmark::State& st, int M, int C, bool reference, bool with_dx = true) {
   const auto x = random_floats(size_t(M) * C, 4), g = random_floats(C, 5), b = random_floats(C, 6);
   const auto dy = random_floats(size_t(M) * C, 7);
-  std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(C), dbt(C);
+  Floats y(size_t(M) * C), mean(M), rstd(M), dx(size_t(M) * C), dg(C), dbt(C);
   float* dxp = with_dx ? dx.data() : nullptr;
   for (auto _ : st) {
     if (reference) {
@@ -89,7 +106,7 @@ void bm_layernorm(benchmark::State& st, int M, int C, bool reference, bool with_
 
 void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
   const auto x = random_floats(n, 8, -3, 3), dy = random_floats(n, 9);
-  std::vector<float> y(n), dx(n);
+  Floats y(n), dx(n);
   for (auto _ : st) {
     if (reference) {
       ref::gelu_forward(y.data(), x.data(), 0, n);
@@ -108,7 +125,7 @@ void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
 // x0 each iteration, a copy counted in the bytes), the backward streams dx += dy·slope.
 void bm_gelu_train(benchmark::State& st, int64_t n, bool reference) {
   const auto x0 = random_floats(n, 8, -3, 3), dy = random_floats(n, 9);
-  std::vector<float> y(n), s(n), dx(n);
+  Floats y(n), s(n), dx(n);
   for (auto _ : st) {
     std::copy(x0.begin(), x0.end(), s.begin());
     if (reference) {
@@ -130,7 +147,7 @@ void bm_categorical(benchmark::State& st, int M, int K, bool reference) {
   std::vector<uint8_t> avail(size_t(M) * K, 1);
   std::vector<int32_t> act(M);
   for (int i = 0; i < M; ++i) act[i] = i % K, avail[size_t(i) * K + (i + 1) % K] = 0;
-  std::vector<float> la(M), ent(M), p(size_t(M) * K), dz(size_t(M) * K), g(M, 1.f);
+  Floats la(M), ent(M), p(size_t(M) * K), dz(size_t(M) * K), g(M, 1.f);
   for (auto _ : st) {
     if (reference) {
       ref::categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
@@ -150,7 +167,7 @@ void bm_log_softmax(benchmark::State& st, int M, int K, bool reference) {
   const auto z = random_floats(size_t(M) * K, 18, -3, 3), g = random_floats(size_t(M) * K, 19);
   std::vector<uint8_t> avail(size_t(M) * K, 1);
   for (int i = 0; i < M; ++i) avail[size_t(i) * K + (i + 1) % K] = 0;
-  std::vector<float> lp(size_t(M) * K), dz(size_t(M) * K);
+  Floats lp(size_t(M) * K), dz(size_t(M) * K);
   for (auto _ : st) {
     if (reference) {
       ref::log_softmax_forward(lp.data(), z.data(), avail.data(), M, K, 0, M);
@@ -180,7 +197,7 @@ void bm_attention(benchmark::State& st, int B, int L, int H, bool causal) {
   const int D = kC / H;
   const size_t n = size_t(B) * L * kC;
   const auto q = random_floats(n, 11), k = random_floats(n, 12), v = random_floats(n, 13), dout = random_floats(n, 14);
-  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n);
+  Floats out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n);
   for (auto _ : st) {
     attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
     attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
@@ -194,7 +211,7 @@ void bm_attention_decode(benchmark::State& st, int B, int L, int H) {
   const int D = kC / H;
   const size_t n = size_t(B) * L * kC;
   const auto q = random_floats(size_t(B) * kC, 15), k = random_floats(n, 16), v = random_floats(n, 17);
-  std::vector<float> out(size_t(B) * kC);
+  Floats out(size_t(B) * kC);
   for (auto _ : st) {
     for (int i = 0; i < L; ++i)
       attention_decode_step(out.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, B);
@@ -247,7 +264,7 @@ double gat_byte(double nnz, double N, int H, int F) {
 struct GatData {
   BenchGraph g;
   int H, F;
-  std::vector<float> wh, sl, sr, dout, al, ar, out, alpha, dpre, dsl, dwh, dal, dar;
+  Floats wh, sl, sr, dout, al, ar, out, alpha, dpre, dsl, dwh, dal, dar;
   GatData(int E, int A, double density, int heads) : g(make_graph(E, A, density)), H(heads), F(kC / heads) {
     const size_t n = size_t(g.n), nnz = size_t(g.rp[g.n]);
     wh = random_floats(n * kC, 31), sl = random_floats(n * H, 32), sr = random_floats(n * H, 33);
