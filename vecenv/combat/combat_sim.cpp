@@ -199,6 +199,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   // outputs far larger than the caches go out with streaming stores (no read-for-ownership)
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
+  wide_stream_ = active_simd() == SimdLevel::Avx512;
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
   // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
@@ -1236,11 +1237,13 @@ void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
 }
 
 // n floats of the composed row to dst, and with `clear` the row zeroed behind for the next
-// output (the state row: its writes skip dead units); 32-byte streaming stores when the outputs
-// exceed the caches.
+// output (the state row: its writes skip dead units); streaming stores when the outputs exceed
+// the caches: 64-byte ones on AVX-512 (stream_row_avx512; on Zen 5 the 32-byte ones wrote
+// 27m_vs_30m's obs ~12 % slower), else 32-byte.
 void CombatSim::move_out(float* dst, float* row, int n, bool clear) const {
   const __m256 zero = _mm256_setzero_ps();
   int k = 0;
+  if (stream_outputs_ && wide_stream_) return stream_row_avx512(dst, row, n, clear);
   if (stream_outputs_) {
     for (; k < n && (reinterpret_cast<uintptr_t>(dst + k) & 31u) != 0; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
     for (; k + 8 <= n; k += 8) {

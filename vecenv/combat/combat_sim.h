@@ -130,6 +130,7 @@ class CombatSim {
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
+  bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time

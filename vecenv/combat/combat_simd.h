@@ -21,4 +21,9 @@ inline constexpr int kSepEnvs16Units = 80;  // separation_envs_avx512's register
 void separation_envs_avx512(int envs, int U, const float* x, const float* y, const uint8_t* alive, const SepPair* pairs,
                             int n_pairs, float* mx, float* my);
 
+// CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
+// streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
+// floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).
+void stream_row_avx512(float* dst, float* row, int n, bool clear);
+
 }  // namespace matgat::combat

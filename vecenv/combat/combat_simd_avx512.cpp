@@ -96,4 +96,16 @@ void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y
   }
 }
 
+void stream_row_avx512(float* dst, float* row, int n, bool clear) {
+  const __m512 zero = _mm512_setzero_ps();
+  int k = 0;
+  // the parts of dst's first and last lines that the row shares with its neighbours: plain stores
+  for (; k < n && (reinterpret_cast<uintptr_t>(dst + k) & 63u) != 0; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
+  for (; k + 16 <= n; k += 16) {
+    _mm512_stream_ps(dst + k, _mm512_loadu_ps(row + k));
+    if (clear) _mm512_storeu_ps(row + k, zero);
+  }
+  for (; k < n; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
+}
+
 }  // namespace matgat::combat
