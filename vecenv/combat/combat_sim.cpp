@@ -227,8 +227,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     auto s = std::make_unique<Scratch>();
     s->mv_x.resize(kBlock * U_ + 16);  // + 16: separation's wide read-modify-write of the last row
     s->mv_y.resize(kBlock * U_ + 16);
-    s->fire.resize(kBlock * U_ + 8);
-    s->heal.resize(kBlock * U_ + 8);
+    s->fire.resize(kBlock * U_ + 16);  // + 16: fire_and_heal_block's 16-slot reads
+    s->heal.resize(kBlock * U_ + 16);
     for (int k = 0; k < 2; ++k) {
       s->pending[k].resize(kBlock * U_);
       s->next[k].resize(kBlock * U_);
@@ -434,7 +434,7 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   else
     for (int e = b0; e < b1; ++e) decide(s, e, e - b0);
   // volleys and heals land, in unit order
-  for (int e = b0; e < b1; ++e) fire_and_heal(s, e, e - b0);
+  fire_and_heal_block(s, b0, b1);
   deaths(b0, b1);
   // movement, blocked by the terrain
   displace_block(s, b0, b1);
@@ -865,52 +865,77 @@ void CombatSim::hit(int e, int t, float damage, int by) {
   hp -= std::max(rest - armor, had_shield ? 0.0f : kMinDamage);
 }
 
-void CombatSim::fire_and_heal(Scratch& s, int e, int r) {
-  const size_t o = static_cast<size_t>(e) * U_;
+// The volleys and heals of the block's (env, unit) slots in slot order (envs ascending, units in
+// order, a unit's volley before its heal), visiting only the slots with one: 16 slots' fire / heal
+// entries are tested per vector. An env's Philox stream is loaded at its first volley of the loop
+// and saved when the next env's is loaded.
+void CombatSim::fire_and_heal_block(Scratch& s, int b0, int b1) {
+  const int n = (b1 - b0) * U_;
+  const __m256i none = _mm256_set1_epi16(-1);
   Rng rng;
-  bool drew = false;  // the env's stream is loaded only when a unit fires
-  for (int u = 0; u < U_; ++u) {
-    const int t = s.fire[r * U_ + u];
-    if (t >= 0) {
-      if (!drew) {
-        rng.restore(env_rng_[e]);
-        drew = true;
-      }
-      const UnitStats& st = *map_.slot_stats[u];
-      const float dmg = st.damage + ((map_.slot_stats[t]->attrs & st.bonus_attr) ? st.bonus : 0.0f);
-      const bool splash = st.kind == kColossus;
-      float ux = 0, uy = 0;
-      if (splash) {
-        const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
-        const float d = std::sqrt(std::fma(dy, dy, dx * dx));
-        ux = d > 1e-6f ? dx / d : 1.0f;
-        uy = d > 1e-6f ? dy / d : 0.0f;
-      }
-      for (int k = 0; k < st.attacks; ++k) {
-        hit(e, t, dmg, u);
-        if (!splash) continue;
-        // Thermal Lances: every other ground unit of the target's side on the line through the
-        // target, perpendicular to the shot, within kSplashHalfWidth of it.
-        const int v0 = t < A_ ? 0 : A_, v1 = t < A_ ? A_ : U_;
-        for (int v = v0; v < v1; ++v) {
-          if (v == t || !unit_alive_[o + v] || map_.slot_stats[v]->layer == kLayerAir) continue;
-          const float rx = unit_x_[o + v] - unit_x_[o + t], ry = unit_y_[o + v] - unit_y_[o + t];
-          const float along = -uy * rx + ux * ry, across = ux * rx + uy * ry;
-          if (std::fabs(along) <= kSplashHalfWidth && std::fabs(across) <= slot_radius_[v])
-            hit(e, v, st.damage + ((map_.slot_stats[v]->attrs & st.bonus_attr) ? st.bonus : 0.0f), u);
+  int rng_env = -1;  // the env whose stream rng holds
+  for (int k0 = 0; k0 < n; k0 += 16) {
+    const __m256i f = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&s.fire[k0]));
+    const __m256i h = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&s.heal[k0]));
+    const __m256i act = _mm256_or_si256(_mm256_cmpgt_epi16(f, none), _mm256_cmpgt_epi16(h, none));
+    uint32_t bits = static_cast<uint32_t>(_mm256_movemask_epi8(act)) & 0x55555555u;  // bit 2l: slot k0 + l
+    if (n - k0 < 16) bits &= (1u << (2 * (n - k0))) - 1u;
+    for (; bits; bits &= bits - 1) {
+      const int k = k0 + std::countr_zero(bits) / 2;
+      const int r = k / U_, u = k - r * U_, e = b0 + r;
+      if (s.fire[k] >= 0) {
+        if (rng_env != e) {
+          if (rng_env >= 0) env_rng_[rng_env] = rng.state();
+          rng.restore(env_rng_[e]);
+          rng_env = e;
         }
+        volley(e, u, s.fire[k], rng);
       }
-      // SC2 weapon randomness: -1..+2 loops on every cooldown (PYSC2 docs)
-      unit_cooldown_[o + u] = st.cooldown + static_cast<float>(static_cast<int>(rng.below(4)) - 1);
-    }
-    const int h = s.heal[r * U_ + u];
-    if (h >= 0) {
-      const float amount = std::min({kHealPerLoop, slot_hp_max_[h] - unit_hp_[o + h], unit_energy_[o + u] * 3.0f});
-      unit_hp_[o + h] += amount;
-      unit_energy_[o + u] = std::max(0.0f, unit_energy_[o + u] - amount * kEnergyPerHp);
+      const int hh = s.heal[k];
+      if (hh >= 0) heal_once(e, u, hh);
     }
   }
-  if (drew) env_rng_[e] = rng.state();
+  if (rng_env >= 0) env_rng_[rng_env] = rng.state();
+}
+
+// u's volley on t: every attack of the weapon (colossus: with its line splash), then the
+// cooldown with its jitter drawn from rng.
+void CombatSim::volley(int e, int u, int t, Rng& rng) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const UnitStats& st = *map_.slot_stats[u];
+  const float dmg = st.damage + ((map_.slot_stats[t]->attrs & st.bonus_attr) ? st.bonus : 0.0f);
+  const bool splash = st.kind == kColossus;
+  float ux = 0, uy = 0;
+  if (splash) {
+    const float dx = unit_x_[o + t] - unit_x_[o + u], dy = unit_y_[o + t] - unit_y_[o + u];
+    const float d = std::sqrt(std::fma(dy, dy, dx * dx));
+    ux = d > 1e-6f ? dx / d : 1.0f;
+    uy = d > 1e-6f ? dy / d : 0.0f;
+  }
+  for (int k = 0; k < st.attacks; ++k) {
+    hit(e, t, dmg, u);
+    if (!splash) continue;
+    // Thermal Lances: every other ground unit of the target's side on the line through the
+    // target, perpendicular to the shot, within kSplashHalfWidth of it.
+    const int v0 = t < A_ ? 0 : A_, v1 = t < A_ ? A_ : U_;
+    for (int v = v0; v < v1; ++v) {
+      if (v == t || !unit_alive_[o + v] || map_.slot_stats[v]->layer == kLayerAir) continue;
+      const float rx = unit_x_[o + v] - unit_x_[o + t], ry = unit_y_[o + v] - unit_y_[o + t];
+      const float along = -uy * rx + ux * ry, across = ux * rx + uy * ry;
+      if (std::fabs(along) <= kSplashHalfWidth && std::fabs(across) <= slot_radius_[v])
+        hit(e, v, st.damage + ((map_.slot_stats[v]->attrs & st.bonus_attr) ? st.bonus : 0.0f), u);
+    }
+  }
+  // SC2 weapon randomness: -1..+2 loops on every cooldown (PYSC2 docs)
+  unit_cooldown_[o + u] = st.cooldown + static_cast<float>(static_cast<int>(rng.below(4)) - 1);
+}
+
+// The medivac u heals h by one loop's amount, limited by h's missing hp and u's energy.
+void CombatSim::heal_once(int e, int u, int h) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const float amount = std::min({kHealPerLoop, slot_hp_max_[h] - unit_hp_[o + h], unit_energy_[o + u] * 3.0f});
+  unit_hp_[o + h] += amount;
+  unit_energy_[o + u] = std::max(0.0f, unit_energy_[o + u] - amount * kEnergyPerHp);
 }
 
 // Units of envs b0..b1-1 whose hp ran out, 8 (env, unit) slots at a time across the block.

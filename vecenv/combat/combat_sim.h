@@ -104,7 +104,9 @@ class CombatSim {
   bool keeps_target(size_t o, int u, int tgt, int attacker, float sight2) const;
   void acquire_target(Scratch& s, int e, int r, int u);
   void enemy_targets(Scratch& s, int e, int r);
-  void fire_and_heal(Scratch& s, int e, int r);
+  void fire_and_heal_block(Scratch& s, int b0, int b1);
+  void volley(int e, int u, int t, Rng& rng);
+  void heal_once(int e, int u, int h);
   void hit(int e, int t, float damage, int by);
   void deaths(int b0, int b1);
   void displace_block(Scratch& s, int b0, int b1);
