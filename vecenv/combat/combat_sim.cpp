@@ -166,7 +166,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       slot_reach2_ally_[static_cast<size_t>(v) * kBlock * U_ + k] = slot_reach2_[static_cast<size_t>(k % U_) * U_ + v];
   // enemy_targets' tables as enemy columns (8 enemies per lane vector): sight^2, reach^2 to ally
   // v, -1 where enemy k's weapon hits ally v's layer
-  const int Npad = (N_ + 7) / 8 * 8;
+  const int Npad = (N_ + 15) / 16 * 16;  // whole 16-enemy vectors (enemy_scan_avx512)
   enemy_batch_ = A_ >= 8;  // with fewer allies the per-enemy scan is shorter than the batch's pre-pass
   enemy_sight2_.resize(Npad);
   enemy_armed_.resize(Npad);
@@ -188,7 +188,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   unit_order_.resize(EU + 16);  // + 16: decide_block's 8-wide reads
   unit_target_.resize(EU + 16);
   unit_hit_by_.resize(EU + 16);
-  unit_calm_.resize(EU + 8);
+  unit_calm_.resize(EU + 16);  // + 16: enemy_targets' 8-wide reads up to the 16-enemy padding
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
   agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
   agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
@@ -200,6 +200,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   wide_stream_ = active_simd() == SimdLevel::Avx512;
+  enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
   // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
@@ -242,8 +243,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
-    s->enemy_attacker.resize((N_ + 7) / 8 * 8);
-    s->enemy_scan.resize((N_ + 7) / 8 * 8);
+    s->enemy_attacker.resize((N_ + 15) / 16 * 16);
+    s->enemy_scan.resize((N_ + 15) / 16 * 16);
     scratch_.push_back(std::move(s));
   }
 }
@@ -519,7 +520,7 @@ void CombatSim::acquire_target(Scratch& s, int e, int r, int u) {
 // smaller d2), so ties keep the lowest slot as in acquire_target's scan.
 void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   const size_t o = static_cast<size_t>(e) * U_;
-  const int Npad = (N_ + 7) / 8 * 8;
+  const int Npad = (N_ + 15) / 16 * 16;  // the tables' stride
   int32_t* scan = s.enemy_scan.data();     // (Npad) -1: enemy k needs a scan
   int32_t* att = s.enemy_attacker.data();  // (Npad) the ally it responds to, -1 none
   const float* ux = &unit_x_[o];
@@ -530,7 +531,7 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   // (keeps_target's test with gathers at the targets) need a scan; att = responds_to
   const int* alive4 = reinterpret_cast<const int*>(alive);  // byte gathers (4 bytes read, padded)
   __m256i any = zi;
-  for (int k0 = 0; k0 < Npad; k0 += 8) {
+  for (int k0 = 0; k0 < N_; k0 += 8) {  // scan / att past N rounded up to 8 stay 0 (zeroed buffers)
     const int u0 = A_ + k0;
     const __m256i ord = _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(&unit_order_[o + u0])));
     const __m256i live = _mm256_and_si256(_mm256_and_si256(lanes_below(N_ - k0), alive8(alive + u0)),
@@ -559,6 +560,11 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
     any = _mm256_or_si256(any, need);
   }
   if (_mm256_testz_si256(any, any)) return;
+  if (enemy_scan16_) {
+    enemy_scan_avx512(A_, N_, Npad, ux, uy, alive, slot_healer_.data(), &s.heal[r * U_], enemy_sight2_.data(), scan, att,
+                      ally_reach2_.data(), ally_hit_by_.data(), &unit_target_[o + A_]);
+    return;
+  }
   for (int k0 = 0; k0 < N_; k0 += 8) {
     const __m256i need = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(scan + k0));
     if (_mm256_testz_si256(need, need)) continue;

@@ -132,6 +132,7 @@ class CombatSim {
   int E_, A_, N_, U_, K_;
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
+  bool enemy_scan16_ = false;    // AVX-512: enemy_targets' scans 16 enemies per vector (enemy_scan_avx512)
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
@@ -154,7 +155,7 @@ class CombatSim {
   std::vector<SepPair> sep_pairs_;  // separation's same-layer pairs in row-major order (combat_simd.h)
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
   Buffer<float> slot_reach2_ally_;  // (A, kBlock * U + 16) slot_reach2_ of block slot k's unit on ally v
-  // enemy_targets' per-enemy columns (N rounded up to 8, per ally v for the (A, ...) tables)
+  // enemy_targets' per-enemy columns (N rounded up to 16, per ally v for the (A, ...) tables)
   Buffer<float> enemy_sight2_;       // (N) sight^2
   Buffer<int32_t> enemy_armed_;      // (N) -1: not a healer
   Buffer<float> ally_reach2_;        // (A, N) slot_reach2_ of enemy k on ally v, transposed

@@ -21,6 +21,16 @@ inline constexpr int kSepEnvs16Units = 80;  // separation_envs_avx512's register
 void separation_envs_avx512(int envs, int U, const float* x, const float* y, const uint8_t* alive, const SepPair* pairs,
                             int n_pairs, float* mx, float* my);
 
+// CombatSim::enemy_targets' scans with 16 enemies per vector: for every enemy k < N with
+// scan[k] = -1, the best ally by the scalar rule's strict update over allies v ascending (rank
+// 2 * threat + in weapon range for candidates, -1 otherwise; higher rank, or equal rank and
+// smaller d2), written to target[k]. ux / uy / alive: the env's units (A allies, then the
+// enemies; readable up to A + Npad); healer (A) -1 for a medivac, whose threat is heal[v] >= 0;
+// sight2, scan, att (Npad); reach2, hit_by (A, Npad) as CombatSim's ally_reach2_ / ally_hit_by_.
+void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
+                       const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
+                       const float* reach2, const int32_t* hit_by, int16_t* target);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

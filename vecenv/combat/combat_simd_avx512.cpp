@@ -1,6 +1,7 @@
 // AVX-512 separation pass over 16 envs (combat_simd.h); the AVX2 path is CombatSim::separation_envs (8 envs, same results).
 #include <immintrin.h>
 
+#include <bit>
 #include <cstdint>
 #include <limits>
 
@@ -92,6 +93,46 @@ void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y
     for (int l = 0; l < envs; ++l) {
       _mm512_storeu_ps(mx + l * U + 16 * c, px[16 * c + l]);
       _mm512_storeu_ps(my + l * U + 16 * c, py[16 * c + l]);
+    }
+  }
+}
+
+void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
+                       const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
+                       const float* reach2, const int32_t* hit_by, int16_t* target) {
+  const __m512i minus1 = _mm512_set1_epi32(-1), two = _mm512_set1_epi32(2), one = _mm512_set1_epi32(1);
+  for (int k0 = 0; k0 < N; k0 += 16) {
+    const __mmask16 need = _mm512_test_epi32_mask(_mm512_loadu_si512(scan + k0), _mm512_loadu_si512(scan + k0));
+    if (need == 0) continue;
+    const __m512 ex = _mm512_loadu_ps(ux + A + k0), ey = _mm512_loadu_ps(uy + A + k0);
+    const __m512 vs2 = _mm512_loadu_ps(sight2 + k0);
+    const __m512i vatt = _mm512_loadu_si512(att + k0);
+    __m512i best = minus1, best_rank = minus1;
+    __m512 best_d2 = _mm512_setzero_ps();
+    for (int v = 0; v < A; ++v) {
+      if (!alive[v]) continue;
+      const bool threat = healer[v] ? heal[v] >= 0 : true;
+      const __m512 dx = _mm512_sub_ps(_mm512_set1_ps(ux[v]), ex), dy = _mm512_sub_ps(_mm512_set1_ps(uy[v]), ey);
+      const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+      const __mmask16 seen = _mm512_cmp_ps_mask(d2, vs2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(vatt, _mm512_set1_epi32(v));
+      const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
+      const __mmask16 cand = seen & _mm512_test_epi32_mask(hb, hb);
+      const __mmask16 inr = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0), _CMP_LE_OQ);
+      // rank = 2 * threat + in range for candidates, -1 otherwise
+      const __m512i base = threat ? two : _mm512_setzero_si512();
+      const __m512i rk = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_add_epi32(base, inr, base, one));
+      // the strict update: a higher rank, or the same rank and a smaller d2 (ties keep the lower slot)
+      const __mmask16 better = _mm512_cmpgt_epi32_mask(rk, best_rank) |
+                               (_mm512_cmpeq_epi32_mask(rk, best_rank) & _mm512_cmp_ps_mask(d2, best_d2, _CMP_LT_OQ));
+      best = _mm512_mask_mov_epi32(best, better, _mm512_set1_epi32(v));
+      best_rank = _mm512_mask_mov_epi32(best_rank, better, rk);
+      best_d2 = _mm512_mask_mov_ps(best_d2, better, d2);
+    }
+    alignas(64) int32_t lanes[16];
+    _mm512_store_si512(lanes, best);
+    for (unsigned bits = need; bits; bits &= bits - 1) {
+      const int l = std::countr_zero(bits);
+      target[k0 + l] = static_cast<int16_t>(lanes[l]);
     }
   }
 }
