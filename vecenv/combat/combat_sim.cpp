@@ -200,6 +200,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   wide_stream_ = active_simd() == SimdLevel::Avx512;
+  geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
@@ -234,7 +235,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       s->pending[k].resize(kBlock * U_);
       s->next[k].resize(kBlock * U_);
     }
-    for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_ + 8);  // + 8: 8-wide reads of the last row
+    for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_ + 16);  // + 16: 8- and 16-wide accesses of the last row
     s->hp_frac.resize(U_ + 8);  // + 8: unit_fractions' 8-wide tail
     s->sh_frac.resize(U_ + 8);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
@@ -1309,6 +1310,8 @@ void CombatSim::agent_geometry(Scratch& s, int e) {
   const size_t o = static_cast<size_t>(e) * U_;
   const float* x = &unit_x_[o];
   const float* y = &unit_y_[o];
+  if (geometry16_)
+    return agent_geometry_avx512(A_, U_, x, y, kSightRange, s.dist.data(), s.dist_n.data(), s.dx_n.data(), s.dy_n.data());
   const __m256 nine = _mm256_set1_ps(kSightRange);
   for (int i = 0; i < A_; ++i) {
     float* d = &s.dist[i * U_];

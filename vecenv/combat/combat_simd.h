@@ -31,6 +31,12 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
                        const float* reach2, const int32_t* hit_by, int16_t* target);
 
+// CombatSim::agent_geometry 16 units per vector: for agents i < A, (A, U) rows of the distance to
+// unit u and distance, dx, dy over `sight` (x / y readable up to U + 16; each row's last vector
+// spills into the next row, the last into 16 floats of padding).
+void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
+                           float* dy_n);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

@@ -137,6 +137,23 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
   }
 }
 
+void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
+                           float* dy_n) {
+  const __m512 vsight = _mm512_set1_ps(sight);
+  for (int i = 0; i < A; ++i) {
+    const size_t row = static_cast<size_t>(i) * U;
+    const __m512 vx = _mm512_set1_ps(x[i]), vy = _mm512_set1_ps(y[i]);
+    for (int u = 0; u < U; u += 16) {
+      const __m512 dx = _mm512_sub_ps(_mm512_loadu_ps(x + u), vx), dy = _mm512_sub_ps(_mm512_loadu_ps(y + u), vy);
+      const __m512 dd = _mm512_sqrt_ps(_mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx)));
+      _mm512_storeu_ps(dist + row + u, dd);
+      _mm512_storeu_ps(dist_n + row + u, _mm512_div_ps(dd, vsight));
+      _mm512_storeu_ps(dx_n + row + u, _mm512_div_ps(dx, vsight));
+      _mm512_storeu_ps(dy_n + row + u, _mm512_div_ps(dy, vsight));
+    }
+  }
+}
+
 void stream_row_avx512(float* dst, float* row, int n, bool clear) {
   const __m512 zero = _mm512_setzero_ps();
   int k = 0;
