@@ -13,6 +13,7 @@ namespace {
 
 constexpr float kEps = kLayerNormEps;
 #include "kernels/vec_avx2.inc"
+inline V vsqrt(V a) { return _mm256_sqrt_ps(a); }  // dense_simd_impl.inc's one extra
 #include "kernels/dense_simd_impl.inc"
 
 }  // namespace

@@ -12,6 +12,7 @@ namespace {
 
 constexpr float kEps = kLayerNormEps;
 #include "kernels/vec_avx512.inc"
+inline V vsqrt(V a) { return _mm512_sqrt_ps(a); }  // dense_simd_impl.inc's one extra
 #include "kernels/dense_simd_impl.inc"
 
 }  // namespace

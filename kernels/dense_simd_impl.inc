@@ -3,6 +3,8 @@
 // dense_avx2.cpp include the vocabulary and then this file inside an anonymous namespace, so
 // each ISA keeps its own copy. The plain references are kernels/ref/dense_ref.h.
 //
+// Besides the vocabulary, the including file defines vsqrt(V) (lane-wise, correctly rounded).
+//
 // Layernorm rows: a row of C floats is nv = ceil(C / kW) vectors, the last one under a lane mask
 // (loaded as zeros beyond C, stored masked) unless C is a multiple of kW, so there is no
 // per-element branch. The forward (a template on nv up to 8 vectors; wider rows, e.g. the 1288-wide
@@ -38,11 +40,21 @@ inline void ln_store(float* p, V x, int v, int nm, Mask last) {
 // are re-read from L1 where a pass needs them again. Results are those of one row at a time.
 constexpr int32_t kLnGroup = 4;
 
-// forward of G rows from row i, NV-vector rows
+// the horizontal sums of G <= 4 row vectors in lanes 0..G-1, all by vhsum4's tree, so a row's sum
+// has the same bits whichever group (or none) it is taken in
+template <int G>
+V hsum_rows(const V* s) {
+  static_assert(G >= 1 && G <= 4, "hsum_rows: 1 to 4 rows");
+  const V z = vzero();
+  return vhsum4_v(s[0], G > 1 ? s[1] : z, G > 2 ? s[2] : z, G > 3 ? s[3] : z);
+}
+
+// forward of G rows from row i, NV-vector rows: the G rows' two reductions each take one
+// vhsum4 (instead of one horizontal sum per row), their mean and 1/std stay in lanes 0..G-1
 template <int NV, int G>
 void ln_forward_rows(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
                      int32_t C, Mask last, int32_t i) {
-  const float inv_c = 1.f / float(C);
+  const V inv_c = vset1(1.f / float(C));
   const int nm = ln_whole(C, NV);
   const float* xr[G];  // (G)(C)
   V s[G], q[G], vm[G], vrs[G];
@@ -51,8 +63,8 @@ void ln_forward_rows(float* y, float* mean, float* rstd, const float* x, const f
 #pragma GCC unroll 8
   for (int v = 0; v < NV; ++v)
     for (int g = 0; g < G; ++g) s[g] = vadd(s[g], ln_load(xr[g], v, nm, last));
-  float m[G];
-  for (int g = 0; g < G; ++g) m[g] = vhsum(s[g]) * inv_c, vm[g] = vset1(m[g]);
+  const V means = vmul(hsum_rows<G>(s), inv_c);  // (G) in lanes
+  for (int g = 0; g < G; ++g) vm[g] = vbroadcast_lane(means, g);
 #pragma GCC unroll 8
   for (int v = 0; v < NV; ++v)
     for (int g = 0; g < G; ++g) {
@@ -60,10 +72,9 @@ void ln_forward_rows(float* y, float* mean, float* rstd, const float* x, const f
       if (v + 1 == nm) d = vkeep(d, last);
       q[g] = vfma(d, d, q[g]);
     }
-  for (int g = 0; g < G; ++g) {
-    const float rs = 1.f / fsqrt(vhsum(q[g]) * inv_c + kEps);
-    vrs[g] = vset1(rs), mean[i + g] = m[g], rstd[i + g] = rs;
-  }
+  const V rs = vdiv(vset1(1.f), vsqrt(vfma(hsum_rows<G>(q), inv_c, vset1(kEps))));  // (G) in lanes
+  for (int g = 0; g < G; ++g) vrs[g] = vbroadcast_lane(rs, g);
+  vstore_n(mean + i, means, G), vstore_n(rstd + i, rs, G);
   // y = x̂·γ + β
 #pragma GCC unroll 8
   for (int v = 0; v < NV; ++v) {
@@ -177,23 +188,14 @@ void ln_backward_dx(float* dx, const LnBackRows<G>& b, const float* gamma, int32
   }
 }
 
-// backward over NV-vector rows in registers; dgamma / dbeta accumulate in registers over the
-// rows and are added once at the end (nullptr: not stored). dx == nullptr skips the reductions.
+// One row of the register backward: x̂, dx̂ = dy·γ and the two row sums s1 = Σ dx̂, s2 = Σ dx̂·x̂
+// (the lanes beyond C have dy = 0, so they add nothing anywhere); dgamma, dbeta accumulate.
 template <int NV>
-void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
-                     const float* rstd, const float* gamma, int32_t C, Mask last, int32_t r0, int32_t r1) {
-  const float inv_c = 1.f / float(C);
-  const int nm = ln_whole(C, NV);
-  V dg[NV], db[NV], g[NV];
-#pragma GCC unroll 8
-  for (int v = 0; v < NV; ++v) dg[v] = vzero(), db[v] = vzero(), g[v] = ln_load(gamma, v, nm, last);
-  for (int32_t i = r0; i < r1; ++i) {
-    const float* xi = x + int64_t(i) * C;    // (C)
-    const float* dyi = dy + int64_t(i) * C;  // (C)
-    const V vm = vset1(mean[i]), vrs = vset1(rstd[i]);
-    V xh[NV], dxh[NV];
-    V s1 = vzero(), s2 = vzero();
-    // x̂ and dx̂ = dy·γ; the lanes beyond C have dy = 0, so they add nothing anywhere
+struct LnBackRow {
+  V xh[NV], dxh[NV], s1, s2, vrs;
+  LnBackRow(const float* xi, const float* dyi, float mean, float rstd, const V* g, V* dg, V* db, int nm, Mask last) {
+    const V vm = vset1(mean);
+    vrs = vset1(rstd), s1 = vzero(), s2 = vzero();
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const V d = ln_load(dyi, v, nm, last);
@@ -204,16 +206,45 @@ void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, co
       s1 = vadd(s1, dxh[v]);
       s2 = vfma(dxh[v], xh[v], s2);
     }
-    if (!dx) continue;
-    // dx = rstd·(dx̂ − mean(dx̂) − x̂·mean(dx̂·x̂))
-    float sums[4];
-    vhsum4(s1, s2, vzero(), vzero(), sums);
-    const V m1 = vset1(sums[0] * inv_c), m2 = vset1(sums[1] * inv_c);
-    float* dxi = dx + int64_t(i) * C;  // (C)
+  }
+  // dx += rstd·(dx̂ − m1 − x̂·m2), m1 = mean(dx̂), m2 = mean(dx̂·x̂) broadcast
+  void add_dx(float* dxi, V m1, V m2, int nm, Mask last) const {
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const V t = vfnma(xh[v], m2, vsub(dxh[v], m1));
       ln_store(dxi, vfma(vrs, t, ln_load(dxi, v, nm, last)), v, nm, last);
+    }
+  }
+};
+
+// backward over NV-vector rows in registers, two rows at a time (their four row sums in one
+// vhsum4; a row's sums are the same bits alone or paired); dgamma / dbeta accumulate in registers
+// over the rows in order and are added once at the end (nullptr: not stored). dx == nullptr skips
+// the dx pass.
+template <int NV>
+void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
+                     const float* rstd, const float* gamma, int32_t C, Mask last, int32_t r0, int32_t r1) {
+  const V inv_c = vset1(1.f / float(C));
+  const int nm = ln_whole(C, NV);
+  V dg[NV], db[NV], g[NV];
+#pragma GCC unroll 8
+  for (int v = 0; v < NV; ++v) dg[v] = vzero(), db[v] = vzero(), g[v] = ln_load(gamma, v, nm, last);
+  int32_t i = r0;
+  for (; i + 2 <= r1; i += 2) {
+    const int64_t o = int64_t(i) * C;
+    const LnBackRow<NV> a(x + o, dy + o, mean[i], rstd[i], g, dg, db, nm, last);
+    const LnBackRow<NV> b(x + o + C, dy + o + C, mean[i + 1], rstd[i + 1], g, dg, db, nm, last);
+    if (!dx) continue;
+    const V m = vmul(vhsum4_v(a.s1, a.s2, b.s1, b.s2), inv_c);  // (4) m1, m2 of a, then of b
+    a.add_dx(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
+    b.add_dx(dx + o + C, vbroadcast_lane(m, 2), vbroadcast_lane(m, 3), nm, last);
+  }
+  if (i < r1) {
+    const int64_t o = int64_t(i) * C;
+    const LnBackRow<NV> a(x + o, dy + o, mean[i], rstd[i], g, dg, db, nm, last);
+    if (dx) {
+      const V m = vmul(vhsum4_v(a.s1, a.s2, vzero(), vzero()), inv_c);  // (2) m1, m2
+      a.add_dx(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
     }
   }
 #pragma GCC unroll 8

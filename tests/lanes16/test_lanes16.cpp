@@ -25,6 +25,7 @@ namespace matgat::lanes16_dense {
 namespace {
 constexpr float kEps = kLayerNormEps;
 #include "tests/lanes16/vec_lanes16.inc"
+inline V vsqrt(V a) { return vmap([&](int k) { return std::sqrt(a.l[k]); }); }
 #include "kernels/dense_simd_impl.inc"
 }  // namespace
 void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const float* g, const float* b, int32_t C,
