@@ -61,23 +61,27 @@ struct BatchRow {
   bool tiled;
 };
 
+// rows [b0, b0 + nb) of a batch, each read from row_ptr where it is used (an array of BatchRow
+// filled per batch was SLP-vectorised by GCC into ~700 lane inserts and extracts per batch)
 template <int H>
-inline int fill_batch(BatchRow* rows, const CsrView& g, int32_t b0, int32_t b1) {
-  for (int32_t i = b0; i < b1; ++i) {
-    const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1], n = (p1 - p0) * H;
-    rows[i - b0] = {i, p0, p1, n, n > 0 && n <= kTileVecs * kW};
+struct Batch {
+  const int32_t* row_ptr;
+  int32_t b0;
+  int nb;
+  BatchRow operator[](int r) const {
+    const int32_t i = b0 + r, p0 = row_ptr[i], p1 = row_ptr[i + 1], n = (p1 - p0) * H;
+    return {i, p0, p1, n, n > 0 && n <= kTileVecs * kW};
   }
-  return int(b1 - b0);
-}
+};
 
 // the batch's alpha into its tiles and alpha, stage by stage (row_softmax_block's arithmetic)
 template <int H>
-inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const BatchRow* rows, int nb,
+inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Batch<H>& rows, int nb,
                           const float* s_l, const float* s_r, const int32_t* col, int64_t lim) {
   V vm[kBatch], vinv[kBatch];
   // scores, LeakyReLU and the per-head max
   for (int r = 0; r < nb; ++r) {
-    const BatchRow& b = rows[r];
+    const BatchRow b = rows[r];
     if (!b.tiled) continue;
     const V vsl = s_l_lanes<H>(s_l, b.i);
     V vmx = vset1(-INFINITY);
@@ -91,7 +95,7 @@ inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Ba
   }
   // exp and the per-head sum
   for (int r = 0; r < nb; ++r) {
-    const BatchRow& b = rows[r];
+    const BatchRow b = rows[r];
     if (!b.tiled) continue;
     V vs = vzero();
     for (int32_t k = 0; k < b.n; k += kW) {
@@ -104,7 +108,7 @@ inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Ba
   }
   // normalisation, into the tile and alpha
   for (int r = 0; r < nb; ++r) {
-    const BatchRow& b = rows[r];
+    const BatchRow b = rows[r];
     if (!b.tiled) continue;
     float* a = alpha + int64_t(b.p0) * H;  // ((p1 - p0) * H)
     const int64_t room = lim - int64_t(b.p0) * H;
@@ -113,6 +117,20 @@ inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Ba
       vstore(tiles[r] + k, x);
       store_block(a, k, b.n, room, x);
     }
+  }
+}
+
+// acc += alpha_h · x_h for one edge, all heads (a (H), x (64)); at H = 4 the four alphas come
+// from one 4-float load and lane permutes (four broadcast loads: the loads are this loop's bound,
+// E32 A27 H4 forward 41.0 -> 38.2 us)
+template <int VPF>
+inline void edge_fma_row(V* acc, const float* a, const float* x) {
+  if constexpr (VPF == 1) {
+    const V a4 = _mm512_broadcast_f32x4(_mm_loadu_ps(a));
+#pragma GCC unroll 4
+    for (int h = 0; h < 4; ++h) acc[h] = vfma(_mm512_permutexvar_ps(_mm512_set1_epi32(h), a4), vload(x + h * kW), acc[h]);
+  } else {
+    edge_fma<kNV, VPF>(acc, a, x);
   }
 }
 
@@ -125,10 +143,10 @@ inline void row_aggregate(float* o, const float* a, const float* wh, const int32
   for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
   int32_t p = p0;
   for (; p + 2 <= p1; p += 2) {
-    edge_fma<kNV, VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
-    edge_fma<kNV, VPF>(acc[1], a + int64_t(p + 1 - p0) * H, wh + int64_t(col[p + 1]) * kRowF);
+    edge_fma_row<VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
+    edge_fma_row<VPF>(acc[1], a + int64_t(p + 1 - p0) * H, wh + int64_t(col[p + 1]) * kRowF);
   }
-  if (p < p1) edge_fma<kNV, VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
+  if (p < p1) edge_fma_row<VPF>(acc[0], a + int64_t(p - p0) * H, wh + int64_t(col[p]) * kRowF);
 #pragma GCC unroll 4
   for (int v = 0; v < kNV; ++v) vstore(o + v * kW, vadd(acc[0][v], acc[1][v]));
 }
@@ -139,12 +157,12 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
   constexpr int H = kNV / VPF;
   alignas(64) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
-  BatchRow rows[kBatch];
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
-    const int nb = fill_batch<H>(rows, g, b0, b0 + kBatch < r1 ? b0 + kBatch : r1);
+    const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
+    const Batch<H> rows{g.row_ptr, b0, nb};
     batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, lim);
     for (int r = 0; r < nb; ++r) {
-      const BatchRow& b = rows[r];
+      const BatchRow b = rows[r];
       // long rows: the wide form's softmax in alpha, read from there
       if (!b.tiled && b.n > 0) row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
       const float* a = b.tiled ? tiles[r] : alpha + int64_t(b.p0) * H;
@@ -154,18 +172,20 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
 }
 
 // lane l = the sum of the lanes of p[l], l < 16, by one transpose-and-add tree: 128-bit block
-// pairs, then blocks, then a 4 x 4 transpose within blocks
+// pairs, then blocks, then a 4 x 4 transpose within blocks. The first two levels take one lane
+// blend and one shuffle per add (not two shuffles: the shuffle pipes bound this tree)
 inline V hsum16(const V* p) {
-  auto pair_blocks = [](V x, V y) {  // blocks [x0+x2, x1+x3, y0+y2, y1+y3]
-    return vadd(_mm512_shuffle_f32x4(x, y, 0x44), _mm512_shuffle_f32x4(x, y, 0xEE));
+  auto pair_blocks = [](V x, V y) {  // blocks [x0+x2, x1+x3, y2+y0, y3+y1]
+    return vadd(_mm512_mask_blend_ps(0xFF00, x, y), _mm512_shuffle_f32x4(x, y, 0x4E));
   };
-  auto fold_blocks = [](V x, V y) {  // blocks [x0+x1, x2+x3, y0+y1, y2+y3]
-    return vadd(_mm512_shuffle_f32x4(x, y, 0x88), _mm512_shuffle_f32x4(x, y, 0xDD));
+  const __m512i cross = _mm512_setr_epi32(4, 5, 6, 7, 16, 17, 18, 19, 12, 13, 14, 15, 24, 25, 26, 27);
+  auto fold_blocks = [&](V x, V y) {  // blocks [x0+x1, y1+y0, x2+x3, y3+y2]
+    return vadd(_mm512_mask_blend_ps(0xF0F0, x, y), _mm512_permutex2var_ps(x, cross, y));
   };
   V b[4];
 #pragma GCC unroll 4
   for (int m = 0; m < 4; ++m)  // b[m] blocks: the partial sums of p[m], p[4 + m], p[8 + m], p[12 + m]
-    b[m] = fold_blocks(pair_blocks(p[m], p[4 + m]), pair_blocks(p[8 + m], p[12 + m]));
+    b[m] = fold_blocks(pair_blocks(p[m], p[8 + m]), pair_blocks(p[4 + m], p[12 + m]));
   const V u01 = vadd(_mm512_unpacklo_ps(b[0], b[1]), _mm512_unpackhi_ps(b[0], b[1]));
   const V u23 = vadd(_mm512_unpacklo_ps(b[2], b[3]), _mm512_unpackhi_ps(b[2], b[3]));
   return vadd(_mm512_shuffle_ps(u01, u23, 0x44), _mm512_shuffle_ps(u01, u23, 0xEE));
@@ -192,7 +212,7 @@ inline V block_dots_h4(const V* gi, const float* wh, const int32_t* col, int32_t
 // the batch's softmax and LeakyReLU backward from its dalpha tiles, stage by stage
 // (row_softmax_backward_block's arithmetic): dpre and ds_l
 template <int H>
-inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTileVecs * kW], const BatchRow* rows,
+inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTileVecs * kW], const Batch<H>& rows,
                                    int nb, const float* alpha, const float* s_l, const float* s_r, const int32_t* col,
                                    int64_t lim) {
   V vc[kBatch];
@@ -202,7 +222,7 @@ inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTil
   };
   // c_h = Σ alpha·dalpha per head
   for (int r = 0; r < nb; ++r) {
-    const BatchRow& b = rows[r];
+    const BatchRow b = rows[r];
     if (!b.tiled) continue;
     V c = vzero();
     for (int32_t k = 0; k < b.n; k += kW) c = vfma(alpha_at(b, k), vload(tiles[r] + k), c);
@@ -210,7 +230,7 @@ inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTil
   }
   // dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h), ds_l = Σ dpre per head
   for (int r = 0; r < nb; ++r) {
-    const BatchRow& b = rows[r];
+    const BatchRow b = rows[r];
     if (!b.tiled) continue;
     const V vsl = s_l_lanes<H>(s_l, b.i);
     float* o = dpre + int64_t(b.p0) * H;  // ((p1 - p0) * H)
@@ -239,7 +259,6 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
   constexpr int H = kNV / VPF;
   alignas(64) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
-  BatchRow rows[kBatch];
   // a long row, in place: the wide form's dot products into dpre, then its second pass there
   auto long_row = [&](const BatchRow& b) {
     V gi[kNV];
@@ -255,9 +274,10 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
     row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
   };
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
-    const int nb = fill_batch<H>(rows, g, b0, b0 + kBatch < r1 ? b0 + kBatch : r1);
+    const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
+    const Batch<H> rows{g.row_ptr, b0, nb};
     for (int r = 0; r < nb; ++r) {
-      const BatchRow& b = rows[r];
+      const BatchRow b = rows[r];
       if (!b.tiled) continue;
       V gi[kNV];
 #pragma GCC unroll 4
@@ -268,7 +288,7 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
     // empty and long rows, in row order after the batch's tiled rows: a long row's dpre is
     // written in place, a tiled row's tail stored whole reaches at most into later rows
     for (int r = 0; r < nb; ++r) {
-      const BatchRow& b = rows[r];
+      const BatchRow b = rows[r];
       if (b.n == 0)
         for (int h = 0; h < H; ++h) ds_l[int64_t(b.i) * H + h] = 0.f;
       else if (!b.tiled)
@@ -341,13 +361,13 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
         for (int k = 0; k < 2; ++k) {
           const int64_t e = int64_t(perm[t + k]) * H;
           sr[k] = _mm_add_ps(sr[k], dpre_at<H>(dpre, e));
-          edge_fma<kNV, VPF>(acc[k], alpha + e, dout + int64_t(src[t + k]) * kRowF);
+          edge_fma_row<VPF>(acc[k], alpha + e, dout + int64_t(src[t + k]) * kRowF);
         }
       }
       if (t < t1) {
         const int64_t e = int64_t(perm[t]) * H;
         sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, e));
-        edge_fma<kNV, VPF>(acc[0], alpha + e, dout + int64_t(src[t]) * kRowF);
+        edge_fma_row<VPF>(acc[0], alpha + e, dout + int64_t(src[t]) * kRowF);
       }
       float* srj = ds_r + (j - c0) * H;  // (H)
       const __m128 s = _mm_add_ps(sr[0], sr[1]);
