@@ -190,7 +190,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   unit_hit_by_.resize(EU + 16);
   unit_calm_.resize(EU + 16);  // + 16: enemy_targets' 8-wide reads up to the 16-enemy padding
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
-  agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_);
+  agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_ + 16);  // + 16: enemy_rows5_avx512's 16-wide reads
   agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
   env_steps_.resize(E_);
   env_invalid_.resize(E_);
@@ -200,6 +200,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   wide_stream_ = active_simd() == SimdLevel::Avx512;
+  enemy_rows16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_e == 0 && N_ >= 8;  // the marine maps but 3m
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
@@ -236,8 +237,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       s->next[k].resize(kBlock * U_);
     }
     for (Buffer<float>* b : {&s->dist, &s->dist_n, &s->dx_n, &s->dy_n}) b->resize(static_cast<size_t>(A_) * U_ + 16);  // + 16: 8- and 16-wide accesses of the last row
-    s->hp_frac.resize(U_ + 8);  // + 8: unit_fractions' 8-wide tail
-    s->sh_frac.resize(U_ + 8);
+    s->hp_frac.resize(U_ + 16);  // + 16: unit_fractions' 8-wide tail, enemy_rows5_avx512's 16-wide reads
+    s->sh_frac.resize(U_ + 16);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
     s->zero_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
     s->hot.resize(2 * U_ + 4);  // per unit row a type and a last-action one-hot; own row + agent id
@@ -1401,10 +1402,15 @@ void CombatSim::write_obs_smac(Scratch& s, int e, int i, float* ob) const {
   const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a;
   for (int m = 0; m < 4; ++m) ob[m] = av[2 + m];
   float* p = ob + 4;
-  for (int k = 0; k < N_; ++k, p += ew) {
-    const int u = A_ + k;
-    unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
-             map_.utb, map_.slot_type_id[u]);
+  if (enemy_rows16_) {
+    enemy_rows5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, dn + A_, dxn + A_, dyn + A_, hp + A_, p);
+    p += 5 * N_;
+  } else {
+    for (int k = 0; k < N_; ++k, p += ew) {
+      const int u = A_ + k;
+      unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
+               map_.utb, map_.slot_type_id[u]);
+    }
   }
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
@@ -1434,10 +1440,15 @@ void CombatSim::write_obs_mat(Scratch& s, int e, int i, float* ob) const {
     if (last[j] >= 0) hot.set(q + last[j], keep(1.0f, m));
     p += aw;
   }
-  for (int k = 0; k < N_; ++k, p += ew) {
-    const int u = A_ + k;
-    unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
-             map_.utb, map_.slot_type_id[u]);
+  if (enemy_rows16_) {
+    enemy_rows5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, dn + A_, dxn + A_, dyn + A_, hp + A_, p);
+    p += 5 * N_;
+  } else {
+    for (int k = 0; k < N_; ++k, p += ew) {
+      const int u = A_ + k;
+      unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
+               map_.utb, map_.slot_type_id[u]);
+    }
   }
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
   p += 4;

@@ -37,6 +37,14 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
 void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
                            float* dy_n);
 
+// The enemy rows of an observation on maps whose enemy rows are 5 wide (no shield, no type):
+// enemy k's [avail, dist/9, dx/9, dy/9, hp/max] at p + 5k where it is alive and strictly within
+// sight (dist < 9), else +0 (unit_row's result). av: the agent's enemy attack availability (N);
+// alive, dist, dist_n, dx_n, dy_n, hp: the enemies' entries (readable up to N rounded up to 16).
+// Writes exactly the 5 N floats at p.
+void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* dist_n,
+                        const float* dx_n, const float* dy_n, const float* hp, float* p);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

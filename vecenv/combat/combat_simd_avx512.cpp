@@ -33,6 +33,22 @@ inline void transpose16(__m512* r) {
   }
 }
 
+// enemy_rows5_avx512's interleave: float l of output vector q is field (16q + l) % 5 of enemy (16q + l) / 5
+struct Rows5 {
+  alignas(64) int32_t enemy[5][16];
+  __mmask16 field[5][5];
+};
+constexpr Rows5 make_rows5() {
+  Rows5 t{};
+  for (int q = 0; q < 5; ++q)
+    for (int l = 0; l < 16; ++l) {
+      t.enemy[q][l] = (16 * q + l) / 5;
+      t.field[q][(16 * q + l) % 5] = static_cast<__mmask16>(t.field[q][(16 * q + l) % 5] | (1u << l));
+    }
+  return t;
+}
+constexpr Rows5 kRows5 = make_rows5();
+
 }  // namespace
 
 void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y_rows, const uint8_t* alive,
@@ -150,6 +166,29 @@ void agent_geometry_avx512(int A, int U, const float* x, const float* y, float s
       _mm512_storeu_ps(dist_n + row + u, _mm512_div_ps(dd, vsight));
       _mm512_storeu_ps(dx_n + row + u, _mm512_div_ps(dx, vsight));
       _mm512_storeu_ps(dy_n + row + u, _mm512_div_ps(dy, vsight));
+    }
+  }
+}
+
+void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* dist_n,
+                        const float* dx_n, const float* dy_n, const float* hp, float* p) {
+  for (int k0 = 0; k0 < N; k0 += 16, p += 80) {
+    const int n = N - k0 < 16 ? N - k0 : 16;
+    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 seen = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k0)), _mm_set1_epi8(-1)) &
+                           _mm512_cmp_ps_mask(_mm512_loadu_ps(dist + k0), _mm512_set1_ps(9.0f), _CMP_LT_OQ);
+    // the five fields of 16 enemies, +0 where unseen
+    const __m512 f[5] = {
+        _mm512_maskz_mov_ps(seen, _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(av + k0))))),
+        _mm512_maskz_loadu_ps(seen, dist_n + k0), _mm512_maskz_loadu_ps(seen, dx_n + k0), _mm512_maskz_loadu_ps(seen, dy_n + k0),
+        _mm512_maskz_loadu_ps(seen, hp + k0)};
+    // interleaved by permutes into 5 n floats
+    for (int q = 0; q < 5 && 16 * q < 5 * n; ++q) {
+      const __m512i idx = _mm512_load_si512(kRows5.enemy[q]);
+      __m512 out = _mm512_setzero_ps();
+      for (int c = 0; c < 5; ++c) out = _mm512_mask_permutexvar_ps(out, kRows5.field[q][c], idx, f[c]);
+      const int left = 5 * n - 16 * q;
+      _mm512_mask_storeu_ps(p + 16 * q, static_cast<__mmask16>(left >= 16 ? 0xFFFFu : (1u << left) - 1u), out);
     }
   }
 }
