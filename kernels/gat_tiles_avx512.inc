@@ -77,7 +77,7 @@ struct Batch {
 // the batch's alpha into its tiles and alpha, stage by stage (row_softmax_block's arithmetic)
 template <int H>
 inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Batch<H>& rows, int nb,
-                          const float* s_l, const float* s_r, const int32_t* col, int64_t lim) {
+                          const float* s_l, const float* s_r, const int32_t* col, int32_t n_nodes, int64_t lim) {
   V vm[kBatch], vinv[kBatch];
   // scores, LeakyReLU and the per-head max
   for (int r = 0; r < nb; ++r) {
@@ -85,8 +85,20 @@ inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Ba
     if (!b.tiled) continue;
     const V vsl = s_l_lanes<H>(s_l, b.i);
     V vmx = vset1(-INFINITY);
+    // H = 1, a row whose columns span fewer than 32 nodes (an env's block): s_r of its lanes by
+    // one two-source permute of the 32 values from its first column, not a gather
+    const int32_t c0 = col[b.p0];
+    const bool local = H == 1 && col[b.p1 - 1] - c0 < 2 * kW;
+    V lo = vzero(), hi = vzero();
+    if (local) {
+      const int32_t left = n_nodes - c0;  // s_r values from c0 to the array's end
+      lo = vload_n(s_r + c0, left < kW ? left : kW);
+      hi = vload_n(s_r + c0 + kW, left < 2 * kW ? (left > kW ? left - kW : 0) : kW);
+    }
     for (int32_t k = 0; k < b.n; k += kW) {
-      const V pre = vadd(vsl, s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1));
+      const V sr = local ? _mm512_permutex2var_ps(lo, vi_add(vi_load_n(col + b.p0 + k, b.n - k < kW ? b.n - k : kW), vi_set1(-c0)), hi)
+                         : s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1);
+      const V pre = vadd(vsl, sr);
       const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
       vstore(tiles[r] + k, e);
       vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
@@ -160,7 +172,7 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
-    batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, lim);
+    batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, g.n_rows, lim);
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
       // long rows: the wide form's softmax in alpha, read from there
