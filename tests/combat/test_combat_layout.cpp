@@ -160,6 +160,32 @@ TEST(CombatLayout, HandCheckedMatObservationAndDeadAgentsAreZero) {
   for (int k = 0; k < 14; ++k) EXPECT_EQ(b.out->obs_of(0, 0)[k], 0) << "the dead ally's row is zero";
 }
 
+// validate_actions tests 8 actions per vector, then names the first bad one: a bad action in
+// the vectors or in the tail, out of range or masked out, is found and named.
+TEST(CombatLayout, UnavailableActionAnywhereIsNamed) {
+  EnvOptions o;
+  o.id = "smac:3m";
+  o.num_envs = 9;  // 27 actions: three 8-action vectors and a tail of 3
+  auto env = make_combat_env(o, nullptr);
+  const int K = env->spec().action_dim;
+  test::Outputs out(env->spec(), 9);
+  for (int f : {0, 7, 13, 23, 24, 26})
+    for (int bad : {-1, K, 0}) {  // below the range, above it, no-op for a living agent
+      env->reset(3, out.out);
+      std::vector<int32_t> act(27, 1);  // stop: available to every living agent
+      act[f] = bad;
+      ActionsIn in;
+      in.discrete = act.data();
+      try {
+        env->step(in, out.out);
+        ADD_FAILURE() << "action " << bad << " at " << f << " was accepted";
+      } catch (const Error& e) {
+        const std::string m = e.what();
+        EXPECT_NE(m.find(cat("env ", f / 3, " agent ", f % 3, " chose action ", bad)), std::string::npos) << m;
+      }
+    }
+}
+
 TEST(CombatLayout, UnavailableActionIsAnErrorOrStop) {
   EnvOptions o;
   o.id = "smac:3m";

@@ -110,6 +110,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       A_(map_.n_agents), N_(map_.n_enemies), U_(map_.n_units), K_(map_.n_actions), env_offset_(env_offset) {
   const size_t EU = static_cast<size_t>(E_) * U_;
   MATGAT_CHECK(A_ <= 32, "smac:", map_.def->name, ": ", A_, " agents, at most 32 (graph rows are 32-bit masks)");
+  MATGAT_CHECK(static_cast<int64_t>(E_) * A_ * K_ < (int64_t{1} << 31), "smac:", map_.def->name, ": ", E_, " envs x ", A_, " agents x ",
+               K_, " actions exceed 2^31 (32-bit action mask offsets)");
   const int Upad = (U_ + 15) / 16 * 16;  // per-slot arrays padded (zeros) for 8- and 16-wide reads
   for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_}) b->resize(Upad);
   // repeated for the kBlock envs of a block (entry k = slot k % U), for the per-unit systems that
@@ -347,6 +349,27 @@ void CombatSim::refresh(const StepOut& out) {
 // ---- one agent step ----------------------------------------------------------------------------
 
 void CombatSim::validate_actions(const int32_t* actions) const {
+  // 8 actions at a time: in [0, K) and available (byte gathers from the + 16 padded mask); the
+  // scalar loop below names the first bad one
+  const int64_t n = static_cast<int64_t>(E_) * A_;
+  const int* avail4 = reinterpret_cast<const int*>(agent_avail_.data());
+  const __m256i K = _mm256_set1_epi32(K_), minus1 = _mm256_set1_epi32(-1), byte = _mm256_set1_epi32(0xFF);
+  const __m256i lane_k = _mm256_mullo_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), K);
+  __m256i bad = _mm256_setzero_si256();
+  int64_t f = 0;
+  for (; f + 8 <= n; f += 8) {
+    const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(actions + f));
+    const __m256i in = _mm256_and_si256(_mm256_cmpgt_epi32(a, minus1), _mm256_cmpgt_epi32(K, a));
+    const __m256i idx = _mm256_add_epi32(_mm256_add_epi32(_mm256_set1_epi32(static_cast<int32_t>(f * K_)), lane_k), a);
+    const __m256i av = _mm256_and_si256(_mm256_mask_i32gather_epi32(_mm256_setzero_si256(), avail4, idx, in, 1), byte);
+    bad = _mm256_or_si256(bad, _mm256_cmpeq_epi32(av, _mm256_setzero_si256()));
+  }
+  bool any_bad = !_mm256_testz_si256(bad, bad);
+  for (; f < n; ++f) {
+    const int32_t a = actions[f];
+    any_bad |= !(a >= 0 && a < K_ && agent_avail_[static_cast<size_t>(f) * K_ + a]);
+  }
+  if (!any_bad) return;
   for (int e = 0; e < E_; ++e)
     for (int i = 0; i < A_; ++i) {
       const int32_t a = actions[static_cast<size_t>(e) * A_ + i];
