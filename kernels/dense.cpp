@@ -49,14 +49,15 @@ void linear_forward(float* y, const float* x, const float* W, const float* b, in
 }
 
 void linear_backward(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t M,
-                     int32_t K, int32_t N, int32_t r0, int32_t r1) {
+                     int32_t K, int32_t N, int32_t r0, int32_t r1, Dx dx_mode) {
   MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M);
   (void)M;
   // the micro-kernel's dx product needs Wᵀ in a stack tile; dW and db alone work at any size
+  const bool set_dx = dx_mode == Dx::Set;
   if (!dx || int64_t(K) * N <= detail::kLinearSimdMaxWeights) {
     switch (active_simd()) {
-      case SimdLevel::Avx512: return detail::linear_backward_avx512(dx, dW, db, dy, x, W, K, N, r0, r1);
-      case SimdLevel::Avx2: return detail::linear_backward_avx2(dx, dW, db, dy, x, W, K, N, r0, r1);
+      case SimdLevel::Avx512: return detail::linear_backward_avx512(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
+      case SimdLevel::Avx2: return detail::linear_backward_avx2(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
       case SimdLevel::Scalar: break;
     }
   }
@@ -64,6 +65,7 @@ void linear_backward(float* dx, float* dW, float* db, const float* dy, const flo
   for (int32_t i = r0; i < r1; i += kLinearBlockRows) {
     const int32_t n = std::min(kLinearBlockRows, r1 - i);
     const CMapR dyb(dy + int64_t(i) * N, n, N);
+    if (dx && set_dx) MapR(dx + int64_t(i) * K, n, K).setZero();
     if (dx) MapR(dx + int64_t(i) * K, n, K).noalias() += dyb * w.transpose();
     if (dW) MapR(dW, K, N).noalias() += CMapR(x + int64_t(i) * K, n, K).transpose() * dyb;
     if (db) Vec(db, N) += dyb.colwise().sum();
@@ -82,15 +84,18 @@ void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const
 }
 
 void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
-                        const float* rstd, const float* gamma, int32_t M, int32_t C, int32_t r0, int32_t r1) {
+                        const float* rstd, const float* gamma, int32_t M, int32_t C, int32_t r0, int32_t r1,
+                        Dx dx_mode) {
   MATGAT_DCHECK(0 <= r0 && r0 <= r1 && r1 <= M && C > 0);
+  const bool set_dx = dx_mode == Dx::Set;
   switch (active_simd()) {
     case SimdLevel::Avx512:
-      return detail::layernorm_backward_avx512(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+      return detail::layernorm_backward_avx512(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1, set_dx);
     case SimdLevel::Avx2:
-      return detail::layernorm_backward_avx2(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+      return detail::layernorm_backward_avx2(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1, set_dx);
     case SimdLevel::Scalar: break;
   }
+  if (dx && set_dx) std::fill(dx + int64_t(r0) * C, dx + int64_t(r1) * C, 0.f);
   ref::layernorm_backward(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, M, C, r0, r1);
 }
 
@@ -123,12 +128,14 @@ void gelu_forward_train(float* y, float* x_slope, int64_t i0, int64_t i1) {
   ref::gelu_forward_train(y, x_slope, i0, i1);
 }
 
-void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1, Dx dx_mode) {
+  const bool set_dx = dx_mode == Dx::Set;
   switch (active_simd()) {
-    case SimdLevel::Avx512: return detail::gelu_backward_slope_avx512(dx, dy, slope, i0, i1);
-    case SimdLevel::Avx2: return detail::gelu_backward_slope_avx2(dx, dy, slope, i0, i1);
+    case SimdLevel::Avx512: return detail::gelu_backward_slope_avx512(dx, dy, slope, i0, i1, set_dx);
+    case SimdLevel::Avx2: return detail::gelu_backward_slope_avx2(dx, dy, slope, i0, i1, set_dx);
     case SimdLevel::Scalar: break;
   }
+  if (set_dx) std::fill(dx + i0, dx + i1, 0.f);
   ref::gelu_backward_slope(dx, dy, slope, i0, i1);
 }
 

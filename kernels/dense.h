@@ -3,7 +3,7 @@
 // Contract (DESIGN.md "Kernels"): outputs first, then caches, inputs, weights, shape, and the
 // row range [r0, r1) the calling thread owns. No allocation, no threads, no logging, no globals.
 // Backward ACCUMULATES (+=) into every gradient it writes (input and parameter gradients alike);
-// the caller zeroes them. Input-gradient rows are owned by [r0, r1); parameter gradients receive
+// the caller zeroes them - except an input gradient passed with Dx::Set (below), overwritten. Input-gradient rows are owned by [r0, r1); parameter gradients receive
 // the contribution of rows [r0, r1) only, so a thread-count-independent result needs a partition
 // of rows that does not depend on the thread count (fixed chunks into per-chunk gradient buffers
 // reduced in chunk order), or one call over [0, M).
@@ -14,6 +14,12 @@
 
 namespace matgat {
 
+// How a backward writes its input gradient dx: Add (dx += ..., the contract above: the caller
+// zeroes dx or sums several contributions into it) or Set (dx = ..., for the first writer of a
+// buffer: no zero-fill before the call and no read of dx in it). Set gives the bits of Add onto a
+// zeroed dx. Parameter gradients always accumulate.
+enum class Dx : uint8_t { Add, Set };
+
 // y = x·W + b.  y (M, N), x (M, K), W (K, N) row-major "in x out", b (N) or nullptr.
 // Eigen GEMM over row-major Maps, blocked by rows so activations stay in L2.
 void linear_forward(float* y, const float* x, const float* W, const float* b,
@@ -21,7 +27,7 @@ void linear_forward(float* y, const float* x, const float* W, const float* b,
 // dx += dy·Wᵀ (dx may be nullptr: skipped); dW += xᵀ·dy over rows [r0,r1); db += Σ dy (db may be nullptr).
 // dx (M, K), dW (K, N), db (N), dy (M, N), x (M, K), W (K, N).
 void linear_backward(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
-                     int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1);
+                     int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
 
 // LayerNorm over the last dim, eps = 1e-5 (PyTorch nn.LayerNorm default), biased variance.
 // y (M, C), mean (M), rstd (M) caches, x (M, C), gamma (C), beta (C).
@@ -34,7 +40,7 @@ void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const
 // AVX-512 / AVX2 paths chosen at run time (core/cpu.h); reference in kernels/ref/dense_ref.h.
 void layernorm_backward(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
                         const float* mean, const float* rstd, const float* gamma,
-                        int32_t M, int32_t C, int32_t r0, int32_t r1);
+                        int32_t M, int32_t C, int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
 
 // GELU, exact erf form: y = x·½(1 + erf(x/√2)) (PyTorch nn.GELU() default, approximate='none').
 // Element range [i0, i1) of n elements: y (n), x (n).
@@ -45,8 +51,9 @@ void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64
 // is all the backward needs: the erf and exp the slope takes are the ones the forward computes, so
 // the backward becomes dx += dy·slope, a stream. x_slope (n): x in, gelu'(x) out.
 void gelu_forward_train(float* y, float* x_slope, int64_t i0, int64_t i1);
-// dx += dy·slope over [i0, i1) (slope from gelu_forward_train)
-void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1);
+// dx += dy·slope over [i0, i1) (slope from gelu_forward_train); dx = dy·slope with Dx::Set
+void gelu_backward_slope(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1,
+                         Dx dx_mode = Dx::Add);
 
 // Elementwise residual helper: y += x over [i0, i1).
 void add_inplace(float* y, const float* x, int64_t i0, int64_t i1);

@@ -24,8 +24,8 @@ void layernorm_forward_avx2(float* y, float* mean, float* rstd, const float* x, 
 }
 void layernorm_backward_avx2(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
                              const float* mean, const float* rstd, const float* gamma, int32_t C, int32_t r0,
-                             int32_t r1) {
-  layernorm_backward_impl(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+                             int32_t r1, bool set_dx) {
+  layernorm_backward_impl(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1, set_dx);
 }
 void gelu_forward_avx2(float* y, const float* x, int64_t i0, int64_t i1) { gelu_forward_impl(y, x, i0, i1); }
 void gelu_backward_avx2(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
@@ -34,8 +34,8 @@ void gelu_backward_avx2(float* dx, const float* dy, const float* x, int64_t i0, 
 void gelu_forward_train_avx2(float* y, float* x_slope, int64_t i0, int64_t i1) {
   gelu_forward_train_impl(y, x_slope, i0, i1);
 }
-void gelu_backward_slope_avx2(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
-  gelu_backward_slope_impl(dx, dy, slope, i0, i1);
+void gelu_backward_slope_avx2(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1, bool set_dx) {
+  gelu_backward_slope_impl(dx, dy, slope, i0, i1, set_dx);
 }
 
 }  // namespace matgat::detail

@@ -166,7 +166,8 @@ struct LnBackRows {
 
 // dx += rstd·(dx̂ − mean(dx̂) − x̂·mean(dx̂·x̂)) for the G rows of b, their sums reduced by vhsum4
 // (two rows per call; a row's sums do not depend on the other row's)
-template <int G>
+// (Set: dx = ..., no load of dx)
+template <int G, bool Set>
 void ln_backward_dx(float* dx, const LnBackRows<G>& b, const float* gamma, int32_t C, LnRow r, int32_t i) {
   const float inv_c = 1.f / float(C);
   V m1[G], m2[G];
@@ -183,7 +184,7 @@ void ln_backward_dx(float* dx, const LnBackRows<G>& b, const float* gamma, int32
     for (int g = 0; g < G; ++g) {
       float* dxi = dx + int64_t(i + g) * C;  // (C)
       const V t = vfnma(b.xhat(g, v, r.nm, r.last), m2[g], vsub(vmul(ln_load(b.dy[g], v, r.nm, r.last), gv), m1[g]));
-      ln_store(dxi, vfma(b.vrs[g], t, ln_load(dxi, v, r.nm, r.last)), v, r.nm, r.last);
+      ln_store(dxi, Set ? vmul(b.vrs[g], t) : vfma(b.vrs[g], t, ln_load(dxi, v, r.nm, r.last)), v, r.nm, r.last);
     }
   }
 }
@@ -207,12 +208,13 @@ struct LnBackRow {
       s2 = vfma(dxh[v], xh[v], s2);
     }
   }
-  // dx += rstd·(dx̂ − m1 − x̂·m2), m1 = mean(dx̂), m2 = mean(dx̂·x̂) broadcast
+  // dx += rstd·(dx̂ − m1 − x̂·m2), m1 = mean(dx̂), m2 = mean(dx̂·x̂) broadcast (Set: dx = ...)
+  template <bool Set>
   void add_dx(float* dxi, V m1, V m2, int nm, Mask last) const {
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const V t = vfnma(xh[v], m2, vsub(dxh[v], m1));
-      ln_store(dxi, vfma(vrs, t, ln_load(dxi, v, nm, last)), v, nm, last);
+      ln_store(dxi, Set ? vmul(vrs, t) : vfma(vrs, t, ln_load(dxi, v, nm, last)), v, nm, last);
     }
   }
 };
@@ -220,8 +222,8 @@ struct LnBackRow {
 // backward over NV-vector rows in registers, two rows at a time (their four row sums in one
 // vhsum4; a row's sums are the same bits alone or paired); dgamma / dbeta accumulate in registers
 // over the rows in order and are added once at the end (nullptr: not stored). dx == nullptr skips
-// the dx pass.
-template <int NV>
+// the dx pass; Set writes dx instead of adding to it.
+template <int NV, bool Set>
 void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                      const float* rstd, const float* gamma, int32_t C, Mask last, int32_t r0, int32_t r1) {
   const V inv_c = vset1(1.f / float(C));
@@ -236,15 +238,15 @@ void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, co
     const LnBackRow<NV> b(x + o + C, dy + o + C, mean[i + 1], rstd[i + 1], g, dg, db, nm, last);
     if (!dx) continue;
     const V m = vmul(vhsum4_v(a.s1, a.s2, b.s1, b.s2), inv_c);  // (4) m1, m2 of a, then of b
-    a.add_dx(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
-    b.add_dx(dx + o + C, vbroadcast_lane(m, 2), vbroadcast_lane(m, 3), nm, last);
+    a.template add_dx<Set>(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
+    b.template add_dx<Set>(dx + o + C, vbroadcast_lane(m, 2), vbroadcast_lane(m, 3), nm, last);
   }
   if (i < r1) {
     const int64_t o = int64_t(i) * C;
     const LnBackRow<NV> a(x + o, dy + o, mean[i], rstd[i], g, dg, db, nm, last);
     if (dx) {
       const V m = vmul(vhsum4_v(a.s1, a.s2, vzero(), vzero()), inv_c);  // (2) m1, m2
-      a.add_dx(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
+      a.template add_dx<Set>(dx + o, vbroadcast_lane(m, 0), vbroadcast_lane(m, 1), nm, last);
     }
   }
 #pragma GCC unroll 8
@@ -256,7 +258,7 @@ void ln_backward_reg(float* dx, float* dgamma, float* dbeta, const float* dy, co
 
 // backward of G rows from row i over rows wider than the register path: dgamma / dbeta in memory,
 // each vector loaded and stored once per group with the rows added in order
-template <int G>
+template <int G, bool Set>
 void ln_backward_stream_rows(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
                              const float* mean, const float* rstd, const float* gamma, int32_t C, LnRow r,
                              int32_t i) {
@@ -277,16 +279,17 @@ void ln_backward_stream_rows(float* dx, float* dgamma, float* dbeta, const float
     if (dgamma) ln_store(dgamma, dgv, v, r.nm, r.last);
     if (dbeta) ln_store(dbeta, dbv, v, r.nm, r.last);
   }
-  if (dx) ln_backward_dx<G>(dx, b, gamma, C, r, i);
+  if (dx) ln_backward_dx<G, Set>(dx, b, gamma, C, r, i);
 }
 
 // backward over rows wider than the register path: groups of kLnGroup, then single rows
+template <bool Set>
 void ln_backward_stream(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                         const float* rstd, const float* gamma, int32_t C, LnRow r, int32_t r0, int32_t r1) {
   int32_t i = r0;
   for (; i + kLnGroup <= r1; i += kLnGroup)
-    ln_backward_stream_rows<kLnGroup>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
-  for (; i < r1; ++i) ln_backward_stream_rows<1>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
+    ln_backward_stream_rows<kLnGroup, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
+  for (; i < r1; ++i) ln_backward_stream_rows<1, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
 }
 
 void layernorm_forward_impl(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
@@ -306,18 +309,26 @@ void layernorm_forward_impl(float* y, float* mean, float* rstd, const float* x, 
   ln_forward_stream(y, mean, rstd, x, gamma, beta, C, r, r0, r1);
 }
 
-void layernorm_backward_impl(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
+template <bool Set>
+void layernorm_backward_rows(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
                              const float* mean, const float* rstd, const float* gamma, int32_t C, int32_t r0,
                              int32_t r1) {
   const LnRow r = ln_row(C);
   switch (r.nv) {
-    case 1: return ln_backward_reg<1>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
-    case 2: return ln_backward_reg<2>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
-    case 3: return ln_backward_reg<3>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
-    case 4: return ln_backward_reg<4>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
+    case 1: return ln_backward_reg<1, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
+    case 2: return ln_backward_reg<2, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
+    case 3: return ln_backward_reg<3, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
+    case 4: return ln_backward_reg<4, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r.last, r0, r1);
     default: break;
   }
-  ln_backward_stream(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, r0, r1);
+  ln_backward_stream<Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, r0, r1);
+}
+
+void layernorm_backward_impl(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x,
+                             const float* mean, const float* rstd, const float* gamma, int32_t C, int32_t r0,
+                             int32_t r1, bool set_dx) {
+  if (set_dx) return layernorm_backward_rows<true>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
+  layernorm_backward_rows<false>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r0, r1);
 }
 
 // ---- GELU --------------------------------------------------------------------------------
@@ -412,11 +423,16 @@ void gelu_forward_train_impl(float* y, float* x_slope, int64_t i0, int64_t i1) {
 }
 
 // dx += dy·slope over [i0, i1)
-void gelu_backward_slope_impl(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1) {
+void gelu_backward_slope_impl(float* dx, const float* dy, const float* slope, int64_t i0, int64_t i1, bool set_dx) {
   int64_t i = i0;
-  for (; i + kW <= i1; i += kW) vstore(dx + i, vfma(vload(dy + i), vload(slope + i), vload(dx + i)));
+  if (set_dx) {  // dx = dy·slope
+    for (; i + kW <= i1; i += kW) vstore(dx + i, vmul(vload(dy + i), vload(slope + i)));
+  } else {
+    for (; i + kW <= i1; i += kW) vstore(dx + i, vfma(vload(dy + i), vload(slope + i), vload(dx + i)));
+  }
   if (i < i1) {
     const Mask m = mask_n(int(i1 - i));
-    vstore_m(dx + i, vfma(vload_m(dy + i, m), vload_m(slope + i, m), vload_m(dx + i, m)), m);
+    const V p = vload_m(dy + i, m), s = vload_m(slope + i, m);
+    vstore_m(dx + i, set_dx ? vmul(p, s) : vfma(p, s, vload_m(dx + i, m)), m);
   }
 }

@@ -115,8 +115,8 @@ void linear_forward_avx2(float* y, const float* x, const float* W, const float* 
 }
 
 void linear_backward_avx2(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
-                          int32_t N, int32_t r0, int32_t r1) {
-  linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1);
+                          int32_t N, int32_t r0, int32_t r1, bool set_dx) {
+  linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }
 
 }  // namespace matgat::detail

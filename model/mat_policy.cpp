@@ -54,16 +54,17 @@ void lin(float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int3
   linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
 }
 // dx += dy W^T; dW, db += over rows [r0, r1) (g = the gradient views of the same layer).
+// The backward wrappers take Dx::Set where they are the first writer of dx (no zero-fill before).
 void lin_back(float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M, int32_t r0,
-              int32_t r1) {
-  linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1);
+              int32_t r1, Dx mode = Dx::Add) {
+  linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1, mode);
 }
 void ln(float* y, const LnCache& c, const float* x, const LayerNormW& w, int32_t M, int32_t r0, int32_t r1) {
   layernorm_forward(y, c.mean, c.rstd, x, w.g, w.b, M, w.n, r0, r1);
 }
 void ln_back(float* dx, const LayerNormW& g, const float* dy, const float* x, const LnCache& c, const LayerNormW& w,
-             int32_t M, int32_t r0, int32_t r1) {
-  layernorm_backward(dx, g.g, g.b, dy, x, c.mean, c.rstd, w.g, M, w.n, r0, r1);
+             int32_t M, int32_t r0, int32_t r1, Dx mode = Dx::Add) {
+  layernorm_backward(dx, g.g, g.b, dy, x, c.mean, c.rstd, w.g, M, w.n, r0, r1, mode);
 }
 void gelu(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
   gelu_forward(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
@@ -72,8 +73,9 @@ void gelu(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
 void gelu_train(float* y, float* x_slope, int32_t width, int32_t r0, int32_t r1) {
   gelu_forward_train(y, x_slope, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
 }
-void gelu_back(float* dx, const float* dy, const float* slope, int32_t width, int32_t r0, int32_t r1) {
-  gelu_backward_slope(dx, dy, slope, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
+void gelu_back(float* dx, const float* dy, const float* slope, int32_t width, int32_t r0, int32_t r1,
+               Dx mode = Dx::Add) {
+  gelu_backward_slope(dx, dy, slope, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width, mode);
 }
 void add_rows(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
   add_inplace(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
@@ -398,15 +400,11 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     }
   }
   // policy head
-  zero_rows(g.res, C_, r0, r1);
-  lin_back(g.res, gw.phead_fc2, g.logits, a.pln, w_.phead_fc2, N, r0, r1);
-  zero_rows(g.y, C_, r0, r1);
-  ln_back(g.y, gw.phead_ln, g.res, a.pg, a.phead_ln, w_.phead_ln, N, r0, r1);
-  zero_rows(g.q, C_, r0, r1);
-  gelu_back(g.q, g.y, a.ph1, C_, r0, r1);
-  zero_rows(g.stream, C_, r0, r1);
+  lin_back(g.res, gw.phead_fc2, g.logits, a.pln, w_.phead_fc2, N, r0, r1, Dx::Set);
+  ln_back(g.y, gw.phead_ln, g.res, a.pg, a.phead_ln, w_.phead_ln, N, r0, r1, Dx::Set);
+  gelu_back(g.q, g.y, a.ph1, C_, r0, r1, Dx::Set);
   const float* xlast = a.dec.back().x3;
-  lin_back(g.stream, gw.phead_fc1, g.q, xlast, w_.phead_fc1, N, r0, r1);
+  lin_back(g.stream, gw.phead_fc1, g.q, xlast, w_.phead_fc1, N, r0, r1, Dx::Set);
   // decoder blocks in reverse; g.stream = d(block output)
   for (int l = cfg_.n_block - 1; l >= 0; --l) {
     DecoderBlockActs& b = a.dec[l];
@@ -414,34 +412,26 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     DecoderBlockW& gb = gw.dec[l];
     const float* x = l == 0 ? a.d0 : a.dec[l - 1].x3;
     // x3 = LN3(x2 + MLP(x2))
-    zero_rows(g.res, C_, r0, r1);
-    ln_back(g.res, gb.ln3, g.stream, b.r3, b.ln3, w.ln3, N, r0, r1);
+    ln_back(g.res, gb.ln3, g.stream, b.r3, b.ln3, w.ln3, N, r0, r1, Dx::Set);
     copy_rows(g.stream, g.res, C_, r0, r1);
-    zero_rows(g.y, C_, r0, r1);
-    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1);
-    zero_rows(g.q, C_, r0, r1);
-    gelu_back(g.q, g.y, b.f1, C_, r0, r1);
+    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1, Dx::Set);
+    gelu_back(g.q, g.y, b.f1, C_, r0, r1, Dx::Set);
     lin_back(g.stream, gb.fc1, g.q, b.x2, w.fc1, N, r0, r1);
     // x2 = LN2(rep + CrossAttn(q = rep, k = v = x1))
-    zero_rows(g.res, C_, r0, r1);
-    ln_back(g.res, gb.ln2, g.stream, b.r2, b.ln2, w.ln2, N, r0, r1);
+    ln_back(g.res, gb.ln2, g.stream, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
     add_rows(g.rep, g.res, C_, r0, r1);
-    zero_rows(g.y, C_, r0, r1);
-    lin_back(g.y, gb.cross_attn.proj, g.res, b.cy, w.cross_attn.proj, N, r0, r1);
+    lin_back(g.y, gb.cross_attn.proj, g.res, b.cy, w.cross_attn.proj, N, r0, r1, Dx::Set);
     zero_rows(g.q, C_, r0, r1);
     zero_rows(g.k, C_, r0, r1);
     zero_rows(g.v, C_, r0, r1);
     attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1);
     lin_back(g.rep, gb.cross_attn.q, g.q, rep(), w.cross_attn.q, N, r0, r1);
-    zero_rows(g.stream, C_, r0, r1);
-    lin_back(g.stream, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1);
+    lin_back(g.stream, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1, Dx::Set);
     lin_back(g.stream, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
     // x1 = LN1(x + CausalSelfAttn(x))
-    zero_rows(g.res, C_, r0, r1);
-    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1);
+    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
     copy_rows(g.stream, g.res, C_, r0, r1);
-    zero_rows(g.y, C_, r0, r1);
-    lin_back(g.y, gb.self_attn.proj, g.res, b.sy, w.self_attn.proj, N, r0, r1);
+    lin_back(g.y, gb.self_attn.proj, g.res, b.sy, w.self_attn.proj, N, r0, r1, Dx::Set);
     zero_rows(g.q, C_, r0, r1);
     zero_rows(g.k, C_, r0, r1);
     zero_rows(g.v, C_, r0, r1);
@@ -451,10 +441,8 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     lin_back(g.stream, gb.self_attn.v, g.v, x, w.self_attn.v, N, r0, r1);
   }
   // action embedding: d0 = LN(GELU(emb))
-  zero_rows(g.res, C_, r0, r1);
-  ln_back(g.res, gw.dec_ln, g.stream, a.ag, a.dec_ln, w_.dec_ln, N, r0, r1);
-  zero_rows(g.y, C_, r0, r1);
-  gelu_back(g.y, g.res, a.ae, C_, r0, r1);
+  ln_back(g.res, gw.dec_ln, g.stream, a.ag, a.dec_ln, w_.dec_ln, N, r0, r1, Dx::Set);
+  gelu_back(g.y, g.res, a.ae, C_, r0, r1, Dx::Set);
   if (cfg_.discrete) {
     for (int32_t r = r0; r < r1; ++r) {
       float* dw = gw.act_emb.W + static_cast<I64>(a.tokens[r]) * C_;
@@ -471,12 +459,9 @@ void MatPolicy::value_head_backward(int shard, int32_t B, const float* dvalue, i
   Acts& a = acts_;
   GradActs& g = a.grad;
   Weights& gw = sw_[shard];
-  zero_rows(g.res, C_, r0, r1);
-  lin_back(g.res, gw.vhead_fc2, dvalue, a.vln, w_.vhead_fc2, N, r0, r1);
-  zero_rows(g.y, C_, r0, r1);
-  ln_back(g.y, gw.vhead_ln, g.res, a.vg, a.vhead_ln, w_.vhead_ln, N, r0, r1);
-  zero_rows(g.q, C_, r0, r1);
-  gelu_back(g.q, g.y, a.vh1, C_, r0, r1);
+  lin_back(g.res, gw.vhead_fc2, dvalue, a.vln, w_.vhead_fc2, N, r0, r1, Dx::Set);
+  ln_back(g.y, gw.vhead_ln, g.res, a.vg, a.vhead_ln, w_.vhead_ln, N, r0, r1, Dx::Set);
+  gelu_back(g.q, g.y, a.vh1, C_, r0, r1, Dx::Set);
   lin_back(g.rep, gw.vhead_fc1, g.q, rep(), w_.vhead_fc1, N, r0, r1);
 }
 
@@ -497,8 +482,7 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
     linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
     return;
   }
-  zero_rows(g.y, C_, r0, r1);
-  lin_back(g.y, gb.attn.proj, dout, a.y, w.attn.proj, N, r0, r1);
+  lin_back(g.y, gb.attn.proj, dout, a.y, w.attn.proj, N, r0, r1, Dx::Set);
   zero_rows(g.q, C_, r0, r1);
   zero_rows(g.k, C_, r0, r1);
   zero_rows(g.v, C_, r0, r1);
@@ -520,25 +504,19 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
     EncoderBlockW& gb = gw.enc[l];
     const float* x = l == 0 ? a.x0 : a.enc[l - 1].x2;
     // x2 = LN2(x1 + MLP(x1))
-    zero_rows(g.res, C_, r0, r1);
-    ln_back(g.res, gb.ln2, g.rep, b.r2, b.ln2, w.ln2, N, r0, r1);
+    ln_back(g.res, gb.ln2, g.rep, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
     copy_rows(g.stream, g.res, C_, r0, r1);
-    zero_rows(g.y, C_, r0, r1);
-    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1);
-    zero_rows(g.q, C_, r0, r1);
-    gelu_back(g.q, g.y, b.f1, C_, r0, r1);
+    lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1, Dx::Set);
+    gelu_back(g.q, g.y, b.f1, C_, r0, r1, Dx::Set);
     lin_back(g.stream, gb.fc1, g.q, b.x1, w.fc1, N, r0, r1);
     // x1 = LN1(x + Mix(x))
-    zero_rows(g.res, C_, r0, r1);
-    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1);
+    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
     copy_rows(g.rep, g.res, C_, r0, r1);
     mix_backward(shard, l, B, x, g.res, g.rep, s0, s1);
   }
   // x0 = LN(GELU(obs_fc)); g.rep = d(x0)
-  zero_rows(g.res, C_, r0, r1);
-  ln_back(g.res, gw.enc_ln, g.rep, a.emb, a.enc_ln, w_.enc_ln, N, r0, r1);
-  zero_rows(g.y, C_, r0, r1);
-  gelu_back(g.y, g.res, a.obs_fc, C_, r0, r1);
+  ln_back(g.res, gw.enc_ln, g.rep, a.emb, a.enc_ln, w_.enc_ln, N, r0, r1, Dx::Set);
+  gelu_back(g.y, g.res, a.obs_fc, C_, r0, r1, Dx::Set);
   obs_embed_backward(shard, B, g.y, r0, r1);
 }
 

@@ -357,5 +357,62 @@ TEST(Gelu, TrainingPairMatchesReferenceAndTheClassicPair) {
     }
 }
 
+// Dx::Set writes exactly what Dx::Add writes onto a zeroed dx (bitwise), at every level including
+// the scalar reference and the wide-layer Eigen path, over a row range, touching no row outside it.
+std::vector<SimdLevel> all_levels() {
+  std::vector<SimdLevel> v = simd_levels();
+  v.insert(v.begin(), SimdLevel::Scalar);
+  return v;
+}
+
+template <typename F>
+void expect_set_is_add_onto_zero(const std::string& what, size_t n, size_t i0, size_t i1, F&& run) {
+  std::vector<float> add(n, 0.f), set(n, 0.5f);  // set: garbage inside the range, kept outside
+  for (size_t i = 0; i < n; ++i)
+    if (i < i0 || i >= i1) add[i] = 0.5f;
+  run(add.data(), Dx::Add);
+  run(set.data(), Dx::Set);
+  for (size_t i = 0; i < n; ++i) ASSERT_EQ(add[i], set[i]) << what << " [" << i << "]";
+}
+
+TEST(DenseBackward, SetModeIsAddOntoZero) {
+  for (SimdLevel level : all_levels()) {
+    set_simd_override(level);
+    const std::string lv = "level " + std::to_string(int(level));
+    for (int K : {7, 64, 65, 200})
+      for (int N : {1, 9, 64, 100}) {  // K·N = 20,000 takes the Eigen dx path
+        const int M = 29, r0 = 3, r1 = 26;
+        const auto x = random_vec<float>(M * K, 21), W = random_vec<float>(K * N, 22), dy = random_vec<float>(M * N, 23);
+        std::vector<float> dW(K * N), db(N);
+        expect_set_is_add_onto_zero(lv + " linear K=" + std::to_string(K) + " N=" + std::to_string(N), size_t(M) * K,
+                                    size_t(r0) * K, size_t(r1) * K, [&](float* dx, Dx mode) {
+                                      linear_backward(dx, dW.data(), db.data(), dy.data(), x.data(), W.data(), M, K, N,
+                                                      r0, r1, mode);
+                                    });
+      }
+    for (int C : {7, 16, 64, 65, 1288}) {
+      const int M = 13, r0 = 1, r1 = 12;
+      const auto x = random_vec<float>(M * C, 31, -2, 3), g = random_vec<float>(C, 32, 0.5, 1.5);
+      const auto b = random_vec<float>(C, 33), dy = random_vec<float>(M * C, 34);
+      std::vector<float> y(M * C), mean(M), rstd(M), dg(C), dbeta(C);
+      layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, 0, M);
+      expect_set_is_add_onto_zero(lv + " layernorm C=" + std::to_string(C), size_t(M) * C, size_t(r0) * C,
+                                  size_t(r1) * C, [&](float* dx, Dx mode) {
+                                    layernorm_backward(dx, dg.data(), dbeta.data(), dy.data(), x.data(), mean.data(),
+                                                       rstd.data(), g.data(), M, C, r0, r1, mode);
+                                  });
+    }
+    for (int n : {1, 15, 16, 17, 64, 1001}) {
+      const int off = 3, len = off + n + 2;
+      const auto dy = random_vec<float>(len, 41), slope = random_vec<float>(len, 42, -0.2, 1.2);
+      expect_set_is_add_onto_zero(lv + " gelu slope n=" + std::to_string(n), size_t(len), off, size_t(off + n),
+                                  [&](float* dx, Dx mode) {
+                                    gelu_backward_slope(dx, dy.data(), slope.data(), off, off + n, mode);
+                                  });
+    }
+    clear_simd_override();
+  }
+}
+
 }  // namespace
 }  // namespace matgat::test

@@ -33,16 +33,16 @@ void layernorm_forward(float* y, float* mean, float* rstd, const float* x, const
   layernorm_forward_impl(y, mean, rstd, x, g, b, C, r0, r1);
 }
 void layernorm_backward(float* dx, float* dg, float* db, const float* dy, const float* x, const float* mean,
-                        const float* rstd, const float* g, int32_t C, int32_t r0, int32_t r1) {
-  layernorm_backward_impl(dx, dg, db, dy, x, mean, rstd, g, C, r0, r1);
+                        const float* rstd, const float* g, int32_t C, int32_t r0, int32_t r1, bool set_dx = false) {
+  layernorm_backward_impl(dx, dg, db, dy, x, mean, rstd, g, C, r0, r1, set_dx);
 }
 void gelu_forward(float* y, const float* x, int64_t i0, int64_t i1) { gelu_forward_impl(y, x, i0, i1); }
 void gelu_backward(float* dx, const float* dy, const float* x, int64_t i0, int64_t i1) {
   gelu_backward_impl(dx, dy, x, i0, i1);
 }
 void gelu_forward_train(float* y, float* s, int64_t i0, int64_t i1) { gelu_forward_train_impl(y, s, i0, i1); }
-void gelu_backward_slope(float* dx, const float* dy, const float* s, int64_t i0, int64_t i1) {
-  gelu_backward_slope_impl(dx, dy, s, i0, i1);
+void gelu_backward_slope(float* dx, const float* dy, const float* s, int64_t i0, int64_t i1, bool set_dx = false) {
+  gelu_backward_slope_impl(dx, dy, s, i0, i1, set_dx);
 }
 }  // namespace matgat::lanes16_dense
 
@@ -179,6 +179,34 @@ TEST(Lanes16, GeluMatchesReference) {
       ASSERT_NEAR(y[i], yr[i], 2e-6 * std::max(1.f, std::abs(x[i]))) << "n=" << n << " " << i;
       ASSERT_NEAR(dx[i], dxr[i], 4e-6) << "n=" << n << " " << i;
     }
+  }
+}
+
+// set_dx writes what the accumulating form writes onto a zeroed dx, bitwise, and nothing outside
+// the rows / elements of the range
+TEST(Lanes16, SetDxIsAddOntoZero) {
+  for (int C : kLnWidths) {
+    const int M = 9, r0 = 1, r1 = 8;
+    const auto x = random_vec<float>(size_t(M) * C, 91, -3, 5), g = random_vec<float>(C, 92, 0.5, 1.5);
+    const auto b = random_vec<float>(C, 93), dy = random_vec<float>(size_t(M) * C, 94);
+    std::vector<float> y(size_t(M) * C), mean(M), rstd(M), dg(C), db(C);
+    lanes16_dense::layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), C, 0, M);
+    std::vector<float> add(size_t(M) * C, 0.5f), set(add);
+    std::fill(add.begin() + r0 * C, add.begin() + r1 * C, 0.f);
+    lanes16_dense::layernorm_backward(add.data(), dg.data(), db.data(), dy.data(), x.data(), mean.data(), rstd.data(),
+                                      g.data(), C, r0, r1);
+    lanes16_dense::layernorm_backward(set.data(), dg.data(), db.data(), dy.data(), x.data(), mean.data(), rstd.data(),
+                                      g.data(), C, r0, r1, true);
+    for (size_t i = 0; i < add.size(); ++i) ASSERT_EQ(add[i], set[i]) << "layernorm C=" << C << " [" << i << "]";
+  }
+  for (int n : {1, 15, 16, 17, 33, 1005}) {
+    const int off = 3, len = off + n + 2;
+    const auto dy = random_vec<float>(len, 95), s = random_vec<float>(len, 96);
+    std::vector<float> add(len, 0.5f), set(add);
+    std::fill(add.begin() + off, add.begin() + off + n, 0.f);
+    lanes16_dense::gelu_backward_slope(add.data(), dy.data(), s.data(), off, off + n);
+    lanes16_dense::gelu_backward_slope(set.data(), dy.data(), s.data(), off, off + n, true);
+    for (int i = 0; i < len; ++i) ASSERT_EQ(add[i], set[i]) << "gelu n=" << n << " [" << i << "]";
   }
 }
 
