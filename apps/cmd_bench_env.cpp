@@ -93,21 +93,28 @@ class Replay {
     record();
   }
 
-  // Steps until at least `seconds` of stepping are timed; returns the slice's env steps/s.
+  // Steps until at least `seconds` of stepping are timed; returns the slice's env steps/s. The
+  // process CPU clock is read around the slice and its resets only: it is a system call (~1.4 us
+  // on the session-10 VM), and two per step lengthened the gap between steps past the pool
+  // worker's spin, so the worker slept and its wake-up landed inside the next timed step.
   double slice(double seconds) {
-    double t = 0;
+    double t = 0, reset_cpu = 0;
     int64_t n = 0;
+    const double c0 = process_cpu_seconds();
     while (t < seconds) {
-      if (next_ == 0) env_->reset(1, slot_.out);
+      if (next_ == 0) {
+        const double r0 = process_cpu_seconds();
+        env_->reset(1, slot_.out);
+        reset_cpu += process_cpu_seconds() - r0;
+      }
       const ActionsIn in = actions(next_);
       const auto t0 = std::chrono::steady_clock::now();
-      const double c0 = process_cpu_seconds();
       env_->step(in, slot_.out);
       t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      cpu_ += process_cpu_seconds() - c0;
       n += slot_.E;
       next_ = (next_ + 1) % steps_;
     }
+    cpu_ += process_cpu_seconds() - c0 - reset_cpu;
     timed_ += t;
     env_steps_ += n;
     last_seconds_ = t;
@@ -121,8 +128,8 @@ class Replay {
   int64_t env_steps() const { return env_steps_; }                                // timed
   int64_t recorded_env_steps() const { return int64_t{slot_.E} * steps_; }          // untimed
   double env_steps_per_s() const { return timed_ > 0 ? static_cast<double>(env_steps_) / timed_ : 0; }
-  // per second of the process's CPU time during the timed steps (all its threads, the pool's
-  // waits included): on a shared machine the other processes' load does not count
+  // per second of the process's CPU time during the slices' steps (all its threads, the pool's
+  // waits included; resets excluded): on a shared machine the other processes' load does not count
   double env_steps_per_cpu_s() const { return cpu_ > 0 ? static_cast<double>(env_steps_) / cpu_ : 0; }
 
  private:
