@@ -25,6 +25,8 @@ constexpr int kNV = 4;          // vectors per row of Wh / dout (H·F = 64)
 constexpr int kRowF = kNV * kW;  // 64
 constexpr int kTileVecs = 16;   // rows of up to 16 block vectors (H1: 256 edges, H4: 64) use a tile
 constexpr int kBatch = 8;       // rows per batch
+constexpr int kPrefetchNodes = 32;  // nodes ahead whose 64-float rows the forward prefetches
+
 
 // s_l[i] of every lane of a block vector (lane l: head l % H)
 template <int H>
@@ -172,6 +174,13 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
+    // L1 prefetch of Wh rows kPrefetchNodes ahead: at E3200 the hardware prefetchers alone left
+    // the forward ~11% slower (6.58 vs 5.84 ms at H4). Written in place: GCC 12 deleted the same
+    // loop whole inside a helper function
+    if (b0 + kPrefetchNodes + kBatch <= g.n_rows) {
+      const char* pw = reinterpret_cast<const char*>(wh + int64_t(b0 + kPrefetchNodes) * kRowF);
+      for (int c = 0; c < kBatch * kRowF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0);
+    }
     batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, g.n_rows, lim);
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
