@@ -25,7 +25,7 @@ constexpr int kNV = 4;          // vectors per row of Wh / dout (H·F = 64)
 constexpr int kRowF = kNV * kW;  // 64
 constexpr int kTileVecs = 16;   // rows of up to 16 block vectors (H1: 256 edges, H4: 64) use a tile
 constexpr int kBatch = 8;       // rows per batch
-constexpr int kPrefetchNodes = 32;  // nodes ahead whose 64-float rows the forward prefetches
+constexpr int kPrefetchNodes = 32;  // nodes ahead whose 64-float rows the three passes prefetch
 
 
 // s_l[i] of every lane of a block vector (lane l: head l % H)
@@ -297,6 +297,11 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
+    // L1 prefetch of Wh rows kPrefetchNodes ahead, as in the forward
+    if (b0 + kPrefetchNodes + kBatch <= g.n_rows) {
+      const char* pw = reinterpret_cast<const char*>(wh + int64_t(b0 + kPrefetchNodes) * kRowF);
+      for (int c = 0; c < kBatch * kRowF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0);
+    }
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
       if (!b.tiled) continue;
@@ -368,6 +373,11 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
     const int32_t c1 = c0 + kColChunk < r1 ? c0 + kColChunk : r1;
     for (int32_t j = c0; j < c1; ++j) {
       const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+      // L1 prefetch of the dout row kPrefetchNodes nodes ahead
+      if (j + kPrefetchNodes < gt.view.n_rows) {
+        const char* pd = reinterpret_cast<const char*>(dout + int64_t(j + kPrefetchNodes) * kRowF);
+        for (int c = 0; c < kRowF / 16; ++c) _mm_prefetch(pd + 64 * c, _MM_HINT_T0);
+      }
       // Σ alpha_ij g_i over in-edges (i -> j) and ds_r[j] = Σ dpre_ij (per head), edges
       // alternating between two accumulator sets
       V acc[2][kNV];
