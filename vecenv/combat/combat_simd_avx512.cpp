@@ -75,23 +75,32 @@ void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y
     transpose16(yc);
   }
   __mmask16 touched = 0;
-  for (int q = 0; q < n_pairs; ++q) {
-    const SepPair& p = pairs[q];
-    const __m512 dx = _mm512_sub_ps(x[p.j], x[p.i]), dy = _mm512_sub_ps(y[p.j], y[p.i]);
-    const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
-    const __mmask16 m = _mm512_cmp_ps_mask(d2, _mm512_set1_ps(p.R2), _CMP_LT_OQ);
-    if (m == 0) continue;
-    touched |= m;
-    const __m512 d = _mm512_sqrt_ps(d2);
-    const __mmask16 far = _mm512_cmp_ps_mask(d, tiny, _CMP_GT_OQ);
-    const __m512 nx = _mm512_mask_div_ps(one, far, dx, d);
-    const __m512 ny = _mm512_maskz_div_ps(far, dy, d);
-    const __m512 push = _mm512_mul_ps(_mm512_sub_ps(_mm512_set1_ps(p.R), d), half);
-    // i gets -n * push, j gets +n * push (lanes of m only)
-    px[p.i] = _mm512_mask3_fnmadd_ps(nx, push, px[p.i], m);
-    py[p.i] = _mm512_mask3_fnmadd_ps(ny, push, py[p.i], m);
-    px[p.j] = _mm512_mask3_fmadd_ps(nx, push, px[p.j], m);
-    py[p.j] = _mm512_mask3_fmadd_ps(ny, push, py[p.j], m);
+  // the pairs of one unit i are consecutive (row-major): i's position and pushes stay in
+  // registers over its partners j, which are read and updated in memory
+  for (int q = 0; q < n_pairs;) {
+    const int i = pairs[q].i;
+    const __m512 xi = x[i], yi = y[i];
+    __m512 pxi = px[i], pyi = py[i];
+    for (; q < n_pairs && pairs[q].i == i; ++q) {
+      const SepPair& p = pairs[q];
+      const __m512 dx = _mm512_sub_ps(x[p.j], xi), dy = _mm512_sub_ps(y[p.j], yi);
+      const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+      const __mmask16 m = _mm512_cmp_ps_mask(d2, _mm512_set1_ps(p.R2), _CMP_LT_OQ);
+      if (m == 0) continue;
+      touched |= m;
+      const __m512 d = _mm512_sqrt_ps(d2);
+      const __mmask16 far = _mm512_cmp_ps_mask(d, tiny, _CMP_GT_OQ);
+      const __m512 nx = _mm512_mask_div_ps(one, far, dx, d);
+      const __m512 ny = _mm512_maskz_div_ps(far, dy, d);
+      const __m512 push = _mm512_mul_ps(_mm512_sub_ps(_mm512_set1_ps(p.R), d), half);
+      // i gets -n * push, j gets +n * push (lanes of m only)
+      pxi = _mm512_mask3_fnmadd_ps(nx, push, pxi, m);
+      pyi = _mm512_mask3_fnmadd_ps(ny, push, pyi, m);
+      px[p.j] = _mm512_mask3_fmadd_ps(nx, push, px[p.j], m);
+      py[p.j] = _mm512_mask3_fmadd_ps(ny, push, py[p.j], m);
+    }
+    px[i] = pxi;
+    py[i] = pyi;
   }
   if (touched == 0) {
     // no pushes: the (env, unit) slots are zero (16-slot vectors; the last runs into the padding)
