@@ -105,6 +105,12 @@ void transpose_block(float* dst, int64_t ldd, const float* src, int64_t lds) {
   for (int i = 0; i < kW; ++i) vstore(dst + i * ldd, r[i]);
 }
 
+// no narrow path at 8 lanes: the row tiles take every product
+int32_t narrow_rows(float*, int64_t, const float*, int64_t, int64_t, const float*, int64_t, int32_t, int32_t, int32_t,
+                    bool, const float*) {
+  return 0;
+}
+
 #include "kernels/linear_driver.inc"
 
 }  // namespace

@@ -9,7 +9,9 @@
 // other ISA. No Eigen here (ODR rule); everything has internal linkage except the entry points.
 #include <immintrin.h>
 
+#include <array>
 #include <cstdint>
+#include <utility>
 
 #include "kernels/linear_simd.h"
 
@@ -126,6 +128,59 @@ void transpose_block(float* dst, int64_t ldd, const float* src, int64_t lds) {
     r[i + 8] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0xDD);
   }
   for (int i = 0; i < 16; ++i) _mm512_storeu_ps(dst + i * ldd, r[i]);
+}
+
+// Narrow products (N <= 16 columns: the value head's N = 1, a policy head's N = 9, their dW) in
+// blocks of 16 rows held transposed: lane l of acc[n] is element (r0 + l, n), so a step t costs
+// N FMAs for 16 rows where a row tile spends one 16-lane FMA per row for its N useful lanes. Each
+// element still starts from c / bias / 0 and takes fma(a[r, t], b[t, n], .) for t ascending: the
+// tiles' bits. Column t of a over the block: one load when rows are contiguous (lda_r == 1, the
+// dW product), else from 16 x 16 blocks of a transposed on the stack (the forward).
+template <int NC>
+void narrow_block(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+                  int32_t T, bool accumulate, const float* bias) {
+  const __m512i rows = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+                                          _mm512_set1_epi32(int32_t(ldc)));  // (16) row offsets in c
+  __m512 acc[NC];
+  for (int n = 0; n < NC; ++n)
+    acc[n] = accumulate ? _mm512_i32gather_ps(rows, c + n, 4)
+                        : (bias ? _mm512_set1_ps(bias[n]) : _mm512_setzero_ps());
+  const auto step = [&](__m512 col, int32_t t) {
+    for (int n = 0; n < NC; ++n) acc[n] = _mm512_fmadd_ps(col, _mm512_set1_ps(b[t * ldb + n]), acc[n]);
+  };
+  if (lda_r == 1) {
+    for (int32_t t = 0; t < T; ++t) step(_mm512_loadu_ps(a + t * lda_t), t);
+  } else {
+    alignas(64) float at[kLanes][kLanes];  // (t, row) of one 16 x 16 block of a
+    for (int32_t t0 = 0; t0 < T; t0 += kLanes) {
+      const int32_t nt = T - t0 < kLanes ? T - t0 : kLanes;
+      if (nt == kLanes && lda_t == 1) {
+        transpose_block(&at[0][0], kLanes, a + t0, lda_r);
+      } else {
+        for (int32_t l = 0; l < kLanes; ++l)
+          for (int32_t k = 0; k < nt; ++k) at[k][l] = a[l * lda_r + (t0 + k) * lda_t];
+      }
+      for (int32_t k = 0; k < nt; ++k) step(_mm512_load_ps(at[k]), t0 + k);
+    }
+  }
+  for (int n = 0; n < NC; ++n) _mm512_i32scatter_ps(c + n, rows, acc[n], 4);
+}
+
+using NarrowFn = void (*)(float*, int64_t, const float*, int64_t, int64_t, const float*, int64_t, int32_t, bool,
+                          const float*);
+template <int... NC>
+constexpr std::array<NarrowFn, sizeof...(NC)> narrow_table(std::integer_sequence<int, NC...>) {
+  return {narrow_block<NC + 1>...};
+}
+
+// the 16-row blocks of a product with N <= 16 columns; returns the rows taken (a multiple of 16)
+int32_t narrow_rows(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
+                    int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
+  static constexpr auto kTable = narrow_table(std::make_integer_sequence<int, kLanes>{});
+  const int32_t blocks = rows / kLanes;
+  for (int32_t i = 0; i < blocks; ++i)
+    kTable[N - 1](c + i * kLanes * ldc, ldc, a + i * kLanes * lda_r, lda_r, lda_t, b, ldb, T, accumulate, bias);
+  return blocks * kLanes;
 }
 
 #include "kernels/linear_driver.inc"

@@ -4,6 +4,9 @@
 //   kMaxR, kMaxNV, kLanes                 its tile height and width (in vectors of kLanes)
 //   template <int R> TileFn tile_of_height(int32_t ncols)   its R-row tile for a strip width
 //   transpose_block(dst, ldd, src, lds)  a kLanes x kLanes transpose in registers
+//   narrow_rows(c, ldc, a, lda_r, lda_t, b, ldb, rows, T, N, accumulate, bias)
+//                                        the rows it took of a product with N <= kLanes columns
+//                                        (0: none), with the tiles' per-element order
 // Each output element is accumulated over t in order by one tile, so neither the walk order nor
 // the row split changes a result.
 
@@ -23,7 +26,8 @@ TileFn tile_for(int r, int32_t ncols) {
 void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
           int32_t rows, int32_t T, int32_t N, bool accumulate, const float* bias) {
   constexpr int32_t kStrip = kMaxNV * kLanes;
-  for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
+  const int32_t done = N <= kLanes ? narrow_rows(c, ldc, a, lda_r, lda_t, b, ldb, rows, T, N, accumulate, bias) : 0;
+  for (int32_t r0 = done; r0 < rows; r0 += kMaxR) {
     const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
     for (int32_t n0 = 0; n0 < N; n0 += kStrip) {
       const int32_t ncols = N - n0 < kStrip ? N - n0 : kStrip;

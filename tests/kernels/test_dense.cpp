@@ -94,6 +94,35 @@ TEST(Linear, RowSplitIsBitIdentical) {
   }
 }
 
+// Products with N <= 16 output columns take AVX-512's transposed 16-row blocks (the forward, and
+// dW's rows; dx where K <= 16): each element keeps the tiles' order, so the results equal the AVX2
+// row tiles' bit for bit, at row counts with a remainder block and row splits off the 16-row grid.
+TEST(Linear, NarrowOutputsEqualTheAvx2TilesBitwise) {
+  if (!(int(SimdLevel::Avx512) <= int(active_simd()))) GTEST_SKIP() << "no AVX-512 here";
+  for (int N : {1, 5, 9, 16})
+    for (int K : {7, 16, 64, 65})
+      for (int M : {16, 47, 300}) {
+        const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) + " N=" + std::to_string(N);
+        const auto x = random_vec<float>(M * K, 51), W = random_vec<float>(K * N, 52), b = random_vec<float>(N, 53);
+        const auto dy = random_vec<float>(M * N, 54);
+        std::vector<float> y[2], dx[2], dW[2], db[2];
+        int k = 0;
+        for (SimdLevel level : {SimdLevel::Avx2, SimdLevel::Avx512}) {
+          set_simd_override(level);
+          y[k].assign(M * N, 0.f), dx[k].assign(M * K, 0.5f), dW[k].assign(K * N, 0.25f), db[k].assign(N, 1.f);
+          linear_forward(y[k].data(), x.data(), W.data(), b.data(), M, K, N, 0, 5);
+          linear_forward(y[k].data(), x.data(), W.data(), b.data(), M, K, N, 5, M);
+          linear_backward(dx[k].data(), dW[k].data(), db[k].data(), dy.data(), x.data(), W.data(), M, K, N, 0, M);
+          ++k;
+        }
+        clear_simd_override();
+        expect_bitwise(y[0], y[1], "y " + tag);
+        expect_bitwise(dx[0], dx[1], "dx " + tag);
+        expect_bitwise(dW[0], dW[1], "dW " + tag);
+        expect_bitwise(db[0], db[1], "db " + tag);
+      }
+}
+
 TEST(Linear, NoAllocationAfterWarmUp) {
   const int M = 864, K = 64, N = 64;
   const auto x = random_vec<float>(M * K, 9), W = random_vec<float>(K * N, 10), b = random_vec<float>(N, 11);
