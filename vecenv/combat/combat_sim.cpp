@@ -1416,25 +1416,38 @@ float* unit_row(HotList& hot, float* p, uint32_t m, float lead, float dn, float 
 uint32_t seen_mask(uint8_t alive, float d) { return (alive != 0) & (d < kSightRange) ? ~0u : 0u; }
 }  // namespace
 
+// Agent i's enemy rows (both layouts share them) from p, one-hots appended to ob's hot list of
+// n_hot entries; returns the position after them. The 16-wide AVX-512 rows where the map allows.
+float* CombatSim::write_enemy_rows(Scratch& s, int e, int i, float* ob, int& n_hot, float* p) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
+  const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
+  if (enemy_rows16_) {
+    enemy_rows5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, dn + A_, dxn + A_, dyn + A_, hp + A_, p);
+    return p + 5 * N_;
+  }
+  HotList hot{ob, s.hot.data(), n_hot};
+  const int ew = 5 + map_.utb + map_.sh_e;
+  for (int k = 0; k < N_; ++k, p += ew) {
+    const int u = A_ + k;
+    unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
+             map_.utb, map_.slot_type_id[u]);
+  }
+  n_hot = hot.n;
+  return p;
+}
+
 void CombatSim::write_obs_smac(Scratch& s, int e, int i, float* ob) const {
   const size_t o = static_cast<size_t>(e) * U_;
   HotList hot{ob, s.hot.data(), 0};
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
   const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
   const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
-  const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a;
+  const int aw = 5 + map_.utb + map_.sh_a;
   for (int m = 0; m < 4; ++m) ob[m] = av[2 + m];
   float* p = ob + 4;
-  if (enemy_rows16_) {
-    enemy_rows5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, dn + A_, dxn + A_, dyn + A_, hp + A_, p);
-    p += 5 * N_;
-  } else {
-    for (int k = 0; k < N_; ++k, p += ew) {
-      const int u = A_ + k;
-      unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
-               map_.utb, map_.slot_type_id[u]);
-    }
-  }
+  p = write_enemy_rows(s, e, i, ob, hot.n, p);
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
     unit_row(hot, p, seen_mask(unit_alive_[o + j], d[j]), 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb,
@@ -1454,7 +1467,7 @@ void CombatSim::write_obs_mat(Scratch& s, int e, int i, float* ob) const {
   const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
   const float *d = &s.dist[i * U_], *dn = &s.dist_n[i * U_], *dxn = &s.dx_n[i * U_], *dyn = &s.dy_n[i * U_];
   const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
-  const int ew = 5 + map_.utb + map_.sh_e, aw = 5 + map_.utb + map_.sh_a + K_;
+  const int aw = 5 + map_.utb + map_.sh_a + K_;
   float* p = ob;
   for (int j = 0; j < A_; ++j) {
     if (j == i) continue;
@@ -1463,16 +1476,7 @@ void CombatSim::write_obs_mat(Scratch& s, int e, int i, float* ob) const {
     if (last[j] >= 0) hot.set(q + last[j], keep(1.0f, m));
     p += aw;
   }
-  if (enemy_rows16_) {
-    enemy_rows5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, dn + A_, dxn + A_, dyn + A_, hp + A_, p);
-    p += 5 * N_;
-  } else {
-    for (int k = 0; k < N_; ++k, p += ew) {
-      const int u = A_ + k;
-      unit_row(hot, p, seen_mask(unit_alive_[o + u], d[u]), av[6 + k], dn[u], dxn[u], dyn[u], hp[u], map_.sh_e, sh[u],
-               map_.utb, map_.slot_type_id[u]);
-    }
-  }
+  p = write_enemy_rows(s, e, i, ob, hot.n, p);
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];
   p += 4;
   float* q = unit_row(hot, p, ~0u, 1, 0, 0, 0, hp[i], map_.sh_a, sh[i], map_.utb, map_.slot_type_id[i]);

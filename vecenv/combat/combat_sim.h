@@ -118,6 +118,7 @@ class CombatSim {
   void unit_fractions(Scratch& s, int e);
   void agent_geometry(Scratch& s, int e);
   void write_avail(Scratch& s, int e);
+  float* write_enemy_rows(Scratch& s, int e, int i, float* ob, int& n_hot, float* p) const;
   void write_obs_smac(Scratch& s, int e, int i, float* o) const;
   void write_obs_mat(Scratch& s, int e, int i, float* o) const;
   void write_state(int e, float* st) const;
