@@ -2,10 +2,54 @@
 
 #include <sched.h>
 
+#include <chrono>
+#include <cstdlib>
+#include <cstring>
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
+
 #include "core/error.h"
 
 namespace matgat {
+namespace {
 
+inline void cpu_relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  _mm_pause();
+#endif
+}
+
+// Polls ready() for up to budget_ns (clock read every 16 polls); true once it holds.
+template <typename Ready>
+bool spin_until(Ready ready, int64_t budget_ns) {
+  using clock = std::chrono::steady_clock;
+  const clock::time_point t0 = clock::now();
+  for (;;) {
+    for (int i = 0; i < 16; ++i) {
+      if (ready()) return true;
+      cpu_relax();
+    }
+    if (std::chrono::duration_cast<std::chrono::nanoseconds>(clock::now() - t0).count() >= budget_ns) return ready();
+  }
+}
+
+int64_t parse_spin_us(const char* v) {
+  char* end = nullptr;
+  const long long us = std::strtoll(v, &end, 10);
+  if (end == v || *end != '\0' || us < 0 || us > 100000)
+    throw Error(cat("MATGAT_SPIN_US=\"", v, "\": expected an integer number of microseconds, 0 to 100000"));
+  return us;
+}
+
+}  // namespace
+
+
+int64_t ThreadPool::spin_us() {
+  // 50 us covers the serial work between an env step's parallel regions (3m: ~300 us a step).
+  const char* v = std::getenv("MATGAT_SPIN_US");
+  return v && *v ? parse_spin_us(v) : 50;
+}
 
 int ThreadPool::hardware_cores() {
   cpu_set_t set;
@@ -15,7 +59,7 @@ int ThreadPool::hardware_cores() {
 }
 
 ThreadPool::ThreadPool(int workers)
-    : n_(workers > 0 ? workers : hardware_cores()), ranges_(std::make_unique<StealRange[]>(n_)) {
+    : n_(workers > 0 ? workers : hardware_cores()), spin_ns_(spin_us() * 1000), ranges_(std::make_unique<StealRange[]>(n_)) {
   threads_.reserve(n_ - 1);
   for (int i = 1; i < n_; ++i) threads_.emplace_back([this, i] { worker_loop(i); });
 }
@@ -41,13 +85,9 @@ void ThreadPool::run(FunctionRef<void(int)> fn) {
   worker_id_ = 0;
   fn(0);
   in_worker_ = false;
-  // Spin briefly (jobs are short), then sleep on the counter.
-  for (int spin = 0; pending_.load(std::memory_order_acquire) != 0; ++spin) {
-    if (spin > 4000) {
-      const int p = pending_.load(std::memory_order_acquire);
-      if (p != 0) pending_.wait(p, std::memory_order_acquire);
-    }
-  }
+  // Spin for the others (jobs are short), then sleep on the counter.
+  spin_until([&] { return pending_.load(std::memory_order_acquire) == 0; }, spin_ns_);
+  for (int p; (p = pending_.load(std::memory_order_acquire)) != 0;) pending_.wait(p, std::memory_order_acquire);
   job_ = nullptr;
 }
 
@@ -71,9 +111,9 @@ void ThreadPool::worker_loop(int id) {
   worker_id_ = id;
   uint64_t seen = 0;
   for (;;) {
-    // Spin briefly for the next job, then sleep on the generation counter.
-    uint64_t g = generation_.load(std::memory_order_acquire);
-    for (int spin = 0; g == seen && spin < 4000; ++spin) g = generation_.load(std::memory_order_acquire);
+    // Spin for the next job, then sleep on the generation counter.
+    uint64_t g = seen;
+    spin_until([&] { return (g = generation_.load(std::memory_order_acquire)) != seen; }, spin_ns_);
     while (g == seen) {
       generation_.wait(seen, std::memory_order_acquire);
       g = generation_.load(std::memory_order_acquire);

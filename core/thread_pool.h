@@ -38,7 +38,8 @@ inline std::pair<int64_t, int64_t> static_chunk(int64_t n, int parts, int i) {
 
 class ThreadPool {
  public:
-  // workers <= 0: one per hardware core.
+  // workers <= 0: one per hardware core. A thread waiting for work (or for the others to finish)
+  // spins for spin_us() microseconds before it sleeps on a futex.
   explicit ThreadPool(int workers = 0);
   ~ThreadPool();
   ThreadPool(const ThreadPool&) = delete;
@@ -92,6 +93,8 @@ class ThreadPool {
   }
 
   static int hardware_cores();
+  // The spin budget: MATGAT_SPIN_US (an integer 0..100000) or 50; a bad value is an Error.
+  static int64_t spin_us();
 
  private:
   // A worker's unclaimed items [lo, hi) as one word (lo low, hi high 32 bits), on its own line.
@@ -107,6 +110,7 @@ class ThreadPool {
   void worker_loop(int id);
 
   int n_ = 1;
+  int64_t spin_ns_ = 0;
   std::vector<std::thread> threads_;
   std::unique_ptr<StealRange[]> ranges_;  // (workers) for parallel_for_balanced
   FunctionRef<void(int)>* job_ = nullptr;

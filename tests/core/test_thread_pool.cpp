@@ -1,10 +1,13 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cstdlib>
+#include <string>
 #include <chrono>
 #include <thread>
 #include <vector>
 
+#include "core/error.h"
 #include "core/thread_pool.h"
 #include "tests/support/alloc_counter.h"
 
@@ -125,6 +128,55 @@ TEST(ThreadPool, BalancedForNestsInlineAndDoesNotAllocate) {
     });
   EXPECT_EQ(scope.count(), 0);
   EXPECT_EQ(total.load(), 200 * 6 * 3);
+}
+
+// Sets MATGAT_SPIN_US for one scope and restores the previous value.
+class SpinEnv {
+ public:
+  explicit SpinEnv(const char* v) {
+    if (const char* old = std::getenv("MATGAT_SPIN_US")) old_ = old, had_ = true;
+    ::setenv("MATGAT_SPIN_US", v, 1);
+  }
+  ~SpinEnv() { had_ ? ::setenv("MATGAT_SPIN_US", old_.c_str(), 1) : ::unsetenv("MATGAT_SPIN_US"); }
+
+ private:
+  std::string old_;
+  bool had_ = false;
+};
+
+TEST(ThreadPool, SpinBudgetComesFromTheEnvironment) {
+  {
+    SpinEnv e("");
+    EXPECT_EQ(ThreadPool::spin_us(), 50);
+  }
+  SpinEnv e("250");
+  EXPECT_EQ(ThreadPool::spin_us(), 250);
+}
+
+TEST(ThreadPool, BadSpinBudgetIsAnErrorNamingTheVariable) {
+  for (const char* bad : {"abc", "-1", "12us", "100001", "1e3"}) {
+    SpinEnv e(bad);
+    try {
+      ThreadPool pool(2);
+      ADD_FAILURE() << "accepted MATGAT_SPIN_US=" << bad;
+    } catch (const Error& err) {
+      EXPECT_NE(std::string(err.what()).find("MATGAT_SPIN_US"), std::string::npos) << err.what();
+    }
+  }
+}
+
+TEST(ThreadPool, ZeroAndLongSpinBudgetsRunEveryJob) {
+  // 0: every wait goes straight to the futex; 100000: every wait is a spin.
+  for (const char* us : {"0", "100000"}) {
+    SpinEnv e(us);
+    ThreadPool pool(2);
+    std::atomic<int64_t> total{0};
+    for (int rep = 0; rep < 300; ++rep) {
+      pool.parallel_for(10, [&](int, int64_t b, int64_t end) { total.fetch_add(end - b); });
+      if (rep % 100 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(2));  // the worker sleeps
+    }
+    EXPECT_EQ(total.load(), 300 * 10) << "MATGAT_SPIN_US=" << us;
+  }
 }
 
 }  // namespace
