@@ -9,7 +9,7 @@
 #include <ctime>
 #include <cstdio>
 #include <functional>
-#include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3): the probe's streaming stores
+#include <immintrin.h>  // the probe's streaming stores (AVX2 baseline; AVX-512 in stream_fill_64)
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -17,6 +17,7 @@
 #include "apps/cli.h"
 #include "bench/roofline.h"
 #include "core/buffer.h"
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"
@@ -183,17 +184,38 @@ class Replay {
   int64_t env_steps_ = 0;
 };
 
+// One worker's share [lo, hi) of the probe in 64-byte streaming stores: the widest the CPU has
+// on AVX-512 (this file is compiled for the AVX2 baseline, so the function names its own ISA).
+__attribute__((target("avx512f"))) void stream_fill_64(float* p, int64_t lo, int64_t hi, float v) {
+  const __m512 x = _mm512_set1_ps(v);
+  for (int64_t i = lo; i < hi; i += 16) _mm512_stream_ps(p + i, x);
+  _mm_sfence();
+}
+
+// The same in 32-byte streaming stores (AVX2 CPUs).
+void stream_fill_32(float* p, int64_t lo, int64_t hi, float v) {
+  const __m256 x = _mm256_set1_ps(v);
+  for (int64_t i = lo; i < hi; i += 8) _mm256_stream_ps(p + i, x);
+  _mm_sfence();
+}
+
+// Bytes per store of the write probe: 64 where the CPU has AVX-512 (whatever MATGAT_SIMD caps
+// the kernels to: the ceiling is the machine's), else 32.
+int probe_store_bytes() { return detected_simd() == SimdLevel::Avx512 ? 64 : 32; }
+
 // Store bandwidth of the pool's workers, in GB/s: each streams its static share of buf with
-// 32-byte non-temporal stores (the instruction the combat sim writes large outputs with), one
-// pass. buf is far larger than the last-level cache, so the stores reach memory.
+// non-temporal stores of the widest width the CPU has (probe_store_bytes), one pass. buf is far
+// larger than the last-level cache, so the stores reach memory. Until session 11 the probe used
+// 32-byte stores on every CPU, below what an AVX-512 machine writes (and the sim writes with).
 double streaming_write_gbs(ThreadPool& pool, Buffer<float>& buf) {
-  const int64_t n = static_cast<int64_t>(buf.size()) / 8 * 8;
+  const int64_t n = static_cast<int64_t>(buf.size()) / 16 * 16;
   const int W = pool.size();
+  const bool wide = probe_store_bytes() == 64;
   auto body = [&](int w) {
-    const auto [lo, hi] = static_chunk(n / 8, W, w);
-    const __m256 v = _mm256_set1_ps(static_cast<float>(w + 1));
-    for (int64_t i = lo * 8; i < hi * 8; i += 8) _mm256_stream_ps(buf.data() + i, v);
-    _mm_sfence();
+    const auto [lo, hi] = static_chunk(n / 16, W, w);
+    const float v = static_cast<float>(w + 1);
+    if (wide) stream_fill_64(buf.data(), lo * 16, hi * 16, v);
+    else stream_fill_32(buf.data(), lo * 16, hi * 16, v);
   };
   const auto t0 = std::chrono::steady_clock::now();
   pool.run(FunctionRef<void(int)>(body));
@@ -292,7 +314,8 @@ int bench_env(const BenchEnvArgs& a) {
   const Roofline roof = measure_roofline(roof_pool, 0.5);
   Buffer<float> probe(size_t{64} << 18);  // 64 MiB, 8x this VM's L3; zeroed, so its pages are mapped
   nlohmann::ordered_json j;
-  j["machine"] = {{"threads", max_threads}, {"simd", roof.simd}, {"write_gbs", roof.write_gbs}, {"triad_gbs", roof.triad_gbs}};
+  j["machine"] = {{"threads", max_threads}, {"simd", roof.simd}, {"write_gbs", roof.write_gbs}, {"triad_gbs", roof.triad_gbs},
+                  {"write_probe_store_bytes", probe_store_bytes()}};
   j["seconds_per_point"] = a.seconds;
   j["graph"] = a.graph;
   nlohmann::ordered_json rows = nlohmann::ordered_json::array();
@@ -367,10 +390,10 @@ int bench_env(const BenchEnvArgs& a) {
   else
     std::printf("machine write bandwidth %.1f GB/s (%d threads, %s); thread counts (and cheetah's raw loop) measured in "
                 "alternating %.1f s slices, ratios are medians over the rounds\n"
-                "B/step = obs + state bytes per env step; wr GB/s = streaming stores of the point's threads after each "
-                "slice (median); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
+                "B/step = obs + state bytes per env step; wr GB/s = %d-byte streaming stores of the point's threads "
+                "after each slice (median); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
                 "env_steps/s / wr_ceiling/s\n",
-                roof.write_gbs, max_threads, roof.simd, kSliceSeconds);
+                roof.write_gbs, max_threads, roof.simd, kSliceSeconds, probe_store_bytes());
   return 0;
 }
 
