@@ -1,6 +1,6 @@
 // AVX-512 instantiation of the fused GAT kernels (gat_simd_impl.inc); the model's shapes
 // (H·F = 64, H = 1 or 4, concatenated) take the row tiles of gat_tiles_avx512.inc (backward_rows:
-// H = 4 only). No Eigen, no
+// H = 4; H = 1 the wide form with Wh prefetch). No Eigen, no
 // shared inline/template code: everything ISA-compiled here is in an anonymous namespace.
 #include <immintrin.h>
 #include <math.h>
@@ -38,8 +38,13 @@ void gat_aggregate_forward_avx512(float* out, float* alpha, const float* wh, con
 void gat_aggregate_backward_rows_avx512(float* dpre, float* ds_l, const float* dout, const float* alpha,
                                         const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                                         int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
-  if (tile512::tile_vpf(H, F, mean_heads) == 1)
-    return tile512::backward_rows<1>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
+  switch (tile512::tile_vpf(H, F, mean_heads)) {
+    case 1: return tile512::backward_rows<1>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
+    case 4:  // H = 1: the wide form's per-edge sums, prefetching Wh rows 32 nodes ahead
+      return aggregate_backward_rows_wide<4, 4, tile512::kPrefetchNodes>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g,
+                                                                         r0, r1);
+    default: break;
+  }
   aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
 }
 void gat_aggregate_backward_cols_avx512(float* dwh, float* da_l, float* da_r, const float* dout,

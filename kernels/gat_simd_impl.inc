@@ -273,7 +273,9 @@ void aggregate_forward_wide(float* out, float* alpha, const float* wh, const flo
   }
 }
 
-template <int NV, int VPF>
+// PF > 0: each row first prefetches (L1) the Wh row of node i + PF (an env's neighbour rows are
+// read ahead of its rows at batches larger than the caches)
+template <int NV, int VPF, int PF = 0>
 void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
                                   const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
   constexpr int H = NV / VPF, HF = NV * kW;
@@ -287,6 +289,12 @@ void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, c
   };
   for (int32_t i = r0; i < r1; ++i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    if constexpr (PF > 0)
+      if (i + PF < g.n_rows) {
+        const char* pw = reinterpret_cast<const char*>(wh + int64_t(i + PF) * HF);
+#pragma GCC unroll 8
+        for (int c = 0; c < HF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0);
+      }
     V gi[NV];
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) gi[v] = vload(dout + int64_t(i) * HF + v * kW);

@@ -342,7 +342,6 @@ inline void attention_vector_grad(float* da, const float* s, const float* x, int
 }
 
 constexpr int kColChunk = 64;     // nodes per chunk of backward_cols (their ds_r on the stack)
-constexpr int kColPrefetch = 16;  // in-edges ahead whose alpha / dpre backward_cols prefetches (H = 4)
 
 // ds_r partial sum of one in-edge's dpre (H floats at e)
 template <int H>
@@ -357,26 +356,23 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
                    int32_t r0, int32_t r1) {
   constexpr int H = kNV / VPF;
   alignas(16) float ds_r[kColChunk * 4];  // (chunk, H)
-  const int32_t t_last = gt.view.row_ptr[r1] - 1;  // the range's last in-edge
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
-  auto prefetch = [&](int32_t t) {
-    // alpha / dpre are read in the permuted (forward) edge order, which the hardware prefetchers
-    // do not follow (at H = 4, 4 edges per cache line; H = 1, 16 per line, gained nothing on AVX2)
-    if constexpr (H > 1) {
-      const int64_t ep = int64_t(perm[t + kColPrefetch < t_last ? t + kColPrefetch : t_last]) * H;
-      _mm_prefetch(reinterpret_cast<const char*>(alpha + ep), _MM_HINT_T0);
-      _mm_prefetch(reinterpret_cast<const char*>(dpre + ep), _MM_HINT_T0);
-    }
-  };
   for (int32_t c0 = r0; c0 < r1; c0 += kColChunk) {
     const int32_t c1 = c0 + kColChunk < r1 ? c0 + kColChunk : r1;
     for (int32_t j = c0; j < c1; ++j) {
       const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
-      // L1 prefetch of the dout row kPrefetchNodes nodes ahead
+      // L1 prefetch of the dout row kPrefetchNodes nodes ahead, and of 16 edges of alpha / dpre
+      // from edge row_ptr[j + kPrefetchNodes] of gt: in a block-diagonal batch an env's edges are
+      // one range in either order, so this walks the alpha / dpre of the env ahead
       if (j + kPrefetchNodes < gt.view.n_rows) {
         const char* pd = reinterpret_cast<const char*>(dout + int64_t(j + kPrefetchNodes) * kRowF);
         for (int c = 0; c < kRowF / 16; ++c) _mm_prefetch(pd + 64 * c, _MM_HINT_T0);
+        const int64_t ea = int64_t(gt.view.row_ptr[j + kPrefetchNodes]) * H;
+        const char* pa = reinterpret_cast<const char*>(alpha + ea);
+        const char* pp = reinterpret_cast<const char*>(dpre + ea);
+#pragma GCC unroll 4
+        for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0), _mm_prefetch(pp + 64 * c, _MM_HINT_T0);
       }
       // Σ alpha_ij g_i over in-edges (i -> j) and ds_r[j] = Σ dpre_ij (per head), edges
       // alternating between two accumulator sets
@@ -386,8 +382,6 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
       __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
       int32_t t = t0;
       for (; t + 2 <= t1; t += 2) {
-        prefetch(t);
-        prefetch(t + 1);
 #pragma GCC unroll 2
         for (int k = 0; k < 2; ++k) {
           const int64_t e = int64_t(perm[t + k]) * H;
