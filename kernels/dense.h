@@ -3,7 +3,8 @@
 // Contract (DESIGN.md "Kernels"): outputs first, then caches, inputs, weights, shape, and the
 // row range [r0, r1) the calling thread owns. No allocation, no threads, no logging, no globals.
 // Backward ACCUMULATES (+=) into every gradient it writes (input and parameter gradients alike);
-// the caller zeroes them - except an input gradient passed with Dx::Set (below), overwritten. Input-gradient rows are owned by [r0, r1); parameter gradients receive
+// the caller zeroes them - except an input gradient passed with Dx::Set (kernels/dx.h), overwritten.
+// Input-gradient rows are owned by [r0, r1); parameter gradients receive
 // the contribution of rows [r0, r1) only, so a thread-count-independent result needs a partition
 // of rows that does not depend on the thread count (fixed chunks into per-chunk gradient buffers
 // reduced in chunk order), or one call over [0, M).
@@ -12,13 +13,9 @@
 
 #include <cstdint>
 
-namespace matgat {
+#include "kernels/dx.h"
 
-// How a backward writes its input gradient dx: Add (dx += ..., the contract above: the caller
-// zeroes dx or sums several contributions into it) or Set (dx = ..., for the first writer of a
-// buffer: no zero-fill before the call and no read of dx in it). Set gives the bits of Add onto a
-// zeroed dx. Parameter gradients always accumulate.
-enum class Dx : uint8_t { Add, Set };
+namespace matgat {
 
 // y = x·W + b.  y (M, N), x (M, K), W (K, N) row-major "in x out", b (N) or nullptr.
 // Eigen GEMM over row-major Maps, blocked by rows so activations stay in L2.

@@ -43,23 +43,26 @@ void log_softmax_backward(float* dz, const float* dlogp, const float* logp, cons
   }
   ref::log_softmax_backward(dz, dlogp, logp, mask, M, K, r0, r1);
 }
-void categorical_forward(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                          const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1) {
   switch (active_simd()) {
-    case SimdLevel::Avx512: return detail::categorical_forward_avx512(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
-    case SimdLevel::Avx2: return detail::categorical_forward_avx2(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
+    case SimdLevel::Avx512: return detail::categorical_forward_avx512(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
+    case SimdLevel::Avx2: return detail::categorical_forward_avx2(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
     case SimdLevel::Scalar: break;
   }
-  ref::categorical_forward(logp_a, entropy, probs, z, mask, actions, M, K, r0, r1);
+  ref::categorical_forward(logp_a, entropy, lse, z, mask, actions, M, K, r0, r1);
 }
-void categorical_backward(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                          const float* entropy, const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1) {
+void categorical_backward(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                          const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t M, int32_t K,
+                          int32_t r0, int32_t r1, Dx dx_mode) {
   switch (active_simd()) {
-    case SimdLevel::Avx512: return detail::categorical_backward_avx512(dz, dlogp_a, dentropy, probs, entropy, actions, K, r0, r1);
-    case SimdLevel::Avx2: return detail::categorical_backward_avx2(dz, dlogp_a, dentropy, probs, entropy, actions, K, r0, r1);
+    case SimdLevel::Avx512:
+      return detail::categorical_backward_avx512(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1, dx_mode);
+    case SimdLevel::Avx2:
+      return detail::categorical_backward_avx2(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1, dx_mode);
     case SimdLevel::Scalar: break;
   }
-  ref::categorical_backward(dz, dlogp_a, dentropy, probs, entropy, actions, M, K, r0, r1);
+  ref::categorical_backward(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, M, K, r0, r1, dx_mode);
 }
 void gaussian_forward(float* logp, float* entropy, const float* action, const float* mean, const float* std,
                       int32_t M, int32_t D, int32_t r0, int32_t r1) {

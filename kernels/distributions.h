@@ -10,6 +10,8 @@
 
 #include <cstdint>
 
+#include "kernels/dx.h"
+
 namespace matgat {
 
 constexpr float kMaskedLogit = -1e10f;
@@ -26,12 +28,17 @@ void log_softmax_backward(float* dz, const float* dlogp, const float* logp, cons
                           int32_t M, int32_t K, int32_t r0, int32_t r1);
 
 // Masked categorical over logits z (M, K) with actions (M) int32 (must be available):
-// logp_a (M) = log p(action), entropy (M) = −Σ p log p, probs (M, K) cache (masked = 0).
-void categorical_forward(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+// logp_a (M) = log p(action), entropy (M) = −Σ p log p, lse (M) = log Σ exp z over the available
+// entries (-inf for a row with none): the cache the backward rebuilds p = exp(z − lse) from.
+// logp_a, entropy may be nullptr.
+void categorical_forward(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                          const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1);
-// dz += dlogp_a·(onehot − p) + dentropy·(−p ⊙ (log p + H)). dlogp_a / dentropy (M) may be nullptr.
-void categorical_backward(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                          const float* entropy, const int32_t* actions, int32_t M, int32_t K, int32_t r0, int32_t r1);
+// dz += dlogp_a·(onehot − p) + dentropy·(−p ⊙ (log p + H)) over available entries (masked: +0), with
+// p = exp(z − lse); Dx::Set writes dz (masked entries 0) without reading it. z, lse, mask, entropy
+// as given to / produced by the forward; dlogp_a / dentropy (M) may be nullptr, actions too (no onehot).
+void categorical_backward(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                          const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t M, int32_t K,
+                          int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
 
 // Diagonal Gaussian per element: action, mean (M, D); std (D) broadcast over rows (the model
 // computes std from its parameter, e.g. 0.5·sigmoid(θ)).

@@ -32,13 +32,14 @@ void log_softmax_backward_avx512(float* dz, const float* dlogp, const float* log
                                int32_t r0, int32_t r1) {
   log_softmax_backward_impl(dz, dlogp, logp, mask, K, r0, r1);
 }
-void categorical_forward_avx512(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_avx512(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
-  categorical_forward_impl(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
+  categorical_forward_impl(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
 }
-void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
-  categorical_backward_impl(dz, dlogp_a, dentropy, probs, entropy, actions, K, r0, r1);
+void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                               const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
+                               int32_t r1, Dx dx_mode) {
+  categorical_backward_impl(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1, dx_mode);
 }
 
 }  // namespace matgat::detail

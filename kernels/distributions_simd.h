@@ -4,6 +4,8 @@
 
 #include <cstdint>
 
+#include "kernels/dx.h"
+
 namespace matgat::detail {
 
 void softmax_forward_avx512(float* p, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1);
@@ -11,18 +13,20 @@ void softmax_backward_avx512(float* dz, const float* dp, const float* p, int32_t
 void log_softmax_forward_avx512(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1);
 void log_softmax_backward_avx512(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
                                int32_t r0, int32_t r1);
-void categorical_forward_avx512(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_avx512(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1);
-void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1);
+void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                               const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
+                               int32_t r1, Dx dx_mode);
 void softmax_forward_avx2(float* p, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1);
 void softmax_backward_avx2(float* dz, const float* dp, const float* p, int32_t K, int32_t r0, int32_t r1);
 void log_softmax_forward_avx2(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1);
 void log_softmax_backward_avx2(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
                                int32_t r0, int32_t r1);
-void categorical_forward_avx2(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_avx2(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1);
-void categorical_backward_avx2(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1);
+void categorical_backward_avx2(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                               const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
+                               int32_t r1, Dx dx_mode);
 
 }  // namespace matgat::detail

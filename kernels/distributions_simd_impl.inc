@@ -138,27 +138,36 @@ void log_softmax_backward_by_row(float* dz, const float* dlogp, const float* log
   }
 }
 
-void categorical_forward_by_row(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_by_row(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
     const uint8_t* mrow = mask ? mask + o : nullptr;
-    const float lse = row_lse(probs + o, z + o, mrow, r);
-    // p = exp(z - lse), H = -Σ p (z - lse) over available lanes (none: p = 0, H = 0)
-    const V vl = vset1(lse);
-    V vh = vzero();
-    for (int v = 0; v < r.nv; ++v) {
-      const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
-      const V lp = vsub(row_load(z + o, r, v), vl);
-      const V p = vkeep(vexp_dist(lp), a);
-      vh = vfma(p, vkeep(lp, a), vh);
-      row_store(probs + o, p, r, v);
+    // max over available lanes, then Σe and Σe·d, d = z - max, e = exp(d) (none available: lse -inf, H 0)
+    V vmx = vset1(-INFINITY);
+    for (int v = 0; v < r.nv; ++v) vmx = vmax(vmx, vselect(avail_lanes(mrow, r, v), row_load(z + o, r, v), vset1(-INFINITY)));
+    const float m = vhmax(vmx);
+    float l = -INFINITY, h = 0.f;
+    if (m != -INFINITY) {
+      const V vm = vset1(m);
+      V vs = vzero(), ve = vzero();
+      for (int v = 0; v < r.nv; ++v) {
+        const Mask a = avail_lanes(mrow, r, v);
+        const V d = vkeep(vsub(row_load(z + o, r, v), vm), a);
+        const V e = vkeep(vexp_dist(d), a);
+        vs = vadd(vs, e);
+        ve = vfma(e, d, ve);
+      }
+      const float sum = vhsum(vs), ls = logf(sum);
+      l = m + ls;
+      h = ls - vhsum(ve) / sum;  // H = -Σ p (d - log Σe)
     }
-    if (entropy) entropy[i] = -vhsum(vh);
+    lse[i] = l;
+    if (entropy) entropy[i] = h;
     if (logp_a) {
       const int32_t act = actions[i];
-      logp_a[i] = (!mrow || mrow[act]) && lse != -INFINITY ? z[o + act] - lse : kMaskedLogit;
+      logp_a[i] = (!mrow || mrow[act]) && l != -INFINITY ? z[o + act] - l : kMaskedLogit;
     }
   }
 }
@@ -302,34 +311,54 @@ void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask
   });
 }
 
+// Two passes over each row of a group: the maxima, then Σe and Σe·d (d = z - max, e = exp(d))
+// as e is made, nothing kept across the passes but accumulators (no probabilities stored:
+// the backward rebuilds p = exp(z - lse)). H = log Σe - Σe·d / Σe.
 template <int NV>
-void categorical_forward_groups(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_groups(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                                 const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
   for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
     constexpr bool S = decltype(spill)::value;
     prefetch_rows(z, i, r1, r.K, kGroupRows);
     prefetch_rows(mask, i, r1, r.K, kGroupRows);
-    prefetch_rows(probs, i, r1, r.K, kGroupRows);
-    GroupExp<NV> G;
-    group_exp<NV, S>(G, z, mask, r, gr);
-    // p = e / Σe, H = -Σ p·(z - lse) over available lanes (none: p = 0, H = 0)
-    V vh[kGroupRows];
+    V mx[kGroupRows];
     for (int s = 0; s < kGroupRows; ++s) {
-      const V vi = vbroadcast_lane(G.inv, s), vl = vbroadcast_lane(G.lsum, s);
-      vh[s] = vzero();
+      const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
+      mx[s] = vset1(-INFINITY);
+      for (int v = 0; v < NV; ++v)
+        mx[s] = vmax(mx[s], vselect(avail_lanes_nv<NV, S>(mrow, r, v), row_load<NV, S>(z + gr.o[s], r, v),
+                                    vset1(-INFINITY)));
+    }
+    const V m = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
+    const Mask live = mand(vgt(m, vset1(-INFINITY)), mask_n(kGroupRows));  // rows with an available entry
+    V vs[kGroupRows], ve[kGroupRows];
+    for (int s = 0; s < kGroupRows; ++s) {
+      const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
+      const V vm = vbroadcast_lane(m, s);
+      vs[s] = vzero();
+      ve[s] = vzero();
       for (int v = 0; v < NV; ++v) {
-        const V pv = vkeep(vmul(G.e[s][v], vi), G.a[s][v]);
-        vh[s] = vfma(pv, vkeep(vsub(G.x[s][v], vl), G.a[s][v]), vh[s]);
-        if (s < gr.n) row_store<NV, S>(probs + gr.o[s], pv, r, v);
+        const Mask a = avail_lanes_nv<NV, S>(mrow, r, v);
+        const V d = vkeep(vsub(row_load<NV, S>(z + gr.o[s], r, v), vm), a);
+        const V e = vkeep(vexp_dist(d), a);
+        vs[s] = vadd(vs[s], e);
+        ve[s] = vfma(e, d, ve[s]);
       }
     }
-    const V h = vhsum4_v(vh[0], vh[1], vh[2], vh[3]);
+    // lanes 0..3: the four rows' log Σe, lse and entropy (a row with nothing available: -inf, 0)
+    const V sum = vselect(live, vhsum4_v(vs[0], vs[1], vs[2], vs[3]), vset1(1.f));
+    const V ls = vlog(sum);
+    const V h = vfnma(vhsum4_v(ve[0], ve[1], ve[2], ve[3]), vdiv(vset1(1.f), sum), ls);
+    alignas(64) float l[kW], hh[kW];
+    vstore(l, vselect(live, vadd(m, ls), vset1(-INFINITY)));
+    vstore(hh, vkeep(h, live));
     for (int s = 0; s < gr.n; ++s) {
-      if (entropy) entropy[i + s] = -vlane(h, s);
+      lse[i + s] = l[s];
+      if (entropy) entropy[i + s] = hh[s];
       if (logp_a) {
         const int32_t act = actions[i + s];
-        const bool ok = (!mask || mask[gr.o[s] + act]) && !(G.empty >> s & 1);
-        logp_a[i + s] = ok ? z[gr.o[s] + act] - vlane(G.lse, s) : kMaskedLogit;
+        const bool ok = (!mask || mask[gr.o[s] + act]) && l[s] != -INFINITY;
+        logp_a[i + s] = ok ? z[gr.o[s] + act] - l[s] : kMaskedLogit;
       }
     }
   });
@@ -432,56 +461,79 @@ void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp,
                         [&](auto nv) { log_softmax_backward_groups<decltype(nv)::value>(dz, dlogp, logp, mask, r, r0, r1); }))
     log_softmax_backward_by_row(dz, dlogp, logp, mask, K, r0, r1);
 }
-void categorical_forward_impl(float* logp_a, float* entropy, float* probs, const float* z, const uint8_t* mask,
+void categorical_forward_impl(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
   if (!with_group_width(r.nv, [&](auto nv) {
-        categorical_forward_groups<decltype(nv)::value>(logp_a, entropy, probs, z, mask, actions, r, r0, r1);
+        categorical_forward_groups<decltype(nv)::value>(logp_a, entropy, lse, z, mask, actions, r, r0, r1);
       }))
-    categorical_forward_by_row(logp_a, entropy, probs, z, mask, actions, K, r0, r1);
+    categorical_forward_by_row(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
 }
 
-// dz += -ga·p - gh·p·(log p + H) + ga·onehot(action), where p > 0, for one row (no reduction:
-// rows are independent, the core overlaps them), the onehot folded into the vector; lanes with
-// p = 0 (masked, or past the row under Spill) keep dz exactly. NV = 0: the row width is r.nv.
-template <int NV, bool S>
-inline void categorical_backward_row(float* dz, const float* probs, float ga, float gh, float H, int act,
-                                     const Row& r) {
+// One row of dz: p = exp(z - lse), u = ga·onehot - p·(ga + gh·(log p + H)) on available lanes;
+// Set stores u (0 elsewhere), Add adds it (other lanes keep dz exactly). No reduction: rows are
+// independent, the core overlaps them. NV = 0: the row width is r.nv.
+template <int NV, bool S, bool Set>
+inline void categorical_backward_row(float* dz, const float* z, const uint8_t* mrow, float l, float ga, float gh,
+                                     float H, int act, const Row& r) {
   const int nv = NV ? NV : r.nv;
-  const V vga = vset1(ga), vgh = vset1(gh), vH = vset1(H);
+  const V vl = vset1(l), vga = vset1(ga), vgh = vset1(gh), vH = vset1(H);
   for (int v = 0; v < nv; ++v) {
-    const V p = row_load<NV, S>(probs, r, v);
-    const Mask pos = vgt(row_keep<NV, S>(p, vzero(), r, v), vzero());
-    const V lg = vlog(vselect(pos, p, vset1(1.f)));
-    const V g = vmul(p, vfma(vgh, vadd(lg, vH), vga));  // p·(ga + gh·(log p + H))
+    const Mask a = avail_lanes_nv<NV, S>(mrow, r, v);
+    const V lp = vsub(row_load<NV, S>(z, r, v), vl);
+    const V g = vmul(vexp_dist(lp), vfma(vgh, vadd(lp, vH), vga));  // p·(ga + gh·(log p + H))
     const V u = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
-    const V d = row_load<NV, S>(dz, r, v);
-    row_store<NV, S>(dz, vselect(pos, vadd(d, u), d), r, v);
+    if constexpr (Set) {
+      row_store<NV, S>(dz, vkeep(u, a), r, v);
+    } else {
+      const V d = row_load<NV, S>(dz, r, v);
+      row_store<NV, S>(dz, vselect(a, vadd(d, u), d), r, v);
+    }
   }
 }
-template <int NV>
-void categorical_backward_rows(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
+template <int NV, bool Set>
+void categorical_backward_rows(float* dz, const float* dlogp_a, const float* dentropy, const float* z,
+                               const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
+                               const Row& r, int32_t r0, int32_t r1) {
   const int32_t K = r.K;
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
-    prefetch_rows(probs, i, r1, K, 1);
+    prefetch_rows(z, i, r1, K, 1);
+    prefetch_rows(mask, i, r1, K, 1);
     prefetch_rows(dz, i, r1, K, 1);
+    const float l = lse[i];
+    if (l == -INFINITY) {  // nothing available: no gradient
+      if constexpr (Set)
+        for (int v = 0; v < r.nv; ++v) row_store(dz + o, vzero(), r, v);
+      continue;
+    }
+    const uint8_t* mrow = mask ? mask + o : nullptr;
     const float ga = dlogp_a ? dlogp_a[i] : 0.f;
     const float gh = dentropy ? dentropy[i] : 0.f;
     const float H = entropy ? entropy[i] : 0.f;
     const int act = actions ? actions[i] : -1;  // (no action: no onehot lane)
     if (i + 1 < r1 && K >= kW)
-      categorical_backward_row<NV, true>(dz + o, probs + o, ga, gh, H, act, r);
+      categorical_backward_row<NV, true, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
     else
-      categorical_backward_row<NV, false>(dz + o, probs + o, ga, gh, H, act, r);
+      categorical_backward_row<NV, false, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
   }
 }
-void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* probs,
-                               const float* entropy, const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+template <bool Set>
+void categorical_backward_as(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
+                             const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
+                             int32_t r1) {
   const Row r = row_of(K);
   if (!with_group_width(r.nv, [&](auto nv) {
-        categorical_backward_rows<decltype(nv)::value>(dz, dlogp_a, dentropy, probs, entropy, actions, r, r0, r1);
+        categorical_backward_rows<decltype(nv)::value, Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, r,
+                                                            r0, r1);
       }))
-    categorical_backward_rows<0>(dz, dlogp_a, dentropy, probs, entropy, actions, r, r0, r1);
+    categorical_backward_rows<0, Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, r, r0, r1);
+}
+void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* z,
+                               const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
+                               int32_t K, int32_t r0, int32_t r1, Dx dx_mode) {
+  if (dx_mode == Dx::Set)
+    categorical_backward_as<true>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1);
+  else
+    categorical_backward_as<false>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1);
 }

@@ -93,7 +93,7 @@ ActsSize carve_acts(const ModelConfig& cfg, int32_t max_batch, float* fbase, int
   a.ph1 = nc(), a.pg = nc(), a.pln = nc();
   a.phead_ln = ln();
   a.logits = f.take(N * K);
-  a.probs = f.take(N * K);
+  a.lse = f.take(N);
   a.logp = f.take(cfg.discrete ? N : N * K);
   a.entropy = f.take(cfg.discrete ? N : N * K);
   a.std = f.take(K);

@@ -83,7 +83,8 @@ struct Acts {
   std::vector<DecoderBlockActs> dec;
   float *ph1 = nullptr, *pg = nullptr, *pln = nullptr;  // (N, C) policy head
   LnCache phead_ln;
-  float *logits = nullptr, *probs = nullptr;          // (N, K)
+  float* logits = nullptr;                            // (N, K)
+  float* lse = nullptr;                               // (N) log Σ exp over available logits (discrete)
   float *logp = nullptr, *entropy = nullptr;          // (N) discrete, (N, K) continuous
   float* std = nullptr;                               // (K) 0.5 * sigmoid(log_std)
   int32_t *gt_row_ptr = nullptr, *gt_col = nullptr, *gt_perm = nullptr;  // (N+1), (nnz_max), (nnz_max) transposed graph

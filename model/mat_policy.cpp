@@ -339,7 +339,7 @@ void MatPolicy::distribution_forward(int32_t B, const uint8_t* avail, const int3
                                      const float* actions_cont, int32_t s0, int32_t s1) {
   const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
   if (cfg_.discrete)
-    categorical_forward(acts_.logp, acts_.entropy, acts_.probs, acts_.logits, avail, actions, N, K_, r0, r1);
+    categorical_forward(acts_.logp, acts_.entropy, acts_.lse, acts_.logits, avail, actions, N, K_, r0, r1);
   else
     gaussian_forward(acts_.logp, acts_.entropy, actions_cont, acts_.logits, acts_.std, N, K_, r0, r1);
 }
@@ -386,10 +386,11 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
   GradActs& g = a.grad;
   Weights& gw = sw_[shard];
   // distribution -> dlogits
-  zero_rows(g.logits, K_, r0, r1);
   if (cfg_.discrete) {
-    categorical_backward(g.logits, dlogp, dentropy, a.probs, a.entropy, last_.actions, N, K_, r0, r1);
+    categorical_backward(g.logits, dlogp, dentropy, a.logits, a.lse, last_.avail, a.entropy, last_.actions, N, K_, r0,
+                         r1, Dx::Set);
   } else {
+    zero_rows(g.logits, K_, r0, r1);
     float* dstd = shard_dstd_[shard].data();
     std::fill(dstd, dstd + K_, 0.0f);
     gaussian_backward(g.logits, dstd, dlogp, dentropy, last_.actions_cont, a.logits, a.std, N, K_, r0, r1);

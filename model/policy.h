@@ -2,7 +2,7 @@
 // implement it; the trainer, evaluation and benchmarks see only this.
 //
 // Model engineer's notes (issue 6, additive only): evaluate() keeps pointers to EvalIn's arrays
-// (obs, actions, graph) for backward(), so they must stay valid until backward() returns; act()
+// (obs, actions, avail, graph) for backward(), so they must stay valid until backward() returns; act()
 // reuses evaluate()'s caches, so call backward() before the next act(). Both batch sizes are
 // bounded by make_policy's max_batch. grads() is accumulated (+=) by backward(): zero it first.
 //

@@ -147,19 +147,23 @@ void bm_categorical(benchmark::State& st, int M, int K, bool reference) {
   std::vector<uint8_t> avail(size_t(M) * K, 1);
   std::vector<int32_t> act(M);
   for (int i = 0; i < M; ++i) act[i] = i % K, avail[size_t(i) * K + (i + 1) % K] = 0;
-  Floats la(M), ent(M), p(size_t(M) * K), dz(size_t(M) * K), g(M, 1.f);
+  Floats la(M), ent(M), lse(M), dz(size_t(M) * K), g(M, 1.f);
   for (auto _ : st) {
+    // the model's use: dz written (Dx::Set), not accumulated
     if (reference) {
-      ref::categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
-      ref::categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+      ref::categorical_forward(la.data(), ent.data(), lse.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
+      ref::categorical_backward(dz.data(), g.data(), g.data(), z.data(), lse.data(), avail.data(), ent.data(),
+                                act.data(), M, K, 0, M, Dx::Set);
     } else {
-      categorical_forward(la.data(), ent.data(), p.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
-      categorical_backward(dz.data(), g.data(), g.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+      categorical_forward(la.data(), ent.data(), lse.data(), z.data(), avail.data(), act.data(), M, K, 0, M);
+      categorical_backward(dz.data(), g.data(), g.data(), z.data(), lse.data(), avail.data(), ent.data(), act.data(),
+                           M, K, 0, M, Dx::Set);
     }
     benchmark::DoNotOptimize(dz.data());
   }
-  // bytes: z, mask read; probs written (forward) and read back (backward); dz read + written
-  set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 4 + 8));
+  // flop: an exp (~20) per entry in each pass; bytes: z and the mask read by the forward and again
+  // by the backward, dz written (the per-row lse, entropy, logp_a are K times smaller: left out)
+  set_counters(st, 2.0 * 20.0 * M * K, double(M) * K * (4 + 1 + 4 + 1 + 4));
 }
 
 // masked log-softmax forward + backward (the decoder's action head at decode time)

@@ -4,6 +4,8 @@
 #include <cmath>
 #include <cstdint>
 
+#include "kernels/dx.h"
+
 namespace matgat::ref {
 
 template <typename T>
@@ -70,39 +72,42 @@ void log_softmax_backward(T* dz, const T* dlogp, const T* logp, const uint8_t* m
 }
 
 template <typename T>
-void categorical_forward(T* logp_a, T* entropy, T* probs, const T* z, const uint8_t* mask, const int32_t* actions,
+void categorical_forward(T* logp_a, T* entropy, T* lse, const T* z, const uint8_t* mask, const int32_t* actions,
                          int32_t, int32_t K, int32_t r0, int32_t r1) {
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
     const uint8_t* mrow = mask ? mask + o : nullptr;
-    const T lse = masked_lse(z + o, mrow, K);
+    const T l = masked_lse(z + o, mrow, K);
     T h = 0;
-    for (int32_t k = 0; k < K; ++k) {
-      if (!available(mrow, k)) {
-        probs[o + k] = 0;
-        continue;
-      }
-      const T lp = z[o + k] - lse;
-      probs[o + k] = std::exp(lp);
-      h -= probs[o + k] * lp;
-    }
+    for (int32_t k = 0; k < K; ++k)
+      if (available(mrow, k)) h -= std::exp(z[o + k] - l) * (z[o + k] - l);
+    lse[i] = l;
     if (entropy) entropy[i] = h;
-    if (logp_a) logp_a[i] = available(mrow, actions[i]) ? z[o + actions[i]] - lse : masked_logit<T>();
+    if (logp_a) logp_a[i] = available(mrow, actions[i]) && l != -INFINITY ? z[o + actions[i]] - l : masked_logit<T>();
   }
 }
 
+// Dx::Set: dz = the gradient (0 where masked) instead of dz += it
 template <typename T>
-void categorical_backward(T* dz, const T* dlogp_a, const T* dentropy, const T* probs, const T* entropy,
-                          const int32_t* actions, int32_t, int32_t K, int32_t r0, int32_t r1) {
+void categorical_backward(T* dz, const T* dlogp_a, const T* dentropy, const T* z, const T* lse, const uint8_t* mask,
+                          const T* entropy, const int32_t* actions, int32_t, int32_t K, int32_t r0, int32_t r1,
+                          Dx dx_mode = Dx::Add) {
+  const bool set = dx_mode == Dx::Set;
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
+    const uint8_t* mrow = mask ? mask + o : nullptr;
     const T ga = dlogp_a ? dlogp_a[i] : T(0);
     const T gh = dentropy ? dentropy[i] : T(0);
+    const T h = entropy ? entropy[i] : T(0);
     for (int32_t k = 0; k < K; ++k) {
-      const T p = probs[o + k];
-      if (p <= T(0)) continue;
+      if (!available(mrow, k) || lse[i] == -INFINITY) {
+        if (set) dz[o + k] = T(0);
+        continue;
+      }
+      const T lp = z[o + k] - lse[i], p = std::exp(lp);
       const T onehot = (actions && actions[i] == k) ? T(1) : T(0);
-      dz[o + k] += ga * (onehot - p) - gh * p * (std::log(p) + entropy[i]);
+      const T g = ga * (onehot - p) - gh * p * (lp + h);
+      dz[o + k] = set ? g : dz[o + k] + g;
     }
   }
 }

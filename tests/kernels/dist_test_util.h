@@ -21,8 +21,8 @@ struct DistKernels {
                                int32_t);
   void (*categorical_forward)(float*, float*, float*, const float*, const uint8_t*, const int32_t*, int32_t, int32_t,
                               int32_t, int32_t);
-  void (*categorical_backward)(float*, const float*, const float*, const float*, const float*, const int32_t*,
-                               int32_t, int32_t, int32_t, int32_t);
+  void (*categorical_backward)(float*, const float*, const float*, const float*, const float*, const uint8_t*,
+                               const float*, const int32_t*, int32_t, int32_t, int32_t, int32_t, Dx);
 };
 inline DistKernels public_dists() {
   return {softmax_forward,     softmax_backward,    log_softmax_forward,
@@ -46,7 +46,7 @@ inline std::vector<uint8_t> random_mask(int rows, int k, uint32_t seed) {
 
 // every output of the softmax family and categorical
 struct DistOut {
-  std::vector<float> p, dzp, lp, dzl, la, ent, probs, dzc;
+  std::vector<float> p, dzp, lp, dzl, la, ent, lse, dzc, dzs;  // dzs: categorical dz by Dx::Set
 };
 // rows [r0, r1) of a (rows, k) batch; outputs start at non-zero values (backwards accumulate)
 inline DistOut run_dists(const DistKernels& f, const std::vector<float>& z, const std::vector<uint8_t>* mask,
@@ -55,7 +55,7 @@ inline DistOut run_dists(const DistKernels& f, const std::vector<float>& z, cons
   const size_t n = size_t(rows) * k;
   DistOut o{std::vector<float>(n, 3.f),  std::vector<float>(n, 0.5f),   std::vector<float>(n, 3.f),
             std::vector<float>(n, 0.5f), std::vector<float>(rows, 3.f), std::vector<float>(rows, 3.f),
-            std::vector<float>(n, 3.f),  std::vector<float>(n, 0.5f)};
+            std::vector<float>(rows, 3.f), std::vector<float>(n, 0.5f), std::vector<float>(n, 0.5f)};
   const uint8_t* m = mask ? mask->data() : nullptr;
   const float* gk = g.data();             // (rows, k) upstream gradients
   const float* gr = g.data() + n;         // (rows) dlogp_a
@@ -64,8 +64,11 @@ inline DistOut run_dists(const DistKernels& f, const std::vector<float>& z, cons
   f.softmax_backward(o.dzp.data(), gk, o.p.data(), rows, k, r0, r1);
   f.log_softmax_forward(o.lp.data(), z.data(), m, rows, k, r0, r1);
   f.log_softmax_backward(o.dzl.data(), gk, o.lp.data(), m, rows, k, r0, r1);
-  f.categorical_forward(o.la.data(), o.ent.data(), o.probs.data(), z.data(), m, act.data(), rows, k, r0, r1);
-  f.categorical_backward(o.dzc.data(), gr, gh, o.probs.data(), o.ent.data(), act.data(), rows, k, r0, r1);
+  f.categorical_forward(o.la.data(), o.ent.data(), o.lse.data(), z.data(), m, act.data(), rows, k, r0, r1);
+  f.categorical_backward(o.dzc.data(), gr, gh, z.data(), o.lse.data(), m, o.ent.data(), act.data(), rows, k, r0, r1,
+                         Dx::Add);
+  f.categorical_backward(o.dzs.data(), gr, gh, z.data(), o.lse.data(), m, o.ent.data(), act.data(), rows, k, r0, r1,
+                         Dx::Set);
   return o;
 }
 
@@ -76,8 +79,9 @@ inline void expect_dists_close(const DistOut& a, const DistOut& b, const std::st
   expect_close(a.dzl, b.dzl, 1e-5, tag + " log_softmax dz");
   expect_close(a.la, b.la, 1e-5, tag + " logp_a");
   expect_close(a.ent, b.ent, 1e-5, tag + " entropy");
-  expect_close(a.probs, b.probs, 1e-5, tag + " probs");
+  expect_close(a.lse, b.lse, 1e-5, tag + " lse");
   expect_close(a.dzc, b.dzc, 1e-5, tag + " categorical dz");
+  expect_close(a.dzs, b.dzs, 1e-5, tag + " categorical dz (Set)");
 }
 
 }  // namespace matgat::test

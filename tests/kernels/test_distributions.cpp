@@ -2,6 +2,8 @@
 // mask semantics, known values.
 #include "kernels/distributions.h"
 
+#include <bit>
+#include <cmath>
 #include <utility>
 
 #include "core/cpu.h"
@@ -65,28 +67,111 @@ TEST(Categorical, FiniteDifferenceLogProbAndEntropy) {
   const std::vector<int32_t> act = {2, 3, 3, 4};  // all available
   const std::vector<double> wa = {0.7, -1.3, 0.4, 2.0}, wh = {-0.5, 1.1, 0.9, -0.8};
   auto loss = [&] {
-    std::vector<double> la(M), ent(M), p(M * K);
-    ref::categorical_forward(la.data(), ent.data(), p.data(), z.data(), kMask.data(), act.data(), M, K, 0, M);
+    std::vector<double> la(M), ent(M), lse(M);
+    ref::categorical_forward(la.data(), ent.data(), lse.data(), z.data(), kMask.data(), act.data(), M, K, 0, M);
     return weighted_sum(la, wa) + weighted_sum(ent, wh);
   };
-  std::vector<double> la(M), ent(M), p(M * K), dz(M * K);
-  ref::categorical_forward(la.data(), ent.data(), p.data(), z.data(), kMask.data(), act.data(), M, K, 0, M);
-  ref::categorical_backward(dz.data(), wa.data(), wh.data(), p.data(), ent.data(), act.data(), M, K, 0, M);
+  std::vector<double> la(M), ent(M), lse(M), dz(M * K);
+  ref::categorical_forward(la.data(), ent.data(), lse.data(), z.data(), kMask.data(), act.data(), M, K, 0, M);
+  ref::categorical_backward(dz.data(), wa.data(), wh.data(), z.data(), lse.data(), kMask.data(), ent.data(), act.data(),
+                            M, K, 0, M);
   fd_check(z, dz, loss, "dz");
   EXPECT_NEAR(ent[2], 0.0, 1e-12);  // one available action: no entropy
   for (int k = 0; k < M * K; ++k)
     if (!kMask[k]) {
       EXPECT_EQ(dz[k], 0.0);
     }
+  // lse is log Σ exp over the available logits
+  for (int i = 0; i < M; ++i) {
+    double s = 0;
+    for (int k = 0; k < K; ++k)
+      if (kMask[i * K + k]) s += std::exp(z[i * K + k]);
+    EXPECT_NEAR(lse[i], std::log(s), 1e-12) << "row " << i;
+  }
 }
 
 TEST(Categorical, UniformEntropyIsLogK) {
   const std::vector<float> z(K, 0.3f);
   const int32_t a = 1;
-  float la, ent, p[K];
-  categorical_forward(&la, &ent, p, z.data(), nullptr, &a, 1, K, 0, 1);
-  EXPECT_NEAR(ent, std::log(float(K)), 1e-6);
-  EXPECT_NEAR(la, -std::log(float(K)), 1e-6);
+  for (SimdLevel level : simd_levels()) {
+    set_simd_override(level);
+    float la, ent, lse;
+    categorical_forward(&la, &ent, &lse, z.data(), nullptr, &a, 1, K, 0, 1);
+    clear_simd_override();
+    EXPECT_NEAR(ent, std::log(float(K)), 1e-6) << simd_name(level);
+    EXPECT_NEAR(la, -std::log(float(K)), 1e-6) << simd_name(level);
+    EXPECT_NEAR(lse, 0.3f + std::log(float(K)), 1e-6) << simd_name(level);
+  }
+}
+
+// a row with nothing available: lse -inf, entropy 0, logp_a kMaskedLogit, no gradient (Add leaves
+// dz, Set writes 0), its neighbours as the reference's
+TEST(Categorical, RowWithNothingAvailable) {
+  for (int k : {9, 36, 100})
+    for (SimdLevel level : simd_levels()) {
+      const int rows = 7;
+      const auto z = random_vec<float>(size_t(rows) * k, 71, -4, 4);
+      const auto g = random_vec<float>(size_t(rows) * 2, 72);
+      auto mask = random_mask(rows, k, 73);
+      for (int c = 0; c < k; ++c) mask[size_t(3) * k + c] = 0;
+      std::vector<int32_t> act(rows);
+      for (int i = 0; i < rows; ++i)
+        for (act[i] = i % k; i != 3 && !mask[size_t(i) * k + act[i]];) act[i] = (act[i] + 1) % k;
+      const std::string tag = std::string(simd_name(level)) + " K=" + std::to_string(k);
+      std::vector<float> la(rows), ent(rows), lse(rows), dz(size_t(rows) * k, 0.5f), dzs(dz), la_r(la), ent_r(ent),
+          lse_r(lse), dz_r(dz);
+      set_simd_override(level);
+      categorical_forward(la.data(), ent.data(), lse.data(), z.data(), mask.data(), act.data(), rows, k, 0, rows);
+      categorical_backward(dz.data(), g.data(), g.data() + rows, z.data(), lse.data(), mask.data(), ent.data(),
+                           act.data(), rows, k, 0, rows);
+      categorical_backward(dzs.data(), g.data(), g.data() + rows, z.data(), lse.data(), mask.data(), ent.data(),
+                           act.data(), rows, k, 0, rows, Dx::Set);
+      clear_simd_override();
+      ref::categorical_forward(la_r.data(), ent_r.data(), lse_r.data(), z.data(), mask.data(), act.data(), rows, k, 0,
+                               rows);
+      ref::categorical_backward(dz_r.data(), g.data(), g.data() + rows, z.data(), lse_r.data(), mask.data(),
+                                ent_r.data(), act.data(), rows, k, 0, rows);
+      EXPECT_EQ(lse[3], -INFINITY) << tag;
+      EXPECT_EQ(ent[3], 0.f) << tag;
+      EXPECT_EQ(la[3], kMaskedLogit) << tag;
+      for (int c = 0; c < k; ++c) {
+        ASSERT_EQ(dz[size_t(3) * k + c], 0.5f) << tag;
+        ASSERT_EQ(dzs[size_t(3) * k + c], 0.f) << tag;
+      }
+      expect_close(la, la_r, 1e-5, tag + " logp_a");
+      expect_close(ent, ent_r, 1e-5, tag + " entropy");
+      expect_close(dz, dz_r, 1e-5, tag + " dz");
+    }
+}
+
+// Dx::Set gives the bits of Dx::Add onto a zeroed dz, at every level, row ranges off the group grid
+TEST(Categorical, SetIsAddOntoZero) {
+  const int rows = 23;
+  for (int k : {9, 36, 7, 100})
+    for (SimdLevel level : simd_levels())
+      for (auto [r0, r1] : {std::pair{0, 23}, {3, 18}, {5, 6}}) {
+        const auto z = random_vec<float>(size_t(rows) * k, 74, -4, 4);
+        const auto g = random_vec<float>(size_t(rows) * 2, 75);
+        const auto mask = random_mask(rows, k, 76);
+        std::vector<int32_t> act(rows);
+        for (int i = 0; i < rows; ++i)
+          for (act[i] = (i * 2) % k; !mask[size_t(i) * k + act[i]];) act[i] = (act[i] + 1) % k;
+        std::vector<float> la(rows), ent(rows), lse(rows), add(size_t(rows) * k, 0.f), set(size_t(rows) * k, 7.f);
+        set_simd_override(level);
+        categorical_forward(la.data(), ent.data(), lse.data(), z.data(), mask.data(), act.data(), rows, k, 0, rows);
+        categorical_backward(add.data(), g.data(), g.data() + rows, z.data(), lse.data(), mask.data(), ent.data(),
+                             act.data(), rows, k, r0, r1);
+        categorical_backward(set.data(), g.data(), g.data() + rows, z.data(), lse.data(), mask.data(), ent.data(),
+                             act.data(), rows, k, r0, r1, Dx::Set);
+        clear_simd_override();
+        for (size_t x = size_t(r0) * k; x < size_t(r1) * k; ++x)
+          ASSERT_EQ(std::bit_cast<uint32_t>(set[x]), std::bit_cast<uint32_t>(add[x]))
+              << simd_name(level) << " K=" << k << " x=" << x;
+        for (size_t x = 0; x < set.size(); ++x)
+          if (x < size_t(r0) * k || x >= size_t(r1) * k) {
+            ASSERT_EQ(set[x], 7.f) << "outside the rows";
+          }
+      }
 }
 
 TEST(Gaussian, FiniteDifferenceMeanAndStd) {
@@ -149,7 +234,7 @@ TEST(Distributions, SimdMatchesReferenceWithRemainders) {
           for (size_t x = 0; x < mask.size(); ++x)
             if (!mask[x]) {
               ASSERT_EQ(got.p[x], 0.f) << tag;
-              ASSERT_EQ(got.probs[x], 0.f) << tag;
+              ASSERT_EQ(got.dzs[x], 0.f) << tag;
               ASSERT_EQ(got.lp[x], kMaskedLogit) << tag;
               ASSERT_EQ(got.dzl[x], 0.5f) << tag;
               ASSERT_EQ(got.dzc[x], 0.5f) << tag;
@@ -180,9 +265,13 @@ TEST(Distributions, RowRangesMatchReferenceAndLeaveOtherRows) {
         ASSERT_EQ(got.dzp[x], 0.5f) << tag;
         ASSERT_EQ(got.lp[x], 3.f) << tag;
         ASSERT_EQ(got.dzl[x], 0.5f) << tag;
-        ASSERT_EQ(got.probs[x], 3.f) << tag;
         ASSERT_EQ(got.dzc[x], 0.5f) << tag;
+        ASSERT_EQ(got.dzs[x], 0.5f) << tag;
       }
+      for (int i = 0; i < rows; ++i)
+        if (i < r0 || i >= r1) {
+          ASSERT_EQ(got.lse[i], 3.f) << tag;
+        }
     }
 }
 
@@ -215,7 +304,9 @@ TEST(Distributions, TwoThreadsBitIdenticalToOne) {
   expect_bitwise(one.dzl, stitch(&DistOut::dzl, k), "log_softmax dz");
   expect_bitwise(one.la, stitch(&DistOut::la, 1), "logp_a");
   expect_bitwise(one.ent, stitch(&DistOut::ent, 1), "entropy");
+  expect_bitwise(one.lse, stitch(&DistOut::lse, 1), "lse");
   expect_bitwise(one.dzc, stitch(&DistOut::dzc, k), "categorical dz");
+  expect_bitwise(one.dzs, stitch(&DistOut::dzs, k), "categorical dz (Set)");
 }
 
 }  // namespace

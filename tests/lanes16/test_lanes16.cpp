@@ -66,13 +66,14 @@ void log_softmax_backward(float* dz, const float* g, const float* lp, const uint
                           int32_t r1) {
   log_softmax_backward_impl(dz, g, lp, m, K, r0, r1);
 }
-void categorical_forward(float* la, float* ent, float* p, const float* z, const uint8_t* m, const int32_t* a, int32_t,
-                         int32_t K, int32_t r0, int32_t r1) {
-  categorical_forward_impl(la, ent, p, z, m, a, K, r0, r1);
+void categorical_forward(float* la, float* ent, float* lse, const float* z, const uint8_t* m, const int32_t* a,
+                         int32_t, int32_t K, int32_t r0, int32_t r1) {
+  categorical_forward_impl(la, ent, lse, z, m, a, K, r0, r1);
 }
-void categorical_backward(float* dz, const float* ga, const float* gh, const float* p, const float* ent,
-                          const int32_t* a, int32_t, int32_t K, int32_t r0, int32_t r1) {
-  categorical_backward_impl(dz, ga, gh, p, ent, a, K, r0, r1);
+void categorical_backward(float* dz, const float* ga, const float* gh, const float* z, const float* lse,
+                          const uint8_t* m, const float* ent, const int32_t* a, int32_t, int32_t K, int32_t r0,
+                          int32_t r1, Dx dx_mode) {
+  categorical_backward_impl(dz, ga, gh, z, lse, m, ent, a, K, r0, r1, dx_mode);
 }
 }  // namespace matgat::lanes16_dist
 
@@ -255,11 +256,11 @@ TEST(Lanes16, DistributionsMatchReference) {
         const std::string tag = "K=" + std::to_string(k) + (masked ? " masked" : "") + " rows [" +
                                 std::to_string(r0) + "," + std::to_string(r1) + ")";
         expect_dists_close(got, want, tag);
-        // masked entries: probability exactly 0, log-probability kMaskedLogit, gradients untouched
+        // masked entries: probability exactly 0, log-probability kMaskedLogit, gradients untouched (Set: 0)
         for (size_t x = 0; masked && x < mask.size(); ++x)
           if (!mask[x] && int(x / k) >= r0 && int(x / k) < r1) {
             ASSERT_EQ(got.p[x], 0.f) << tag;
-            ASSERT_EQ(got.probs[x], 0.f) << tag;
+            ASSERT_EQ(got.dzs[x], 0.f) << tag;
             ASSERT_EQ(got.lp[x], kMaskedLogit) << tag;
             ASSERT_EQ(got.dzl[x], 0.5f) << tag;
             ASSERT_EQ(got.dzc[x], 0.5f) << tag;
