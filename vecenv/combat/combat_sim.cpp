@@ -383,14 +383,17 @@ void CombatSim::validate_actions(const int32_t* actions) const {
 
 void CombatSim::step(const int32_t* actions, const StepOut& out) {
   if (opt_.invalid_is_error) validate_actions(actions);
-  auto body = [&](int w, int64_t b, int64_t end) {
-    Scratch& s = *scratch_[w];
-    for (int64_t b0 = b; b0 < end; b0 += kBlock)
-      step_block(s, static_cast<int>(b0), static_cast<int>(std::min<int64_t>(end, b0 + kBlock)), actions, out);
+  // blocks of kBlock envs, balanced: a worker that finishes its share takes the others' last
+  // blocks (a block's results do not depend on the worker: its Scratch holds only temporaries)
+  auto block = [&](int w, int64_t k) {
+    const int b0 = static_cast<int>(k) * kBlock;
+    step_block(*scratch_[w], b0, std::min(E_, b0 + kBlock), actions, out);
     _mm_sfence();  // streaming stores are visible before the pool's join
   };
-  if (pool_) pool_->parallel_for(E_, body);
-  else body(0, 0, E_);
+  const int64_t blocks = (E_ + kBlock - 1) / kBlock;
+  if (pool_) pool_->parallel_for_balanced(blocks, block);
+  else
+    for (int64_t k = 0; k < blocks; ++k) block(0, k);
   write_graph(out);
 }
 
