@@ -342,17 +342,46 @@ inline const float* tile_row(const float* x, int32_t r0, int r, int32_t L, int32
   return x + int64_t(std::min(r0 + r, L - 1)) * C;
 }
 
+// rows r0 .. r0 + 3 (clamped to L - 1) of x (L, NC·16), one prefetch per cache line: the next
+// sample's rows, a tile's worth at a time while this sample computes. (Char arithmetic and no
+// early return: GCC 12 deleted these prefetches whole when the address stepped a float pointer,
+// or when the helper began with a null check; objdump shows them.)
+template <int NC>
+inline void prefetch_tile_rows(const float* x, int32_t r0, int32_t L) {
+  for (int r = 0; r < kR; ++r) {
+    const char* xr = reinterpret_cast<const char*>(x + int64_t(std::min(r0 + r, L - 1)) * (NC * kW));
+    for (int t = 0; t < NC; ++t) _mm_prefetch(xr + t * 64, _MM_HINT_T0);
+  }
+}
+// part i0 / 4 of the ceil(L / 4) parts of the n floats at x, one prefetch per cache line
+inline void prefetch_part(const float* x, int64_t n, int32_t i0, int32_t L) {
+  const int64_t parts = (L + kR - 1) / kR, lo = n * (i0 / kR) / parts, hi = n * (i0 / kR + 1) / parts;
+  const char* c = reinterpret_cast<const char*>(x);
+  for (int64_t o = lo * 4 / 64 * 64; o < hi * 4; o += 64) _mm_prefetch(c + o, _MM_HINT_T0);
+}
+
+// The next sample's blocks (this sample's at the end of a range), prefetched by this sample's
+// tiles: at B3200 the blocks come from DRAM, and the hardware prefetchers left the tiles waiting
+// (one burst of all ~800 lines before the sample, as in session 5, stalled on the miss queue)
+struct Next {
+  const float *q, *k, *v, *dout, *att, *dq, *dk, *dv;
+};
+
 // forward of one sample, all H = NC / DV heads, four query rows at a time: per head a 4-row
 // score tile and its softmaxes (probabilities into att and a stack tile), then the four output
-// rows as one 4 x C register tile. q/k/v/out (L, C), a (H, L, L).
+// rows as one 4 x C register tile; each tile prefetches four rows of the next sample's q, k, v.
+// q/k/v/out (L, C), a (H, L, L).
 template <int NL, int NC, int DV>
 void forward_sample(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
-                    float scale) {
+                    float scale, const Next& nx) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW;
   alignas(64) float kt[C * kPad];         // (C, kPad) K transposed, all heads
   alignas(64) float p[kR * H * kPad];     // (4, H, kPad) probabilities of the tile's rows
   transpose_sample<NL, NC>(kt, k, L);
   for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    prefetch_tile_rows<NC>(nx.q, i0, L);
+    prefetch_tile_rows<NC>(nx.k, i0, L);
+    prefetch_tile_rows<NC>(nx.v, i0, L);
     int32_t n[kR];  // keys of each row's softmax
     for (int r = 0; r < kR; ++r) n[r] = causal ? std::min(i0 + r + 1, L) : L;
     with_nt<NL>((n[kR - 1] + kW - 1) / kW, [&]<int NT>() {
@@ -379,10 +408,11 @@ void forward_sample(float* out, float* a, const float* q, const float* k, const 
 
 // backward of one sample, all heads, in 4-row register tiles: dS for every (row, head) into a
 // stack tile (with a copy of the probabilities in the same layout), then dV and dK four rows at
-// a time and dQ four rows at a time; each row of every gradient is updated once, C wide
+// a time and dQ four rows at a time; each row of every gradient is updated once, C wide; each phase's
+// tiles prefetch the rows (and a part of att) the next sample's same phase reads first
 template <int NL, int NC, int DV>
 void backward_sample(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
-                     const float* k, const float* v, int32_t L, bool causal, float scale) {
+                     const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW, S = NL * kW;
   constexpr int64_t kRow = H * S;             // row stride of ds and at
   alignas(64) float vt[C * kPad];             // (C, kPad) V transposed, all heads
@@ -392,6 +422,9 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
   // dS = A .* (dO V^T - rowsum(A .* dO V^T)) * scale; zero outside the causal band
   const V sc = vset1(scale);
   for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    prefetch_tile_rows<NC>(nx.dout, i0, L);
+    prefetch_tile_rows<NC>(nx.v, i0, L);
+    prefetch_part(nx.att, int64_t(H) * L * L, i0, L);
     const int32_t nmax = causal ? std::min(i0 + kR, L) : L;
     with_nt<NL>((nmax + kW - 1) / kW, [&]<int NT>() {
       for (int h = 0; h < H; ++h) {
@@ -424,6 +457,9 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
   // dV_j += Σ_i a_ij dO_i; dK_j += Σ_i ds_ij q_i (i >= j when causal; a and ds are 0 above the
   // diagonal, so a tile's rows share its first row's range)
   for (int32_t j0 = 0; j0 < L; j0 += kR) {
+    prefetch_tile_rows<NC>(nx.q, j0, L);
+    prefetch_tile_rows<NC>(nx.dv, j0, L);
+    prefetch_tile_rows<NC>(nx.dk, j0, L);
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
       weighted_tile<NC, DV, 1, S>(acc, i0, L, at + j0, kRow, dout);
@@ -437,15 +473,11 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
   // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
   if (dq)
     for (int32_t i0 = 0; i0 < L; i0 += kR) {
+      prefetch_tile_rows<NC>(nx.k, i0, L);
+      prefetch_tile_rows<NC>(nx.dq, i0, L);
       weighted_tile<NC, DV, kRow, S>(acc, 0, causal ? std::min(i0 + kR, L) : L, ds + i0 * kRow, 1, k);
       tile_to_rows<NC>(dq, acc, i0, L, true);
     }
-}
-
-// prefetch [p, p + bytes) into L2, one hint per cache line
-inline void prefetch_l2(const void* p, int64_t bytes) {
-  const char* c = static_cast<const char*>(p);
-  for (int64_t o = 0; o < bytes; o += 64) _mm_prefetch(c + o, _MM_HINT_T1);
 }
 
 // fn.template operator()<NL, NC, DV>() for the sequence length, width C = NC·16 and head width
@@ -516,7 +548,9 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
     return dispatch_wide(L, C, D, [&]<int NL, int NC, int DV>() {
       for (int32_t b = b0; b < b1; ++b) {
         const int64_t o = int64_t(b) * L * C, ao = int64_t(b) * H * L * L;
-        forward_sample<NL, NC, DV>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale);
+        const int64_t on = b + 1 < b1 ? o + int64_t(L) * C : o;
+        const Next nx{q + on, k + on, v + on, nullptr, nullptr, nullptr, nullptr, nullptr};  // q, k, v read
+        forward_sample<NL, NC, DV>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
       }
     });
   dispatch(L, D, [&]<int NL, int ND>() {
@@ -536,17 +570,13 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
     return dispatch_wide(L, C, D, [&]<int NL, int NC, int DV>() {
       for (int32_t b = b0; b < b1; ++b) {
         const int64_t o = int64_t(b) * L * C, ao = int64_t(b) * H * L * L;
-        // the next sample's blocks (all eight arrays, ~80 KB) into L2 while this one computes:
-        // at B3200 the backward waited on DRAM (the same hint in the forward did not help)
-        if (b + 1 < b1) {
-          const int64_t ob = int64_t(L) * C * 4, ab = int64_t(H) * L * L * 4;
-          for (const float* x : {dout, q, k, v, static_cast<const float*>(dq), static_cast<const float*>(dk),
-                                 static_cast<const float*>(dv)})
-            if (x) prefetch_l2(x + o + L * C, ob);
-          prefetch_l2(att + ao + H * L * L, ab);
-        }
+        const int64_t on = b + 1 < b1 ? o + int64_t(L) * C : o, an = b + 1 < b1 ? ao + int64_t(H) * L * L : ao;
+        // (a gradient not asked for prefetches q's rows again: a null check inside the prefetch
+        // helper made GCC 12 delete its prefetches)
+        const Next nx{q + on, k + on, v + on, dout + on, att + an, (dq ? dq : q) + on, (dk ? dk : q) + on,
+                      (dv ? dv : q) + on};
         backward_sample<NL, NC, DV>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o,
-                                    att + ao, q + o, k + o, v + o, L, causal, scale);
+                                    att + ao, q + o, k + o, v + o, L, causal, scale, nx);
       }
     });
   dispatch(L, D, [&]<int NL, int ND>() {
