@@ -194,7 +194,9 @@ double attention_flop(int B, int L, int H, int D, bool causal) {
 }
 double attention_byte(int B, int L, int H, int D) {
   const double act = double(B) * L * H * D;
-  return 4.0 * (act * 10 + 2.0 * B * H * double(L) * L);  // q,k,v,out,dout read; dq,dk,dv rw; att w+r
+  // q, k, v, dout read and out written (5); dq, dk, dv read and written, the backward accumulates
+  // (6); att written and read
+  return 4.0 * (act * 11 + 2.0 * B * H * double(L) * L);
 }
 
 void bm_attention(benchmark::State& st, int B, int L, int H, bool causal) {
