@@ -3,6 +3,7 @@
 #include <immintrin.h>
 #include <math.h>
 
+#include <cfloat>
 #include <cstdint>
 #include <cstring>
 #include <type_traits>

@@ -311,57 +311,94 @@ void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask
   });
 }
 
-// Two passes over each row of a group: the maxima, then Σe and Σe·d (d = z - max, e = exp(d))
-// as e is made, nothing kept across the passes but accumulators (no probabilities stored:
-// the backward rebuilds p = exp(z - lse)). H = log Σe - Σe·d / Σe.
-template <int NV>
-void categorical_forward_groups(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
-                                const int32_t* actions, const Row& r, int32_t r0, int32_t r1) {
-  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
-    constexpr bool S = decltype(spill)::value;
-    prefetch_rows(z, i, r1, r.K, kGroupRows);
-    prefetch_rows(mask, i, r1, r.K, kGroupRows);
-    V mx[kGroupRows];
-    for (int s = 0; s < kGroupRows; ++s) {
-      const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
-      mx[s] = vset1(-INFINITY);
-      for (int v = 0; v < NV; ++v)
-        mx[s] = vmax(mx[s], vselect(avail_lanes_nv<NV, S>(mrow, r, v), row_load<NV, S>(z + gr.o[s], r, v),
-                                    vset1(-INFINITY)));
+// ---- categorical forward with rows in lanes ----
+// A block of kW rows is read kW columns at a time and each kW x kW piece transposed, so lane l of
+// column vector k is z(i + l, k): the row maxima, Σe and Σe·d (d = z - max, e = exp(d)) are then
+// lane-wise, with no horizontal reductions and no lanes past K (a 4-row group of 36 logits spent
+// 12 vectors on 144 entries and five reductions). Masked entries enter as -FLT_MAX (e = 0 by a
+// compare; finite, so e·d stays 0). H = log Σe - Σe·d / Σe. Each row's arithmetic is its lane's
+// alone, in column order, so the row split does not change it.
+constexpr int32_t kColsMaxK = 128;  // widest row taken this way (its columns live on the stack)
+
+// columns [c0, c0 + kW) of block rows [i, i + n) into zt[c0 ..), transposed in place (columns
+// past K are left as junk there): masked entries and rows past n are -FLT_MAX; a piece row is
+// read whole where the call's rows continue past it (end = r1·K), else its w columns
+inline void load_columns(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int n, int32_t c0, int w,
+                         int64_t end) {
+  V* r = zt + c0;
+  for (int l = 0; l < kW; ++l) {
+    if (l >= n) {
+      r[l] = vset1(-FLT_MAX);
+      continue;
     }
-    const V m = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
-    const Mask live = mand(vgt(m, vset1(-INFINITY)), mask_n(kGroupRows));  // rows with an available entry
-    V vs[kGroupRows], ve[kGroupRows];
-    for (int s = 0; s < kGroupRows; ++s) {
-      const uint8_t* mrow = mask ? mask + gr.o[s] : nullptr;
-      const V vm = vbroadcast_lane(m, s);
-      vs[s] = vzero();
-      ve[s] = vzero();
-      for (int v = 0; v < NV; ++v) {
-        const Mask a = avail_lanes_nv<NV, S>(mrow, r, v);
-        const V d = vkeep(vsub(row_load<NV, S>(z + gr.o[s], r, v), vm), a);
-        const V e = vkeep(vexp_dist(d), a);
-        vs[s] = vadd(vs[s], e);
-        ve[s] = vfma(e, d, ve[s]);
-      }
+    const int64_t o = int64_t(i + l) * K + c0;
+    const V x = o + kW <= end ? vload(z + o) : vload_n(z + o, w);
+    r[l] = vselect(mask ? mask_bytes(mask + o, w) : mask_n(w), x, vset1(-FLT_MAX));
+  }
+  vtranspose(r);
+}
+
+// rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
+template <bool Tail>
+void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
+                               const int32_t* actions, int32_t K, int32_t i, int n, int64_t end) {
+  V zt[kColsMaxK + kW];  // (K) column k over the block's rows (+ a piece's spare columns)
+  for (int32_t c0 = 0; c0 < K; c0 += kW) load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
+  // the maxima, then Σe and Σe·d over four partial sums each (columns k mod 4: four FMA chains,
+  // not one of K), added in a fixed order
+  const V lowest = vset1(-FLT_MAX);
+  V m0 = lowest, m1 = lowest;
+  int32_t k = 0;
+  for (; k + 2 <= K; k += 2) m0 = vmax(m0, zt[k]), m1 = vmax(m1, zt[k + 1]);
+  if (k < K) m0 = vmax(m0, zt[k]);
+  const V m = vmax(m0, m1);
+  const Mask live = vgt(m, lowest);  // rows with an available entry
+  const V ms = vkeep(m, live);
+  V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero(), e0 = vzero(), e1 = vzero(), e2 = vzero(), e3 = vzero();
+  auto add_column = [&](int32_t c, V& sum, V& ed) {
+    const V d = vsub(zt[c], ms);
+    const V e = vkeep(vexp_dist(d), vgt(zt[c], lowest));
+    sum = vadd(sum, e);
+    ed = vfma(e, d, ed);
+  };
+  for (k = 0; k + 4 <= K; k += 4) {
+    add_column(k, s0, e0);
+    add_column(k + 1, s1, e1);
+    add_column(k + 2, s2, e2);
+    add_column(k + 3, s3, e3);
+  }
+  if (k < K) add_column(k, s0, e0);
+  if (k + 1 < K) add_column(k + 1, s1, e1);
+  if (k + 2 < K) add_column(k + 2, s2, e2);
+  const V sum = vadd(vadd(s0, s1), vadd(s2, s3)), ed = vadd(vadd(e0, e1), vadd(e2, e3));
+  // lse and entropy per lane (a row with nothing available: -inf, 0)
+  const V safe = vselect(live, sum, vset1(1.f));
+  const V ls = vlog(safe);
+  const V l = vselect(live, vadd(ms, ls), vset1(-INFINITY));
+  const V h = vkeep(vfnma(ed, vdiv(vset1(1.f), safe), ls), live);
+  alignas(64) float lf[kW];
+  vstore(lf, l);
+  if constexpr (Tail) {
+    vstore_n(lse + i, l, n);
+    if (entropy) vstore_n(entropy + i, h, n);
+  } else {
+    vstore(lse + i, l);
+    if (entropy) vstore(entropy + i, h);
+  }
+  if (logp_a)
+    for (int r = 0; r < n; ++r) {
+      const int64_t o = int64_t(i + r) * K;
+      const int32_t act = actions[i + r];
+      logp_a[i + r] = (!mask || mask[o + act]) && lf[r] != -INFINITY ? z[o + act] - lf[r] : kMaskedLogit;
     }
-    // lanes 0..3: the four rows' log Σe, lse and entropy (a row with nothing available: -inf, 0)
-    const V sum = vselect(live, vhsum4_v(vs[0], vs[1], vs[2], vs[3]), vset1(1.f));
-    const V ls = vlog(sum);
-    const V h = vfnma(vhsum4_v(ve[0], ve[1], ve[2], ve[3]), vdiv(vset1(1.f), sum), ls);
-    alignas(64) float l[kW], hh[kW];
-    vstore(l, vselect(live, vadd(m, ls), vset1(-INFINITY)));
-    vstore(hh, vkeep(h, live));
-    for (int s = 0; s < gr.n; ++s) {
-      lse[i + s] = l[s];
-      if (entropy) entropy[i + s] = hh[s];
-      if (logp_a) {
-        const int32_t act = actions[i + s];
-        const bool ok = (!mask || mask[gr.o[s] + act]) && l[s] != -INFINITY;
-        logp_a[i + s] = ok ? z[gr.o[s] + act] - l[s] : kMaskedLogit;
-      }
-    }
-  });
+}
+
+void categorical_forward_columns(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
+                                 const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+  const int64_t end = int64_t(r1) * K;
+  int32_t i = r0;
+  for (; i + kW <= r1; i += kW) categorical_forward_block<false>(logp_a, entropy, lse, z, mask, actions, K, i, kW, end);
+  if (i < r1) categorical_forward_block<true>(logp_a, entropy, lse, z, mask, actions, K, i, int(r1 - i), end);
 }
 
 template <int NV>
@@ -463,10 +500,9 @@ void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp,
 }
 void categorical_forward_impl(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                               const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
-  const Row r = row_of(K);
-  if (!with_group_width(r.nv, [&](auto nv) {
-        categorical_forward_groups<decltype(nv)::value>(logp_a, entropy, lse, z, mask, actions, r, r0, r1);
-      }))
+  if (K <= kColsMaxK)
+    categorical_forward_columns(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
+  else
     categorical_forward_by_row(logp_a, entropy, lse, z, mask, actions, K, r0, r1);
 }
 

@@ -147,3 +147,5 @@ inline void vtranspose8(V* r) {
     r[c + 4] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x31);
   }
 }
+// the vocabulary's name for it (kW x kW)
+inline void vtranspose(V* r) { vtranspose8(r); }

@@ -125,6 +125,32 @@ inline V vlog(V x) {
   m = _mm512_sub_ps(m, _mm512_set1_ps(1.f));
 #include "kernels/vlog_poly.inc"
 }
+// ---- kW x kW transpose ----
+// r[l] lane k -> r[k] lane l (16 x 16 floats): 32-bit interleave, 64-bit shuffle, then two
+// 128-bit block shuffles
+inline void vtranspose(V* r) {
+  V t[kW], u[kW];
+  for (int k = 0; k < kW; k += 2) {
+    t[k] = _mm512_unpacklo_ps(r[k], r[k + 1]);
+    t[k + 1] = _mm512_unpackhi_ps(r[k], r[k + 1]);
+  }
+  // u[4g + c], block b = column 4b + c of rows 4g .. 4g + 3
+  for (int g = 0; g < 4; ++g) {
+    const V* tg = t + 4 * g;
+    u[4 * g + 0] = _mm512_shuffle_ps(tg[0], tg[2], 0x44);
+    u[4 * g + 1] = _mm512_shuffle_ps(tg[0], tg[2], 0xEE);
+    u[4 * g + 2] = _mm512_shuffle_ps(tg[1], tg[3], 0x44);
+    u[4 * g + 3] = _mm512_shuffle_ps(tg[1], tg[3], 0xEE);
+  }
+  for (int c = 0; c < 4; ++c) {
+    const V x = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x88), y = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xDD);
+    const V x2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x88), y2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xDD);
+    r[c] = _mm512_shuffle_f32x4(x, x2, 0x88);
+    r[8 + c] = _mm512_shuffle_f32x4(x, x2, 0xDD);
+    r[4 + c] = _mm512_shuffle_f32x4(y, y2, 0x88);
+    r[12 + c] = _mm512_shuffle_f32x4(y, y2, 0xDD);
+  }
+}
 // ---- int lanes, gathers, per-head folds (GAT's (edges x heads) blocks) ----
 using VI = __m512i;
 inline VI vi_iota() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15); }

@@ -107,7 +107,7 @@ TEST(Categorical, UniformEntropyIsLogK) {
 // a row with nothing available: lse -inf, entropy 0, logp_a kMaskedLogit, no gradient (Add leaves
 // dz, Set writes 0), its neighbours as the reference's
 TEST(Categorical, RowWithNothingAvailable) {
-  for (int k : {9, 36, 100})
+  for (int k : {9, 36, 100, 130})  // 130: past the column form (kColsMaxK), row by row
     for (SimdLevel level : simd_levels()) {
       const int rows = 7;
       const auto z = random_vec<float>(size_t(rows) * k, 71, -4, 4);
@@ -147,7 +147,7 @@ TEST(Categorical, RowWithNothingAvailable) {
 // Dx::Set gives the bits of Dx::Add onto a zeroed dz, at every level, row ranges off the group grid
 TEST(Categorical, SetIsAddOntoZero) {
   const int rows = 23;
-  for (int k : {9, 36, 7, 100})
+  for (int k : {9, 36, 7, 100, 130})
     for (SimdLevel level : simd_levels())
       for (auto [r0, r1] : {std::pair{0, 23}, {3, 18}, {5, 6}}) {
         const auto z = random_vec<float>(size_t(rows) * k, 74, -4, 4);
@@ -212,7 +212,7 @@ DistOut run_dists(const std::vector<float>& z, const std::vector<uint8_t>* mask,
 TEST(Distributions, SimdMatchesReferenceWithRemainders) {
   const int rows = 29;
   for (SimdLevel level : simd_levels())
-    for (int k : {36, 1, 7, 9, 16, 17, 40, 41, 65, 70, 80, 81, 100})
+    for (int k : {36, 1, 7, 9, 16, 17, 40, 41, 65, 70, 80, 81, 100, 130})
       for (bool masked : {true, false}) {
         const auto z = random_vec<float>(size_t(rows) * k, 61, -4, 4);
         const auto g = random_vec<float>(size_t(rows) * (k + 2), 62);

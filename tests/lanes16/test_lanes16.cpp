@@ -8,6 +8,7 @@
 #include <immintrin.h>
 #include <math.h>
 
+#include <cfloat>
 #include <cmath>
 #include <cstdint>
 #include <string>

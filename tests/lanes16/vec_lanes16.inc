@@ -115,6 +115,12 @@ inline Mask mask_bytes(const uint8_t* p, int n) {
   for (int k = 0; k < n; ++k) m |= Mask(p[k] != 0) << k;
   return m;
 }
+// r[l] lane k -> r[k] lane l (kW x kW)
+inline void vtranspose(V* r) {
+  V t[kW];
+  for (int k = 0; k < kW; ++k) t[k] = vmap([&](int l) { return r[l].l[k]; });
+  for (int k = 0; k < kW; ++k) r[k] = t[k];
+}
 // log(x) for x > 0: x = m·2^e with m in [0.5, 1), then the shared Cephes body (vlog_poly.inc)
 inline V vlog(V x) {
   V m, e;
