@@ -181,7 +181,6 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     for (int v = 0; v < A_; ++v) {
       ally_reach2_[static_cast<size_t>(v) * Npad + k] = slot_reach2_[static_cast<size_t>(A_ + k) * U_ + v];
       ally_hit_by_[static_cast<size_t>(v) * Npad + k] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
-      if (ally_hit_by_[static_cast<size_t>(v) * Npad + k] == 0) all_hit_ = false;
     }
   }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
@@ -591,7 +590,7 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   if (_mm256_testz_si256(any, any)) return;
   if (enemy_scan16_) {
     enemy_scan_avx512(A_, N_, Npad, ux, uy, alive, slot_healer_.data(), &s.heal[r * U_], enemy_sight2_.data(), scan, att,
-                      ally_reach2_.data(), all_hit_ ? nullptr : ally_hit_by_.data(), &unit_target_[o + A_]);
+                      ally_reach2_.data(), ally_hit_by_.data(), &unit_target_[o + A_]);
     return;
   }
   for (int k0 = 0; k0 < N_; k0 += 8) {

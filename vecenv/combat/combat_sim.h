@@ -138,7 +138,6 @@ class CombatSim {
   bool enemy_scan16_ = false;    // AVX-512: enemy_targets' scans 16 enemies per vector (enemy_scan_avx512)
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
-  bool all_hit_ = true;          // every enemy weapon hits every ally's layer: enemy_scan_avx512 skips the ally_hit_by_ test
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches

@@ -140,11 +140,8 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
       const __m512 dx = _mm512_sub_ps(_mm512_set1_ps(ux[v]), ex), dy = _mm512_sub_ps(_mm512_set1_ps(uy[v]), ey);
       const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
       const __mmask16 seen = _mm512_cmp_ps_mask(d2, vs2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(vatt, _mm512_set1_epi32(v));
-      __mmask16 cand = seen;
-      if (hit_by) {
-        const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
-        cand &= _mm512_test_epi32_mask(hb, hb);
-      }
+      const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
+      const __mmask16 cand = seen & _mm512_test_epi32_mask(hb, hb);
       const __mmask16 inr = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0), _CMP_LE_OQ);
       // rank = 2 * threat + in range for candidates, -1 otherwise
       const __m512i base = threat ? two : _mm512_setzero_si512();
