@@ -516,9 +516,10 @@ inline void categorical_backward_row(float* dz, const float* z, const uint8_t* m
   const V vl = vset1(l), vga = vset1(ga), vgh = vset1(gh), vH = vset1(H);
   for (int v = 0; v < nv; ++v) {
     const Mask a = avail_lanes_nv<NV, S>(mrow, r, v);
+    // u = onehot·ga - p·(ga + gh·(log p + H)) as one explicit FNMA: a mul and a sub left to the
+    // compiler may be contracted in one of the Add / Set instantiations and not the other
     const V lp = vsub(row_load<NV, S>(z, r, v), vl);
-    const V g = vmul(vexp_dist(lp), vfma(vgh, vadd(lp, vH), vga));  // p·(ga + gh·(log p + H))
-    const V u = vsub(vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)), g);
+    const V u = vfnma(vexp_dist(lp), vfma(vgh, vadd(lp, vH), vga), vkeep(vga, lane_eq(act < 0 ? -1 : act - v * kW)));
     if constexpr (Set) {
       row_store<NV, S>(dz, vkeep(u, a), r, v);
     } else {
