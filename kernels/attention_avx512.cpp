@@ -202,32 +202,6 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
 // two to below one, and 8-16 independent accumulators hide the FMA latency. Causal tiles stop at
 // the tile's last row (the probabilities and dS are 0 above the diagonal).
 
-// r[l] lane k -> r[k] lane l (16 x 16 floats): 32-bit interleave, 64-bit shuffle, then two
-// 128-bit block shuffles
-inline void transpose16(V* r) {
-  V t[kW], u[kW];
-  for (int k = 0; k < kW; k += 2) {
-    t[k] = _mm512_unpacklo_ps(r[k], r[k + 1]);
-    t[k + 1] = _mm512_unpackhi_ps(r[k], r[k + 1]);
-  }
-  // u[4g + c], block b = column 4b + c of rows 4g .. 4g + 3
-  for (int g = 0; g < 4; ++g) {
-    const V* tg = t + 4 * g;
-    u[4 * g + 0] = _mm512_shuffle_ps(tg[0], tg[2], 0x44);
-    u[4 * g + 1] = _mm512_shuffle_ps(tg[0], tg[2], 0xEE);
-    u[4 * g + 2] = _mm512_shuffle_ps(tg[1], tg[3], 0x44);
-    u[4 * g + 3] = _mm512_shuffle_ps(tg[1], tg[3], 0xEE);
-  }
-  for (int c = 0; c < 4; ++c) {
-    const V x = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x88), y = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xDD);
-    const V x2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x88), y2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xDD);
-    r[c] = _mm512_shuffle_f32x4(x, x2, 0x88);
-    r[8 + c] = _mm512_shuffle_f32x4(x, x2, 0xDD);
-    r[4 + c] = _mm512_shuffle_f32x4(y, y2, 0x88);
-    r[12 + c] = _mm512_shuffle_f32x4(y, y2, 0xDD);
-  }
-}
-
 // xt (C, kPad) = x (L, C) transposed by 16 x 16 blocks, columns [L, NL·16) zero; C = NC·16
 template <int NL, int NC>
 void transpose_sample(float* xt, const float* x, int32_t L) {
@@ -239,7 +213,7 @@ void transpose_sample(float* xt, const float* x, int32_t L) {
         const int32_t j = rb * kW + l;
         r[l] = j < L ? vload(x + int64_t(j) * C + cb * kW) : vzero();
       }
-      transpose16(r);
+      vtranspose(r);  // (the vocabulary's 16 x 16 transpose)
       for (int d = 0; d < kW; ++d) vstore(xt + (cb * kW + d) * kPad + rb * kW, r[d]);
     }
 }

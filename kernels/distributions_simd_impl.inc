@@ -8,7 +8,8 @@
 // reductions are independent chains the core overlaps (one row alone is a chain of dependent
 // horizontal reductions, ~150 cycles for 36 logits), and exp(z - max) is kept in registers for
 // the probabilities (p = e / Σe: one exp per entry, not two). Wider rows go one at a time
-// (the *_by_row kernels). Each row's arithmetic is the same in every group slot (vhsum4 and
+// (the *_by_row kernels). The categorical forward takes rows in lanes instead (its section
+// below); its backward goes row by row. Each row's arithmetic is the same in every group slot (vhsum4 and
 // vhmax4 reduce each of their four vectors by the same tree), so results do not depend on how
 // [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
 // Rows follow each other in memory, so a row's last vector is loaded and stored whole wherever
@@ -376,8 +377,6 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
   const V ls = vlog(safe);
   const V l = vselect(live, vadd(ms, ls), vset1(-INFINITY));
   const V h = vkeep(vfnma(ed, vdiv(vset1(1.f), safe), ls), live);
-  alignas(64) float lf[kW];
-  vstore(lf, l);
   if constexpr (Tail) {
     vstore_n(lse + i, l, n);
     if (entropy) vstore_n(entropy + i, h, n);
@@ -389,7 +388,8 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
     for (int r = 0; r < n; ++r) {
       const int64_t o = int64_t(i + r) * K;
       const int32_t act = actions[i + r];
-      logp_a[i + r] = (!mask || mask[o + act]) && lf[r] != -INFINITY ? z[o + act] - lf[r] : kMaskedLogit;
+      const float lr = lse[i + r];
+      logp_a[i + r] = (!mask || mask[o + act]) && lr != -INFINITY ? z[o + act] - lr : kMaskedLogit;
     }
 }
 
