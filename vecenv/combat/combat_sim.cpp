@@ -113,7 +113,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   MATGAT_CHECK(static_cast<int64_t>(E_) * A_ * K_ < (int64_t{1} << 31), "smac:", map_.def->name, ": ", E_, " envs x ", A_, " agents x ",
                K_, " actions exceed 2^31 (32-bit action mask offsets)");
   const int Upad = (U_ + 15) / 16 * 16;  // per-slot arrays padded (zeros) for 8- and 16-wide reads
-  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_}) b->resize(Upad);
+  for (Buffer<float>* b : {&slot_radius_, &slot_sep_, &slot_range_, &slot_speed_}) b->resize(std::max(Upad, 48));  // 48: decide_block_avx512's radius window
   // repeated for the kBlock envs of a block (entry k = slot k % U), for the per-unit systems that
   // run over a whole block's units at once
   const size_t BU = static_cast<size_t>(kBlock) * U_ + 16;
@@ -185,8 +185,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   }
   for (Buffer<float>* b : {&unit_x_, &unit_y_, &unit_hp_, &unit_shield_, &unit_energy_, &unit_cooldown_, &unit_goal_x_,
                            &unit_goal_y_})
-    b->resize(EU + 16);  // + 16: 8- and 16-wide reads over the last env's units stay in bounds
-  unit_alive_.resize(EU + 16);
+    b->resize(EU + 48);  // + 48: 8- and 16-wide reads over the last env's units, decide_block_avx512's 48-slot windows
+  unit_alive_.resize(EU + 48);
   unit_order_.resize(EU + 16);  // + 16: decide_block's 8-wide reads
   unit_target_.resize(EU + 16);
   unit_hit_by_.resize(EU + 16);
@@ -219,6 +219,17 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       for (int v = 0; v < A_; ++v)
         if (!(slot_layer_[v] == kLayerAir ? st.hits_air : st.hits_ground)) decide_wide_ = false;
   }
+  // decide_block_avx512 where AVX-512 is active; its permute windows of 32 or 48 slots where
+  // every 16-slot vector's envs lie within them from the row of its first slot's env
+  int reach = 0;  // the largest window index a vector needs
+  for (int k0 = 0; k0 < kBlock * U_; k0 += 16) {
+    const int last = std::min(k0 + 15, kBlock * U_ - 1);
+    reach = std::max(reach, last - last % U_ + U_ - 1 - (k0 - k0 % U_));
+  }
+  decide_window_ = reach < 32 ? 2 : reach < 48 ? 3 : 0;
+  // by gathers (27m_vs_30m) only where enemy_targets scans the allies: no map has the gathered
+  // in-loop scan, so it is not offered untested
+  decide16_ = decide_wide_ && active_simd() == SimdLevel::Avx512 && (decide_window_ > 0 || enemy_batch_);
   // separation_envs' same-layer pairs, listed row-major
   MATGAT_CHECK(U_ <= kSepEnvsUnits, "smac:", map_.def->name, ": ", U_, " units, at most ", kSepEnvsUnits);
   for (int i = 0; i < U_; ++i)
@@ -686,6 +697,20 @@ void CombatSim::decide_block(Scratch& s, int b0, int b1) {
     for (int e = b0; e < b1; ++e) enemy_targets(s, e, e - b0);
   const size_t o = static_cast<size_t>(b0) * U_;
   const int n = (b1 - b0) * U_;
+  if (decide16_) {  // AVX-512: 16 slots per vector, the same operations (decide_block_avx512)
+    DecideBlockArgs a{};
+    a.n = n, a.U = U_, a.A = A_, a.window = decide_window_, a.scan_allies = !enemy_batch_;
+    a.x = &unit_x_[o], a.y = &unit_y_[o], a.goal_x = &unit_goal_x_[o], a.goal_y = &unit_goal_y_[o], a.cooldown = &unit_cooldown_[o];
+    a.alive = &unit_alive_[o], a.order = &unit_order_[o], a.target = &unit_target_[o], a.calm = &unit_calm_[o], a.hit_by = &unit_hit_by_[o];
+    a.slot_unit = slot_unit_.data(), a.range_rep = slot_range_rep_.data(), a.radius_rep = slot_radius_rep_.data();
+    a.speed_rep = slot_speed_rep_.data(), a.sight2_rep = slot_sight2_rep_.data(), a.radius = slot_radius_.data();
+    a.reach2 = slot_reach2_.data(), a.reach2_ally = slot_reach2_ally_.data(), a.reach2_ally_stride = kBlock * U_;
+    a.range_slack = kRangeSlack, a.arrive = kAttackMoveArrive, a.respond_loops = kRespondLoops;
+    a.order_move = kOrderMove, a.order_attack = kOrderAttack, a.order_attack_move = kOrderAttackMove;
+    a.mv_x = s.mv_x.data(), a.mv_y = s.mv_y.data(), a.fire = s.fire.data(), a.heal = s.heal.data();
+    decide_block_avx512(a);
+    return;
+  }
   const float* X = &unit_x_[o];  // gathers at (slot of unit 0 of the lane's env) + unit
   const float* Y = &unit_y_[o];
   const int* alive4 = reinterpret_cast<const int*>(&unit_alive_[o]);  // byte gathers (4 bytes read, padded)

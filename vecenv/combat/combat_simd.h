@@ -45,6 +45,35 @@ void agent_geometry_avx512(int A, int U, const float* x, const float* y, float s
 void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* dist_n,
                         const float* dx_n, const float* dy_n, const float* hp, float* p);
 
+// CombatSim::decide_block's arguments: a block's n = envs * U (env, unit) slots, slot k = unit k % U
+// of the block's env k / U; unit arrays from the block's first slot (readable up to n + 48).
+struct DecideBlockArgs {
+  int n, U, A;
+  int window;       // 2 / 3: every 16-slot vector's envs lie in the 32 / 48 slots from its first env's row (permutes, not gathers); 0 gathers
+  bool scan_allies; // enemies on attack-move scan the allies here (< 8 allies, window > 0; else enemy_targets did)
+  const float *x, *y, *goal_x, *goal_y, *cooldown;  // (n)
+  const uint8_t* alive;                             // (n)
+  uint8_t* order;                                   // (n) Order; ended orders become idle (0)
+  int16_t* target;                                  // (n) new targets of the scan
+  const int32_t* calm;                              // (n)
+  const int16_t* hit_by;                            // (n)
+  const int32_t* slot_unit;                         // (n + 16) k % U
+  const float *range_rep, *radius_rep, *speed_rep, *sight2_rep;  // (n + 16) per block slot
+  const float* radius;                              // (max(U, 48)) per unit, zero padded
+  const float* reach2;                              // (U, U) CombatSim::slot_reach2_
+  const float* reach2_ally;                         // (A, reach2_ally_stride) slot_reach2_ of slot k's unit on ally v
+  int reach2_ally_stride;
+  float range_slack, arrive;                         // kRangeSlack, kAttackMoveArrive
+  int respond_loops;                                 // kRespondLoops
+  int order_move, order_attack, order_attack_move;   // Order values
+  float *mv_x, *mv_y;                               // (n + 16) out
+  int16_t *fire, *heal;                             // (n + 16) out
+};
+
+// CombatSim::decide_block with 16 slots per vector: the same IEEE operations and selects, so the
+// intents, orders and targets are bit-identical to the AVX2 loop's.
+void decide_block_avx512(const DecideBlockArgs& a);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

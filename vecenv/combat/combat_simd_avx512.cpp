@@ -202,6 +202,167 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
   }
 }
 
+namespace {
+
+// W: 0 other units by gathers, 2 / 3 by permutes of a 32 / 48-slot window from the row of the
+// vector's first env (indices past 31 from the third register)
+template <int W>
+void decide_block16(const DecideBlockArgs& a) {
+  const int n = a.n, U = a.U;
+  const __m512i minus1 = _mm512_set1_epi32(-1), two = _mm512_set1_epi32(2), one = _mm512_set1_epi32(1);
+  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15), zi = _mm512_setzero_si512();
+  const __m512 zero = _mm512_setzero_ps(), tiny = _mm512_set1_ps(1e-6f), arrive_d = _mm512_set1_ps(a.arrive);
+  const __m512 slack = _mm512_set1_ps(a.range_slack);
+  const int* alive4 = reinterpret_cast<const int*>(a.alive);  // byte gathers (4 bytes read, padded)
+  const __m512 rad0 = _mm512_loadu_ps(a.radius), rad1 = _mm512_loadu_ps(a.radius + 16), rad2 = _mm512_loadu_ps(a.radius + 32);
+  auto d2_of = [](__m512 dx, __m512 dy) { return _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx)); };
+  auto pick = [](__m512 w0, __m512 w1, __m512 w2, __m512i idx) {  // lane l = window entry idx_l
+    const __m512 r = _mm512_permutex2var_ps(w0, idx, w1);
+    return W == 3 ? _mm512_mask_permutexvar_ps(r, _mm512_cmpgt_epi32_mask(idx, _mm512_set1_epi32(31)), idx, w2) : r;
+  };
+  auto pick_i = [](__m512i w0, __m512i w1, __m512i w2, __m512i idx) {
+    const __m512i r = _mm512_permutex2var_epi32(w0, idx, w1);
+    return W == 3 ? _mm512_mask_permutexvar_epi32(r, _mm512_cmpgt_epi32_mask(idx, _mm512_set1_epi32(31)), idx, w2) : r;
+  };
+  auto radius_of = [&](__m512i t, __mmask16 m) {
+    return W ? pick(rad0, rad1, rad2, t) : _mm512_mask_i32gather_ps(zero, m, t, a.radius, 4);
+  };
+  alignas(64) int32_t lanes[16];
+  for (int k0 = 0; k0 < n; k0 += 16) {
+    const int base = k0 - a.slot_unit[k0];  // row of the first lane's env: the window's start
+    const __mmask16 in = static_cast<__mmask16>(n - k0 >= 16 ? 0xFFFFu : (1u << (n - k0)) - 1u);
+    const __mmask16 live = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a.alive + k0)), _mm_set1_epi8(-1));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(a.heal + k0), _mm256_set1_epi16(-1));
+    if (live == 0) {
+      _mm512_storeu_ps(a.mv_x + k0, zero);
+      _mm512_storeu_ps(a.mv_y + k0, zero);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(a.fire + k0), _mm256_set1_epi16(-1));
+      continue;
+    }
+    const __m512i ord = _mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a.order + k0)));
+    __m512i tgt = _mm512_cvtepi16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(a.target + k0)));
+    const __m512i unit = _mm512_loadu_si512(a.slot_unit + k0);
+    const __m512i row = _mm512_sub_epi32(_mm512_add_epi32(_mm512_set1_epi32(k0), lane), unit);  // (16) slot of unit 0
+    const __m512i rel = _mm512_sub_epi32(row, _mm512_set1_epi32(base));                           // (16) its window index
+    const __m512 x = _mm512_loadu_ps(a.x + k0), y = _mm512_loadu_ps(a.y + k0);
+    // the window: 16 W slots of x, y, alive from base (W > 0)
+    __m512 win_x[3] = {zero, zero, zero}, win_y[3] = {zero, zero, zero};
+    __m512i win_a[3] = {zi, zi, zi};
+    for (int q = 0; q < W; ++q) {
+      win_x[q] = _mm512_loadu_ps(a.x + base + 16 * q);
+      win_y[q] = _mm512_loadu_ps(a.y + base + 16 * q);
+      win_a[q] = _mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a.alive + base + 16 * q)));
+    }
+    // unit t of each lane's env (t a vector of units): x, y (under m; other lanes unspecified), alive as a mask under m
+    auto x_of = [&](__m512i t, __mmask16 m) {
+      return W ? pick(win_x[0], win_x[1], win_x[2], _mm512_add_epi32(rel, t)) : _mm512_mask_i32gather_ps(zero, m, _mm512_add_epi32(row, t), a.x, 4);
+    };
+    auto y_of = [&](__m512i t, __mmask16 m) {
+      return W ? pick(win_y[0], win_y[1], win_y[2], _mm512_add_epi32(rel, t)) : _mm512_mask_i32gather_ps(zero, m, _mm512_add_epi32(row, t), a.y, 4);
+    };
+    auto alive_of = [&](__m512i t, __mmask16 m) -> __mmask16 {
+      if (W) return _mm512_mask_test_epi32_mask(m, pick_i(win_a[0], win_a[1], win_a[2], _mm512_add_epi32(rel, t)), _mm512_set1_epi32(0xFF));
+      const __m512i b = _mm512_mask_i32gather_epi32(zi, m, _mm512_add_epi32(row, t), alive4, 1);
+      return _mm512_mask_test_epi32_mask(m, b, _mm512_set1_epi32(0xFF));
+    };
+    const __mmask16 am = live & _mm512_cmpeq_epi32_mask(ord, _mm512_set1_epi32(a.order_attack_move));
+    // acquire_target (enemies on attack-move, few allies): keep the target, else scan the allies
+    if (a.scan_allies && am != 0) {
+      const __m512i calm = _mm512_loadu_si512(a.calm + k0);
+      const __m512i hb = _mm512_cvtepi16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(a.hit_by + k0)));
+      const __m512i attacker = _mm512_mask_blend_epi32(_mm512_cmpgt_epi32_mask(_mm512_set1_epi32(a.respond_loops), calm), minus1, hb);
+      const __m512 sight2 = _mm512_loadu_ps(a.sight2_rep + k0);
+      const __mmask16 has = am & _mm512_cmpgt_epi32_mask(tgt, minus1);
+      const __m512 d2 = d2_of(_mm512_sub_ps(x_of(tgt, has), x), _mm512_sub_ps(y_of(tgt, has), y));
+      const __mmask16 seen = _mm512_cmp_ps_mask(d2, sight2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(tgt, attacker);
+      __m512 reach;
+      if (W) {  // slot_reach2_'s formula: (range_u + slack + r_u + r_t)^2, the same additions in order
+        reach = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(_mm512_loadu_ps(a.range_rep + k0), slack), _mm512_loadu_ps(a.radius_rep + k0)),
+                              radius_of(tgt, has));
+        reach = _mm512_mul_ps(reach, reach);
+      } else {
+        reach = _mm512_mask_i32gather_ps(zero, has, _mm512_add_epi32(_mm512_mullo_epi32(unit, _mm512_set1_epi32(U)), tgt), a.reach2, 4);
+      }
+      const __mmask16 keep = alive_of(tgt, has) & seen & _mm512_cmp_ps_mask(d2, reach, _CMP_LE_OQ);
+      const __mmask16 scan = am & static_cast<__mmask16>(~keep);
+      if (scan != 0) {
+        // allies v ascending, the scalar's strict update; non-candidates rank -1 (all are threats)
+        __m512i best = minus1, best_rank = minus1;
+        __m512 best_d2 = zero;
+        for (int v = 0; v < a.A; ++v) {
+          const __m512i vv = _mm512_set1_epi32(v);
+          const __m512 vd2 = d2_of(_mm512_sub_ps(x_of(vv, scan), x), _mm512_sub_ps(y_of(vv, scan), y));
+          const __mmask16 vseen = _mm512_cmp_ps_mask(vd2, sight2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(attacker, vv);
+          const __mmask16 cand = alive_of(vv, scan) & vseen;
+          const __m512 vreach = _mm512_loadu_ps(a.reach2_ally + static_cast<size_t>(v) * a.reach2_ally_stride + k0);
+          const __mmask16 inr = _mm512_cmp_ps_mask(vd2, vreach, _CMP_LE_OQ);
+          const __m512i rk = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_add_epi32(two, inr, two, one));
+          const __mmask16 better = _mm512_cmpgt_epi32_mask(rk, best_rank) |
+                                   (_mm512_cmpeq_epi32_mask(rk, best_rank) & _mm512_cmp_ps_mask(vd2, best_d2, _CMP_LT_OQ));
+          best = _mm512_mask_mov_epi32(best, better, vv);
+          best_rank = _mm512_mask_mov_epi32(best_rank, better, rk);
+          best_d2 = _mm512_mask_mov_ps(best_d2, better, vd2);
+        }
+        tgt = _mm512_mask_mov_epi32(tgt, scan, best);
+        _mm512_store_si512(lanes, tgt);
+        for (unsigned bits = scan; bits; bits &= bits - 1) {
+          const int l = std::countr_zero(bits);
+          a.target[k0 + l] = static_cast<int16_t>(lanes[l]);
+        }
+      }
+    }
+    // engage: attack-move with a target, or an attack order on a living target
+    const __mmask16 am_t = am & _mm512_cmpgt_epi32_mask(tgt, minus1);
+    const __mmask16 atk = live & _mm512_cmpeq_epi32_mask(ord, _mm512_set1_epi32(a.order_attack));
+    const __mmask16 atk_live = alive_of(tgt, atk);
+    const __mmask16 eng = am_t | atk_live;
+    const __m512 tx = x_of(tgt, eng), ty = y_of(tgt, eng);
+    // one point per lane: the target when engaging, else the goal (one square root for both)
+    const __m512 wx = _mm512_mask_blend_ps(eng, _mm512_loadu_ps(a.goal_x + k0), tx);
+    const __m512 wy = _mm512_mask_blend_ps(eng, _mm512_loadu_ps(a.goal_y + k0), ty);
+    const __m512 wdx = _mm512_sub_ps(wx, x), wdy = _mm512_sub_ps(wy, y);
+    const __m512 wd = _mm512_sqrt_ps(d2_of(wdx, wdy));
+    const __m512 range = _mm512_loadu_ps(a.range_rep + k0);
+    const __m512 edge = _mm512_sub_ps(_mm512_sub_ps(wd, _mm512_loadu_ps(a.radius_rep + k0)), radius_of(tgt, eng));
+    const __mmask16 in_range = _mm512_cmp_ps_mask(edge, _mm512_add_ps(range, slack), _CMP_LE_OQ);
+    const __mmask16 ready = _mm512_cmp_ps_mask(_mm512_loadu_ps(a.cooldown + k0), zero, _CMP_LE_OQ);
+    const __m512i fire = _mm512_mask_blend_epi32(eng & in_range & ready, minus1, tgt);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(a.fire + k0), _mm512_cvtepi32_epi16(fire));
+    // the goal: an attack-move without a target walks on unless within arrive, a move order
+    // arrives when within its speed
+    const __m512 speed = _mm512_loadu_ps(a.speed_rep + k0);
+    const __mmask16 walk_goal = am & static_cast<__mmask16>(~am_t) & _mm512_cmp_ps_mask(wd, arrive_d, _CMP_GT_OQ);
+    const __mmask16 mov = live & _mm512_cmpeq_epi32_mask(ord, _mm512_set1_epi32(a.order_move));
+    const __mmask16 arrive = mov & _mm512_cmp_ps_mask(wd, speed, _CMP_LE_OQ);
+    // walk_toward: into weapon range (edge - range), to the attack-move goal (its distance), a
+    // move order's goal (speed)
+    const __mmask16 walk_eng = eng & static_cast<__mmask16>(~in_range);
+    __m512 max_step = _mm512_mask_blend_ps(walk_goal, speed, wd);
+    max_step = _mm512_mask_blend_ps(walk_eng, max_step, _mm512_sub_ps(edge, range));
+    const __mmask16 walk = walk_eng | walk_goal | (mov & static_cast<__mmask16>(~arrive));
+    __m512 step = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(max_step, speed, _CMP_LT_OQ), speed, max_step);  // std::min(speed, max_step)
+    const __mmask16 go = walk & _mm512_cmp_ps_mask(wd, tiny, _CMP_GT_OQ) & _mm512_cmp_ps_mask(step, zero, _CMP_GT_OQ);
+    step = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(wd, step, _CMP_LT_OQ), step, wd);  // std::min(step, d)
+    __m512 mx = _mm512_maskz_mul_ps(go, _mm512_div_ps(wdx, wd), step);
+    __m512 my = _mm512_maskz_mul_ps(go, _mm512_div_ps(wdy, wd), step);
+    mx = _mm512_mask_blend_ps(arrive, mx, wdx);  // an arriving move takes the rest of the way
+    my = _mm512_mask_blend_ps(arrive, my, wdy);
+    _mm512_storeu_ps(a.mv_x + k0, mx);
+    _mm512_storeu_ps(a.mv_y + k0, my);
+    // orders that end: a move that arrives, an attack whose target is gone (allies are Passive)
+    for (unsigned bits = arrive | (atk & static_cast<__mmask16>(~atk_live)); bits; bits &= bits - 1)
+      a.order[k0 + std::countr_zero(bits)] = 0;
+  }
+}
+
+}  // namespace
+
+void decide_block_avx512(const DecideBlockArgs& a) {
+  if (a.window == 3) decide_block16<3>(a);
+  else if (a.window == 2) decide_block16<2>(a);
+  else decide_block16<0>(a);
+}
+
 void stream_row_avx512(float* dst, float* row, int n, bool clear) {
   const __m512 zero = _mm512_setzero_ps();
   int k = 0;
