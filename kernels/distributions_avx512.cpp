@@ -15,7 +15,9 @@ namespace matgat::detail {
 namespace {
 
 #include "kernels/vec_avx512.inc"
-inline V vexp_dist(V x) { return vexp(x); }  // the exp of the template's kernels
+// the exp of the template's kernels: every x that counts there is <= 0 (z - max, z - lse, logp)
+inline V vexp_dist(V x) { return vexp_lut<false>(x); }
+inline V vexp_dist(V x, Mask keep) { return vexp_lut<false>(x, keep); }  // 0 outside keep
 #include "kernels/distributions_simd_impl.inc"
 
 }  // namespace
@@ -41,6 +43,16 @@ void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* d
                                const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
                                int32_t r1, Dx dx_mode) {
   categorical_backward_impl(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1, dx_mode);
+}
+void exp_lut_avx512(float* y, const float* x, int64_t n) {
+  int64_t i = 0;
+  for (; i + kW <= n; i += kW) vstore(y + i, vexp_lut(vload(x + i)));
+  if (i < n) vstore_n(y + i, vexp_lut(vload_n(x + i, int(n - i))), int(n - i));
+}
+void exp_lut_nonpos_avx512(float* y, const float* x, int64_t n) {
+  int64_t i = 0;
+  for (; i + kW <= n; i += kW) vstore(y + i, vexp_dist(vload(x + i)));
+  if (i < n) vstore_n(y + i, vexp_dist(vload_n(x + i, int(n - i))), int(n - i));
 }
 
 }  // namespace matgat::detail

@@ -16,7 +16,9 @@
 // the next row of [r0, r1) comes after it (Spill below): only the range's last row goes through
 // the tail mask (rows shorter than a vector: every row). Spilled lanes are cut away before any
 // arithmetic reaches the row's lanes, so both ways give the same bits. The including TU defines
-// vexp_dist(V), the exp these kernels use (AVX2: exp_fast_ps, AVX-512 and lanes16: vexp).
+// vexp_dist(V) and vexp_dist(V, Mask keep) (0 outside keep), the exp these kernels use (AVX2:
+// exp_fast_ps, AVX-512: vexp_lut without its upper clamp, lanes16: vexp); x <= 0 on every lane
+// that counts.
 // The references are kernels/ref/distributions_ref.h.
 
 // the lanes of vector v of a row that exist (< K) and are available
@@ -73,7 +75,7 @@ inline float row_lse(float* e, const float* z, const uint8_t* mrow, const Row& r
   V vs = vzero();
   for (int v = 0; v < r.nv; ++v) {
     const Mask a = avail_lanes(mrow, r, v);
-    const V x = vkeep(vexp_dist(vsub(row_load(z, r, v), vm)), a);
+    const V x = vexp_dist(vsub(row_load(z, r, v), vm), a);
     row_store(e, x, r, v);
     vs = vadd(vs, x);
   }
@@ -90,7 +92,7 @@ void softmax_forward_by_row(float* p, const float* z, const uint8_t* mask, int32
     const V vl = vset1(lse);
     for (int v = 0; v < r.nv; ++v) {
       const Mask a = lse == -INFINITY ? mask_n(0) : avail_lanes(mrow, r, v);
-      row_store(p + o, vkeep(vexp_dist(vsub(row_load(z + o, r, v), vl)), a), r, v);
+      row_store(p + o, vexp_dist(vsub(row_load(z + o, r, v), vl), a), r, v);
     }
   }
 }
@@ -156,7 +158,7 @@ void categorical_forward_by_row(float* logp_a, float* entropy, float* lse, const
       for (int v = 0; v < r.nv; ++v) {
         const Mask a = avail_lanes(mrow, r, v);
         const V d = vkeep(vsub(row_load(z + o, r, v), vm), a);
-        const V e = vkeep(vexp_dist(d), a);
+        const V e = vexp_dist(d, a);
         vs = vadd(vs, e);
         ve = vfma(e, d, ve);
       }
@@ -249,7 +251,7 @@ inline void group_exp(GroupExp<NV>& G, const float* z, const uint8_t* mask, cons
     vs[s] = vzero();
     for (int v = 0; v < NV; ++v) {
       G.x[s][v] = vsub(G.x[s][v], vm);
-      G.e[s][v] = vkeep(vexp_dist(G.x[s][v]), G.a[s][v]);
+      G.e[s][v] = vexp_dist(G.x[s][v], G.a[s][v]);
       vs[s] = vadd(vs[s], G.e[s][v]);
     }
   }
@@ -339,12 +341,32 @@ inline void load_columns(V* zt, const float* z, const uint8_t* mask, int32_t K, 
   vtranspose(r);
 }
 
+// load_columns for a block of kW rows whose every piece row can be read whole (the call's rows
+// continue past the block's last piece): no per-row tests, 16 mask bytes per piece row (the
+// columns past K then hold the next row's entries: junk, as above)
+template <bool Masked>
+inline void load_columns_whole(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int32_t c0) {
+  V* r = zt + c0;
+  const int64_t o = int64_t(i) * K + c0;
+  for (int l = 0; l < kW; ++l) {
+    const V x = vload(z + o + int64_t(l) * K);
+    r[l] = Masked ? vselect(mask_bytes(mask + o + int64_t(l) * K, kW), x, vset1(-FLT_MAX)) : x;
+  }
+  vtranspose(r);
+}
+
 // rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
 template <bool Tail>
 void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                                const int32_t* actions, int32_t K, int32_t i, int n, int64_t end) {
   V zt[kColsMaxK + kW];  // (K) column k over the block's rows (+ a piece's spare columns)
-  for (int32_t c0 = 0; c0 < K; c0 += kW) load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
+  const int32_t c_last = (K - 1) / kW * kW;  // the last piece's first column
+  if (!Tail && int64_t(i + kW - 1) * K + c_last + kW <= end) {
+    for (int32_t c0 = 0; c0 < K; c0 += kW)
+      mask ? load_columns_whole<true>(zt, z, mask, K, i, c0) : load_columns_whole<false>(zt, z, mask, K, i, c0);
+  } else {
+    for (int32_t c0 = 0; c0 < K; c0 += kW) load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
+  }
   // the maxima, then Σe and Σe·d over four partial sums each (columns k mod 4: four FMA chains,
   // not one of K), added in a fixed order
   const V lowest = vset1(-FLT_MAX);
@@ -358,7 +380,7 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
   V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero(), e0 = vzero(), e1 = vzero(), e2 = vzero(), e3 = vzero();
   auto add_column = [&](int32_t c, V& sum, V& ed) {
     const V d = vsub(zt[c], ms);
-    const V e = vkeep(vexp_dist(d), vgt(zt[c], lowest));
+    const V e = vexp_dist(d, vgt(zt[c], lowest));
     sum = vadd(sum, e);
     ed = vfma(e, d, ed);
   };

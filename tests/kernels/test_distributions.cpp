@@ -3,11 +3,13 @@
 #include "kernels/distributions.h"
 
 #include <bit>
+#include <cfloat>
 #include <cmath>
 #include <utility>
 
 #include "core/cpu.h"
 #include "core/thread_pool.h"
+#include "kernels/distributions_simd.h"
 #include "kernels/ref/distributions_ref.h"
 #include "dist_test_util.h"
 #include "kernel_test_util.h"
@@ -172,6 +174,37 @@ TEST(Categorical, SetIsAddOntoZero) {
             ASSERT_EQ(set[x], 7.f) << "outside the rows";
           }
       }
+}
+
+// vexp_lut (the AVX-512 softmax family's and categorical's exp) against double exp over its
+// whole clamped range, every lane: relative error within 2.5e-7 (~2 ulp); below the clamp
+// (-87, -inf, -FLT_MAX) it gives exp(-87), above it finite, and 0 exactly 1.
+TEST(Distributions, LutExpIsAccurate) {
+  if (detected_simd() != SimdLevel::Avx512) GTEST_SKIP() << "no AVX-512";
+  const int64_t n = 4000000;
+  std::vector<float> x(n), y(n);
+  for (int64_t k = 0; k < n; ++k) x[k] = -87.f + 175.37f * float(k) / float(n - 1);
+  detail::exp_lut_avx512(y.data(), x.data(), n);
+  double worst = 0, at = 0;
+  for (int64_t k = 0; k < n; ++k) {
+    const double err = std::fabs(double(y[k]) / std::exp(double(x[k])) - 1.0);
+    if (err > worst) worst = err, at = x[k];
+  }
+  EXPECT_LT(worst, 2.5e-7) << "at x = " << at;
+  const std::vector<float> ends = {0.f, 1.f, -1.f, 88.37f, -87.f, -INFINITY, -FLT_MAX, -1000.f, INFINITY, 10.f, -86.99f};
+  std::vector<float> e(ends.size());
+  detail::exp_lut_avx512(e.data(), ends.data(), int64_t(ends.size()));
+  EXPECT_EQ(e[0], 1.f);
+  EXPECT_NEAR(e[1], 2.718281828, 3e-7 * 2.72);
+  EXPECT_NEAR(e[2], 0.367879441, 3e-7 * 0.37);
+  for (int i : {5, 6, 7}) EXPECT_EQ(e[i], e[4]) << ends[i];
+  EXPECT_NEAR(e[4], std::exp(-87.0), 3e-7 * std::exp(-87.0));
+  for (float v : e) EXPECT_TRUE(std::isfinite(v) && v >= FLT_MIN) << v;
+  // the distributions' form (no upper clamp) is the same function wherever x <= 88.37
+  const int64_t h = n / 2;
+  std::vector<float> y2(h);
+  detail::exp_lut_nonpos_avx512(y2.data(), x.data(), h);
+  for (int64_t k = 0; k < h; ++k) ASSERT_EQ(y2[k], y[k]) << "x = " << x[k];
 }
 
 TEST(Gaussian, FiniteDifferenceMeanAndStd) {

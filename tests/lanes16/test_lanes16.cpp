@@ -51,6 +51,7 @@ namespace matgat::lanes16_dist {
 namespace {
 #include "tests/lanes16/vec_lanes16.inc"
 inline V vexp_dist(V x) { return vexp(x); }  // the exp of the template's kernels
+inline V vexp_dist(V x, Mask keep) { return vkeep(vexp_dist(x), keep); }  // 0 outside keep
 #include "kernels/distributions_simd_impl.inc"
 }  // namespace
 // the public signatures (M unused), for the tests' kernel tables
