@@ -99,6 +99,7 @@ struct CombatSim::Scratch {
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
   Buffer<int32_t> enemy_attacker, enemy_scan;  // (N rounded up to 8) enemy_targets: respond-to slot, -1: scan
+  Buffer<uint16_t> ray_bits;         // (kBlock * U / 16 + 1) displace_avx512's per-vector ray masks
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
@@ -206,6 +207,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
+  displace16_ = active_simd() == SimdLevel::Avx512;
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
   // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
   // every enemy weapon hits every ally (the slot scan does not test layers)
@@ -243,6 +245,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     auto s = std::make_unique<Scratch>();
     s->mv_x.resize(kBlock * U_ + 16);  // + 16: separation's wide read-modify-write of the last row
     s->mv_y.resize(kBlock * U_ + 16);
+    s->ray_bits.resize(kBlock * U_ / 16 + 1);
     s->fire.resize(kBlock * U_ + 16);  // + 16: fire_and_heal_block's 16-slot reads
     s->heal.resize(kBlock * U_ + 16);
     for (int k = 0; k < 2; ++k) {
@@ -1105,6 +1108,21 @@ void CombatSim::displace_block(Scratch& s, int b0, int b1) {
   const int n = (b1 - b0) * U_;
   const float* mx = s.mv_x.data();  // (kBlock, U) contiguous like the block's units
   const float* my = s.mv_y.data();
+  if (displace16_) {  // AVX-512: the vector pass 16 slots at a time, then the rays in slot order
+    uint16_t* rays = s.ray_bits.data();
+    displace_avx512(n, mx, my, &unit_alive_[o], slot_ground_.data(), slot_scene_off_.data(), clear_tab_.data(), kMapMax,
+                    &unit_x_[o], &unit_y_[o], rays);
+    for (int g = 0; g < (n + 15) / 16; ++g)
+      for (unsigned bits = rays[g]; bits; bits &= bits - 1) {
+        const int k = 16 * g + std::countr_zero(bits);
+        const int r = k / U_, u = k - r * U_;
+        const int scene = slot_scene_off_[k] ? 1 : 0;
+        s.pending[scene][s.n_pending[scene]++] = PendingRay{static_cast<int16_t>(r), static_cast<int16_t>(u), 0, mx[k], my[k]};
+      }
+    for (int scene = 0; scene < 2; ++scene)
+      while (s.n_pending[scene] > 0) flush_rays(s, static_cast<SceneKind>(scene));
+    return;
+  }
   // 8 (env, unit) slots of the block at a time: living movers; ground moves longer than their
   // cell's clearance need a ray (queued in (env, unit) order)
   for (int u0 = 0; u0 < n; u0 += 8) {

@@ -139,6 +139,7 @@ class CombatSim {
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
+  bool displace16_ = false;      // AVX-512: displace_block's vector pass 16 slots at a time (displace_avx512)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
   bool decide16_ = false;        // AVX-512 and decide_wide_: 16 slots at a time (decide_block_avx512)
   int decide_window_ = 0;        // decide_block_avx512 reads other units by permutes of a 32 (2) or 48-slot (3) window, 0 by gathers

@@ -74,6 +74,15 @@ struct DecideBlockArgs {
 // intents, orders and targets are bit-identical to the AVX2 loop's.
 void decide_block_avx512(const DecideBlockArgs& a);
 
+// CombatSim::displace_block's vector pass, 16 (env, unit) slots at a time: the n slots' living
+// movers (mx / my not both zero) that need no terrain ray are moved and clamped to [0, map_max]
+// in x_rows / y_rows (masked stores: only those slots are written); the slots that need one
+// (ground moves at least as long as their cell's clearance, clear_tab[scene_off + 32 cj + ci])
+// are left and set in rays[k / 16] bit k % 16. ground, scene_off: CombatSim's per-slot tables
+// (n + 16); alive, mx, my readable up to n + 16.
+void displace_avx512(int n, const float* mx, const float* my, const uint8_t* alive, const int32_t* ground, const int32_t* scene_off,
+                     const float* clear_tab, float map_max, float* x_rows, float* y_rows, uint16_t* rays);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

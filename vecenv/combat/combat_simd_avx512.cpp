@@ -363,6 +363,41 @@ void decide_block_avx512(const DecideBlockArgs& a) {
   else decide_block16<0>(a);
 }
 
+void displace_avx512(int n, const float* mx, const float* my, const uint8_t* alive, const int32_t* ground, const int32_t* scene_off,
+                     const float* clear_tab, float map_max, float* x_rows, float* y_rows, uint16_t* rays) {
+  const __m512 zero = _mm512_setzero_ps(), top = _mm512_set1_ps(map_max);
+  const __m512i cell_max = _mm512_set1_epi32(static_cast<int>(map_max) - 1), zi = _mm512_setzero_si512();
+  for (int u0 = 0; u0 < n; u0 += 16) {
+    const __m512 dx = _mm512_loadu_ps(mx + u0), dy = _mm512_loadu_ps(my + u0);
+    const __mmask16 in = static_cast<__mmask16>(n - u0 >= 16 ? 0xFFFFu : (1u << (n - u0)) - 1u);
+    const __mmask16 still = _mm512_cmp_ps_mask(dx, zero, _CMP_EQ_OQ) & _mm512_cmp_ps_mask(dy, zero, _CMP_EQ_OQ);
+    const __mmask16 move = in & static_cast<__mmask16>(~still) &
+                           _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + u0)), _mm_set1_epi8(-1));
+    rays[u0 / 16] = 0;
+    if (move == 0) continue;
+    float* px = x_rows + u0;
+    float* py = y_rows + u0;
+    const __m512 x = _mm512_loadu_ps(px), y = _mm512_loadu_ps(py);
+    const __mmask16 gr = _mm512_mask_test_epi32_mask(move, _mm512_loadu_si512(ground + u0), _mm512_loadu_si512(ground + u0));
+    const __m512i ci = _mm512_min_epi32(_mm512_max_epi32(_mm512_cvttps_epi32(x), zi), cell_max);
+    const __m512i cj = _mm512_min_epi32(_mm512_max_epi32(_mm512_cvttps_epi32(y), zi), cell_max);
+    const __m512i idx = _mm512_add_epi32(_mm512_add_epi32(_mm512_slli_epi32(cj, 5), ci), _mm512_loadu_si512(scene_off + u0));
+    const __m512 clear = _mm512_mask_i32gather_ps(zero, gr, idx, clear_tab, 4);
+    const __m512 len2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+    const __mmask16 ray = gr & static_cast<__mmask16>(~_mm512_cmp_ps_mask(len2, _mm512_mul_ps(clear, clear), _CMP_LT_OQ));
+    const __mmask16 free = move & static_cast<__mmask16>(~ray);
+    // clamp_map's selects (v < 0 -> 0, v > max -> max, else v; keeps -0.0), masked stores
+    __m512 nx = _mm512_add_ps(x, dx), ny = _mm512_add_ps(y, dy);
+    nx = _mm512_mask_mov_ps(nx, _mm512_cmp_ps_mask(nx, zero, _CMP_LT_OQ), zero);
+    nx = _mm512_mask_mov_ps(nx, _mm512_cmp_ps_mask(nx, top, _CMP_GT_OQ), top);
+    ny = _mm512_mask_mov_ps(ny, _mm512_cmp_ps_mask(ny, zero, _CMP_LT_OQ), zero);
+    ny = _mm512_mask_mov_ps(ny, _mm512_cmp_ps_mask(ny, top, _CMP_GT_OQ), top);
+    _mm512_mask_storeu_ps(px, free, nx);
+    _mm512_mask_storeu_ps(py, free, ny);
+    rays[u0 / 16] = ray;
+  }
+}
+
 void stream_row_avx512(float* dst, float* row, int n, bool clear) {
   const __m512 zero = _mm512_setzero_ps();
   int k = 0;
