@@ -419,7 +419,16 @@ void categorical_forward_columns(float* logp_a, float* entropy, float* lse, cons
                                  const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
   const int64_t end = int64_t(r1) * K;
   int32_t i = r0;
-  for (; i + kW <= r1; i += kW) categorical_forward_block<false>(logp_a, entropy, lse, z, mask, actions, K, i, kW, end);
+  // prefetch only when the rows stream from memory (> 1 MB of z and mask): an L2-resident call
+  // (M = 864) runs ~4% slower with the hints, M = 86,400 1.13x faster
+  const bool streams = int64_t(r1 - r0) * K * 5 > (int64_t{1} << 20);
+  for (; i + kW <= r1; i += kW) {
+    if (streams) {
+      prefetch_rows(z, i, r1, K, kW);
+      prefetch_rows(mask, i, r1, K, kW);
+    }
+    categorical_forward_block<false>(logp_a, entropy, lse, z, mask, actions, K, i, kW, end);
+  }
   if (i < r1) categorical_forward_block<true>(logp_a, entropy, lse, z, mask, actions, K, i, int(r1 - i), end);
 }
 
