@@ -2,7 +2,10 @@
 // backward dispatched on active_simd() to the AVX-512 / AVX2 kernels or the reference.
 #include "kernels/gat.h"
 
+#include <vector>
+
 #include "core/cpu.h"
+#include "core/error.h"
 #include "kernels/dense.h"
 #include "kernels/gat_simd.h"
 #include "kernels/ref/gat_ref.h"
@@ -60,6 +63,62 @@ void gat_aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const flo
       break;
   }
   ref::gat_aggregate_backward_cols(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean, r0, r1);
+}
+
+namespace detail {
+
+int32_t gat_next_block(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
+  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it
+  int32_t hi = b + 1;
+  auto reach = [&](const int32_t* row_ptr, const int32_t* col, int32_t i, const char* what) {
+    const int32_t p0 = row_ptr[i], p1 = row_ptr[i + 1];
+    if (p1 == p0) return;
+    const int32_t lo = col[p0], last = col[p1 - 1];
+    if (lo < b || last >= r1)
+      throw Error(cat("gat_aggregate_backward: rows [", r0, ", ", r1, ") are not a union of env blocks: row ", i,
+                      " has ", what, " ", lo < b ? lo : last, " outside [", r0, ", ", r1,
+                      ") (the one-pass backward needs env-aligned ranges of a block-diagonal graph)"));
+    if (last + 1 > hi) hi = last + 1;
+  };
+  for (int32_t e = b; e < hi; ++e) {
+    reach(g.row_ptr, g.col_idx, e, "neighbour");
+    reach(gt.view.row_ptr, gt.view.col_idx, e, "an in-edge from");
+  }
+  return hi;
+}
+
+float* gat_block_spill(int which, int64_t n) {
+  thread_local std::vector<float> spill[2];
+  std::vector<float>& v = spill[which];
+  if (int64_t(v.size()) < n) v.resize(size_t(n));
+  return v.data();
+}
+
+}  // namespace detail
+
+void gat_aggregate_backward(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
+                            const float* wh, const float* s_l, const float* s_r, const float* a_l, const float* a_r,
+                            const CsrView& g, const CsrTransposeView& gt, int32_t H, int32_t F, GatHeads heads,
+                            int32_t r0, int32_t r1, Dx dx_mode) {
+  const bool mean = heads == GatHeads::Mean, set = dx_mode == Dx::Set;
+  switch (active_simd()) {
+    case SimdLevel::Avx512:
+      return detail::gat_aggregate_backward_avx512(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, H, F,
+                                                   mean, r0, r1, set);
+    case SimdLevel::Avx2:
+      return detail::gat_aggregate_backward_avx2(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, H, F,
+                                                 mean, r0, r1, set);
+    case SimdLevel::Scalar:
+      break;
+  }
+  // the reference: the range checked as the SIMD paths do, then the composed phases with
+  // per-thread (nnz, H) / (N, H) scratch
+  for (int32_t b = r0; b < r1;) b = detail::gat_next_block(g, gt, b, r0, r1);
+  if (r0 >= r1) return;
+  float* dpre = detail::gat_block_spill(0, int64_t(g.row_ptr[r1]) * H);
+  float* ds_l = detail::gat_block_spill(1, int64_t(r1) * H);
+  ref::gat_aggregate_backward(dwh, da_l, da_r, dpre, ds_l, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, H, F, mean,
+                              r0, r1, set, kGatNegativeSlope);
 }
 
 }  // namespace matgat

@@ -6,10 +6,14 @@
 //              ── barrier ──
 //              gat_aggregate_forward (rows) fused per row: e_ij = LeakyReLU(s_l[i] + s_r[j], 0.2),
 //                                           alpha = softmax_j(e_i·), out_i = Σ_j alpha_ij Wh_j
-//   backward:  gat_aggregate_backward_rows (rows of G)   dpre (edge), ds_l
+//   backward:  gat_aggregate_backward (env blocks of [r0, r1))  dWh, da_l, da_r in one pass:
+//              per env block, the row phase (dpre per edge, ds_l per node, in stack tiles)
+//              then the column phase over the block's rows of Gᵀ while they are in L1;
+//              then linear_backward(dh, dW, nullptr, dWh, h, W, ...) for dh and dW.
+//              Or, for ranges that are not unions of env blocks, the two phases apart:
+//              gat_aggregate_backward_rows (rows of G)   dpre (edge), ds_l
 //              ── barrier ──
 //              gat_aggregate_backward_cols (rows of Gᵀ)  dWh (complete), da_l, da_r
-//              then linear_backward(dh, dW, nullptr, dWh, h, W, ...) for dh and dW
 //
 // Shapes: N nodes, Cin input width, H heads of width F. h (N, Cin), W (Cin, H·F) row-major
 // (head h = columns [h·F, (h+1)·F)), a_l, a_r (H, F), Wh (N, H·F), s_l, s_r (N, H),
@@ -23,6 +27,7 @@
 #include <cstdint>
 
 #include "kernels/csr.h"
+#include "kernels/dx.h"
 
 namespace matgat {
 
@@ -43,6 +48,23 @@ void gat_aggregate_forward(float* out, float* alpha, const float* wh, const floa
 void gat_aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha,
                                  const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                                  int32_t H, int32_t F, GatHeads heads, int32_t r0, int32_t r1);
+
+// The whole aggregation backward over rows [r0, r1) in one pass, for a range that is a union of
+// env blocks: every edge with an end in [r0, r1) has both ends there (a block-diagonal batch's
+// env-aligned row ranges; the model's shards). The range is split into the smallest such
+// blocks (an env, or less where an env's graph falls apart), and each block runs the row phase
+// into stack tiles (dpre (block nnz, H), ds_l (block rows, H); blocks over kGatBlockTile edge-
+// heads go through a per-thread heap buffer, grown on first need; the reference level uses it
+// for the whole range) and then the column phase reading them back: the results are bitwise those of gat_aggregate_backward_rows
+// then gat_aggregate_backward_cols over [r0, r1). dwh (N, H·F) rows [r0, r1): Dx::Add
+// accumulates, Dx::Set writes them (bitwise Add onto zero; dwh not read); da_l, da_r (H, F)
+// accumulate. g and gt are the graph and its transpose (csr_transpose). Throws matgat::Error
+// naming the row if [r0, r1) is not a union of blocks (outputs then unspecified).
+constexpr int32_t kGatBlockTile = 16384;  // floats of a block's dpre stack tile (64 nodes² x 4 heads)
+void gat_aggregate_backward(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
+                            const float* wh, const float* s_l, const float* s_r, const float* a_l, const float* a_r,
+                            const CsrView& g, const CsrTransposeView& gt, int32_t H, int32_t F, GatHeads heads,
+                            int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
 
 // Column phase over the transposed CSR gt (rows [r0, r1) of gt = source nodes j):
 // dwh_j += Σ_{i: j∈N(i)} alpha_ij·g_i + ds_l[j]·a_l + ds_r[j]·a_r, where ds_r[j] = Σ_i dpre_ij;

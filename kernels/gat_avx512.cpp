@@ -26,6 +26,32 @@ bool with_tile_shape(int32_t H, int32_t F, bool mean_heads, Fn&& fn) {
   }
 }
 
+// gat_simd_impl.inc's phases for this ISA
+void rows_phase(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh, const float* s_l,
+                const float* s_r, const CsrView& g, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1,
+                Base base) {
+  switch (tile512::tile_vpf(H, F, mean_heads)) {
+    case 1: return tile512::backward_rows<1>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1, base);
+    case 4:  // H = 1: the wide form's per-edge sums, prefetching Wh rows 32 nodes ahead
+      return aggregate_backward_rows_wide<4, 4, tile512::kPrefetchNodes>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g,
+                                                                         r0, r1, base);
+    default: break;
+  }
+  aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1, base);
+}
+
+template <bool Set>
+void cols_phase(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* dpre,
+                const float* ds_l, const float* wh, const float* a_l, const float* a_r, const CsrTransposeView& gt,
+                int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1, Base base) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
+        tile512::backward_cols<VPF, Set>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1, base);
+      }))
+    return;
+  aggregate_backward_cols<Set>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1,
+                               base);
+}
+
 }  // namespace
 
 void gat_aggregate_forward_avx512(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,
@@ -38,24 +64,19 @@ void gat_aggregate_forward_avx512(float* out, float* alpha, const float* wh, con
 void gat_aggregate_backward_rows_avx512(float* dpre, float* ds_l, const float* dout, const float* alpha,
                                         const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                                         int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
-  switch (tile512::tile_vpf(H, F, mean_heads)) {
-    case 1: return tile512::backward_rows<1>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
-    case 4:  // H = 1: the wide form's per-edge sums, prefetching Wh rows 32 nodes ahead
-      return aggregate_backward_rows_wide<4, 4, tile512::kPrefetchNodes>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g,
-                                                                         r0, r1);
-    default: break;
-  }
-  aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1);
+  rows_phase(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1, Base{});
 }
 void gat_aggregate_backward_cols_avx512(float* dwh, float* da_l, float* da_r, const float* dout,
                                         const float* alpha, const float* dpre, const float* ds_l, const float* wh,
                                         const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t H,
                                         int32_t F, bool mean_heads, int32_t r0, int32_t r1) {
-  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
-        tile512::backward_cols<VPF>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1);
-      }))
-    return;
-  aggregate_backward_cols(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1);
+  cols_phase<false>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1, Base{});
+}
+void gat_aggregate_backward_avx512(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
+                                   const float* wh, const float* s_l, const float* s_r, const float* a_l,
+                                   const float* a_r, const CsrView& g, const CsrTransposeView& gt, int32_t H,
+                                   int32_t F, bool mean_heads, int32_t r0, int32_t r1, bool set) {
+  one_pass_backward(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, H, F, mean_heads, r0, r1, set);
 }
 
 }  // namespace matgat::detail

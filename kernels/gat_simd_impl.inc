@@ -9,6 +9,16 @@ constexpr int kAcc = 4;  // accumulators per feature chunk: a chunk is kAcc * kW
 
 inline int32_t imin(int32_t a, int32_t b) { return a < b ? a : b; }
 
+// Where a backward phase keeps its per-edge dpre and per-node ds_l: edge p's at dpre[(p - e0)·H],
+// node i's at ds_l[(i - n0)·H]. The two-phase API: {0, 0, false}, whole (nnz, H) / (N, H) arrays;
+// the one-pass backward (gat_aggregate_backward): one env block's stack tiles, e0 its first edge,
+// n0 its first node, tile = true (nothing to prefetch there).
+struct Base {
+  int64_t e0 = 0;
+  int32_t n0 = 0;
+  bool tile = false;
+};
+
 // acc[v] of a chunk of n features starting at x: x[0..n) as kAcc vectors (last one partial)
 struct Chunk {
   int32_t nfull, rem;
@@ -194,14 +204,13 @@ inline void row_softmax_block(float* alpha, const float* s_l, const float* s_r, 
   }
 }
 
-// backward_rows' second pass over row i's block: dpre holds dalpha on entry and the gradient of
-// the pre-LeakyReLU score on exit, dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h) with
-// c_h = Σ_j alpha·dalpha; ds_l[i, h] = Σ_j dpre
+// backward_rows' second pass over row i's block d (its dpre, (p1 - p0)·H floats): d holds dalpha
+// on entry and the gradient of the pre-LeakyReLU score on exit, dpre = LeakyReLU'(pre)·alpha·
+// (dalpha - c_h) with c_h = Σ_j alpha·dalpha; dsl (H) = ds_l[i] = Σ_j dpre per head
 template <int H>
-inline void row_softmax_backward_block(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
+inline void row_softmax_backward_block(float* d, float* dsl, const float* alpha, const float* s_l, const float* s_r,
                                        const int32_t* col, int32_t i, int32_t p0, int32_t p1) {
   const HeadBlock<H> hb;
-  float* d = dpre + int64_t(p0) * H;         // ((p1 - p0) * H)
   const float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
   const int32_t n = (p1 - p0) * H;
   V vc = vzero();
@@ -220,7 +229,7 @@ inline void row_softmax_backward_block(float* dpre, float* ds_l, const float* al
     vstore_n(d + k, g, r);
     vsum = vadd(vsum, g);
   }
-  vstore_n(ds_l + int64_t(i) * H, vfold_heads_sum<H>(vsum), H);
+  vstore_n(dsl, vfold_heads_sum<H>(vsum), H);
 }
 
 // accumulator sets of the wide forms' edge loops: two when the vectors of both fit in registers
@@ -277,15 +286,17 @@ void aggregate_forward_wide(float* out, float* alpha, const float* wh, const flo
 // read ahead of its rows at batches larger than the caches)
 template <int NV, int VPF, int PF = 0>
 void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
-                                  const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+                                  const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1,
+                                  Base base = {}) {
   constexpr int H = NV / VPF, HF = NV * kW;
   // through the softmax and the LeakyReLU (row i's dalpha in dpre)
   auto softmax_backward_row = [&](int32_t i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
+    float* dsl = ds_l + int64_t(i - base.n0) * H;  // (H)
     if (p1 > p0)
-      row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
+      row_softmax_backward_block<H>(dpre + (p0 - base.e0) * H, dsl, alpha, s_l, s_r, g.col_idx, i, p0, p1);
     else
-      for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
+      for (int h = 0; h < H; ++h) dsl[h] = 0.f;
   };
   for (int32_t i = r0; i < r1; ++i) {
     const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
@@ -304,17 +315,19 @@ void aggregate_backward_rows_wide(float* dpre, float* ds_l, const float* dout, c
       V prod[NV];
 #pragma GCC unroll 8
       for (int v = 0; v < NV; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
-      head_sums<NV, VPF>(prod, dpre + int64_t(p) * H);
+      head_sums<NV, VPF>(prod, dpre + (p - base.e0) * H);
     }
     if (i > r0) softmax_backward_row(i - 1);
   }
   if (r0 < r1) softmax_backward_row(r1 - 1);
 }
 
-template <int NV, int VPF>
+// Set: dwh rows written (acc from 0, dwh not read), else accumulated
+template <int NV, int VPF, bool Set = false>
 void aggregate_backward_cols_wide(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
                                   const float* dpre, const float* ds_l, const float* wh, const float* a_l,
-                                  const float* a_r, const CsrTransposeView& gt, int32_t r0, int32_t r1) {
+                                  const float* a_r, const CsrTransposeView& gt, int32_t r0, int32_t r1,
+                                  Base base = {}) {
   constexpr int H = NV / VPF, HF = NV * kW;
   for (int32_t j = r0; j < r1; ++j) {
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
@@ -325,7 +338,7 @@ void aggregate_backward_cols_wide(float* dwh, float* da_l, float* da_r, const fl
     V acc[NV], acc2[kSets<NV>][NV];
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
-      acc[v] = vload(dx + v * kW);
+      acc[v] = Set ? vzero() : vload(dx + v * kW);
       for (int k = 0; k < kSets<NV>; ++k) acc2[k][v] = vzero();
     }
     float sr[H] = {};
@@ -333,21 +346,21 @@ void aggregate_backward_cols_wide(float* dwh, float* da_l, float* da_r, const fl
     for (; t + kSets<NV> <= t1; t += kSets<NV>)
 #pragma GCC unroll 2
       for (int k = 0; k < kSets<NV>; ++k) {
-        const int64_t e = int64_t(gt.perm[t + k]) * H;
+        const int64_t e = int64_t(gt.perm[t + k]) * H, ed = e - base.e0 * H;
 #pragma GCC unroll 8
-        for (int h = 0; h < H; ++h) sr[h] += dpre[e + h];
+        for (int h = 0; h < H; ++h) sr[h] += dpre[ed + h];
         edge_fma<NV, VPF>(acc2[k], alpha + e, dout + int64_t(gt.view.col_idx[t + k]) * HF);
       }
     if (t < t1) {
-      const int64_t e = int64_t(gt.perm[t]) * H;
+      const int64_t e = int64_t(gt.perm[t]) * H, ed = e - base.e0 * H;
 #pragma GCC unroll 8
-      for (int h = 0; h < H; ++h) sr[h] += dpre[e + h];
+      for (int h = 0; h < H; ++h) sr[h] += dpre[ed + h];
       edge_fma<NV, VPF>(acc2[0], alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
     }
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) acc[v] = vadd(acc[v], kSets<NV> == 2 ? vadd(acc2[0][v], acc2[kSets<NV> - 1][v]) : acc2[0][v]);
     // score part, then the attention-vector gradients
-    const float* sl = ds_l + int64_t(j) * H;  // (H)
+    const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const V vsl = vset1(sl[v / VPF]), vsr = vset1(sr[v / VPF]);
@@ -419,9 +432,9 @@ void aggregate_forward(float* out, float* alpha, const float* wh, const float* s
 
 void aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
                              const float* s_l, const float* s_r, const CsrView& g, int32_t H, int32_t F,
-                             bool mean_heads, int32_t r0, int32_t r1) {
+                             bool mean_heads, int32_t r0, int32_t r1, Base base = {}) {
   if (with_wide_shape(wide_shape(H, F, mean_heads), [&]<int NV, int VPF>() {
-        aggregate_backward_rows_wide<NV, VPF>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1);
+        aggregate_backward_rows_wide<NV, VPF>(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, r0, r1, base);
       }))
     return;
   const float w = mean_heads ? 1.f / float(H) : 1.f;
@@ -433,29 +446,31 @@ void aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, const 
       float c = 0.f;
       for (int32_t p = p0; p < p1; ++p) {
         const float d = dot(gi, wh + (int64_t(g.col_idx[p]) * H + h) * F, F) * w;
-        dpre[int64_t(p) * H + h] = d;
+        dpre[(p - base.e0) * H + h] = d;
         c += alpha[int64_t(p) * H + h] * d;
       }
       // through the softmax and the LeakyReLU
       float sl = 0.f;
       const float sli = s_l[int64_t(i) * H + h];
       for (int32_t p = p0; p < p1; ++p) {
-        const float de = alpha[int64_t(p) * H + h] * (dpre[int64_t(p) * H + h] - c);
+        const float de = alpha[int64_t(p) * H + h] * (dpre[(p - base.e0) * H + h] - c);
         const float d = leaky_grad(sli + s_r[int64_t(g.col_idx[p]) * H + h], de);
-        dpre[int64_t(p) * H + h] = d;
+        dpre[(p - base.e0) * H + h] = d;
         sl += d;
       }
-      ds_l[int64_t(i) * H + h] = sl;
+      ds_l[int64_t(i - base.n0) * H + h] = sl;
     }
   }
 }
 
+template <bool Set = false>
 void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
                              const float* dpre, const float* ds_l, const float* wh, const float* a_l, const float* a_r,
                              const CsrTransposeView& gt, int32_t H, int32_t F, bool mean_heads, int32_t r0,
-                             int32_t r1) {
+                             int32_t r1, Base base = {}) {
   if (with_wide_shape(wide_shape(H, F, mean_heads), [&]<int NV, int VPF>() {
-        aggregate_backward_cols_wide<NV, VPF>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1);
+        aggregate_backward_cols_wide<NV, VPF, Set>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, r0, r1,
+                                                   base);
       }))
     return;
   const float w = mean_heads ? 1.f / float(H) : 1.f;
@@ -463,15 +478,18 @@ void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* 
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
     for (int32_t h = 0; h < H; ++h) {
       float sr = 0.f;
-      for (int32_t t = t0; t < t1; ++t) sr += dpre[int64_t(gt.perm[t]) * H + h];
-      const float sl = ds_l[int64_t(j) * H + h];
+      for (int32_t t = t0; t < t1; ++t) sr += dpre[(gt.perm[t] - base.e0) * H + h];
+      const float sl = ds_l[int64_t(j - base.n0) * H + h];
       float* dx = dwh + (int64_t(j) * H + h) * F;      // (F)
       const float* x = wh + (int64_t(j) * H + h) * F;  // (F)
       for (int32_t c0 = 0; c0 < F; c0 += kAcc * kW) {
         const Chunk c = chunk_of(imin(kAcc * kW, F - c0));
         // aggregation part: sum over in-edges (i -> j) of alpha_ij * g_i
         V acc[kAcc];
-        chunk_load(acc, dx + c0, c);
+        if (Set)
+          chunk_zero(acc);
+        else
+          chunk_load(acc, dx + c0, c);
         for (int32_t t = t0; t < t1; ++t) {
           const int64_t i = gt.view.col_idx[t];
           const float* gi = mean_heads ? dout + i * F : dout + (i * H + h) * F;
@@ -495,4 +513,54 @@ void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* 
       }
     }
   }
+}
+
+// ---- the one-pass backward ---------------------------------------------------------------
+constexpr int64_t kBlockDsl = 1024;  // floats of a block's ds_l stack tile (256 nodes x 4 heads)
+
+// For each env block [b, e) of [r0, r1) (gat_next_block), rows(dpre, ds_l, b, e, base) fills
+// the block's dpre and ds_l tiles, then cols(dpre, ds_l, b, e, base) reads them: one env's Wh,
+// dout, alpha, dpre and ds_l stay in L1 between the phases, and dpre / ds_l never reach memory.
+template <typename Rows, typename Cols>
+void backward_blocks(const CsrView& g, const CsrTransposeView& gt, int32_t H, int32_t r0, int32_t r1, Rows&& rows,
+                     Cols&& cols) {
+  alignas(64) float dpre_tile[kGatBlockTile];
+  alignas(64) float dsl_tile[kBlockDsl];
+  for (int32_t b = r0; b < r1;) {
+    const int32_t e = gat_next_block(g, gt, b, r0, r1);
+    const int64_t nd = int64_t(g.row_ptr[e] - g.row_ptr[b]) * H, ns = int64_t(e - b) * H;
+    float* dpre = nd <= kGatBlockTile ? dpre_tile : gat_block_spill(0, nd);  // (block nnz, H)
+    float* ds_l = ns <= kBlockDsl ? dsl_tile : gat_block_spill(1, ns);      // (e - b, H)
+    const Base base{g.row_ptr[b], b, true};
+    rows(dpre, ds_l, b, e, base);
+    cols(dpre, ds_l, b, e, base);
+    b = e;
+  }
+}
+
+// the including TU's phases (gat_avx2.cpp, gat_avx512.cpp): the row phase over [r0, r1) and the
+// column phase over rows [r0, r1) of gt (Set: dwh rows written), dpre / ds_l at base
+void rows_phase(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh, const float* s_l,
+                const float* s_r, const CsrView& g, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1,
+                Base base);
+template <bool Set>
+void cols_phase(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* dpre,
+                const float* ds_l, const float* wh, const float* a_l, const float* a_r, const CsrTransposeView& gt,
+                int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1, Base base);
+
+// gat_aggregate_backward: both phases per env block
+void one_pass_backward(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* wh,
+                       const float* s_l, const float* s_r, const float* a_l, const float* a_r, const CsrView& g,
+                       const CsrTransposeView& gt, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1,
+                       bool set) {
+  auto rows = [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
+    rows_phase(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, b, e, base);
+  };
+  auto run = [&]<bool Set>() {
+    backward_blocks(g, gt, H, r0, r1, rows, [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
+      cols_phase<Set>(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, b, e, base);
+    });
+  };
+  if (set) run.template operator()<true>();
+  else run.template operator()<false>();
 }

@@ -181,7 +181,8 @@ inline void tile_dots(float* d, const float* dout, const float* wh, const int32_
 // through the softmax and the LeakyReLU from tile d (row i's dalpha): row_softmax_backward_block
 template <int H>
 inline void tile_softmax_backward(float* dpre, float* ds_l, const float* d, const float* alpha, const float* s_l,
-                                  const float* s_r, const int32_t* col, int32_t i, int32_t p0, int32_t p1, int64_t lim) {
+                                  const float* s_r, const int32_t* col, int32_t i, int32_t p0, int32_t p1, int64_t lim,
+                                  Base base) {
   const int32_t n = (p1 - p0) * H;
   const float* a = alpha + int64_t(p0) * H;  // ((p1 - p0) * H)
   auto alpha_at = [&](int32_t k) { return k + kW <= n ? vload(a + k) : vload_n(a + k, n - k); };
@@ -189,7 +190,7 @@ inline void tile_softmax_backward(float* dpre, float* ds_l, const float* d, cons
   for (int32_t k = 0; k < n; k += kW) vc = vfma(alpha_at(k), vload(d + k), vc);
   vc = vfold_heads_sum<H>(vc);
   const V vsl = tile_s_l<H>(s_l, i);
-  float* o = dpre + int64_t(p0) * H;  // ((p1 - p0) * H)
+  float* o = dpre + (p0 - base.e0) * H;  // ((p1 - p0) * H)
   const int64_t room = lim - int64_t(p0) * H;
   V vsum = vzero();
   for (int32_t k = 0; k < n; k += kW) {
@@ -201,13 +202,14 @@ inline void tile_softmax_backward(float* dpre, float* ds_l, const float* d, cons
     vsum = vadd(vsum, gr);
   }
   const V sl = vfold_heads_sum<H>(vsum);
-  if constexpr (H == 1) ds_l[i] = _mm256_cvtss_f32(sl);
-  else _mm_storeu_ps(ds_l + int64_t(i) * 4, _mm256_castps256_ps128(sl));
+  if constexpr (H == 1) ds_l[i - base.n0] = _mm256_cvtss_f32(sl);
+  else _mm_storeu_ps(ds_l + int64_t(i - base.n0) * 4, _mm256_castps256_ps128(sl));
 }
 
 template <int VPF>
 void tile_backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh,
-                        const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+                        const float* s_l, const float* s_r, const CsrView& g, int32_t r0, int32_t r1,
+                        Base base = {}) {
   constexpr int H = 8 / VPF;
   alignas(32) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
@@ -223,9 +225,10 @@ void tile_backward_rows(float* dpre, float* ds_l, const float* dout, const float
       V prod[8];
 #pragma GCC unroll 8
       for (int v = 0; v < 8; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
-      head_sums<8, VPF>(prod, dpre + int64_t(p) * H);
+      head_sums<8, VPF>(prod, dpre + (p - base.e0) * H);
     }
-    row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, i, p0, p1);
+    row_softmax_backward_block<H>(dpre + (p0 - base.e0) * H, ds_l + int64_t(i - base.n0) * H, alpha, s_l, s_r,
+                                  g.col_idx, i, p0, p1);
   };
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int32_t b1 = b0 + kBatch < r1 ? b0 + kBatch : r1;
@@ -235,9 +238,9 @@ void tile_backward_rows(float* dpre, float* ds_l, const float* dout, const float
     for (int32_t i = b0; i < b1; ++i) {
       const int32_t p0 = g.row_ptr[i], p1 = g.row_ptr[i + 1];
       if (p1 == p0)
-        for (int h = 0; h < H; ++h) ds_l[int64_t(i) * H + h] = 0.f;
+        for (int h = 0; h < H; ++h) ds_l[int64_t(i - base.n0) * H + h] = 0.f;
       else if (fits(i))
-        tile_softmax_backward<H>(dpre, ds_l, tiles[i - b0], alpha, s_l, s_r, g.col_idx, i, p0, p1, lim);
+        tile_softmax_backward<H>(dpre, ds_l, tiles[i - b0], alpha, s_l, s_r, g.col_idx, i, p0, p1, lim, base);
       else
         long_row(i);
     }
@@ -265,10 +268,11 @@ inline void attention_vector_grad(float* da, const float* s, const float* x, int
 constexpr int kColChunk = 64;       // nodes per chunk of backward_cols (their ds_r on the stack)
 constexpr int kColPrefetch = 16;    // in-edges ahead whose alpha / dpre backward_cols prefetches
 
-template <int VPF>
+// Set: dwh rows written (the in-edge sums from 0, dwh not read), else accumulated
+template <int VPF, bool Set = false>
 void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha,
                         const float* dpre, const float* ds_l, const float* wh, const float* a_l, const float* a_r,
-                        const CsrTransposeView& gt, int32_t r0, int32_t r1) {
+                        const CsrTransposeView& gt, int32_t r0, int32_t r1, Base base = {}) {
   constexpr int NV = 8, H = NV / VPF, HF = NV * kW;
   alignas(16) float ds_r[kColChunk * H];  // (chunk, H)
   const int32_t t_last = gt.view.row_ptr[r1] - 1;  // the range's last in-edge
@@ -290,28 +294,29 @@ void tile_backward_cols(float* dwh, float* da_l, float* da_r, const float* dout,
         if constexpr (H > 1) {
           const int64_t ep = int64_t(gt.perm[t + kColPrefetch < t_last ? t + kColPrefetch : t_last]) * H;
           _mm_prefetch(reinterpret_cast<const char*>(alpha + ep), _MM_HINT_T0);
-          _mm_prefetch(reinterpret_cast<const char*>(dpre + ep), _MM_HINT_T0);
+          if (!base.tile) _mm_prefetch(reinterpret_cast<const char*>(dpre + ep), _MM_HINT_T0);
         }
-        const int64_t e = int64_t(gt.perm[t]) * H;
-        if constexpr (H == 1) sr1 += dpre[e];
-        else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + e));
+        const int64_t e = int64_t(gt.perm[t]) * H, ed = e - base.e0 * H;
+        if constexpr (H == 1) sr1 += dpre[ed];
+        else sr4 = _mm_add_ps(sr4, _mm_loadu_ps(dpre + ed));
         edge_fma<NV, VPF>(acc, alpha + e, dout + int64_t(gt.view.col_idx[t]) * HF);
       }
       float* sr = ds_r + (j - c0) * H;  // (H)
       if constexpr (H == 1) sr[0] = sr1;
       else _mm_store_ps(sr, sr4);
       // score part
-      float* dx = dwh + int64_t(j) * HF;        // (H·F)
-      const float* sl = ds_l + int64_t(j) * H;  // (H)
+      float* dx = dwh + int64_t(j) * HF;                  // (H·F)
+      const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
 #pragma GCC unroll 8
       for (int v = 0; v < NV; ++v) {
-        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(vload(dx + v * kW), acc[v]));
+        const V d0 = Set ? vzero() : vload(dx + v * kW);
+        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(d0, acc[v]));
         vstore(dx + v * kW, vfma(vset1(sr[v / VPF]), vload(a_r + v * kW), y));
       }
     }
     // the attention-vector gradients of the chunk's nodes (the wide form's per-node updates, in
     // the same order, kept in registers instead of reloaded from da_l / da_r per node)
-    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0) * H, wh + int64_t(c0) * HF, c1 - c0);
+    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * HF, c1 - c0);
     if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * HF, c1 - c0);
   }
 }

@@ -235,7 +235,7 @@ inline V block_dots_h4(const V* gi, const float* wh, const int32_t* col, int32_t
 template <int H>
 inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTileVecs * kW], const Batch<H>& rows,
                                    int nb, const float* alpha, const float* s_l, const float* s_r, const int32_t* col,
-                                   int64_t lim) {
+                                   int64_t lim, Base base) {
   V vc[kBatch];
   auto alpha_at = [&](const BatchRow& b, int32_t k) {
     const float* a = alpha + int64_t(b.p0) * H + k;
@@ -254,7 +254,7 @@ inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTil
     const BatchRow b = rows[r];
     if (!b.tiled) continue;
     const V vsl = s_l_lanes<H>(s_l, b.i);
-    float* o = dpre + int64_t(b.p0) * H;  // ((p1 - p0) * H)
+    float* o = dpre + (b.p0 - base.e0) * H;  // ((p1 - p0) * H)
     const int64_t room = lim - int64_t(b.p0) * H;
     V vsum = vzero();
     for (int32_t k = 0; k < b.n; k += kW) {
@@ -266,8 +266,8 @@ inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTil
       vsum = vadd(vsum, gr);
     }
     const V sl = vfold_heads_sum<H>(vsum);
-    if constexpr (H == 1) ds_l[b.i] = _mm512_cvtss_f32(sl);
-    else _mm_storeu_ps(ds_l + int64_t(b.i) * 4, _mm512_castps512_ps128(sl));
+    if constexpr (H == 1) ds_l[b.i - base.n0] = _mm512_cvtss_f32(sl);
+    else _mm_storeu_ps(ds_l + int64_t(b.i - base.n0) * 4, _mm512_castps512_ps128(sl));
   }
 }
 
@@ -275,7 +275,7 @@ inline void batch_softmax_backward(float* dpre, float* ds_l, float (*tiles)[kTil
 // sight and 5.5 vs 4.5 ms at E3200 against the wide form's per-edge sums, which H = 1 keeps
 template <int VPF>
 void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alpha, const float* wh, const float* s_l,
-                   const float* s_r, const CsrView& g, int32_t r0, int32_t r1) {
+                   const float* s_r, const CsrView& g, int32_t r0, int32_t r1, Base base = {}) {
   static_assert(VPF == 1, "backward_rows tiles are for H = 4, F = 16");
   constexpr int H = kNV / VPF;
   alignas(64) float tiles[kBatch][kTileVecs * kW];
@@ -290,9 +290,10 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
       V prod[kNV];
 #pragma GCC unroll 4
       for (int v = 0; v < kNV; ++v) prod[v] = vmul(gi[v], vload(x + v * kW));
-      head_sums<kNV, VPF>(prod, dpre + int64_t(p) * H);
+      head_sums<kNV, VPF>(prod, dpre + (p - base.e0) * H);
     }
-    row_softmax_backward_block<H>(dpre, ds_l, alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
+    row_softmax_backward_block<H>(dpre + (b.p0 - base.e0) * H, ds_l + int64_t(b.i - base.n0) * H, alpha, s_l, s_r,
+                                  g.col_idx, b.i, b.p0, b.p1);
   };
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
@@ -310,13 +311,13 @@ void backward_rows(float* dpre, float* ds_l, const float* dout, const float* alp
       for (int v = 0; v < kNV; ++v) gi[v] = vload(dout + int64_t(b.i) * kRowF + v * kW);
       for (int32_t k = 0; k < b.n; k += kW) vstore(tiles[r] + k, block_dots_h4(gi, wh, g.col_idx, b.p0 + k / H, b.p1));
     }
-    batch_softmax_backward<H>(dpre, ds_l, tiles, rows, nb, alpha, s_l, s_r, g.col_idx, lim);
+    batch_softmax_backward<H>(dpre, ds_l, tiles, rows, nb, alpha, s_l, s_r, g.col_idx, lim, base);
     // empty and long rows, in row order after the batch's tiled rows: a long row's dpre is
     // written in place, a tiled row's tail stored whole reaches at most into later rows
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
       if (b.n == 0)
-        for (int h = 0; h < H; ++h) ds_l[int64_t(b.i) * H + h] = 0.f;
+        for (int h = 0; h < H; ++h) ds_l[int64_t(b.i - base.n0) * H + h] = 0.f;
       else if (!b.tiled)
         long_row(b);
     }
@@ -350,10 +351,11 @@ inline __m128 dpre_at(const float* dpre, int64_t e) {
   else return _mm_loadu_ps(dpre + e);
 }
 
-template <int VPF>
+// Set: dwh rows written (the in-edge sums from 0, dwh not read), else accumulated
+template <int VPF, bool Set = false>
 void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* dpre,
                    const float* ds_l, const float* wh, const float* a_l, const float* a_r, const CsrTransposeView& gt,
-                   int32_t r0, int32_t r1) {
+                   int32_t r0, int32_t r1, Base base = {}) {
   constexpr int H = kNV / VPF;
   alignas(16) float ds_r[kColChunk * 4];  // (chunk, H)
   const int32_t* perm = gt.perm;
@@ -370,9 +372,13 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
         for (int c = 0; c < kRowF / 16; ++c) _mm_prefetch(pd + 64 * c, _MM_HINT_T0);
         const int64_t ea = int64_t(gt.view.row_ptr[j + kPrefetchNodes]) * H;
         const char* pa = reinterpret_cast<const char*>(alpha + ea);
-        const char* pp = reinterpret_cast<const char*>(dpre + ea);
 #pragma GCC unroll 4
-        for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0), _mm_prefetch(pp + 64 * c, _MM_HINT_T0);
+        for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0);
+        if (!base.tile) {  // a block's dpre tile is in L1
+          const char* pp = reinterpret_cast<const char*>(dpre + ea);
+#pragma GCC unroll 4
+          for (int c = 0; c < H; ++c) _mm_prefetch(pp + 64 * c, _MM_HINT_T0);
+        }
       }
       // Σ alpha_ij g_i over in-edges (i -> j) and ds_r[j] = Σ dpre_ij (per head), edges
       // alternating between two accumulator sets
@@ -385,13 +391,13 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
 #pragma GCC unroll 2
         for (int k = 0; k < 2; ++k) {
           const int64_t e = int64_t(perm[t + k]) * H;
-          sr[k] = _mm_add_ps(sr[k], dpre_at<H>(dpre, e));
+          sr[k] = _mm_add_ps(sr[k], dpre_at<H>(dpre, e - base.e0 * H));
           edge_fma_row<VPF>(acc[k], alpha + e, dout + int64_t(src[t + k]) * kRowF);
         }
       }
       if (t < t1) {
         const int64_t e = int64_t(perm[t]) * H;
-        sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, e));
+        sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, e - base.e0 * H));
         edge_fma_row<VPF>(acc[0], alpha + e, dout + int64_t(src[t]) * kRowF);
       }
       float* srj = ds_r + (j - c0) * H;  // (H)
@@ -399,17 +405,18 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
       if constexpr (H == 1) _mm_store_ss(srj, s);
       else _mm_store_ps(srj, s);
       // score part
-      float* dx = dwh + int64_t(j) * kRowF;     // (H·F)
-      const float* sl = ds_l + int64_t(j) * H;  // (H)
+      float* dx = dwh + int64_t(j) * kRowF;               // (H·F)
+      const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
 #pragma GCC unroll 4
       for (int v = 0; v < kNV; ++v) {
-        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(vload(dx + v * kW), vadd(acc[0][v], acc[1][v])));
+        const V d0 = Set ? vzero() : vload(dx + v * kW);
+        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vadd(d0, vadd(acc[0][v], acc[1][v])));
         vstore(dx + v * kW, vfma(vset1(srj[v / VPF]), vload(a_r + v * kW), y));
       }
     }
     // the attention-vector gradients of the chunk's nodes (the wide form's per-node updates, in
     // the same order, kept in registers)
-    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
+    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
     if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * kRowF, c1 - c0);
   }
 }

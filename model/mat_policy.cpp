@@ -475,11 +475,9 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
   GradActs& g = acts_.grad;
   if (gat_) {
     const int32_t HF = H_ * F_;
-    gat_aggregate_backward_rows(g.dpre, g.ds_l, dout, a.alpha, a.wh, a.s_l, a.s_r, last_.graph, H_, F_, gat_heads_,
-                                r0, r1);
-    zero_rows(g.y, HF, r0, r1);
-    gat_aggregate_backward_cols(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, g.dpre, g.ds_l, a.wh, w.gat.a_l,
-                                w.gat.a_r, gt_, H_, F_, gat_heads_, r0, r1);
+    // one pass per env block (the rows [r0, r1) are whole samples of the block-diagonal graph)
+    gat_aggregate_backward(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, a.wh, a.s_l, a.s_r, w.gat.a_l, w.gat.a_r,
+                           last_.graph, gt_, H_, F_, gat_heads_, r0, r1, Dx::Set);
     linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
     return;
   }

@@ -126,4 +126,19 @@ void gat_aggregate_backward_cols(T* dwh, T* da_l, T* da_r, const T* dout, const 
   }
 }
 
+// The whole aggregation backward as the two phases composed (the oracle of the one-pass
+// gat_aggregate_backward): rows of G over [r0, r1) into dpre (nnz, H) and ds_l (N, H), then
+// (set: dwh rows [r0, r1) zeroed first) rows of Gᵀ over [r0, r1). [r0, r1) must be a union of
+// env blocks (every edge with an end there has both ends there).
+template <typename T>
+void gat_aggregate_backward(T* dwh, T* da_l, T* da_r, T* dpre, T* ds_l, const T* dout, const T* alpha, const T* wh,
+                            const T* s_l, const T* s_r, const T* a_l, const T* a_r, const CsrView& g,
+                            const CsrTransposeView& gt, int32_t H, int32_t F, bool mean_heads, int32_t r0, int32_t r1,
+                            bool set, T slope) {
+  gat_aggregate_backward_rows(dpre, ds_l, dout, alpha, wh, s_l, s_r, g, H, F, mean_heads, r0, r1, slope);
+  if (set)
+    for (int64_t k = int64_t(r0) * H * F; k < int64_t(r1) * H * F; ++k) dwh[k] = T(0);
+  gat_aggregate_backward_cols(dwh, da_l, da_r, dout, alpha, dpre, ds_l, wh, a_l, a_r, gt, H, F, mean_heads, r0, r1);
+}
+
 }  // namespace matgat::ref

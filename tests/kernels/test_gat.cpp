@@ -1,12 +1,18 @@
 // Graph attention: finite differences of the whole layer (dh, dW, da_l, da_r) on the double
 // reference, SIMD vs reference at remainder sizes, GAT == dense attention on a complete graph,
-// 1 vs 2 threads bit-identical, no allocation.
+// 1 vs 2 threads bit-identical, no allocation; the one-pass backward (gat_aggregate_backward)
+// vs the reference and bitwise vs the two phases, Set = Add onto zero, unclosed ranges rejected.
 #include "kernels/gat.h"
+
+#include <gmock/gmock.h>
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <random>
 
 #include "core/cpu.h"
+#include "core/error.h"
 #include "core/thread_pool.h"
 #include "graph_util.h"
 #include "kernels/attention.h"
@@ -54,12 +60,12 @@ void check_gat_gradients(bool mean, int H, int F) {
     return weighted_sum(L.out, w);
   };
   loss();
-  std::vector<double> dpre(L.alpha.size()), dsl(N * H), dwh(L.wh.size()), dal(H * F), dar(H * F), dh(h.size()),
-      dW(W.size());
-  ref::gat_aggregate_backward_rows(dpre.data(), dsl.data(), w.data(), L.alpha.data(), L.wh.data(), L.sl.data(),
-                                   L.sr.data(), g.view(), H, F, mean, 0, N, 0.2);
-  ref::gat_aggregate_backward_cols(dwh.data(), dal.data(), dar.data(), w.data(), L.alpha.data(), dpre.data(),
-                                   dsl.data(), L.wh.data(), al.data(), ar.data(), g.tview(), H, F, mean, 0, N);
+  std::vector<double> dpre(L.alpha.size()), dsl(N * H), dwh(L.wh.size(), 3.0), dal(H * F), dar(H * F),
+      dh(h.size()), dW(W.size());
+  // the composed phases as the one-pass backward's oracle has them (dwh written: Set)
+  ref::gat_aggregate_backward(dwh.data(), dal.data(), dar.data(), dpre.data(), dsl.data(), w.data(), L.alpha.data(),
+                              L.wh.data(), L.sl.data(), L.sr.data(), al.data(), ar.data(), g.view(), g.tview(), H, F,
+                              mean, 0, N, /*set=*/true, 0.2);
   ref::linear_backward(dh.data(), dW.data(), static_cast<double*>(nullptr), dwh.data(), h.data(), W.data(), N, Cin,
                        H * F, 0, N);
   fd_check(h, dh, loss, "dh");
@@ -234,6 +240,10 @@ TEST(Gat, NoAllocation) {
   const GatCase c(g, 4, 16, false, 400);
   const auto al = random_vec<float>(64, 11), ar = random_vec<float>(64, 12);
   GatResult r = run_fast(c, 0, g.n, al, ar);
+  // warm: the reference level's one-pass backward keeps per-thread scratch, allocated on first use
+  gat_aggregate_backward(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(), c.wh.data(),
+                         c.sl.data(), c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), 4, 16, c.heads(), 0, g.n,
+                         Dx::Set);
   AllocationScope scope;
   gat_aggregate_forward(r.out.data(), r.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), g.view(), 4, 16,
                         c.heads(), 0, g.n);
@@ -241,6 +251,9 @@ TEST(Gat, NoAllocation) {
                               c.sr.data(), g.view(), 4, 16, c.heads(), 0, g.n);
   gat_aggregate_backward_cols(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(), r.dpre.data(),
                               r.dsl.data(), c.wh.data(), al.data(), ar.data(), g.tview(), 4, 16, c.heads(), 0, g.n);
+  gat_aggregate_backward(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(), c.wh.data(),
+                         c.sl.data(), c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), 4, 16, c.heads(), 0, g.n,
+                         Dx::Set);
   EXPECT_EQ(scope.count(), 0);
 }
 
@@ -266,6 +279,161 @@ TEST(Gat, CompleteGraphEqualsDenseAttention) {
   for (int i = 0; i < N; ++i)
     for (int p = g.row_ptr[i]; p < g.row_ptr[i + 1]; ++p)
       ASSERT_NEAR(alpha[p], att[size_t(i) * A + g.col[p] % A], 1e-6);
+}
+
+// ---- the one-pass backward ----------------------------------------------------------------
+
+// E envs of A nodes; row i of an env gets degree[i % size] distinct random neighbours inside its
+// env (0: an empty row); block-diagonal like the model's batches
+TestGraph env_graph(int32_t E, int32_t A, const std::vector<int32_t>& degree, uint32_t seed) {
+  std::mt19937 gen(seed);
+  std::vector<int32_t> rows, cols;
+  for (int32_t e = 0; e < E; ++e)
+    for (int32_t i = 0; i < A; ++i) {
+      std::vector<int32_t> all(A);
+      for (int32_t j = 0; j < A; ++j) all[j] = e * A + j;
+      std::shuffle(all.begin(), all.end(), gen);
+      const int32_t d = std::min<int32_t>(degree[(e * A + i) % degree.size()], A);
+      for (int32_t k = 0; k < d; ++k) rows.push_back(e * A + i), cols.push_back(all[k]);
+    }
+  TestGraph g;
+  g.n = E * A;
+  g.row_ptr.resize(g.n + 1);
+  g.col.resize(std::max<size_t>(rows.size(), 1));
+  CsrOut out{g.n, int32_t(g.col.size()), g.row_ptr.data(), g.col.data()};
+  csr_from_edges(out, rows.data(), cols.data(), int32_t(rows.size()), g.n, g.n);
+  g.t_row_ptr.resize(g.n + 1), g.t_col.resize(g.col.size()), g.perm.resize(g.col.size());
+  CsrOut t{g.n, int32_t(g.t_col.size()), g.t_row_ptr.data(), g.t_col.data()};
+  csr_transpose(t, g.perm.data(), g.view(), g.n);
+  return g;
+}
+
+// dwh (filled with `fill` first), da_l, da_r of the one-pass backward over the ranges in order
+struct OnePass {
+  std::vector<float> dwh, dal, dar;
+};
+OnePass run_one_pass(const GatCase& c, const std::vector<float>& alpha, const std::vector<float>& al,
+                     const std::vector<float>& ar, Dx dx, float fill,
+                     const std::vector<std::pair<int32_t, int32_t>>& ranges) {
+  OnePass r{std::vector<float>(c.wh.size(), fill), std::vector<float>(al.size()), std::vector<float>(ar.size())};
+  for (const auto& [r0, r1] : ranges)
+    gat_aggregate_backward(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), alpha.data(), c.wh.data(),
+                           c.sl.data(), c.sr.data(), al.data(), ar.data(), c.g.view(), c.g.tview(), c.H, c.F,
+                           c.heads(), r0, r1, dx);
+  return r;
+}
+
+// At every level (the reference too), every shape: = the composed reference within 1e-5, and
+// bitwise the level's two phases (rows then cols; dwh from 0.5), Set bitwise = Add onto zero
+// (Set's dwh starts as NaN: it must not be read)
+TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
+  const TestGraph g = env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141);
+  std::vector<SimdLevel> levels = simd_levels();
+  levels.insert(levels.begin(), SimdLevel::Scalar);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (SimdLevel level : levels)
+    for (int H : {1, 2, 4})
+      for (int F : {64, 65, 7, 16, 32})
+        for (bool mean : {false, true}) {
+          const GatCase c(g, H, F, mean, 700 + F);
+          const auto al = random_vec<float>(H * F, 17), ar = random_vec<float>(H * F, 18);
+          const GatResult want = run_ref(c, al, ar);
+          set_simd_override(level);
+          const GatResult two = run_fast(c, 0, g.n, al, ar);  // dwh from 0.5
+          const OnePass add = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.5f, {{0, g.n}});
+          const OnePass zero = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.f, {{0, g.n}});
+          const OnePass set = run_one_pass(c, two.alpha, al, ar, Dx::Set, nan, {{0, g.n}});
+          clear_simd_override();
+          const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " F=" +
+                                  std::to_string(F) + (mean ? " mean" : " concat");
+          expect_close(add.dwh, want.dwh, 1e-5, tag + " dwh");
+          expect_close(add.dal, want.dal, 1e-5, tag + " da_l");
+          expect_close(add.dar, want.dar, 1e-5, tag + " da_r");
+          expect_bitwise(add.dwh, two.dwh, tag + " dwh = two phases");
+          expect_bitwise(add.dal, two.dal, tag + " da_l = two phases");
+          expect_bitwise(add.dar, two.dar, tag + " da_r = two phases");
+          expect_bitwise(set.dwh, zero.dwh, tag + " Set = Add onto zero");
+          expect_bitwise(set.dal, zero.dal, tag + " Set da_l");
+        }
+}
+
+// Env-aligned ranges in reverse order and two threads give the whole range's dwh bitwise; a
+// block over the stack tile (one 300-node block of rows up to 300 edges) goes through the
+// per-thread buffer and still matches the reference
+TEST(GatOnePass, RangesThreadsAndBigBlocks) {
+  const TestGraph g = block_graph(32, 27, 0.5, 151);
+  for (int H : {1, 4}) {
+    const GatCase c(g, H, 64 / H, false, 800 + H);
+    const auto al = random_vec<float>(64, 19), ar = random_vec<float>(64, 20);
+    const GatResult two = run_fast(c, 0, g.n, al, ar);
+    const OnePass whole = run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{0, g.n}});
+    const OnePass split = run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{13 * 27, g.n}, {0, 13 * 27}});
+    expect_bitwise(split.dwh, whole.dwh, "H=" + std::to_string(H) + " ranges reversed");
+    std::vector<float> dwh2(c.wh.size(), 0.f);
+    ThreadPool pool(2);
+    pool.parallel_for(32, [&](int, int64_t s0, int64_t s1) {
+      gat_aggregate_backward(dwh2.data(), nullptr, nullptr, c.dout.data(), two.alpha.data(), c.wh.data(), c.sl.data(),
+                             c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), H, c.F, c.heads(),
+                             int32_t(s0 * 27), int32_t(s1 * 27), Dx::Set);
+    });
+    expect_bitwise(dwh2, whole.dwh, "H=" + std::to_string(H) + " two threads");
+  }
+  const TestGraph big = random_graph(300, {0, 1, 300, 14, 70, 2, 27}, 161);
+  for (SimdLevel level : simd_levels())
+    for (int H : {1, 4}) {
+      ASSERT_GT(int64_t(big.row_ptr[big.n]) * H, kGatBlockTile);
+      const GatCase c(big, H, 64 / H, false, 900 + H);
+      const auto al = random_vec<float>(64, 21), ar = random_vec<float>(64, 22);
+      const GatResult want = run_ref(c, al, ar);
+      set_simd_override(level);
+      const GatResult two = run_fast(c, 0, big.n, al, ar);
+      const OnePass one = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.5f, {{0, big.n}});
+      clear_simd_override();
+      const std::string tag = std::string(simd_name(level)) + " big block H=" + std::to_string(H);
+      expect_close(one.dwh, want.dwh, 1e-5, tag + " dwh");
+      expect_bitwise(one.dwh, two.dwh, tag + " dwh = two phases");
+      expect_bitwise(one.dal, two.dal, tag + " da_l = two phases");
+    }
+}
+
+std::string one_pass_error(const TestGraph& g, int32_t r0, int32_t r1) {
+  const GatCase c(g, 1, 64, false, 950);
+  const auto al = random_vec<float>(64, 23), ar = random_vec<float>(64, 24);
+  std::vector<float> alpha(c.nnz(), 0.1f), dwh(c.wh.size());
+  try {
+    gat_aggregate_backward(dwh.data(), nullptr, nullptr, c.dout.data(), alpha.data(), c.wh.data(), c.sl.data(),
+                           c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), 1, 64, c.heads(), r0, r1, Dx::Set);
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+// A range cutting an env (or any range of a graph that is not block-diagonal there) is an error
+// naming the row, at every level; env-aligned ranges are accepted
+TEST(GatOnePass, RejectsRangesThatCutAnEnv) {
+  const TestGraph g = block_graph(4, 27, 0.5, 171);
+  std::vector<SimdLevel> levels = simd_levels();
+  levels.insert(levels.begin(), SimdLevel::Scalar);
+  for (SimdLevel level : levels) {
+    set_simd_override(level);
+    EXPECT_EQ(one_pass_error(g, 27, 81), "");
+    EXPECT_THAT(one_pass_error(g, 0, 40), ::testing::HasSubstr("are not a union of env blocks: row "));
+    EXPECT_THAT(one_pass_error(g, 30, 54), ::testing::HasSubstr("rows [30, 54)"));
+    clear_simd_override();
+  }
+  // row 3 -> node 9 crosses the cut at 5; node 1 has an in-edge from row 6
+  TestGraph x = env_graph(1, 10, {1}, 181);
+  const std::vector<int32_t> rows = {0, 1, 3, 6}, cols = {0, 1, 9, 1};
+  x.row_ptr.assign(11, 0), x.col.assign(4, 0);
+  CsrOut out{10, 4, x.row_ptr.data(), x.col.data()};
+  csr_from_edges(out, rows.data(), cols.data(), 4, 10, 10);
+  x.t_row_ptr.assign(11, 0), x.t_col.assign(4, 0), x.perm.assign(4, 0);
+  CsrOut t{10, 4, x.t_row_ptr.data(), x.t_col.data()};
+  csr_transpose(t, x.perm.data(), x.view(), 10);
+  EXPECT_THAT(one_pass_error(x, 2, 5), ::testing::HasSubstr("row 3 has neighbour 9 outside [2, 5)"));
+  EXPECT_THAT(one_pass_error(x, 0, 5), ::testing::HasSubstr("row 1 has an in-edge from 6 outside [0, 5)"));
+  EXPECT_EQ(one_pass_error(x, 0, 10), "");
 }
 
 }  // namespace
