@@ -262,20 +262,21 @@ BenchGraph make_graph(int E, int A, double density) {
 double gat_flop(double nnz, double N, int H, int F) { return nnz * H * (6.0 * F + 13) + N * H * 8.0 * F; }
 double gat_byte(double nnz, double N, int H, int F) {
   const double node = N * H * F;
-  // fwd: csr, s_l/s_r, Wh, out, alpha; rows: csr, dout, Wh, alpha, dpre, ds_l; cols: csr^T+perm,
-  // dout, alpha, dpre, ds_l, Wh, dWh rw, a_l/a_r
-  return 4.0 * (3 * (N + nnz) + nnz + 4 * N * H + node * 7 + nnz * H * 5);
+  // fwd: csr, s_l/s_r, Wh, out, alpha; the one-pass backward: csr, csr^T+perm, s_l/s_r, dout, Wh,
+  // alpha, dWh written (Dx::Set); dpre and ds_l stay in a block's stack tiles (until session 12
+  // the two-phase backward's 3(N + nnz) + nnz + 4NH + 7 node + 5 nnz·H: dpre out and back, dWh rw)
+  return 4.0 * (3 * (N + nnz) + nnz + 4 * N * H + node * 5 + nnz * H * 2);
 }
 
 struct GatData {
   BenchGraph g;
   int H, F;
-  Floats wh, sl, sr, dout, al, ar, out, alpha, dpre, dsl, dwh, dal, dar;
+  Floats wh, sl, sr, dout, al, ar, out, alpha, dwh, dal, dar;
   GatData(int E, int A, double density, int heads) : g(make_graph(E, A, density)), H(heads), F(kC / heads) {
     const size_t n = size_t(g.n), nnz = size_t(g.rp[g.n]);
     wh = random_floats(n * kC, 31), sl = random_floats(n * H, 32), sr = random_floats(n * H, 33);
     dout = random_floats(n * kC, 34), al = random_floats(kC, 35), ar = random_floats(kC, 36);
-    out.resize(n * kC), alpha.resize(nnz * H), dpre.resize(nnz * H), dsl.resize(n * H), dwh.resize(n * kC);
+    out.resize(n * kC), alpha.resize(nnz * H), dwh.resize(n * kC);
     dal.resize(kC), dar.resize(kC);
   }
   double nnz() const { return g.rp[g.n]; }
@@ -287,11 +288,10 @@ void bm_gat_fused(benchmark::State& st, int E, int A, double density, int H) {
   for (auto _ : st) {
     gat_aggregate_forward(d.out.data(), d.alpha.data(), d.wh.data(), d.sl.data(), d.sr.data(), d.g.view(), H, d.F,
                           GatHeads::Concat, 0, n);
-    gat_aggregate_backward_rows(d.dpre.data(), d.dsl.data(), d.dout.data(), d.alpha.data(), d.wh.data(), d.sl.data(),
-                                d.sr.data(), d.g.view(), H, d.F, GatHeads::Concat, 0, n);
-    gat_aggregate_backward_cols(d.dwh.data(), d.dal.data(), d.dar.data(), d.dout.data(), d.alpha.data(),
-                                d.dpre.data(), d.dsl.data(), d.wh.data(), d.al.data(), d.ar.data(), d.g.tview(), H,
-                                d.F, GatHeads::Concat, 0, n);
+    // the model's call (model/mat_policy.cpp mix_backward): one pass, dWh written
+    gat_aggregate_backward(d.dwh.data(), d.dal.data(), d.dar.data(), d.dout.data(), d.alpha.data(), d.wh.data(),
+                           d.sl.data(), d.sr.data(), d.al.data(), d.ar.data(), d.g.view(), d.g.tview(), H, d.F,
+                           GatHeads::Concat, 0, n, Dx::Set);
     benchmark::DoNotOptimize(d.dwh.data());
   }
   set_counters(st, gat_flop(d.nnz(), n, H, d.F), gat_byte(d.nnz(), n, H, d.F));
