@@ -4,8 +4,8 @@
 // (q/k/v rows of width C, head h = columns [h·D, (h+1)·D)), the row softmax with AVX2 exp. Sequences up to kMaxFastL
 // (agents per env) use a stack tile for the L x L score gradient; longer ones, and
 // MATGAT_SIMD=scalar, take the reference loops. The decode step (O(i·C) per call, the cost
-// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64 but one head
-// of D = 64 (faster as the AVX2 units on Zen 5); on AVX2 attention_avx2.cpp's (sample, head) units in lockstep when D is whole 8-lane vectors, else
+// bound) is attention_decode_avx512.cpp's two-pass kernel on AVX-512 for L, D <= 64; on AVX2
+// attention_avx2.cpp's (sample, head) units in lockstep when D is whole 8-lane vectors, else
 // (D = 7, 17) it scores its query against the cached keys 8 lanes at a time, takes softmax_row
 // over them and accumulates the weighted values; beyond kMaxFastL positions, the reference's
 // online softmax.
@@ -158,11 +158,7 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
 
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
                            int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
-  // one head of D = 64 on AVX-512 takes the AVX2 (sample, head) units: on Zen 5 (session 10) they
-  // ran decode_all B32 L27 H1 at 64 us vs 75 (the AVX-512 per-head form, 2 samples per pass; 66
-  // at 1), B3200 18.5 vs 22.9 ms; the AVX-512 wide form keeps H = 4 (70 vs 88 us)
-  const bool avx2_units = detail::attention_decode_avx2_shape(i, D) &&
-                          (active_simd() == SimdLevel::Avx2 || (use_avx512(L, D) && H == 1 && D == 64));
+  const bool avx2_units = detail::attention_decode_avx2_shape(i, D) && active_simd() == SimdLevel::Avx2;
   if (use_avx512(L, D) && !avx2_units)
     return detail::attention_decode_step_avx512(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);
   const int32_t n = i + 1;  // keys 0..i

@@ -1,13 +1,13 @@
 // AVX-512 incremental decode step (attention_decode_step, kernels/attention.h) for L <= 64 keys
-// and head width D <= 64. Per (sample, head): the i + 1 scores as dot products four keys at a time
-// (one vhsum4 per four keys), the softmax over them as up to four vectors, and the weighted sum
-// of values as broadcast x vector FMAs over ND = ceil(D / 16) vectors (two accumulator sets).
-// Two passes over the cached rows 0..i instead of the reference's online rescaling: the scores
-// fit in registers, and no exp is taken per key twice. Several heads of whole-vector width take
-// all heads of a sample at once (decode_samples_wide). Both forms decode 2-4 samples (envs) per
-// pass, step by step, so that the per-sample dependent chains overlap; a sample's arithmetic does
-// not depend on its group (the same result at any [b0, b1) split). Rows > i of the caches are
-// never read.
+// and head width D <= 64. Two passes over the cached rows 0..i instead of the reference's online
+// rescaling: scores, the softmax over them as whole vectors, then the weighted sum of values as
+// broadcast x vector FMAs (two accumulator sets). Heads of whole vectors with H in 1, 2, 4 (the
+// model's H1 D64 and H4 D16) take the tree form, one sample at a time: the (key, head) dot
+// vectors of a block of 16 / H keys are folded into one score vector by a blend / shuffle tree,
+// lane l = key l / H, head l % H, so all heads share one softmax. Other widths (D = 7, 17, 40,
+// H = 3) take the per-head form, four keys per hsum tree, 2-4 samples per pass so that the
+// per-sample chains overlap. A sample's arithmetic never depends on its neighbours (the same result
+// at any [b0, b1) split). Rows > i of the caches are never read.
 // No Eigen here (ODR, HELPER_RULES).
 #include <immintrin.h>
 
@@ -164,95 +164,162 @@ void decode_step(float* out_i, const float* q_i, const float* k_cache, const flo
       decode_heads<ND, 1>(group_at<1>(out_i, q_i, k_cache, v_cache, L, C, b, h * D), C, D, i + 1, scale);
 }
 
-// All H heads of S samples at once when the heads are whole vectors (D = VPF·16, C = NV·16 <=
-// 64, H = NV / VPF in {2, 4}): per key one pass over the C-wide row (the heads' products reduced
-// together), the scores stored key-major (s[j·H + h]) so that lane l of a score vector is head
-// l % H, one softmax over that block (per-head max and sum by lane folds) instead of H small
-// ones, and the values as one C-wide pass per key with each head's probability broadcast to its
-// vectors (the GAT wide form's layout, kernels/gat_simd_impl.inc). As in decode_heads, each step
-// is done for every sample of the group before the next, with the same per-sample arithmetic.
-template <int NV, int VPF, int S>
-void decode_samples_wide(const Group<S>& g, int32_t n, float scale) {
-  constexpr int H = NV / VPF, C = NV * kW;
-  V q[S][NV];
-  for (int s = 0; s < S; ++s)
-    for (int t = 0; t < NV; ++t) q[s][t] = vmul(vload(g.q[s] + t * kW), vset1(scale));
-  alignas(64) float sc[S][kAttnMaxL * H + kW];  // (S, n, H) scores, then probabilities
-  constexpr int KPV = kW / H;                     // keys per score vector
-  V sv[S];
-  for (int s = 0; s < S; ++s) sv[s] = vzero();
-  for (int32_t j = 0; j < n; ++j) {
-    for (int s = 0; s < S; ++s) {
-      const float* kr = g.k[s] + int64_t(j) * C;  // (C)
-      V hs[4];
-      for (int h = 0; h < 4; ++h) hs[h] = vzero();
-      for (int t = 0; t < NV; ++t) hs[t / VPF] = vfma(q[s][t], vload(kr + t * kW), hs[t / VPF]);
-      sv[s] = place_sums<H>(sv[s], hsum4_lanes(hs[0], hs[1], hs[2], hs[3]), j % KPV);
+// ---- the tree form: sixteen dot-product vectors reduced into one score vector ----
+// For heads of whole vectors (D = VPF·16, C = NV·16 <= 64, H = NV / VPF in {1, 2, 4}) each
+// (key, head) dot q_h·k_j,h is first a vector of 16 partial sums (VPF FMAs); sixteen of them (a
+// block of KPV = 16 / H keys) are then folded into one vector of their sums by a four-level tree
+// in which each step halves two vectors into one with one shuffle, two blends and one add (the
+// lanes a keeps and the lanes b keeps are blended, then the crossed halves swapped in), about one
+// shuffle per score where the hsum4 form spent over two. Pairs of keys past n are not folded.
+// The tree leaves input s in lane bitrev4(s); one permute per block puts the scores back in key
+// order (lane l = key t·KPV + l / H, head l % H), so one softmax serves all heads, each head's max
+// and sum a fold of the lanes l % H (vfold_heads_*).
+
+// a and b halved at level Lv (0: 256-bit halves .. 3: neighbouring lanes): lane x of the result
+// is a's pair sum where bit (3 - Lv) of x is clear, b's where it is set
+template <int Lv>
+inline V fold_pair(V a, V b) {
+  constexpr Mask m = Lv == 0 ? 0xFF00 : Lv == 1 ? 0xF0F0 : Lv == 2 ? 0xCCCC : 0xAAAA;
+  const V keep = _mm512_mask_blend_ps(m, a, b);   // a's own lanes, b's own lanes
+  const V cross = _mm512_mask_blend_ps(m, b, a);  // the lanes each must take from its partner
+  V sw;
+  if constexpr (Lv == 0) sw = _mm512_shuffle_f32x4(cross, cross, 0x4E);
+  else if constexpr (Lv == 1) sw = _mm512_shuffle_f32x4(cross, cross, 0xB1);
+  else if constexpr (Lv == 2) sw = _mm512_permute_ps(cross, 0x4E);
+  else sw = _mm512_permute_ps(cross, 0xB1);
+  return vadd(keep, sw);
+}
+
+// x[0..16) -> the vector whose lane l holds Σ lanes of x[s] for s = bitrev4(l) (in key order after
+// the permute); inputs s >= live are zero and pairs of them are skipped
+inline V fold_tree(V (&x)[16], int live) {
+  for (int p = 0; p < 8; ++p) x[p] = 2 * p < live ? fold_pair<0>(x[2 * p], x[2 * p + 1]) : vzero();
+  for (int p = 0; p < 4; ++p) x[p] = 4 * p < live ? fold_pair<1>(x[2 * p], x[2 * p + 1]) : vzero();
+  for (int p = 0; p < 2; ++p) x[p] = 8 * p < live ? fold_pair<2>(x[2 * p], x[2 * p + 1]) : vzero();
+  const V r = fold_pair<3>(x[0], x[1]);
+  return _mm512_permutexvar_ps(_mm512_setr_epi32(0, 8, 4, 12, 2, 10, 6, 14, 1, 9, 5, 13, 3, 11, 7, 15), r);
+}
+
+// the score vector of block t (keys t·KPV + l / H, heads l % H; lanes past the live keys 0) of
+// one sample: the (key, head) dot vectors, then the tree
+template <int NV, int H>
+inline V score_block(const V (&q)[NV], const float* k, int32_t t, int keys) {
+  constexpr int VPF = NV / H, C = NV * kW, KPV = kW / H;
+  V x[16];
+  for (int r = 0; r < KPV; ++r) {
+    const float* kr = k + int64_t(t * KPV + r) * C;  // (C)
+    for (int h = 0; h < H; ++h) {
+      V d = vzero();
+      if (r < keys) {
+        d = vmul(q[h * VPF], vload(kr + h * VPF * kW));
+        for (int u = 1; u < VPF; ++u) d = vfma(q[h * VPF + u], vload(kr + (h * VPF + u) * kW), d);
+      }
+      x[r * H + h] = d;
     }
-    // a full score vector (or the last one) stored whole
-    if (j % KPV == KPV - 1 || j + 1 == n)
-      for (int s = 0; s < S; ++s) vstore(sc[s] + (j / KPV) * kW, sv[s]), sv[s] = vzero();
   }
-  // softmax over keys for every head at once
-  const int32_t m = n * H;
-  V mx[S], sum[S], inv[S];
-  for (int s = 0; s < S; ++s) mx[s] = vset1(-INFINITY), sum[s] = vzero();
-  for (int32_t x = 0; x < m; x += kW) {
-    const Mask a = mask_n(m - x < kW ? int(m - x) : kW);
-    for (int s = 0; s < S; ++s) mx[s] = vmax(mx[s], vselect(a, vload_m(sc[s] + x, a), vset1(-INFINITY)));
+  return fold_tree(x, keys * H);
+}
+
+// One sample's softmax numerators e (n, H), key-major, and Σ_j e_j,h in lanes h mod H.
+template <int H>
+struct TreeProbs {
+  alignas(64) float e[kAttnMaxL * H + kW];  // (n, H)
+  V sum;
+};
+
+// scores of query qp (C floats) against keys 0..n-1 at k (row stride C), then their exps
+// relative to each head's max
+template <int NV, int H>
+inline void tree_probs(TreeProbs<H>& p, const float* qp, const float* k, int32_t n, float scale) {
+  constexpr int KPV = kW / H;
+  V q[NV];
+  for (int t = 0; t < NV; ++t) q[t] = vmul(vload(qp + t * kW), vset1(scale));
+  const int nv = (n + KPV - 1) / KPV;  // score vectors
+  V mx = vset1(-INFINITY);
+  for (int t = 0; t < nv; ++t) {
+    const int keys = n - t * KPV < KPV ? n - t * KPV : KPV;  // live keys of the block
+    const V sv = score_block<NV, H>(q, k, t, keys);
+    vstore(p.e + t * kW, sv);
+    mx = vmax(mx, vselect(mask_n(keys * H), sv, vset1(-INFINITY)));
   }
-  for (int s = 0; s < S; ++s) mx[s] = vfold_heads_max<H>(mx[s]);
-  for (int32_t x = 0; x < m; x += kW) {
-    const Mask a = mask_n(m - x < kW ? int(m - x) : kW);
-    for (int s = 0; s < S; ++s) {
-      const V e = vkeep(vexp(vsub(vload_m(sc[s] + x, a), mx[s])), a);
-      vstore(sc[s] + x, e);
-      sum[s] = vadd(sum[s], e);
-    }
+  // softmax numerators for every head at once (lane l of a block is head l % H)
+  mx = vfold_heads_max<H>(mx);
+  V sum = vzero();
+  for (int t = 0; t < nv; ++t) {
+    const Mask live = mask_n(n - t * KPV < KPV ? (n - t * KPV) * H : kW);
+    const V e = vkeep(vexp(vsub(vload(p.e + t * kW), mx)), live);
+    vstore(p.e + t * kW, e);
+    sum = vadd(sum, e);
   }
-  for (int s = 0; s < S; ++s) inv[s] = vdiv(vset1(1.f), vfold_heads_sum<H>(sum[s]));
-  for (int32_t x = 0; x < m; x += kW)
-    for (int s = 0; s < S; ++s) vstore(sc[s] + x, vmul(vload(sc[s] + x), inv[s]));
-  // o = Σ_j p_j,h v_j,h, even and odd keys into two accumulator sets (unrolled by two, as above)
-  V acc0[S][NV], acc1[S][NV];
-  for (int s = 0; s < S; ++s)
-    for (int t = 0; t < NV; ++t) acc0[s][t] = vzero(), acc1[s][t] = vzero();
-  auto add_key = [&](V(&acc)[S][NV], int32_t j) {
-    for (int s = 0; s < S; ++s) {
-      const float* vr = g.v[s] + int64_t(j) * C;  // (C)
-      V al[H];
-      for (int h = 0; h < H; ++h) al[h] = vset1(sc[s][j * H + h]);
-      for (int t = 0; t < NV; ++t) acc[s][t] = vfma(al[t / VPF], vload(vr + t * kW), acc[s][t]);
+  p.sum = vfold_heads_sum<H>(sum);
+}
+
+// o_h = Σ_j e_j,h v_j,h / Σ_j e_j,h over keys 0..n-1 at v (row stride C); even and odd keys into
+// two accumulator sets
+template <int NV, int H>
+inline void tree_values(float* o, const TreeProbs<H>& p, const float* v, int32_t n) {
+  constexpr int VPF = NV / H, C = NV * kW;
+  V acc[2][NV];
+  for (int a = 0; a < 2; ++a)
+    for (int t = 0; t < NV; ++t) acc[a][t] = vzero();
+  auto add_key = [&](V(&ac)[NV], int32_t j) {
+    const float* vr = v + int64_t(j) * C;  // (C)
+    for (int h = 0; h < H; ++h) {
+      const V w = vset1(p.e[j * H + h]);
+      for (int u = 0; u < VPF; ++u) ac[h * VPF + u] = vfma(w, vload(vr + (h * VPF + u) * kW), ac[h * VPF + u]);
     }
   };
   int32_t j = 0;
-  for (; j + 2 <= n; j += 2) add_key(acc0, j), add_key(acc1, j + 1);
-  if (j < n) add_key(acc0, j);
-  for (int s = 0; s < S; ++s)
-    for (int t = 0; t < NV; ++t) vstore(g.o[s] + t * kW, vadd(acc0[s][t], acc1[s][t]));
+  for (; j + 2 <= n; j += 2) add_key(acc[0], j), add_key(acc[1], j + 1);
+  if (j < n) add_key(acc[0], j);
+  const V inv = vdiv(vset1(1.f), p.sum);
+  for (int h = 0; h < H; ++h) {
+    const V ih = H == 1 ? inv : vbroadcast_lane(inv, h);
+    for (int u = 0; u < VPF; ++u) {
+      const int t = h * VPF + u;
+      vstore(o + t * kW, vmul(vadd(acc[0][t], acc[1][t]), ih));
+    }
+  }
 }
 
-template <int NV, int VPF>
-void decode_step_wide(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L,
+// one sample: its probabilities, then its weighted values (kept out of line: inlined into the
+// sample loop it ran ~5% slower at B32 H1)
+template <int NV, int H>
+__attribute__((noinline)) void decode_sample_tree(float* o, const float* q, const float* k, const float* v,
+                                                  int32_t n, float scale) {
+  TreeProbs<H> p;
+  tree_probs<NV, H>(p, q, k, n, scale);
+  tree_values<NV, H>(o, p, v, n);
+}
+
+template <int NV, int H>
+void decode_step_tree(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t L,
                       int32_t i, int32_t b0, int32_t b1) {
-  constexpr int C = NV * kW, S = kGroup<NV>;
-  const float scale = 1.f / std::sqrt(float(VPF * kW));
-  int32_t b = b0;
-  for (; b + S <= b1; b += S)
-    decode_samples_wide<NV, VPF, S>(group_at<S>(out_i, q_i, k_cache, v_cache, L, C, b, 0), i + 1, scale);
-  for (; b < b1; ++b)
-    decode_samples_wide<NV, VPF, 1>(group_at<1>(out_i, q_i, k_cache, v_cache, L, C, b, 0), i + 1, scale);
+  constexpr int C = NV * kW;
+  const float scale = 1.f / std::sqrt(float(C / H));
+  const int64_t cs = int64_t(L) * C;  // sample stride of the caches
+  for (int32_t b = b0; b < b1; ++b)
+    decode_sample_tree<NV, H>(out_i + int64_t(b) * C, q_i + int64_t(b) * C, k_cache + b * cs, v_cache + b * cs, i + 1,
+                              scale);
 }
 
 }  // namespace
 
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
-  // whole-vector heads, several per sample: all heads at once
-  if (H > 1 && D % kW == 0 && H * D <= 4 * kW) {
-    if (H * D == 4 * kW && D == kW) return decode_step_wide<4, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
-    if (H * D == 4 * kW && D == 2 * kW) return decode_step_wide<4, 2>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
-    if (H * D == 2 * kW) return decode_step_wide<2, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+  // heads of whole vectors, H in 1, 2, 4: the tree form
+  const int NV = H * D / kW;
+  if (D % kW == 0 && NV <= 4 && NV % H == 0) {
+    switch (H * 8 + NV) {
+      case 9: return decode_step_tree<1, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 10: return decode_step_tree<2, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 11: return decode_step_tree<3, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 12: return decode_step_tree<4, 1>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 18: return decode_step_tree<2, 2>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 20: return decode_step_tree<4, 2>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      case 36: return decode_step_tree<4, 4>(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+      default: break;
+    }
   }
   switch ((D + kW - 1) / kW) {
     case 1: return decode_step<1>(out_i, q_i, k_cache, v_cache, L, H, D, i, b0, b1);

@@ -171,7 +171,9 @@ TEST(Attention, FastMatchesReference) {
 }
 
 // The decode step (AVX2: (sample, head) units 4 / 2 / 1 at a time for D = 8..16 / 24..32 /
-// 40..64, D = 7, 17, 49 the plain AVX2 loop; AVX-512: its two-pass kernel) against the reference's
+// 40..64, D = 7, 17, 49 the plain AVX2 loop; AVX-512: the tree form for whole-vector heads with
+// H in 1, 2, 4 - D = 16, 32, 48, 64 at H = 1, H2 D16 / D32, H4 D16 - and the per-head form for
+// the rest) against the reference's
 // online softmax at every position of sequences around the 8- and 16-lane vectors; rows > i of
 // the caches hold NaN, so reading one would show.
 TEST(Attention, DecodeStepFastMatchesReference) {
@@ -180,7 +182,7 @@ TEST(Attention, DecodeStepFastMatchesReference) {
   for (SimdLevel level : levels)
   for (int L : {1, 4, 17, 27, 64, 70})
     for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{2, 49}, Shape{2, 16}, Shape{3, 16},
-                     Shape{1, 8}, Shape{3, 8}, Shape{1, 16}, Shape{1, 24}, Shape{1, 40}}) {
+                     Shape{1, 8}, Shape{3, 8}, Shape{1, 16}, Shape{1, 24}, Shape{1, 32}, Shape{1, 40}, Shape{1, 48}}) {
       const int B = 5, H = hd.H, D = hd.D, C = H * D;  // B = 5: groups of 2 and 4 samples and a single one
       const size_t n = size_t(B) * L * C;
       const auto q = random_vec<float>(size_t(B) * C, 95), k = random_vec<float>(n, 96), v = random_vec<float>(n, 97);
@@ -200,13 +202,13 @@ TEST(Attention, DecodeStepFastMatchesReference) {
     }
 }
 
-// The decode step takes samples (AVX-512) or (sample, head) units (AVX2) in groups of 2-4 per
-// pass; a sample's result must not depend on the group it falls in: one call over the batch, one call per sample and an odd split agree
+// The decode step takes samples (AVX-512's per-head form) or (sample, head) units (AVX2) in
+// groups of 2-4 per pass; a sample's result must not depend on the group it falls in: one call over the batch, one call per sample and an odd split agree
 // bit for bit (the model splits envs over threads).
 TEST(Attention, DecodeStepBatchSplitIsBitIdentical) {
   struct Shape { int H, D; };
   for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 17}, Shape{2, 16}, Shape{1, 16}, Shape{3, 8},
-                   Shape{1, 24}}) {
+                   Shape{1, 24}, Shape{1, 48}}) {
     const int B = 11, L = 27, H = hd.H, D = hd.D, C = H * D;
     const size_t n = size_t(B) * L * C;
     const auto q = random_vec<float>(size_t(B) * C, 98), k = random_vec<float>(n, 99), v = random_vec<float>(n, 100);
