@@ -27,6 +27,7 @@ void separation_envs_avx512(int envs, int U, const float* x, const float* y, con
 // smaller d2), written to target[k]. ux / uy / alive: the env's units (A allies, then the
 // enemies; readable up to A + Npad); healer (A) -1 for a medivac, whose threat is heal[v] >= 0;
 // sight2, scan, att (Npad); reach2, hit_by (A, Npad) as CombatSim's ally_reach2_ / ally_hit_by_.
+// Two enemy vectors share one pass over the allies (two independent update chains).
 void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
                        const float* reach2, const int32_t* hit_by, int16_t* target);

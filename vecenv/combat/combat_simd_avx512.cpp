@@ -126,40 +126,70 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
                        const float* reach2, const int32_t* hit_by, int16_t* target) {
   const __m512i minus1 = _mm512_set1_epi32(-1), two = _mm512_set1_epi32(2), one = _mm512_set1_epi32(1);
-  for (int k0 = 0; k0 < N; k0 += 16) {
-    const __mmask16 need = _mm512_test_epi32_mask(_mm512_loadu_si512(scan + k0), _mm512_loadu_si512(scan + k0));
-    if (need == 0) continue;
-    const __m512 ex = _mm512_loadu_ps(ux + A + k0), ey = _mm512_loadu_ps(uy + A + k0);
-    const __m512 vs2 = _mm512_loadu_ps(sight2 + k0);
-    const __m512i vatt = _mm512_loadu_si512(att + k0);
-    __m512i best = minus1, best_rank = minus1;
-    __m512 best_d2 = _mm512_setzero_ps();
-    for (int v = 0; v < A; ++v) {
-      if (!alive[v]) continue;
-      const bool threat = healer[v] ? heal[v] >= 0 : true;
-      const __m512 dx = _mm512_sub_ps(_mm512_set1_ps(ux[v]), ex), dy = _mm512_sub_ps(_mm512_set1_ps(uy[v]), ey);
-      const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
-      const __mmask16 seen = _mm512_cmp_ps_mask(d2, vs2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(vatt, _mm512_set1_epi32(v));
-      const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
-      const __mmask16 cand = seen & _mm512_test_epi32_mask(hb, hb);
-      const __mmask16 inr = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0), _CMP_LE_OQ);
-      // rank = 2 * threat + in range for candidates, -1 otherwise
-      const __m512i base = threat ? two : _mm512_setzero_si512();
-      const __m512i rk = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_add_epi32(base, inr, base, one));
-      // the strict update: a higher rank, or the same rank and a smaller d2 (ties keep the lower slot)
-      const __mmask16 better = _mm512_cmpgt_epi32_mask(rk, best_rank) |
-                               (_mm512_cmpeq_epi32_mask(rk, best_rank) & _mm512_cmp_ps_mask(d2, best_d2, _CMP_LT_OQ));
-      best = _mm512_mask_mov_epi32(best, better, _mm512_set1_epi32(v));
-      best_rank = _mm512_mask_mov_epi32(best_rank, better, rk);
-      best_d2 = _mm512_mask_mov_ps(best_d2, better, d2);
-    }
+  // one 16-enemy vector's scan state: its enemies, and the best ally so far
+  struct Scan {
+    __mmask16 need;
+    __m512 ex, ey, vs2;
+    __m512i vatt, best, best_rank;
+    __m512 best_d2;
+  };
+  auto start = [&](int k0) {
+    Scan c;
+    c.need = _mm512_test_epi32_mask(_mm512_loadu_si512(scan + k0), _mm512_loadu_si512(scan + k0));
+    c.ex = _mm512_loadu_ps(ux + A + k0), c.ey = _mm512_loadu_ps(uy + A + k0);
+    c.vs2 = _mm512_loadu_ps(sight2 + k0);
+    c.vatt = _mm512_loadu_si512(att + k0);
+    c.best = minus1, c.best_rank = minus1, c.best_d2 = _mm512_setzero_ps();
+    return c;
+  };
+  // ally v (at vx, vy; a threat or not) against the vector's enemies k0..k0+15
+  auto step = [&](Scan& c, int k0, int v, __m512 vx, __m512 vy, bool threat) {
+    const __m512 dx = _mm512_sub_ps(vx, c.ex), dy = _mm512_sub_ps(vy, c.ey);
+    const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+    const __mmask16 seen = _mm512_cmp_ps_mask(d2, c.vs2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(c.vatt, _mm512_set1_epi32(v));
+    const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
+    const __mmask16 cand = seen & _mm512_test_epi32_mask(hb, hb);
+    const __mmask16 inr = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0), _CMP_LE_OQ);
+    // rank = 2 * threat + in range for candidates, -1 otherwise
+    const __m512i base = threat ? two : _mm512_setzero_si512();
+    const __m512i rk = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_add_epi32(base, inr, base, one));
+    // the strict update: a higher rank, or the same rank and a smaller d2 (ties keep the lower slot)
+    const __mmask16 better = _mm512_cmpgt_epi32_mask(rk, c.best_rank) |
+                             (_mm512_cmpeq_epi32_mask(rk, c.best_rank) & _mm512_cmp_ps_mask(d2, c.best_d2, _CMP_LT_OQ));
+    c.best = _mm512_mask_mov_epi32(c.best, better, _mm512_set1_epi32(v));
+    c.best_rank = _mm512_mask_mov_epi32(c.best_rank, better, rk);
+    c.best_d2 = _mm512_mask_mov_ps(c.best_d2, better, d2);
+  };
+  auto finish = [&](const Scan& c, int k0) {
     alignas(64) int32_t lanes[16];
-    _mm512_store_si512(lanes, best);
-    for (unsigned bits = need; bits; bits &= bits - 1) {
+    _mm512_store_si512(lanes, c.best);
+    for (unsigned bits = c.need; bits; bits &= bits - 1) {
       const int l = std::countr_zero(bits);
       target[k0 + l] = static_cast<int16_t>(lanes[l]);
     }
+  };
+  auto threat_of = [&](int v) { return healer[v] ? heal[v] >= 0 : true; };
+  // two enemy vectors per pass over the allies: two independent update chains
+  int k0 = 0;
+  for (; k0 + 16 < N; k0 += 32) {
+    Scan c0 = start(k0), c1 = start(k0 + 16);
+    if (c0.need == 0 && c1.need == 0) continue;
+    for (int v = 0; v < A; ++v) {
+      if (!alive[v]) continue;
+      const __m512 vx = _mm512_set1_ps(ux[v]), vy = _mm512_set1_ps(uy[v]);
+      if (c0.need) step(c0, k0, v, vx, vy, threat_of(v));
+      if (c1.need) step(c1, k0 + 16, v, vx, vy, threat_of(v));
+    }
+    if (c0.need) finish(c0, k0);
+    if (c1.need) finish(c1, k0 + 16);
   }
+  if (k0 >= N) return;
+  // a last single vector
+  Scan c = start(k0);
+  if (c.need == 0) return;
+  for (int v = 0; v < A; ++v)
+    if (alive[v]) step(c, k0, v, _mm512_set1_ps(ux[v]), _mm512_set1_ps(uy[v]), threat_of(v));
+  finish(c, k0);
 }
 
 void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
