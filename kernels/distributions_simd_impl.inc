@@ -8,8 +8,8 @@
 // reductions are independent chains the core overlaps (one row alone is a chain of dependent
 // horizontal reductions, ~150 cycles for 36 logits), and exp(z - max) is kept in registers for
 // the probabilities (p = e / Σe: one exp per entry, not two). Wider rows go one at a time
-// (the *_by_row kernels). The categorical forward takes rows in lanes instead (its section
-// below); its backward goes row by row. Each row's arithmetic is the same in every group slot (vhsum4 and
+// (the *_by_row kernels). The categorical and log-softmax forwards take rows in lanes instead
+// (their section below); the backwards go row by row or in groups. Each row's arithmetic is the same in every group slot (vhsum4 and
 // vhmax4 reduce each of their four vectors by the same tree), so results do not depend on how
 // [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
 // Rows follow each other in memory, so a row's last vector is loaded and stored whole wherever
@@ -295,26 +295,7 @@ void softmax_forward_groups(float* p, const float* z, const uint8_t* mask, const
   });
 }
 
-template <int NV>
-void log_softmax_forward_groups(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t r0,
-                                int32_t r1) {
-  const V masked = vset1(kMaskedLogit);
-  for_groups(r0, r1, r.K, [&](const Group& gr, int32_t i, auto spill) {
-    constexpr bool S = decltype(spill)::value;
-    prefetch_rows(z, i, r1, r.K, kGroupRows);
-    prefetch_rows(mask, i, r1, r.K, kGroupRows);
-    prefetch_rows(logp, i, r1, r.K, kGroupRows);
-    GroupExp<NV> G;
-    group_exp<NV, S>(G, z, mask, r, gr);
-    for (int s = 0; s < gr.n; ++s) {
-      const V vl = vbroadcast_lane(G.lsum, s);
-      for (int v = 0; v < NV; ++v)
-        row_store<NV, S>(logp + gr.o[s], vselect(G.a[s][v], vsub(G.x[s][v], vl), masked), r, v);
-    }
-  });
-}
-
-// ---- categorical forward with rows in lanes ----
+// ---- categorical and log-softmax forwards with rows in lanes ----
 // A block of kW rows is read kW columns at a time and each kW x kW piece transposed, so lane l of
 // column vector k is z(i + l, k): the row maxima, Σe and Σe·d (d = z - max, e = exp(d)) are then
 // lane-wise, with no horizontal reductions and no lanes past K (a 4-row group of 36 logits spent
@@ -355,11 +336,9 @@ inline void load_columns_whole(V* zt, const float* z, const uint8_t* mask, int32
   vtranspose(r);
 }
 
-// rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
+// the columns of block rows [i, i + n) into zt (K columns; n <= kW; Tail: n < kW)
 template <bool Tail>
-void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
-                               const int32_t* actions, int32_t K, int32_t i, int n, int64_t end) {
-  V zt[kColsMaxK + kW];  // (K) column k over the block's rows (+ a piece's spare columns)
+inline void load_block(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int n, int64_t end) {
   const int32_t c_last = (K - 1) / kW * kW;  // the last piece's first column
   if (!Tail && int64_t(i + kW - 1) * K + c_last + kW <= end) {
     for (int32_t c0 = 0; c0 < K; c0 += kW)
@@ -367,16 +346,29 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
   } else {
     for (int32_t c0 = 0; c0 < K; c0 += kW) load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
   }
-  // the maxima, then Σe and Σe·d over four partial sums each (columns k mod 4: four FMA chains,
-  // not one of K), added in a fixed order
-  const V lowest = vset1(-FLT_MAX);
-  V m0 = lowest, m1 = lowest;
+}
+// lane-wise maximum of columns [0, K) (two chains)
+inline V columns_max(const V* zt, int32_t K) {
+  V m0 = vset1(-FLT_MAX), m1 = m0;
   int32_t k = 0;
   for (; k + 2 <= K; k += 2) m0 = vmax(m0, zt[k]), m1 = vmax(m1, zt[k + 1]);
   if (k < K) m0 = vmax(m0, zt[k]);
-  const V m = vmax(m0, m1);
+  return vmax(m0, m1);
+}
+
+// rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
+template <bool Tail>
+void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
+                               const int32_t* actions, int32_t K, int32_t i, int n, int64_t end) {
+  V zt[kColsMaxK + kW];  // (K) column k over the block's rows (+ a piece's spare columns)
+  load_block<Tail>(zt, z, mask, K, i, n, end);
+  // the maxima, then Σe and Σe·d over four partial sums each (columns k mod 4: four FMA chains,
+  // not one of K), added in a fixed order
+  const V lowest = vset1(-FLT_MAX);
+  const V m = columns_max(zt, K);
   const Mask live = vgt(m, lowest);  // rows with an available entry
   const V ms = vkeep(m, live);
+  int32_t k = 0;
   V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero(), e0 = vzero(), e1 = vzero(), e2 = vzero(), e3 = vzero();
   auto add_column = [&](int32_t c, V& sum, V& ed) {
     const V d = vsub(zt[c], ms);
@@ -430,6 +422,71 @@ void categorical_forward_columns(float* logp_a, float* entropy, float* lse, cons
     categorical_forward_block<false>(logp_a, entropy, lse, z, mask, actions, K, i, kW, end);
   }
   if (i < r1) categorical_forward_block<true>(logp_a, entropy, lse, z, mask, actions, K, i, int(r1 - i), end);
+}
+
+// row i's last vector may be accessed whole: a row of the call (K >= kW) follows it
+inline bool row_spills(int32_t i, int32_t K, int64_t end) { return K >= kW && int64_t(i + 1) * K < end; }
+
+// Log-softmax forward with rows in lanes for the max and Σe (as the categorical's), then
+// logp = (z - max) - log Σe a row at a time, re-reading the block's rows from L1 (masked lanes and
+// rows with nothing available: kMaskedLogit): 1.6-1.7x the 4-row groups with their horizontal
+// reductions. The same operations per entry as before.
+template <int NV, bool Tail>
+void log_softmax_forward_block(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t i, int n,
+                               int64_t end) {
+  const int32_t K = r.K;
+  V zt[kColsMaxK + kW];  // (K) column k over the block's rows
+  load_block<Tail>(zt, z, mask, K, i, n, end);
+  const V lowest = vset1(-FLT_MAX);
+  const V m = columns_max(zt, K);
+  const Mask live = vgt(m, lowest);
+  const V ms = vkeep(m, live);
+  V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero();
+  int32_t k = 0;
+  for (; k + 4 <= K; k += 4) {
+    s0 = vadd(s0, vexp_dist(vsub(zt[k], ms), vgt(zt[k], lowest)));
+    s1 = vadd(s1, vexp_dist(vsub(zt[k + 1], ms), vgt(zt[k + 1], lowest)));
+    s2 = vadd(s2, vexp_dist(vsub(zt[k + 2], ms), vgt(zt[k + 2], lowest)));
+    s3 = vadd(s3, vexp_dist(vsub(zt[k + 3], ms), vgt(zt[k + 3], lowest)));
+  }
+  for (; k < K; ++k) s0 = vadd(s0, vexp_dist(vsub(zt[k], ms), vgt(zt[k], lowest)));
+  const V sum = vadd(vadd(s0, s1), vadd(s2, s3));
+  alignas(64) float mx[kW], ls[kW];  // (kW) per block row: max, log Σe
+  vstore(mx, ms);
+  vstore(ls, vlog(vselect(live, sum, vset1(1.f))));
+  const int live_rows = mask_bits(live);
+  const V masked = vset1(kMaskedLogit);
+  auto row = [&](int s, auto spill) {
+    constexpr bool S = decltype(spill)::value;
+    const int64_t o = int64_t(i + s) * K;
+    const uint8_t* mrow = mask ? mask + o : nullptr;
+    const V vm = vset1(mx[s]), vl = vset1(ls[s]);
+    for (int v = 0; v < (NV ? NV : r.nv); ++v) {
+      const Mask a = live_rows >> s & 1 ? avail_lanes_nv<NV, S>(mrow, r, v) : mask_n(0);
+      row_store<NV, S>(logp + o, vselect(a, vsub(vsub(row_load<NV, S>(z + o, r, v), vm), vl), masked), r, v);
+    }
+  };
+  for (int s = 0; s < n; ++s) {
+    if (row_spills(i + s, K, end))
+      row(s, std::true_type{});
+    else
+      row(s, std::false_type{});
+  }
+}
+template <int NV>
+void log_softmax_forward_columns(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t r0,
+                                 int32_t r1) {
+  const int64_t end = int64_t(r1) * r.K;
+  const bool streams = int64_t(r1 - r0) * r.K * 9 > (int64_t{1} << 20);  // z, mask read, logp written
+  int32_t i = r0;
+  for (; i + kW <= r1; i += kW) {
+    if (streams) {
+      prefetch_rows(z, i, r1, r.K, kW);
+      prefetch_rows(mask, i, r1, r.K, kW);
+    }
+    log_softmax_forward_block<NV, false>(logp, z, mask, r, i, kW, end);
+  }
+  if (i < r1) log_softmax_forward_block<NV, true>(logp, z, mask, r, i, int(r1 - i), end);
 }
 
 template <int NV>
@@ -519,8 +576,10 @@ void softmax_backward_impl(float* dz, const float* dp, const float* p, int32_t K
 }
 void log_softmax_forward_impl(float* logp, const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1) {
   const Row r = row_of(K);
-  if (!with_group_width(r.nv, [&](auto nv) { log_softmax_forward_groups<decltype(nv)::value>(logp, z, mask, r, r0, r1); }))
+  if (K > kColsMaxK)
     log_softmax_forward_by_row(logp, z, mask, K, r0, r1);
+  else if (!with_group_width(r.nv, [&](auto nv) { log_softmax_forward_columns<decltype(nv)::value>(logp, z, mask, r, r0, r1); }))
+    log_softmax_forward_columns<0>(logp, z, mask, r, r0, r1);
 }
 void log_softmax_backward_impl(float* dz, const float* dlogp, const float* logp, const uint8_t* mask, int32_t K,
                                int32_t r0, int32_t r1) {

@@ -147,6 +147,28 @@ TEST(Categorical, RowWithNothingAvailable) {
 }
 
 // Dx::Set gives the bits of Dx::Add onto a zeroed dz, at every level, row ranges off the group grid
+// log-softmax rows with nothing available (one in a whole 16-row block, one in the tail block)
+// are kMaskedLogit throughout, and the other rows match the reference
+TEST(LogSoftmax, RowWithNothingAvailable) {
+  for (int k : {9, 36, 100, 130})
+    for (SimdLevel level : simd_levels()) {
+      const int rows = 21;
+      const auto z = random_vec<float>(size_t(rows) * k, 74, -4, 4);
+      auto mask = random_mask(rows, k, 75);
+      for (int dead : {3, 18})
+        for (int c = 0; c < k; ++c) mask[size_t(dead) * k + c] = 0;
+      const std::string tag = std::string(simd_name(level)) + " K=" + std::to_string(k);
+      std::vector<float> lp(size_t(rows) * k), lp_r(lp);
+      set_simd_override(level);
+      log_softmax_forward(lp.data(), z.data(), mask.data(), rows, k, 0, rows);
+      clear_simd_override();
+      ref::log_softmax_forward(lp_r.data(), z.data(), mask.data(), rows, k, 0, rows);
+      for (int dead : {3, 18})
+        for (int c = 0; c < k; ++c) ASSERT_EQ(lp[size_t(dead) * k + c], kMaskedLogit) << tag;
+      expect_close(lp, lp_r, 1e-5, tag);
+    }
+}
+
 TEST(Categorical, SetIsAddOntoZero) {
   const int rows = 23;
   for (int k : {9, 36, 7, 100, 130})
