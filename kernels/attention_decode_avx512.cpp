@@ -220,6 +220,9 @@ inline V score_block(const V (&q)[NV], const float* k, int32_t t, int keys) {
   return fold_tree(x, keys * H);
 }
 
+// largest score above the key-0 score the softmax may exponentiate (tree_probs)
+constexpr float kMaxShift = 30.f;
+
 // One sample's softmax numerators e (n, H), key-major, and Σ_j e_j,h in lanes h mod H.
 template <int H>
 struct TreeProbs {
@@ -228,7 +231,7 @@ struct TreeProbs {
 };
 
 // scores of query qp (C floats) against keys 0..n-1 at k (row stride C), then their exps
-// relative to each head's max
+// relative to each head's key-0 score or max
 template <int NV, int H>
 inline void tree_probs(TreeProbs<H>& p, const float* qp, const float* k, int32_t n, float scale) {
   constexpr int KPV = kW / H;
@@ -243,7 +246,11 @@ inline void tree_probs(TreeProbs<H>& p, const float* qp, const float* k, int32_t
     mx = vmax(mx, vselect(mask_n(keys * H), sv, vset1(-INFINITY)));
   }
   // softmax numerators for every head at once (lane l of a block is head l % H)
-  mx = vfold_heads_max<H>(mx);
+  // each head's shift is its key-0 score unless a score exceeds that by more than kMaxShift,
+  // then its max: the fold's latency leaves the chain (the softmax depends on the shift only by
+  // rounding, and e^30 ~ 1e13 keeps the sums and weighted values far from overflow)
+  const V m0 = vpermute(vload(p.e), vi_and(vi_iota(), vi_set1(H - 1)));  // (key 0, head l % H)
+  mx = many(vgt(vsub(mx, m0), vset1(kMaxShift))) ? vfold_heads_max<H>(mx) : m0;
   V sum = vzero();
   for (int t = 0; t < nv; ++t) {
     const Mask live = mask_n(n - t * KPV < KPV ? (n - t * KPV) * H : kW);

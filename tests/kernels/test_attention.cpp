@@ -202,6 +202,29 @@ TEST(Attention, DecodeStepFastMatchesReference) {
     }
 }
 
+// Scores far apart (queries x 400: spreads of hundreds): AVX-512's tree form shifts the exps by the
+// key-0 score unless a score exceeds it by more than 30, else by the max; both against the
+// reference, at every position (sample 1 keeps small scores, the key-0 shift). Scores of ~1000
+// carry ~1e-4 of rounding from the dot products' order, which the exps pass on: 1e-3 relative
+// here (a wrong shift is off by orders of magnitude: e^88 is where the exp clamps).
+TEST(Attention, DecodeStepLargeScoresMatchReference) {
+  struct Shape { int H, D; };
+  for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}}) {
+    const int B = 3, L = 27, H = hd.H, D = hd.D, C = H * D;
+    const size_t n = size_t(B) * L * C;
+    auto q = random_vec<float>(size_t(B) * C, 101);
+    const auto k = random_vec<float>(n, 102), v = random_vec<float>(n, 103);
+    for (int b = 0; b < B; ++b)
+      for (int c = 0; c < C; ++c) q[b * C + c] *= b == 1 ? 0.5f : 400.f;
+    for (int i = 0; i < L; ++i) {
+      std::vector<float> got(size_t(B) * C), want(size_t(B) * C);
+      attention_decode_step(got.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, B);
+      ref::attention_decode_step(want.data(), q.data(), k.data(), v.data(), B, L, H, D, i, 0, B);
+      expect_close(got, want, 1e-3, "decode large scores H=" + std::to_string(H) + " i=" + std::to_string(i));
+    }
+  }
+}
+
 // The decode step takes samples (AVX-512's per-head form) or (sample, head) units (AVX2) in
 // groups of 2-4 per pass; a sample's result must not depend on the group it falls in: one call over the batch, one call per sample and an odd split agree
 // bit for bit (the model splits envs over threads).
