@@ -623,11 +623,16 @@ void categorical_backward_rows(float* dz, const float* dlogp_a, const float* den
                                const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
                                const Row& r, int32_t r0, int32_t r1) {
   const int32_t K = r.K;
+  // hints four rows at a time, and only when the rows stream from memory (> 1 MB of z, the mask
+  // and dz): an L2-resident call gains nothing from them
+  const bool streams = int64_t(r1 - r0) * K * 9 > (int64_t{1} << 20);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
-    prefetch_rows(z, i, r1, K, 1);
-    prefetch_rows(mask, i, r1, K, 1);
-    prefetch_rows(dz, i, r1, K, 1);
+    if (streams && ((i - r0) & 3) == 0) {
+      prefetch_rows(z, i, r1, K, 4);
+      prefetch_rows(mask, i, r1, K, 4);
+      prefetch_rows(dz, i, r1, K, 4);
+    }
     const float l = lse[i];
     if (l == -INFINITY) {  // nothing available: no gradient
       if constexpr (Set)
