@@ -116,10 +116,6 @@ ActsSize carve_acts(const ModelConfig& cfg, int32_t max_batch, float* fbase, int
   auto ng = [&] { return f.take(N * G); };
   g.stream = ng(), g.res = ng(), g.y = ng(), g.q = ng(), g.k = ng(), g.v = ng(), g.rep = ng();
   g.logits = f.take(N * K);
-  if (gat) {
-    g.dpre = f.take(nnz_max * H);
-    g.ds_l = f.take(N * H);
-  }
   if (acts) *acts = a;
   return {f.used(), in.used(), u.used()};
 }

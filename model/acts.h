@@ -55,13 +55,12 @@ struct StepActs {
   int32_t* prev = nullptr;                                                                      // (B) previous agent's action
 };
 
-// Backward's rotating gradient buffers (each (N, G), G = max(C, H*F)) and the GAT edge grads.
+// Backward's rotating gradient buffers (each (N, G), G = max(C, H*F)); the GAT backward keeps its
+// edge gradients in per-env stack tiles (gat_aggregate_backward).
 struct GradActs {
   float *stream = nullptr, *res = nullptr, *y = nullptr, *q = nullptr, *k = nullptr, *v = nullptr;
   float* rep = nullptr;     // (N, G) d(rep), accumulated from the value head and every decoder block
   float* logits = nullptr;  // (N, K)
-  float* dpre = nullptr;    // (nnz_max, H) MAT-GAT
-  float* ds_l = nullptr;    // (N, H) MAT-GAT
 };
 
 // evaluate()'s buffers, read by backward(). Each pre-GELU buffer holds the linear's output until its
