@@ -25,33 +25,15 @@ inline V vcopysign(V a, V s) {
   const __m512i sign = _mm512_and_si512(_mm512_castps_si512(s), _mm512_set1_epi32(int(0x80000000u)));
   return _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(vabs(a)), sign));
 }
-// exp(x) for float lanes: Cephes expf's range reduction (x = n ln2 + r, ln2 split in two) and
-// degree-6 polynomial (Moshier, Cephes Math Library, expf.c), ~1 ulp over the clamped range.
-inline V vexp(V x) {
-  // (maskz forms: GCC 12 warns maybe-uninitialized inside the unmasked ones)
-  x = _mm512_maskz_max_ps(kAllLanes, _mm512_maskz_min_ps(kAllLanes, x, _mm512_set1_ps(88.3762626647949f)),
-                          _mm512_set1_ps(-87.3365447504f));
-  const V n = _mm512_maskz_roundscale_ps(kAllLanes, _mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                         _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  V r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
-  V p = _mm512_set1_ps(1.9875691500e-4f);
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
-  p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.f)));
-  return _mm512_maskz_scalef_ps(kAllLanes, p, n);
-}
-// exp(x) with fewer FMA-pipe operations than vexp (7 against 12 with the rounding and scalef;
-// 1.23x the throughput on Zen 5): x = (k/16)·ln2 + r, |r| <= ln2/32, exp(x) = 2^(k>>4) ·
-// 2^((k&15)/16) · e^r. k = round(16x/ln2) comes from adding 1.5·2^23 in the FMA (k is then the low
-// mantissa bits), 2^(j/16) from a 16-entry table by one permute (its index is the low 4 bits),
-// e^r by the degree-3 Taylor polynomial (truncation <= (ln2/32)^4/24 = 9.2e-9), and 2^(k>>4) by
-// adding k>>4 to the exponent bits. The lower clamp is -87 (not vexp's -87.34) so that the
-// exponent add never reaches the subnormals: exp(x) for x < -87 is exp(-87) = 1.6e-38, which no
-// sum of these kernels can see. Relative error vs double <= 2e-7 over the range (a test checks).
+// exp(x), the kernels' exp (session 12; it replaced a Cephes expf form: 7 FMA-pipe operations
+// against its 12, rounding and scalef included, 1.23x the throughput on Zen 5):
+// x = (k/16)·ln2 + r, |r| <= ln2/32, exp(x) = 2^(k>>4) · 2^((k&15)/16) · e^r. k = round(16x/ln2)
+// comes from adding 1.5·2^23 in the FMA (k is then the low mantissa bits), 2^(j/16) from a
+// 16-entry table by one permute (its index is the low 4 bits), e^r by the degree-3 Taylor
+// polynomial (truncation <= (ln2/32)^4/24 = 9.2e-9), and 2^(k>>4) by adding k>>4 to the exponent
+// bits. The lower clamp is -87 (Cephes': -87.34) so that the exponent add never reaches the
+// subnormals: exp(x) for x < -87 is exp(-87) = 1.6e-38, which no sum of these kernels can see.
+// Relative error vs double <= 2e-7 over the range (Distributions.LutExpIsAccurate checks it).
 // Upper = false drops the upper clamp, for callers whose lanes that count hold x <= 88.37 (the
 // softmax family's x - max <= 0): other lanes may then come out as junk, so they must be outside
 // keep or thrown away after. Lanes outside keep are 0 (the zero-masking is the last add's).
@@ -77,6 +59,7 @@ inline V vexp_lut(V x, Mask keep = kAllLanes) {
   const __m512i e = _mm512_slli_epi32(_mm512_srai_epi32(ti, 4), 23);  // (k >> 4) in the exponent field
   return _mm512_castsi512_ps(_mm512_maskz_add_epi32(keep, _mm512_castps_si512(y), e));
 }
+inline V vexp(V x) { return vexp_lut(x); }
 // lanes [0, n) of a vector, n in [0, kW]
 inline Mask mask_n(int n) { return static_cast<Mask>((1u << n) - 1u); }
 inline V vload_m(const float* p, Mask m) { return _mm512_maskz_loadu_ps(m, p); }
