@@ -517,8 +517,9 @@ void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* 
 
 // ---- the one-pass backward ---------------------------------------------------------------
 constexpr int64_t kBlockDsl = 1024;  // floats of a block's ds_l stack tile (256 nodes x 4 heads)
+constexpr int32_t kJoinRows = 24;    // env blocks shorter than this are joined with the next ones
 
-// For each env block [b, e) of [r0, r1) (gat_next_block), rows(dpre, ds_l, b, e, base) fills
+// For each block [b, e) of whole envs of [r0, r1) (gat_next_block), rows(dpre, ds_l, b, e, base) fills
 // the block's dpre and ds_l tiles, then cols(dpre, ds_l, b, e, base) reads them: one env's Wh,
 // dout, alpha, dpre and ds_l stay in L1 between the phases, and dpre / ds_l never reach memory.
 template <typename Rows, typename Cols>
@@ -527,7 +528,14 @@ void backward_blocks(const CsrView& g, const CsrTransposeView& gt, int32_t H, in
   alignas(64) float dpre_tile[kGatBlockTile];
   alignas(64) float dsl_tile[kBlockDsl];
   for (int32_t b = r0; b < r1;) {
-    const int32_t e = gat_next_block(g, gt, b, r0, r1);
+    // env blocks of a few nodes (3m: 3) are joined up to kJoinRows rows while the tiles hold
+    // them: the per-block set-up cost more than the block's work (a union of env blocks is closed)
+    int32_t e = gat_next_block(g, gt, b, r0, r1);
+    while (e < r1 && e - b < kJoinRows) {
+      const int32_t e2 = gat_next_block(g, gt, e, r0, r1);
+      if (int64_t(g.row_ptr[e2] - g.row_ptr[b]) * H > kGatBlockTile || int64_t(e2 - b) * H > kBlockDsl) break;
+      e = e2;
+    }
     const int64_t nd = int64_t(g.row_ptr[e] - g.row_ptr[b]) * H, ns = int64_t(e - b) * H;
     float* dpre = nd <= kGatBlockTile ? dpre_tile : gat_block_spill(0, nd);  // (block nnz, H)
     float* ds_l = ns <= kBlockDsl ? dsl_tile : gat_block_spill(1, ns);      // (e - b, H)

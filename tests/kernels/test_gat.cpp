@@ -327,7 +327,8 @@ OnePass run_one_pass(const GatCase& c, const std::vector<float>& alpha, const st
 // bitwise the level's two phases (rows then cols; dwh from 0.5), Set bitwise = Add onto zero
 // (Set's dwh starts as NaN: it must not be read)
 TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
-  const TestGraph g = env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141);
+  // 27-node envs (a block each) and 3-node envs (joined into blocks of 24 rows, 3m's shape)
+  for (const TestGraph& g : {env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141), env_graph(19, 3, {0, 1, 2, 3}, 142)}) {
   std::vector<SimdLevel> levels = simd_levels();
   levels.insert(levels.begin(), SimdLevel::Scalar);
   const float nan = std::numeric_limits<float>::quiet_NaN();
@@ -355,28 +356,34 @@ TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
           expect_bitwise(set.dwh, zero.dwh, tag + " Set = Add onto zero");
           expect_bitwise(set.dal, zero.dal, tag + " Set da_l");
         }
+  }
 }
 
-// Env-aligned ranges in reverse order and two threads give the whole range's dwh bitwise; a
-// block over the stack tile (one 300-node block of rows up to 300 edges) goes through the
-// per-thread buffer and still matches the reference
+// Env-aligned ranges in reverse order and two threads give the whole range's dwh bitwise (27-node
+// envs, a block each, and 3-node envs, joined into blocks the ranges cut); a block over the stack
+// tile (one 300-node block of rows up to 300 edges) goes through the per-thread buffer and still
+// matches the reference
 TEST(GatOnePass, RangesThreadsAndBigBlocks) {
-  const TestGraph g = block_graph(32, 27, 0.5, 151);
-  for (int H : {1, 4}) {
-    const GatCase c(g, H, 64 / H, false, 800 + H);
-    const auto al = random_vec<float>(64, 19), ar = random_vec<float>(64, 20);
-    const GatResult two = run_fast(c, 0, g.n, al, ar);
-    const OnePass whole = run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{0, g.n}});
-    const OnePass split = run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{13 * 27, g.n}, {0, 13 * 27}});
-    expect_bitwise(split.dwh, whole.dwh, "H=" + std::to_string(H) + " ranges reversed");
-    std::vector<float> dwh2(c.wh.size(), 0.f);
-    ThreadPool pool(2);
-    pool.parallel_for(32, [&](int, int64_t s0, int64_t s1) {
-      gat_aggregate_backward(dwh2.data(), nullptr, nullptr, c.dout.data(), two.alpha.data(), c.wh.data(), c.sl.data(),
-                             c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), H, c.F, c.heads(),
-                             int32_t(s0 * 27), int32_t(s1 * 27), Dx::Set);
-    });
-    expect_bitwise(dwh2, whole.dwh, "H=" + std::to_string(H) + " two threads");
+  for (const auto& [E, A] : {std::pair{32, 27}, std::pair{40, 3}}) {
+    const TestGraph g = block_graph(E, A, A == 3 ? 0.7 : 0.5, 151);
+    for (int H : {1, 4}) {
+      const std::string tag = "A=" + std::to_string(A) + " H=" + std::to_string(H);
+      const GatCase c(g, H, 64 / H, false, 800 + H);
+      const auto al = random_vec<float>(64, 19), ar = random_vec<float>(64, 20);
+      const GatResult two = run_fast(c, 0, g.n, al, ar);
+      const OnePass whole = run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{0, g.n}});
+      const OnePass split =
+          run_one_pass(c, two.alpha, al, ar, Dx::Set, 0.f, {{13 * A, g.n}, {5 * A, 13 * A}, {0, 5 * A}});
+      expect_bitwise(split.dwh, whole.dwh, tag + " ranges reversed");
+      std::vector<float> dwh2(c.wh.size(), 0.f);
+      ThreadPool pool(2);
+      pool.parallel_for(E, [&](int, int64_t s0, int64_t s1) {
+        gat_aggregate_backward(dwh2.data(), nullptr, nullptr, c.dout.data(), two.alpha.data(), c.wh.data(),
+                               c.sl.data(), c.sr.data(), al.data(), ar.data(), g.view(), g.tview(), H, c.F,
+                               c.heads(), int32_t(s0 * A), int32_t(s1 * A), Dx::Set);
+      });
+      expect_bitwise(dwh2, whole.dwh, tag + " two threads");
+    }
   }
   const TestGraph big = random_graph(300, {0, 1, 300, 14, 70, 2, 27}, 161);
   for (SimdLevel level : simd_levels())
