@@ -44,15 +44,11 @@ void categorical_backward_avx512(float* dz, const float* dlogp_a, const float* d
                                int32_t r1, Dx dx_mode) {
   categorical_backward_impl(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1, dx_mode);
 }
-void exp_lut_avx512(float* y, const float* x, int64_t n) {
+void exp_lut_avx512(float* y, const float* x, int64_t n, bool upper_clamp) {
+  const auto f = [upper_clamp](V v) { return upper_clamp ? vexp_lut(v) : vexp_dist(v); };
   int64_t i = 0;
-  for (; i + kW <= n; i += kW) vstore(y + i, vexp_lut(vload(x + i)));
-  if (i < n) vstore_n(y + i, vexp_lut(vload_n(x + i, int(n - i))), int(n - i));
-}
-void exp_lut_nonpos_avx512(float* y, const float* x, int64_t n) {
-  int64_t i = 0;
-  for (; i + kW <= n; i += kW) vstore(y + i, vexp_dist(vload(x + i)));
-  if (i < n) vstore_n(y + i, vexp_dist(vload_n(x + i, int(n - i))), int(n - i));
+  for (; i + kW <= n; i += kW) vstore(y + i, f(vload(x + i)));
+  if (i < n) vstore_n(y + i, f(vload_n(x + i, int(n - i))), int(n - i));
 }
 
 }  // namespace matgat::detail

@@ -221,6 +221,13 @@ inline void prefetch_rows(const T* a, int32_t i, int32_t r1, int32_t K, int32_t 
   for (; b < e; b += 64) _mm_prefetch(b, _MM_HINT_T0);
 }
 
+// the call's rows stream from memory (more than 1 MB of them for the arrays the kernel reads and
+// writes, bytes per entry): only then do software prefetches pay (an L2-resident call, M = 864,
+// ran ~4% slower with them)
+inline bool streams_from_memory(int32_t r0, int32_t r1, int32_t K, int bytes_per_entry) {
+  return int64_t(r1 - r0) * K * bytes_per_entry > (int64_t{1} << 20);
+}
+
 // exp(z - max) of a group's rows over their available lanes, and the rows' log-sum-exp; the
 // per-row scalars live in lanes 0..3 of vectors (no round trip through memory)
 template <int NV>
@@ -356,36 +363,40 @@ inline V columns_max(const V* zt, int32_t K) {
   return vmax(m0, m1);
 }
 
+// Σe and (WithEd) Σe·d over columns [0, K), d = zt[k] - ms, e = exp(d) (0 for masked entries,
+// -FLT_MAX in zt), each over four partial sums (columns k mod 4: four chains, not one of K) added
+// in a fixed order
+template <bool WithEd>
+inline void columns_sum_exp(const V* zt, int32_t K, V ms, V& sum, V& ed) {
+  const V lowest = vset1(-FLT_MAX);
+  V s[4] = {vzero(), vzero(), vzero(), vzero()}, t[4] = {vzero(), vzero(), vzero(), vzero()};
+  auto add_column = [&](int32_t c, int j) {
+    const V d = vsub(zt[c], ms);
+    const V e = vexp_dist(d, vgt(zt[c], lowest));
+    s[j] = vadd(s[j], e);
+    if constexpr (WithEd) t[j] = vfma(e, d, t[j]);
+  };
+  int32_t k = 0;
+  for (; k + 4 <= K; k += 4)
+    for (int j = 0; j < 4; ++j) add_column(k + j, j);
+  for (int j = 0; k + j < K; ++j) add_column(k + j, j);
+  sum = vadd(vadd(s[0], s[1]), vadd(s[2], s[3]));
+  ed = vadd(vadd(t[0], t[1]), vadd(t[2], t[3]));
+}
+
 // rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
 template <bool Tail>
 void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
                                const int32_t* actions, int32_t K, int32_t i, int n, int64_t end) {
   V zt[kColsMaxK + kW];  // (K) column k over the block's rows (+ a piece's spare columns)
   load_block<Tail>(zt, z, mask, K, i, n, end);
-  // the maxima, then Σe and Σe·d over four partial sums each (columns k mod 4: four FMA chains,
-  // not one of K), added in a fixed order
+  // the maxima, then Σe and Σe·d
   const V lowest = vset1(-FLT_MAX);
   const V m = columns_max(zt, K);
   const Mask live = vgt(m, lowest);  // rows with an available entry
   const V ms = vkeep(m, live);
-  int32_t k = 0;
-  V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero(), e0 = vzero(), e1 = vzero(), e2 = vzero(), e3 = vzero();
-  auto add_column = [&](int32_t c, V& sum, V& ed) {
-    const V d = vsub(zt[c], ms);
-    const V e = vexp_dist(d, vgt(zt[c], lowest));
-    sum = vadd(sum, e);
-    ed = vfma(e, d, ed);
-  };
-  for (k = 0; k + 4 <= K; k += 4) {
-    add_column(k, s0, e0);
-    add_column(k + 1, s1, e1);
-    add_column(k + 2, s2, e2);
-    add_column(k + 3, s3, e3);
-  }
-  if (k < K) add_column(k, s0, e0);
-  if (k + 1 < K) add_column(k + 1, s1, e1);
-  if (k + 2 < K) add_column(k + 2, s2, e2);
-  const V sum = vadd(vadd(s0, s1), vadd(s2, s3)), ed = vadd(vadd(e0, e1), vadd(e2, e3));
+  V sum, ed;
+  columns_sum_exp<true>(zt, K, ms, sum, ed);
   // lse and entropy per lane (a row with nothing available: -inf, 0)
   const V safe = vselect(live, sum, vset1(1.f));
   const V ls = vlog(safe);
@@ -407,21 +418,30 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
     }
 }
 
-void categorical_forward_columns(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
-                                 const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
-  const int64_t end = int64_t(r1) * K;
+// block(i, n, std::bool_constant<Tail>) over [r0, r1) in blocks of kW rows (the last may be
+// short: Tail), with z and the mask prefetched two blocks ahead when the call streams from memory
+// (bytes per entry of all the kernel's arrays)
+template <typename F>
+void for_column_blocks(const float* z, const uint8_t* mask, int32_t K, int32_t r0, int32_t r1, int bytes_per_entry,
+                       F&& block) {
+  const bool streams = streams_from_memory(r0, r1, K, bytes_per_entry);
   int32_t i = r0;
-  // prefetch only when the rows stream from memory (> 1 MB of z and mask): an L2-resident call
-  // (M = 864) runs ~4% slower with the hints, M = 86,400 1.13x faster
-  const bool streams = int64_t(r1 - r0) * K * 5 > (int64_t{1} << 20);
   for (; i + kW <= r1; i += kW) {
     if (streams) {
       prefetch_rows(z, i, r1, K, kW);
       prefetch_rows(mask, i, r1, K, kW);
     }
-    categorical_forward_block<false>(logp_a, entropy, lse, z, mask, actions, K, i, kW, end);
+    block(i, kW, std::false_type{});
   }
-  if (i < r1) categorical_forward_block<true>(logp_a, entropy, lse, z, mask, actions, K, i, int(r1 - i), end);
+  if (i < r1) block(i, int(r1 - i), std::true_type{});
+}
+
+void categorical_forward_columns(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
+                                 const int32_t* actions, int32_t K, int32_t r0, int32_t r1) {
+  const int64_t end = int64_t(r1) * K;
+  for_column_blocks(z, mask, K, r0, r1, /*z, mask=*/5, [&](int32_t i, int n, auto tail) {
+    categorical_forward_block<decltype(tail)::value>(logp_a, entropy, lse, z, mask, actions, K, i, n, end);
+  });
 }
 
 // row i's last vector may be accessed whole: a row of the call (K >= kW) follows it
@@ -441,16 +461,8 @@ void log_softmax_forward_block(float* logp, const float* z, const uint8_t* mask,
   const V m = columns_max(zt, K);
   const Mask live = vgt(m, lowest);
   const V ms = vkeep(m, live);
-  V s0 = vzero(), s1 = vzero(), s2 = vzero(), s3 = vzero();
-  int32_t k = 0;
-  for (; k + 4 <= K; k += 4) {
-    s0 = vadd(s0, vexp_dist(vsub(zt[k], ms), vgt(zt[k], lowest)));
-    s1 = vadd(s1, vexp_dist(vsub(zt[k + 1], ms), vgt(zt[k + 1], lowest)));
-    s2 = vadd(s2, vexp_dist(vsub(zt[k + 2], ms), vgt(zt[k + 2], lowest)));
-    s3 = vadd(s3, vexp_dist(vsub(zt[k + 3], ms), vgt(zt[k + 3], lowest)));
-  }
-  for (; k < K; ++k) s0 = vadd(s0, vexp_dist(vsub(zt[k], ms), vgt(zt[k], lowest)));
-  const V sum = vadd(vadd(s0, s1), vadd(s2, s3));
+  V sum, unused;
+  columns_sum_exp<false>(zt, K, ms, sum, unused);
   alignas(64) float mx[kW], ls[kW];  // (kW) per block row: max, log Σe
   vstore(mx, ms);
   vstore(ls, vlog(vselect(live, sum, vset1(1.f))));
@@ -477,16 +489,9 @@ template <int NV>
 void log_softmax_forward_columns(float* logp, const float* z, const uint8_t* mask, const Row& r, int32_t r0,
                                  int32_t r1) {
   const int64_t end = int64_t(r1) * r.K;
-  const bool streams = int64_t(r1 - r0) * r.K * 9 > (int64_t{1} << 20);  // z, mask read, logp written
-  int32_t i = r0;
-  for (; i + kW <= r1; i += kW) {
-    if (streams) {
-      prefetch_rows(z, i, r1, r.K, kW);
-      prefetch_rows(mask, i, r1, r.K, kW);
-    }
-    log_softmax_forward_block<NV, false>(logp, z, mask, r, i, kW, end);
-  }
-  if (i < r1) log_softmax_forward_block<NV, true>(logp, z, mask, r, i, int(r1 - i), end);
+  for_column_blocks(z, mask, r.K, r0, r1, /*z, mask read, logp written=*/9, [&](int32_t i, int n, auto tail) {
+    log_softmax_forward_block<NV, decltype(tail)::value>(logp, z, mask, r, i, n, end);
+  });
 }
 
 template <int NV>
@@ -623,9 +628,8 @@ void categorical_backward_rows(float* dz, const float* dlogp_a, const float* den
                                const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
                                const Row& r, int32_t r0, int32_t r1) {
   const int32_t K = r.K;
-  // hints four rows at a time, and only when the rows stream from memory (> 1 MB of z, the mask
-  // and dz): an L2-resident call gains nothing from them
-  const bool streams = int64_t(r1 - r0) * K * 9 > (int64_t{1} << 20);
+  // hints four rows at a time, and only when the rows stream from memory (z, the mask, dz)
+  const bool streams = streams_from_memory(r0, r1, K, 9);
   for (int32_t i = r0; i < r1; ++i) {
     const int64_t o = int64_t(i) * K;
     if (streams && ((i - r0) & 3) == 0) {

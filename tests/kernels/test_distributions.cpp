@@ -225,7 +225,7 @@ TEST(Distributions, LutExpIsAccurate) {
   // the distributions' form (no upper clamp) is the same function wherever x <= 88.37
   const int64_t h = n / 2;
   std::vector<float> y2(h);
-  detail::exp_lut_nonpos_avx512(y2.data(), x.data(), h);
+  detail::exp_lut_avx512(y2.data(), x.data(), h, /*upper_clamp=*/false);
   for (int64_t k = 0; k < h; ++k) ASSERT_EQ(y2[k], y[k]) << "x = " << x[k];
 }
 

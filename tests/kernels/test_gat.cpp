@@ -329,33 +329,33 @@ OnePass run_one_pass(const GatCase& c, const std::vector<float>& alpha, const st
 TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
   // 27-node envs (a block each) and 3-node envs (joined into blocks of 24 rows, 3m's shape)
   for (const TestGraph& g : {env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141), env_graph(19, 3, {0, 1, 2, 3}, 142)}) {
-  std::vector<SimdLevel> levels = simd_levels();
-  levels.insert(levels.begin(), SimdLevel::Scalar);
-  const float nan = std::numeric_limits<float>::quiet_NaN();
-  for (SimdLevel level : levels)
-    for (int H : {1, 2, 4})
-      for (int F : {64, 65, 7, 16, 32})
-        for (bool mean : {false, true}) {
-          const GatCase c(g, H, F, mean, 700 + F);
-          const auto al = random_vec<float>(H * F, 17), ar = random_vec<float>(H * F, 18);
-          const GatResult want = run_ref(c, al, ar);
-          set_simd_override(level);
-          const GatResult two = run_fast(c, 0, g.n, al, ar);  // dwh from 0.5
-          const OnePass add = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.5f, {{0, g.n}});
-          const OnePass zero = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.f, {{0, g.n}});
-          const OnePass set = run_one_pass(c, two.alpha, al, ar, Dx::Set, nan, {{0, g.n}});
-          clear_simd_override();
-          const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " F=" +
-                                  std::to_string(F) + (mean ? " mean" : " concat");
-          expect_close(add.dwh, want.dwh, 1e-5, tag + " dwh");
-          expect_close(add.dal, want.dal, 1e-5, tag + " da_l");
-          expect_close(add.dar, want.dar, 1e-5, tag + " da_r");
-          expect_bitwise(add.dwh, two.dwh, tag + " dwh = two phases");
-          expect_bitwise(add.dal, two.dal, tag + " da_l = two phases");
-          expect_bitwise(add.dar, two.dar, tag + " da_r = two phases");
-          expect_bitwise(set.dwh, zero.dwh, tag + " Set = Add onto zero");
-          expect_bitwise(set.dal, zero.dal, tag + " Set da_l");
-        }
+    std::vector<SimdLevel> levels = simd_levels();
+    levels.insert(levels.begin(), SimdLevel::Scalar);
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    for (SimdLevel level : levels)
+      for (int H : {1, 2, 4})
+        for (int F : {64, 65, 7, 16, 32})
+          for (bool mean : {false, true}) {
+            const GatCase c(g, H, F, mean, 700 + F);
+            const auto al = random_vec<float>(H * F, 17), ar = random_vec<float>(H * F, 18);
+            const GatResult want = run_ref(c, al, ar);
+            set_simd_override(level);
+            const GatResult two = run_fast(c, 0, g.n, al, ar);  // dwh from 0.5
+            const OnePass add = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.5f, {{0, g.n}});
+            const OnePass zero = run_one_pass(c, two.alpha, al, ar, Dx::Add, 0.f, {{0, g.n}});
+            const OnePass set = run_one_pass(c, two.alpha, al, ar, Dx::Set, nan, {{0, g.n}});
+            clear_simd_override();
+            const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " F=" +
+                                    std::to_string(F) + (mean ? " mean" : " concat");
+            expect_close(add.dwh, want.dwh, 1e-5, tag + " dwh");
+            expect_close(add.dal, want.dal, 1e-5, tag + " da_l");
+            expect_close(add.dar, want.dar, 1e-5, tag + " da_r");
+            expect_bitwise(add.dwh, two.dwh, tag + " dwh = two phases");
+            expect_bitwise(add.dal, two.dal, tag + " da_l = two phases");
+            expect_bitwise(add.dar, two.dar, tag + " da_r = two phases");
+            expect_bitwise(set.dwh, zero.dwh, tag + " Set = Add onto zero");
+            expect_bitwise(set.dal, zero.dal, tag + " Set da_l");
+          }
   }
 }
 
