@@ -8,6 +8,7 @@
 #include <string>
 
 #include "apps/cli.h"
+#include "core/error.h"
 
 #ifdef MATGAT_HAVE_KERNEL_BENCH
 #include <benchmark/benchmark.h>
@@ -37,6 +38,7 @@ struct KernelBenchArgs {
 struct Line {
   std::string name;
   double seconds = 0, flop = 0, byte = 0, nnz = 0;
+  double reread = 0, reread_set = 0;  // bytes a kernel's contract reads again (decode's prefixes), and their set
 };
 
 // Collects the iteration runs Google Benchmark reports.
@@ -52,7 +54,8 @@ class Collector : public benchmark::BenchmarkReporter {
       l.name = l.name.substr(0, l.name.find("/min_time:"));  // drop Google Benchmark's suffix
       l.seconds = r.real_accumulated_time / double(r.iterations);
       auto get = [&](const char* k) { auto it = r.counters.find(k); return it == r.counters.end() ? 0.0 : double(it->second); };
-      l.flop = get("flop"), l.byte = get("byte"), l.nnz = get("nnz");
+      l.flop = get("flop"), l.byte = get("byte"), l.nnz = get("nnz"), l.reread = get("reread_byte"),
+      l.reread_set = get("reread_set_byte");
       lines.push_back(l);
       std::fprintf(stderr, "  %-58s %10.1f us\n", l.name.c_str(), l.seconds * 1e6);
     }
@@ -66,10 +69,20 @@ bool shape_of(const std::string& name, const std::string& prefix, std::string& s
   return true;
 }
 
+// Roofline bound with compulsory traffic only: the slower of compute at peak and bytes at triad.
+double compulsory_bound(const Line& l, const Roofline& roof) {
+  return std::max(l.flop / (roof.fma_gflops_1core * 1e9), l.byte / (roof.triad_gbs * 1e9));
+}
+
+// Cache-aware bound: also the re-read bytes, at the L2's read rate when the set they come from fits
+// in the L2, else at memory's (they stream from it again; the faster of triad and pure reads).
+double cache_aware_bound(const Line& l, const Roofline& roof) {
+  const double memory_gbs = std::max(roof.triad_gbs, roof.read_gbs_1core);
+  const double level_gbs = l.reread_set <= roof.l2_bytes ? roof.l2_read_gbs_1core : memory_gbs;
+  return std::max(compulsory_bound(l, roof), l.reread / (level_gbs * 1e9));
+}
+
 int run_kernel_bench(const KernelBenchArgs& a) {
-  ThreadPool one(1);
-  std::fprintf(stderr, "measuring the roofline (1 core)...\n");
-  const Roofline roof = measure_roofline(one, 1.0);
   KernelBenchOptions o;
   o.quick = a.quick;
   o.min_time = a.min_time;
@@ -79,19 +92,27 @@ int run_kernel_bench(const KernelBenchArgs& a) {
   char* argv[] = {arg0, nullptr};
   benchmark::Initialize(&argc, argv);
   Collector collect;
-  benchmark::RunSpecifiedBenchmarks(&collect, a.filter);
+  if (benchmark::RunSpecifiedBenchmarks(&collect, a.filter) == 0)
+    throw_config_error("filter", "'" + a.filter + "'", "a regex matching at least one kernel benchmark name");
+  ThreadPool one(1);
+  std::fprintf(stderr, "measuring the roofline (1 core)...\n");
+  const Roofline roof = measure_roofline(one, 1.0);
 
   nlohmann::ordered_json j;
   j["simd"] = simd_name(active_simd());
   j["cpu"] = cpu_model_name();
   j["threads"] = 1;
-  j["roofline"] = {{"fma_gflops_1core", roof.fma_gflops_1core}, {"triad_gbs_1core", roof.triad_gbs}, {"simd", roof.simd}};
+  j["roofline"] = {{"fma_gflops_1core", roof.fma_gflops_1core},
+                   {"triad_gbs_1core", roof.triad_gbs},
+                   {"read_gbs_1core", roof.read_gbs_1core},
+                   {"l2_read_gbs_1core", roof.l2_read_gbs_1core},
+                   {"l2_bytes", roof.l2_bytes},
+                   {"simd", roof.simd}};
   nlohmann::ordered_json ks = nlohmann::ordered_json::array();
   std::map<std::string, double> fused, graphblas, dense, fast, reference;
   for (const Line& l : collect.lines) {
     const double gflops = l.flop / l.seconds * 1e-9, gbs = l.byte / l.seconds * 1e-9;
-    // roofline bound: the slower of compute at peak and traffic at stream bandwidth
-    const double bound = std::max(l.flop / (roof.fma_gflops_1core * 1e9), l.byte / (roof.triad_gbs * 1e9));
+    const double bound = cache_aware_bound(l, roof);
     nlohmann::ordered_json k;
     k["name"] = l.name;
     k["us"] = l.seconds * 1e6;
@@ -99,6 +120,10 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     k["gbs"] = gbs;
     k["frac_fma_peak"] = gflops / roof.fma_gflops_1core;
     k["frac_roofline"] = bound / l.seconds;
+    if (l.reread > 0) {
+      k["reread_byte"] = l.reread;
+      k["frac_roofline_compulsory"] = compulsory_bound(l, roof) / l.seconds;
+    }
     if (l.nnz > 0) k["nnz"] = l.nnz;
     ks.push_back(k);
     std::string shape;
@@ -132,13 +157,20 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     std::printf("%s\n", j.dump(2).c_str());
     return 0;
   }
-  std::printf("simd %s, 1 thread; roofline: FMA %.1f GFLOP/s, triad %.1f GB/s\n", simd_name(active_simd()),
-              roof.fma_gflops_1core, roof.triad_gbs);
-  std::printf("%-58s %10s %8s %8s %7s %7s\n", "kernel", "us", "GFLOP/s", "GB/s", "%peak", "%roof");
-  for (const auto& k : ks)
-    std::printf("%-58s %10.1f %8.2f %8.2f %6.1f%% %6.1f%%\n", k["name"].get<std::string>().c_str(), k["us"].get<double>(),
-                k["gflops"].get<double>(), k["gbs"].get<double>(), 100 * k["frac_fma_peak"].get<double>(),
-                100 * k["frac_roofline"].get<double>());
+  std::printf("simd %s, 1 thread; roofline: FMA %.1f GFLOP/s, triad %.1f GB/s, read %.1f GB/s, L2 read %.1f GB/s\n",
+              simd_name(active_simd()), roof.fma_gflops_1core, roof.triad_gbs, roof.read_gbs_1core,
+              roof.l2_read_gbs_1core);
+  std::printf("%-58s %10s %8s %8s %7s %7s %7s\n", "kernel", "us", "GFLOP/s", "GB/s", "%peak", "%roof", "%comp");
+  for (const auto& k : ks) {
+    char comp[16] = "      -";
+    if (k.contains("frac_roofline_compulsory"))
+      std::snprintf(comp, sizeof comp, "%6.1f%%", 100 * k["frac_roofline_compulsory"].get<double>());
+    std::printf("%-58s %10.1f %8.2f %8.2f %6.1f%% %6.1f%% %s\n", k["name"].get<std::string>().c_str(),
+                k["us"].get<double>(), k["gflops"].get<double>(), k["gbs"].get<double>(),
+                100 * k["frac_fma_peak"].get<double>(), 100 * k["frac_roofline"].get<double>(), comp);
+  }
+  std::printf("(%%roof: where a kernel's contract re-reads data (decode's prefixes), also those bytes at the L2's\n"
+              " or memory's read rate; %%comp: compulsory bytes only, shown where the two differ)\n");
   std::printf("\n%-32s %14s %14s\n", "GAT shape", "x GraphBLAS", "x dense attn");
   for (const auto& r : ratios)
     std::printf("%-32s %14.2f %14.2f\n", r["shape"].get<std::string>().c_str(),

@@ -32,12 +32,17 @@ void add_bench_machine(CLI::App& bench, CommandTable& table) {
     j["fma_gflops_all"] = r.fma_gflops_all;
     j["triad_gbs"] = r.triad_gbs;
     j["write_gbs"] = r.write_gbs;
+    j["read_gbs_1core"] = r.read_gbs_1core;
+    j["l2_read_gbs_1core"] = r.l2_read_gbs_1core;
+    j["l2_bytes"] = r.l2_bytes;
     if (a->json) {
       std::printf("%s\n", j.dump(2).c_str());
     } else {
       std::printf("threads %d  simd %s\n", pool.size(), r.simd);
       std::printf("fp32 FMA peak: %.1f GFLOP/s (1 core), %.1f GFLOP/s (all)\n", r.fma_gflops_1core, r.fma_gflops_all);
       std::printf("memory: triad %.1f GB/s, write %.1f GB/s\n", r.triad_gbs, r.write_gbs);
+      std::printf("1 core reads: memory %.1f GB/s, L2 (%.0f KiB) %.1f GB/s\n", r.read_gbs_1core, r.l2_bytes / 1024,
+                  r.l2_read_gbs_1core);
     }
     return 0;
   };

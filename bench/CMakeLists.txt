@@ -1,6 +1,6 @@
 # bench/: the machine probe every benchmark reports against, plus per-part benchmark programs.
 matgat_library(matgat_bench_support
-  SOURCES roofline.cpp roofline_fma_avx2.cpp roofline_fma_avx512.cpp
+  SOURCES roofline.cpp roofline_probe_avx2.cpp roofline_probe_avx512.cpp
   DEPS matgat_core)
 file(GLOB MATGAT_BENCH_PARTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*/CMakeLists.txt)
 if(NOT MATGAT_BUILD_BENCH)

@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cstdint>
 #include <cstring>
+#include <unistd.h>
 
 #include "core/buffer.h"
 #include "core/cpu.h"
@@ -13,6 +14,8 @@ namespace matgat {
 
 float fma_probe_avx512(int64_t iters);
 float fma_probe_avx2(int64_t iters);
+float read_probe_avx512(const float* a, const float* b, int64_t n, int reps);
+float read_probe_avx2(const float* a, const float* b, int64_t n, int reps);
 
 namespace {
 
@@ -44,6 +47,43 @@ double best_time(ThreadPool& pool, bool all, int reps, F&& fn) {
 }
 
 volatile float g_sink;
+
+// The L2 per core, from the C library (0 where it does not know it).
+double l2_cache_bytes() {
+  const long b = sysconf(_SC_LEVEL2_CACHE_SIZE);
+  return b > 0 ? double(b) : 0.0;
+}
+
+float run_read(SimdLevel s, const float* a, const float* b, int64_t n, int reps) {
+  return s == SimdLevel::Avx512 ? read_probe_avx512(a, b, n, reps) : read_probe_avx2(a, b, n, reps);
+}
+
+// One core's read rate of a[0, n) and b[0, n) in GB/s: reps grown until a run takes seconds / 4,
+// then the best of 3 runs.
+double measure_read(SimdLevel s, const float* a, const float* b, int64_t n, double seconds) {
+  int reps = 1;
+  for (;;) {
+    const auto t0 = Clock::now();
+    g_sink = run_read(s, a, b, n, reps);
+    if (seconds_since(t0) > seconds / 4 || reps > (1 << 24)) break;
+    reps *= 2;
+  }
+  double best = 1e30;
+  for (int r = 0; r < 3; ++r) {
+    const auto t0 = Clock::now();
+    g_sink = run_read(s, a, b, n, reps);
+    best = std::min(best, seconds_since(t0));
+  }
+  return 2.0 * reps * double(n) * sizeof(float) / best * 1e-9;
+}
+
+// One core's read rate from a buffer of half the L2 (two streams over its halves).
+double measure_l2_read(SimdLevel s, double l2_bytes, double seconds) {
+  const int64_t n = std::max<int64_t>(1024, int64_t(l2_bytes / 4 / sizeof(float)) / 128 * 128);  // floats per stream
+  Buffer<float> buf(static_cast<size_t>(2 * n));
+  for (int64_t i = 0; i < 2 * n; ++i) buf[static_cast<size_t>(i)] = 1.0f;
+  return measure_read(s, buf.data(), buf.data() + n, n, seconds);
+}
 
 }  // namespace
 
@@ -81,6 +121,10 @@ Roofline measure_roofline(ThreadPool& pool, double seconds) {
     std::memset(a.data() + lo, w + 1, static_cast<size_t>(hi - lo) * sizeof(float));
   });
   r.write_gbs = 1.0 * n * sizeof(float) / write * 1e-9;
+  const double l2 = l2_cache_bytes();
+  r.l2_bytes = l2 > 0 ? l2 : 512.0 * 1024;
+  r.l2_read_gbs_1core = measure_l2_read(s, r.l2_bytes, seconds / 8);
+  r.read_gbs_1core = measure_read(s, b.data(), c.data(), static_cast<int64_t>(n) / 128 * 128, seconds / 8);
   g_sink = a[n / 2];
   return r;
 }

@@ -11,6 +11,9 @@ struct Roofline {
   double fma_gflops_all = 0;    // the same on every worker of the pool at once
   double triad_gbs = 0;         // STREAM-style triad a = b + s*c, all workers (bytes read + written)
   double write_gbs = 0;         // pure stores, all workers
+  double read_gbs_1core = 0;    // reads of two of the triad's arrays on one core (no writes)
+  double l2_read_gbs_1core = 0; // reads of a buffer of half the L2 on one core (the cache-aware bound's level)
+  double l2_bytes = 0;          // the L2 size the probe sized its buffer from (sysconf, or 512 KiB if unknown)
   const char* simd = "";
 };
 

@@ -224,6 +224,9 @@ void bm_attention_decode(benchmark::State& st, int B, int L, int H) {
     benchmark::DoNotOptimize(out.data());
   }
   set_counters(st, double(B) * H * 0.5 * L * (L + 1) * (4.0 * D + 6), 4.0 * double(B) * L * kC * 2 + 8.0 * B * kC * L);
+  // the per-step contract re-reads each sample's whole prefix: step i reads i + 1 rows of k and v
+  st.counters["reread_byte"] = 4.0 * double(B) * kC * 2 * 0.5 * L * (L + 1) + 8.0 * B * kC * L;
+  st.counters["reread_set_byte"] = 4.0 * double(B) * L * kC * 2;  // the k and v caches the re-reads come from
 }
 
 // ---- graph attention ---------------------------------------------------------------------

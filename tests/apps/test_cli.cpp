@@ -1,4 +1,5 @@
-// The command line as a user runs it: `matgat bench env` and `matgat info` print what they promise,
+// The command line as a user runs it: `matgat bench env`, `bench machine`, `bench kernels` and
+// `matgat info` print what they promise,
 // and bad input gives a one-line error and a non-zero exit before anything is measured.
 #include <gtest/gtest.h>
 
@@ -83,6 +84,40 @@ TEST(InfoCli, MapSpecAsJson) {
   EXPECT_EQ(j["agents"], 27);
   EXPECT_EQ(j["action_dim"], 36);  // 6 + 30 enemies (SMAC)
   EXPECT_EQ(j["episode_limit"], 180);
+}
+#endif
+
+TEST(BenchMachineCli, ReportsTheReadRatesOfTheCacheAwareBound) {
+  const auto j = run_json("bench machine --threads 1 --seconds 0.1 --json");
+  for (const char* k : {"fma_gflops_1core", "triad_gbs", "write_gbs", "read_gbs_1core", "l2_read_gbs_1core", "l2_bytes"})
+    EXPECT_GT(j[k].get<double>(), 0) << k;
+}
+
+#if MATGAT_HAVE_KERNEL_BENCH_TESTS
+// Decode's per-step contract re-reads each sample's prefix: its line counts those bytes as well as
+// the compulsory ones and reports the fraction of both bounds; a kernel without re-reads has one.
+TEST(BenchKernelsCli, DecodeCountsItsPrefixRereads) {
+  const auto j = run_json(
+      "bench kernels --quick --min-time 0.01 --json --filter 'attention_(decode_all|causal_fwd_bwd)/B32/L27/H1'");
+  ASSERT_EQ(j["kernels"].size(), 2u) << j.dump(1);
+  EXPECT_GT(j["roofline"]["l2_read_gbs_1core"].get<double>(), 0);
+  for (const auto& k : j["kernels"]) {
+    const std::string name = k["name"];
+    if (name.find("decode_all") != std::string::npos) {
+      // B32 L27 C64: k and v rows 0..i at step i (378 rows per sample in all), plus q in and out per step
+      EXPECT_EQ(k["reread_byte"].get<double>(), 4.0 * 32 * 64 * 2 * 378 + 8.0 * 32 * 64 * 27);
+      EXPECT_GE(k["frac_roofline"].get<double>(), k["frac_roofline_compulsory"].get<double>());
+    } else {
+      EXPECT_FALSE(k.contains("reread_byte")) << name;
+      EXPECT_FALSE(k.contains("frac_roofline_compulsory")) << name;
+    }
+  }
+}
+
+TEST(BenchKernelsCli, FilterMatchingNothingNamesTheKey) {
+  const auto r = run_command(kBin + " bench kernels --quick --filter 'no_such_kernel' 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("config key 'filter': got 'no_such_kernel'"), std::string::npos) << r.output;
 }
 #endif
 
