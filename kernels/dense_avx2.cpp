@@ -2,6 +2,7 @@
 // No Eigen; everything ISA-compiled here is in an anonymous namespace.
 #include <immintrin.h>
 
+#include <algorithm>
 #include <cstdint>
 
 #include "kernels/dense.h"

@@ -34,6 +34,18 @@ inline void ln_store(float* p, V x, int v, int nm, Mask last) {
     vstore_m(p + v * kW, x, last);
 }
 
+// Software prefetch of line v of each of rows [i, i + n) of a (M, C) array (the observation rows
+// stream from memory at the PPO batch, and 4 interleaved rows per array defeat the hardware
+// prefetchers, which see new short streams at every group). Steps a char pointer: GCC 12 drops
+// prefetches from float-stepping inline helpers.
+inline void ln_prefetch_line(const float* a, int32_t C, int32_t i, int32_t n, int v) {
+  const char* p = reinterpret_cast<const char*>(a + int64_t(i) * C) + int64_t(v) * 64;
+  for (int32_t g = 0; g < n; ++g, p += int64_t(C) * sizeof(float)) _mm_prefetch(p, _MM_HINT_T0);
+}
+
+// whether a call's two row arrays exceed the L2 (1 MB): only then do the software prefetches pay
+inline bool ln_streams(int32_t C, int32_t r0, int32_t r1) { return int64_t(r1 - r0) * C * 2 * int64_t(sizeof(float)) > (1 << 20); }
+
 // Rows are taken kLnGroup at a time with each row's operations in its one-row order, interleaved
 // across the group, so the rows' reduction chains (serial adds over the row's vectors, then the
 // horizontal sum and the square root) overlap instead of running back to back; a row's vectors
@@ -282,11 +294,59 @@ void ln_backward_stream_rows(float* dx, float* dgamma, float* dbeta, const float
   if (dx) ln_backward_dx<G, Set>(dx, b, gamma, C, r, i);
 }
 
+// dgamma += Σ dy·x̂ and dbeta += Σ dy over G rows from i, for a layer with no input gradient (the
+// observation layernorm): whole vectors without per-vector tests, then the masked tail; each
+// vector adds the rows in order, as ln_backward_stream_rows does, so the bits are the same. PF:
+// the next group's rows are prefetched (for calls that stream from memory; from L3 the hints cost
+// more than they save).
+template <int G, bool PF>
+void ln_param_grads_rows(float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
+                         const float* rstd, int32_t C, LnRow r, int32_t i, int32_t r1) {
+  const float* xr = x + int64_t(i) * C;    // (G, C)
+  const float* dyr = dy + int64_t(i) * C;  // (G, C)
+  const int32_t pf = std::max(0, std::min(G, r1 - (i + G)));  // next group's rows, prefetched as this one goes
+  V vm[G], vrs[G];
+  for (int g = 0; g < G; ++g) vm[g] = vset1(mean[i + g]), vrs[g] = vset1(rstd[i + g]);
+  const int whole = r.nm - 1;  // vectors without a mask
+  int v = 0;
+  for (; v < whole; ++v) {
+    if (PF) ln_prefetch_line(x, C, i + G, pf, v);
+    if (PF) ln_prefetch_line(dy, C, i + G, pf, v);
+    V dgv = vload(dgamma + v * kW), dbv = vload(dbeta + v * kW);
+    for (int g = 0; g < G; ++g) {
+      const V d = vload(dyr + int64_t(g) * C + v * kW);
+      const V xh = vmul(vsub(vload(xr + int64_t(g) * C + v * kW), vm[g]), vrs[g]);
+      dgv = vfma(d, xh, dgv), dbv = vadd(dbv, d);
+    }
+    vstore(dgamma + v * kW, dgv), vstore(dbeta + v * kW, dbv);
+  }
+  if (v == r.nv) return;
+  // the tail vector under the row's mask (dy = 0 beyond C)
+  V dgv = vload_m(dgamma + v * kW, r.last), dbv = vload_m(dbeta + v * kW, r.last);
+  for (int g = 0; g < G; ++g) {
+    const V d = vload_m(dyr + int64_t(g) * C + v * kW, r.last);
+    const V xh = vmul(vsub(vload_m(xr + int64_t(g) * C + v * kW, r.last), vm[g]), vrs[g]);
+    dgv = vfma(d, xh, dgv), dbv = vadd(dbv, d);
+  }
+  vstore_m(dgamma + v * kW, dgv, r.last), vstore_m(dbeta + v * kW, dbv, r.last);
+}
+
 // backward over rows wider than the register path: groups of kLnGroup, then single rows
 template <bool Set>
 void ln_backward_stream(float* dx, float* dgamma, float* dbeta, const float* dy, const float* x, const float* mean,
                         const float* rstd, const float* gamma, int32_t C, LnRow r, int32_t r0, int32_t r1) {
   int32_t i = r0;
+  if (!dx && dgamma && dbeta) {
+    if (ln_streams(C, r0, r1)) {
+      for (; i + kLnGroup <= r1; i += kLnGroup)
+        ln_param_grads_rows<kLnGroup, true>(dgamma, dbeta, dy, x, mean, rstd, C, r, i, r1);
+    } else {
+      for (; i + kLnGroup <= r1; i += kLnGroup)
+        ln_param_grads_rows<kLnGroup, false>(dgamma, dbeta, dy, x, mean, rstd, C, r, i, r1);
+    }
+    for (; i < r1; ++i) ln_param_grads_rows<1, false>(dgamma, dbeta, dy, x, mean, rstd, C, r, i, r1);
+    return;
+  }
   for (; i + kLnGroup <= r1; i += kLnGroup)
     ln_backward_stream_rows<kLnGroup, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);
   for (; i < r1; ++i) ln_backward_stream_rows<1, Set>(dx, dgamma, dbeta, dy, x, mean, rstd, gamma, C, r, i);

@@ -236,11 +236,12 @@ LnGrads ln_backward(const std::vector<float>& dy, const std::vector<float>& x, c
 }
 
 TEST(LayerNorm, SimdMatchesReferenceWithRemainders) {
-  // C: the model width, remainders of both vector widths, the 27m_vs_30m obs width (C = 1 is
-  // degenerate: x̂ = 0, and the float reference's FMA-contracted rounding is all that is left)
+  // C: the model width, remainders of both vector widths, the 27m_vs_30m obs width and a wide row
+  // of whole vectors (C = 1 is degenerate: x̂ = 0, and the float reference's FMA-contracted
+  // rounding is all that is left)
   for (SimdLevel level : simd_levels())
-    for (int C : {64, 65, 7, 16, 33, 100, 1288})
-      for (int M : {1, 27}) {
+    for (int C : {64, 65, 7, 16, 33, 100, 1280, 1288})
+      for (int M : C >= 1280 ? std::vector<int>{1, 27, 131} : std::vector<int>{1, 27}) {  // 131: > 1 MB, prefetched
         const std::string tag = std::string(simd_name(level)) + " C=" + std::to_string(C) + " M=" + std::to_string(M);
         const auto x = random_vec<float>(size_t(M) * C, 41, -3, 5), g = random_vec<float>(C, 42, 0.5, 1.5);
         const auto b = random_vec<float>(C, 43), dy = random_vec<float>(size_t(M) * C, 44);
@@ -265,6 +266,13 @@ TEST(LayerNorm, SimdMatchesReferenceWithRemainders) {
             expect_close(got.dg, want.dg, 1e-5, t + " dgamma");
             expect_close(got.db, want.db, 1e-5, t + " dbeta");
           }
+        // without dx the parameter gradients take their own loop (wide rows): the same bits
+        set_simd_override(level);
+        const LnGrads with_dx = ln_backward(dy, x, meanr, rstdr, g, M, C, true, true, false);
+        const LnGrads no_dx = ln_backward(dy, x, meanr, rstdr, g, M, C, false, true, false);
+        clear_simd_override();
+        EXPECT_EQ(no_dx.dg, with_dx.dg) << tag;
+        EXPECT_EQ(no_dx.db, with_dx.db) << tag;
       }
 }
 
