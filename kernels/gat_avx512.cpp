@@ -1,6 +1,7 @@
 // AVX-512 instantiation of the fused GAT kernels (gat_simd_impl.inc); the model's shapes
 // (H·F = 64, H = 1 or 4, concatenated) take the row tiles of gat_tiles_avx512.inc (backward_rows:
-// H = 4; H = 1 the wide form with Wh prefetch). No Eigen, no
+// H = 4; H = 1 the wide form with Wh prefetch) and, for the one-pass backward, its column sweep
+// (one_pass_columns). No Eigen, no
 // shared inline/template code: everything ISA-compiled here is in an anonymous namespace.
 #include <immintrin.h>
 #include <math.h>
@@ -76,6 +77,11 @@ void gat_aggregate_backward_avx512(float* dwh, float* da_l, float* da_r, const f
                                    const float* wh, const float* s_l, const float* s_r, const float* a_l,
                                    const float* a_r, const CsrView& g, const CsrTransposeView& gt, int32_t H,
                                    int32_t F, bool mean_heads, int32_t r0, int32_t r1, bool set) {
+  if (with_tile_shape(H, F, mean_heads, [&]<int VPF>() {
+        if (set) tile512::one_pass_columns<VPF, true>(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, r0, r1);
+        else tile512::one_pass_columns<VPF, false>(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, r0, r1);
+      }))
+    return;
   one_pass_backward(dwh, da_l, da_r, dout, alpha, wh, s_l, s_r, a_l, a_r, g, gt, H, F, mean_heads, r0, r1, set);
 }
 

@@ -13,7 +13,10 @@
 //   that vector by one transpose-and-add tree (hsum16), so dalpha never leaves registers; its
 //   softmax backward runs stage by stage over the batch too (H = 1 keeps the wide form's);
 // - backward_cols keeps the in-edge sums in two accumulator sets (8 chains) and accumulates
-//   da_l / da_r in registers over chunks of nodes (the same FMA sequence as one update per node).
+//   da_l / da_r in registers over chunks of nodes (the same FMA sequence as one update per node);
+// - the one-pass backward (one_pass_columns, session 13) takes the row phase's dot products in the
+//   column sweep, where g_i is loaded anyway, then the block's softmax backward, then the score
+//   part: the same arithmetic, so the same bits as backward_rows then backward_cols.
 // Each row's (node's) arithmetic is one fixed sequence whatever the batch or range, so results do
 // not depend on [r0, r1) or the thread count. The tail vector of a row is stored whole when the
 // lanes past the row belong to later rows of the caller's range (overwritten when those rows are
@@ -76,6 +79,32 @@ struct Batch {
   }
 };
 
+// s_r of the lanes of a row's block vectors. H = 1, a row whose columns span fewer than 32 nodes
+// (an env's block): one two-source permute of the 32 values from its first column (loaded masked,
+// so nothing past the array is read), not a gather; else s_r_lanes
+template <int H>
+struct RowSr {
+  int32_t c0;
+  bool local;
+  V lo = vzero(), hi = vzero();
+  RowSr(const float* s_r, const int32_t* col, const BatchRow& b, int32_t n_nodes)
+      : c0(col[b.p0]), local(H == 1 && col[b.p1 - 1] - c0 < 2 * kW) {
+    if (local) {
+      const int32_t left = n_nodes - c0;  // s_r values from c0 to the array's end
+      lo = vload_n(s_r + c0, left < kW ? left : kW);
+      hi = vload_n(s_r + c0 + kW, left < 2 * kW ? (left > kW ? left - kW : 0) : kW);
+    }
+  }
+  // block vector k (a multiple of kW) of the row
+  V at(const float* s_r, const int32_t* col, const BatchRow& b, int32_t k) const {
+    if (local) {
+      const VI c = vi_load_n(col + b.p0 + k, b.n - k < kW ? b.n - k : kW);
+      return _mm512_permutex2var_ps(lo, vi_add(c, vi_set1(-c0)), hi);
+    }
+    return s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1);
+  }
+};
+
 // the batch's alpha into its tiles and alpha, stage by stage (row_softmax_block's arithmetic)
 template <int H>
 inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Batch<H>& rows, int nb,
@@ -87,20 +116,9 @@ inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Ba
     if (!b.tiled) continue;
     const V vsl = s_l_lanes<H>(s_l, b.i);
     V vmx = vset1(-INFINITY);
-    // H = 1, a row whose columns span fewer than 32 nodes (an env's block): s_r of its lanes by
-    // one two-source permute of the 32 values from its first column, not a gather
-    const int32_t c0 = col[b.p0];
-    const bool local = H == 1 && col[b.p1 - 1] - c0 < 2 * kW;
-    V lo = vzero(), hi = vzero();
-    if (local) {
-      const int32_t left = n_nodes - c0;  // s_r values from c0 to the array's end
-      lo = vload_n(s_r + c0, left < kW ? left : kW);
-      hi = vload_n(s_r + c0 + kW, left < 2 * kW ? (left > kW ? left - kW : 0) : kW);
-    }
+    const RowSr<H> sr_of(s_r, col, b, n_nodes);
     for (int32_t k = 0; k < b.n; k += kW) {
-      const V sr = local ? _mm512_permutex2var_ps(lo, vi_add(vi_load_n(col + b.p0 + k, b.n - k < kW ? b.n - k : kW), vi_set1(-c0)), hi)
-                         : s_r_lanes<H>(s_r, col, b.p0 + k / H, b.p1);
-      const V pre = vadd(vsl, sr);
+      const V pre = vadd(vsl, sr_of.at(s_r, col, b, k));
       const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
       vstore(tiles[r] + k, e);
       vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
@@ -419,6 +437,187 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
     if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
     if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * kRowF, c1 - c0);
   }
+}
+
+// ---- the one-pass backward of an env block in column order (session 13) --------------------
+// The row phase's dot products dalpha_ij = g_i·Wh_j are taken in the column sweep over the
+// block's in-edges (i -> j), where Wh_j stays in registers and g_i is loaded for Σ alpha_ij g_i
+// anyway: one pass over the edges loads g_i per edge, where the two phases loaded Wh_j in one and
+// g_i in the other. Then the softmax backward over the block's rows (dalpha in the dpre tile,
+// overwritten by dpre), then per node ds_r, the score part of dWh and da_l / da_r.
+
+// the column sweep of a block [b, e): dpre (the block tile, edge p at (p - e0)·H) gets dalpha
+// (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
+// Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols)
+template <int VPF, bool Set>
+void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
+                   const CsrTransposeView& gt, int32_t b, int32_t e, Base base) {
+  constexpr int H = kNV / VPF;
+  const int32_t* perm = gt.perm;
+  const int32_t* src = gt.view.col_idx;
+  for (int32_t j = b; j < e; ++j) {
+    const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+    // L1 prefetch, kPrefetchNodes ahead: the Wh and dout rows of that node, and 16 edges of alpha
+    // from its first in-edge (an env's edges are one range in either order: the env ahead)
+    if (j + kPrefetchNodes < gt.view.n_rows) {
+      const char* pw = reinterpret_cast<const char*>(wh + int64_t(j + kPrefetchNodes) * kRowF);
+      const char* pd = reinterpret_cast<const char*>(dout + int64_t(j + kPrefetchNodes) * kRowF);
+      for (int c = 0; c < kRowF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0), _mm_prefetch(pd + 64 * c, _MM_HINT_T0);
+      const char* pa = reinterpret_cast<const char*>(alpha + int64_t(gt.view.row_ptr[j + kPrefetchNodes]) * H);
+#pragma GCC unroll 4
+      for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0);
+    }
+    V x[kNV];  // Wh_j
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) x[v] = vload(wh + int64_t(j) * kRowF + v * kW);
+    V acc[2][kNV];
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
+    // in-edge t (i -> j), accumulator set k: alpha_ij g_i into acc[k], g_i·Wh_j per head into dpre
+    auto edge = [&](int32_t t, int k) {
+      const int64_t p = perm[t];
+      const float* gi = dout + int64_t(src[t]) * kRowF;  // (64)
+      edge_fma_row<VPF>(acc[k], alpha + p * H, gi);
+      V prod[kNV];
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) prod[v] = vmul(vload(gi + v * kW), x[v]);
+      head_sums<kNV, VPF>(prod, dpre + (p - base.e0) * H);
+    };
+    if constexpr (VPF == 1) {
+      // H = 4: four in-edges' 16 dot products (edge e, head h in lane 4e + h) by one hsum16 tree
+      // (the row phase's block_dots_h4; the same sum order as head_sums' vhsum4 in every lane)
+      for (int32_t t = t0; t < t1; t += 4) {
+        const int ne = t1 - t < 4 ? int(t1 - t) : 4;
+        V p[kW];
+#pragma GCC unroll 4
+        for (int k = 0; k < 4; ++k) {
+          if (k >= ne) {
+#pragma GCC unroll 4
+            for (int h = 0; h < 4; ++h) p[4 * k + h] = vzero();
+            continue;
+          }
+          const float* gi = dout + int64_t(src[t + k]) * kRowF;  // (64)
+          edge_fma<kNV, VPF>(acc[k & 1], alpha + int64_t(perm[t + k]) * H, gi);
+#pragma GCC unroll 4
+          for (int h = 0; h < 4; ++h) p[4 * k + h] = vmul(vload(gi + h * kW), x[h]);
+        }
+        const V d = hsum16(p);
+        auto put = [&](int k, __m128 q) { _mm_storeu_ps(dpre + (perm[t + k] - base.e0) * H, q); };
+        put(0, _mm512_castps512_ps128(d));
+        if (ne > 1) put(1, _mm512_extractf32x4_ps(d, 1));
+        if (ne > 2) put(2, _mm512_extractf32x4_ps(d, 2));
+        if (ne > 3) put(3, _mm512_extractf32x4_ps(d, 3));
+      }
+    } else {
+      int32_t t = t0;
+      for (; t + 2 <= t1; t += 2) edge(t, 0), edge(t + 1, 1);
+      if (t < t1) edge(t, 0);
+    }
+    float* dx = dwh + int64_t(j) * kRowF;  // (64)
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) vstore(dx + v * kW, vadd(Set ? vzero() : vload(dx + v * kW), vadd(acc[0][v], acc[1][v])));
+  }
+}
+
+// the softmax and LeakyReLU backward of the block's rows [b, e), in batches, stage by stage:
+// dpre (the block tile) holds dalpha on entry and dpre on exit; ds_l (the block tile) written
+// (row_softmax_backward_block's arithmetic)
+template <int H>
+void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
+                            const CsrView& g, int32_t b, int32_t e, Base base) {
+  for (int32_t b0 = b; b0 < e; b0 += kBatch) {
+    const int nb = b0 + kBatch < e ? kBatch : int(e - b0);
+    const Batch<H> rows{g.row_ptr, b0, nb};
+    V vc[kBatch];
+    // c_h = Σ alpha·dalpha per head
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow br = rows[r];
+      const float* a = alpha + int64_t(br.p0) * H;        // (n)
+      const float* d = dpre + (br.p0 - base.e0) * H;      // (n)
+      V c = vzero();
+      for (int32_t k = 0; k < br.n; k += kW) {
+        const int m = br.n - k < kW ? int(br.n - k) : kW;
+        c = vfma(vload_n(a + k, m), vload_n(d + k, m), c);
+      }
+      vc[r] = vfold_heads_sum<H>(c);
+    }
+    // dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h), ds_l = Σ dpre per head
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow br = rows[r];
+      float* dsl = ds_l + int64_t(br.i - base.n0) * H;  // (H)
+      if (br.n == 0) {
+        for (int h = 0; h < H; ++h) dsl[h] = 0.f;
+        continue;
+      }
+      const float* a = alpha + int64_t(br.p0) * H;  // (n)
+      float* d = dpre + (br.p0 - base.e0) * H;      // (n)
+      const V vsl = s_l_lanes<H>(s_l, br.i);
+      const RowSr<H> sr_of(s_r, g.col_idx, br, g.n_rows);
+      V vsum = vzero();
+      for (int32_t k = 0; k < br.n; k += kW) {
+        const int m = br.n - k < kW ? int(br.n - k) : kW;
+        const V de = vmul(vload_n(a + k, m), vsub(vload_n(d + k, m), vc[r]));
+        const V pre = vadd(vsl, sr_of.at(s_r, g.col_idx, br, k));
+        const V gr = vkeep(vmul(de, vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope))), mask_n(m));
+        vstore_n(d + k, gr, m);
+        vsum = vadd(vsum, gr);
+      }
+      const V sl = vfold_heads_sum<H>(vsum);
+      if constexpr (H == 1) dsl[0] = _mm512_cvtss_f32(sl);
+      else _mm_storeu_ps(dsl, _mm512_castps512_ps128(sl));
+    }
+  }
+}
+
+// per node j of [b, e): ds_r[j] = Σ dpre over its in-edges (two partial sums, as backward_cols),
+// dwh_j += ds_l[j]·a_l + ds_r[j]·a_r, and da_l / da_r over chunks of nodes (backward_cols' order)
+template <int VPF>
+void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const float* ds_l, const float* wh,
+                  const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t b, int32_t e, Base base) {
+  constexpr int H = kNV / VPF;
+  alignas(16) float ds_r[kColChunk * 4];  // (chunk, H)
+  const int32_t* perm = gt.perm;
+  for (int32_t c0 = b; c0 < e; c0 += kColChunk) {
+    const int32_t c1 = c0 + kColChunk < e ? c0 + kColChunk : e;
+    for (int32_t j = c0; j < c1; ++j) {
+      const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+      __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
+      int32_t t = t0;
+      for (; t + 2 <= t1; t += 2) {
+        sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
+        sr[1] = _mm_add_ps(sr[1], dpre_at<H>(dpre, (perm[t + 1] - base.e0) * H));
+      }
+      if (t < t1) sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
+      float* srj = ds_r + (j - c0) * H;  // (H)
+      const __m128 s = _mm_add_ps(sr[0], sr[1]);
+      if constexpr (H == 1) _mm_store_ss(srj, s);
+      else _mm_store_ps(srj, s);
+      float* dx = dwh + int64_t(j) * kRowF;               // (64)
+      const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
+#pragma GCC unroll 4
+      for (int v = 0; v < kNV; ++v) {
+        const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vload(dx + v * kW));
+        vstore(dx + v * kW, vfma(vset1(srj[v / VPF]), vload(a_r + v * kW), y));
+      }
+    }
+    if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
+    if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * kRowF, c1 - c0);
+  }
+}
+
+// gat_aggregate_backward for the tile shapes: per env block (backward_blocks), the column sweep,
+// the block's softmax backward, then the score part
+template <int VPF, bool Set>
+void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* wh,
+                      const float* s_l, const float* s_r, const float* a_l, const float* a_r, const CsrView& g,
+                      const CsrTransposeView& gt, int32_t r0, int32_t r1) {
+  constexpr int H = kNV / VPF;
+  backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
+                  [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
+                    sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, b, e, base);
+                    block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base);
+                    block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base);
+                  });
 }
 
 // the tiles take concatenated heads with H·F = 64 and H = 1 (VPF 4) or H = 4 (VPF 1); else 0
