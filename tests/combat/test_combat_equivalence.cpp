@@ -3,6 +3,7 @@
 // store paths, and (cases named *_avx2) the AVX2 twins of the AVX-512 loops.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstring>
 
 #include "combat_reference.h"
@@ -88,6 +89,93 @@ TEST_P(Equivalence, SoaMatchesReference) {
     for (int e = 0; e < E; ++e) refs[e]->step(&actions[static_cast<size_t>(e) * A]);
   }
   EXPECT_GT(episodes, 0) << "the random runs should finish some episodes";
+}
+
+// The CSR of a batch of several blocks (37 envs: 16 + 16 + 5), at 1 and 2 threads and both SIMD
+// levels, against rows built plainly from the units: both alive and distance < 9, plus the self-loop.
+TEST(GraphAcrossBlocks, RowsMatchUnits) {
+  const int E = 37;
+  const SimdLevel top = active_simd();
+  for (const char* map : {"3m", "27m_vs_30m"})
+    for (SimdLevel level : {SimdLevel::Avx2, top})
+      for (int threads : {1, 2}) {
+        SCOPED_TRACE(testing::Message() << map << " simd " << static_cast<int>(level) << " threads " << threads);
+        set_simd_override(level);
+        ThreadPool pool(threads);
+        CombatSim sim(*find_map(map), E, 0, SimOptions{}, &pool);
+        clear_simd_override();
+        const MapInfo& mi = sim.map();
+        const int A = mi.n_agents, U = mi.n_units, K = mi.n_actions;
+        EnvSpec spec;
+        spec.n_agents = A;
+        spec.obs_dim = sim.obs_dim();
+        spec.state_dim = mi.state_dim;
+        spec.action_dim = K;
+        test::Outputs out(spec, E);
+        sim.reset(5, out.out);
+        Rng pick(7, rng_stream(RngDomain::Test, 4));
+        std::vector<int32_t> actions(static_cast<size_t>(E) * A);
+        for (int t = 0; t < 40; ++t) {
+          for (int e = 0; e < E; ++e) test::random_actions(pick, out.avail_of(e, 0), A, K, &actions[static_cast<size_t>(e) * A]);
+          sim.step(actions.data(), out.out);
+          ASSERT_EQ(out.row_ptr[0], 0);
+          for (int e = 0; e < E; ++e)
+            for (int i = 0; i < A; ++i) {
+              const size_t o = static_cast<size_t>(e) * U;
+              std::vector<int> want;
+              for (int j = 0; j < A; ++j) {
+                const float dx = sim.unit_x()[o + j] - sim.unit_x()[o + i], dy = sim.unit_y()[o + j] - sim.unit_y()[o + i];
+                const bool seen = sim.unit_alive()[o + i] && sim.unit_alive()[o + j] && std::sqrt(std::fma(dy, dy, dx * dx)) < 9.0f;
+                if (j == i || seen) want.push_back(e * A + j);
+              }
+              const int row = e * A + i;
+              const std::vector<int> got(out.col_idx.begin() + out.row_ptr[row], out.col_idx.begin() + out.row_ptr[row + 1]);
+              ASSERT_EQ(want, got) << "step " << t << " env " << e << " agent " << i;
+            }
+        }
+      }
+}
+
+// Streamed outputs (streaming stores; a row's first and last lines, shared with its neighbours,
+// by plain stores) of a batch of several blocks, at 1 and 2 threads, are exactly the plain
+// stores' outputs, step by step (obs, state, avail, active, rewards, graph).
+TEST(StreamedOutputs, MatchUnstreamedOutputs) {
+  const int E = 37;
+  for (const char* map : {"27m_vs_30m", "3s5z_vs_3s6z", "3m"})
+    for (const char* obs : {"mat", "smac"})
+      for (int threads : {1, 2}) {
+        SCOPED_TRACE(testing::Message() << map << " obs " << obs << " threads " << threads);
+        ThreadPool pool(threads);
+        std::vector<std::unique_ptr<VecEnv>> envs;
+        std::vector<std::unique_ptr<test::Outputs>> outs;
+        for (const char* stream : {"off", "on"}) {
+          EnvOptions o;
+          o.id = std::string("smac:") + map;
+          o.num_envs = E;
+          o.kv = {{"obs", obs}, {"stream", stream}, {"graph", "los"}};
+          envs.push_back(make_combat_env(o, &pool));
+          outs.push_back(std::make_unique<test::Outputs>(envs.back()->spec(), E));
+          envs.back()->reset(3, outs.back()->out);
+        }
+        const int A = envs[0]->spec().n_agents, K = envs[0]->spec().action_dim;
+        Rng pick(8, rng_stream(RngDomain::Test, 5));
+        std::vector<int32_t> actions(static_cast<size_t>(E) * A);
+        for (int t = 0; t < 60; ++t) {
+          for (int e = 0; e < E; ++e) test::random_actions(pick, outs[0]->avail_of(e, 0), A, K, &actions[static_cast<size_t>(e) * A]);
+          ActionsIn in;
+          in.discrete = actions.data();
+          for (auto& env : envs) env->step(in, outs[&env - &envs[0]]->out);
+          const test::Outputs &a = *outs[0], &b = *outs[1];
+          ASSERT_EQ(a.obs, b.obs) << "step " << t;
+          ASSERT_EQ(a.state, b.state) << "step " << t;
+          ASSERT_EQ(a.avail, b.avail) << "step " << t;
+          ASSERT_EQ(a.active, b.active) << "step " << t;
+          ASSERT_EQ(a.reward, b.reward) << "step " << t;
+          ASSERT_EQ(a.terminated, b.terminated) << "step " << t;
+          ASSERT_EQ(a.row_ptr, b.row_ptr) << "step " << t;
+          ASSERT_EQ(a.col_idx, b.col_idx) << "step " << t;
+        }
+      }
 }
 
 INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,

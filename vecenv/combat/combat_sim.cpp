@@ -195,6 +195,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   agent_last_action_.resize(static_cast<size_t>(E_) * A_);
   agent_avail_.resize(static_cast<size_t>(E_) * A_ * K_ + 16);  // + 16: enemy_rows5_avx512's 16-wide reads
   agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
+  env_nnz_.resize(E_);
+  block_off_.resize((E_ + kBlock - 1) / kBlock);
   env_steps_.resize(E_);
   env_invalid_.resize(E_);
   env_return_.resize(E_);
@@ -208,6 +210,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
   displace16_ = active_simd() == SimdLevel::Avx512;
+  graph16_ = active_simd() == SimdLevel::Avx512;
   // decide over (env, unit) slots needs every unit's intent to depend on its own state only: no
   // healer (heal intents feed the enemies' threat rank), no grid paths, no colossi goal, and
   // every enemy weapon hits every ally (the slot scan does not test layers)
@@ -1335,7 +1338,7 @@ void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
     write_state(e, s.state_row.data());
     move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim, true);
   }
-  if (out.graph.row_ptr) write_graph_bits(s, e);
+  if (out.graph.row_ptr) env_nnz_[e] = write_graph_bits(s, e);
 }
 
 // n floats of the composed row to dst, and with `clear` the row zeroed behind for the next
@@ -1562,7 +1565,8 @@ void CombatSim::write_state(int e, float* st) const {
 
 // ---- agent graph (spec §10.1, DESIGN.md "Graph") ----------------------------------------------
 
-void CombatSim::write_graph_bits(Scratch& s, int e) {
+// Env e's graph rows as neighbour bits (E, A); returns the env's edge count.
+int32_t CombatSim::write_graph_bits(Scratch& s, int e) {
   const size_t o = static_cast<size_t>(e) * U_;
   uint32_t* bits = &agent_graph_bits_[static_cast<size_t>(e) * A_];
   const uint32_t all = A_ == 32 ? 0xFFFFFFFFu : ((1u << A_) - 1u);
@@ -1581,7 +1585,12 @@ void CombatSim::write_graph_bits(Scratch& s, int e) {
       }
     bits[i] = b;
   }
-  if (opt_.graph != kGraphLos) return;
+  auto edges = [&] {
+    int32_t n = 0;
+    for (int i = 0; i < A_; ++i) n += std::popcount(bits[i]);
+    return n;
+  };
+  if (opt_.graph != kGraphLos) return edges();
   // los: drop the edges whose terrain line of sight is blocked (rays at the observer's height)
   RayPacket& p = s.packet;
   int16_t pi[16], pj[16];
@@ -1618,25 +1627,42 @@ void CombatSim::write_graph_bits(Scratch& s, int e) {
     }
   }
   flush();
+  return edges();
 }
 
+// The CSR over E x A nodes: each block's first edge from the envs' counts (env_nnz_, a serial
+// pass over the blocks), then the blocks' row offsets and columns in parallel.
 void CombatSim::write_graph(const StepOut& out) {
   if (!out.graph.row_ptr) return;
   const int64_t rows = static_cast<int64_t>(E_) * A_;
   MATGAT_CHECK(out.graph.n_rows == rows, "graph.n_rows ", out.graph.n_rows, " != E*A ", rows);
-  int32_t* rp = out.graph.row_ptr;
-  rp[0] = 0;
-  for (int64_t r = 0; r < rows; ++r) rp[r + 1] = rp[r] + std::popcount(agent_graph_bits_[r]);
-  MATGAT_CHECK(rp[rows] <= out.graph.capacity, "graph capacity ", out.graph.capacity, " < nnz ", rp[rows]);
-  auto body = [&](int, int64_t b, int64_t end) {
-    for (int64_t r = b; r < end; ++r) {
-      const int32_t base = static_cast<int32_t>(r / A_) * A_;
-      int32_t* c = out.graph.col_idx + rp[r];
-      for (uint32_t bits = agent_graph_bits_[r]; bits; bits &= bits - 1) *c++ = base + std::countr_zero(bits);
-    }
+  const int blocks = (E_ + kBlock - 1) / kBlock;
+  int64_t nnz = 0;
+  for (int k = 0; k < blocks; ++k) {
+    block_off_[k] = static_cast<int32_t>(nnz);  // nnz <= E * A * A < 2^31 (checked at construction)
+    for (int e = k * kBlock; e < std::min(E_, (k + 1) * kBlock); ++e) nnz += env_nnz_[e];
+  }
+  MATGAT_CHECK(nnz <= out.graph.capacity, "graph capacity ", out.graph.capacity, " < nnz ", nnz);
+  out.graph.row_ptr[rows] = static_cast<int32_t>(nnz);
+  auto body = [&](int, int64_t k0, int64_t k1) {
+    for (int64_t k = k0; k < k1; ++k)
+      graph_rows(static_cast<int>(k) * kBlock, std::min(E_, static_cast<int>(k + 1) * kBlock), block_off_[k], out);
   };
-  if (pool_) pool_->parallel_for(rows, body);
-  else body(0, 0, rows);
+  if (pool_) pool_->parallel_for(blocks, body);
+  else body(0, 0, blocks);
+}
+
+// Row offsets and columns of envs [e0, e1)'s rows, their first edge at off.
+void CombatSim::graph_rows(int e0, int e1, int32_t off, const StepOut& out) const {
+  const size_t r0 = static_cast<size_t>(e0) * A_;
+  const uint32_t* bits = &agent_graph_bits_[r0];
+  int32_t* rp = out.graph.row_ptr + r0;
+  if (graph16_) return graph_rows_avx512(e1 - e0, A_, bits, static_cast<int32_t>(r0), off, rp, out.graph.col_idx);
+  for (int r = 0; r < (e1 - e0) * A_; ++r) {
+    const int32_t base = static_cast<int32_t>(r0) + r / A_ * A_;
+    rp[r] = off;
+    for (uint32_t b = bits[r]; b; b &= b - 1) out.graph.col_idx[off++] = base + std::countr_zero(b);
+  }
 }
 
 }  // namespace matgat::combat

@@ -122,8 +122,9 @@ class CombatSim {
   void write_obs_smac(Scratch& s, int e, int i, float* o) const;
   void write_obs_mat(Scratch& s, int e, int i, float* o) const;
   void write_state(int e, float* st) const;
-  void write_graph_bits(Scratch& s, int e);
+  int32_t write_graph_bits(Scratch& s, int e);
   void write_graph(const StepOut& out);
+  void graph_rows(int e0, int e1, int32_t off, const StepOut& out) const;
   void flush_rays(Scratch& s, SceneKind scene);
 
   MapInfo map_;
@@ -141,6 +142,7 @@ class CombatSim {
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
   bool displace16_ = false;      // AVX-512: displace_block's vector pass 16 slots at a time (displace_avx512)
   bool decide_wide_ = false;     // no healer, no grid paths, no colossi goal: decide 8 (env, unit) slots at a time
+  bool graph16_ = false;         // AVX-512: the graph's columns by compress, a row per store (graph_rows_avx512)
   bool decide16_ = false;        // AVX-512 and decide_wide_: 16 slots at a time (decide_block_avx512)
   int decide_window_ = 0;        // decide_block_avx512 reads other units by permutes of a 32 (2) or 48-slot (3) window, 0 by gathers
   static constexpr size_t kStreamBytes = size_t{8} << 20;  // far beyond the per-core caches
@@ -177,6 +179,8 @@ class CombatSim {
   Buffer<int32_t> agent_last_action_;  // (E, A), -1 = none yet
   Buffer<uint8_t> agent_avail_;        // (E, A, K) the mask of the latest output
   Buffer<uint32_t> agent_graph_bits_;  // (E, A) row i's neighbours as bits
+  Buffer<int32_t> env_nnz_;            // (E) the env's graph edges (its rows' bits)
+  Buffer<int32_t> block_off_;          // (blocks of kBlock envs) the first edge of each block's rows
   Buffer<int32_t> env_steps_, env_invalid_;  // (E)
   Buffer<float> env_return_;                 // (E)
   Buffer<RngState> env_rng_;                 // (E)

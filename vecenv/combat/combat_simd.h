@@ -84,6 +84,11 @@ void decide_block_avx512(const DecideBlockArgs& a);
 void displace_avx512(int n, const float* mx, const float* my, const uint8_t* alive, const int32_t* ground, const int32_t* scene_off,
                      const float* clear_tab, float map_max, float* x_rows, float* y_rows, uint16_t* rays);
 
+// CombatSim::graph_rows: the rows of `envs` envs of A agents (bits (envs, A), the first node
+// node0, the first edge off): row_ptr[r] and the row's columns (ascending neighbour nodes) at
+// col + row_ptr[r], each row by one compress and one masked store per 16 agents (A <= 32).
+void graph_rows_avx512(int envs, int A, const uint32_t* bits, int32_t node0, int32_t off, int32_t* row_ptr, int32_t* col);
+
 // CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
 // streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
 // floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).

@@ -440,4 +440,25 @@ void stream_row_avx512(float* dst, float* row, int n, bool clear) {
   for (; k < n; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
 }
 
+void graph_rows_avx512(int envs, int A, const uint32_t* bits, int32_t node0, int32_t off, int32_t* row_ptr, int32_t* col) {
+  const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15), sixteen = _mm512_set1_epi32(16);
+  for (int e = 0; e < envs; ++e) {
+    // the env's nodes 0..15 and 16..31; a row's neighbours compressed to its first lanes
+    const __m512i lo = _mm512_add_epi32(iota, _mm512_set1_epi32(node0 + e * A)), hi = _mm512_add_epi32(lo, sixteen);
+    for (int i = 0; i < A; ++i) {
+      const uint32_t b = bits[e * A + i];
+      row_ptr[e * A + i] = off;
+      const int n0 = std::popcount(b & 0xFFFFu);
+      _mm512_mask_storeu_epi32(col + off, static_cast<__mmask16>((1u << n0) - 1u), _mm512_maskz_compress_epi32(static_cast<__mmask16>(b), lo));
+      off += n0;
+      if (A > 16) {
+        const int n1 = std::popcount(b >> 16);
+        _mm512_mask_storeu_epi32(col + off, static_cast<__mmask16>((1u << n1) - 1u),
+                                 _mm512_maskz_compress_epi32(static_cast<__mmask16>(b >> 16), hi));
+        off += n1;
+      }
+    }
+  }
+}
+
 }  // namespace matgat::combat
