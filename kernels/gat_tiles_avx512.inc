@@ -5,18 +5,17 @@
 // (gather -> LeakyReLU -> max fold -> exp -> sum fold -> division, ~100 cycles a row), which its
 // one-row software pipelining could not hide behind a row's ~30 cycles of FMAs, and most of
 // backward_rows in one horizontal sum and scalar store per (edge, head). Here:
-// - rows go in batches of kBatch; each softmax stage (scores and max, exp and sum, normalisation)
-//   runs for every row of the batch before the next stage, so the rows' chains overlap; then the
-//   batch's edge loops. A row's (edges x heads) block lives in an aligned stack tile (whole
-//   vector stores) and alpha / dpre are stored once;
+// - rows go in batches of kBatch; the forward's softmax stages (scores and max, exp) run for every
+//   row of the batch, then the batch's edge loops, which also sum the exps, and out and alpha are
+//   scaled after them (session 13: no sum fold, no normalisation pass); backward_rows' softmax
+//   stages run for every row of the batch before the next stage, so the rows' chains overlap. A
+//   row's (edges x heads) block lives in an aligned stack tile (whole vector stores) and alpha /
+//   dpre are stored once;
 // - backward_rows (H = 4) reduces the 16 dot products of a block vector (4 edges x 4 heads) into
 //   that vector by one transpose-and-add tree (hsum16), so dalpha never leaves registers; its
 //   softmax backward runs stage by stage over the batch too (H = 1 keeps the wide form's);
 // - backward_cols keeps the in-edge sums in two accumulator sets (8 chains) and accumulates
-//   da_l / da_r in registers over chunks of nodes (the same FMA sequence as one update per node);
-// - the one-pass backward (one_pass_columns, session 13) takes the row phase's dot products in the
-//   column sweep, where g_i is loaded anyway, then the block's softmax backward, then the score
-//   part: the same arithmetic, so the same bits as backward_rows then backward_cols.
+//   da_l / da_r in registers over chunks of nodes (the same FMA sequence as one update per node).
 // Each row's (node's) arithmetic is one fixed sequence whatever the batch or range, so results do
 // not depend on [r0, r1) or the thread count. The tail vector of a row is stored whole when the
 // lanes past the row belong to later rows of the caller's range (overwritten when those rows are
@@ -105,53 +104,6 @@ struct RowSr {
   }
 };
 
-// the batch's alpha into its tiles and alpha, stage by stage (row_softmax_block's arithmetic)
-template <int H>
-inline void batch_softmax(float (*tiles)[kTileVecs * kW], float* alpha, const Batch<H>& rows, int nb,
-                          const float* s_l, const float* s_r, const int32_t* col, int32_t n_nodes, int64_t lim) {
-  V vm[kBatch], vinv[kBatch];
-  // scores, LeakyReLU and the per-head max
-  for (int r = 0; r < nb; ++r) {
-    const BatchRow b = rows[r];
-    if (!b.tiled) continue;
-    const V vsl = s_l_lanes<H>(s_l, b.i);
-    V vmx = vset1(-INFINITY);
-    const RowSr<H> sr_of(s_r, col, b, n_nodes);
-    for (int32_t k = 0; k < b.n; k += kW) {
-      const V pre = vadd(vsl, sr_of.at(s_r, col, b, k));
-      const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
-      vstore(tiles[r] + k, e);
-      vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
-    }
-    vm[r] = vfold_heads_max<H>(vmx);
-  }
-  // exp and the per-head sum
-  for (int r = 0; r < nb; ++r) {
-    const BatchRow b = rows[r];
-    if (!b.tiled) continue;
-    V vs = vzero();
-    for (int32_t k = 0; k < b.n; k += kW) {
-      V e = vexp(vsub(vload(tiles[r] + k), vm[r]));
-      if (k + kW > b.n) e = vkeep(e, mask_n(b.n - k));
-      vstore(tiles[r] + k, e);
-      vs = vadd(vs, e);
-    }
-    vinv[r] = vdiv(vset1(1.f), vfold_heads_sum<H>(vs));
-  }
-  // normalisation, into the tile and alpha
-  for (int r = 0; r < nb; ++r) {
-    const BatchRow b = rows[r];
-    if (!b.tiled) continue;
-    float* a = alpha + int64_t(b.p0) * H;  // ((p1 - p0) * H)
-    const int64_t room = lim - int64_t(b.p0) * H;
-    for (int32_t k = 0; k < b.n; k += kW) {
-      const V x = vmul(vload(tiles[r] + k), vinv[r]);
-      vstore(tiles[r] + k, x);
-      store_block(a, k, b.n, room, x);
-    }
-  }
-}
-
 // acc += alpha_h · x_h for one edge, all heads (a (H), x (64)); at H = 4 the four alphas come
 // from one 4-float load and lane permutes (four broadcast loads: the loads are this loop's bound,
 // E32 A27 H4 forward 41.0 -> 38.2 us)
@@ -183,6 +135,62 @@ inline void row_aggregate(float* o, const float* a, const float* wh, const int32
   for (int v = 0; v < kNV; ++v) vstore(o + v * kW, vadd(acc[0][v], acc[1][v]));
 }
 
+// the batch's tiled rows: LeakyReLU scores and their per-head max, then exp(e - max) into the
+// tiles (0 past the row), stage by stage over the batch so the rows' chains overlap
+template <int H>
+inline void batch_exp(float (*tiles)[kTileVecs * kW], const Batch<H>& rows, int nb, const float* s_l,
+                      const float* s_r, const int32_t* col, int32_t n_nodes) {
+  V vm[kBatch];
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow b = rows[r];
+    if (!b.tiled) continue;
+    const V vsl = s_l_lanes<H>(s_l, b.i);
+    V vmx = vset1(-INFINITY);
+    const RowSr<H> sr_of(s_r, col, b, n_nodes);
+    for (int32_t k = 0; k < b.n; k += kW) {
+      const V pre = vadd(vsl, sr_of.at(s_r, col, b, k));
+      const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+      vstore(tiles[r] + k, e);
+      vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
+    }
+    vm[r] = vfold_heads_max<H>(vmx);
+  }
+  for (int r = 0; r < nb; ++r) {
+    const BatchRow b = rows[r];
+    if (!b.tiled) continue;
+    for (int32_t k = 0; k < b.n; k += kW) {
+      V x = vexp(vsub(vload(tiles[r] + k), vm[r]));
+      if (k + kW > b.n) x = vkeep(x, mask_n(b.n - k));
+      vstore(tiles[r] + k, x);
+    }
+  }
+}
+
+// acc = Σ_p a[p]·Wh_col[p] and sum = Σ_p a[p] per head (lane l: head l % H), edges alternating
+// between two accumulator sets
+template <int VPF>
+inline V row_aggregate_sum(V* acc, const float* a, const float* wh, const int32_t* col, int32_t p0, int32_t p1) {
+  constexpr int H = kNV / VPF;
+  V ac[2][kNV], sum[2] = {vzero(), vzero()};
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) ac[0][v] = vzero(), ac[1][v] = vzero();
+  auto edge = [&](int k, int32_t p) {
+    const float* ap = a + int64_t(p - p0) * H;
+    sum[k] = vadd(sum[k], H == 1 ? vset1(ap[0]) : _mm512_broadcast_f32x4(_mm_loadu_ps(ap)));
+    edge_fma_row<VPF>(ac[k], ap, wh + int64_t(col[p]) * kRowF);
+  };
+  int32_t p = p0;
+  for (; p + 2 <= p1; p += 2) edge(0, p), edge(1, p + 1);
+  if (p < p1) edge(0, p);
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) acc[v] = vadd(ac[0][v], ac[1][v]);
+  return vadd(sum[0], sum[1]);
+}
+
+// A tiled row's exps (batch_exp) are weighted into out unnormalised and summed in the same edge
+// loop, and out and alpha are scaled by 1 / Σ exp per head after it: no sum fold, and no
+// normalisation pass between the exps and the edge loop. Rows longer than the tile take the wide
+// form's softmax.
 template <int VPF>
 void forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
              int32_t r0, int32_t r1) {
@@ -199,13 +207,25 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
       const char* pw = reinterpret_cast<const char*>(wh + int64_t(b0 + kPrefetchNodes) * kRowF);
       for (int c = 0; c < kBatch * kRowF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0);
     }
-    batch_softmax<H>(tiles, alpha, rows, nb, s_l, s_r, g.col_idx, g.n_rows, lim);
+    batch_exp<H>(tiles, rows, nb, s_l, s_r, g.col_idx, g.n_rows);
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
+      float* o = out + int64_t(b.i) * kRowF;  // (64)
+      if (b.tiled) {
+        V acc[kNV];
+        const V inv = vdiv(vset1(1.f), row_aggregate_sum<VPF>(acc, tiles[r], wh, g.col_idx, b.p0, b.p1));
+        // vector v of out is head v / VPF
+#pragma GCC unroll 4
+        for (int v = 0; v < kNV; ++v)
+          vstore(o + v * kW, vmul(acc[v], VPF == 1 ? _mm512_permutexvar_ps(_mm512_set1_epi32(v), inv) : inv));
+        float* a = alpha + int64_t(b.p0) * H;  // ((p1 - p0) * H)
+        const int64_t room = lim - int64_t(b.p0) * H;
+        for (int32_t k = 0; k < b.n; k += kW) store_block(a, k, b.n, room, vmul(vload(tiles[r] + k), inv));
+        continue;
+      }
       // long rows: the wide form's softmax in alpha, read from there
-      if (!b.tiled && b.n > 0) row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
-      const float* a = b.tiled ? tiles[r] : alpha + int64_t(b.p0) * H;
-      row_aggregate<VPF>(out + int64_t(b.i) * kRowF, a, wh, g.col_idx, b.p0, b.p1);
+      if (b.n > 0) row_softmax_block<H>(alpha, s_l, s_r, g.col_idx, b.i, b.p0, b.p1);
+      row_aggregate<VPF>(o, alpha + int64_t(b.p0) * H, wh, g.col_idx, b.p0, b.p1);
     }
   }
 }

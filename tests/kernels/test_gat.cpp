@@ -1,7 +1,8 @@
 // Graph attention: finite differences of the whole layer (dh, dW, da_l, da_r) on the double
 // reference, SIMD vs reference at remainder sizes, GAT == dense attention on a complete graph,
-// 1 vs 2 threads bit-identical, no allocation; the one-pass backward (gat_aggregate_backward)
-// vs the reference and bitwise vs the two phases, Set = Add onto zero, unclosed ranges rejected.
+// 1 vs 2 threads bit-identical, no allocation, scores far apart; the one-pass backward
+// (gat_aggregate_backward) vs the reference and bitwise vs the two phases, Set = Add onto zero,
+// unclosed ranges rejected.
 #include "kernels/gat.h"
 
 #include <gmock/gmock.h>
@@ -154,6 +155,34 @@ TEST(Gat, SimdMatchesReferenceWithRemainders) {
           expect_close(got.dar, want.dar, 1e-5, tag + " da_r");
           for (int k = 0; k < (mean ? F : H * F); ++k) ASSERT_EQ(got.out[k], 0.f) << "empty row 0";
         }
+}
+
+// One node's s_r far above the rest (40, 150): rows with that neighbour have exps down to e^-40 /
+// underflowing to 0 beside it, the others ordinary ones; within 1e-5 of the reference, forward
+// and backward, at every level (the AVX-512 forward sums the exps in its edge loop, session 13).
+TEST(Gat, ScoresFarApart) {
+  const TestGraph g = random_graph(40, {0, 1, 2, 27, 14, 5}, 151);
+  const std::vector<SimdLevel> levels = simd_levels();
+  if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
+  for (float high : {40.f, 150.f})
+    for (SimdLevel level : levels)
+      for (int H : {1, 4}) {
+        GatCase c(g, H, 64 / H, false, 500 + H);
+        for (int h = 0; h < H; ++h) c.sr[size_t(5) * H + h] = high;  // node 5
+        const auto al = random_vec<float>(64, 15), ar = random_vec<float>(64, 16);
+        const GatResult want = run_ref(c, al, ar);
+        set_simd_override(level);
+        const GatResult got = run_fast(c, 0, g.n, al, ar);
+        clear_simd_override();
+        const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " s_r " +
+                                std::to_string(int(high));
+        expect_close(got.out, want.out, 1e-5, tag + " out");
+        expect_close(got.alpha, want.alpha, 1e-5, tag + " alpha");
+        expect_close(got.dpre, want.dpre, 1e-5, tag + " dpre");
+        expect_close(got.dwh, want.dwh, 1e-5, tag + " dwh");
+        expect_close(got.dal, want.dal, 1e-5, tag + " da_l");
+        expect_close(got.dar, want.dar, 1e-5, tag + " da_r");
+      }
 }
 
 // Rows longer than the AVX2 row tile (H1: 256 edges, H4: 64) beside short and empty ones, at the
