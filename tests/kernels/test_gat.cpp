@@ -129,6 +129,28 @@ GatResult run_ref(const GatCase& c, const std::vector<float>& al, const std::vec
   return r;
 }
 
+// every buffer of got within 1e-5 of want
+void expect_gat_close(const GatResult& got, const GatResult& want, const std::string& tag) {
+  using Buf = std::vector<float> GatResult::*;
+  const std::pair<Buf, const char*> parts[] = {{&GatResult::out, " out"},  {&GatResult::alpha, " alpha"},
+                                               {&GatResult::dpre, " dpre"}, {&GatResult::dsl, " ds_l"},
+                                               {&GatResult::dwh, " dwh"},   {&GatResult::dal, " da_l"},
+                                               {&GatResult::dar, " da_r"}};
+  for (const auto& [buf, name] : parts) expect_close(got.*buf, want.*buf, 1e-5, tag + name);
+}
+
+// run_fast at level against run_ref (expect_gat_close); the fast result
+GatResult fast_matches_reference(const GatCase& c, SimdLevel level, const std::vector<float>& al,
+                                 const std::vector<float>& ar, const std::string& tag) {
+  const GatResult want = run_ref(c, al, ar);
+  set_simd_override(level);
+  EXPECT_EQ(active_simd(), level);
+  const GatResult got = run_fast(c, 0, c.g.n, al, ar);
+  clear_simd_override();
+  expect_gat_close(got, want, tag);
+  return got;
+}
+
 TEST(Gat, SimdMatchesReferenceWithRemainders) {
   // rows of 0, 1, 2 and 27 neighbours; feature widths with remainders
   const TestGraph g = random_graph(40, {0, 1, 2, 27, 5}, 101);
@@ -140,19 +162,9 @@ TEST(Gat, SimdMatchesReferenceWithRemainders) {
         for (bool mean : {false, true}) {
           const GatCase c(g, H, F, mean, 200 + F);
           const auto al = random_vec<float>(H * F, 7), ar = random_vec<float>(H * F, 8);
-          const GatResult want = run_ref(c, al, ar);
-          set_simd_override(level);
-          ASSERT_EQ(active_simd(), level);
-          const GatResult got = run_fast(c, 0, g.n, al, ar);
-          clear_simd_override();
           const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " F=" +
                                   std::to_string(F) + (mean ? " mean" : " concat");
-          expect_close(got.out, want.out, 1e-5, tag + " out");
-          expect_close(got.alpha, want.alpha, 1e-5, tag + " alpha");
-          expect_close(got.dpre, want.dpre, 1e-5, tag + " dpre");
-          expect_close(got.dwh, want.dwh, 1e-5, tag + " dwh");
-          expect_close(got.dal, want.dal, 1e-5, tag + " da_l");
-          expect_close(got.dar, want.dar, 1e-5, tag + " da_r");
+          const GatResult got = fast_matches_reference(c, level, al, ar, tag);
           for (int k = 0; k < (mean ? F : H * F); ++k) ASSERT_EQ(got.out[k], 0.f) << "empty row 0";
         }
 }
@@ -170,18 +182,9 @@ TEST(Gat, ScoresFarApart) {
         GatCase c(g, H, 64 / H, false, 500 + H);
         for (int h = 0; h < H; ++h) c.sr[size_t(5) * H + h] = high;  // node 5
         const auto al = random_vec<float>(64, 15), ar = random_vec<float>(64, 16);
-        const GatResult want = run_ref(c, al, ar);
-        set_simd_override(level);
-        const GatResult got = run_fast(c, 0, g.n, al, ar);
-        clear_simd_override();
-        const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H) + " s_r " +
-                                std::to_string(int(high));
-        expect_close(got.out, want.out, 1e-5, tag + " out");
-        expect_close(got.alpha, want.alpha, 1e-5, tag + " alpha");
-        expect_close(got.dpre, want.dpre, 1e-5, tag + " dpre");
-        expect_close(got.dwh, want.dwh, 1e-5, tag + " dwh");
-        expect_close(got.dal, want.dal, 1e-5, tag + " da_l");
-        expect_close(got.dar, want.dar, 1e-5, tag + " da_r");
+        fast_matches_reference(c, level, al, ar,
+                               std::string(simd_name(level)) + " H=" + std::to_string(H) + " s_r " +
+                                   std::to_string(int(high)));
       }
 }
 
@@ -218,13 +221,7 @@ TEST(Gat, LongRowsAndRangeOrder) {
                                     H, c.F, c.heads(), r[0], r[1]);
       clear_simd_override();
       const std::string tag = std::string(simd_name(level)) + " H=" + std::to_string(H);
-      expect_close(whole.out, want.out, 1e-5, tag + " out");
-      expect_close(whole.alpha, want.alpha, 1e-5, tag + " alpha");
-      expect_close(whole.dpre, want.dpre, 1e-5, tag + " dpre");
-      expect_close(whole.dsl, want.dsl, 1e-5, tag + " ds_l");
-      expect_close(whole.dwh, want.dwh, 1e-5, tag + " dwh");
-      expect_close(whole.dal, want.dal, 1e-5, tag + " da_l");
-      expect_close(whole.dar, want.dar, 1e-5, tag + " da_r");
+      expect_gat_close(whole, want, tag);
       expect_bitwise(split.out, whole.out, tag + " out, ranges reversed");
       expect_bitwise(split.alpha, whole.alpha, tag + " alpha, ranges reversed");
       expect_bitwise(split.dpre, whole.dpre, tag + " dpre, ranges reversed");
