@@ -251,33 +251,54 @@ inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
     for (int t = 0; t < NT; ++t) s[r][t] = P == 1 ? acc[0][r][t] : vadd(acc[0][r][t], acc[P - 1][r][t]);
 }
 
-// s[r] (NT vectors) = softmax over the first n[r] lanes of scale · s[r] for the four rows of a
-// tile (their maxima and sums in one vhmax4 / vhsum4 tree, one division); lanes from n[r] on 0
-template <int NT>
-inline void softmax_tile(V (*s)[NT], const int32_t* n, float scale) {
-  V mx[kR];
-  for (int r = 0; r < kR; ++r) {
-    mx[r] = vset1(-INFINITY);
-    for (int t = 0; t < NT; ++t) {
-      s[r][t] = vmul(s[r][t], vset1(scale));
-      mx[r] = vmax(mx[r], _mm512_mask_blend_ps(lanes_below(n[r], t), vset1(-INFINITY), s[r][t]));
+// s[h][r] (NT vectors) = softmax over the first n[r] lanes of scale · s[h][r], the H heads of a
+// 4-row tile at once, so their chains (exps, sum tree, division: ~100 cycles each) interleave;
+// one head at a time the out-of-order window did not hide them. The exps are shifted by each
+// row's key-0 score (lane 0: always a key) instead of its max, which took a max tree on the
+// chain, unless a score exceeds it by more than 30 (e^30 ~ 1e13: sums far from overflow), then
+// by the max; the result depends on the shift only by rounding. Lanes from n[r] on are 0.
+template <int H, int NT>
+inline void softmax_heads(V (*s)[kR][NT], const int32_t* n, float scale) {
+  const V sc = vset1(scale), lim = vset1(30.f / scale);
+  V sh[H][kR];  // scale x shift of each (head, row)
+  Mask big = 0;
+  for (int h = 0; h < H; ++h)
+    for (int r = 0; r < kR; ++r) {
+      const V s0 = _mm512_broadcastss_ps(_mm512_castps512_ps128(s[h][r][0]));
+      const V top = vadd(s0, lim);
+      for (int t = 0; t < NT; ++t)
+        big = Mask(big | _mm512_mask_cmp_ps_mask(lanes_below(n[r], t), s[h][r][t], top, _CMP_GT_OQ));
+      sh[h][r] = vmul(s0, sc);
     }
-  }
-  const V m4 = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
-  V sum[kR];
-  for (int r = 0; r < kR; ++r) {
-    const V mr = vbroadcast_lane(m4, r);
-    sum[r] = vzero();
-    for (int t = 0; t < NT; ++t) {
-      s[r][t] = vkeep(vexp(vsub(s[r][t], mr)), lanes_below(n[r], t));
-      sum[r] = vadd(sum[r], s[r][t]);
+  // a spread of more than 30: the rows' maxima (one vhmax4 tree per head)
+  if (big) [[unlikely]]
+    for (int h = 0; h < H; ++h) {
+      V mx[kR];
+      for (int r = 0; r < kR; ++r) {
+        mx[r] = vset1(-INFINITY);
+        for (int t = 0; t < NT; ++t)
+          mx[r] = vmax(mx[r], _mm512_mask_blend_ps(lanes_below(n[r], t), vset1(-INFINITY), s[h][r][t]));
+      }
+      const V m4 = vhmax4_v(mx[0], mx[1], mx[2], mx[3]);
+      for (int r = 0; r < kR; ++r) sh[h][r] = vmul(vbroadcast_lane(m4, r), sc);
     }
-  }
-  const V inv4 = vdiv(vset1(1.f), vhsum4_v(sum[0], sum[1], sum[2], sum[3]));
-  for (int r = 0; r < kR; ++r) {
-    const V ir = vbroadcast_lane(inv4, r);
-    for (int t = 0; t < NT; ++t) s[r][t] = vmul(s[r][t], ir);
-  }
+  // e = exp(scale·s - scale·shift) (<= e^30 on the kept lanes: no upper clamp), the row sums, one
+  // vhsum4 tree and one division per head
+  V sum[H][kR], inv[H];
+  for (int h = 0; h < H; ++h)
+    for (int r = 0; r < kR; ++r) {
+      sum[h][r] = vzero();
+      for (int t = 0; t < NT; ++t) {
+        s[h][r][t] = vexp_lut<false>(_mm512_fmsub_ps(s[h][r][t], sc, sh[h][r]), lanes_below(n[r], t));
+        sum[h][r] = vadd(sum[h][r], s[h][r][t]);
+      }
+    }
+  for (int h = 0; h < H; ++h) inv[h] = vdiv(vset1(1.f), vhsum4_v(sum[h][0], sum[h][1], sum[h][2], sum[h][3]));
+  for (int h = 0; h < H; ++h)
+    for (int r = 0; r < kR; ++r) {
+      const V ir = vbroadcast_lane(inv[h], r);
+      for (int t = 0; t < NT; ++t) s[h][r][t] = vmul(s[h][r][t], ir);
+    }
 }
 
 // acc (4 rows x NC vectors) = Σ_{i in [i0, i1)} w(r, h, i) · x_i over C-wide rows x_i, vector t
@@ -341,16 +362,45 @@ struct Next {
   const float *q, *k, *v, *dout, *att, *dq, *dk, *dv;
 };
 
-// forward of one sample, all H = NC / DV heads, four query rows at a time: per head a 4-row
-// score tile and its softmaxes (probabilities into att and a stack tile), then the four output
-// rows as one 4 x C register tile; each tile prefetches four rows of the next sample's q, k, v.
-// q/k/v/out (L, C), a (H, L, L).
-template <int NL, int NC, int DV>
+// rows r0 + r (< L) of g (L, C; rows of whole 64-byte lines, aligned) = acc[r], non-temporal
+template <int NC>
+inline void stream_rows(float* g, const V (*acc)[NC], int32_t r0, int32_t L) {
+  for (int r = 0; r < kR && r0 + r < L; ++r) {
+    float* gr = g + int64_t(r0 + r) * (NC * kW);
+    for (int t = 0; t < NC; ++t) _mm512_stream_ps(gr + t * kW, acc[r][t]);
+  }
+}
+// dst[0, n) = src[0, n): dst's whole 64-byte lines by non-temporal stores, the partial lines at
+// either end (shared with the neighbouring samples' blocks) by masked stores
+inline void stream_block(float* dst, const float* src, int64_t n) {
+  int64_t i = std::min<int64_t>(n, ((64 - (reinterpret_cast<uintptr_t>(dst) & 63)) & 63) / 4);
+  if (i) vstore_m(dst, vload_m(src, mask_n(int(i))), mask_n(int(i)));
+  for (; i + kW <= n; i += kW) _mm512_stream_ps(dst + i, vload(src + i));
+  if (i < n) vstore_m(dst + i, vload_m(src + i, mask_n(int(n - i))), mask_n(int(n - i)));
+}
+
+// A forward whose range writes more than this much att, and at least as much att as out per
+// sample (H·L >= C), streams att and out past the caches (non-temporal stores: no read for
+// ownership of the lines it overwrites). From there on the backward reads them from memory anyway;
+// below it they are still cached when it comes (harness, H4 fwd + bwd: B256 = 3 MB of att 1.04x
+// slower streamed, B512 = 6 MB 1.08x faster). bench_kernels B3200 L27: H4 1.04-1.05x (causal and
+// dense), H1 (att 0.42x out) 0.96-1.04x, so H1 at L27 is not streamed; streaming att or out alone
+// gained nothing at H4.
+constexpr int64_t kStreamAttBytes = int64_t(4) << 20;
+
+// forward of one sample, all H = NC / DV heads, four query rows at a time: per tile the H heads'
+// 4-row score tiles, their softmaxes together (probabilities into att and a stack tile), then the
+// four output rows as one 4 x C register tile; each tile prefetches four rows of the next
+// sample's q, k, v. Streamed (Stream), att goes to a stack copy of the sample's block first and
+// out rows straight to memory. q/k/v/out (L, C), a (H, L, L).
+template <int NL, int NC, int DV, bool Stream>
 void forward_sample(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
                     float scale, const Next& nx) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW;
   alignas(64) float kt[C * kPad];         // (C, kPad) K transposed, all heads
   alignas(64) float p[kR * H * kPad];     // (4, H, kPad) probabilities of the tile's rows
+  alignas(64) float stage[Stream ? H * NL * kW * NL * kW : 1];  // (H, L, L) att of the sample when streamed
+  float* as = Stream ? stage : a;
   transpose_sample<NL, NC>(kt, k, L);
   for (int32_t i0 = 0; i0 < L; i0 += kR) {
     prefetch_tile_rows<NC>(nx.q, i0, L);
@@ -359,25 +409,29 @@ void forward_sample(float* out, float* a, const float* q, const float* k, const 
     int32_t n[kR];  // keys of each row's softmax
     for (int r = 0; r < kR; ++r) n[r] = causal ? std::min(i0 + r + 1, L) : L;
     with_nt<NL>((n[kR - 1] + kW - 1) / kW, [&]<int NT>() {
+      V s[H][kR][NT];
       for (int h = 0; h < H; ++h) {
         const float* qr[kR];
         for (int r = 0; r < kR; ++r) qr[r] = tile_row(q, i0, r, L, C) + h * D;
-        V s[kR][NT];
-        score_tile<NT, D>(s, qr, kt + h * D * kPad);
-        softmax_tile<NT>(s, n, scale);
+        score_tile<NT, D>(s[h], qr, kt + h * D * kPad);
+      }
+      softmax_heads<H, NT>(s, n, scale);
+      // p's vectors from NT on are never read (the weighted tile stops at the last row's keys)
+      for (int h = 0; h < H; ++h)
         for (int r = 0; r < kR; ++r)
           for (int t = 0; t < NL; ++t) {
-            const V pt = t < NT ? s[r][t] : vzero();
-            vstore(p + (r * H + h) * kPad + t * kW, pt);
-            if (i0 + r < L) vstore_m(a + (int64_t(h) * L + i0 + r) * L + t * kW, pt, lanes_below(L, t));
+            const V pt = t < NT ? s[h][r][t] : vzero();
+            if (t < NT) vstore(p + (r * H + h) * kPad + t * kW, pt);
+            if (i0 + r < L) vstore_m(as + (int64_t(h) * L + i0 + r) * L + t * kW, pt, lanes_below(L, t));
           }
-      }
     });
     // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
     V o[kR][NC];
     weighted_tile<NC, DV, H * kPad, kPad>(o, 0, n[kR - 1], p, 1, v);
-    tile_to_rows<NC>(out, o, i0, L, false);
+    if constexpr (Stream) stream_rows<NC>(out, o, i0, L);
+    else tile_to_rows<NC>(out, o, i0, L, false);
   }
+  if constexpr (Stream) stream_block(a, stage, int64_t(H) * L * L);
 }
 
 // backward of one sample, all heads, in 4-row register tiles: dS for every (row, head) into a
@@ -518,14 +572,19 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
   (void)B;
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
+  // streamed: out's rows are whole 64-byte lines (C = NC·16), aligned when out is
+  const bool stream = (reinterpret_cast<uintptr_t>(out) & 63) == 0 && H * L >= C &&
+                      int64_t(b1 - b0) * H * L * L * 4 > kStreamAttBytes;
   if (wide_shape(H, D))
     return dispatch_wide(L, C, D, [&]<int NL, int NC, int DV>() {
       for (int32_t b = b0; b < b1; ++b) {
         const int64_t o = int64_t(b) * L * C, ao = int64_t(b) * H * L * L;
         const int64_t on = b + 1 < b1 ? o + int64_t(L) * C : o;
         const Next nx{q + on, k + on, v + on, nullptr, nullptr, nullptr, nullptr, nullptr};  // q, k, v read
-        forward_sample<NL, NC, DV>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        if (stream) forward_sample<NL, NC, DV, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        else forward_sample<NL, NC, DV, false>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
       }
+      if (stream) _mm_sfence();  // the streamed stores ordered before whatever reads them next
     });
   dispatch(L, D, [&]<int NL, int ND>() {
     for_heads(L, H, D, b0, b1, [&](int64_t o, int64_t ao) {

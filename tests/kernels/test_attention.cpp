@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cmath>
+#include <cstdint>
 
 #include "core/cpu.h"
 #include "core/thread_pool.h"
@@ -136,6 +137,27 @@ TEST(Attention, FastExpIsAccurate) {
   for (float z : y) EXPECT_TRUE(std::isfinite(z) && z > 0.f) << z;
 }
 
+// attention_forward and attention_backward (at the SIMD level in force; the gradients accumulate
+// onto 0.5) against the reference's: out, att, dq, dk, dv within tol relative
+void expect_matches_reference(const std::vector<float>& q, const std::vector<float>& k, const std::vector<float>& v,
+                              const std::vector<float>& dout, int B, int L, int H, int D, bool causal, double tol,
+                              const std::string& tag) {
+  const size_t n = q.size();
+  std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f);
+  auto outr = out, attr = att, dqr = dq, dkr = dk, dvr = dv;
+  attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+  attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
+                     D, causal, 0, B);
+  ref::attention_forward(outr.data(), attr.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+  ref::attention_backward(dqr.data(), dkr.data(), dvr.data(), dout.data(), attr.data(), q.data(), k.data(), v.data(),
+                          B, L, H, D, causal, 0, B);
+  expect_close(out, outr, tol, tag + " out");
+  expect_close(att, attr, tol, tag + " att");
+  expect_close(dq, dqr, tol, tag + " dq");
+  expect_close(dk, dkr, tol, tag + " dk");
+  expect_close(dv, dvr, tol, tag + " dv");
+}
+
 TEST(Attention, FastMatchesReference) {
   const std::vector<SimdLevel> levels = simd_levels();
   struct Shape { int H, D; };
@@ -149,25 +171,63 @@ TEST(Attention, FastMatchesReference) {
           const size_t n = size_t(B) * L * C;
           const auto q = random_vec<float>(n, 91), k = random_vec<float>(n, 92), v = random_vec<float>(n, 93);
           const auto dout = random_vec<float>(n, 94);
-          std::vector<float> out(n), att(size_t(B) * H * L * L), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f);
-          auto outr = out, attr = att, dqr = dq, dkr = dk, dvr = dv;
-          set_simd_override(level);
-          attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
-          attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
-                             L, H, D, causal, 0, B);
-          clear_simd_override();
-          ref::attention_forward(outr.data(), attr.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
-          ref::attention_backward(dqr.data(), dkr.data(), dvr.data(), dout.data(), attr.data(), q.data(), k.data(),
-                                  v.data(), B, L, H, D, causal, 0, B);
           const std::string tag = std::string(level == SimdLevel::Avx512 ? "avx512" : "avx2") + " L=" +
                                   std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
                                   (causal ? " causal" : " full");
-          expect_close(out, outr, 1e-5, tag + " out");
-          expect_close(att, attr, 1e-5, tag + " att");
-          expect_close(dq, dqr, 1e-5, tag + " dq");
-          expect_close(dk, dkr, 1e-5, tag + " dk");
-          expect_close(dv, dvr, 1e-5, tag + " dv");
+          set_simd_override(level);
+          expect_matches_reference(q, k, v, dout, B, L, H, D, causal, 1e-5, tag);
+          clear_simd_override();
         }
+}
+
+// Scores far apart (queries x 400: spreads of hundreds): AVX-512's forward shifts a row's exps
+// by its key-0 score unless a score exceeds it by more than 30, else by the row's max; both
+// against the reference, forward and backward (sample 1 keeps small scores: the key-0 shift; the
+// others fall back in most tiles). 1e-3 relative as for the decode (scores of ~1000 carry ~1e-4 of
+// dot-order rounding, which the exps pass on; a wrong shift is off by orders of magnitude).
+TEST(Attention, LargeScoresMatchReference) {
+  struct Shape { int H, D; };
+  for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}})
+    for (int L : {5, 27})
+      for (bool causal : {true, false}) {
+        const int B = 3, H = hd.H, D = hd.D, C = H * D;
+        const size_t n = size_t(B) * L * C;
+        auto q = random_vec<float>(n, 111);
+        const auto k = random_vec<float>(n, 112), v = random_vec<float>(n, 113), dout = random_vec<float>(n, 114);
+        for (int b = 0; b < B; ++b)
+          for (int64_t x = int64_t(b) * L * C; x < int64_t(b + 1) * L * C; ++x) q[x] *= b == 1 ? 0.5f : 400.f;
+        const std::string tag = "large scores L=" + std::to_string(L) + " H=" + std::to_string(H) +
+                                (causal ? " causal" : " full");
+        expect_matches_reference(q, k, v, dout, B, L, H, D, causal, 1e-3, tag);
+      }
+}
+
+// A forward whose range writes more than 4 MB of att (and H·L >= C) streams att and out past
+// the caches on AVX-512 (non-temporal stores; att blocks of L = 27 start inside cache lines, so
+// the partial lines at each block's ends are plain stores): one call over the whole batch
+// (streamed) equals one call per sample (not streamed) bit for bit, and a misaligned out (never
+// streamed) too.
+TEST(Attention, StreamedForwardEqualsUnstreamed) {
+  for (const auto [H, D, L, B] : {std::array{4, 16, 27, 400}, {1, 64, 64, 300}, {2, 16, 27, 800}}) {
+    const int C = H * D;
+    const size_t n = size_t(B) * L * C, na = size_t(B) * H * L * L;
+    const auto q = random_vec<float>(n, 121), k = random_vec<float>(n, 122), v = random_vec<float>(n, 123);
+    // out at a 64-byte boundary (+ 0 floats) and off it (+ 4)
+    std::vector<float> buf(n + 32), buf1(n + 32), att(na, -1.f), att1(na, -2.f);
+    for (int shift : {0, 4}) {
+      const auto aligned = [&](std::vector<float>& x) {
+        const uintptr_t p = reinterpret_cast<uintptr_t>(x.data());
+        return x.data() + ((64 - p % 64) % 64) / 4 + shift;
+      };
+      float *out = aligned(buf), *out1 = aligned(buf1);
+      attention_forward(out, att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+      for (int b = 0; b < B; ++b)
+        attention_forward(out1, att1.data(), q.data(), k.data(), v.data(), B, L, H, D, true, b, b + 1);
+      const std::string tag = "H=" + std::to_string(H) + " L=" + std::to_string(L) + " shift " + std::to_string(shift);
+      expect_bitwise(std::vector<float>(out, out + n), std::vector<float>(out1, out1 + n), tag + " out");
+      expect_bitwise(att, att1, tag + " att");
+    }
+  }
 }
 
 // The decode step (AVX2: (sample, head) units 4 / 2 / 1 at a time for D = 8..16 / 24..32 /
