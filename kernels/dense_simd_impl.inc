@@ -109,10 +109,12 @@ void ln_forward_reg(float* y, float* mean, float* rstd, const float* x, const fl
 }
 
 // forward of G rows from row i, rows wider than the register path: sum, centred sum of squares,
-// output, each over the row from L1 (two accumulators per row)
-template <int G>
+// output, each over the row from L1 (two accumulators per row); PF: the output pass prefetches the
+// next group's x rows (calls whose rows stream from memory)
+template <int G, bool PF>
 void ln_forward_stream_rows(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
-                            int32_t C, LnRow r, int32_t i) {
+                            int32_t C, LnRow r, int32_t i, int32_t r1) {
+  const int32_t pf = PF ? std::max(0, std::min(G, r1 - (i + G))) : 0;  // rows of the next group
   const float inv_c = 1.f / float(C);
   const float* xr[G];  // (G)(C)
   V s0[G], s1[G], vm[G], vrs[G];
@@ -144,6 +146,7 @@ void ln_forward_stream_rows(float* y, float* mean, float* rstd, const float* x, 
   }
   // y = x̂·γ + β
   for (v = 0; v < r.nv; ++v) {
+    if (PF) ln_prefetch_line(x, C, i + G, pf, v);
     const V gv = ln_load(gamma, v, r.nm, r.last), bv = ln_load(beta, v, r.nm, r.last);
     for (int g = 0; g < G; ++g) {
       const V xh = vmul(vsub(ln_load(xr[g], v, r.nm, r.last), vm[g]), vrs[g]);
@@ -152,12 +155,19 @@ void ln_forward_stream_rows(float* y, float* mean, float* rstd, const float* x, 
   }
 }
 
-// forward over rows wider than the register path: groups of kLnGroup, then single rows
+// forward over rows wider than the register path: groups of kLnGroup (prefetching when the call's
+// rows exceed the L2), then single rows
 void ln_forward_stream(float* y, float* mean, float* rstd, const float* x, const float* gamma, const float* beta,
                        int32_t C, LnRow r, int32_t r0, int32_t r1) {
   int32_t i = r0;
-  for (; i + kLnGroup <= r1; i += kLnGroup) ln_forward_stream_rows<kLnGroup>(y, mean, rstd, x, gamma, beta, C, r, i);
-  for (; i < r1; ++i) ln_forward_stream_rows<1>(y, mean, rstd, x, gamma, beta, C, r, i);
+  if (ln_streams(C, r0, r1)) {
+    for (; i + kLnGroup <= r1; i += kLnGroup)
+      ln_forward_stream_rows<kLnGroup, true>(y, mean, rstd, x, gamma, beta, C, r, i, r1);
+  } else {
+    for (; i + kLnGroup <= r1; i += kLnGroup)
+      ln_forward_stream_rows<kLnGroup, false>(y, mean, rstd, x, gamma, beta, C, r, i, r1);
+  }
+  for (; i < r1; ++i) ln_forward_stream_rows<1, false>(y, mean, rstd, x, gamma, beta, C, r, i, r1);
 }
 
 // The rows of one backward group: pointers, mean and rstd broadcast, and the two row reductions
