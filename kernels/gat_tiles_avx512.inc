@@ -542,9 +542,42 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
 // the softmax and LeakyReLU backward of the block's rows [b, e), in batches, stage by stage:
 // dpre (the block tile) holds dalpha on entry and dpre on exit; ds_l (the block tile) written
 // (row_softmax_backward_block's arithmetic)
+// ds_r of a block of at most 32 nodes at H = 1, summed from its rows' dpre vectors in row order:
+// lane j - b of lo / hi. A row's dpre (edges in column order) goes to its columns' lanes by two
+// expands; each node's in-edges alternate between the even and odd sets by their rank (the
+// parity mask), as block_scores' two partial sums do, so ds_r = even + odd has their bits
+struct BlockDsr {
+  V even[2] = {vzero(), vzero()}, odd[2] = {vzero(), vzero()};
+  uint32_t parity = 0;
+  // row with columns col[0..n) (n <= 32, all in [b, b + 32)) and dpre vectors g0 (edges 0..15), g1
+  void add(const int32_t* col, int32_t n, int32_t b, V g0, V g1) {
+    const VI one = vi_set1(1), off = vi_set1(-b);
+    const int n0 = n < kW ? int(n) : kW;
+    VI bits = _mm512_maskz_sllv_epi32(mask_n(n0), one, vi_add(vi_load_n(col, n0), off));
+    if (n > kW) bits = _mm512_or_si512(bits, _mm512_maskz_sllv_epi32(mask_n(int(n - kW)), one, vi_add(vi_load_n(col + kW, int(n - kW)), off)));
+    const uint32_t m = uint32_t(_mm512_reduce_or_epi32(bits));
+    const int lo_count = __builtin_popcount(m & 0xFFFFu);
+    const V x[2] = {_mm512_maskz_expand_ps(__mmask16(m), g0),
+                    _mm512_maskz_expand_ps(__mmask16(m >> 16),
+                                           _mm512_permutex2var_ps(g0, vi_add(vi_iota(), vi_set1(lo_count)), g1))};
+    const uint32_t ev = m & ~parity, od = m & parity;
+#pragma GCC unroll 2
+    for (int h = 0; h < 2; ++h) {
+      even[h] = _mm512_mask_add_ps(even[h], __mmask16(ev >> (16 * h)), even[h], x[h]);
+      odd[h] = _mm512_mask_add_ps(odd[h], __mmask16(od >> (16 * h)), odd[h], x[h]);
+    }
+    parity ^= m;
+  }
+  void store(float* ds_r) const {  // (32)
+    vstore(ds_r, vadd(even[0], odd[0]));
+    vstore(ds_r + kW, vadd(even[1], odd[1]));
+  }
+};
+
+// dsr: a block of at most 32 nodes at H = 1 also sums ds_r there (BlockDsr), else nullptr
 template <int H>
 void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
-                            const CsrView& g, int32_t b, int32_t e, Base base) {
+                            const CsrView& g, int32_t b, int32_t e, Base base, BlockDsr* dsr = nullptr) {
   for (int32_t b0 = b; b0 < e; b0 += kBatch) {
     const int nb = b0 + kBatch < e ? kBatch : int(e - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
@@ -573,7 +606,7 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
       float* d = dpre + (br.p0 - base.e0) * H;      // (n)
       const V vsl = s_l_lanes<H>(s_l, br.i);
       const RowSr<H> sr_of(s_r, g.col_idx, br, g.n_rows);
-      V vsum = vzero();
+      V vsum = vzero(), gv[2] = {vzero(), vzero()};
       for (int32_t k = 0; k < br.n; k += kW) {
         const int m = br.n - k < kW ? int(br.n - k) : kW;
         const V de = vmul(vload_n(a + k, m), vsub(vload_n(d + k, m), vc[r]));
@@ -581,7 +614,10 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
         const V gr = vkeep(vmul(de, vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope))), mask_n(m));
         vstore_n(d + k, gr, m);
         vsum = vadd(vsum, gr);
+        if (k < 2 * kW) gv[k / kW] = gr;
       }
+      if constexpr (H == 1)
+        if (dsr) dsr->add(g.col_idx + br.p0, br.n, b, gv[0], gv[1]);
       const V sl = vfold_heads_sum<H>(vsum);
       if constexpr (H == 1) dsl[0] = _mm512_cvtss_f32(sl);
       else _mm_storeu_ps(dsl, _mm512_castps512_ps128(sl));
@@ -593,12 +629,27 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
 // dwh_j += ds_l[j]·a_l + ds_r[j]·a_r, and da_l / da_r over chunks of nodes (backward_cols' order)
 template <int VPF>
 void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const float* ds_l, const float* wh,
-                  const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t b, int32_t e, Base base) {
+                  const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t b, int32_t e, Base base,
+                  const float* dsr_done = nullptr) {
   constexpr int H = kNV / VPF;
-  alignas(16) float ds_r[kColChunk * 4];  // (chunk, H)
+  alignas(64) float ds_r[kColChunk * 4];  // (chunk, H)
   const int32_t* perm = gt.perm;
   for (int32_t c0 = b; c0 < e; c0 += kColChunk) {
     const int32_t c1 = c0 + kColChunk < e ? c0 + kColChunk : e;
+    if (dsr_done) {  // ds_r summed by block_softmax_backward (BlockDsr: H = 1, <= 32 nodes)
+      for (int32_t j = c0; j < c1; ++j) {
+        float* dx = dwh + int64_t(j) * kRowF;  // (64)
+        const float sl = ds_l[j - base.n0], sr = dsr_done[j - b];
+#pragma GCC unroll 4
+        for (int v = 0; v < kNV; ++v) {
+          const V y = vfma(vset1(sl), vload(a_l + v * kW), vload(dx + v * kW));
+          vstore(dx + v * kW, vfma(vset1(sr), vload(a_r + v * kW), y));
+        }
+      }
+      if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
+      if (da_r) attention_vector_grad<VPF>(da_r, dsr_done + (c0 - b), wh + int64_t(c0) * kRowF, c1 - c0);
+      continue;
+    }
     for (int32_t j = c0; j < c1; ++j) {
       const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
       __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
@@ -635,6 +686,14 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
   backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
                   [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
                     sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, b, e, base);
+                    if (H == 1 && e - b <= 2 * kW) {
+                      BlockDsr dsr;
+                      alignas(64) float ds_r[2 * kW];  // (e - b)
+                      block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base, &dsr);
+                      dsr.store(ds_r);
+                      block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
+                      return;
+                    }
                     block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base);
                     block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base);
                   });
