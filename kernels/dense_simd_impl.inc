@@ -317,28 +317,26 @@ void ln_param_grads_rows(float* dgamma, float* dbeta, const float* dy, const flo
   const int32_t pf = std::max(0, std::min(G, r1 - (i + G)));  // next group's rows, prefetched as this one goes
   V vm[G], vrs[G];
   for (int g = 0; g < G; ++g) vm[g] = vset1(mean[i + g]), vrs[g] = vset1(rstd[i + g]);
+  // vector v of the G rows into dgamma / dbeta; Tail: under the row's mask (dy = 0 beyond C)
+  auto column = [&]<bool Tail>(int v) {
+    auto load = [&](const float* p) { return Tail ? vload_m(p + v * kW, r.last) : vload(p + v * kW); };
+    V dgv = load(dgamma), dbv = load(dbeta);
+    for (int g = 0; g < G; ++g) {
+      const V d = load(dyr + int64_t(g) * C);
+      const V xh = vmul(vsub(load(xr + int64_t(g) * C), vm[g]), vrs[g]);
+      dgv = vfma(d, xh, dgv), dbv = vadd(dbv, d);
+    }
+    if (Tail) vstore_m(dgamma + v * kW, dgv, r.last), vstore_m(dbeta + v * kW, dbv, r.last);
+    else vstore(dgamma + v * kW, dgv), vstore(dbeta + v * kW, dbv);
+  };
   const int whole = r.nm - 1;  // vectors without a mask
   int v = 0;
   for (; v < whole; ++v) {
     if (PF) ln_prefetch_line(x, C, i + G, pf, v);
     if (PF) ln_prefetch_line(dy, C, i + G, pf, v);
-    V dgv = vload(dgamma + v * kW), dbv = vload(dbeta + v * kW);
-    for (int g = 0; g < G; ++g) {
-      const V d = vload(dyr + int64_t(g) * C + v * kW);
-      const V xh = vmul(vsub(vload(xr + int64_t(g) * C + v * kW), vm[g]), vrs[g]);
-      dgv = vfma(d, xh, dgv), dbv = vadd(dbv, d);
-    }
-    vstore(dgamma + v * kW, dgv), vstore(dbeta + v * kW, dbv);
+    column.template operator()<false>(v);
   }
-  if (v == r.nv) return;
-  // the tail vector under the row's mask (dy = 0 beyond C)
-  V dgv = vload_m(dgamma + v * kW, r.last), dbv = vload_m(dbeta + v * kW, r.last);
-  for (int g = 0; g < G; ++g) {
-    const V d = vload_m(dyr + int64_t(g) * C + v * kW, r.last);
-    const V xh = vmul(vsub(vload_m(xr + int64_t(g) * C + v * kW, r.last), vm[g]), vrs[g]);
-    dgv = vfma(d, xh, dgv), dbv = vadd(dbv, d);
-  }
-  vstore_m(dgamma + v * kW, dgv, r.last), vstore_m(dbeta + v * kW, dbv, r.last);
+  if (v < r.nv) column.template operator()<true>(v);
 }
 
 // backward over rows wider than the register path: groups of kLnGroup, then single rows

@@ -539,9 +539,6 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
   }
 }
 
-// the softmax and LeakyReLU backward of the block's rows [b, e), in batches, stage by stage:
-// dpre (the block tile) holds dalpha on entry and dpre on exit; ds_l (the block tile) written
-// (row_softmax_backward_block's arithmetic)
 // ds_r of a block of at most 32 nodes at H = 1, summed from its rows' dpre vectors in row order:
 // lane j - b of lo / hi. A row's dpre (edges in column order) goes to its columns' lanes by two
 // expands; each node's in-edges alternate between the even and odd sets by their rank (the
@@ -574,6 +571,9 @@ struct BlockDsr {
   }
 };
 
+// the softmax and LeakyReLU backward of the block's rows [b, e), in batches, stage by stage:
+// dpre (the block tile) holds dalpha on entry and dpre on exit; ds_l (the block tile) written
+// (row_softmax_backward_block's arithmetic)
 // dsr: a block of at most 32 nodes at H = 1 also sums ds_r there (BlockDsr), else nullptr
 template <int H>
 void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
@@ -625,8 +625,9 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
   }
 }
 
-// per node j of [b, e): ds_r[j] = Σ dpre over its in-edges (two partial sums, as backward_cols),
-// dwh_j += ds_l[j]·a_l + ds_r[j]·a_r, and da_l / da_r over chunks of nodes (backward_cols' order)
+// per node j of [b, e): ds_r[j] = Σ dpre over its in-edges (two partial sums, as backward_cols;
+// or dsr_done[j - b], summed by block_softmax_backward: BlockDsr, H = 1, <= 32 nodes), dwh_j +=
+// ds_l[j]·a_l + ds_r[j]·a_r, and da_l / da_r over chunks of nodes (backward_cols' order)
 template <int VPF>
 void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const float* ds_l, const float* wh,
                   const float* a_l, const float* a_r, const CsrTransposeView& gt, int32_t b, int32_t e, Base base,
@@ -636,35 +637,25 @@ void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const
   const int32_t* perm = gt.perm;
   for (int32_t c0 = b; c0 < e; c0 += kColChunk) {
     const int32_t c1 = c0 + kColChunk < e ? c0 + kColChunk : e;
-    if (dsr_done) {  // ds_r summed by block_softmax_backward (BlockDsr: H = 1, <= 32 nodes)
+    const float* sr_chunk = dsr_done ? dsr_done + (c0 - b) * H : ds_r;  // (c1 - c0, H)
+    if (!dsr_done)
       for (int32_t j = c0; j < c1; ++j) {
-        float* dx = dwh + int64_t(j) * kRowF;  // (64)
-        const float sl = ds_l[j - base.n0], sr = dsr_done[j - b];
-#pragma GCC unroll 4
-        for (int v = 0; v < kNV; ++v) {
-          const V y = vfma(vset1(sl), vload(a_l + v * kW), vload(dx + v * kW));
-          vstore(dx + v * kW, vfma(vset1(sr), vload(a_r + v * kW), y));
+        const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
+        __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
+        int32_t t = t0;
+        for (; t + 2 <= t1; t += 2) {
+          sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
+          sr[1] = _mm_add_ps(sr[1], dpre_at<H>(dpre, (perm[t + 1] - base.e0) * H));
         }
+        if (t < t1) sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
+        const __m128 sum = _mm_add_ps(sr[0], sr[1]);
+        if constexpr (H == 1) _mm_store_ss(ds_r + (j - c0) * H, sum);
+        else _mm_store_ps(ds_r + (j - c0) * H, sum);
       }
-      if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
-      if (da_r) attention_vector_grad<VPF>(da_r, dsr_done + (c0 - b), wh + int64_t(c0) * kRowF, c1 - c0);
-      continue;
-    }
     for (int32_t j = c0; j < c1; ++j) {
-      const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
-      __m128 sr[2] = {_mm_setzero_ps(), _mm_setzero_ps()};
-      int32_t t = t0;
-      for (; t + 2 <= t1; t += 2) {
-        sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
-        sr[1] = _mm_add_ps(sr[1], dpre_at<H>(dpre, (perm[t + 1] - base.e0) * H));
-      }
-      if (t < t1) sr[0] = _mm_add_ps(sr[0], dpre_at<H>(dpre, (perm[t] - base.e0) * H));
-      float* srj = ds_r + (j - c0) * H;  // (H)
-      const __m128 s = _mm_add_ps(sr[0], sr[1]);
-      if constexpr (H == 1) _mm_store_ss(srj, s);
-      else _mm_store_ps(srj, s);
       float* dx = dwh + int64_t(j) * kRowF;               // (64)
       const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
+      const float* srj = sr_chunk + (j - c0) * H;         // (H)
 #pragma GCC unroll 4
       for (int v = 0; v < kNV; ++v) {
         const V y = vfma(vset1(sl[v / VPF]), vload(a_l + v * kW), vload(dx + v * kW));
@@ -672,7 +663,7 @@ void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const
       }
     }
     if (da_l) attention_vector_grad<VPF>(da_l, ds_l + int64_t(c0 - base.n0) * H, wh + int64_t(c0) * kRowF, c1 - c0);
-    if (da_r) attention_vector_grad<VPF>(da_r, ds_r, wh + int64_t(c0) * kRowF, c1 - c0);
+    if (da_r) attention_vector_grad<VPF>(da_r, sr_chunk, wh + int64_t(c0) * kRowF, c1 - c0);
   }
 }
 
@@ -686,16 +677,13 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
   backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
                   [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
                     sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, b, e, base);
-                    if (H == 1 && e - b <= 2 * kW) {
-                      BlockDsr dsr;
-                      alignas(64) float ds_r[2 * kW];  // (e - b)
-                      block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base, &dsr);
-                      dsr.store(ds_r);
-                      block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
-                      return;
-                    }
-                    block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base);
-                    block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base);
+                    const bool small = H == 1 && e - b <= 2 * kW;  // ds_r summed in the softmax backward
+                    BlockDsr dsr;
+                    alignas(64) float ds_r[2 * kW];  // (e - b) when small
+                    block_softmax_backward<H>(dpre, ds_l, alpha, s_l, s_r, g, b, e, base, small ? &dsr : nullptr);
+                    if (small) dsr.store(ds_r);
+                    block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base,
+                                      small ? ds_r : nullptr);
                   });
 }
 
