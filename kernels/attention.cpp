@@ -13,6 +13,8 @@
 
 #include <Eigen/Core>
 #include <cmath>
+#include <cstring>
+#include <initializer_list>
 
 #include "core/cpu.h"
 #include "kernels/attention_simd.h"
@@ -86,6 +88,12 @@ void axpy_d(float* o, float w, const float* v, int32_t D) {
   for (; d < D; ++d) o[d] += w * v[d];
 }
 
+// rows of samples [b0, b1) of each non-null g (B, L, C), per = L·C floats per sample, set to 0
+void zero_range_rows(std::initializer_list<float*> gs, int64_t per, int32_t b0, int32_t b1) {
+  for (float* g : gs)
+    if (g) std::memset(g + per * b0, 0, sizeof(float) * size_t(per * (b1 - b0)));
+}
+
 bool use_fast(int32_t L) { return L <= kMaxFastL && active_simd() != SimdLevel::Scalar; }
 // the AVX2 register-tile path (kernels/attention_avx2.cpp)
 bool use_avx2_tile(int32_t L, int32_t H, int32_t D) {
@@ -122,9 +130,12 @@ void attention_forward(float* out, float* att, const float* q, const float* k, c
 
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                         const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D, bool causal,
-                        int32_t b0, int32_t b1) {
+                        int32_t b0, int32_t b1, Dx dx_mode) {
   if (use_avx512(L, D))
-    return detail::attention_backward_avx512(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);
+    return detail::attention_backward_avx512(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1,
+                                             dx_mode == Dx::Set);
+  // Set elsewhere: the range's rows zeroed, then accumulated into (the bits of Add onto zeros)
+  if (dx_mode == Dx::Set) zero_range_rows({dq, dk, dv}, int64_t(L) * H * D, b0, b1);
   if (use_avx2_tile(L, H, D))
     return detail::attention_backward_avx2(dq, dk, dv, dout, att, q, k, v, L, H, D, causal, b0, b1);
   if (!use_fast(L)) return ref::attention_backward(dq, dk, dv, dout, att, q, k, v, B, L, H, D, causal, b0, b1);

@@ -4,20 +4,28 @@
 // causal: query i attends to keys j <= i (MAT's decoder self-attention, and MAT's cross form,
 // where q comes from the encoder output and k, v from the decoder stream: the same kernel with
 // q from a different buffer). Rows of work are whole batch elements [b0, b1): each thread owns
-// its b's, so results never depend on the thread count. No allocation; backward accumulates.
+// its b's, so results never depend on the thread count. No allocation; backward accumulates
+// (Dx::Add) or writes (Dx::Set).
 #pragma once
 
 #include <cstdint>
+
+#include "kernels/dx.h"
 
 namespace matgat {
 
 // out (B, L, C); att (B, H, L, L) probabilities cache (zeros above the diagonal when causal).
 void attention_forward(float* out, float* att, const float* q, const float* k, const float* v,
                        int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
-// dq, dk, dv (B, L, C) += ...;  any of them may be nullptr (skipped).
+// dq, dk, dv (B, L, C) += ... (Dx::Add) or = ... (Dx::Set: the rows of samples [b0, b1) written
+// without being read, no zero fill needed before the call; bitwise Add onto zeros); any of them
+// may be nullptr (skipped). On AVX-512 a Set call whose range writes more than 8 MB of
+// gradients, with 64-byte aligned dq, dk, dv and C a multiple of 16, streams them past the caches
+// (non-temporal stores); the model's 256-row chunks stay far below that.
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* att,
                         const float* q, const float* k, const float* v,
-                        int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+                        int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1,
+                        Dx dx_mode = Dx::Add);
 
 // Incremental decode step for autoregressive decoding: the query of position i (q_i (B, C))
 // against cached keys/values of positions 0..i (k_cache, v_cache (B, L, C); the caller has

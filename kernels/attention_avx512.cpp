@@ -148,13 +148,15 @@ void forward_head(float* out, float* a, const float* q, const float* k, const fl
   }
 }
 
+// dq, dk, dv += (set: =) the head's gradients
 template <int NL, int ND>
 void backward_head(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q, const float* k,
-                   const float* v, int32_t L, int32_t D, int32_t C, bool causal, float scale) {
+                   const float* v, int32_t L, int32_t D, int32_t C, bool causal, float scale, bool set) {
   alignas(64) float vt[kAttnMaxD * kPad];    // (D, kPad) V of this head transposed
   alignas(64) float ds[kAttnMaxL * kPad];    // (L, kPad) score gradients
   transpose_head<NL>(vt, v, L, D, C);
   const Mask tail = lanes_below(D, ND - 1);
+  const auto put = [&](float* g, const Row<ND>& r) { set ? row_store(g, r, tail) : row_add_to(g, r, tail); };
   // dS = A .* (dO V^T - rowsum(A .* dO V^T)) * scale; zero outside the causal band
   for (int32_t i = 0; i < L; ++i) {
     V dp[NL], ar[NL];
@@ -174,12 +176,12 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
       const Row<ND> acc = weighted_rows<ND>(
           i0, L, [&](int32_t i) { return a[int64_t(i) * L + j]; }, [&](int32_t i) { return dout + int64_t(i) * C; },
           tail);
-      row_add_to(dv + int64_t(j) * C, acc, tail);
+      put(dv + int64_t(j) * C, acc);
     }
     if (dk) {
       const Row<ND> acc = weighted_rows<ND>(
           i0, L, [&](int32_t i) { return ds[i * kPad + j]; }, [&](int32_t i) { return q + int64_t(i) * C; }, tail);
-      row_add_to(dk + int64_t(j) * C, acc, tail);
+      put(dk + int64_t(j) * C, acc);
     }
   }
   // dQ_i += sum_j ds_ij k_j (j <= i when causal)
@@ -188,7 +190,7 @@ void backward_head(float* dq, float* dk, float* dv, const float* dout, const flo
       const int32_t n = causal ? i + 1 : L;
       const Row<ND> acc = weighted_rows<ND>(
           0, n, [&](int32_t j) { return ds[i * kPad + j]; }, [&](int32_t j) { return k + int64_t(j) * C; }, tail);
-      row_add_to(dq + int64_t(i) * C, acc, tail);
+      put(dq + int64_t(i) * C, acc);
     }
 }
 
@@ -434,13 +436,26 @@ void forward_sample(float* out, float* a, const float* q, const float* k, const 
   if constexpr (Stream) stream_block(a, stage, int64_t(H) * L * L);
 }
 
+// rows r0 + r (< L) of a gradient g (L, C) from acc: streamed (Stream: non-temporal, g's rows
+// whole aligned lines), written (set) or accumulated
+template <int NC, bool Stream>
+inline void put_rows(float* g, const V (*acc)[NC], int32_t r0, int32_t L, bool set) {
+  if constexpr (Stream) stream_rows<NC>(g, acc, r0, L);
+  else tile_to_rows<NC>(g, acc, r0, L, !set);
+}
+
+// A Set backward whose range writes more than this much of dq, dk, dv streams them (aligned,
+// non-temporal): no read for ownership of lines the caches would only evict unread
+constexpr int64_t kStreamGradBytes = int64_t(8) << 20;
+
 // backward of one sample, all heads, in 4-row register tiles: dS for every (row, head) into a
 // stack tile (with a copy of the probabilities in the same layout), then dV and dK four rows at
-// a time and dQ four rows at a time; each row of every gradient is updated once, C wide; each phase's
-// tiles prefetch the rows (and a part of att) the next sample's same phase reads first
-template <int NL, int NC, int DV>
+// a time and dQ four rows at a time; each row of every gradient is updated (set: written; Stream:
+// streamed) once, C wide; each phase's tiles prefetch the rows (and a part of att) the next
+// sample's same phase reads first (not the gradients when they are streamed)
+template <int NL, int NC, int DV, bool Stream>
 void backward_sample(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
-                     const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
+                     const float* k, const float* v, int32_t L, bool causal, float scale, bool set, const Next& nx) {
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW, S = NL * kW;
   constexpr int64_t kRow = H * S;             // row stride of ds and at
   alignas(64) float vt[C * kPad];             // (C, kPad) V transposed, all heads
@@ -486,25 +501,27 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
   // diagonal, so a tile's rows share its first row's range)
   for (int32_t j0 = 0; j0 < L; j0 += kR) {
     prefetch_tile_rows<NC>(nx.q, j0, L);
-    prefetch_tile_rows<NC>(nx.dv, j0, L);
-    prefetch_tile_rows<NC>(nx.dk, j0, L);
+    if constexpr (!Stream) {
+      prefetch_tile_rows<NC>(nx.dv, j0, L);
+      prefetch_tile_rows<NC>(nx.dk, j0, L);
+    }
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
       weighted_tile<NC, DV, 1, S>(acc, i0, L, at + j0, kRow, dout);
-      tile_to_rows<NC>(dv, acc, j0, L, true);
+      put_rows<NC, Stream>(dv, acc, j0, L, set);
     }
     if (dk) {
       weighted_tile<NC, DV, 1, S>(acc, i0, L, ds + j0, kRow, q);
-      tile_to_rows<NC>(dk, acc, j0, L, true);
+      put_rows<NC, Stream>(dk, acc, j0, L, set);
     }
   }
   // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
   if (dq)
     for (int32_t i0 = 0; i0 < L; i0 += kR) {
       prefetch_tile_rows<NC>(nx.k, i0, L);
-      prefetch_tile_rows<NC>(nx.dq, i0, L);
+      if constexpr (!Stream) prefetch_tile_rows<NC>(nx.dq, i0, L);
       weighted_tile<NC, DV, kRow, S>(acc, 0, causal ? std::min(i0 + kR, L) : L, ds + i0 * kRow, 1, k);
-      tile_to_rows<NC>(dq, acc, i0, L, true);
+      put_rows<NC, Stream>(dq, acc, i0, L, set);
     }
 }
 
@@ -595,10 +612,15 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
 
 void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                                const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
-                               bool causal, int32_t b0, int32_t b1) {
+                               bool causal, int32_t b0, int32_t b1, bool set) {
   (void)B;
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
+  // streamed: a Set range of more than kStreamGradBytes of gradients, each asked-for one aligned
+  const auto unaligned = [](const float* g) { return g && (reinterpret_cast<uintptr_t>(g) & 63) != 0; };
+  const int64_t grads = (dq != nullptr) + (dk != nullptr) + (dv != nullptr);
+  const bool stream = set && wide_shape(H, D) && !unaligned(dq) && !unaligned(dk) && !unaligned(dv) &&
+                      grads * (b1 - b0) * L * C * 4 > kStreamGradBytes;
   if (wide_shape(H, D))
     return dispatch_wide(L, C, D, [&]<int NL, int NC, int DV>() {
       for (int32_t b = b0; b < b1; ++b) {
@@ -608,14 +630,20 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
         // helper made GCC 12 delete its prefetches)
         const Next nx{q + on, k + on, v + on, dout + on, att + an, (dq ? dq : q) + on, (dk ? dk : q) + on,
                       (dv ? dv : q) + on};
-        backward_sample<NL, NC, DV>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o,
-                                    att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        float *gq = dq ? dq + o : nullptr, *gk = dk ? dk + o : nullptr, *gv = dv ? dv + o : nullptr;
+        if (stream)
+          backward_sample<NL, NC, DV, true>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale,
+                                            set, nx);
+        else
+          backward_sample<NL, NC, DV, false>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale,
+                                             set, nx);
       }
+      if (stream) _mm_sfence();  // the streamed stores ordered before whatever reads them next
     });
   dispatch(L, D, [&]<int NL, int ND>() {
     for_heads(L, H, D, b0, b1, [&](int64_t o, int64_t ao) {
       backward_head<NL, ND>(dq ? dq + o : nullptr, dk ? dk + o : nullptr, dv ? dv + o : nullptr, dout + o, att + ao,
-                            q + o, k + o, v + o, L, D, C, causal, scale);
+                            q + o, k + o, v + o, L, D, C, causal, scale, set);
     });
   });
 }

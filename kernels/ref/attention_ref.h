@@ -3,6 +3,9 @@
 
 #include <cmath>
 #include <cstdint>
+#include <initializer_list>
+
+#include "kernels/dx.h"
 
 namespace matgat::ref {
 
@@ -43,9 +46,15 @@ void attention_forward(T* out, T* att, const T* q, const T* k, const T* v, int32
 
 template <typename T>
 void attention_backward(T* dq, T* dk, T* dv, const T* dout, const T* att, const T* q, const T* k, const T* v,
-                        int32_t, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1) {
+                        int32_t, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1,
+                        Dx dx_mode = Dx::Add) {
   const int32_t C = H * D;
   const T scale = T(1) / std::sqrt(T(D));
+  // Set: the range's rows start from zero (the sums below are then the written values)
+  if (dx_mode == Dx::Set)
+    for (T* g : {dq, dk, dv})
+      if (g)
+        for (int64_t x = int64_t(b0) * L * C; x < int64_t(b1) * L * C; ++x) g[x] = T(0);
   for (int32_t b = b0; b < b1; ++b) {
     const int64_t base = int64_t(b) * L * C;
     for (int32_t h = 0; h < H; ++h) {

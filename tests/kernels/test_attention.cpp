@@ -2,6 +2,7 @@
 // full causal attention, thread split invariance.
 #include "kernels/attention.h"
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
@@ -16,7 +17,8 @@
 namespace matgat::test {
 namespace {
 
-void check_attention_gradients(bool causal) {
+// Dx::Set starts from NaN gradients (every entry must be written, none read)
+void check_attention_gradients(bool causal, Dx mode) {
   const int B = 2, L = 4, H = 2, D = 3, C = H * D;
   auto q = random_vec<double>(B * L * C, 61), k = random_vec<double>(B * L * C, 62), v = random_vec<double>(B * L * C, 63);
   const auto w = random_vec<double>(B * L * C, 64);
@@ -27,16 +29,19 @@ void check_attention_gradients(bool causal) {
     return weighted_sum(out, w);
   };
   loss();
-  std::vector<double> dq(q.size()), dk(k.size()), dv(v.size());
+  const double g0 = mode == Dx::Set ? std::nan("") : 0.0;
+  std::vector<double> dq(q.size(), g0), dk(k.size(), g0), dv(v.size(), g0);
   ref::attention_backward(dq.data(), dk.data(), dv.data(), w.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
-                          D, causal, 0, B);
+                          D, causal, 0, B, mode);
   fd_check(q, dq, loss, "dq");
   fd_check(k, dk, loss, "dk");
   fd_check(v, dv, loss, "dv");
 }
 
-TEST(Attention, FiniteDifferenceCausal) { check_attention_gradients(true); }
-TEST(Attention, FiniteDifferenceFull) { check_attention_gradients(false); }
+TEST(Attention, FiniteDifferenceCausal) { check_attention_gradients(true, Dx::Add); }
+TEST(Attention, FiniteDifferenceFull) { check_attention_gradients(false, Dx::Add); }
+TEST(Attention, FiniteDifferenceSetCausal) { check_attention_gradients(true, Dx::Set); }
+TEST(Attention, FiniteDifferenceSetFull) { check_attention_gradients(false, Dx::Set); }
 
 TEST(Attention, CausalMaskHidesTheFuture) {
   const int B = 1, L = 5, H = 1, D = 4, C = 4;
@@ -81,23 +86,27 @@ TEST(Attention, BatchSplitAcrossTwoThreadsIsBitIdentical) {
     const auto q = random_vec<float>(B * L * C, 81), k = random_vec<float>(B * L * C, 82);
     const auto v = random_vec<float>(B * L * C, 83), dout = random_vec<float>(B * L * C, 84);
     struct Grads { std::vector<float> out, dq, dk, dv; };
-    auto run = [&](int threads) {
+    auto run = [&](int threads, Dx mode) {
       ThreadPool pool(threads);
       std::vector<float> att(B * H * L * L);
-      Grads g{std::vector<float>(B * L * C), std::vector<float>(B * L * C), std::vector<float>(B * L * C),
-              std::vector<float>(B * L * C)};
+      const float g0 = mode == Dx::Set ? NAN : 0.f;
+      Grads g{std::vector<float>(B * L * C), std::vector<float>(B * L * C, g0), std::vector<float>(B * L * C, g0),
+              std::vector<float>(B * L * C, g0)};
       pool.parallel_for(B, [&](int, int64_t b0, int64_t b1) {
         attention_forward(g.out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, b0, b1);
         attention_backward(g.dq.data(), g.dk.data(), g.dv.data(), dout.data(), att.data(), q.data(), k.data(),
-                           v.data(), B, L, H, D, true, b0, b1);
+                           v.data(), B, L, H, D, true, b0, b1, mode);
       });
       return g;
     };
-    const Grads g1 = run(1), g2 = run(2);
-    expect_bitwise(g1.out, g2.out, "out");
-    expect_bitwise(g1.dq, g2.dq, "dq");
-    expect_bitwise(g1.dk, g2.dk, "dk");
-    expect_bitwise(g1.dv, g2.dv, "dv");
+    for (Dx mode : {Dx::Add, Dx::Set}) {
+      const Grads g1 = run(1, mode), g2 = run(2, mode);
+      const std::string tag = mode == Dx::Set ? "set " : "add ";
+      expect_bitwise(g1.out, g2.out, tag + "out");
+      expect_bitwise(g1.dq, g2.dq, tag + "dq");
+      expect_bitwise(g1.dk, g2.dk, tag + "dk");
+      expect_bitwise(g1.dv, g2.dv, tag + "dv");
+    }
   }
 }
 
@@ -226,6 +235,86 @@ TEST(Attention, StreamedForwardEqualsUnstreamed) {
       const std::string tag = "H=" + std::to_string(H) + " L=" + std::to_string(L) + " shift " + std::to_string(shift);
       expect_bitwise(std::vector<float>(out, out + n), std::vector<float>(out1, out1 + n), tag + " out");
       expect_bitwise(att, att1, tag + " att");
+    }
+  }
+}
+
+// attention_backward's Dx::Set against Dx::Add onto zeros, bit for bit, at every SIMD level and
+// path (AVX-512 all-heads and per-head forms, AVX2 tiles, Eigen for D = 7, 17, H = 8), over a
+// range of samples [1, B - 1): Set's gradients start as NaN inside the range (all written, none
+// read) and -3 outside it (untouched), and a gradient not asked for stays skipped.
+TEST(Attention, BackwardSetEqualsAddOntoZeros) {
+  struct Shape { int H, D; };
+  for (SimdLevel level : simd_levels())
+    for (int L : {1, 5, 17, 27, 64})
+      for (Shape hd : {Shape{1, 64}, Shape{4, 16}, Shape{2, 32}, Shape{1, 7}, Shape{3, 17}, Shape{4, 8}, Shape{8, 8}})
+        for (bool causal : {true, false}) {
+          const int B = 4, H = hd.H, D = hd.D, C = H * D;
+          const size_t n = size_t(B) * L * C, lo = size_t(L) * C, hi = n - lo;  // rows of samples 1, 2
+          const auto q = random_vec<float>(n, 131), k = random_vec<float>(n, 132), v = random_vec<float>(n, 133);
+          const auto dout = random_vec<float>(n, 134);
+          std::vector<float> out(n), att(size_t(B) * H * L * L);
+          set_simd_override(level);
+          attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+          // Add's gradients 0 inside the range, Set's NaN; both -3 outside it
+          std::vector<float> dq(n, -3.f), sq(n, -3.f);
+          std::fill(dq.begin() + lo, dq.begin() + hi, 0.f);
+          std::fill(sq.begin() + lo, sq.begin() + hi, NAN);
+          auto dk = dq, dv = dq, sk = sq, sv = sq, sq1 = sq;
+          attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                             L, H, D, causal, 1, B - 1, Dx::Add);
+          attention_backward(sq.data(), sk.data(), sv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                             L, H, D, causal, 1, B - 1, Dx::Set);
+          attention_backward(sq1.data(), nullptr, nullptr, dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
+                             H, D, causal, 1, B - 1, Dx::Set);
+          clear_simd_override();
+          const std::string tag = std::string(level == SimdLevel::Avx512 ? "avx512" : "avx2") + " L=" +
+                                  std::to_string(L) + " H=" + std::to_string(H) + " D=" + std::to_string(D) +
+                                  (causal ? " causal" : " full");
+          expect_bitwise(sq, dq, tag + " dq");
+          expect_bitwise(sk, dk, tag + " dk");
+          expect_bitwise(sv, dv, tag + " dv");
+          expect_bitwise(sq1, dq, tag + " dq alone");
+        }
+}
+
+// A Set backward whose range writes more than 8 MB of gradients streams them on AVX-512 (aligned
+// dq, dk, dv; non-temporal stores): one Set call over the whole batch equals Add onto zeros and
+// per-sample Set calls (never streamed) bit for bit; misaligned gradients (not streamed) too, and
+// dq alone (a third of the bytes: below the threshold at these sizes) as well.
+TEST(Attention, StreamedBackwardEqualsUnstreamed) {
+  for (const auto [H, D, L, B] : {std::array{4, 16, 27, 500}, {1, 64, 27, 500}, {1, 64, 64, 250}, {2, 16, 27, 1000}}) {
+    const int C = H * D;
+    const size_t n = size_t(B) * L * C;
+    const auto q = random_vec<float>(n, 141), k = random_vec<float>(n, 142), v = random_vec<float>(n, 143);
+    const auto dout = random_vec<float>(n, 144);
+    std::vector<float> out(n), att(size_t(B) * H * L * L);
+    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0, B);
+    for (int shift : {0, 4}) {
+      std::vector<float> buf[9];
+      float* g[9];  // dq, dk, dv of: the streamed Set call, Add onto zeros, per-sample Set calls
+      for (int x = 0; x < 9; ++x) {
+        buf[x].assign(n + 32, x < 3 || x >= 6 ? NAN : 0.f);
+        const uintptr_t p = reinterpret_cast<uintptr_t>(buf[x].data());
+        g[x] = buf[x].data() + ((64 - p % 64) % 64) / 4 + shift;
+      }
+      attention_backward(g[0], g[1], g[2], dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0,
+                         B, Dx::Set);
+      attention_backward(g[3], g[4], g[5], dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true, 0,
+                         B, Dx::Add);
+      for (int b = 0; b < B; ++b)
+        attention_backward(g[6], g[7], g[8], dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, true,
+                           b, b + 1, Dx::Set);
+      const auto rows = [&](int x) { return std::vector<float>(g[x], g[x] + n); };
+      const std::string tag = "H=" + std::to_string(H) + " L=" + std::to_string(L) + " shift " + std::to_string(shift);
+      for (int x = 0; x < 3; ++x) {
+        expect_bitwise(rows(x), rows(x + 3), tag + " set vs add, gradient " + std::to_string(x));
+        expect_bitwise(rows(x), rows(x + 6), tag + " set vs per sample, gradient " + std::to_string(x));
+      }
+      std::fill(buf[3].begin(), buf[3].end(), NAN);
+      attention_backward(g[3], nullptr, nullptr, dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D,
+                         true, 0, B, Dx::Set);
+      expect_bitwise(rows(3), rows(0), tag + " dq alone");
     }
   }
 }
