@@ -192,14 +192,15 @@ double attention_flop(int B, int L, int H, int D, bool causal) {
   const double pairs = causal ? 0.5 * L * (L + 1) : double(L) * L;
   return double(B) * H * pairs * (12.0 * D + 8.0);  // fwd: QK^T, PV; bwd: dP, dV, dQ, dK; softmax
 }
-double attention_byte(int B, int L, int H, int D) {
+double attention_byte(int B, int L, int H, int D, Dx mode = Dx::Add) {
   const double act = double(B) * L * H * D;
   // q, k, v, dout read and out written (5); dq, dk, dv read and written, the backward accumulates
-  // (6); att written and read
-  return 4.0 * (act * 11 + 2.0 * B * H * double(L) * L);
+  // (6; written only, 3, under Dx::Set); att written and read
+  return 4.0 * (act * (mode == Dx::Set ? 8 : 11) + 2.0 * B * H * double(L) * L);
 }
 
-void bm_attention(benchmark::State& st, int B, int L, int H, bool causal) {
+// Dx::Set: the backward writes dq, dk, dv (the model's call, no zero fill before it)
+void bm_attention(benchmark::State& st, int B, int L, int H, bool causal, Dx mode = Dx::Add) {
   const int D = kC / H;
   const size_t n = size_t(B) * L * kC;
   const auto q = random_floats(n, 11), k = random_floats(n, 12), v = random_floats(n, 13), dout = random_floats(n, 14);
@@ -207,10 +208,10 @@ void bm_attention(benchmark::State& st, int B, int L, int H, bool causal) {
   for (auto _ : st) {
     attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
     attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
-                       D, causal, 0, B);
+                       D, causal, 0, B, mode);
     benchmark::DoNotOptimize(dq.data());
   }
-  set_counters(st, attention_flop(B, L, H, D, causal), attention_byte(B, L, H, D));
+  set_counters(st, attention_flop(B, L, H, D, causal), attention_byte(B, L, H, D, mode));
 }
 
 void bm_attention_decode(benchmark::State& st, int B, int L, int H) {
@@ -396,6 +397,8 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     for (int H : {1, 4}) {
       add("attention_causal_fwd_bwd/B" + s(B) + "/L27/H" + s(H), t,
           [B, H](benchmark::State& st) { bm_attention(st, B, 27, H, true); });
+      add("attention_causal_fwd_bwd_set/B" + s(B) + "/L27/H" + s(H), t,
+          [B, H](benchmark::State& st) { bm_attention(st, B, 27, H, true, Dx::Set); });
       add("attention_decode_all/B" + s(B) + "/L27/H" + s(H), t,
           [B, H](benchmark::State& st) { bm_attention_decode(st, B, 27, H); });
     }
