@@ -124,6 +124,7 @@ class Replay {
 
   ThreadPool& pool() { return pool_; }
   VecEnv& env() { return *env_; }
+  const StepBuffers& outputs() const { return slot_; }
   double timed() const { return timed_; }
   double last_seconds() const { return last_seconds_; }
   int64_t env_steps() const { return env_steps_; }                                // timed
@@ -254,6 +255,17 @@ std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& t
   return pts;
 }
 
+// Bytes of every output one env step writes (the obs + state of `bytes`, the avail masks, active,
+// reward, the done flags, EpisodeInfo and the graph CSR: A row offsets and the last step's edges per
+// env), as the caller's buffers receive them; for the rate these bytes imply beside the obs + state.
+double all_output_bytes(const StepBuffers& b) {
+  const double E = b.E;
+  double v = (static_cast<double>(b.A) * b.O + b.S) * sizeof(float);
+  v += static_cast<double>(b.avail.size() + b.active.size()) / E + sizeof(float) + 2 + sizeof(EpisodeInfo);
+  if (!b.row_ptr.empty()) v += (static_cast<double>(b.A) + static_cast<double>(b.row_ptr.back()) / E) * sizeof(int32_t);
+  return v;
+}
+
 // Median over rounds of num[i] / den[i] (0 where den[i] is 0).
 double median_ratio(const std::vector<double>& num, const std::vector<double>& den) {
   std::vector<double> r;
@@ -283,8 +295,8 @@ void add_embree_figures(const EnvOptions& o, int threads, const BenchEnvArgs& a,
   r["rays_per_env_step"] = rays;
   r["embree_share_of_step"] = share;
   char buf[96];
-  std::snprintf(buf, sizeof buf, "rays/step %.3f, embree %.2f%% of step", rays, 100 * share);
-  extra = buf;
+  std::snprintf(buf, sizeof buf, ", rays/step %.3f, embree %.2f%% of step", rays, 100 * share);
+  extra += buf;
 }
 #endif
 
@@ -357,12 +369,13 @@ int bench_env(const BenchEnvArgs& a) {
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
         r["obs_state_bytes_per_env_step"] = bytes;
+        r["all_output_bytes_per_env_step"] = all_output_bytes(rep.outputs());
         r["write_gbs_at_threads"] = wr;
         r["write_ceiling_env_steps_per_s"] = ceiling;
         r["fraction_of_write_ceiling"] = rate / ceiling;
         r["ratio_to_first_thread_count"] = vs_first;
         r["rounds"] = pts[k].rate.size();
-        std::string extra;
+        std::string extra = cat("all outputs ", static_cast<int64_t>(r["all_output_bytes_per_env_step"].get<double>() + 0.5), " B/step");
 #ifdef MATGAT_HAVE_COMBAT
         add_embree_figures(o, T, a, rep, r, extra);
 #endif
@@ -374,8 +387,8 @@ int bench_env(const BenchEnvArgs& a) {
           r["raw_mj_step_per_s"] = raw;
           r["env_vs_raw_mj_step"] = ratio;
           char buf[128];
-          std::snprintf(buf, sizeof buf, "raw mj_step/s %.0f, env*5/raw %.3f", raw, ratio);
-          extra = buf;
+          std::snprintf(buf, sizeof buf, ", raw mj_step/s %.0f, env*5/raw %.3f", raw, ratio);
+          extra += buf;
         }
 #endif
         if (!a.json)
@@ -392,7 +405,8 @@ int bench_env(const BenchEnvArgs& a) {
                 "alternating %.1f s slices, ratios are medians over the rounds\n"
                 "B/step = obs + state bytes per env step; wr GB/s = %d-byte streaming stores of the point's threads "
                 "after each slice (median); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
-                "env_steps/s / wr_ceiling/s\n",
+                "env_steps/s / wr_ceiling/s; all outputs = B/step + avail, active, reward, done flags, EpisodeInfo and the graph "
+                "CSR (row offsets, the last step's edges) per env step\n",
                 roof.write_gbs, max_threads, roof.simd, kSliceSeconds, probe_store_bytes());
   return 0;
 }
