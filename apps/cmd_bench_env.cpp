@@ -13,6 +13,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <utility>
 
 #include "apps/cli.h"
 #include "bench/roofline.h"
@@ -205,10 +206,15 @@ void stream_fill_32(float* p, int64_t lo, int64_t hi, float v) {
 int probe_store_bytes() { return detected_simd() == SimdLevel::Avx512 ? 64 : 32; }
 
 // Store bandwidth of the pool's workers, in GB/s: each streams its static share of buf with
-// non-temporal stores of the widest width the CPU has (probe_store_bytes), one pass. buf is far
-// larger than the last-level cache, so the stores reach memory. Until session 11 the probe used
+// non-temporal stores of the widest width the CPU has (probe_store_bytes), one pass per entry:
+// {first, second}. buf is far larger than the last-level cache, so the stores reach memory. The
+// first pass, right after a slice of the env, runs with buf's address translations cold (64 MiB
+// in 4 KB pages: 16 K page walks, whose entries the env's outputs evicted - 143 MB a step on
+// 27m_vs_30m x 1024); on the session-14 VM (nested paging) such a pass streamed ~23 GB/s on one
+// core where the next streamed ~41 (with huge pages the cold pass ~38), so the ceiling takes the
+// second pass: the env's outputs, rewritten every step, stream with warm translations. Until session 11 the probe used
 // 32-byte stores on every CPU, below what an AVX-512 machine writes (and the sim writes with).
-double streaming_write_gbs(ThreadPool& pool, Buffer<float>& buf) {
+std::pair<double, double> streaming_write_gbs(ThreadPool& pool, Buffer<float>& buf) {
   const int64_t n = static_cast<int64_t>(buf.size()) / 16 * 16;
   const int W = pool.size();
   const bool wide = probe_store_bytes() == 64;
@@ -218,10 +224,14 @@ double streaming_write_gbs(ThreadPool& pool, Buffer<float>& buf) {
     if (wide) stream_fill_64(buf.data(), lo * 16, hi * 16, v);
     else stream_fill_32(buf.data(), lo * 16, hi * 16, v);
   };
-  const auto t0 = std::chrono::steady_clock::now();
-  pool.run(FunctionRef<void(int)>(body));
-  const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return static_cast<double>(n) * sizeof(float) / t * 1e-9;
+  double gbs[2];
+  for (double& g : gbs) {
+    const auto t0 = std::chrono::steady_clock::now();
+    pool.run(FunctionRef<void(int)>(body));
+    const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    g = static_cast<double>(n) * sizeof(float) / t * 1e-9;
+  }
+  return {gbs[0], gbs[1]};
 }
 
 // A baseline measured on a point's own workers right after each of its slices: given the pool
@@ -236,13 +246,14 @@ struct Point {
   std::unique_ptr<Replay> rep;
   std::vector<double> rate;           // (rounds) env steps/s of each slice
   std::vector<double> baseline_rate;  // (rounds) the baseline's rate right after each slice
-  std::vector<double> write_gbs;      // (rounds) streaming_write_gbs on the point's workers after each slice
+  std::vector<double> write_gbs;      // (rounds) streaming_write_gbs' second pass on the point's workers after each slice
+  std::vector<double> write_gbs_cold; // (rounds) its first pass (address translations cold)
 };
 
 std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& threads, const BenchEnvArgs& a,
                                   const Baseline& baseline, Buffer<float>& probe) {
   std::vector<Point> pts;
-  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}});
+  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}, {}});
   auto unfinished = [&] {
     return std::any_of(pts.begin(), pts.end(), [&](const Point& p) { return p.rep->timed() < a.seconds; });
   };
@@ -250,7 +261,9 @@ std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& t
     for (Point& p : pts) {
       p.rate.push_back(p.rep->slice(std::min(kSliceSeconds, a.seconds)));
       if (baseline) p.baseline_rate.push_back(baseline(p.rep->pool(), p.rep->last_seconds()));
-      p.write_gbs.push_back(streaming_write_gbs(p.rep->pool(), probe));
+      const auto [cold, warm] = streaming_write_gbs(p.rep->pool(), probe);
+      p.write_gbs_cold.push_back(cold);
+      p.write_gbs.push_back(warm);
     }
   return pts;
 }
@@ -371,6 +384,7 @@ int bench_env(const BenchEnvArgs& a) {
         r["obs_state_bytes_per_env_step"] = bytes;
         r["all_output_bytes_per_env_step"] = all_output_bytes(rep.outputs());
         r["write_gbs_at_threads"] = wr;
+        r["write_gbs_cold_at_threads"] = median(pts[k].write_gbs_cold);
         r["write_ceiling_env_steps_per_s"] = ceiling;
         r["fraction_of_write_ceiling"] = rate / ceiling;
         r["ratio_to_first_thread_count"] = vs_first;
@@ -404,7 +418,8 @@ int bench_env(const BenchEnvArgs& a) {
     std::printf("machine write bandwidth %.1f GB/s (%d threads, %s); thread counts (and cheetah's raw loop) measured in "
                 "alternating %.1f s slices, ratios are medians over the rounds\n"
                 "B/step = obs + state bytes per env step; wr GB/s = %d-byte streaming stores of the point's threads "
-                "after each slice (median); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
+                "after each slice, the second of two passes (median; the first, with cold address translations, is JSON "
+                "write_gbs_cold_at_threads); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
                 "env_steps/s / wr_ceiling/s; all outputs = B/step + avail, active, reward, done flags, EpisodeInfo and the graph "
                 "CSR (row offsets, the last step's edges) per env step\n",
                 roof.write_gbs, max_threads, roof.simd, kSliceSeconds, probe_store_bytes());
