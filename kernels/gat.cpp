@@ -67,22 +67,36 @@ void gat_aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const flo
 
 namespace detail {
 
+namespace {
+
+[[noreturn]] void throw_not_env_aligned(int32_t r0, int32_t r1, int32_t i, const char* what, int32_t j) {
+  throw Error(cat("gat_aggregate_backward: rows [", r0, ", ", r1, ") are not a union of env blocks: row ", i, " has ",
+                  what, " ", j, " outside [", r0, ", ", r1,
+                  ") (the one-pass backward needs env-aligned ranges of a block-diagonal graph)"));
+}
+
+}  // namespace
+
 int32_t gat_next_block(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
-  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it
+  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it;
+  // the arrays in locals and the throw out of line (a capturing lambda kept its captures and the
+  // row's values on the stack: ~45 instructions a row, E32 A27 sight ~3% of the fused call)
+  const int32_t *rp = g.row_ptr, *col = g.col_idx, *trp = gt.view.row_ptr, *tcol = gt.view.col_idx;
   int32_t hi = b + 1;
-  auto reach = [&](const int32_t* row_ptr, const int32_t* col, int32_t i, const char* what) {
-    const int32_t p0 = row_ptr[i], p1 = row_ptr[i + 1];
-    if (p1 == p0) return;
-    const int32_t lo = col[p0], last = col[p1 - 1];
-    if (lo < b || last >= r1)
-      throw Error(cat("gat_aggregate_backward: rows [", r0, ", ", r1, ") are not a union of env blocks: row ", i,
-                      " has ", what, " ", lo < b ? lo : last, " outside [", r0, ", ", r1,
-                      ") (the one-pass backward needs env-aligned ranges of a block-diagonal graph)"));
-    if (last + 1 > hi) hi = last + 1;
-  };
   for (int32_t e = b; e < hi; ++e) {
-    reach(g.row_ptr, g.col_idx, e, "neighbour");
-    reach(gt.view.row_ptr, gt.view.col_idx, e, "an in-edge from");
+    const int32_t p0 = rp[e], p1 = rp[e + 1], t0 = trp[e], t1 = trp[e + 1];
+    if (p1 > p0) {
+      const int32_t lo = col[p0], last = col[p1 - 1];
+      if (lo < b || last >= r1) [[unlikely]]
+        throw_not_env_aligned(r0, r1, e, "neighbour", lo < b ? lo : last);
+      hi = last + 1 > hi ? last + 1 : hi;
+    }
+    if (t1 > t0) {
+      const int32_t lo = tcol[t0], last = tcol[t1 - 1];
+      if (lo < b || last >= r1) [[unlikely]]
+        throw_not_env_aligned(r0, r1, e, "an in-edge from", lo < b ? lo : last);
+      hi = last + 1 > hi ? last + 1 : hi;
+    }
   }
   return hi;
 }

@@ -578,6 +578,9 @@ struct BlockDsr {
 template <int H>
 void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
                             const CsrView& g, int32_t b, int32_t e, Base base, BlockDsr* dsr = nullptr) {
+  // *dsr's sums in locals: through the pointer GCC kept them in memory, each row's four masked
+  // adds waiting on the previous row's stores (E32 A27 sight H1 one pass 44.2 -> 43.7 us)
+  BlockDsr sums = dsr ? *dsr : BlockDsr{};
   for (int32_t b0 = b; b0 < e; b0 += kBatch) {
     const int nb = b0 + kBatch < e ? kBatch : int(e - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
@@ -617,12 +620,13 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
         if (k < 2 * kW) gv[k / kW] = gr;
       }
       if constexpr (H == 1)
-        if (dsr) dsr->add(g.col_idx + br.p0, br.n, b, gv[0], gv[1]);
+        if (dsr) sums.add(g.col_idx + br.p0, br.n, b, gv[0], gv[1]);
       const V sl = vfold_heads_sum<H>(vsum);
       if constexpr (H == 1) dsl[0] = _mm512_cvtss_f32(sl);
       else _mm_storeu_ps(dsl, _mm512_castps512_ps128(sl));
     }
   }
+  if (dsr) *dsr = sums;
 }
 
 // per node j of [b, e): ds_r[j] = Σ dpre over its in-edges (two partial sums, as backward_cols;
