@@ -468,10 +468,11 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
 
 // the column sweep of a block [b, e): dpre (the block tile, edge p at (p - e0)·H) gets dalpha
 // (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
-// Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols)
+// Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols);
+// col: the graph's columns (g, row order), only prefetched here for the softmax backward
 template <int VPF, bool Set>
 void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
-                   const CsrTransposeView& gt, int32_t b, int32_t e, Base base) {
+                   const CsrTransposeView& gt, const int32_t* col, int32_t b, int32_t e, Base base) {
   constexpr int H = kNV / VPF;
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
@@ -486,6 +487,15 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
       const char* pa = reinterpret_cast<const char*>(alpha + int64_t(gt.view.row_ptr[j + kPrefetchNodes]) * H);
 #pragma GCC unroll 4
       for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0);
+      // H = 1: also the env ahead's in-edge lists (perm, src) and its columns in row order (the
+      // softmax backward's), one line each from the same edge: E3200 A27 sight one pass 6.03 ->
+      // 5.54 ms (H4 with them: 0.97x at E32, also when skipped below 8192 nodes; not taken)
+      if constexpr (VPF == 4) {
+        const int32_t tq = gt.view.row_ptr[j + kPrefetchNodes];
+        _mm_prefetch(reinterpret_cast<const char*>(perm + tq), _MM_HINT_T0);
+        _mm_prefetch(reinterpret_cast<const char*>(src + tq), _MM_HINT_T0);
+        _mm_prefetch(reinterpret_cast<const char*>(col + tq), _MM_HINT_T0);
+      }
     }
     V x[kNV];  // Wh_j
 #pragma GCC unroll 4
@@ -680,7 +690,7 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
   constexpr int H = kNV / VPF;
   backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
                   [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
-                    sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, b, e, base);
+                    sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
                     const bool small = H == 1 && e - b <= 2 * kW;  // ds_r summed in the softmax backward
                     BlockDsr dsr;
                     alignas(64) float ds_r[2 * kW];  // (e - b) when small
