@@ -589,7 +589,7 @@ template <int H>
 void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const float* s_l, const float* s_r,
                             const CsrView& g, int32_t b, int32_t e, Base base, BlockDsr* dsr = nullptr) {
   // *dsr's sums in locals: through the pointer GCC kept them in memory, each row's four masked
-  // adds waiting on the previous row's stores (E32 A27 sight H1 one pass 44.2 -> 43.7 us)
+  // adds waiting on the previous row's stores (E32 A27 sight H1 one pass 44.1 -> 43.5 us)
   BlockDsr sums = dsr ? *dsr : BlockDsr{};
   for (int32_t b0 = b; b0 < e; b0 += kBatch) {
     const int nb = b0 + kBatch < e ? kBatch : int(e - b0);
