@@ -436,12 +436,15 @@ void forward_sample(float* out, float* a, const float* q, const float* k, const 
   if constexpr (Stream) stream_block(a, stage, int64_t(H) * L * L);
 }
 
-// rows r0 + r (< L) of a gradient g (L, C) from acc: streamed (Stream: non-temporal, g's rows
-// whole aligned lines), written (set) or accumulated
-template <int NC, bool Stream>
-inline void put_rows(float* g, const V (*acc)[NC], int32_t r0, int32_t L, bool set) {
-  if constexpr (Stream) stream_rows<NC>(g, acc, r0, L);
-  else tile_to_rows<NC>(g, acc, r0, L, !set);
+// How the all-heads backward puts a tile into dq, dk, dv: accumulated (Dx::Add), written (Dx::Set)
+// or written by non-temporal stores (a large Set call; the rows whole aligned lines)
+enum class Put { Add, Set, Stream };
+
+// rows r0 + r (< L) of a gradient g (L, C) from acc, as W says
+template <int NC, Put W>
+inline void put_rows(float* g, const V (*acc)[NC], int32_t r0, int32_t L) {
+  if constexpr (W == Put::Stream) stream_rows<NC>(g, acc, r0, L);
+  else tile_to_rows<NC>(g, acc, r0, L, W == Put::Add);
 }
 
 // A Set backward whose range writes more than this much of dq, dk, dv streams them (aligned,
@@ -450,12 +453,13 @@ constexpr int64_t kStreamGradBytes = int64_t(8) << 20;
 
 // backward of one sample, all heads, in 4-row register tiles: dS for every (row, head) into a
 // stack tile (with a copy of the probabilities in the same layout), then dV and dK four rows at
-// a time and dQ four rows at a time; each row of every gradient is updated (set: written; Stream:
-// streamed) once, C wide; each phase's tiles prefetch the rows (and a part of att) the next
-// sample's same phase reads first (not the gradients when they are streamed)
-template <int NL, int NC, int DV, bool Stream>
+// a time and dQ four rows at a time; each row of every gradient is put (W) once, C wide; each
+// phase's tiles prefetch the rows (and a part of att) the next sample's same phase reads first
+// (not the gradients when they are streamed)
+template <int NL, int NC, int DV, Put W>
 void backward_sample(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
-                     const float* k, const float* v, int32_t L, bool causal, float scale, bool set, const Next& nx) {
+                     const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
+  constexpr bool Stream = W == Put::Stream;
   constexpr int H = NC / DV, C = NC * kW, D = DV * kW, S = NL * kW;
   constexpr int64_t kRow = H * S;             // row stride of ds and at
   alignas(64) float vt[C * kPad];             // (C, kPad) V transposed, all heads
@@ -508,11 +512,11 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
       weighted_tile<NC, DV, 1, S>(acc, i0, L, at + j0, kRow, dout);
-      put_rows<NC, Stream>(dv, acc, j0, L, set);
+      put_rows<NC, W>(dv, acc, j0, L);
     }
     if (dk) {
       weighted_tile<NC, DV, 1, S>(acc, i0, L, ds + j0, kRow, q);
-      put_rows<NC, Stream>(dk, acc, j0, L, set);
+      put_rows<NC, W>(dk, acc, j0, L);
     }
   }
   // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
@@ -521,7 +525,7 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
       prefetch_tile_rows<NC>(nx.k, i0, L);
       if constexpr (!Stream) prefetch_tile_rows<NC>(nx.dq, i0, L);
       weighted_tile<NC, DV, kRow, S>(acc, 0, causal ? std::min(i0 + kR, L) : L, ds + i0 * kRow, 1, k);
-      put_rows<NC, Stream>(dq, acc, i0, L, set);
+      put_rows<NC, W>(dq, acc, i0, L);
     }
 }
 
@@ -631,12 +635,12 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
         const Next nx{q + on, k + on, v + on, dout + on, att + an, (dq ? dq : q) + on, (dk ? dk : q) + on,
                       (dv ? dv : q) + on};
         float *gq = dq ? dq + o : nullptr, *gk = dk ? dk + o : nullptr, *gv = dv ? dv + o : nullptr;
-        if (stream)
-          backward_sample<NL, NC, DV, true>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale,
-                                            set, nx);
-        else
-          backward_sample<NL, NC, DV, false>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale,
-                                             set, nx);
+        const auto run = [&]<Put W>() {
+          backward_sample<NL, NC, DV, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        };
+        if (stream) run.template operator()<Put::Stream>();
+        else if (set) run.template operator()<Put::Set>();
+        else run.template operator()<Put::Add>();
       }
       if (stream) _mm_sfence();  // the streamed stores ordered before whatever reads them next
     });
