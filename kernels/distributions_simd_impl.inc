@@ -9,9 +9,10 @@
 // horizontal reductions, ~150 cycles for 36 logits), and exp(z - max) is kept in registers for
 // the probabilities (p = e / Σe: one exp per entry, not two). Wider rows go one at a time
 // (the *_by_row kernels). The categorical and log-softmax forwards take rows in lanes instead
-// (their section below); the backwards go row by row or in groups. Each row's arithmetic is the same in every group slot (vhsum4 and
-// vhmax4 reduce each of their four vectors by the same tree), so results do not depend on how
-// [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
+// (their section below); the backwards go row by row or in groups, the categorical's at K >= kW
+// as one flat run of vectors (categorical_backward_flat). Each row's arithmetic is the same in
+// every group slot (vhsum4 and vhmax4 reduce each of their four vectors by the same tree), so
+// results do not depend on how [r0, r1) falls into groups: 1 vs 2 threads stay bit-identical.
 // Rows follow each other in memory, so a row's last vector is loaded and stored whole wherever
 // the next row of [r0, r1) comes after it (Spill below): only the range's last row goes through
 // the tail mask (rows shorter than a vector: every row). Spilled lanes are cut away before any
@@ -654,10 +655,101 @@ void categorical_backward_rows(float* dz, const float* dlogp_a, const float* den
       categorical_backward_row<NV, false, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
   }
 }
+// The flat backward's per-row inputs from row i on: each array or, where the caller passed none,
+// one zero read for every row (step 0), so the row loop has no tests
+struct FlatRows {
+  const float *l, *ga, *gh, *H;
+  const int32_t* act;
+  int64_t sa, sh, sH, sact, o, K;  // strides (1, or 0 for the zero), row i's flat offset, K
+};
+inline FlatRows flat_rows(const float* lse, const float* dlogp_a, const float* dentropy, const float* entropy,
+                          const int32_t* actions, int32_t i, int32_t K) {
+  static const float kZero = 0.f;
+  static const int32_t kNoAction = INT32_MIN / 2;  // no lane matches o + kNoAction
+  const int64_t sa = dlogp_a ? 1 : 0, sh = dentropy ? 1 : 0, sH = entropy ? 1 : 0, sact = actions ? 1 : 0;
+  return {lse + i,        dlogp_a ? dlogp_a + i : &kZero,
+          dentropy ? dentropy + i : &kZero, entropy ? entropy + i : &kZero,
+          actions ? actions + i : &kNoAction, sa, sh, sH, sact, int64_t(i) * K, K};
+}
+// one row's scalars broadcast (l = lse); at = the row's flat offset + its action (at - f for a
+// vector f of the row or the one before it is an int: |at - f| < 2K + kW, or with no action
+// about INT32_MIN / 2 - K)
+struct FlatRow {
+  V l, ga, gh, H;
+  int64_t at;
+};
+// the cursor's row, and the cursor on to the next
+inline FlatRow next_row(FlatRows& r) {
+  const FlatRow x{vset1(*r.l), vset1(*r.ga), vset1(*r.gh), vset1(*r.H), r.o + *r.act};
+  r.l += 1, r.ga += r.sa, r.gh += r.sh, r.H += r.sH, r.act += r.sact, r.o += r.K;
+  return x;
+}
+// Vector [f, f + n) of the flat backward, all of it row c's or (Straddle) lanes [0, lo) row c's
+// and the rest row x's: the row-wise kernel's u (categorical_backward_row) lane by lane
+template <bool Set, bool Straddle>
+inline void flat_vector(float* dz, const float* z, const uint8_t* mask, int64_t f, int n, const FlatRow& c,
+                        const FlatRow& x, int lo) {
+  V vl = c.l, vga = c.ga, vgh = c.gh, vH = c.H;
+  V oh = vkeep(c.ga, lane_eq(int(c.at - f)));  // ga on the action's lane
+  if constexpr (Straddle) {
+    const Mask m = mask_n(lo);
+    vl = vselect(m, vl, x.l), vga = vselect(m, vga, x.ga), vgh = vselect(m, vgh, x.gh), vH = vselect(m, vH, x.H);
+    oh = vselect(lane_eq(int(x.at - f)), x.ga, oh);
+  }
+  const Mask a = mask ? mask_bytes(mask + f, n) : mask_n(n);
+  const bool whole = n == kW;
+  const V lp = vsub(whole ? vload(z + f) : vload_n(z + f, n), vl);
+  const V u = vfnma(vexp_dist(lp), vfma(vgh, vadd(lp, vH), vga), oh);
+  V out;
+  if constexpr (Set) {
+    out = vkeep(u, a);
+  } else {
+    const V d = whole ? vload(dz + f) : vload_n(dz + f, n);
+    out = vselect(a, vadd(d, u), d);
+  }
+  if (whole)
+    vstore(dz + f, out);
+  else
+    vstore_n(dz + f, out, n);
+}
+// The call's entries as one run of vectors from r0·K (K >= kW), row by row: row i takes the
+// vectors that start inside it, the last of which may run into row i + 1 (then its lanes take
+// that row's scalars by selects). At K = 36 that is 2.25 vectors a row against the row-wise
+// kernel's 3; same bits. A row with nothing available has no available lane: no gradient,
+// whatever p comes out there.
+template <bool Set>
+void categorical_backward_flat(float* dz, const float* dlogp_a, const float* dentropy, const float* z,
+                               const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
+                               int32_t K, int32_t r0, int32_t r1) {
+  FlatRows rows = flat_rows(lse, dlogp_a, dentropy, entropy, actions, r0, K);
+  const bool streams = streams_from_memory(r0, r1, K, 9);
+  int64_t f = int64_t(r0) * K;  // the next vector
+  FlatRow c = next_row(rows);
+  for (int32_t i = r0; i < r1; ++i) {
+    if (streams && ((i - r0) & 3) == 0) {
+      prefetch_rows(z, i, r1, K, 4);
+      prefetch_rows(mask, i, r1, K, 4);
+      prefetch_rows(dz, i, r1, K, 4);
+    }
+    const int64_t end = int64_t(i + 1) * K;
+    for (; f + kW <= end; f += kW) flat_vector<Set, false>(dz, z, mask, f, kW, c, c, kW);
+    if (i + 1 == r1) {  // the call's last entries
+      if (f < end) flat_vector<Set, false>(dz, z, mask, f, int(end - f), c, c, kW);
+      break;
+    }
+    const FlatRow x = next_row(rows);
+    if (f < end) {
+      flat_vector<Set, true>(dz, z, mask, f, kW, c, x, int(end - f));
+      f += kW;
+    }
+    c = x;
+  }
+}
 template <bool Set>
 void categorical_backward_as(float* dz, const float* dlogp_a, const float* dentropy, const float* z, const float* lse,
                              const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
                              int32_t r1) {
+  if (K >= kW) return categorical_backward_flat<Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1);
   const Row r = row_of(K);
   if (!with_group_width(r.nv, [&](auto nv) {
         categorical_backward_rows<decltype(nv)::value, Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, r,

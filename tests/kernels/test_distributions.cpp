@@ -297,6 +297,46 @@ TEST(Distributions, SimdMatchesReferenceWithRemainders) {
       }
 }
 
+// the backward's optional inputs (no mask, no actions, no dlogp_a or no dentropy / entropy) at
+// row widths through the flat path (K >= the vector width, a row's last vector shared with the
+// next row's first) and the row-wise one (K = 7), on a row range off the vector grid
+TEST(Categorical, BackwardWithoutOptionalInputsMatchesReference) {
+  const int rows = 23, r0 = 3, r1 = 21;
+  for (int k : {7, 9, 16, 17, 36, 70})
+    for (int drop = 0; drop < 4; ++drop)
+      for (SimdLevel level : simd_levels()) {
+        const auto z = random_vec<float>(size_t(rows) * k, 81, -4, 4);
+        const auto g = random_vec<float>(size_t(rows) * 2, 82);
+        const auto mask_v = random_mask(rows, k, 83);
+        const uint8_t* mask = drop == 0 ? nullptr : mask_v.data();
+        std::vector<int32_t> act_v(rows);
+        for (int i = 0; i < rows; ++i)
+          for (act_v[i] = (i * 5) % k; mask && !mask[size_t(i) * k + act_v[i]];) act_v[i] = (act_v[i] + 1) % k;
+        const int32_t* act = drop == 1 ? nullptr : act_v.data();
+        const float* ga = drop == 2 ? nullptr : g.data();
+        const float* gh = drop == 3 ? nullptr : g.data() + rows;
+        std::vector<float> la(rows), ent(rows), lse(rows), dz(size_t(rows) * k, 0.5f), dzs(dz), dz_r(dz);
+        ref::categorical_forward(la.data(), ent.data(), lse.data(), z.data(), mask, act_v.data(), rows, k, 0, rows);
+        const float* h = drop == 3 ? nullptr : ent.data();
+        set_simd_override(level);
+        categorical_backward(dz.data(), ga, gh, z.data(), lse.data(), mask, h, act, rows, k, r0, r1);
+        categorical_backward(dzs.data(), ga, gh, z.data(), lse.data(), mask, h, act, rows, k, r0, r1, Dx::Set);
+        clear_simd_override();
+        ref::categorical_backward(dz_r.data(), ga, gh, z.data(), lse.data(), mask, h, act, rows, k, r0, r1);
+        const std::string tag = std::string(simd_name(level)) + " K=" + std::to_string(k) + " drop=" + std::to_string(drop);
+        expect_close(dz, dz_r, 1e-5, tag);
+        for (size_t x = 0; x < dz.size(); ++x) {
+          const int i = int(x / size_t(k));
+          if (i < r0 || i >= r1) {
+            ASSERT_EQ(dzs[x], 0.5f) << tag << " outside the rows";
+          } else {
+            ASSERT_NEAR(dzs[x] + 0.5f, dz[x], 1e-6f) << tag << " Set vs Add";
+          }
+        }
+        EXPECT_GT(*std::max_element(dz.begin(), dz.end()), 0.5f) << tag;  // some gradient arrived
+      }
+}
+
 // a row range inside a batch: the range's rows as the reference's, every other row untouched (the
 // SIMD kernels access a row's last vector whole when a row of the range follows it, never past r1)
 TEST(Distributions, RowRangesMatchReferenceAndLeaveOtherRows) {
