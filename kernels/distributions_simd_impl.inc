@@ -385,6 +385,29 @@ inline void columns_sum_exp(const V* zt, int32_t K, V ms, V& sum, V& ed) {
   ed = vadd(vadd(t[0], t[1]), vadd(t[2], t[3]));
 }
 
+// logp_a (n) of block rows [i, i + n): each row's action entry read from the block's columns (an
+// available entry is there as it is in z, a masked one as -FLT_MAX), minus the row's lse, in one
+// vector; a block where some action entry reads -FLT_MAX (masked, or a logit of -FLT_MAX) or
+// some row has nothing available goes row by row from z and the mask
+template <bool Tail>
+inline void columns_logp_a(float* logp_a, const V* zt, const float* z, const uint8_t* mask, const int32_t* actions,
+                           V l, Mask live, int32_t K, int32_t i, int n) {
+  const float* col = reinterpret_cast<const float*>(zt);  // (K, kW) column k, lane r
+  alignas(64) float pick[kW];                              // (kW) row r's action entry
+  for (int r = 0; r < kW; ++r) pick[r] = r < n ? col[actions[r] * kW + r] : 0.f;
+  const V a = vload(pick);
+  const Mask rows = mask_n(n);
+  if (mask_bits(mand(mand(vgt(a, vset1(-FLT_MAX)), live), rows)) == mask_bits(rows)) {
+    Tail ? vstore_n(logp_a, vsub(a, l), n) : vstore(logp_a, vsub(a, l));
+    return;
+  }
+  for (int r = 0; r < n; ++r) {
+    const int64_t o = int64_t(i + r) * K;
+    const float lr = vlane(l, r);
+    logp_a[r] = (!mask || mask[o + actions[r]]) && lr != -INFINITY ? z[o + actions[r]] - lr : kMaskedLogit;
+  }
+}
+
 // rows [i, i + n) of the categorical (n <= kW; Tail: n < kW, outputs under the tail mask)
 template <bool Tail>
 void categorical_forward_block(float* logp_a, float* entropy, float* lse, const float* z, const uint8_t* mask,
@@ -410,13 +433,7 @@ void categorical_forward_block(float* logp_a, float* entropy, float* lse, const 
     vstore(lse + i, l);
     if (entropy) vstore(entropy + i, h);
   }
-  if (logp_a)
-    for (int r = 0; r < n; ++r) {
-      const int64_t o = int64_t(i + r) * K;
-      const int32_t act = actions[i + r];
-      const float lr = lse[i + r];
-      logp_a[i + r] = (!mask || mask[o + act]) && lr != -INFINITY ? z[o + act] - lr : kMaskedLogit;
-    }
+  if (logp_a) columns_logp_a<Tail>(logp_a + i, zt, z, mask, actions + i, l, live, K, i, n);
 }
 
 // block(i, n, std::bool_constant<Tail>) over [r0, r1) in blocks of kW rows (the last may be

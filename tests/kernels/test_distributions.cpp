@@ -297,6 +297,39 @@ TEST(Distributions, SimdMatchesReferenceWithRemainders) {
       }
 }
 
+// logp_a where the fast path (the action entry read from the block's columns) cannot decide: an
+// action that is masked (kMaskedLogit), an available logit of -FLT_MAX (z - lse, not masked), a row
+// with nothing available; the other rows of those blocks and of the clean blocks as the reference
+TEST(Categorical, LogpOfMaskedActionsAndExtremeLogits) {
+  const int rows = 53;  // three 16-row blocks and a tail (AVX-512), six blocks and a tail (AVX2)
+  for (int k : {9, 36, 70})
+    for (SimdLevel level : simd_levels()) {
+      auto z = random_vec<float>(size_t(rows) * k, 91, -4, 4);
+      auto mask = random_mask(rows, k, 92);
+      std::vector<int32_t> act(rows);
+      for (int i = 0; i < rows; ++i)
+        for (act[i] = (i * 7) % k; !mask[size_t(i) * k + act[i]];) act[i] = (act[i] + 1) % k;
+      mask[size_t(5) * k + act[5]] = 0;          // a masked action (first block)
+      z[size_t(20) * k + act[20]] = -FLT_MAX;    // an available logit of -FLT_MAX (second block)
+      for (int c = 0; c < k; ++c) mask[size_t(50) * k + c] = 0;  // nothing available (the tail)
+      std::vector<float> la(rows), ent(rows), lse(rows), la_r(rows), ent_r(rows), lse_r(rows);
+      set_simd_override(level);
+      categorical_forward(la.data(), ent.data(), lse.data(), z.data(), mask.data(), act.data(), rows, k, 0, rows);
+      clear_simd_override();
+      ref::categorical_forward(la_r.data(), ent_r.data(), lse_r.data(), z.data(), mask.data(), act.data(), rows, k, 0,
+                               rows);
+      const std::string tag = std::string(simd_name(level)) + " K=" + std::to_string(k);
+      EXPECT_EQ(la[5], kMaskedLogit) << tag;
+      EXPECT_EQ(la[50], kMaskedLogit) << tag;
+      EXPECT_LT(la[20], -1e38f) << tag;
+      EXPECT_NE(la[20], kMaskedLogit) << tag;
+      expect_close(la, la_r, 1e-5, tag + " logp_a");
+      EXPECT_EQ(lse[50], -INFINITY) << tag;
+      lse[50] = lse_r[50] = 0.f;  // (-inf on both sides: expect_close takes finite values)
+      expect_close(lse, lse_r, 1e-5, tag + " lse");
+    }
+}
+
 // the backward's optional inputs (no mask, no actions, no dlogp_a or no dentropy / entropy) at
 // row widths through the flat path (K >= the vector width, a row's last vector shared with the
 // next row's first) and the row-wise one (K = 7), on a row range off the vector grid
