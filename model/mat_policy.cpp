@@ -422,10 +422,8 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     ln_back(g.res, gb.ln2, g.stream, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
     add_rows(g.rep, g.res, C_, r0, r1);
     lin_back(g.y, gb.cross_attn.proj, g.res, b.cy, w.cross_attn.proj, N, r0, r1, Dx::Set);
-    zero_rows(g.q, C_, r0, r1);
-    zero_rows(g.k, C_, r0, r1);
-    zero_rows(g.v, C_, r0, r1);
-    attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1,
+                       Dx::Set);
     lin_back(g.rep, gb.cross_attn.q, g.q, rep(), w.cross_attn.q, N, r0, r1);
     lin_back(g.stream, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1, Dx::Set);
     lin_back(g.stream, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
@@ -433,10 +431,8 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
     copy_rows(g.stream, g.res, C_, r0, r1);
     lin_back(g.y, gb.self_attn.proj, g.res, b.sy, w.self_attn.proj, N, r0, r1, Dx::Set);
-    zero_rows(g.q, C_, r0, r1);
-    zero_rows(g.k, C_, r0, r1);
-    zero_rows(g.v, C_, r0, r1);
-    attention_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1);
+    attention_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1,
+                       Dx::Set);
     lin_back(g.stream, gb.self_attn.q, g.q, x, w.self_attn.q, N, r0, r1);
     lin_back(g.stream, gb.self_attn.k, g.k, x, w.self_attn.k, N, r0, r1);
     lin_back(g.stream, gb.self_attn.v, g.v, x, w.self_attn.v, N, r0, r1);
@@ -482,10 +478,8 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
     return;
   }
   lin_back(g.y, gb.attn.proj, dout, a.y, w.attn.proj, N, r0, r1, Dx::Set);
-  zero_rows(g.q, C_, r0, r1);
-  zero_rows(g.k, C_, r0, r1);
-  zero_rows(g.v, C_, r0, r1);
-  attention_backward(g.q, g.k, g.v, g.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1);
+  attention_backward(g.q, g.k, g.v, g.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1,
+                     Dx::Set);
   lin_back(dx, gb.attn.q, g.q, x, w.attn.q, N, r0, r1);
   lin_back(dx, gb.attn.k, g.k, x, w.attn.k, N, r0, r1);
   lin_back(dx, gb.attn.v, g.v, x, w.attn.v, N, r0, r1);
