@@ -412,25 +412,24 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     const DecoderBlockW& w = w_.dec[l];
     DecoderBlockW& gb = gw.dec[l];
     const float* x = l == 0 ? a.d0 : a.dec[l - 1].x3;
-    // x3 = LN3(x2 + MLP(x2))
+    // x3 = LN3(x2 + MLP(x2)); g.res = d(r3), then d(x2) = d(r3) + the MLP's dx added onto it
+    // (the residual gradients take turns in g.res and g.stream instead of being copied)
     ln_back(g.res, gb.ln3, g.stream, b.r3, b.ln3, w.ln3, N, r0, r1, Dx::Set);
-    copy_rows(g.stream, g.res, C_, r0, r1);
     lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1, Dx::Set);
     gelu_back(g.q, g.y, b.f1, C_, r0, r1, Dx::Set);
-    lin_back(g.stream, gb.fc1, g.q, b.x2, w.fc1, N, r0, r1);
-    // x2 = LN2(rep + CrossAttn(q = rep, k = v = x1))
-    ln_back(g.res, gb.ln2, g.stream, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
-    add_rows(g.rep, g.res, C_, r0, r1);
-    lin_back(g.y, gb.cross_attn.proj, g.res, b.cy, w.cross_attn.proj, N, r0, r1, Dx::Set);
+    lin_back(g.res, gb.fc1, g.q, b.x2, w.fc1, N, r0, r1);
+    // x2 = LN2(rep + CrossAttn(q = rep, k = v = x1)); g.stream = d(r2), g.res = d(x1)
+    ln_back(g.stream, gb.ln2, g.res, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
+    add_rows(g.rep, g.stream, C_, r0, r1);
+    lin_back(g.y, gb.cross_attn.proj, g.stream, b.cy, w.cross_attn.proj, N, r0, r1, Dx::Set);
     attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1,
                        Dx::Set);
     lin_back(g.rep, gb.cross_attn.q, g.q, rep(), w.cross_attn.q, N, r0, r1);
-    lin_back(g.stream, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1, Dx::Set);
-    lin_back(g.stream, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
-    // x1 = LN1(x + CausalSelfAttn(x))
-    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
-    copy_rows(g.stream, g.res, C_, r0, r1);
-    lin_back(g.y, gb.self_attn.proj, g.res, b.sy, w.self_attn.proj, N, r0, r1, Dx::Set);
+    lin_back(g.res, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1, Dx::Set);
+    lin_back(g.res, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
+    // x1 = LN1(x + CausalSelfAttn(x)); g.stream = d(r1), then d(x) with the attention's dx added
+    ln_back(g.stream, gb.ln1, g.res, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
+    lin_back(g.y, gb.self_attn.proj, g.stream, b.sy, w.self_attn.proj, N, r0, r1, Dx::Set);
     attention_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1,
                        Dx::Set);
     lin_back(g.stream, gb.self_attn.q, g.q, x, w.self_attn.q, N, r0, r1);
@@ -496,16 +495,15 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
     const EncoderBlockW& w = w_.enc[l];
     EncoderBlockW& gb = gw.enc[l];
     const float* x = l == 0 ? a.x0 : a.enc[l - 1].x2;
-    // x2 = LN2(x1 + MLP(x1))
+    // x2 = LN2(x1 + MLP(x1)); g.res = d(r2), then d(x1) with the MLP's dx added onto it
     ln_back(g.res, gb.ln2, g.rep, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
-    copy_rows(g.stream, g.res, C_, r0, r1);
     lin_back(g.y, gb.fc2, g.res, b.g1, w.fc2, N, r0, r1, Dx::Set);
     gelu_back(g.q, g.y, b.f1, C_, r0, r1, Dx::Set);
-    lin_back(g.stream, gb.fc1, g.q, b.x1, w.fc1, N, r0, r1);
-    // x1 = LN1(x + Mix(x))
-    ln_back(g.res, gb.ln1, g.stream, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
-    copy_rows(g.rep, g.res, C_, r0, r1);
-    mix_backward(shard, l, B, x, g.res, g.rep, s0, s1);
+    lin_back(g.res, gb.fc1, g.q, b.x1, w.fc1, N, r0, r1);
+    // x1 = LN1(x + Mix(x)); g.stream = d(r1), g.rep = d(x) = d(r1) + the mix's dx
+    ln_back(g.stream, gb.ln1, g.res, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
+    copy_rows(g.rep, g.stream, C_, r0, r1);
+    mix_backward(shard, l, B, x, g.stream, g.rep, s0, s1);
   }
   // x0 = LN(GELU(obs_fc)); g.rep = d(x0)
   ln_back(g.res, gw.enc_ln, g.rep, a.emb, a.enc_ln, w_.enc_ln, N, r0, r1, Dx::Set);
