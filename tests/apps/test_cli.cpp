@@ -70,6 +70,12 @@ TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
   EXPECT_GT(wr, 0);
   EXPECT_NEAR(ceiling, wr * 1e9 / 960.0, 1e-6 * ceiling);
   EXPECT_NEAR(r["fraction_of_write_ceiling"].get<double>(), r["env_steps_per_s"].get<double>() / ceiling, 1e-9);
+  // every output's bytes: obs + state, at least the avail masks (3 x 9 bytes) beside them, and the
+  // ceiling's probe pass with cold translations reported apart
+  const double all = r["all_output_bytes_per_env_step"].get<double>();
+  EXPECT_GE(all, 960.0 + 3 * 9);
+  EXPECT_LT(all, 2 * 960.0);
+  EXPECT_GT(r["write_gbs_cold_at_threads"].get<double>(), 0);
 }
 
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
