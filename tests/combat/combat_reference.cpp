@@ -449,8 +449,11 @@ void RefEnv::write_output() {
   const int ew = 5 + utb + se, aw = 5 + utb + sa + (mat_obs_ ? K : 0);
   for (int i = 0; i < A; ++i) {
     const Unit& me = units_[i];
-    if (!me.alive) continue;
     float* ob = &out_.obs[static_cast<size_t>(i) * O];
+    if (!me.alive) {  // zero; MAT's layout keeps the agent id (MAT's get_obs_agent sets it for the dead too)
+      if (mat_obs_) ob[O - A + i] = 1;
+      continue;
+    }
     const uint8_t* av = &out_.avail[i * K];
     const int move_at = mat_obs_ ? (A - 1) * aw + N * ew : 0;
     const int enemy_at = mat_obs_ ? (A - 1) * aw : 4;

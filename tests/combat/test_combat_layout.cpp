@@ -126,9 +126,13 @@ TEST(CombatLayout, HandCheckedSmacObservation) {
   const auto& ci = b.out->col_idx;
   EXPECT_EQ(std::vector<int>(ci.begin() + rp[0], ci.begin() + rp[1]), (std::vector<int>{0, 1}));
   EXPECT_EQ(std::vector<int>(ci.begin() + rp[2], ci.begin() + rp[3]), (std::vector<int>{1, 2}));
+  // a dead agent's SMAC observation is zero throughout (§4.1; no agent id in this layout)
+  b.sim->set_unit(0, 2, 12, 16, 0, 0, false);
+  b.sim->refresh(b.out->out);
+  for (int k = 0; k < 30; ++k) EXPECT_EQ(b.out->obs_of(0, 2)[k], 0) << k;
 }
 
-TEST(CombatLayout, HandCheckedMatObservationAndDeadAgentsAreZero) {
+TEST(CombatLayout, HandCheckedMatObservationAndDeadAgentsKeepOnlyTheirId) {
   Built b = constructed_3m(kObsMat);
   // one step of stop so that last actions exist, then re-place the units
   std::vector<int32_t> act = {1, 4, 1};
@@ -148,10 +152,11 @@ TEST(CombatLayout, HandCheckedMatObservationAndDeadAgentsAreZero) {
   EXPECT_EQ(o[61], 1);
   EXPECT_EQ(o[62], 0);
   EXPECT_EQ(o[63], 0);
-  // a dead agent: all-zero observation, only no-op available, inactive, self-loop only
+  // a dead agent: all-zero observation but its agent id (MAT's get_obs_agent appends the id
+  // outside its alive block), only no-op available, inactive, self-loop only
   b.sim->set_unit(0, 1, 12, 16, 0, 0, false);
   b.sim->refresh(b.out->out);
-  for (int k = 0; k < 64; ++k) EXPECT_EQ(b.out->obs_of(0, 1)[k], 0);
+  for (int k = 0; k < 64; ++k) EXPECT_EQ(b.out->obs_of(0, 1)[k], k == 61 + 1 ? 1 : 0) << k;
   const uint8_t dead[9] = {1, 0, 0, 0, 0, 0, 0, 0, 0};
   EXPECT_EQ(0, std::memcmp(dead, b.out->avail_of(0, 1), 9));
   EXPECT_EQ(b.out->active[1], 0);

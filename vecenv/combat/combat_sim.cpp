@@ -93,7 +93,7 @@ struct CombatSim::Scratch {
   Buffer<float> dist, dist_n, dx_n, dy_n;  // (A, U) agent-unit distance, and distance, dx, dy over 9
   Buffer<float> hp_frac, sh_frac;    // (U + 8) hp / max, shield / max of the env being written
   Buffer<float> obs_row, state_row;  // (obs_dim), (state_dim) one output composed in cache
-  Buffer<float> zero_row;            // (obs_dim) all zero: a dead agent's observation
+  Buffer<float> zero_row;            // (obs_dim) all zero: a dead agent's observation (MAT: + its id)
   Buffer<int32_t> hot;               // (2 U + 4) offsets of the one-hot entries written into obs_row
   int n_hot = 0;
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
@@ -1310,7 +1310,8 @@ void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t
 // The outputs of env e: every row is composed in the worker's cache and then copied out whole.
 // An observation row's writes cover every entry except the one-hots (type, last action, agent
 // id), whose entries vary between agents: those are listed as written and zeroed after the
-// copy, so the row is never cleared whole. A dead agent's observation is copied from zero_row.
+// copy, so the row is never cleared whole. A dead agent's observation is copied from zero_row
+// (in MAT's layout with its agent id set for the copy).
 void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
   const size_t o = static_cast<size_t>(e) * U_;
   unit_fractions(s, e);
@@ -1322,7 +1323,12 @@ void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
     float* dst = out.obs + (static_cast<size_t>(e) * A_ + i) * O;
     out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
     if (!unit_alive_[o + i]) {
+      // SMAC: all zero; MAT: all zero but the agent id, which MAT's get_obs_agent appends outside
+      // its alive block (PKU-MARL/Multi-Agent-Transformer mat/envs/starcraft2/StarCraft2_Env.py)
+      float* id = opt_.obs == kObsSmac ? nullptr : s.zero_row.data() + O - A_ + i;
+      if (id) *id = 1;
       move_out(dst, s.zero_row.data(), O, false);
+      if (id) *id = 0;
       continue;
     }
     if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
