@@ -382,14 +382,15 @@ int bench_env(const BenchEnvArgs& a) {
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
         r["obs_state_bytes_per_env_step"] = bytes;
-        r["all_output_bytes_per_env_step"] = all_output_bytes(rep.outputs());
+        const double all_bytes = all_output_bytes(rep.outputs());
+        r["all_output_bytes_per_env_step"] = all_bytes;
         r["write_gbs_at_threads"] = wr;
         r["write_gbs_cold_at_threads"] = median(pts[k].write_gbs_cold);
         r["write_ceiling_env_steps_per_s"] = ceiling;
         r["fraction_of_write_ceiling"] = rate / ceiling;
         r["ratio_to_first_thread_count"] = vs_first;
         r["rounds"] = pts[k].rate.size();
-        std::string extra = cat("all outputs ", static_cast<int64_t>(r["all_output_bytes_per_env_step"].get<double>() + 0.5), " B/step");
+        std::string extra = cat("all outputs ", static_cast<int64_t>(all_bytes + 0.5), " B/step");
 #ifdef MATGAT_HAVE_COMBAT
         add_embree_figures(o, T, a, rep, r, extra);
 #endif
