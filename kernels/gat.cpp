@@ -75,28 +75,28 @@ namespace {
                   ") (the one-pass backward needs env-aligned ranges of a block-diagonal graph)"));
 }
 
+// row e's columns col[rp[e], rp[e+1]) (sorted) inside [b, r1), else the throw; returns hi grown
+// to past the last of them. Arrays and bounds by value, the throw out of line: a capturing lambda
+// kept its captures and the row's values on the stack (~45 instructions a row, E32 A27 sight ~3%
+// of the fused call).
+inline int32_t reach(const int32_t* rp, const int32_t* col, int32_t e, int32_t b, int32_t r0, int32_t r1, int32_t hi,
+                     const char* what) {
+  const int32_t p0 = rp[e], p1 = rp[e + 1];
+  if (p1 == p0) return hi;
+  const int32_t lo = col[p0], last = col[p1 - 1];
+  if (lo < b || last >= r1) [[unlikely]]
+    throw_not_env_aligned(r0, r1, e, what, lo < b ? lo : last);
+  return last + 1 > hi ? last + 1 : hi;
+}
+
 }  // namespace
 
 int32_t gat_next_block(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
-  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it;
-  // the arrays in locals and the throw out of line (a capturing lambda kept its captures and the
-  // row's values on the stack: ~45 instructions a row, E32 A27 sight ~3% of the fused call)
-  const int32_t *rp = g.row_ptr, *col = g.col_idx, *trp = gt.view.row_ptr, *tcol = gt.view.col_idx;
+  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it
   int32_t hi = b + 1;
   for (int32_t e = b; e < hi; ++e) {
-    const int32_t p0 = rp[e], p1 = rp[e + 1], t0 = trp[e], t1 = trp[e + 1];
-    if (p1 > p0) {
-      const int32_t lo = col[p0], last = col[p1 - 1];
-      if (lo < b || last >= r1) [[unlikely]]
-        throw_not_env_aligned(r0, r1, e, "neighbour", lo < b ? lo : last);
-      hi = last + 1 > hi ? last + 1 : hi;
-    }
-    if (t1 > t0) {
-      const int32_t lo = tcol[t0], last = tcol[t1 - 1];
-      if (lo < b || last >= r1) [[unlikely]]
-        throw_not_env_aligned(r0, r1, e, "an in-edge from", lo < b ? lo : last);
-      hi = last + 1 > hi ? last + 1 : hi;
-    }
+    hi = reach(g.row_ptr, g.col_idx, e, b, r0, r1, hi, "neighbour");
+    hi = reach(gt.view.row_ptr, gt.view.col_idx, e, b, r0, r1, hi, "an in-edge from");
   }
   return hi;
 }
