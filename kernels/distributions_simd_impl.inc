@@ -344,16 +344,38 @@ inline void load_columns_whole(V* zt, const float* z, const uint8_t* mask, int32
   vtranspose(r);
 }
 
-// the columns of block rows [i, i + n) into zt (K columns; n <= kW; Tail: n < kW)
+// columns [c0, c0 + 4) of the kW block rows [i, i + kW) into zt[c0 ..): each row's 4 floats
+// from c0 on (read whole: the caller checks they lie inside the call's rows) go in quads, kW/4
+// rows a vector (lane 4b + c of q[g] = z(i + g + 4b, c0 + c)), and a 4 x 4 transpose inside the
+// quads makes lane 4b + g of column c0 + c row i + g + 4b: 8 shuffles for a 16-row block's last
+// 4 columns against the full transpose's 64 (masked entries -FLT_MAX, columns past K junk)
+template <bool Masked>
+inline void load_columns_quads(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int32_t c0) {
+  V* q = zt + c0;
+  for (int g = 0; g < 4; ++g) {
+    const int64_t o = int64_t(i + g) * K + c0;
+    const V x = vload_quads(z + o, int64_t(4) * K);
+    q[g] = Masked ? vselect(mask_quads(mask + o, int64_t(4) * K), x, vset1(-FLT_MAX)) : x;
+  }
+  vtranspose_quads(q);
+}
+
+// the columns of block rows [i, i + n) into zt (K columns; n <= kW; Tail: n < kW); a last piece
+// of at most 4 columns (K = 36, 18) by quads when its reads stay inside the call's rows (inlined:
+// GCC 12 otherwise makes it a call, and the block's columns then go through memory twice more)
 template <bool Tail>
-inline void load_block(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int n, int64_t end) {
+[[gnu::always_inline]] inline void load_block(V* zt, const float* z, const uint8_t* mask, int32_t K, int32_t i, int n, int64_t end) {
   const int32_t c_last = (K - 1) / kW * kW;  // the last piece's first column
+  const bool quads = !Tail && K - c_last <= 4 && int64_t(i + kW - 1) * K + c_last + 4 <= end;
+  const int32_t c_end = quads ? c_last : K;  // the pieces taken kW columns at a time
   if (!Tail && int64_t(i + kW - 1) * K + c_last + kW <= end) {
-    for (int32_t c0 = 0; c0 < K; c0 += kW)
+    for (int32_t c0 = 0; c0 < c_end; c0 += kW)
       mask ? load_columns_whole<true>(zt, z, mask, K, i, c0) : load_columns_whole<false>(zt, z, mask, K, i, c0);
   } else {
-    for (int32_t c0 = 0; c0 < K; c0 += kW) load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
+    for (int32_t c0 = 0; c0 < c_end; c0 += kW)
+      load_columns(zt, z, mask, K, i, n, c0, K - c0 < kW ? K - c0 : kW, end);
   }
+  if (quads) mask ? load_columns_quads<true>(zt, z, mask, K, i, c_last) : load_columns_quads<false>(zt, z, mask, K, i, c_last);
 }
 // lane-wise maximum of columns [0, K) (two chains)
 inline V columns_max(const V* zt, int32_t K) {

@@ -149,3 +149,24 @@ inline void vtranspose8(V* r) {
 }
 // the vocabulary's name for it (kW x kW)
 inline void vtranspose(V* r) { vtranspose8(r); }
+// ---- quads: kW/4 rows' 4-float pieces in one vector (the categorical's last column piece) ----
+// lanes [4b, 4b + 4) = p[b·stride + c], c < 4, b < 2 (p, stride in floats)
+inline V vload_quads(const float* p, int64_t stride) {
+  return _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p)), _mm_loadu_ps(p + stride), 1);
+}
+// lane 4b + c = (p[b·stride + c] != 0), the mask bytes in vload_quads' lanes
+inline Mask mask_quads(const uint8_t* p, int64_t stride) {
+  int32_t d[2];
+  for (int b = 0; b < 2; ++b) __builtin_memcpy(d + b, p + b * stride, 4);
+  const __m256i wide = _mm256_cvtepu8_epi32(_mm_setr_epi32(d[0], d[1], 0, 0));
+  return _mm256_xor_si256(_mm256_cmpeq_epi32(wide, _mm256_setzero_si256()), _mm256_set1_epi32(-1));
+}
+// a 4 x 4 transpose inside every 4-lane quad: q[c] lane 4b + g -> q[g] lane 4b + c
+inline void vtranspose_quads(V* q) {
+  const V t0 = _mm256_unpacklo_ps(q[0], q[1]), t1 = _mm256_unpackhi_ps(q[0], q[1]);
+  const V t2 = _mm256_unpacklo_ps(q[2], q[3]), t3 = _mm256_unpackhi_ps(q[2], q[3]);
+  q[0] = _mm256_shuffle_ps(t0, t2, 0x44);
+  q[1] = _mm256_shuffle_ps(t0, t2, 0xEE);
+  q[2] = _mm256_shuffle_ps(t1, t3, 0x44);
+  q[3] = _mm256_shuffle_ps(t1, t3, 0xEE);
+}

@@ -167,6 +167,30 @@ inline void vtranspose(V* r) {
     r[12 + c] = _mm512_shuffle_f32x4(y, y2, 0xDD);
   }
 }
+// ---- quads: kW/4 rows' 4-float pieces in one vector (the categorical's last column piece) ----
+// lanes [4b, 4b + 4) = p[b·stride + c], c < 4, b < 4 (p, stride in floats)
+inline V vload_quads(const float* p, int64_t stride) {
+  V x = _mm512_castps128_ps512(_mm_loadu_ps(p));
+  x = _mm512_insertf32x4(x, _mm_loadu_ps(p + stride), 1);
+  x = _mm512_insertf32x4(x, _mm_loadu_ps(p + 2 * stride), 2);
+  return _mm512_insertf32x4(x, _mm_loadu_ps(p + 3 * stride), 3);
+}
+// bit 4b + c = (p[b·stride + c] != 0), the mask bytes in vload_quads' lanes
+inline Mask mask_quads(const uint8_t* p, int64_t stride) {
+  int32_t d[4];
+  for (int b = 0; b < 4; ++b) __builtin_memcpy(d + b, p + b * stride, 4);
+  const __m128i x = _mm_setr_epi32(d[0], d[1], d[2], d[3]);
+  return _mm_cmpneq_epi8_mask(x, _mm_setzero_si128());
+}
+// a 4 x 4 transpose inside every 4-lane quad: q[c] lane 4b + g -> q[g] lane 4b + c
+inline void vtranspose_quads(V* q) {
+  const V t0 = _mm512_unpacklo_ps(q[0], q[1]), t1 = _mm512_unpackhi_ps(q[0], q[1]);
+  const V t2 = _mm512_unpacklo_ps(q[2], q[3]), t3 = _mm512_unpackhi_ps(q[2], q[3]);
+  q[0] = _mm512_shuffle_ps(t0, t2, 0x44);
+  q[1] = _mm512_shuffle_ps(t0, t2, 0xEE);
+  q[2] = _mm512_shuffle_ps(t1, t3, 0x44);
+  q[3] = _mm512_shuffle_ps(t1, t3, 0xEE);
+}
 // ---- int lanes, gathers, per-head folds (GAT's (edges x heads) blocks) ----
 using VI = __m512i;
 inline VI vi_iota() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15); }

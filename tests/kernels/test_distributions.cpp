@@ -267,7 +267,7 @@ DistOut run_dists(const std::vector<float>& z, const std::vector<uint8_t>* mask,
 TEST(Distributions, SimdMatchesReferenceWithRemainders) {
   const int rows = 29;
   for (SimdLevel level : simd_levels())
-    for (int k : {36, 1, 7, 9, 16, 17, 40, 41, 65, 70, 80, 81, 100, 130})
+    for (int k : {36, 1, 3, 7, 9, 16, 17, 18, 40, 41, 65, 70, 80, 81, 100, 130})
       for (bool masked : {true, false}) {
         const auto z = random_vec<float>(size_t(rows) * k, 61, -4, 4);
         const auto g = random_vec<float>(size_t(rows) * (k + 2), 62);

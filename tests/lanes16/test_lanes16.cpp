@@ -238,10 +238,10 @@ DistKernels lanes16_dists() {
           lanes16_dist::log_softmax_backward, lanes16_dist::categorical_forward, lanes16_dist::categorical_backward};
 }
 
-// K: 1, around 16, MAT's 9 / 36 SMAC action counts, the group limit (5 vectors = 80) and past it
+// K: 1, 3, around 16, MAT's 9 / 18 / 36 SMAC action counts, the group limit (5 vectors = 80) and past it
 TEST(Lanes16, DistributionsMatchReference) {
   const int rows = 29;
-  for (int k : {1, 9, 15, 16, 17, 36, 47, 64, 79, 80, 81, 100, 129})
+  for (int k : {1, 3, 9, 15, 16, 17, 18, 36, 47, 64, 79, 80, 81, 100, 129})
     for (bool masked : {true, false})
       for (auto [r0, r1] : row_ranges(rows)) {
         const auto z = random_vec<float>(size_t(rows) * k, 81, -4, 4);

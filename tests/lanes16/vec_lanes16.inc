@@ -121,6 +121,19 @@ inline void vtranspose(V* r) {
   for (int k = 0; k < kW; ++k) t[k] = vmap([&](int l) { return r[l].l[k]; });
   for (int k = 0; k < kW; ++k) r[k] = t[k];
 }
+// quads: lanes [4b, 4b + 4) = p[b·stride + c] (c < 4, b < kW/4); mask_quads the same of the
+// bytes != 0; vtranspose_quads a 4 x 4 transpose inside every quad (q[c] lane 4b + g -> q[g] lane 4b + c)
+inline V vload_quads(const float* p, int64_t stride) { return vmap([&](int k) { return p[k / 4 * stride + k % 4]; }); }
+inline Mask mask_quads(const uint8_t* p, int64_t stride) {
+  Mask m = 0;
+  for (int k = 0; k < kW; ++k) m |= Mask(p[k / 4 * stride + k % 4] != 0) << k;
+  return m;
+}
+inline void vtranspose_quads(V* q) {
+  V t[4];
+  for (int g = 0; g < 4; ++g) t[g] = vmap([&](int k) { return q[k % 4].l[k / 4 * 4 + g]; });
+  for (int g = 0; g < 4; ++g) q[g] = t[g];
+}
 // log(x) for x > 0: x = m·2^e with m in [0.5, 1), then the shared Cephes body (vlog_poly.inc)
 inline V vlog(V x) {
   V m, e;
