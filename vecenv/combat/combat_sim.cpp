@@ -1384,15 +1384,18 @@ void CombatSim::unit_fractions(Scratch& s, int e) {
   }
 }
 
-// Agent-unit geometry (A, U): distance, and distance, dx, dy divided by the sight range 9.
+// Agent-unit geometry (A, U): distance, and distance, dx, dy divided by the sight range 9; the
+// rows of living agents only (a dead agent's avail, observation and graph row read none).
 void CombatSim::agent_geometry(Scratch& s, int e) {
   const size_t o = static_cast<size_t>(e) * U_;
   const float* x = &unit_x_[o];
   const float* y = &unit_y_[o];
   if (geometry16_)
-    return agent_geometry_avx512(A_, U_, x, y, kSightRange, s.dist.data(), s.dist_n.data(), s.dx_n.data(), s.dy_n.data());
+    return agent_geometry_avx512(A_, U_, x, y, &unit_alive_[o], kSightRange, s.dist.data(), s.dist_n.data(), s.dx_n.data(),
+                                 s.dy_n.data());
   const __m256 nine = _mm256_set1_ps(kSightRange);
   for (int i = 0; i < A_; ++i) {
+    if (!unit_alive_[o + i]) continue;
     float* d = &s.dist[i * U_];
     float* dn = &s.dist_n[i * U_];
     float* dxn = &s.dx_n[i * U_];
@@ -1431,6 +1434,8 @@ void CombatSim::write_avail(Scratch& s, int e) {
     if (map_.slot_stats[i]->healer) {
       for (int j = 0; j < A_; ++j)
         av[6 + j] = unit_alive_[o + j] && map_.slot_kind[j] != kMedivac && d[j] <= kShootRange;
+    } else if (geometry16_) {  // AVX-512 and U > 8
+      enemy_avail_avx512(N_, &unit_alive_[o + A_], d + A_, kShootRange, av + 6);
     } else {
       for (int k = 0; k < N_; ++k) av[6 + k] = unit_alive_[o + A_ + k] && d[A_ + k] <= kShootRange;
     }

@@ -32,11 +32,16 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
                        const float* reach2, const int32_t* hit_by, int16_t* target);
 
-// CombatSim::agent_geometry 16 units per vector: for agents i < A, (A, U) rows of the distance to
-// unit u and distance, dx, dy over `sight` (x / y readable up to U + 16; each row's last vector
-// spills into the next row, the last into 16 floats of padding).
-void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
-                           float* dy_n);
+// CombatSim::agent_geometry 16 units per vector: for the living agents i < A (alive (A)), (A, U)
+// rows of the distance to unit u and distance, dx, dy over `sight` (x / y readable up to U + 16;
+// each row's last vector spills into the next row, the last into 16 floats of padding); a dead
+// agent's rows are left as they are (nothing reads them).
+void agent_geometry_avx512(int A, int U, const float* x, const float* y, const uint8_t* alive, float sight, float* dist,
+                           float* dist_n, float* dx_n, float* dy_n);
+
+// CombatSim::write_avail's attack entries of a living non-healer agent: av[k] = 1 where enemy k
+// < N is alive and at distance <= range, else 0 (alive, dist readable up to N rounded up to 16).
+void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float range, uint8_t* av);
 
 // The enemy rows of an observation on maps whose enemy rows are 5 wide (no shield, no type):
 // enemy k's [avail, dist/9, dx/9, dy/9, hp/max] at p + 5k where it is alive and strictly within

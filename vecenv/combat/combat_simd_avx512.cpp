@@ -192,10 +192,11 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
   finish(c, k0);
 }
 
-void agent_geometry_avx512(int A, int U, const float* x, const float* y, float sight, float* dist, float* dist_n, float* dx_n,
-                           float* dy_n) {
+void agent_geometry_avx512(int A, int U, const float* x, const float* y, const uint8_t* alive, float sight, float* dist,
+                           float* dist_n, float* dx_n, float* dy_n) {
   const __m512 vsight = _mm512_set1_ps(sight);
   for (int i = 0; i < A; ++i) {
+    if (!alive[i]) continue;
     const size_t row = static_cast<size_t>(i) * U;
     const __m512 vx = _mm512_set1_ps(x[i]), vy = _mm512_set1_ps(y[i]);
     for (int u = 0; u < U; u += 16) {
@@ -206,6 +207,16 @@ void agent_geometry_avx512(int A, int U, const float* x, const float* y, float s
       _mm512_storeu_ps(dx_n + row + u, _mm512_div_ps(dx, vsight));
       _mm512_storeu_ps(dy_n + row + u, _mm512_div_ps(dy, vsight));
     }
+  }
+}
+
+void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float range, uint8_t* av) {
+  for (int k0 = 0; k0 < N; k0 += 16) {
+    const int n = N - k0 < 16 ? N - k0 : 16;
+    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 ok = _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k0)), _mm_set1_epi8(-1)) &
+                         _mm512_cmp_ps_mask(_mm512_loadu_ps(dist + k0), _mm512_set1_ps(range), _CMP_LE_OQ);
+    _mm_mask_storeu_epi8(av + k0, in, _mm_maskz_mov_epi8(ok, _mm_set1_epi8(1)));
   }
 }
 
