@@ -391,7 +391,8 @@ inline void stream_block(float* dst, const float* src, int64_t n) {
 constexpr int64_t kStreamAttBytes = int64_t(4) << 20;
 
 // forward of one sample, all H = NC / DV heads, four query rows at a time: per tile the H heads'
-// 4-row score tiles, their softmaxes together (probabilities into att and a stack tile), then the
+// 4-row score tiles and their softmaxes (probabilities into att and a stack tile; the heads
+// together while the tile's keys fit one vector, one by one beyond), then the
 // four output rows as one 4 x C register tile; each tile prefetches four rows of the next
 // sample's q, k, v. Streamed (Stream), att goes to a stack copy of the sample's block first and
 // out rows straight to memory. q/k/v/out (L, C), a (H, L, L).
@@ -411,21 +412,28 @@ void forward_sample(float* out, float* a, const float* q, const float* k, const 
     int32_t n[kR];  // keys of each row's softmax
     for (int r = 0; r < kR; ++r) n[r] = causal ? std::min(i0 + r + 1, L) : L;
     with_nt<NL>((n[kR - 1] + kW - 1) / kW, [&]<int NT>() {
-      V s[H][kR][NT];
-      for (int h = 0; h < H; ++h) {
-        const float* qr[kR];
-        for (int r = 0; r < kR; ++r) qr[r] = tile_row(q, i0, r, L, C) + h * D;
-        score_tile<NT, D>(s[h], qr, kt + h * D * kPad);
+      // heads per softmax group: all of them while a row's scores are one vector (4 x H vectors
+      // live), one at a time from two on (a head's tile has 8 chains already; four heads' 32
+      // vectors spilled: harness B32 L27 H4 full forward 68 -> 64-65 us, one head vs all four)
+      constexpr int G = NT == 1 ? H : 1;
+      for (int g0 = 0; g0 < H; g0 += G) {
+        V s[G][kR][NT];
+        for (int g = 0; g < G; ++g) {
+          const float* qr[kR];
+          for (int r = 0; r < kR; ++r) qr[r] = tile_row(q, i0, r, L, C) + (g0 + g) * D;
+          score_tile<NT, D>(s[g], qr, kt + (g0 + g) * D * kPad);
+        }
+        softmax_heads<G, NT>(s, n, scale);
+        // p's vectors from NT on are never read (the weighted tile stops at the last row's keys)
+        for (int g = 0; g < G; ++g)
+          for (int r = 0; r < kR; ++r)
+            for (int t = 0; t < NL; ++t) {
+              const int h = g0 + g;
+              const V pt = t < NT ? s[g][r][t] : vzero();
+              if (t < NT) vstore(p + (r * H + h) * kPad + t * kW, pt);
+              if (i0 + r < L) vstore_m(as + (int64_t(h) * L + i0 + r) * L + t * kW, pt, lanes_below(L, t));
+            }
       }
-      softmax_heads<H, NT>(s, n, scale);
-      // p's vectors from NT on are never read (the weighted tile stops at the last row's keys)
-      for (int h = 0; h < H; ++h)
-        for (int r = 0; r < kR; ++r)
-          for (int t = 0; t < NL; ++t) {
-            const V pt = t < NT ? s[h][r][t] : vzero();
-            if (t < NT) vstore(p + (r * H + h) * kPad + t * kW, pt);
-            if (i0 + r < L) vstore_m(as + (int64_t(h) * L + i0 + r) * L + t * kW, pt, lanes_below(L, t));
-          }
     });
     // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
     V o[kR][NC];
