@@ -255,13 +255,19 @@ UpdateStats Trainer::update() {
   t_allreduce_ = 0;
   UpdateStats s;
   int32_t steps = 0;
+  // With one minibatch every epoch's is the whole batch, whose mean gradient does not depend on
+  // the order: it is gathered once (epoch 0's order) and kept for the other epochs (at 27m_vs_30m
+  // a gather copies ~0.5 GB)
+  const bool whole_batch = cfg_.num_mini_batch == 1;
   for (int32_t epoch = 0; epoch < cfg_.ppo_epoch; ++epoch) {
     // one permutation per epoch; the blocks of epoch k follow those of epoch k-1
-    minibatch_permutation(mb_seed, static_cast<uint64_t>(update_), static_cast<uint64_t>(epoch) * (n / 4 + 1),
-                          perm_.data(), n);
+    const bool fresh = !whole_batch || epoch == 0;
+    if (fresh)
+      minibatch_permutation(mb_seed, static_cast<uint64_t>(update_), static_cast<uint64_t>(epoch) * (n / 4 + 1),
+                            perm_.data(), n);
     for (int32_t m = 0; m < cfg_.num_mini_batch; ++m) {
       phase("update");
-      mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size, mb_size, &pool_);
+      if (fresh) mb_.gather(buf_, perm_.data() + static_cast<size_t>(m) * mb_size, mb_size, &pool_);
       // MAT updates the value normaliser with every minibatch's returns, then normalises them
       float* target = scratch_target_.data();
       if (cfg_.value_norm) {
