@@ -232,10 +232,11 @@ inline void with_nt(int nt, F&& f) {
 
 // s (4 rows x NT vectors) = x_r (D) · xt (D, kPad) for the four rows x_r: one tile of scores,
 // per d one load of each xt vector and a broadcast per row; two accumulator sets (even and odd
-// d) when NT = 1, so there are >= 8 independent FMA chains
+// d) when NT <= 2, so there are >= 8 independent FMA chains, 16 at NT = 2 (half the chain depth:
+// B32 L27 full H1 / H4 1.01-1.04x)
 template <int NT, int D>
 inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
-  constexpr int P = NT == 1 ? 2 : 1;
+  constexpr int P = NT <= 2 ? 2 : 1;
   V acc[P][kR][NT];
   for (int p = 0; p < P; ++p)
     for (int r = 0; r < kR; ++r)
