@@ -574,6 +574,13 @@ void CombatSim::enemy_targets(Scratch& s, int e, int r) {
   const __m256i minus1 = _mm256_set1_epi32(-1), two = _mm256_set1_epi32(2), zi = _mm256_setzero_si256();
   // 8 enemies at a time: the living armed ones on attack-move that do not keep their target
   // (keeps_target's test with gathers at the targets) need a scan; att = responds_to
+  if (enemy_scan16_ && A_ <= 32) {  // the same test 16 enemies at a time, the targets by permutes
+    if (!enemy_keep_avx512(A_, N_, U_, ux, uy, alive, &unit_order_[o], kOrderAttackMove, enemy_armed_.data(), &unit_calm_[o],
+                           &unit_hit_by_[o], &unit_target_[o], kRespondLoops, enemy_sight2_.data(), slot_reach2_.data(), scan, att))
+      return;
+    return enemy_scan_avx512(A_, N_, Npad, ux, uy, alive, slot_healer_.data(), &s.heal[r * U_], enemy_sight2_.data(), scan, att,
+                             ally_reach2_.data(), ally_hit_by_.data(), &unit_target_[o + A_]);
+  }
   const int* alive4 = reinterpret_cast<const int*>(alive);  // byte gathers (4 bytes read, padded)
   __m256i any = zi;
   for (int k0 = 0; k0 < N_; k0 += 8) {  // scan / att past N rounded up to 8 stay 0 (zeroed buffers)

@@ -32,6 +32,18 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
                        const float* reach2, const int32_t* hit_by, int16_t* target);
 
+// enemy_targets' pre-pass with 16 enemies per vector, for A <= 32 allies: enemy k < N (unit A + k
+// of the env's rows ux, uy, alive, order, calm, hit_by, target; readable up to A + Npad, ux / uy /
+// alive from 0 up to 32) needs a scan (scan[k] = -1, else 0) when it is alive, armed (armed[k] =
+// -1), on attack-move (order == order_am) and does not keep its target by keeps_target's test
+// (target an ally, alive, seen: d2 < sight2[k] or the ally it responds to, and d2 <=
+// reach2[(A + k) U + target]); att[k] = the ally it responds to (hit_by while calm < respond),
+// -1 none. The target's x / y / alive by permutes of the 32-slot ally window, not gathers.
+// Returns whether any enemy needs a scan.
+bool enemy_keep_avx512(int A, int N, int U, const float* ux, const float* uy, const uint8_t* alive, const uint8_t* order,
+                       int order_am, const int32_t* armed, const int32_t* calm, const int16_t* hit_by, const int16_t* target,
+                       int respond, const float* sight2, const float* reach2, int32_t* scan, int32_t* att);
+
 // CombatSim::agent_geometry 16 units per vector: for the living agents i < A (alive (A)), (A, U)
 // rows of the distance to unit u and distance, dx, dy over `sight` (x / y readable up to U + 16;
 // each row's last vector spills into the next row, the last into 16 floats of padding); a dead

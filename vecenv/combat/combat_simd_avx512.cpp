@@ -210,6 +210,41 @@ void agent_geometry_avx512(int A, int U, const float* x, const float* y, const u
   }
 }
 
+bool enemy_keep_avx512(int A, int N, int U, const float* ux, const float* uy, const uint8_t* alive, const uint8_t* order,
+                       int order_am, const int32_t* armed, const int32_t* calm, const int16_t* hit_by, const int16_t* target,
+                       int respond, const float* sight2, const float* reach2, int32_t* scan, int32_t* att) {
+  const __m512i minus1 = _mm512_set1_epi32(-1), iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  // the allies 0..31 (the window the targets index)
+  const __m512 x0 = _mm512_loadu_ps(ux), x1 = _mm512_loadu_ps(ux + 16), y0 = _mm512_loadu_ps(uy), y1 = _mm512_loadu_ps(uy + 16);
+  const __m512i a0 = _mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive)));
+  const __m512i a1 = _mm512_cvtepu8_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + 16)));
+  __mmask16 any = 0;
+  for (int k0 = 0; k0 < N; k0 += 16) {
+    const int u0 = A + k0, n = N - k0 < 16 ? N - k0 : 16;
+    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 live = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + u0)), _mm_set1_epi8(-1)) &
+                           _mm_cmpeq_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(order + u0)), _mm_set1_epi8(static_cast<char>(order_am))) &
+                           _mm512_test_epi32_mask(_mm512_loadu_si512(armed + k0), minus1);
+    const __m512i hb = _mm512_cvtepi16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(hit_by + u0)));
+    const __m512i attacker = _mm512_mask_mov_epi32(minus1, _mm512_cmpgt_epi32_mask(_mm512_set1_epi32(respond), _mm512_loadu_si512(calm + u0)), hb);
+    const __m512i tgt = _mm512_cvtepi16_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(target + u0)));
+    const __mmask16 has = live & _mm512_cmpgt_epi32_mask(tgt, minus1);
+    const __m512 dx = _mm512_sub_ps(_mm512_permutex2var_ps(x0, tgt, x1), _mm512_loadu_ps(ux + u0));
+    const __m512 dy = _mm512_sub_ps(_mm512_permutex2var_ps(y0, tgt, y1), _mm512_loadu_ps(uy + u0));
+    const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
+    const __mmask16 seen = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(sight2 + k0), _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(tgt, attacker);
+    const __m512i ri = _mm512_add_epi32(_mm512_mullo_epi32(_mm512_add_epi32(_mm512_set1_epi32(u0), iota), _mm512_set1_epi32(U)), tgt);
+    const __m512 reach = _mm512_mask_i32gather_ps(_mm512_setzero_ps(), has, ri, reach2, 4);
+    const __mmask16 talive = _mm512_test_epi32_mask(_mm512_permutex2var_epi32(a0, tgt, a1), minus1);
+    const __mmask16 keep = has & talive & seen & _mm512_cmp_ps_mask(d2, reach, _CMP_LE_OQ);
+    const __mmask16 need = live & static_cast<__mmask16>(~keep);
+    _mm512_storeu_si512(scan + k0, _mm512_maskz_mov_epi32(need, minus1));
+    _mm512_mask_storeu_epi32(att + k0, in, attacker);
+    any = any | need;
+  }
+  return any != 0;
+}
+
 void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float range, uint8_t* av) {
   for (int k0 = 0; k0 < N; k0 += 16) {
     const int n = N - k0 < 16 ? N - k0 : 16;
