@@ -234,8 +234,10 @@ inline void with_nt(int nt, F&& f) {
 // per d one load of each xt vector and a broadcast per row; two accumulator sets (even and odd
 // d) when NT <= 2, so there are >= 8 independent FMA chains, 16 at NT = 2 (half the chain depth:
 // B32 L27 full H1 / H4 1.01-1.04x)
+// (always inlined: GCC 12 left it out of line in the H1 all-heads passes once the file's H4 paths
+// called it more often, the tile then going through memory; harness B32 L27 H1 forward 35 -> 33 us)
 template <int NT, int D>
-inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
+[[gnu::always_inline]] inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
   constexpr int P = NT <= 2 ? 2 : 1;
   V acc[P][kR][NT];
   for (int p = 0; p < P; ++p)
@@ -260,8 +262,9 @@ inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
 // row's key-0 score (lane 0: always a key) instead of its max, which took a max tree on the
 // chain, unless a score exceeds it by more than 30 (e^30 ~ 1e13: sums far from overflow), then
 // by the max; the result depends on the shift only by rounding. Lanes from n[r] on are 0.
+// (always inlined, as score_tile: GCC 12 called it out of line from the H4 forward)
 template <int H, int NT>
-inline void softmax_heads(V (*s)[kR][NT], const int32_t* n, float scale) {
+[[gnu::always_inline]] inline void softmax_heads(V (*s)[kR][NT], const int32_t* n, float scale) {
   const V sc = vset1(scale), lim = vset1(30.f / scale);
   V sh[H][kR];  // scale x shift of each (head, row)
   Mask big = 0;
