@@ -18,6 +18,7 @@ namespace {
 #include "kernels/vec_avx2.inc"
 inline V vexp_dist(V x) { return vexp_fast(x); }  // the exp of the template's kernels
 inline V vexp_dist(V x, Mask keep) { return vkeep(vexp_dist(x), keep); }  // 0 outside keep
+inline V vexp_dist_in(V x, Mask keep) { return vexp_dist(x, keep); }     // keep lanes hold x > -87
 #include "kernels/distributions_simd_impl.inc"
 
 }  // namespace

@@ -18,6 +18,7 @@ namespace {
 // the exp of the template's kernels: every x that counts there is <= 0 (z - max, z - lse, logp)
 inline V vexp_dist(V x) { return vexp_lut<false>(x); }
 inline V vexp_dist(V x, Mask keep) { return vexp_lut<false>(x, keep); }  // 0 outside keep
+inline V vexp_dist_in(V x, Mask keep) { return vexp_lut<false, false>(x, keep); }  // keep lanes hold x > -87
 #include "kernels/distributions_simd_impl.inc"
 
 }  // namespace

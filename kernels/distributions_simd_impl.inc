@@ -19,7 +19,8 @@
 // arithmetic reaches the row's lanes, so both ways give the same bits. The including TU defines
 // vexp_dist(V) and vexp_dist(V, Mask keep) (0 outside keep), the exp these kernels use (AVX2:
 // exp_fast_ps, AVX-512: vexp_lut without its upper clamp, lanes16: vexp); x <= 0 on every lane
-// that counts.
+// that counts; and vexp_dist_in(V, Mask keep), the same where every keep lane holds x > -87
+// (AVX-512: no lower clamp either).
 // The references are kernels/ref/distributions_ref.h.
 
 // the lanes of vector v of a row that exist (< K) and are available
@@ -386,16 +387,17 @@ inline V columns_max(const V* zt, int32_t K) {
   return vmax(m0, m1);
 }
 
-// Σe and (WithEd) Σe·d over columns [0, K), d = zt[k] - ms, e = exp(d) (0 for masked entries,
-// -FLT_MAX in zt), each over four partial sums (columns k mod 4: four chains, not one of K) added
-// in a fixed order
+// Σe and (WithEd) Σe·d over columns [0, K), d = zt[k] - ms, e = exp(d), each over four partial
+// sums (columns k mod 4: four chains, not one of K) added in a fixed order. e = 0 where d <= -87:
+// masked entries (-FLT_MAX in zt) and entries whose exp (< 1.7e-38) no sum holding the row's
+// maximum's e = 1 can show; one compare then both zeroes them and spares the exp its clamp.
 template <bool WithEd>
 inline void columns_sum_exp(const V* zt, int32_t K, V ms, V& sum, V& ed) {
-  const V lowest = vset1(-FLT_MAX);
+  const V floor = vset1(-87.f);
   V s[4] = {vzero(), vzero(), vzero(), vzero()}, t[4] = {vzero(), vzero(), vzero(), vzero()};
   auto add_column = [&](int32_t c, int j) {
     const V d = vsub(zt[c], ms);
-    const V e = vexp_dist(d, vgt(zt[c], lowest));
+    const V e = vexp_dist_in(d, vgt(d, floor));
     s[j] = vadd(s[j], e);
     if constexpr (WithEd) t[j] = vfma(e, d, t[j]);
   };

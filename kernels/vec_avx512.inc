@@ -37,10 +37,11 @@ inline V vcopysign(V a, V s) {
 // Upper = false drops the upper clamp, for callers whose lanes that count hold x <= 88.37 (the
 // softmax family's x - max <= 0): other lanes may then come out as junk, so they must be outside
 // keep or thrown away after. Lanes outside keep are 0 (the zero-masking is the last add's).
-template <bool Upper = true>
+// Lower = false drops the lower clamp as well, for callers whose keep lanes all hold x > -87.
+template <bool Upper = true, bool Lower = true>
 inline V vexp_lut(V x, Mask keep = kAllLanes) {
   if constexpr (Upper) x = _mm512_maskz_min_ps(kAllLanes, x, _mm512_set1_ps(88.3762626647949f));
-  x = _mm512_maskz_max_ps(kAllLanes, x, _mm512_set1_ps(-87.f));
+  if constexpr (Lower) x = _mm512_maskz_max_ps(kAllLanes, x, _mm512_set1_ps(-87.f));
   const V shift = _mm512_set1_ps(12582912.f);  // 1.5·2^23
   const V t = _mm512_fmadd_ps(x, _mm512_set1_ps(23.0831206542234f), shift);  // 16 / ln2
   const V k = _mm512_sub_ps(t, shift);

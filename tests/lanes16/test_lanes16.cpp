@@ -52,6 +52,7 @@ namespace {
 #include "tests/lanes16/vec_lanes16.inc"
 inline V vexp_dist(V x) { return vexp(x); }  // the exp of the template's kernels
 inline V vexp_dist(V x, Mask keep) { return vkeep(vexp_dist(x), keep); }  // 0 outside keep
+inline V vexp_dist_in(V x, Mask keep) { return vexp_dist(x, keep); }     // keep lanes hold x > -87
 #include "kernels/distributions_simd_impl.inc"
 }  // namespace
 // the public signatures (M unused), for the tests' kernel tables
