@@ -639,6 +639,36 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
   if (dsr) *dsr = sums;
 }
 
+// nodes [c0, c1) of a chunk, sl / sr their ds_l / ds_r (c1 - c0, H): dwh_j += sl_j·a_l + sr_j·a_r
+// and da_l += sl_j·Wh_j, da_r += sr_j·Wh_j in one loop, a_l, a_r and the sums in registers - the
+// FMAs of block_scores' three loops (score part, then attention_vector_grad twice) in their order,
+// so the same bits, with Wh_j read once and a_l / a_r not reloaded per node behind the dwh stores
+// (session 15: one pass E32 A27 sight H1 40.7-42.7 -> 39.2-40.6 us, H4 60.0-62.5 -> 56.2-59.2)
+template <int VPF>
+inline void score_part_and_grads(float* dwh, float* da_l, float* da_r, const float* sl, const float* sr,
+                                 const float* wh, const float* a_l, const float* a_r, int32_t c0, int32_t c1) {
+  constexpr int H = kNV / VPF;
+  V al[kNV], ar[kNV], gl[kNV], gr[kNV];
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v)
+    al[v] = vload(a_l + v * kW), ar[v] = vload(a_r + v * kW), gl[v] = vload(da_l + v * kW), gr[v] = vload(da_r + v * kW);
+  for (int32_t j = c0; j < c1; ++j) {
+    float* dx = dwh + int64_t(j) * kRowF;        // (64)
+    const float* x = wh + int64_t(j) * kRowF;    // (64)
+    const float* slj = sl + (j - c0) * H;        // (H)
+    const float* srj = sr + (j - c0) * H;        // (H)
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) {
+      const V bl = vset1(slj[v / VPF]), br = vset1(srj[v / VPF]), xv = vload(x + v * kW);
+      vstore(dx + v * kW, vfma(br, ar[v], vfma(bl, al[v], vload(dx + v * kW))));
+      gl[v] = vfma(bl, xv, gl[v]);
+      gr[v] = vfma(br, xv, gr[v]);
+    }
+  }
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) vstore(da_l + v * kW, gl[v]), vstore(da_r + v * kW, gr[v]);
+}
+
 // per node j of [b, e): ds_r[j] = Σ dpre over its in-edges (two partial sums, as backward_cols;
 // or dsr_done[j - b], summed by block_softmax_backward: BlockDsr, H = 1, <= 32 nodes), dwh_j +=
 // ds_l[j]·a_l + ds_r[j]·a_r, and da_l / da_r over chunks of nodes (backward_cols' order)
@@ -666,6 +696,10 @@ void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const
         if constexpr (H == 1) _mm_store_ss(ds_r + (j - c0) * H, sum);
         else _mm_store_ps(ds_r + (j - c0) * H, sum);
       }
+    if (da_l && da_r) {
+      score_part_and_grads<VPF>(dwh, da_l, da_r, ds_l + int64_t(c0 - base.n0) * H, sr_chunk, wh, a_l, a_r, c0, c1);
+      continue;
+    }
     for (int32_t j = c0; j < c1; ++j) {
       float* dx = dwh + int64_t(j) * kRowF;               // (64)
       const float* sl = ds_l + int64_t(j - base.n0) * H;  // (H)
