@@ -211,6 +211,25 @@ TEST(Attention, LargeScoresMatchReference) {
       }
 }
 
+// Large scores in one head only (its query columns x 400, the others x 0.5): from two key vectors
+// a tile on (L > 16), AVX-512's forward decides the max-shift fallback head by head, below that
+// for all heads of the tile together; both against the reference, forward and backward.
+TEST(Attention, LargeScoresInOneHeadMatchReference) {
+  struct Shape { int H, D; };
+  for (Shape hd : {Shape{4, 16}, Shape{2, 32}})
+    for (int L : {9, 17, 27})
+      for (bool causal : {true, false}) {
+        const int B = 2, H = hd.H, D = hd.D, C = H * D;
+        const size_t n = size_t(B) * L * C;
+        auto q = random_vec<float>(n, 121);
+        const auto k = random_vec<float>(n, 122), v = random_vec<float>(n, 123), dout = random_vec<float>(n, 124);
+        for (size_t x = 0; x < n; ++x) q[x] *= int(x % C) / D == H - 1 ? 400.f : 0.5f;
+        const std::string tag = "large scores in head " + std::to_string(H - 1) + " L=" + std::to_string(L) +
+                                " H=" + std::to_string(H) + (causal ? " causal" : " full");
+        expect_matches_reference(q, k, v, dout, B, L, H, D, causal, 1e-3, tag);
+      }
+}
+
 // A forward whose range writes more than 4 MB of att (and H·L >= C) streams att and out past
 // the caches on AVX-512 (non-temporal stores; att blocks of L = 27 start inside cache lines, so
 // the partial lines at each block's ends are plain stores): one call over the whole batch
