@@ -4,17 +4,12 @@
 
 #include <cstdint>
 
+#include "kernels/simd_math_avx2.h"
+
 namespace matgat {
 namespace {
 
-using V = __m256;
-constexpr int kW = 8;
-inline V vzero() { return _mm256_setzero_ps(); }
-inline V vset1(float x) { return _mm256_set1_ps(x); }
-inline V vadd(V a, V b) { return _mm256_add_ps(a, b); }
-inline V vfma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
-inline V vloadu(const float* p) { return _mm256_loadu_ps(p); }
-inline void vstore(float* p, V v) { _mm256_store_ps(p, v); }
+#include "kernels/vec_avx2.inc"  // the kernels' vector vocabulary
 #include "bench/roofline_probe_impl.inc"
 
 }  // namespace

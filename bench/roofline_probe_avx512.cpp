@@ -7,14 +7,7 @@
 namespace matgat {
 namespace {
 
-using V = __m512;
-constexpr int kW = 16;
-inline V vzero() { return _mm512_setzero_ps(); }
-inline V vset1(float x) { return _mm512_set1_ps(x); }
-inline V vadd(V a, V b) { return _mm512_add_ps(a, b); }
-inline V vfma(V a, V b, V c) { return _mm512_fmadd_ps(a, b, c); }
-inline V vloadu(const float* p) { return _mm512_loadu_ps(p); }
-inline void vstore(float* p, V v) { _mm512_store_ps(p, v); }
+#include "kernels/vec_avx512.inc"  // the kernels' vector vocabulary
 #include "bench/roofline_probe_impl.inc"
 
 }  // namespace

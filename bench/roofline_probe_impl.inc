@@ -1,5 +1,5 @@
-// The roofline's probes, written once over the including file's vector vocabulary (inside its
-// anonymous namespace): V, kW lanes, vzero, vset1, vadd, vfma, vloadu, vstore (aligned).
+// The roofline's probes, written once over the kernels' vector vocabulary (kernels/vec_avx2.inc,
+// vec_avx512.inc), included before this file inside the including file's anonymous namespace.
 
 // The lanes of acc[0, n) summed (horizontal sum through memory: GCC 12 warns falsely inside
 // _mm512_reduce_add_ps, PR 105593).
@@ -34,8 +34,8 @@ float read_probe(const float* a, const float* b, int64_t n, int reps) {
     for (int64_t k = 0; k < n; k += 128) {
 #pragma GCC unroll 16
       for (int i = 0; i < kPer; ++i) {
-        acc[i % 8] = vadd(acc[i % 8], vloadu(a + k + kW * i));
-        acc[8 + i % 8] = vadd(acc[8 + i % 8], vloadu(b + k + kW * i));
+        acc[i % 8] = vadd(acc[i % 8], vload(a + k + kW * i));
+        acc[8 + i % 8] = vadd(acc[8 + i % 8], vload(b + k + kW * i));
       }
     }
   return sum_all(acc, 16);

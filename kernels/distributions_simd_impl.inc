@@ -665,7 +665,8 @@ inline void categorical_backward_row(float* dz, const float* z, const uint8_t* m
     }
   }
 }
-template <int NV, bool Set>
+// rows shorter than a vector (K < kW; longer ones go flat, below): one masked vector a row
+template <bool Set>
 void categorical_backward_rows(float* dz, const float* dlogp_a, const float* dentropy, const float* z,
                                const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,
                                const Row& r, int32_t r0, int32_t r1) {
@@ -690,10 +691,7 @@ void categorical_backward_rows(float* dz, const float* dlogp_a, const float* den
     const float gh = dentropy ? dentropy[i] : 0.f;
     const float H = entropy ? entropy[i] : 0.f;
     const int act = actions ? actions[i] : -1;  // (no action: no onehot lane)
-    if (i + 1 < r1 && K >= kW)
-      categorical_backward_row<NV, true, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
-    else
-      categorical_backward_row<NV, false, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
+    categorical_backward_row<1, false, Set>(dz + o, z + o, mrow, l, ga, gh, H, act, r);
   }
 }
 // The flat backward's per-row inputs from row i on: each array or, where the caller passed none,
@@ -791,12 +789,7 @@ void categorical_backward_as(float* dz, const float* dlogp_a, const float* dentr
                              const uint8_t* mask, const float* entropy, const int32_t* actions, int32_t K, int32_t r0,
                              int32_t r1) {
   if (K >= kW) return categorical_backward_flat<Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, K, r0, r1);
-  const Row r = row_of(K);
-  if (!with_group_width(r.nv, [&](auto nv) {
-        categorical_backward_rows<decltype(nv)::value, Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, r,
-                                                            r0, r1);
-      }))
-    categorical_backward_rows<0, Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, r, r0, r1);
+  categorical_backward_rows<Set>(dz, dlogp_a, dentropy, z, lse, mask, entropy, actions, row_of(K), r0, r1);
 }
 void categorical_backward_impl(float* dz, const float* dlogp_a, const float* dentropy, const float* z,
                                const float* lse, const uint8_t* mask, const float* entropy, const int32_t* actions,

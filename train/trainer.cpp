@@ -260,7 +260,7 @@ UpdateStats Trainer::update() {
   // a gather copies ~0.5 GB)
   const bool whole_batch = cfg_.num_mini_batch == 1;
   for (int32_t epoch = 0; epoch < cfg_.ppo_epoch; ++epoch) {
-    // one permutation per epoch; the blocks of epoch k follow those of epoch k-1
+    // a permutation per epoch (one minibatch: epoch 0's only); epoch k's blocks follow epoch k-1's
     const bool fresh = !whole_batch || epoch == 0;
     if (fresh)
       minibatch_permutation(mb_seed, static_cast<uint64_t>(update_), static_cast<uint64_t>(epoch) * (n / 4 + 1),

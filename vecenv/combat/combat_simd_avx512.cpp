@@ -10,6 +10,9 @@
 namespace matgat::combat {
 namespace {
 
+// lanes [0, n) of a 16-lane vector (all 16 for n >= 16)
+inline __mmask16 first_lanes(int n) { return static_cast<__mmask16>(n >= 16 ? 0xFFFFu : (1u << n) - 1u); }
+
 // 16 x 16 transpose in registers: r[i] lane j becomes r[j] lane i
 inline void transpose16(__m512* r) {
   __m512 t[16], u[16];
@@ -221,7 +224,7 @@ bool enemy_keep_avx512(int A, int N, int U, const float* ux, const float* uy, co
   __mmask16 any = 0;
   for (int k0 = 0; k0 < N; k0 += 16) {
     const int u0 = A + k0, n = N - k0 < 16 ? N - k0 : 16;
-    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 in = first_lanes(n);
     const __mmask16 live = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + u0)), _mm_set1_epi8(-1)) &
                            _mm_cmpeq_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(order + u0)), _mm_set1_epi8(static_cast<char>(order_am))) &
                            _mm512_test_epi32_mask(_mm512_loadu_si512(armed + k0), minus1);
@@ -248,7 +251,7 @@ bool enemy_keep_avx512(int A, int N, int U, const float* ux, const float* uy, co
 void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float range, uint8_t* av) {
   for (int k0 = 0; k0 < N; k0 += 16) {
     const int n = N - k0 < 16 ? N - k0 : 16;
-    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 in = first_lanes(n);
     const __mmask16 ok = _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k0)), _mm_set1_epi8(-1)) &
                          _mm512_cmp_ps_mask(_mm512_loadu_ps(dist + k0), _mm512_set1_ps(range), _CMP_LE_OQ);
     _mm_mask_storeu_epi8(av + k0, in, _mm_maskz_mov_epi8(ok, _mm_set1_epi8(1)));
@@ -259,7 +262,7 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
                         const float* dx_n, const float* dy_n, const float* hp, float* p) {
   for (int k0 = 0; k0 < N; k0 += 16, p += 80) {
     const int n = N - k0 < 16 ? N - k0 : 16;
-    const __mmask16 in = static_cast<__mmask16>(n == 16 ? 0xFFFFu : (1u << n) - 1u);
+    const __mmask16 in = first_lanes(n);
     const __mmask16 seen = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k0)), _mm_set1_epi8(-1)) &
                            _mm512_cmp_ps_mask(_mm512_loadu_ps(dist + k0), _mm512_set1_ps(9.0f), _CMP_LT_OQ);
     // the five fields of 16 enemies, +0 where unseen
@@ -273,7 +276,7 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
       __m512 out = _mm512_setzero_ps();
       for (int c = 0; c < 5; ++c) out = _mm512_mask_permutexvar_ps(out, kRows5.field[q][c], idx, f[c]);
       const int left = 5 * n - 16 * q;
-      _mm512_mask_storeu_ps(p + 16 * q, static_cast<__mmask16>(left >= 16 ? 0xFFFFu : (1u << left) - 1u), out);
+      _mm512_mask_storeu_ps(p + 16 * q, first_lanes(left), out);
     }
   }
 }
@@ -306,7 +309,7 @@ void decide_block16(const DecideBlockArgs& a) {
   alignas(64) int32_t lanes[16];
   for (int k0 = 0; k0 < n; k0 += 16) {
     const int base = k0 - a.slot_unit[k0];  // row of the first lane's env: the window's start
-    const __mmask16 in = static_cast<__mmask16>(n - k0 >= 16 ? 0xFFFFu : (1u << (n - k0)) - 1u);
+    const __mmask16 in = first_lanes(n - k0);
     const __mmask16 live = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(a.alive + k0)), _mm_set1_epi8(-1));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(a.heal + k0), _mm256_set1_epi16(-1));
     if (live == 0) {
@@ -445,7 +448,7 @@ void displace_avx512(int n, const float* mx, const float* my, const uint8_t* ali
   const __m512i cell_max = _mm512_set1_epi32(static_cast<int>(map_max) - 1), zi = _mm512_setzero_si512();
   for (int u0 = 0; u0 < n; u0 += 16) {
     const __m512 dx = _mm512_loadu_ps(mx + u0), dy = _mm512_loadu_ps(my + u0);
-    const __mmask16 in = static_cast<__mmask16>(n - u0 >= 16 ? 0xFFFFu : (1u << (n - u0)) - 1u);
+    const __mmask16 in = first_lanes(n - u0);
     const __mmask16 still = _mm512_cmp_ps_mask(dx, zero, _CMP_EQ_OQ) & _mm512_cmp_ps_mask(dy, zero, _CMP_EQ_OQ);
     const __mmask16 move = in & static_cast<__mmask16>(~still) &
                            _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + u0)), _mm_set1_epi8(-1));
