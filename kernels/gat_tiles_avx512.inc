@@ -135,17 +135,103 @@ inline void row_aggregate(float* o, const float* a, const float* wh, const int32
   for (int v = 0; v < kNV; ++v) vstore(o + v * kW, vadd(acc[0][v], acc[1][v]));
 }
 
+// H = 4: s_r of the 32 nodes [w, w + 32) head by head (sr[h][v] lane k: node w + 16v + k, head h),
+// so the s_r of 16 of a row's edges for one head is one two-source permute of the edges' columns
+// (the edge-major lanes took four 4-float loads and three inserts per 4 edges: E32 A27 sight H4
+// forward 33.5 -> 25.4 us with them removed). Loaded when a row's columns leave the window: at
+// the start of each env of a block-diagonal batch
+struct SrWindow4 {
+  int32_t w = -1;
+  V sr[4][2];
+  // whether the edges [p0, p1) of a row take the window, loading it at col[p0] when needed; rows
+  // of at most 4 edges (one block vector) keep the loads (A3: a window per env cost 5% of the call)
+  bool take(const float* s_r, const int32_t* col, int32_t p0, int32_t p1, int32_t n_nodes) {
+    if (p1 - p0 <= 4 || p1 - p0 > 2 * kW) return false;
+    const int32_t lo = col[p0], hi = col[p1 - 1];
+    if (hi - lo >= 2 * kW) return false;
+    if (w < 0 || lo < w || hi >= w + 2 * kW) load(s_r, lo, n_nodes);
+    return true;
+  }
+  void load(const float* s_r, int32_t w0, int32_t n_nodes) {
+    w = w0;
+    V x[8];  // nodes w + 4m .. w + 4m + 3, all heads (zeros past the array)
+    const int32_t left = (n_nodes - w0) * 4;
+#pragma GCC unroll 8
+    for (int m = 0; m < 8; ++m) {
+      const int32_t k = left - m * kW;
+      x[m] = vload_n(s_r + int64_t(w0) * 4 + m * kW, k < 0 ? 0 : k > kW ? kW : int(k));
+    }
+#pragma GCC unroll 4
+    for (int h = 0; h < 4; ++h) {
+      const VI idx = vi_and(vi_add(vi_shl(vi_iota(), 2), vi_set1(h)), vi_set1(31));  // lane k: (4k + h) mod 32
+#pragma GCC unroll 2
+      for (int v = 0; v < 2; ++v)
+        sr[h][v] = _mm512_mask_blend_ps(0xFF00, _mm512_permutex2var_ps(x[4 * v], idx, x[4 * v + 1]),
+                                        _mm512_permutex2var_ps(x[4 * v + 2], idx, x[4 * v + 3]));
+    }
+  }
+  // LeakyReLU(s_l_h + s_r) of the 16 edges from edge q of row i (p1 its end) as edge-major block
+  // vectors y[m] (edges q + 4m .. q + 4m + 3, lane 4e + h): per head one permute of s_r, then a
+  // transpose by unpacks - the columns are taken in the order 4(L % 4) + L / 4 so that the unpacks
+  // leave edges in order. Lanes past the row are some s_r of the window (callers mask them)
+  void scores(V* y, const float* s_l, int32_t i, const int32_t* col, int32_t q, int32_t p1) const {
+    const int n = p1 - q < kW ? int(p1 - q) : kW;
+    const VI sigma = _mm512_setr_epi32(0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15);
+    const VI c = vi_permute(vi_add(vi_load_n(col + q, n), vi_set1(-w)), sigma);
+    V e[4];
+#pragma GCC unroll 4
+    for (int h = 0; h < 4; ++h) {
+      const V pre = vadd(vset1(s_l[int64_t(i) * 4 + h]), _mm512_permutex2var_ps(sr[h][0], c, sr[h][1]));
+      e[h] = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+    }
+    const __m512d u0 = _mm512_castps_pd(_mm512_unpacklo_ps(e[0], e[1]));
+    const __m512d u1 = _mm512_castps_pd(_mm512_unpacklo_ps(e[2], e[3]));
+    const __m512d u2 = _mm512_castps_pd(_mm512_unpackhi_ps(e[0], e[1]));
+    const __m512d u3 = _mm512_castps_pd(_mm512_unpackhi_ps(e[2], e[3]));
+    y[0] = _mm512_castpd_ps(_mm512_unpacklo_pd(u0, u1));
+    y[1] = _mm512_castpd_ps(_mm512_unpackhi_pd(u0, u1));
+    y[2] = _mm512_castpd_ps(_mm512_unpacklo_pd(u2, u3));
+    y[3] = _mm512_castpd_ps(_mm512_unpackhi_pd(u2, u3));
+  }
+};
+struct NoSrWindow {};  // H = 1 (RowSr's permutes), and H = 4 graphs of short rows
+template <bool Windowed>
+struct SrWindowOf {
+  using type = NoSrWindow;
+};
+template <>
+struct SrWindowOf<true> {
+  using type = SrWindow4;
+};
+
 // the batch's tiled rows: LeakyReLU scores and their per-head max, then exp(e - max) into the
 // tiles (0 past the row), stage by stage over the batch so the rows' chains overlap
-template <int H>
+template <int H, bool Windowed, class Win>
 inline void batch_exp(float (*tiles)[kTileVecs * kW], const Batch<H>& rows, int nb, const float* s_l,
-                      const float* s_r, const int32_t* col, int32_t n_nodes) {
+                      const float* s_r, const int32_t* col, int32_t n_nodes, Win& win) {
   V vm[kBatch];
   for (int r = 0; r < nb; ++r) {
     const BatchRow b = rows[r];
     if (!b.tiled) continue;
-    const V vsl = s_l_lanes<H>(s_l, b.i);
     V vmx = vset1(-INFINITY);
+    if constexpr (Windowed) {
+      if (win.take(s_r, col, b.p0, b.p1, n_nodes)) {
+        for (int32_t q = b.p0; q < b.p1; q += kW) {
+          V y[4];
+          win.scores(y, s_l, b.i, col, q, b.p1);
+          const int32_t k0 = (q - b.p0) * 4;
+#pragma GCC unroll 4
+          for (int m = 0; m < 4; ++m) {
+            const int32_t k = k0 + m * kW;
+            vstore(tiles[r] + k, y[m]);
+            if (k < b.n) vmx = vmax(vmx, k + kW <= b.n ? y[m] : vselect(mask_n(b.n - k), y[m], vset1(-INFINITY)));
+          }
+        }
+        vm[r] = vfold_heads_max<H>(vmx);
+        continue;
+      }
+    }
+    const V vsl = s_l_lanes<H>(s_l, b.i);
     const RowSr<H> sr_of(s_r, col, b, n_nodes);
     for (int32_t k = 0; k < b.n; k += kW) {
       const V pre = vadd(vsl, sr_of.at(s_r, col, b, k));
@@ -191,12 +277,14 @@ inline V row_aggregate_sum(V* acc, const float* a, const float* wh, const int32_
 // loop, and out and alpha are scaled by 1 / Σ exp per head after it: no sum fold, and no
 // normalisation pass between the exps and the edge loop. Rows longer than the tile take the wide
 // form's softmax.
-template <int VPF>
-void forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
-             int32_t r0, int32_t r1) {
+// Windowed: H = 4 with the s_r window (SrWindow4)
+template <int VPF, bool Windowed>
+void forward_rows(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
+                  int32_t r0, int32_t r1) {
   constexpr int H = kNV / VPF;
   alignas(64) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
+  typename SrWindowOf<Windowed>::type win;
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
@@ -207,7 +295,7 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
       const char* pw = reinterpret_cast<const char*>(wh + int64_t(b0 + kPrefetchNodes) * kRowF);
       for (int c = 0; c < kBatch * kRowF / 16; ++c) _mm_prefetch(pw + 64 * c, _MM_HINT_T0);
     }
-    batch_exp<H>(tiles, rows, nb, s_l, s_r, g.col_idx, g.n_rows);
+    batch_exp<H, Windowed>(tiles, rows, nb, s_l, s_r, g.col_idx, g.n_rows, win);
     for (int r = 0; r < nb; ++r) {
       const BatchRow b = rows[r];
       float* o = out + int64_t(b.i) * kRowF;  // (64)
@@ -228,6 +316,17 @@ void forward(float* out, float* alpha, const float* wh, const float* s_l, const 
       row_aggregate<VPF>(o, alpha + int64_t(b.p0) * H, wh, g.col_idx, b.p0, b.p1);
     }
   }
+}
+
+// H = 4 calls whose rows average more than 4 edges take the s_r window; shorter rows (A3's) keep
+// the code without it (with the per-row test E3200 A3 sight H4 forward 167-169 -> 175-176 us)
+template <int VPF>
+void forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
+             int32_t r0, int32_t r1) {
+  if constexpr (VPF == 1)
+    if (g.row_ptr[r1] - g.row_ptr[r0] > 4 * int64_t(r1 - r0))
+      return forward_rows<VPF, true>(out, alpha, wh, s_l, s_r, g, r0, r1);
+  forward_rows<VPF, false>(out, alpha, wh, s_l, s_r, g, r0, r1);
 }
 
 // lane l = the sum of the lanes of p[l], l < 16, by one transpose-and-add tree: 128-bit block

@@ -1,8 +1,8 @@
 // Graph attention: finite differences of the whole layer (dh, dW, da_l, da_r) on the double
 // reference, SIMD vs reference at remainder sizes, GAT == dense attention on a complete graph,
-// 1 vs 2 threads bit-identical, no allocation, scores far apart; the one-pass backward
-// (gat_aggregate_backward) vs the reference and bitwise vs the two phases, Set = Add onto zero,
-// unclosed ranges rejected.
+// 1 vs 2 threads bit-identical, no allocation, scores far apart, env graphs around the AVX-512 H4
+// forward's s_r window; the one-pass backward (gat_aggregate_backward) vs the reference and
+// bitwise vs the two phases, Set = Add onto zero, unclosed ranges rejected.
 #include "kernels/gat.h"
 
 #include <gmock/gmock.h>
@@ -186,6 +186,24 @@ TEST(Gat, ScoresFarApart) {
                                std::string(simd_name(level)) + " H=" + std::to_string(H) + " s_r " +
                                    std::to_string(int(high)));
       }
+}
+
+// Env graphs around the AVX-512 H4 forward's s_r window (32 nodes, rows of 5 to 32 edges, 16 per
+// permute): complete envs of 5, 16, 17, 31, 32 and 33 nodes (33: over the window, the loads' path)
+// and 40-node envs at density 0.7 (rows spanning more or fewer than 32 nodes); the last env's
+// window runs past the array. SIMD == reference at H = 4, F = 16, every level (H = 1 here would
+// test ds_l's cancellation in complete rows, not the window: 5.6e-7 vs 4.6e-7 allowed).
+TEST(Gat, EnvWindowEdges) {
+  const std::vector<SimdLevel> levels = simd_levels();
+  if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
+  for (const auto& [A, density] : {std::pair{5, 1.0}, std::pair{16, 1.0}, std::pair{17, 1.0}, std::pair{31, 1.0},
+                                   std::pair{32, 1.0}, std::pair{33, 1.0}, std::pair{40, 0.7}}) {
+    const TestGraph g = block_graph(3, A, density, 160 + A);
+    const GatCase c(g, 4, 16, false, 800 + A);
+    const auto al = random_vec<float>(64, 19), ar = random_vec<float>(64, 20);
+    for (SimdLevel level : levels)
+      fast_matches_reference(c, level, al, ar, std::string(simd_name(level)) + " A=" + std::to_string(A) + " H=4");
+  }
 }
 
 // Rows longer than the AVX2 row tile (H1: 256 edges, H4: 64) beside short and empty ones, at the
