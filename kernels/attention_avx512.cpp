@@ -5,7 +5,8 @@
 // stack tile so that a score row is D broadcast FMAs. Small products through Eigen spent more
 // time packing than multiplying at these sizes. Heads of whole-vector width (D a multiple of 16,
 // C <= 64: the model's H = 1 and H = 4 at C = 64) take all heads of a sample in one pass
-// (forward_sample / backward_sample); other widths go head by head. No Eigen here (ODR,
+// (forward_sample / backward_sample; four heads of 16 in head-interleaved lanes,
+// forward_sample_il / backward_sample_il); other widths go head by head. No Eigen here (ODR,
 // HELPER_RULES).
 #include <immintrin.h>
 
@@ -230,13 +231,18 @@ inline void with_nt(int nt, F&& f) {
   f.template operator()<NL>();
 }
 
+// the four floats at p in every 128-bit block
+inline V vbcast4(const float* p) { return _mm512_broadcast_f32x4(_mm_loadu_ps(p)); }
+
 // s (4 rows x NT vectors) = x_r (D) · xt (D, kPad) for the four rows x_r: one tile of scores,
 // per d one load of each xt vector and a broadcast per row; two accumulator sets (even and odd
 // d) when NT <= 2, so there are >= 8 independent FMA chains, 16 at NT = 2 (half the chain depth:
 // B32 L27 full H1 / H4 1.01-1.04x)
 // (always inlined: GCC 12 left it out of line in the H1 all-heads passes once the file's H4 paths
-// called it more often, the tile then going through memory; harness B32 L27 H1 forward 35 -> 33 us)
-template <int NT, int D>
+// called it more often, the tile then going through memory; harness B32 L27 H1 forward 35 -> 33 us).
+// Quad: the head-interleaved form (below) - rows interleaved, xt (16, SG) in key groups, per d one
+// 16-byte broadcast of the four heads' features x_r[4d .. 4d + 3] per row.
+template <int NT, int D, int Stride = kPad, bool Quad = false>
 [[gnu::always_inline]] inline void score_tile(V (*s)[NT], const float* const* x, const float* xt) {
   constexpr int P = NT <= 2 ? 2 : 1;
   V acc[P][kR][NT];
@@ -246,9 +252,9 @@ template <int NT, int D>
   for (int d = 0; d < D; d += P)
     for (int p = 0; p < P; ++p) {
       V kv[NT];
-      for (int t = 0; t < NT; ++t) kv[t] = vload(xt + (d + p) * kPad + t * kW);
+      for (int t = 0; t < NT; ++t) kv[t] = vload(xt + (d + p) * Stride + t * kW);
       for (int r = 0; r < kR; ++r) {
-        const V a = vset1(x[r][d + p]);
+        const V a = Quad ? vbcast4(x[r] + 4 * (d + p)) : vset1(x[r][d + p]);
         for (int t = 0; t < NT; ++t) acc[p][r][t] = vfma(a, kv[t], acc[p][r][t]);
       }
     }
@@ -541,6 +547,311 @@ void backward_sample(float* dq, float* dk, float* dv, const float* dout, const f
     }
 }
 
+// ---- four heads of 16 (C = 64) in head-interleaved lanes ----
+// An interleaved row holds feature d of head h at 4d + h: vector g has features 4g .. 4g + 3 of
+// the four heads, lane 4f + h. A weighted tile's four head weights of one (row, key) step, stored
+// (i, j, h)-contiguous, are then one 16-byte broadcast serving the row's four FMAs (4 row loads +
+// 4 broadcasts per 16 FMAs, where the per-head form takes 4 + 16), and a score row's (key, head)
+// pairs fill whole vectors, 4 keys x 4 heads each. Rows are permuted in and out by two levels of
+// two-source permutes (8 per 64-float row).
+
+struct Idx {
+  int32_t v[kW];
+};
+template <typename F>
+constexpr Idx make_idx(F f) {
+  Idx r{};
+  for (int l = 0; l < kW; ++l) r.v[l] = f(l);
+  return r;
+}
+inline VI vi_load(const Idx& x) { return _mm512_loadu_si512(x.v); }
+inline V vperm2(V a, const Idx& x, V b) { return _mm512_permutex2var_ps(a, vi_load(x), b); }  // lane l = (a, b)[x[l]]
+
+// to the interleaved order: pairs of heads first (lane 8·(g % 2) + 2f + h of heads 2p, 2p + 1 for
+// g / 2 = 0 or 1), then the two pairs
+constexpr Idx kPairLo = make_idx([](int l) { return (l % 2) * kW + 4 * (l / 8) + (l % 8) / 2; });
+constexpr Idx kPairHi = make_idx([](int l) { return (l % 2) * kW + 8 + 4 * (l / 8) + (l % 8) / 2; });
+constexpr Idx kQuadEven = make_idx([](int l) { return (l % 4 >= 2 ? kW : 0) + 2 * (l / 4) + l % 2; });
+constexpr Idx kQuadOdd = make_idx([](int l) { return (l % 4 >= 2 ? kW : 0) + 8 + 2 * (l / 4) + l % 2; });
+// back: y[2G], y[2G + 1] -> the pair halves, then each head's 16 features
+constexpr Idx kUnPair01 = make_idx([](int l) { return kW * (l / 8) + 4 * ((l % 8) / 2) + l % 2; });
+constexpr Idx kUnPair23 = make_idx([](int l) { return kW * (l / 8) + 4 * ((l % 8) / 2) + 2 + l % 2; });
+constexpr Idx kUnHead0 = make_idx([](int l) { return kW * (l / 8) + 8 * ((l / 4) % 2) + 2 * (l % 4); });
+constexpr Idx kUnHead1 = make_idx([](int l) { return kW * (l / 8) + 8 * ((l / 4) % 2) + 2 * (l % 4) + 1; });
+
+// y[g] lane 4f + h = x[h] lane 4g + f
+inline void interleave4(V* y, V x0, V x1, V x2, V x3) {
+  const V a0 = vperm2(x0, kPairLo, x1), a1 = vperm2(x0, kPairHi, x1);
+  const V b0 = vperm2(x2, kPairLo, x3), b1 = vperm2(x2, kPairHi, x3);
+  y[0] = vperm2(a0, kQuadEven, b0);
+  y[1] = vperm2(a0, kQuadOdd, b0);
+  y[2] = vperm2(a1, kQuadEven, b1);
+  y[3] = vperm2(a1, kQuadOdd, b1);
+}
+// x[h] lane 4g + f = y[g] lane 4f + h (interleave4's inverse)
+inline void deinterleave4(V* x, const V* y) {
+  const V a0 = vperm2(y[0], kUnPair01, y[1]), a1 = vperm2(y[2], kUnPair01, y[3]);
+  const V b0 = vperm2(y[0], kUnPair23, y[1]), b1 = vperm2(y[2], kUnPair23, y[3]);
+  x[0] = vperm2(a0, kUnHead0, a1);
+  x[1] = vperm2(a0, kUnHead1, a1);
+  x[2] = vperm2(b0, kUnHead0, b1);
+  x[3] = vperm2(b0, kUnHead1, b1);
+}
+// one 64-float row (L, 64) -> interleaved
+inline void interleave_row(float* dst, const float* src) {
+  V y[4];
+  interleave4(y, vload(src), vload(src + kW), vload(src + 2 * kW), vload(src + 3 * kW));
+  for (int g = 0; g < 4; ++g) vstore(dst + g * kW, y[g]);
+}
+
+// xt (16, SG) = x (L, 64) transposed in key groups: xt[d][16m + 4j + h] = x[4m + j][16h + d]
+// for the groups m < ceil(L / 4) (keys from L on zero): per group one 16 x 16 transpose
+template <int SG>
+void transpose_groups(float* xt, const float* x, int32_t L) {
+  for (int32_t m = 0; 4 * m < L; ++m) {
+    V r[kW];
+    for (int j = 0; j < 4; ++j)
+      for (int h = 0; h < 4; ++h) r[4 * j + h] = 4 * m + j < L ? vload(x + int64_t(4 * m + j) * 64 + h * kW) : vzero();
+    vtranspose(r);
+    for (int d = 0; d < kW; ++d) vstore(xt + d * SG + m * kW, r[d]);
+  }
+}
+
+// acc (4 rows x 4 vectors, interleaved) = Σ_{i in [i0, i1)} w(r, i) · x_i over interleaved rows
+// x_i, w(r, i) = the four head weights at w + i·step + r·RS: per i four row loads and a 16-byte
+// broadcast per row
+template <int RS>
+inline void weighted_tile_il(V (*acc)[4], int32_t i0, int32_t i1, const float* w, int64_t step, const float* x) {
+  for (int r = 0; r < kR; ++r)
+    for (int g = 0; g < 4; ++g) acc[r][g] = vzero();
+  for (int32_t i = i0; i < i1; ++i) {
+    const float* xi = x + int64_t(i) * 64;
+    const float* wi = w + i * step;
+    V xv[4];
+    for (int g = 0; g < 4; ++g) xv[g] = vload(xi + g * kW);
+    for (int r = 0; r < kR; ++r) {
+      const V wv = vbcast4(wi + r * RS);
+      for (int g = 0; g < 4; ++g) acc[r][g] = vfma(wv, xv[g], acc[r][g]);
+    }
+  }
+}
+
+// rows r0 + r (< L) of g (L, 64) from an interleaved tile, as W says
+template <Put W>
+inline void put_rows_il(float* g, const V (*acc)[4], int32_t r0, int32_t L) {
+  V rows[kR][4];
+  for (int r = 0; r < kR; ++r) deinterleave4(rows[r], acc[r]);
+  put_rows<4, W>(g, rows, r0, L);
+}
+
+// backward of one sample at H = 4, D = 16 in interleaved lanes: dO, q, k, att permuted into stack
+// copies and V transposed in key groups; then dS for the four heads of four rows at a time (the
+// dO·V^T tile over 4 x 4 (key, head) lanes: causal tiles stop at the last row's key group), then
+// dV and dK four rows at a time and dQ four rows at a time, each row put (W) once
+template <int NL, Put W>
+void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
+                        const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
+  constexpr bool Stream = W == Put::Stream;
+  constexpr int C = 64, R = NL * kW, SG = NL * 64;  // rows of the tiles, row stride of ati / dsi
+  alignas(64) float vt[kW * SG];   // (16, SG) V transposed in key groups
+  alignas(64) float ati[R * SG];   // (R, L/4, 4, 4) probabilities, (i, j, h); rows from L on zero
+  alignas(64) float dsi[R * SG];   // (R, L/4, 4, 4) score gradients in the same order
+  alignas(64) float doi[R * C];    // (L, 64) dO rows interleaved
+  alignas(64) float qi[R * C];     // (L, 64) q rows interleaved
+  alignas(64) float ki[R * C];     // (L, 64) k rows interleaved
+  const int32_t ngl = (L + 3) / 4;  // key groups
+  transpose_groups<SG>(vt, v, L);
+  for (int32_t i = 0; i < L; ++i) {
+    interleave_row(doi + i * C, dout + int64_t(i) * C);
+    if (dk) interleave_row(qi + i * C, q + int64_t(i) * C);
+    if (dq) interleave_row(ki + i * C, k + int64_t(i) * C);
+    for (int t = 0; t < NL; ++t) {
+      V y[4];
+      const Mask m = lanes_below(L, t);
+      const float* ar = a + int64_t(i) * L + t * kW;  // (L) of head 0
+      const int64_t hs = int64_t(L) * L;
+      interleave4(y, vload_m(ar, m), vload_m(ar + hs, m), vload_m(ar + 2 * hs, m), vload_m(ar + 3 * hs, m));
+      for (int u = 0; u < 4; ++u) vstore(ati + i * SG + (4 * t + u) * kW, y[u]);
+    }
+  }
+  for (int32_t i = L; i < (L + kR - 1) / kR * kR; ++i)
+    for (int32_t m = 0; m < ngl; ++m) vstore(ati + i * SG + m * kW, vzero());
+  // dS = A .* (dO V^T - rowsum(A .* dO V^T)) * scale (per head: lanes h of the key groups); ati
+  // and dsi are 0 above the diagonal
+  const V sc = vset1(scale);
+  for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    prefetch_tile_rows<4>(nx.dout, i0, L);
+    prefetch_tile_rows<4>(nx.v, i0, L);
+    prefetch_part(nx.att, int64_t(4) * L * L, i0, L);
+    const int32_t ng = causal ? (std::min(i0 + kR, L) + 3) / 4 : ngl;
+    const float* dr[kR];
+    for (int r = 0; r < kR; ++r) dr[r] = doi + std::min(i0 + r, L - 1) * C;
+    V dot[kR];
+    for (int r = 0; r < kR; ++r) dot[r] = vzero();
+    // dO·V^T in blocks of up to 4 key groups into dsi, A .* dO·V^T summed into dot
+    for (int32_t m0 = 0; m0 < ng; m0 += 4)
+      with_nt<4>(std::min(4, ng - m0), [&]<int MB>() {
+        V dp[kR][MB];
+        score_tile<MB, kW, SG, true>(dp, dr, vt + m0 * kW);
+        for (int r = 0; r < kR; ++r)
+          for (int t = 0; t < MB; ++t) {
+            const int64_t o = (i0 + r) * SG + (m0 + t) * kW;
+            dot[r] = vfma(vload(ati + o), dp[r][t], dot[r]);
+            vstore(dsi + o, dp[r][t]);
+          }
+      });
+    for (int r = 0; r < kR; ++r) {
+      const V dr4 = vfold_heads_sum<4>(dot[r]);  // every 128-bit block: the four heads' sums
+      for (int32_t m = 0; m < ng; ++m) {
+        const int64_t o = (i0 + r) * SG + m * kW;
+        vstore(dsi + o, vmul(vmul(vload(ati + o), vsub(vload(dsi + o), dr4)), sc));
+      }
+    }
+  }
+  V acc[kR][4];
+  // dV_j += Σ_i a_ij dO_i; dK_j += Σ_i ds_ij q_i (i >= j when causal)
+  for (int32_t j0 = 0; j0 < L; j0 += kR) {
+    prefetch_tile_rows<4>(nx.q, j0, L);
+    if constexpr (!Stream) {
+      prefetch_tile_rows<4>(nx.dv, j0, L);
+      prefetch_tile_rows<4>(nx.dk, j0, L);
+    }
+    const int32_t i0 = causal ? j0 : 0;
+    if (dv) {
+      weighted_tile_il<4>(acc, i0, L, ati + j0 * 4, SG, doi);
+      put_rows_il<W>(dv, acc, j0, L);
+    }
+    if (dk) {
+      weighted_tile_il<4>(acc, i0, L, dsi + j0 * 4, SG, qi);
+      put_rows_il<W>(dk, acc, j0, L);
+    }
+  }
+  // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
+  if (dq)
+    for (int32_t i0 = 0; i0 < L; i0 += kR) {
+      prefetch_tile_rows<4>(nx.k, i0, L);
+      if constexpr (!Stream) prefetch_tile_rows<4>(nx.dq, i0, L);
+      weighted_tile_il<SG>(acc, 0, causal ? std::min(i0 + kR, L) : L, dsi + i0 * SG, 4, ki);
+      put_rows_il<W>(dq, acc, i0, L);
+    }
+}
+
+// lanes of key group m (keys 4m .. 4m + 3, four heads each) holding one of the first n keys
+inline Mask group_keys(int32_t n, int32_t m) {
+  const int32_t k = n - 4 * m;
+  return k >= 4 ? kAllLanes : k <= 0 ? Mask(0) : Mask((1u << (4 * k)) - 1u);
+}
+
+// p rows r (SG apart, ng key groups) = softmax per (row, head) over the keys < n[r] of scale · p:
+// the heads are the lanes h of every 128-bit block, so a row's four softmaxes are one sweep over
+// its groups, with the sums and maxima folded over the blocks; the four rows go together so their
+// exp / sum / division chains interleave. Shift: each (row, head)'s key-0 score (block 0 of group
+// 0), unless a score exceeds it by more than 30 (then the maxima, for the whole tile). Lanes from
+// n[r] on and the groups [ng, NG) are 0.
+template <int SG>
+[[gnu::always_inline]] inline void softmax_il(float* p, int32_t ng, const int32_t* n, float scale) {
+  constexpr int NG = SG / kW;
+  const V sc = vset1(scale), lim = vset1(30.f / scale);
+  V sh[kR];
+  Mask big = 0;
+  for (int r = 0; r < kR; ++r) {
+    const V s0 = vload(p + r * SG);
+    const V b0 = _mm512_shuffle_f32x4(s0, s0, 0);
+    const V top = vadd(b0, lim);
+    for (int32_t m = 0; m < ng; ++m)
+      big = Mask(big | _mm512_mask_cmp_ps_mask(group_keys(n[r], m), vload(p + r * SG + m * kW), top, _CMP_GT_OQ));
+    sh[r] = vmul(b0, sc);
+  }
+  if (big) [[unlikely]]
+    for (int r = 0; r < kR; ++r) {
+      V mx = vset1(-INFINITY);
+      for (int32_t m = 0; m < ng; ++m)
+        mx = vmax(mx, _mm512_mask_blend_ps(group_keys(n[r], m), vset1(-INFINITY), vload(p + r * SG + m * kW)));
+      sh[r] = vmul(vfold_heads_max<4>(mx), sc);
+    }
+  V sum[kR];
+  for (int r = 0; r < kR; ++r) sum[r] = vzero();
+  for (int32_t m = 0; m < ng; ++m)
+    for (int r = 0; r < kR; ++r) {
+      float* pm = p + r * SG + m * kW;
+      const V e = vexp_lut<false>(_mm512_fmsub_ps(vload(pm), sc, sh[r]), group_keys(n[r], m));
+      vstore(pm, e);
+      sum[r] = vadd(sum[r], e);
+    }
+  // block r of all = row r's four head sums: one division for the tile's 16 (row, head) pairs
+  V all = vfold_heads_sum<4>(sum[0]);
+  all = _mm512_mask_blend_ps(0x00F0, all, vfold_heads_sum<4>(sum[1]));
+  all = _mm512_mask_blend_ps(0x0F00, all, vfold_heads_sum<4>(sum[2]));
+  all = _mm512_mask_blend_ps(0xF000, all, vfold_heads_sum<4>(sum[3]));
+  const V inv = vdiv(vset1(1.f), all);
+  const V ir[kR] = {_mm512_shuffle_f32x4(inv, inv, 0x00), _mm512_shuffle_f32x4(inv, inv, 0x55),
+                    _mm512_shuffle_f32x4(inv, inv, 0xAA), _mm512_shuffle_f32x4(inv, inv, 0xFF)};
+  for (int32_t m = 0; m < NG; ++m)
+    for (int r = 0; r < kR; ++r) {
+      float* pm = p + r * SG + m * kW;
+      vstore(pm, m < ng ? vmul(vload(pm), ir[r]) : vzero());
+    }
+}
+
+// forward of one sample at H = 4, D = 16 in interleaved lanes: q and v permuted into stack copies,
+// K transposed in key groups; per 4-row tile the scores of the four heads over 4 x 4 (key, head)
+// lanes (causal tiles stop at the last row's key group) into a stack tile, their softmaxes
+// (att written back per head: 8 permutes per 16 keys of a row), then the four output rows as one
+// interleaved register tile; each tile prefetches four rows of the next sample's q, k, v.
+// Streamed (Stream), att goes to a stack copy of the sample's block first and out rows straight
+// to memory. q/k/v/out (L, 64), a (4, L, L).
+template <int NL, bool Stream>
+void forward_sample_il(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
+                       float scale, const Next& nx) {
+  constexpr int C = 64, R = NL * kW, SG = NL * 64;
+  alignas(64) float kt[kW * SG];  // (16, SG) K transposed in key groups
+  alignas(64) float p[kR * SG];   // (4, L/4, 4, 4) scores, then probabilities, of the tile's rows
+  alignas(64) float qi[R * C];    // (L, 64) q rows interleaved
+  alignas(64) float vi[R * C];    // (L, 64) v rows interleaved
+  alignas(64) float stage[Stream ? 4 * R * R : 1];  // (4, L, L) att of the sample when streamed
+  float* as = Stream ? stage : a;
+  const int32_t ngl = (L + 3) / 4;  // key groups
+  const int64_t hs = int64_t(L) * L;
+  transpose_groups<SG>(kt, k, L);
+  for (int32_t i = 0; i < L; ++i) {
+    interleave_row(qi + i * C, q + int64_t(i) * C);
+    interleave_row(vi + i * C, v + int64_t(i) * C);
+  }
+  for (int32_t i0 = 0; i0 < L; i0 += kR) {
+    prefetch_tile_rows<4>(nx.q, i0, L);
+    prefetch_tile_rows<4>(nx.k, i0, L);
+    prefetch_tile_rows<4>(nx.v, i0, L);
+    int32_t n[kR];  // keys of each row's softmax
+    for (int r = 0; r < kR; ++r) n[r] = causal ? std::min(i0 + r + 1, L) : L;
+    const int32_t ng = causal ? (n[kR - 1] + 3) / 4 : ngl;
+    const float* qr[kR];
+    for (int r = 0; r < kR; ++r) qr[r] = qi + std::min(i0 + r, L - 1) * C;
+    for (int32_t m0 = 0; m0 < ng; m0 += 4)
+      with_nt<4>(std::min(4, ng - m0), [&]<int MB>() {
+        V s[kR][MB];
+        score_tile<MB, kW, SG, true>(s, qr, kt + m0 * kW);
+        for (int r = 0; r < kR; ++r)
+          for (int t = 0; t < MB; ++t) vstore(p + r * SG + (m0 + t) * kW, s[r][t]);
+      });
+    softmax_il<SG>(p, ng, n, scale);
+    // att rows, head by head
+    for (int r = 0; r < kR && i0 + r < L; ++r)
+      for (int t = 0; t < NL; ++t) {
+        V x[4], y[4];
+        for (int u = 0; u < 4; ++u) y[u] = vload(p + r * SG + (4 * t + u) * kW);
+        deinterleave4(x, y);
+        for (int h = 0; h < 4; ++h) vstore_m(as + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
+      }
+    // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
+    V o[kR][4], rows[kR][4];
+    weighted_tile_il<SG>(o, 0, n[kR - 1], p, 4, vi);
+    for (int r = 0; r < kR; ++r) deinterleave4(rows[r], o[r]);
+    if constexpr (Stream) stream_rows<4>(out, rows, i0, L);
+    else tile_to_rows<4>(out, rows, i0, L, false);
+  }
+  if constexpr (Stream) stream_block(a, stage, 4 * hs);
+}
+
 // fn.template operator()<NL, NC, DV>() for the sequence length, width C = NC·16 and head width
 // D = DV·16 at hand (the wide form's shapes: DV divides NC, NC <= 4)
 template <typename F>
@@ -614,8 +925,14 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
         const int64_t o = int64_t(b) * L * C, ao = int64_t(b) * H * L * L;
         const int64_t on = b + 1 < b1 ? o + int64_t(L) * C : o;
         const Next nx{q + on, k + on, v + on, nullptr, nullptr, nullptr, nullptr, nullptr};  // q, k, v read
-        if (stream) forward_sample<NL, NC, DV, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
-        else forward_sample<NL, NC, DV, false>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        if constexpr (NC == 4 && DV == 1) {
+          if (stream) forward_sample_il<NL, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+          else forward_sample_il<NL, false>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        } else if (stream) {
+          forward_sample<NL, NC, DV, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        } else {
+          forward_sample<NL, NC, DV, false>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+        }
       }
       if (stream) _mm_sfence();  // the streamed stores ordered before whatever reads them next
     });
@@ -648,7 +965,10 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
                       (dv ? dv : q) + on};
         float *gq = dq ? dq + o : nullptr, *gk = dk ? dk + o : nullptr, *gv = dv ? dv + o : nullptr;
         const auto run = [&]<Put W>() {
-          backward_sample<NL, NC, DV, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+          if constexpr (NC == 4 && DV == 1)
+            backward_sample_il<NL, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+          else
+            backward_sample<NL, NC, DV, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
         };
         if (stream) run.template operator()<Put::Stream>();
         else if (set) run.template operator()<Put::Set>();
