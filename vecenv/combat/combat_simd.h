@@ -106,9 +106,11 @@ void displace_avx512(int n, const float* mx, const float* my, const uint8_t* ali
 // col + row_ptr[r], each row by one compress and one masked store per 16 agents (A <= 32).
 void graph_rows_avx512(int envs, int A, const uint32_t* bits, int32_t node0, int32_t off, int32_t* row_ptr, int32_t* col);
 
-// CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (a 32-byte
-// streaming store up to dst's next 64-byte line and after the last whole line; plain stores for
-// floats outside 32-byte units), with `clear` row zeroed behind. The caller fences (_mm_sfence).
+// CombatSim::move_out's streaming path with 64-byte stores: n floats of row to dst (whole 64-byte
+// lines of dst by streaming stores; the row's floats in the lines it shares with its neighbours,
+// before the first and after the last whole line, by scalar plain stores: one masked store per
+// such line measured 0.85-0.87, session 16), with `clear` row zeroed behind. The caller fences
+// (_mm_sfence).
 void stream_row_avx512(float* dst, float* row, int n, bool clear);
 
 }  // namespace matgat::combat
