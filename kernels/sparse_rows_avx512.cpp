@@ -1,0 +1,63 @@
+// AVX-512 instantiation of the sparse-row kernels (sparse_rows_simd_impl.inc).
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstdint>
+
+#include "kernels/dense.h"
+#include "kernels/sparse_rows.h"
+#include "kernels/sparse_rows_simd.h"
+
+namespace matgat::detail {
+namespace {
+
+constexpr float kLnEps = kLayerNormEps;
+#include "kernels/vec_avx512.inc"
+
+// One row's nonzeros: per 16 columns, the lanes not ±0 (unordered compare: NaN kept) compressed
+// into a register and stored whole (the store form of vcompressps is microcoded on AMD), the
+// next group's store starting where this group's nonzeros end.
+inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K) {
+  const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  int32_t p = 0, k = 0;
+  for (; k < K; k += kW) {
+    const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);
+    const __m512 v = _mm512_maskz_loadu_ps(in, x + k);
+    const __mmask16 m = _mm512_mask_cmp_ps_mask(in, v, _mm512_setzero_ps(), _CMP_NEQ_UQ);
+    _mm512_storeu_ps(val + p, _mm512_maskz_compress_ps(m, v));
+    _mm512_storeu_si512(col + p, _mm512_maskz_compress_epi32(m, _mm512_add_epi32(iota, _mm512_set1_epi32(k))));
+    p += __builtin_popcount(m);
+  }
+  return p;
+}
+
+// the lanes not ±0 of a row of K floats (NaN counted)
+inline int32_t count_row(const float* x, int32_t K) {
+  int32_t n = 0;
+  for (int32_t k = 0; k < K; k += kW) {
+    const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);
+    n += __builtin_popcount(_mm512_mask_cmp_ps_mask(in, _mm512_maskz_loadu_ps(in, x + k), _mm512_setzero_ps(), _CMP_NEQ_UQ));
+  }
+  return n;
+}
+
+#include "kernels/sparse_rows_simd_impl.inc"
+
+}  // namespace
+
+int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K) {
+  return compress_rows_impl(row_ptr, col, val, x, n, K);
+}
+void sparse_rows_ln_stats_avx512(float* mean, float* rstd, const SparseRows& x) { ln_stats_impl(mean, rstd, x); }
+void sparse_rows_ln_linear_forward_avx512(float* z, const SparseRows& x, const float* mean, const float* rstd,
+                                          const float* gamma, const float* W, const float* g, const float* c, int32_t N) {
+  ln_linear_forward_impl(z, x, mean, rstd, gamma, W, g, c, N);
+}
+int64_t count_nonzeros_avx512(const float* x, int32_t n, int32_t K, int32_t* widest) {
+  return count_nonzeros_impl(x, n, K, widest);
+}
+void sparse_rows_tmatmul_acc_avx512(float* dW, const SparseRows& x, const float* s, const float* dy, int32_t N) {
+  tmatmul_acc_impl(dW, x, s, dy, N);
+}
+
+}  // namespace matgat::detail
