@@ -17,6 +17,7 @@
 #include "kernels/csr.h"
 #include "model/flops.h"
 #include "model/policy.h"
+#include "vecenv/vecenv.h"
 
 namespace matgat {
 namespace {
@@ -45,6 +46,7 @@ struct BenchArgs {
   int threads = 0;
   double seconds = 1.0;
   double density = 0.5;
+  std::string obs = "env";
   bool json = false;
 };
 
@@ -93,6 +95,47 @@ Graph make_graph(int32_t B, int32_t A, double density, uint64_t seed) {
   return g;
 }
 
+// The batch's obs and availability from the map itself: E envs played from reset with uniformly
+// random available actions, step t's obs in samples t·E .. t·E + E - 1 (the rollout's layout), so
+// the obs hold SMAC's zeros (unseen units, one-hot last actions) as training sees them.
+void env_inputs(const MapShape& m, int32_t E, int32_t T, std::vector<float>& obs, std::vector<uint8_t>& avail) {
+  EnvOptions o;
+  o.id = std::string("smac:") + m.name;
+  o.num_envs = E;
+  const auto env = make_vecenv(o, nullptr);
+  const EnvSpec& sp = env->spec();
+  MATGAT_CHECK(sp.n_agents == m.agents && sp.obs_dim == m.obs_dim && sp.action_dim == m.actions,
+               "bench model: map ", m.name, " shape differs from the env's");
+  const size_t EA = static_cast<size_t>(E) * m.agents, K = static_cast<size_t>(m.actions);
+  std::vector<float> reward(E);
+  std::vector<uint8_t> active(EA), term(E), trunc(E);
+  std::vector<EpisodeInfo> info(E);
+  std::vector<int32_t> act(EA);
+  Rng rng(7, rng_stream(RngDomain::Test, 42));
+  for (int32_t t = 0; t < T; ++t) {
+    StepOut out;
+    out.obs = obs.data() + t * EA * m.obs_dim;
+    out.avail = avail.data() + t * EA * K;
+    out.active = active.data(), out.reward = reward.data(), out.terminated = term.data();
+    out.truncated = trunc.data(), out.info = info.data();
+    if (t == 0) {
+      env->reset(11, out);
+      continue;
+    }
+    const uint8_t* prev = avail.data() + (t - 1) * EA * K;
+    for (size_t i = 0; i < EA; ++i) {
+      uint32_t n = 0;
+      for (size_t k = 0; k < K; ++k) n += prev[i * K + k];
+      uint32_t pick = rng.below(n);
+      for (size_t k = 0; k < K; ++k)
+        if (prev[i * K + k] && pick-- == 0) act[i] = static_cast<int32_t>(k);
+    }
+    ActionsIn in;
+    in.discrete = act.data();
+    env->step(in, out);
+  }
+}
+
 nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, const BenchArgs& a, ThreadPool& pool,
                                  const Roofline& roof) {
   ModelConfig cfg;
@@ -100,11 +143,16 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   cfg.n_agents = m.agents, cfg.obs_dim = m.obs_dim, cfg.action_dim = m.actions;
   const int32_t E = a.envs, S = a.envs * a.steps, A = m.agents, K = m.actions;
   auto policy = make_policy(cfg, S, &pool);
-  // inputs: random obs, every action available, a sight-like graph
-  Rng rng(5, rng_stream(RngDomain::Test, 41));
+  // inputs: the map's obs and availability from random play (or uniform obs, every action
+  // available), a sight-like graph
   std::vector<float> obs(static_cast<size_t>(S) * A * m.obs_dim);
-  for (float& x : obs) x = rng.uniform(-1.0f, 1.0f);
   std::vector<uint8_t> avail(static_cast<size_t>(S) * A * K, 1);
+  if (a.obs == "env") {
+    env_inputs(m, E, a.steps, obs, avail);
+  } else {
+    Rng rng(5, rng_stream(RngDomain::Test, 41));
+    for (float& x : obs) x = rng.uniform(-1.0f, 1.0f);
+  }
   const Graph g_roll = make_graph(E, A, a.density, 1), g_upd = make_graph(S, A, a.density, 2);
   std::vector<int32_t> actions(static_cast<size_t>(S) * A);
   std::vector<float> logp(static_cast<size_t>(S) * A), ent(logp.size()), value(logp.size());
@@ -118,10 +166,12 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   for (int32_t s0 = 0; s0 < S; s0 += E) {
     const int32_t n = std::min(E, S - s0);
     const Graph g = make_graph(n, A, a.density, 3 + s0);
-    policy->act(n, obs.data() + static_cast<size_t>(s0) * A * m.obs_dim, avail.data(), g.view, ActRng{2, 0, 0}, false,
+    policy->act(n, obs.data() + static_cast<size_t>(s0) * A * m.obs_dim, avail.data() + static_cast<size_t>(s0) * A * K,
+                g.view, ActRng{2, 0, 0}, false,
                 {actions.data() + static_cast<size_t>(s0) * A, nullptr, logp.data(), value.data()});
   }
-  // update: one PPO epoch = evaluate + backward over E x T samples
+  // update: one PPO epoch = evaluate + backward over E x T samples (after the first epoch: the obs
+  // nonzeros kept, EvalIn::obs_tag)
   std::vector<float> dl(logp.size(), 1e-3f), de(logp.size(), 1e-4f), dv(logp.size(), 1e-3f);
   EvalIn in;
   in.batch = S;
@@ -129,13 +179,16 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   in.avail = avail.data();
   in.graph = g_upd.view;
   in.actions = actions.data();
+  in.obs_tag = 1;  // the obs stay the same across calls, as across the trainer's PPO epochs
   const double t_eval = time_per_call(a.seconds, [&] { policy->evaluate(in, {logp.data(), ent.data(), value.data()}); });
   const double t_upd = time_per_call(a.seconds, [&] {
     policy->evaluate(in, {logp.data(), ent.data(), value.data()});
     policy->backward(dl.data(), de.data(), dv.data());
   });
-  const model::FlopCount f_roll = model::flops_per_sample(cfg, g_roll.avg_degree);
-  const model::FlopCount f_upd = model::flops_per_sample(cfg, g_upd.avg_degree);
+  const double obs_in_roll = model::obs_embed_inputs(obs.data(), static_cast<int64_t>(E) * A, m.obs_dim);
+  const double obs_in_upd = model::obs_embed_inputs(obs.data(), static_cast<int64_t>(S) * A, m.obs_dim);
+  const model::FlopCount f_roll = model::flops_per_sample(cfg, g_roll.avg_degree, obs_in_roll);
+  const model::FlopCount f_upd = model::flops_per_sample(cfg, g_upd.avg_degree, obs_in_upd);
   const double act_gflops = f_roll.act * E / t_act * 1e-9;
   const double upd_gflops = (f_upd.forward + f_upd.backward) * S / t_upd * 1e-9;
   nlohmann::ordered_json j;
@@ -158,6 +211,8 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   j["update_gflops"] = upd_gflops;
   j["update_fraction_of_peak"] = upd_gflops / roof.fma_gflops_all;
   j["graph_avg_degree"] = g_upd.avg_degree;
+  j["obs"] = a.obs;
+  j["obs_embed_inputs_per_row"] = obs_in_upd;
   if (m.mat_rollout_steps_s > 0) {
     j["mat_pytorch_rollout_env_steps_per_s"] = m.mat_rollout_steps_s;
     j["rollout_x_mat"] = E / t_act / m.mat_rollout_steps_s;
@@ -177,6 +232,8 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--threads", a->threads, "Worker threads (0 = one per core)")->check(CLI::Range(0, 1024));
   cmd->add_option("--seconds", a->seconds, "Minimum time per measurement")->check(CLI::Range(0.01, 600.0));
   cmd->add_option("--density", a->density, "Agent-graph edge probability (MAT-GAT)")->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--obs", a->obs, "Obs: env = the map's own from random play, uniform = dense U(-1, 1)")
+      ->check(CLI::IsMember({"env", "uniform"}));
   add_bool_flag(*cmd, "json", a->json, "Print JSON");
   table.run[cmd] = [a] {
     for (const std::string& k : a->models)

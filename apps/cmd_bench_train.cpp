@@ -58,6 +58,14 @@ double mean_degree(const Trainer& t) {
   return nnz / ((static_cast<double>(s.T) + 1) * s.E * s.A);
 }
 
+// The obs entries the embedding multiplies per row over the rollout (model::obs_embed_inputs).
+double obs_inputs(const Trainer& t) {
+  const RolloutShape& s = t.buffer().shape();
+  double sum = 0;
+  for (int32_t k = 0; k <= s.T; ++k) sum += model::obs_embed_inputs(t.buffer().obs(k), int64_t(s.E) * s.A, s.O);
+  return sum / (static_cast<double>(s.T) + 1);
+}
+
 // The training config of one benchmarked map: MAT's settings for it, overridden by the flags.
 TrainConfig bench_config(const std::string& map, const BenchTrainArgs& a) {
   TrainConfig c = default_config("smac:" + map);
@@ -91,7 +99,8 @@ nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a
     sim += t.t_sim(), infer += t.t_infer(), upd += t.t_update();
   }
   ModelConfig mc = t.policy().config();
-  const model::FlopCount f = model::flops_per_sample(mc, mean_degree(t));
+  const double obs_in = obs_inputs(t);
+  const model::FlopCount f = model::flops_per_sample(mc, mean_degree(t), obs_in);
   const double samples = static_cast<double>(c.samples_per_update()) * a.updates;
   // useful work: one act per sample (plus the bootstrap acts), P epochs of forward + backward
   const double flops = samples * f.act + static_cast<double>(c.envs) * a.updates * f.act +
@@ -115,6 +124,7 @@ nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a
   j["update_fraction"] = upd / wall;
   j["other_fraction"] = (wall - sim - infer - upd) / wall;
   j["mean_graph_degree"] = mean_degree(t);
+  j["obs_embed_inputs_per_row"] = obs_in;
   j["useful_gflops"] = gflops;
   j["peak_gflops"] = peak;
   j["fraction_of_peak"] = peak > 0 ? gflops / peak : 0;

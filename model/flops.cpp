@@ -1,11 +1,28 @@
 #include "model/flops.h"
 
+#include <algorithm>
+
 #include "model/params.h"
 
 namespace matgat::model {
 
-FlopCount flops_per_sample(const ModelConfig& cfg, double avg_degree) {
-  const double A = cfg.n_agents, O = cfg.obs_dim, K = cfg.action_dim, C = cfg.n_embd;
+bool obs_rows_sparse(int64_t nnz, int64_t n, int64_t widest, int32_t O) {
+  return 4 * nnz <= n * O && 4 * widest <= 3 * int64_t(O);
+}
+
+double obs_embed_inputs(const float* obs, int64_t rows, int32_t O) {
+  int64_t nnz = 0, widest = 0;
+  for (int64_t r = 0; r < rows; ++r) {
+    int64_t k = 0;
+    for (int32_t o = 0; o < O; ++o) k += obs[r * O + o] != 0.0f;
+    nnz += k, widest = std::max(widest, k);
+  }
+  if (rows == 0 || !obs_rows_sparse(nnz, rows, widest, O)) return O;
+  return static_cast<double>(nnz) / static_cast<double>(rows);
+}
+
+FlopCount flops_per_sample(const ModelConfig& cfg, double avg_degree, double obs_inputs) {
+  const double A = cfg.n_agents, O = obs_inputs > 0 ? obs_inputs : cfg.obs_dim, K = cfg.action_dim, C = cfg.n_embd;
   const double HF = static_cast<double>(cfg.n_head) * gat_head_dim(cfg);
   const double L = cfg.n_block;
   const double causal_keys = (A + 1) / 2;  // mean keys a causal query sees

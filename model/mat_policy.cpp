@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <memory>
 
 #include "core/buffer.h"
 #include "core/error.h"
@@ -19,7 +20,9 @@
 #include "kernels/dense.h"
 #include "kernels/distributions.h"
 #include "kernels/gat.h"
+#include "kernels/sparse_rows.h"
 #include "model/acts.h"
+#include "model/flops.h"
 #include "model/params.h"
 #include "model/policy.h"
 
@@ -40,6 +43,72 @@ void for_chunks(int32_t A, int32_t s0, int32_t s1, F&& fn) {
 }
 
 using I64 = int64_t;
+
+// A chunk of obs rows takes the sparse embedding (kernels/sparse_rows.h) when at most a quarter
+// of its entries are nonzero and no row over three quarters (model::obs_rows_sparse): a nonzero
+// costs ~4 cycles forward and ~8 in the weight gradient (its weight and gradient rows from L2),
+// a dense column ~2 each. The folded form rstd·((x ⊙ gamma)·W − mean·g) cancels between its two
+// terms as much as a row is a constant offset; with <= 3/4 of a row nonzero its rounding stays
+// within ~4x that of LN then linear (dense rows, e.g. the cheetah's, stay dense).
+
+// A growable array without the zero fill (its contents are always written before being read).
+template <typename T>
+struct Grow {
+  std::unique_ptr<T[]> p;
+  size_t cap = 0;
+  T* need(size_t n, size_t keep) {  // room for n, the first `keep` kept
+    if (n > cap) {
+      auto q = std::make_unique_for_overwrite<T[]>(std::max(n, 2 * cap));
+      if (keep) std::memcpy(q.get(), p.get(), keep * sizeof(T));
+      p = std::move(q), cap = std::max(n, 2 * cap);
+    }
+    return p.get();
+  }
+};
+
+// One shard's obs rows as the forward met them, chunk by chunk (obs_embed_forward's chunks, in
+// order): a sparse chunk's nonzeros (chunk-local row_ptr), or a mark that it took the dense path.
+// Backward reads it instead of the obs, and so does the forward of the next PPO epoch over the
+// same minibatch (EvalIn::obs_tag): at 27m_vs_30m its ~100 nonzeros a row are 0.8 KB against the
+// row's 5.2 KB.
+struct ObsNonzeros {
+  struct Chunk {
+    I64 rp, nz;  // offsets of its row_ptr in rp_, of its nonzeros in col_ / val_
+    int32_t n;
+    bool sparse;
+  };
+  std::vector<Chunk> chunks;
+  Grow<int32_t> rp, col;
+  Grow<float> val;
+  I64 rp_size = 0, nz_size = 0;
+  size_t cursor = 0;  // the next chunk a pass reads
+
+  void clear() { chunks.clear(), rp_size = nz_size = 0, cursor = 0; }
+  // room for a batch of `rows` rows of O in chunks of >= min(A, kObsChunk) rows, so that no pass
+  // allocates (a sparse chunk holds <= a quarter of its entries; pages are touched only as used)
+  void reserve(I64 rows, int32_t O, int32_t A) {
+    const I64 max_chunks = rows / std::min<I64>(A, kObsChunk) + 2;
+    chunks.reserve(static_cast<size_t>(max_chunks));
+    rp.need(static_cast<size_t>(rows + max_chunks), 0);
+    col.need(static_cast<size_t>(rows * O / 4 + 1), 0);
+    val.need(static_cast<size_t>(rows * O / 4 + 1), 0);
+  }
+  void append(const SparseRows& x, bool sparse) {
+    const I64 nz = sparse ? x.row_ptr[x.n] : 0, nrp = sparse ? x.n + 1 : 0;
+    std::memcpy(rp.need(rp_size + nrp, rp_size) + rp_size, x.row_ptr, sizeof(int32_t) * nrp);
+    std::memcpy(col.need(nz_size + nz, nz_size) + nz_size, x.col, sizeof(int32_t) * nz);
+    std::memcpy(val.need(nz_size + nz, nz_size) + nz_size, x.val, sizeof(float) * nz);
+    chunks.push_back({rp_size, nz_size, x.n, sparse});
+    rp_size += nrp, nz_size += nz;
+  }
+  // the next chunk of a pass over n rows
+  SparseRows next(int32_t n, int32_t O, bool* sparse) {
+    MATGAT_CHECK(cursor < chunks.size() && chunks[cursor].n == n, "policy: obs chunks out of step with the forward");
+    const Chunk& c = chunks[cursor++];
+    *sparse = c.sparse;
+    return SparseRows{rp.p.get() + c.rp, col.p.get() + c.nz, val.p.get() + c.nz, n, O};
+  }
+};
 
 void zero_rows(float* p, int32_t width, int32_t r0, int32_t r1) {
   std::memset(p + static_cast<I64>(r0) * width, 0, sizeof(float) * static_cast<size_t>(r1 - r0) * width);
@@ -121,6 +190,13 @@ class MatPolicy final : public Policy {
   void mix_backward(int shard, int l, int32_t B, const float* x, const float* dout, float* dx, int32_t s0, int32_t s1);
   void obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1);
   void obs_embed_fold(int shard);
+  void fold_obs_weights();
+  // before a forward pass over obs: reuse the cached nonzeros (same nonzero tag, pointer and
+  // batch as the last pass), or clear them for the pass to compress afresh
+  void begin_obs(uint64_t tag, const float* obs, int32_t B);
+  // the nonzeros of obs rows [c0, c0 + n) for a forward (compressed, or the cached ones when
+  // reuse_obs_) or a backward (cached); whether the chunk takes the sparse path
+  SparseRows obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse);
   // act() pieces: agent i of samples [s0, s1)
   void decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                     const ActOut& out, int32_t s0, int32_t s1);
@@ -128,6 +204,7 @@ class MatPolicy final : public Policy {
                     const ActOut& out, int32_t s0, int32_t s1);
 
   const float* rep() const { return acts_.enc.back().x2; }
+  size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_ + kCompressSlack; }
 
   ModelConfig cfg_;
   int32_t max_batch_;
@@ -141,8 +218,17 @@ class MatPolicy final : public Policy {
   Buffer<float> shard_grads_[kShards];
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
-  // per shard: the obs LN output chunk (kObsChunk, O), then G = sum xhat^T dz (O, C), then S = sum dz (C)
+  // per shard: the obs LN output chunk (kObsChunk, O) or its nonzeros' values, then G = sum xhat^T dz
+  // (O, C), S = sum dz (C) and q = sum rstd mean dz (C) of the sparse chunks (obs_embed_backward)
   Buffer<float> shard_scratch_[kShards];
+  Buffer<int32_t> shard_cols_[kShards];  // a compressed chunk's row_ptr (kObsChunk + 1), then col
+  ObsNonzeros obs_nz_[kShards];
+  Buffer<float> obs_fold_;  // g = gamma^T W (C), c = beta^T W + b (C)
+  // the obs the cached nonzeros are of (EvalIn::obs_tag; 0 = none), and whether this pass reuses them
+  uint64_t obs_tag_ = 0;
+  const float* obs_ptr_ = nullptr;
+  int32_t obs_batch_ = 0;
+  bool reuse_obs_ = false;
   Buffer<float> act_f_;
   Buffer<int32_t> act_i_;
   Buffer<uint8_t> act_u_;
@@ -167,11 +253,14 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
   grads_.resize(P);
   w_ = bind_weights(cfg_, params_.data(), &tensors_);
   init_params(cfg_, params_.data());
+  obs_fold_.resize(2 * static_cast<size_t>(C_));
   for (int s = 0; s < kShards; ++s) {
     shard_grads_[s].resize(P);
     sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
     shard_dstd_[s].resize(static_cast<size_t>(K_));
-    shard_scratch_[s].resize(static_cast<size_t>(kObsChunk) * O_ + static_cast<size_t>(O_) * C_ + C_);
+    shard_scratch_[s].resize(obs_chunk_floats() + static_cast<size_t>(O_) * C_ + 2 * static_cast<size_t>(C_));
+    shard_cols_[s].resize(kObsChunk + 1 + obs_chunk_floats());
+    obs_nz_[s].reserve(static_cast<I64>(max_batch_) * A_, O_, A_);
   }
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
   act_f_.resize(sz.floats);
@@ -212,16 +301,64 @@ void MatPolicy::check_inputs(int32_t B, const float* obs, const CsrView& g) cons
 
 // ---- encoder --------------------------------------------------------------------------------
 
+// The folded obs vectors of kernels/sparse_rows.h from the current parameters: [g; c] (2, C) =
+// [gamma; beta] (2, O) W (one GEMM of two rows), then c += b. Once per evaluate() / act().
+void MatPolicy::fold_obs_weights() {
+  float* gc = obs_fold_.data();  // (2, C)
+  float* gb = shard_scratch_[0].data();  // (2, O): the scratch is free between passes
+  std::copy(w_.obs_ln.g, w_.obs_ln.g + O_, gb);
+  std::copy(w_.obs_ln.b, w_.obs_ln.b + O_, gb + O_);
+  linear_forward(gc, gb, w_.obs_fc.W, nullptr, 2, O_, C_, 0, 2);
+  for (int32_t c = 0; c < C_; ++c) gc[C_ + c] += w_.obs_fc.b[c];
+}
+
+void MatPolicy::begin_obs(uint64_t tag, const float* obs, int32_t B) {
+  reuse_obs_ = tag != 0 && tag == obs_tag_ && obs == obs_ptr_ && B == obs_batch_;
+  for (ObsNonzeros& nz : obs_nz_) {
+    if (!reuse_obs_) nz.clear();
+    nz.cursor = 0;
+  }
+  obs_tag_ = tag, obs_ptr_ = obs, obs_batch_ = B;
+}
+
+SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse) {
+  ObsNonzeros& nz = obs_nz_[shard];
+  if (backward || reuse_obs_) return nz.next(n, O_, sparse);
+  int32_t* row_ptr = shard_cols_[shard].data();  // (n + 1)
+  int32_t* col = row_ptr + kObsChunk + 1;         // (nnz)
+  float* val = shard_scratch_[shard].data();      // (nnz)
+  // counted first (a load and compare per vector), compressed only when sparse
+  const float* x0 = obs + static_cast<I64>(c0) * O_;  // (n, O)
+  int32_t widest = 0;
+  const int64_t nnz = count_nonzeros(x0, n, O_, &widest);
+  *sparse = obs_rows_sparse(nnz, n, widest, O_);
+  if (*sparse) compress_rows(row_ptr, col, val, x0, n, O_);
+  const SparseRows x{row_ptr, col, val, n, O_};
+  nz.append(x, *sparse);
+  return x;
+}
+
+// z = LN(obs) W + b per chunk of rows: from the nonzeros through the folded weights when the
+// chunk is sparse enough (sparse_chunk), else LN into the scratch then the dense linear layer.
 void MatPolicy::obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1) {
-  const int32_t N = B * A_;
+  (void)B;
   float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
+  const float* gc = obs_fold_.data();  // g (C), c (C)
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
     const int32_t n = std::min(kObsChunk, r1 - c0);
-    layernorm_forward(ln_out, acts_.obs_ln.mean + c0, acts_.obs_ln.rstd + c0, obs + static_cast<I64>(c0) * O_,
-                      w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
-    linear_forward(acts_.obs_fc + static_cast<I64>(c0) * C_, ln_out, w_.obs_fc.W, w_.obs_fc.b, n, O_, C_, 0, n);
+    float* mean = acts_.obs_ln.mean + c0;
+    float* rstd = acts_.obs_ln.rstd + c0;
+    float* z = acts_.obs_fc + static_cast<I64>(c0) * C_;  // (n, C)
+    bool sparse = false;
+    const SparseRows x = obs_chunk(shard, obs, c0, n, /*backward=*/false, &sparse);
+    if (sparse) {
+      sparse_rows_ln_stats(mean, rstd, x);
+      sparse_rows_ln_linear_forward(z, x, mean, rstd, w_.obs_ln.g, w_.obs_fc.W, gc, gc + C_, C_);
+      continue;
+    }
+    layernorm_forward(ln_out, mean, rstd, obs + static_cast<I64>(c0) * O_, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
+    linear_forward(z, ln_out, w_.obs_fc.W, w_.obs_fc.b, n, O_, C_, 0, n);
   }
-  (void)N;
 }
 
 void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1) {
@@ -361,6 +498,8 @@ void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
   if (!cfg_.discrete)
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   if (gat_) build_transpose(in.graph, B * A_);
+  fold_obs_weights();
+  begin_obs(in.obs_tag, in.obs, B);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
       encoder_forward(B, in.obs, in.graph, shard, c0, c1, /*train=*/true);
@@ -514,33 +653,48 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
 // The obs embedding z = LN(x) W + b with LN(x) = xhat * gamma + beta factors through
 // G = sum_r xhat_r^T dz_r (O, C) and S = sum_r dz_r (C):
 //   dW = diag(gamma) G + beta S^T,  db = S,  dgamma_o = sum_c W_oc G_oc,  dbeta_o = sum_c W_oc S_c.
-// So backward needs no d(LN output) (an (N, O) GEMM) and no LN backward pass: only xhat, rebuilt
-// chunk by chunk from the cached statistics (storing it would cost N x O floats).
+// So backward needs no d(LN output) (an (N, O) GEMM) and no LN backward pass. A dense chunk adds
+// xhat^T dz with xhat rebuilt from the cached statistics (storing it would cost N x O floats); a
+// sparse chunk (sparse_chunk) adds sum_r x_r^T (rstd_r dz_r) from the forward's nonzeros of x and
+// keeps q = sum_r rstd_r mean_r dz_r, which obs_embed_fold subtracts from every row of G.
 void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1) {
   (void)B;
   float* xhat = shard_scratch_[shard].data();                       // (kObsChunk, O)
-  float* G = xhat + static_cast<size_t>(kObsChunk) * O_;           // (O, C)
+  float* G = xhat + obs_chunk_floats();                             // (O, C)
   float* S = G + static_cast<size_t>(O_) * C_;                      // (C)
+  float* q = S + C_;                                                // (C)
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
     const int32_t n = std::min(kObsChunk, r1 - c0);
-    const float* x = last_.obs + static_cast<I64>(c0) * O_;       // (n, O)
     const float* mean = acts_.obs_ln.mean + c0;
     const float* rstd = acts_.obs_ln.rstd + c0;
+    const float* dz = dobs_fc + static_cast<I64>(c0) * C_;         // (n, C)
+    bool sparse = false;
+    const SparseRows xs = obs_chunk(shard, last_.obs, c0, n, /*backward=*/true, &sparse);
+    if (sparse) {
+      sparse_rows_tmatmul_acc(G, xs, rstd, dz, C_);
+      for (int32_t r = 0; r < n; ++r) {
+        const float* dzr = dz + static_cast<I64>(r) * C_;
+        const float sm = rstd[r] * mean[r];
+        for (int32_t c = 0; c < C_; ++c) S[c] += dzr[c], q[c] += sm * dzr[c];
+      }
+      continue;
+    }
+    const float* x = last_.obs + static_cast<I64>(c0) * O_;       // (n, O)
     for (int32_t r = 0; r < n; ++r) {
       const float m = mean[r], s = rstd[r];
       const float* xr = x + static_cast<I64>(r) * O_;
       float* yr = xhat + static_cast<I64>(r) * O_;
       for (int32_t o = 0; o < O_; ++o) yr[o] = (xr[o] - m) * s;
     }
-    const float* dz = dobs_fc + static_cast<I64>(c0) * C_;         // (n, C)
     linear_backward(nullptr, G, S, dz, xhat, w_.obs_fc.W, n, O_, C_, 0, n);
   }
 }
 
-// Folds the shard's G and S into its obs LN and obs_fc gradients (formula above).
+// Folds the shard's G, S and q into its obs LN and obs_fc gradients (formula above).
 void MatPolicy::obs_embed_fold(int shard) {
-  const float* G = shard_scratch_[shard].data() + static_cast<size_t>(kObsChunk) * O_;  // (O, C)
-  const float* S = G + static_cast<size_t>(O_) * C_;                                    // (C)
+  const float* G = shard_scratch_[shard].data() + obs_chunk_floats();  // (O, C)
+  const float* S = G + static_cast<size_t>(O_) * C_;                   // (C)
+  const float* q = S + C_;                                             // (C)
   Weights& gw = sw_[shard];
   for (int32_t o = 0; o < O_; ++o) {
     const float ga = w_.obs_ln.g[o], be = w_.obs_ln.b[o];
@@ -549,8 +703,9 @@ void MatPolicy::obs_embed_fold(int shard) {
     float* dWo = gw.obs_fc.W + static_cast<I64>(o) * C_;
     float dg = 0.0f, db = 0.0f;
     for (int32_t c = 0; c < C_; ++c) {
-      dWo[c] += ga * Go[c] + be * S[c];
-      dg += Wo[c] * Go[c];
+      const float Gc = Go[c] - q[c];
+      dWo[c] += ga * Gc + be * S[c];
+      dg += Wo[c] * Gc;
       db += Wo[c] * S[c];
     }
     gw.obs_ln.g[o] += dg;
@@ -564,8 +719,9 @@ void MatPolicy::backward(const float* dlogp, const float* dentropy, const float*
   const int32_t B = last_.batch;
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     shard_grads_[shard].zero();
-    float* GS = shard_scratch_[shard].data() + static_cast<size_t>(kObsChunk) * O_;
-    std::fill(GS, GS + static_cast<size_t>(O_) * C_ + C_, 0.0f);  // G (O, C) and S (C)
+    float* GS = shard_scratch_[shard].data() + obs_chunk_floats();
+    std::fill(GS, GS + static_cast<size_t>(O_) * C_ + 2 * C_, 0.0f);  // G (O, C), S (C), q (C)
+    obs_nz_[shard].cursor = 0;
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
       zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
       decoder_backward(shard, B, dlogp, dentropy, c0, c1);
@@ -715,6 +871,8 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
   if (!cfg_.discrete)
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   have_eval_ = false;  // act() reuses evaluate()'s caches
+  fold_obs_weights();
+  begin_obs(0, obs, B);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     const int32_t N = B * A_;
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {

@@ -68,6 +68,10 @@ struct EvalIn {
   CsrView graph;                     // over B*A nodes (ignored by MAT)
   const int32_t* actions = nullptr;  // (B, A) discrete
   const float* actions_cont = nullptr;  // (B, A, K) continuous
+  // Nonzero: obs holds exactly what it held at the last evaluate() given this tag, pointer and
+  // batch (a minibatch evaluated again in the next PPO epoch), so the policy may reuse what it
+  // derived from it (the obs rows' nonzeros). 0: nothing is assumed.
+  uint64_t obs_tag = 0;
 };
 
 struct EvalOut {

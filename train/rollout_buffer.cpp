@@ -1,5 +1,6 @@
 #include "train/rollout_buffer.h"
 
+#include <atomic>
 #include <cstring>
 
 #include "core/error.h"
@@ -108,6 +109,8 @@ Minibatch::Minibatch(const RolloutShape& s, int32_t max_batch) : s_(s), max_(max
 void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B, ThreadPool* pool) {
   MATGAT_CHECK(B > 0 && B <= max_, "minibatch of ", B, " samples, sized for ", max_);
   B_ = B;
+  static std::atomic<uint64_t> next_tag{1};
+  tag_ = next_tag.fetch_add(1);
   const size_t A = static_cast<size_t>(s_.A), E = static_cast<size_t>(s_.E);
   // each sample's first graph entry: a prefix sum over the samples' edge counts
   if (s_.graph) {
@@ -168,6 +171,7 @@ EvalIn Minibatch::eval_in() const {
   }
   in.actions = s_.discrete ? actions.data() : nullptr;
   in.actions_cont = s_.discrete ? nullptr : actions_cont.data();
+  in.obs_tag = tag_;
   return in;
 }
 

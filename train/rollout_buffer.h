@@ -111,6 +111,7 @@ class Minibatch {
   RolloutShape s_;
   int32_t max_ = 0;
   int32_t B_ = 0;
+  uint64_t tag_ = 0;  // EvalIn::obs_tag of the current gather, unique in the process
 };
 
 // Fisher-Yates permutation of [0, n) drawn from the counter-based stream (seed, Minibatch,

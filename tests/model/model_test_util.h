@@ -50,14 +50,18 @@ struct Batch {
 };
 
 // complete = every pair connected; otherwise each off-diagonal pair with probability 1/2
-// (self-loops always), so rows have different lengths.
-inline Batch make_batch(const ModelConfig& c, int32_t B, uint64_t seed, bool masked, bool complete = false) {
+// (self-loops always), so rows have different lengths. obs_density < 1: each obs entry kept with
+// that probability, else 0 (SMAC-like sparse rows, which take the policy's sparse obs embedding).
+inline Batch make_batch(const ModelConfig& c, int32_t B, uint64_t seed, bool masked, bool complete = false,
+                        double obs_density = 1.0) {
   Batch b;
   b.B = B;
   const int32_t A = c.n_agents, O = c.obs_dim, K = c.action_dim;
   Rng rng(seed, rng_stream(RngDomain::Test, 1));
   b.obs.resize(static_cast<size_t>(B) * A * O);
   for (float& x : b.obs) x = rng.uniform(-2.0f, 2.0f);
+  if (obs_density < 1.0)
+    for (float& x : b.obs) x = rng.uniform_double() < obs_density ? x : 0.0f;
   if (c.discrete) {
     b.avail.assign(static_cast<size_t>(B) * A * K, 1);
     b.actions.resize(static_cast<size_t>(B) * A);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <vector>
 
+#include "model/flops.h"
 #include "model/policy.h"
 #include "tests/model/model_test_util.h"
 
@@ -44,6 +45,7 @@ struct Case {
   bool masked;
   int32_t n_block;
   const char* heads;
+  double obs_density = 1.0;  // < 1: sparse obs rows (the policy's sparse obs embedding)
 };
 
 class GradCheck : public ::testing::TestWithParam<Case> {};
@@ -53,10 +55,15 @@ TEST_P(GradCheck, EveryTensorMatchesFiniteDifferences) {
   ModelConfig cfg = tiny_config(cs.kind, cs.discrete);
   cfg.n_block = cs.n_block;
   cfg.gat_heads = cs.heads;
+  if (cs.obs_density < 1.0) cfg.obs_dim = 16;
   const int32_t B = 3;
   auto p = make_policy(cfg, B, nullptr);
   randomize_params(*p, 11);
-  const Batch b = make_batch(cfg, B, 5, cs.masked);
+  const Batch b = make_batch(cfg, B, 5, cs.masked, false, cs.obs_density);
+  if (cs.obs_density < 1.0) {  // the batch is one chunk of rows: check it takes the sparse path
+    const double per_row = model::obs_embed_inputs(b.obs.data(), int64_t(B) * cfg.n_agents, cfg.obs_dim);
+    ASSERT_LT(per_row, cfg.obs_dim) << "the sparse-obs case must take the sparse embedding";
+  }
   const LossCoeffs k = make_coeffs(cfg, B, 9);
   // analytic
   auto grads = p->grads();
@@ -106,11 +113,13 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{"mat", false, false, 1, "concat"}, Case{"mat", true, true, 2, "concat"},
                       Case{"mat-gat", true, false, 1, "concat"}, Case{"mat-gat", true, true, 1, "concat"},
                       Case{"mat-gat", false, false, 1, "concat"}, Case{"mat-gat", true, true, 2, "concat"},
-                      Case{"mat-gat", true, true, 1, "mean"}),
+                      Case{"mat-gat", true, true, 1, "mean"}, Case{"mat", true, true, 1, "concat", 0.15},
+                      Case{"mat-gat", false, false, 1, "concat", 0.15}),
     [](const ::testing::TestParamInfo<Case>& i) {
       std::string n = std::string(i.param.kind == std::string("mat") ? "mat" : "matgat") +
                       (i.param.discrete ? "_discrete" : "_continuous") + (i.param.masked ? "_masked" : "_unmasked") +
-                      "_blocks" + std::to_string(i.param.n_block) + "_" + i.param.heads;
+                      "_blocks" + std::to_string(i.param.n_block) + "_" + i.param.heads +
+                      (i.param.obs_density < 1.0 ? "_sparseobs" : "");
       return n;
     });
 

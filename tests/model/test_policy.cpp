@@ -9,6 +9,7 @@
 
 #include "core/error.h"
 #include "core/thread_pool.h"
+#include "model/flops.h"
 #include "model/params.h"
 #include "model/policy.h"
 #include "tests/model/model_test_util.h"
@@ -273,11 +274,12 @@ struct Outputs {
   std::vector<float> act_c, act_logp, act_value, logp, ent, value, grads;
 };
 
-Outputs run_everything(const ModelConfig& cfg, int threads, int32_t B) {
+Outputs run_everything(const ModelConfig& cfg, int threads, int32_t B, double obs_density = 1.0,
+                       const Batch* given = nullptr, uint64_t obs_tag = 0, int evaluates = 1) {
   ThreadPool pool(threads);
   auto p = make_policy(cfg, B, &pool);
   randomize_params(*p, 31, 0.5f);
-  Batch b = make_batch(cfg, B, 77, true);
+  Batch b = given ? *given : make_batch(cfg, B, 77, true, false, obs_density);
   const size_t N = static_cast<size_t>(B) * cfg.n_agents, per = cfg.discrete ? 1 : cfg.action_dim;
   Outputs o;
   o.act.resize(N);
@@ -289,7 +291,9 @@ Outputs run_everything(const ModelConfig& cfg, int threads, int32_t B) {
   o.logp.resize(N * per);
   o.ent.resize(N * per);
   o.value.resize(N);
-  p->evaluate(b.eval_in(), {o.logp.data(), o.ent.data(), o.value.data()});
+  EvalIn in = b.eval_in();
+  in.obs_tag = obs_tag;
+  for (int e = 0; e < evaluates; ++e) p->evaluate(in, {o.logp.data(), o.ent.data(), o.value.data()});
   std::vector<float> dl(N * per, 0.25f), de(N * per, 0.1f), dv(N, -0.5f);
   std::fill(p->grads().begin(), p->grads().end(), 0.0f);
   p->backward(dl.data(), de.data(), dv.data());
@@ -297,24 +301,75 @@ Outputs run_everything(const ModelConfig& cfg, int threads, int32_t B) {
   return o;
 }
 
-TEST(Determinism, BitIdenticalAtOneAndTwoThreads) {
+void expect_same(const Outputs& a, const Outputs& b, const std::string& what) {
+  EXPECT_EQ(a.act, b.act) << what;
+  EXPECT_EQ(a.act_c, b.act_c) << what;
+  EXPECT_EQ(a.act_logp, b.act_logp) << what;
+  EXPECT_EQ(a.act_value, b.act_value) << what;
+  EXPECT_EQ(a.logp, b.logp) << what;
+  EXPECT_EQ(a.ent, b.ent) << what;
+  EXPECT_EQ(a.value, b.value) << what;
+  EXPECT_EQ(a.grads, b.grads) << what;
+}
+
+void expect_near(const std::vector<float>& a, const std::vector<float>& b, double rel, const std::string& what) {
+  ASSERT_EQ(a.size(), b.size()) << what;
+  double scale = 0;
+  for (float v : b) scale = std::max(scale, double(std::fabs(v)));
+  for (size_t i = 0; i < a.size(); ++i)
+    ASSERT_NEAR(a[i], b[i], rel * std::max(double(std::fabs(b[i])), 0.1 * scale) + 1e-7) << what << "[" << i << "]";
+}
+
+// SMAC-like sparse obs take the folded sparse embedding; the same obs with every zero replaced by
+// 1e-30 (a change far below float rounding of the result) are dense and take LN then linear.
+// Outputs and every gradient agree, so the folding (forward and backward) is the same function.
+TEST(SparseObs, SameResultsAsTheDensePath) {
   for (const char* kind : {"mat", "mat-gat"})
     for (bool discrete : {true, false}) {
-      ModelConfig cfg = tiny_config(kind, discrete, 6, 9, 5);
+      ModelConfig cfg = tiny_config(kind, discrete, 6, 40, 5);
       cfg.n_embd = 16;
-      const Outputs a = run_everything(cfg, 1, 13), b = run_everything(cfg, 2, 13);
-      EXPECT_EQ(a.act, b.act) << kind;
-      EXPECT_EQ(a.act_c, b.act_c) << kind;
-      EXPECT_EQ(a.act_logp, b.act_logp) << kind;
-      EXPECT_EQ(a.act_value, b.act_value) << kind;
-      EXPECT_EQ(a.logp, b.logp) << kind;
-      EXPECT_EQ(a.ent, b.ent) << kind;
-      EXPECT_EQ(a.value, b.value) << kind;
-      EXPECT_EQ(a.grads, b.grads) << kind;
+      const int32_t B = 13;
+      const Batch sparse = make_batch(cfg, B, 77, true, false, 0.15);
+      ASSERT_LT(model::obs_embed_inputs(sparse.obs.data(), int64_t(B) * 6, 40), 40.0) << "not sparse";
+      Batch dense = sparse;
+      for (float& x : dense.obs) x = x == 0.0f ? 1e-30f : x;
+      ASSERT_EQ(model::obs_embed_inputs(dense.obs.data(), int64_t(B) * 6, 40), 40.0);
+      const Outputs a = run_everything(cfg, 2, B, 1.0, &sparse), b = run_everything(cfg, 2, B, 1.0, &dense);
+      const std::string what = std::string(kind) + (discrete ? " discrete" : " continuous");
+      EXPECT_EQ(a.act, b.act) << what;
+      expect_near(a.act_logp, b.act_logp, 1e-5, what + " act logp");
+      expect_near(a.logp, b.logp, 1e-5, what + " logp");
+      expect_near(a.value, b.value, 1e-5, what + " value");
+      expect_near(a.grads, b.grads, 1e-4, what + " grads");
+    }
+}
+
+// A minibatch evaluated again under the same EvalIn::obs_tag reuses the obs nonzeros kept by the
+// first evaluate(): the results are bit-identical to a fresh compression.
+TEST(SparseObs, ReusedNonzerosGiveBitIdenticalResults) {
+  for (const char* kind : {"mat", "mat-gat"}) {
+    ModelConfig cfg = tiny_config(kind, true, 6, 40, 5);
+    cfg.n_embd = 16;
+    const Outputs fresh = run_everything(cfg, 2, 13, 0.15);
+    const Outputs reused = run_everything(cfg, 2, 13, 0.15, nullptr, /*obs_tag=*/42, /*evaluates=*/3);
+    expect_same(fresh, reused, kind);
+  }
+}
+
+TEST(Determinism, BitIdenticalAtOneAndTwoThreads) {
+  for (double density : {1.0, 0.15})
+  for (const char* kind : {"mat", "mat-gat"})
+    for (bool discrete : {true, false}) {
+      ModelConfig cfg = tiny_config(kind, discrete, 6, density < 1 ? 40 : 9, 5);
+      cfg.n_embd = 16;
+      const Outputs a = run_everything(cfg, 1, 13, density), b = run_everything(cfg, 2, 13, density);
+      expect_same(a, b, std::string(kind) + (discrete ? " discrete" : " continuous") + " obs density " +
+                            std::to_string(density));
     }
 }
 
 TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
+  for (double density : {1.0, 0.15})  // dense obs and sparse obs (the sparse embedding's stores)
   for (const char* kind : {"mat", "mat-gat"})
     for (bool discrete : {true, false}) {
       ModelConfig cfg = tiny_config(kind, discrete, 5, 11, 6);
@@ -322,7 +377,7 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
       ThreadPool pool(2);
       const int32_t B = 8;
       auto p = make_policy(cfg, B, &pool);
-      Batch b = make_batch(cfg, B, 2, true);
+      Batch b = make_batch(cfg, B, 2, true, false, density);
       const size_t N = static_cast<size_t>(B) * cfg.n_agents, per = cfg.discrete ? 1 : cfg.action_dim;
       std::vector<int32_t> act(N);
       std::vector<float> act_c(N * per), logp(N * per), ent(N * per), value(N);
