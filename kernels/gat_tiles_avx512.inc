@@ -194,14 +194,40 @@ struct SrWindow4 {
     y[3] = _mm512_castpd_ps(_mm512_unpackhi_pd(u2, u3));
   }
 };
-struct NoSrWindow {};  // H = 1 (RowSr's permutes), and H = 4 graphs of short rows
-template <bool Windowed>
+// H = 1: s_r of the 32 nodes [w, w + 32) in two vectors, kept while rows' columns stay inside
+// (RowSr's two loads, once per env instead of once per row: E32 A27 sight H1 forward 20.8-21.0 ->
+// 20.2-20.4 us, E3200 A3 162 -> 137-138); rows spanning >= 32 nodes take RowSr
+struct SrWindow1 {
+  int32_t w = -1;
+  V lo = vzero(), hi = vzero();
+  bool take(const float* s_r, const int32_t* col, int32_t p0, int32_t p1, int32_t n_nodes) {
+    const int32_t c0 = col[p0], c1 = col[p1 - 1];
+    if (c1 - c0 >= 2 * kW) return false;
+    if (w < 0 || c0 < w || c1 >= w + 2 * kW) {
+      w = c0;
+      const int32_t left = n_nodes - c0;
+      lo = vload_n(s_r + c0, left < kW ? left : kW);
+      hi = vload_n(s_r + c0 + kW, left < 2 * kW ? (left > kW ? left - kW : 0) : kW);
+    }
+    return true;
+  }
+  V at(const int32_t* col, const BatchRow& b, int32_t k) const {
+    const VI c = vi_load_n(col + b.p0 + k, b.n - k < kW ? b.n - k : kW);
+    return _mm512_permutex2var_ps(lo, vi_add(c, vi_set1(-w)), hi);
+  }
+};
+struct NoSrWindow {};  // H = 4 graphs of short rows
+template <int H, bool Windowed>
 struct SrWindowOf {
   using type = NoSrWindow;
 };
 template <>
-struct SrWindowOf<true> {
+struct SrWindowOf<4, true> {
   using type = SrWindow4;
+};
+template <>
+struct SrWindowOf<1, true> {
+  using type = SrWindow1;
 };
 
 // the batch's tiled rows: LeakyReLU scores and their per-head max, then exp(e - max) into the
@@ -214,7 +240,20 @@ inline void batch_exp(float (*tiles)[kTileVecs * kW], const Batch<H>& rows, int 
     const BatchRow b = rows[r];
     if (!b.tiled) continue;
     V vmx = vset1(-INFINITY);
-    if constexpr (Windowed) {
+    if constexpr (Windowed && H == 1) {
+      if (win.take(s_r, col, b.p0, b.p1, n_nodes)) {
+        const V vsl = s_l_lanes<H>(s_l, b.i);
+        for (int32_t k = 0; k < b.n; k += kW) {
+          const V pre = vadd(vsl, win.at(col, b, k));
+          const V e = vmax(pre, vmul(pre, vset1(kSlope)));  // LeakyReLU, as leaky()
+          vstore(tiles[r] + k, e);
+          vmx = vmax(vmx, k + kW <= b.n ? e : vselect(mask_n(b.n - k), e, vset1(-INFINITY)));
+        }
+        vm[r] = vfold_heads_max<H>(vmx);
+        continue;
+      }
+    }
+    if constexpr (Windowed && H == 4) {
       if (win.take(s_r, col, b.p0, b.p1, n_nodes)) {
         for (int32_t q = b.p0; q < b.p1; q += kW) {
           V y[4];
@@ -277,14 +316,14 @@ inline V row_aggregate_sum(V* acc, const float* a, const float* wh, const int32_
 // loop, and out and alpha are scaled by 1 / Σ exp per head after it: no sum fold, and no
 // normalisation pass between the exps and the edge loop. Rows longer than the tile take the wide
 // form's softmax.
-// Windowed: H = 4 with the s_r window (SrWindow4)
+// Windowed: with the s_r window (SrWindow1 / SrWindow4)
 template <int VPF, bool Windowed>
 void forward_rows(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
                   int32_t r0, int32_t r1) {
   constexpr int H = kNV / VPF;
   alignas(64) float tiles[kBatch][kTileVecs * kW];
   const int64_t lim = int64_t(g.row_ptr[r1]) * H;
-  typename SrWindowOf<Windowed>::type win;
+  typename SrWindowOf<H, Windowed>::type win;
   for (int32_t b0 = r0; b0 < r1; b0 += kBatch) {
     const int nb = b0 + kBatch < r1 ? kBatch : int(r1 - b0);
     const Batch<H> rows{g.row_ptr, b0, nb};
@@ -318,15 +357,19 @@ void forward_rows(float* out, float* alpha, const float* wh, const float* s_l, c
   }
 }
 
-// H = 4 calls whose rows average more than 4 edges take the s_r window; shorter rows (A3's) keep
-// the code without it (with the per-row test E3200 A3 sight H4 forward 167-169 -> 175-176 us)
+// H = 1 always takes its s_r window (SrWindow1); H = 4 calls whose rows average more than 4 edges
+// take theirs (SrWindow4), shorter rows (A3's) the code without it (with the per-row test E3200
+// A3 sight H4 forward 167-169 -> 175-176 us)
 template <int VPF>
 void forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r, const CsrView& g,
              int32_t r0, int32_t r1) {
-  if constexpr (VPF == 1)
-    if (g.row_ptr[r1] - g.row_ptr[r0] > 4 * int64_t(r1 - r0))
-      return forward_rows<VPF, true>(out, alpha, wh, s_l, s_r, g, r0, r1);
-  forward_rows<VPF, false>(out, alpha, wh, s_l, s_r, g, r0, r1);
+  if constexpr (VPF == 4) {
+    forward_rows<VPF, true>(out, alpha, wh, s_l, s_r, g, r0, r1);
+  } else if (g.row_ptr[r1] - g.row_ptr[r0] > 4 * int64_t(r1 - r0)) {
+    forward_rows<VPF, true>(out, alpha, wh, s_l, s_r, g, r0, r1);
+  } else {
+    forward_rows<VPF, false>(out, alpha, wh, s_l, s_r, g, r0, r1);
+  }
 }
 
 // lane l = the sum of the lanes of p[l], l < 16, by one transpose-and-add tree: 128-bit block
