@@ -10,14 +10,15 @@
 
 namespace matgat {
 
-int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K) {
+int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                      int64_t max_nnz, int32_t max_row) {
   MATGAT_CHECK(n >= 0 && K > 0 && int64_t(n) * K < (int64_t(1) << 31), "compress_rows: n * K must fit int32");
   switch (active_simd()) {
-    case SimdLevel::Avx512: return detail::compress_rows_avx512(row_ptr, col, val, x, n, K);
-    case SimdLevel::Avx2: return detail::compress_rows_avx2(row_ptr, col, val, x, n, K);
+    case SimdLevel::Avx512: return detail::compress_rows_avx512(row_ptr, col, val, x, n, K, max_nnz, max_row);
+    case SimdLevel::Avx2: return detail::compress_rows_avx2(row_ptr, col, val, x, n, K, max_nnz, max_row);
     case SimdLevel::Scalar: break;
   }
-  return ref::compress_rows(row_ptr, col, val, x, n, K);
+  return ref::compress_rows(row_ptr, col, val, x, n, K, max_nnz, max_row);
 }
 
 int64_t count_nonzeros(const float* x, int32_t n, int32_t K, int32_t* widest) {

@@ -34,8 +34,11 @@ int64_t count_nonzeros(const float* x, int32_t n, int32_t K, int32_t* widest);
 
 // The nonzeros of x (n, K): every entry that is not ±0 (NaN and ±Inf are kept, so they reach the
 // output as the dense product would carry them). row_ptr (n + 1); col, val capacity
-// n·K + kCompressSlack. Returns nnz.
-int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K);
+// n·K + kCompressSlack. Returns nnz, or -1 as soon as the rows so far hold more than max_nnz
+// nonzeros or one row more than max_row (a caller that takes the sparse form only below those
+// stops there; the outputs are then partial).
+int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                      int64_t max_nnz = INT64_MAX, int32_t max_row = INT32_MAX);
 
 // The layernorm statistics of the dense rows, from their nonzeros: mean = Σ x / K,
 // var = (Σ_nz (x − mean)² + (K − nnz)·mean²) / K (biased), rstd = 1 / sqrt(var + 1e-5).

@@ -44,8 +44,9 @@ inline int32_t count_row(const float* x, int32_t K) {
 
 }  // namespace
 
-int64_t compress_rows_avx2(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K) {
-  return compress_rows_impl(row_ptr, col, val, x, n, K);
+int64_t compress_rows_avx2(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                           int64_t max_nnz, int32_t max_row) {
+  return compress_rows_impl(row_ptr, col, val, x, n, K, max_nnz, max_row);
 }
 void sparse_rows_ln_stats_avx2(float* mean, float* rstd, const SparseRows& x) { ln_stats_impl(mean, rstd, x); }
 void sparse_rows_ln_linear_forward_avx2(float* z, const SparseRows& x, const float* mean, const float* rstd,

@@ -14,9 +14,10 @@ namespace {
 constexpr float kLnEps = kLayerNormEps;
 #include "kernels/vec_avx512.inc"
 
-// One row's nonzeros: per 16 columns, the lanes not ±0 (unordered compare: NaN kept) compressed
-// into a register and stored whole (the store form of vcompressps is microcoded on AMD), the
-// next group's store starting where this group's nonzeros end.
+// One row's nonzeros: per 16 columns, the lanes not ±0 (unordered compare: NaN kept) by the
+// compressing store. (Zen 4 microcodes that store form; on this Zen 5 it is the faster one: a
+// 1288-wide row at 8% nonzero in cache 197 ns against 303 ns compressed into a register and stored
+// whole, harness /work/lead-s16/cmp.cpp.)
 inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K) {
   const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   int32_t p = 0, k = 0;
@@ -24,8 +25,8 @@ inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K)
     const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);
     const __m512 v = _mm512_maskz_loadu_ps(in, x + k);
     const __mmask16 m = _mm512_mask_cmp_ps_mask(in, v, _mm512_setzero_ps(), _CMP_NEQ_UQ);
-    _mm512_storeu_ps(val + p, _mm512_maskz_compress_ps(m, v));
-    _mm512_storeu_si512(col + p, _mm512_maskz_compress_epi32(m, _mm512_add_epi32(iota, _mm512_set1_epi32(k))));
+    _mm512_mask_compressstoreu_ps(val + p, m, v);
+    _mm512_mask_compressstoreu_epi32(col + p, m, _mm512_add_epi32(iota, _mm512_set1_epi32(k)));
     p += __builtin_popcount(m);
   }
   return p;
@@ -45,8 +46,9 @@ inline int32_t count_row(const float* x, int32_t K) {
 
 }  // namespace
 
-int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K) {
-  return compress_rows_impl(row_ptr, col, val, x, n, K);
+int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                             int64_t max_nnz, int32_t max_row) {
+  return compress_rows_impl(row_ptr, col, val, x, n, K, max_nnz, max_row);
 }
 void sparse_rows_ln_stats_avx512(float* mean, float* rstd, const SparseRows& x) { ln_stats_impl(mean, rstd, x); }
 void sparse_rows_ln_linear_forward_avx512(float* z, const SparseRows& x, const float* mean, const float* rstd,

@@ -8,8 +8,10 @@
 
 namespace matgat::detail {
 
-int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K);
-int64_t compress_rows_avx2(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K);
+int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                             int64_t max_nnz, int32_t max_row);
+int64_t compress_rows_avx2(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                           int64_t max_nnz, int32_t max_row);
 void sparse_rows_ln_stats_avx512(float* mean, float* rstd, const SparseRows& x);
 void sparse_rows_ln_stats_avx2(float* mean, float* rstd, const SparseRows& x);
 void sparse_rows_ln_linear_forward_avx512(float* z, const SparseRows& x, const float* mean, const float* rstd,

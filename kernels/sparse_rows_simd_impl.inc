@@ -155,11 +155,14 @@ int64_t count_nonzeros_impl(const float* x, int32_t n, int32_t K, int32_t* wides
   return total;
 }
 
-int64_t compress_rows_impl(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K) {
+int64_t compress_rows_impl(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
+                           int64_t max_nnz, int32_t max_row) {
   int64_t p = 0;
   row_ptr[0] = 0;
   for (int32_t r = 0; r < n; ++r) {
-    p += compress_row(col + p, val + p, x + int64_t(r) * K, K);
+    const int32_t k = compress_row(col + p, val + p, x + int64_t(r) * K, K);
+    p += k;
+    if (k > max_row || p > max_nnz) return -1;
     row_ptr[r + 1] = static_cast<int32_t>(p);
   }
   return p;

@@ -6,8 +6,11 @@
 
 namespace matgat::model {
 
+ObsSparseCaps obs_sparse_caps(int64_t n, int32_t O) { return {n * O / 4, static_cast<int32_t>(3 * int64_t(O) / 4)}; }
+
 bool obs_rows_sparse(int64_t nnz, int64_t n, int64_t widest, int32_t O) {
-  return 4 * nnz <= n * O && 4 * widest <= 3 * int64_t(O);
+  const ObsSparseCaps c = obs_sparse_caps(n, O);
+  return nnz <= c.max_nnz && widest <= c.max_row;
 }
 
 double obs_embed_inputs(const float* obs, int64_t rows, int32_t O) {

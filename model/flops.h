@@ -25,6 +25,12 @@ FlopCount flops_per_sample(const ModelConfig& cfg, double avg_degree, double obs
 // obs embedding (kernels/sparse_rows.h; the policy decides per chunk of rows): at most a quarter
 // of the entries nonzero and no row over three quarters.
 bool obs_rows_sparse(int64_t nnz, int64_t n, int64_t widest, int32_t O);
+// The same rule as caps: sparse iff nnz <= max_nnz and widest <= max_row.
+struct ObsSparseCaps {
+  int64_t max_nnz;
+  int32_t max_row;
+};
+ObsSparseCaps obs_sparse_caps(int64_t n, int32_t O);
 // The obs entries the embedding multiplies per row of obs (rows, O), by the rule above over the
 // whole array: the mean nonzeros per row when sparse, else O.
 double obs_embed_inputs(const float* obs, int64_t rows, int32_t O);

@@ -327,12 +327,23 @@ SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t
   int32_t* row_ptr = shard_cols_[shard].data();  // (n + 1)
   int32_t* col = row_ptr + kObsChunk + 1;         // (nnz)
   float* val = shard_scratch_[shard].data();      // (nnz)
-  // counted first (a load and compare per vector), compressed only when sparse
+  // The decision is obs_rows_sparse's either way; a count of the first rows picks the cheaper
+  // order: compress at once, stopping at the first row past the caps (sparse-looking obs), or
+  // count the whole chunk first (dense-looking obs, which then cost one read)
   const float* x0 = obs + static_cast<I64>(c0) * O_;  // (n, O)
+  const ObsSparseCaps caps = obs_sparse_caps(n, O_);
+  const int32_t probe = std::min<int32_t>(n, 8);
   int32_t widest = 0;
-  const int64_t nnz = count_nonzeros(x0, n, O_, &widest);
-  *sparse = obs_rows_sparse(nnz, n, widest, O_);
-  if (*sparse) compress_rows(row_ptr, col, val, x0, n, O_);
+  const int64_t head = count_nonzeros(x0, probe, O_, &widest);
+  if (widest > caps.max_row) {
+    *sparse = false;
+  } else if (4 * head <= static_cast<I64>(probe) * O_) {
+    *sparse = compress_rows(row_ptr, col, val, x0, n, O_, caps.max_nnz, caps.max_row) >= 0;
+  } else {
+    const int64_t nnz = count_nonzeros(x0, n, O_, &widest);
+    *sparse = obs_rows_sparse(nnz, n, widest, O_);
+    if (*sparse) compress_rows(row_ptr, col, val, x0, n, O_);
+  }
   const SparseRows x{row_ptr, col, val, n, O_};
   nz.append(x, *sparse);
   return x;

@@ -7,9 +7,10 @@
 
 namespace matgat::ref {
 
-// the nonzeros of x (n, K) row by row; returns nnz
+// the nonzeros of x (n, K) row by row; returns nnz, or -1 once past max_nnz or a row past max_row
 template <typename T>
-int64_t compress_rows(int32_t* row_ptr, int32_t* col, T* val, const T* x, int32_t n, int32_t K) {
+int64_t compress_rows(int32_t* row_ptr, int32_t* col, T* val, const T* x, int32_t n, int32_t K,
+                      int64_t max_nnz = INT64_MAX, int32_t max_row = INT32_MAX) {
   int64_t p = 0;
   row_ptr[0] = 0;
   for (int32_t r = 0; r < n; ++r) {
@@ -17,6 +18,7 @@ int64_t compress_rows(int32_t* row_ptr, int32_t* col, T* val, const T* x, int32_
       const T v = x[int64_t(r) * K + k];
       if (!(v == T(0))) col[p] = k, val[p++] = v;  // NaN != 0: kept
     }
+    if (p - row_ptr[r] > max_row || p > max_nnz) return -1;
     row_ptr[r + 1] = static_cast<int32_t>(p);
   }
   return p;

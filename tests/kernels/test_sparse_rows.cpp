@@ -75,6 +75,23 @@ TEST(SparseRows, CompressMatchesReferenceWithRemainders) {
         EXPECT_EQ(counted, ref::count_nonzeros(x.data(), n, K, &widest_ref)) << at;
         EXPECT_EQ(counted, nnz) << at;
         EXPECT_EQ(widest, widest_ref) << at;
+        // the caps: at the totals the rows hold, the full result; one below either, -1
+        set_simd_override(level);
+        Compressed capped = c;
+        const auto again = [&](int64_t max_nnz, int32_t max_row) {
+          return compress_rows(capped.row_ptr.data(), capped.col.data(), capped.val.data(), x.data(), n, K, max_nnz,
+                               max_row);
+        };
+        EXPECT_EQ(again(nnz, widest), nnz) << at;
+        if (nnz > 0) {
+          EXPECT_EQ(again(nnz - 1, widest), -1) << at;
+          EXPECT_EQ(again(nnz, widest - 1), -1) << at;
+        }
+        clear_simd_override();
+        if (nnz > 0) {
+          EXPECT_EQ(ref::compress_rows(rp.data(), col.data(), val.data(), x.data(), n, K, nnz - 1), -1) << at;
+          EXPECT_EQ(ref::compress_rows(rp.data(), col.data(), val.data(), x.data(), n, K, nnz, widest - 1), -1) << at;
+        }
       }
 }
 
