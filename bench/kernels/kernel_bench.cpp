@@ -18,6 +18,7 @@
 #include "kernels/distributions.h"
 #include "kernels/gat.h"
 #include "kernels/gat_graphblas.h"
+#include "kernels/sparse_rows.h"
 #include "kernels/ref/dense_ref.h"
 #include "kernels/ref/distributions_ref.h"
 
@@ -102,6 +103,66 @@ void bm_layernorm(benchmark::State& st, int M, int C, bool reference, bool with_
   // forward ~8 flop/element, backward ~12 (~4 without dx); bytes: x read, y write (fwd); dy,
   // x read, dx read+write (bwd)
   set_counters(st, (with_dx ? 20.0 : 12.0) * M * C, 4.0 * double(M) * C * (with_dx ? 6 : 4));
+}
+
+// Obs rows at SMAC's sparsity: each entry nonzero (U(0, 1)) with probability `density`
+// (random-play 27m_vs_30m: ~0.08 of 1288).
+Floats sparse_obs(int M, int K, double density, uint32_t seed) {
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  Floats x(size_t(M) * K, 0.0f);
+  for (auto& v : x)
+    if (u(gen) < density) v = float(u(gen));
+  return x;
+}
+
+// The obs embedding z = LN(x)·W + b forward and its weight gradient, as the model runs it on a
+// chunk of rows: sparse = from the rows' nonzeros (kept compressed, as across PPO epochs) through
+// the folded form; dense = LN, linear, then dW += yᵀ·dz (the model's dense path, which rebuilds
+// x̂ instead of y). flop: the multiply-adds done; bytes: what each path streams (the nonzeros'
+// index and value twice, or x and the LN output; z written, dz read; W, dW once).
+void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, bool sparse) {
+  const auto x = sparse_obs(M, K, density, 21), W = random_floats(size_t(K) * N, 22), dz = random_floats(size_t(M) * N, 23);
+  const auto gamma = random_floats(K, 24, 0.5f, 1.5f), beta = random_floats(K, 25), b = random_floats(N, 26);
+  const auto gc = random_floats(2 * size_t(N), 27);
+  Floats z(size_t(M) * N), y(sparse ? 0 : size_t(M) * K), mean(M), rstd(M), dW(size_t(K) * N), db(N);
+  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K + kCompressSlack);
+  Floats val(size_t(M) * K + kCompressSlack);
+  const int64_t nnz = compress_rows(rp.data(), col.data(), val.data(), x.data(), M, K);
+  const SparseRows xs{rp.data(), col.data(), val.data(), M, K};
+  for (auto _ : st) {
+    if (sparse) {
+      sparse_rows_ln_stats(mean.data(), rstd.data(), xs);
+      sparse_rows_ln_linear_forward(z.data(), xs, mean.data(), rstd.data(), gamma.data(), W.data(), gc.data(),
+                                    gc.data() + N, N);
+      sparse_rows_tmatmul_acc(dW.data(), xs, rstd.data(), dz.data(), N);
+    } else {
+      layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), gamma.data(), beta.data(), M, K, 0, M);
+      linear_forward(z.data(), y.data(), W.data(), b.data(), M, K, N, 0, M);
+      linear_backward(nullptr, dW.data(), db.data(), dz.data(), y.data(), W.data(), M, K, N, 0, M);
+    }
+    benchmark::DoNotOptimize(dW.data());
+  }
+  const double io = 4.0 * (2.0 * M * N + 3.0 * K * N);  // z, dz; W, dW read + write
+  if (sparse)
+    set_counters(st, 4.0 * double(nnz) * N, io + 2 * 8.0 * double(nnz));
+  else
+    set_counters(st, 4.0 * double(M) * K * N, io + 4.0 * double(M) * K * 4);  // x; y written, read twice
+  st.counters["nnz"] = double(nnz);
+}
+
+// Compressing the obs rows (once per update in the trainer): x read, the nonzeros written.
+void bm_compress_rows(benchmark::State& st, int M, int K, double density) {
+  const auto x = sparse_obs(M, K, density, 21);
+  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K + kCompressSlack);
+  Floats val(size_t(M) * K + kCompressSlack);
+  int64_t nnz = 0;
+  for (auto _ : st) {
+    nnz = compress_rows(rp.data(), col.data(), val.data(), x.data(), M, K);
+    benchmark::DoNotOptimize(val.data());
+  }
+  set_counters(st, 0, 4.0 * double(M) * K + 8.0 * double(nnz) + 4.0 * M);
+  st.counters["nnz"] = double(nnz);
 }
 
 void bm_gelu(benchmark::State& st, int64_t n, bool reference) {
@@ -391,6 +452,14 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
       [obs_rows](benchmark::State& st) { bm_layernorm(st, obs_rows, 1288, false, false); });
   add("layernorm_fwd_bwd_nodx_ref/M" + s(obs_rows) + "/C1288", t,
       [obs_rows](benchmark::State& st) { bm_layernorm(st, obs_rows, 1288, true, false); });
+  // the whole obs embedding at 27m_vs_30m's width and sparsity (8% nonzero): from the nonzeros,
+  // and LN + the dense linear layer (the baseline in the same run); and the compression
+  add("obs_embed_fwd_bwd/sparse/M" + s(obs_rows) + "/K1288/N64/d8", t,
+      [obs_rows](benchmark::State& st) { bm_obs_embed(st, obs_rows, 1288, 64, 0.08, true); });
+  add("obs_embed_fwd_bwd/dense/M" + s(obs_rows) + "/K1288/N64/d8", t,
+      [obs_rows](benchmark::State& st) { bm_obs_embed(st, obs_rows, 1288, 64, 0.08, false); });
+  add("compress_rows/M" + s(obs_rows) + "/K1288/d8", t,
+      [obs_rows](benchmark::State& st) { bm_compress_rows(st, obs_rows, 1288, 0.08); });
   // attention: B = envs x steps, L = agents
   const std::vector<int> batches = o.quick ? std::vector<int>{32} : std::vector<int>{32, 3200};
   for (int B : batches)
