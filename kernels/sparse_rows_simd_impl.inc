@@ -6,10 +6,11 @@
 // The products run over column panels of up to 4 vectors (64 columns on AVX-512, 32 on AVX2),
 // the last panel's last vector under a lane mask. A forward row keeps two accumulator sets
 // (even and odd nonzeros), so consecutive FMAs into one vector are two nonzeros apart; the
-// nonzeros' weight rows come from L2 (27m_vs_30m's W is 1288 x 64 floats, 330 KB): ~4 cycles a
-// nonzero in the forward, ~8 in the product (a read and a write of its gradient row), against
-// ~2 per column of a row for the dense GEMM, which is why the policy takes this path only below a
-// quarter of the entries.
+// nonzeros' weight rows come from L2 (27m_vs_30m's W is 1288 x 64 floats, 330 KB). Stats, forward
+// and product together take ~4.3 ns a nonzero against ~1.9 ns an entry for LN + the dense layer
+// (`bench kernels --filter obs_embed`), which is why the policy takes this path only below a
+// quarter of the entries. (The product by columns, each gradient row summed in registers, measured
+// the same: 3,730-3,739 against 3,733-3,764 µs; dropped.)
 
 constexpr int32_t kPanelVecs = 4;
 constexpr int32_t kPanel = kPanelVecs * kW;

@@ -46,8 +46,9 @@ using I64 = int64_t;
 
 // A chunk of obs rows takes the sparse embedding (kernels/sparse_rows.h) when at most a quarter
 // of its entries are nonzero and no row over three quarters (model::obs_rows_sparse): a nonzero
-// costs ~4 cycles forward and ~8 in the weight gradient (its weight and gradient rows from L2),
-// a dense column ~2 each. The folded form rstd·((x ⊙ gamma)·W − mean·g) cancels between its two
+// costs stats, forward and weight gradient ~4.3 ns, an entry of LN + the dense layer ~1.9 ns
+// (`bench kernels --filter obs_embed`, 27m_vs_30m's shape), so the sparse form pays below ~40%
+// and the quarter leaves a margin. The folded form rstd·((x ⊙ gamma)·W − mean·g) cancels between its two
 // terms as much as a row is a constant offset; with <= 3/4 of a row nonzero its rounding stays
 // within ~4x that of LN then linear (dense rows, e.g. the cheetah's, stay dense).
 
@@ -73,7 +74,7 @@ struct Grow {
 // row's 5.2 KB.
 struct ObsNonzeros {
   struct Chunk {
-    I64 rp, nz;  // offsets of its row_ptr in rp_, of its nonzeros in col_ / val_
+    I64 rp, nz;  // offsets of its row_ptr in rp, of its nonzeros in col / val
     int32_t n;
     bool sparse;
   };
