@@ -114,19 +114,22 @@ GatResult run_fast(const GatCase& c, int32_t r0, int32_t r1, const std::vector<f
   return r;
 }
 
-GatResult run_ref(const GatCase& c, const std::vector<float>& al, const std::vector<float>& ar) {
+// The reference in T (float, or double as the exact oracle), its outputs rounded to float
+template <typename T = float>
+GatResult run_ref(const GatCase& c, const std::vector<float>& al_f, const std::vector<float>& ar_f) {
   const int n = c.g.n;
-  GatResult r{std::vector<float>(c.out_size()), std::vector<float>(c.nnz() * c.H), std::vector<float>(c.nnz() * c.H),
-              std::vector<float>(size_t(n) * c.H), std::vector<float>(c.wh.size(), 0.5f),
-              std::vector<float>(c.H * c.F), std::vector<float>(c.H * c.F)};
-  ref::gat_aggregate_forward(r.out.data(), r.alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), c.g.view(), c.H, c.F,
-                             c.mean, 0, n, kGatNegativeSlope);
-  ref::gat_aggregate_backward_rows(r.dpre.data(), r.dsl.data(), c.dout.data(), r.alpha.data(), c.wh.data(), c.sl.data(),
-                                   c.sr.data(), c.g.view(), c.H, c.F, c.mean, 0, n, kGatNegativeSlope);
-  ref::gat_aggregate_backward_cols(r.dwh.data(), r.dal.data(), r.dar.data(), c.dout.data(), r.alpha.data(),
-                                   r.dpre.data(), r.dsl.data(), c.wh.data(), al.data(), ar.data(), c.g.tview(), c.H,
-                                   c.F, c.mean, 0, n);
-  return r;
+  const auto in = [](const std::vector<float>& v) { return std::vector<T>(v.begin(), v.end()); };
+  const std::vector<T> wh = in(c.wh), sl = in(c.sl), sr = in(c.sr), dout = in(c.dout), al = in(al_f), ar = in(ar_f);
+  std::vector<T> out(c.out_size()), alpha(c.nnz() * c.H), dpre(c.nnz() * c.H), dsl(size_t(n) * c.H),
+      dwh(c.wh.size(), T(0.5)), dal(c.H * c.F), dar(c.H * c.F);
+  ref::gat_aggregate_forward(out.data(), alpha.data(), wh.data(), sl.data(), sr.data(), c.g.view(), c.H, c.F, c.mean, 0,
+                             n, T(kGatNegativeSlope));
+  ref::gat_aggregate_backward_rows(dpre.data(), dsl.data(), dout.data(), alpha.data(), wh.data(), sl.data(), sr.data(),
+                                   c.g.view(), c.H, c.F, c.mean, 0, n, T(kGatNegativeSlope));
+  ref::gat_aggregate_backward_cols(dwh.data(), dal.data(), dar.data(), dout.data(), alpha.data(), dpre.data(),
+                                   dsl.data(), wh.data(), al.data(), ar.data(), c.g.tview(), c.H, c.F, c.mean, 0, n);
+  const auto f = [](const std::vector<T>& v) { return std::vector<float>(v.begin(), v.end()); };
+  return GatResult{f(out), f(alpha), f(dpre), f(dsl), f(dwh), f(dal), f(dar)};
 }
 
 // every buffer of got within 1e-5 of want
@@ -141,8 +144,8 @@ void expect_gat_close(const GatResult& got, const GatResult& want, const std::st
 
 // run_fast at level against run_ref (expect_gat_close); the fast result
 GatResult fast_matches_reference(const GatCase& c, SimdLevel level, const std::vector<float>& al,
-                                 const std::vector<float>& ar, const std::string& tag) {
-  const GatResult want = run_ref(c, al, ar);
+                                 const std::vector<float>& ar, const std::string& tag, bool double_ref = false) {
+  const GatResult want = double_ref ? run_ref<double>(c, al, ar) : run_ref(c, al, ar);
   set_simd_override(level);
   EXPECT_EQ(active_simd(), level);
   const GatResult got = run_fast(c, 0, c.g.n, al, ar);
@@ -192,7 +195,9 @@ TEST(Gat, ScoresFarApart) {
 // permute): complete envs of 5, 16, 17, 31, 32 and 33 nodes (33: over the window, the loads' path)
 // and 40-node envs at density 0.7 (rows spanning more or fewer than 32 nodes); the last env's
 // window runs past the array. SIMD == reference at H = 4, F = 16, every level (H = 1 here would
-// test ds_l's cancellation in complete rows, not the window: 5.6e-7 vs 4.6e-7 allowed).
+// test ds_l's cancellation in complete rows, not the window: 5.6e-7 vs 4.6e-7 allowed). The
+// reference runs in double: at A = 33 the float reference's own ds_l rounding differed by 1.1e-5
+// relative between the Release and the sanitizer build (CI, session 16), the SIMD paths agreeing.
 TEST(Gat, EnvWindowEdges) {
   const std::vector<SimdLevel> levels = simd_levels();
   if (levels.empty()) GTEST_SKIP() << "no SIMD level to test (no AVX2 on this CPU, or MATGAT_SIMD=scalar)";
@@ -202,7 +207,8 @@ TEST(Gat, EnvWindowEdges) {
     const GatCase c(g, 4, 16, false, 800 + A);
     const auto al = random_vec<float>(64, 19), ar = random_vec<float>(64, 20);
     for (SimdLevel level : levels)
-      fast_matches_reference(c, level, al, ar, std::string(simd_name(level)) + " A=" + std::to_string(A) + " H=4");
+      fast_matches_reference(c, level, al, ar, std::string(simd_name(level)) + " A=" + std::to_string(A) + " H=4",
+                             /*double_ref=*/true);
   }
 }
 
