@@ -2,6 +2,7 @@
 
 #include <algorithm>
 
+#include "kernels/sparse_rows.h"
 #include "model/params.h"
 
 namespace matgat::model {
@@ -15,10 +16,11 @@ bool obs_rows_sparse(int64_t nnz, int64_t n, int64_t widest, int32_t O) {
 
 double obs_embed_inputs(const float* obs, int64_t rows, int32_t O) {
   int64_t nnz = 0, widest = 0;
-  for (int64_t r = 0; r < rows; ++r) {
-    int64_t k = 0;
-    for (int32_t o = 0; o < O; ++o) k += obs[r * O + o] != 0.0f;
-    nnz += k, widest = std::max(widest, k);
+  constexpr int64_t kPart = 1 << 20;  // count_nonzeros takes an int32 row count
+  for (int64_t r = 0; r < rows; r += kPart) {
+    int32_t w = 0;
+    nnz += count_nonzeros(obs + r * O, static_cast<int32_t>(std::min(kPart, rows - r)), O, &w);
+    widest = std::max<int64_t>(widest, w);
   }
   if (rows == 0 || !obs_rows_sparse(nnz, rows, widest, O)) return O;
   return static_cast<double>(nnz) / static_cast<double>(rows);

@@ -205,7 +205,7 @@ class MatPolicy final : public Policy {
                     const ActOut& out, int32_t s0, int32_t s1);
 
   const float* rep() const { return acts_.enc.back().x2; }
-  size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_ + kCompressSlack; }
+  size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_; }
 
   ModelConfig cfg_;
   int32_t max_batch_;
@@ -302,15 +302,12 @@ void MatPolicy::check_inputs(int32_t B, const float* obs, const CsrView& g) cons
 
 // ---- encoder --------------------------------------------------------------------------------
 
-// The folded obs vectors of kernels/sparse_rows.h from the current parameters: [g; c] (2, C) =
-// [gamma; beta] (2, O) W (one GEMM of two rows), then c += b. Once per evaluate() / act().
+// The folded obs vectors of kernels/sparse_rows.h from the current parameters: g = gamma W and
+// c = beta W + b, each a one-row linear layer. Once per evaluate() / act().
 void MatPolicy::fold_obs_weights() {
   float* gc = obs_fold_.data();  // (2, C)
-  float* gb = shard_scratch_[0].data();  // (2, O): the scratch is free between passes
-  std::copy(w_.obs_ln.g, w_.obs_ln.g + O_, gb);
-  std::copy(w_.obs_ln.b, w_.obs_ln.b + O_, gb + O_);
-  linear_forward(gc, gb, w_.obs_fc.W, nullptr, 2, O_, C_, 0, 2);
-  for (int32_t c = 0; c < C_; ++c) gc[C_ + c] += w_.obs_fc.b[c];
+  linear_forward(gc, w_.obs_ln.g, w_.obs_fc.W, nullptr, 1, O_, C_, 0, 1);
+  linear_forward(gc + C_, w_.obs_ln.b, w_.obs_fc.W, w_.obs_fc.b, 1, O_, C_, 0, 1);
 }
 
 void MatPolicy::begin_obs(uint64_t tag, const float* obs, int32_t B) {

@@ -126,8 +126,8 @@ void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, boo
   const auto gamma = random_floats(K, 24, 0.5f, 1.5f), beta = random_floats(K, 25), b = random_floats(N, 26);
   const auto gc = random_floats(2 * size_t(N), 27);
   Floats z(size_t(M) * N), y(sparse ? 0 : size_t(M) * K), mean(M), rstd(M), dW(size_t(K) * N), db(N);
-  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K + kCompressSlack);
-  Floats val(size_t(M) * K + kCompressSlack);
+  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K);
+  Floats val(size_t(M) * K);
   const int64_t nnz = compress_rows(rp.data(), col.data(), val.data(), x.data(), M, K);
   const SparseRows xs{rp.data(), col.data(), val.data(), M, K};
   for (auto _ : st) {
@@ -154,8 +154,8 @@ void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, boo
 // Compressing the obs rows (once per update in the trainer): x read, the nonzeros written.
 void bm_compress_rows(benchmark::State& st, int M, int K, double density) {
   const auto x = sparse_obs(M, K, density, 21);
-  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K + kCompressSlack);
-  Floats val(size_t(M) * K + kCompressSlack);
+  std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K);
+  Floats val(size_t(M) * K);
   int64_t nnz = 0;
   for (auto _ : st) {
     nnz = compress_rows(rp.data(), col.data(), val.data(), x.data(), M, K);

@@ -37,8 +37,8 @@ struct Compressed {
 Compressed compress(const std::vector<float>& x, int n, int K) {
   Compressed c;
   c.row_ptr.assign(size_t(n) + 1, -1);
-  c.col.assign(size_t(n) * K + kCompressSlack, -1);
-  c.val.assign(size_t(n) * K + kCompressSlack, 0.0f);
+  c.col.assign(size_t(n) * K, -1);
+  c.val.assign(size_t(n) * K, 0.0f);
   c.nnz = compress_rows(c.row_ptr.data(), c.col.data(), c.val.data(), x.data(), n, K);
   return c;
 }
