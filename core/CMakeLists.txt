@@ -1,5 +1,5 @@
 matgat_library(matgat_core
-  SOURCES error.cpp rng.cpp thread_pool.cpp cpu.cpp atomic_file.cpp
+  SOURCES buffer.cpp error.cpp rng.cpp thread_pool.cpp cpu.cpp atomic_file.cpp
   DEPS matgat_random123 Threads::Threads)
 if(MATGAT_HAVE_MPI)
   set(MATGAT_HAVE_MPI_01 1)

@@ -17,6 +17,17 @@ inline constexpr size_t kAlign = 64;  // one cache line; also the AVX-512 vector
 
 inline size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
 
+// Blocks of at least kHugeBlockMin bytes are 2 MiB aligned, whole 2 MiB pages, and advised for
+// transparent huge pages (Linux, THP in "madvise" mode as on Debian 12): a 27m_vs_30m PPO update
+// streams ~2 GB of activations, and on 4 KiB pages every page is a TLB walk in the update and a
+// page fault at set-up (~10 us each on a VM). Smaller blocks take the heap's pages.
+inline constexpr size_t kHugePage = size_t{2} << 20;
+inline constexpr size_t kHugeBlockMin = size_t{4} << 20;
+
+// Zero-filled block of `bytes` bytes (> 0), kAlign aligned; free with free_block(p, bytes).
+void* allocate_block(size_t bytes);
+void free_block(void* p, size_t bytes) noexcept;
+
 // Owning, 64-byte aligned, zero-initialised array of trivially copyable T. Move-only.
 template <typename T>
 class Buffer {
@@ -42,9 +53,8 @@ class Buffer {
   void resize(size_t n) {
     release();
     if (n == 0) return;
-    data_ = static_cast<T*>(::operator new(round_up(n * sizeof(T), kAlign), std::align_val_t(kAlign)));
+    data_ = static_cast<T*>(allocate_block(n * sizeof(T)));
     size_ = n;
-    std::memset(static_cast<void*>(data_), 0, n * sizeof(T));
   }
   void zero() {
     if (size_) std::memset(static_cast<void*>(data_), 0, size_ * sizeof(T));
@@ -64,7 +74,7 @@ class Buffer {
 
  private:
   void release() {
-    if (data_) ::operator delete(static_cast<void*>(data_), std::align_val_t(kAlign));
+    if (data_) free_block(data_, size_ * sizeof(T));
     data_ = nullptr;
     size_ = 0;
   }

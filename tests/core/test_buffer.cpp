@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdint>
 
 #include "core/buffer.h"
@@ -17,6 +18,20 @@ TEST(Buffer, AlignedZeroedAndMovable) {
   EXPECT_EQ(c[3], 2.5f);
   EXPECT_EQ(b.size(), 0u);
   EXPECT_EQ(b.data(), nullptr);
+}
+
+// Large blocks sit on whole 2 MiB pages (for THP); reuse after a free gets zeros again.
+TEST(Buffer, LargeBlocksAreHugePageAlignedAndZeroed) {
+  const size_t n = kHugeBlockMin / sizeof(float) + 17;  // just past the threshold, not a page multiple
+  for (int round = 0; round < 2; ++round) {
+    Buffer<float> b(n);
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(b.data()) % kHugePage, 0u);
+    for (float v : b) ASSERT_EQ(v, 0.0f);
+    std::fill(b.begin(), b.end(), 7.0f);  // dirty the pages the next round may get back
+    b.resize(n / 4);                      // below the threshold: heap alignment only
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(b.data()) % kAlign, 0u);
+    for (float v : b) ASSERT_EQ(v, 0.0f);
+  }
 }
 
 TEST(Arena, MarkResetReusesWithoutAllocation) {
