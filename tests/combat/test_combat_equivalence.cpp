@@ -190,12 +190,11 @@ INSTANTIATE_TEST_SUITE_P(AllMaps, Equivalence,
                                            Case{"MMM2", "smac", "los", 300, true}),
                          [](const auto& info) { return std::string(info.param.map) + (info.param.avx2 ? "_avx2" : ""); });
 
-// Bodies of both sides overlapping (rare in random play: the sides fight at weapon range, so the
-// Equivalence cases never exercise separation_envs' ally-enemy pairs); the pushes must match the
-// reference's. 16 envs (two 8-env passes): every enemy k < 27 put at 0.2, 0.5 or 0.7 from ally k
-// (all inside the marines' 0.75), or left at its spawn, so a pass mixes envs with and without
-// overlapping sides.
-TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
+// 27m_vs_30m's 16 envs (two 8-env AVX2 passes, one AVX-512 pass) after place(e, A, U, units) has
+// moved env e's units in the reference, stepped 4 times with every ally on stop: the positions
+// must match the reference's.
+template <class Place>
+void check_across_sides(Place place) {
   const int E = 16;
   const uint64_t seed = 99;
   const MapDef& def = *find_map("27m_vs_30m");
@@ -212,16 +211,11 @@ TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
   sim.reset(seed, out.out);
   std::vector<std::unique_ptr<ref::RefEnv>> refs;
   for (int e = 0; e < E; ++e) refs.push_back(std::make_unique<ref::RefEnv>(def, true, kGraphSight, seed, rng_stream(RngDomain::Env, e)));
-  const float offset[4] = {0.2f, 0.5f, 0.7f, 0};  // marines push apart below 0.75; 0: left at its spawn
   for (int e = 0; e < E; ++e) {
-    const float d = offset[(e + e / 4) % 4];
-    if (d == 0) continue;
-    for (int k = 0; k < A && A + k < U; ++k) {
-      ref::Unit& ally = refs[e]->units()[k];
-      ref::Unit& enemy = refs[e]->units()[A + k];
-      enemy.x = ally.x + d * 0.8f;
-      enemy.y = ally.y - d * 0.6f;
-      sim.set_unit(e, A + k, enemy.x, enemy.y, enemy.hp, enemy.shield);
+    if (!place(e, A, U, refs[e]->units())) continue;
+    for (int u = 0; u < U; ++u) {
+      const ref::Unit& unit = refs[e]->units()[u];
+      sim.set_unit(e, u, unit.x, unit.y, unit.hp, unit.shield, unit.alive);
     }
     refs[e]->refresh_output();
   }
@@ -240,6 +234,45 @@ TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
       }
     }
   }
+}
+
+// Bodies of both sides overlapping (rare in random play: the sides fight at weapon range, so the
+// Equivalence cases never exercise separation_envs' ally-enemy pairs); the pushes must match the
+// reference's. Every enemy k < 27 put at 0.2, 0.5 or 0.7 from ally k (all inside the marines'
+// 0.75), or left at its spawn, so a pass mixes envs with and without overlapping sides.
+TEST(SeparationAcrossSides, OverlappingSidesMatchReference) {
+  check_across_sides([](int e, int A, int U, auto& units) {
+    const float offset[4] = {0.2f, 0.5f, 0.7f, 0};  // marines push apart below 0.75; 0: left at its spawn
+    const float d = offset[(e + e / 4) % 4];
+    if (d == 0) return false;
+    for (int k = 0; k < A && A + k < U; ++k) {
+      units[A + k].x = units[k].x + d * 0.8f;
+      units[A + k].y = units[k].y - d * 0.6f;
+    }
+    return true;
+  });
+}
+
+// One overlapping ally-enemy pair in one env of the 16, the sides apart everywhere else: the
+// separation passes skip an ally's enemy partners where the ally is outside the enemies' box in
+// every env of the pass, so the one env (and the one ally) that is not must still be pushed: env
+// 13 (lane 5 of the second AVX2 pass, lane 13 of the AVX-512 pass), ally 20 and enemy 45, which
+// sits 0.5 from it at an edge of the enemies' box; and in env 2 enemy 30 put 0.75 (the marines' R,
+// the skip's bound) from ally 0.
+TEST(SeparationAcrossSides, OneOverlapInOneEnvMatchesReference) {
+  check_across_sides([](int e, int A, int, auto& units) {
+    if (e == 13) {
+      units[A + 18].x = units[20].x + 0.4f;
+      units[A + 18].y = units[20].y + 0.3f;
+      return true;
+    }
+    if (e == 2) {
+      units[A + 3].x = units[0].x + 0.75f;
+      units[A + 3].y = units[0].y;
+      return true;
+    }
+    return false;
+  });
 }
 
 }  // namespace

@@ -243,6 +243,22 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
         const float R = slot_sep_[i] + slot_sep_[j];
         sep_pairs_.push_back(SepPair{i, j, R, R * R});
       }
+  // the pairs by unit i, each run's cross tail (j >= A) and its largest R; not on maps with < 4
+  // enemies, where the box costs as much as the tails it skips (3m: 0.98 with it, session 17)
+  for (int q = 0; q < static_cast<int>(sep_pairs_.size());) {
+    SepRun run{sep_pairs_[q].i, q, -1, q, 0.0f};
+    for (; run.q1 < static_cast<int>(sep_pairs_.size()) && sep_pairs_[run.q1].i == run.i; ++run.q1) {
+      const SepPair& p = sep_pairs_[run.q1];
+      if (run.i < A_ && p.j >= A_) {
+        if (run.qc < 0) run.qc = run.q1;
+        run.Rc = std::max(run.Rc, p.R);
+      }
+    }
+    if (run.qc < 0 || N_ < 4) run.qc = run.q1;
+    sep_cross_ = sep_cross_ || run.qc < run.q1;
+    sep_runs_.push_back(run);
+    q = run.q1;
+  }
   const int workers = pool_ ? pool_->size() : 1;
   for (int w = 0; w < workers; ++w) {
     auto s = std::make_unique<Scratch>();
@@ -486,9 +502,9 @@ void CombatSim::game_loop_block(Scratch& s, int b0, int b1) {
   displace_block(s, b0, b1);
   // bodies push apart
   if (sep_avx512_)
-    separation_envs_avx512(b1 - b0, U_, &unit_x_[static_cast<size_t>(b0) * U_], &unit_y_[static_cast<size_t>(b0) * U_],
-                           &unit_alive_[static_cast<size_t>(b0) * U_], sep_pairs_.data(), static_cast<int>(sep_pairs_.size()),
-                           s.mv_x.data(), s.mv_y.data());
+    separation_envs_avx512(b1 - b0, U_, A_, &unit_x_[static_cast<size_t>(b0) * U_], &unit_y_[static_cast<size_t>(b0) * U_],
+                           &unit_alive_[static_cast<size_t>(b0) * U_], sep_pairs_.data(), sep_runs_.data(),
+                           static_cast<int>(sep_runs_.size()), sep_cross_, s.mv_x.data(), s.mv_y.data());
   else
     separation_envs(s, b0, b1);
   displace_block(s, b0, b1);
@@ -1065,12 +1081,22 @@ void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
       transpose8(xc);
       transpose8(yc);
     }
+    // per env, the box of the living units A..U-1 (+inf / -inf where none lives)
+    const __m256 inf = _mm256_set1_ps(std::numeric_limits<float>::infinity());
+    __m256 bx0 = inf, by0 = inf, bx1 = _mm256_sub_ps(zero, inf), by1 = bx1;
+    for (int u = sep_cross_ ? A_ : U_; u < U_; ++u) {
+      const __m256 live = _mm256_cmp_ps(x[u], x[u], _CMP_ORD_Q);
+      bx0 = _mm256_blendv_ps(bx0, _mm256_min_ps(bx0, x[u]), live);
+      bx1 = _mm256_blendv_ps(bx1, _mm256_max_ps(bx1, x[u]), live);
+      by0 = _mm256_blendv_ps(by0, _mm256_min_ps(by0, y[u]), live);
+      by1 = _mm256_blendv_ps(by1, _mm256_max_ps(by1, y[u]), live);
+    }
     __m256 touched = zero;
-    for (const SepPair& p : sep_pairs_) {
+    auto pair_push = [&](const SepPair& p) {
       const __m256 dx = _mm256_sub_ps(x[p.j], x[p.i]), dy = _mm256_sub_ps(y[p.j], y[p.i]);
       const __m256 d2 = _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx));
       const __m256 m = _mm256_cmp_ps(d2, _mm256_set1_ps(p.R2), _CMP_LT_OQ);
-      if (_mm256_testz_ps(m, m)) continue;
+      if (_mm256_testz_ps(m, m)) return;
       touched = _mm256_or_ps(touched, m);
       const __m256 d = _mm256_sqrt_ps(d2);
       const __m256 far = _mm256_cmp_ps(d, tiny, _CMP_GT_OQ);
@@ -1082,7 +1108,26 @@ void CombatSim::separation_envs(Scratch& s, int b0, int b1) {
       py[p.i] = _mm256_blendv_ps(py[p.i], _mm256_fnmadd_ps(ny, push, py[p.i]), m);
       px[p.j] = _mm256_blendv_ps(px[p.j], _mm256_fmadd_ps(nx, push, px[p.j]), m);
       py[p.j] = _mm256_blendv_ps(py[p.j], _mm256_fmadd_ps(ny, push, py[p.j]), m);
-    }
+    };
+    if (!sep_cross_)  // no cross tails (< 4 enemies): the pairs in one loop
+      for (const SepPair& p : sep_pairs_) pair_push(p);
+    else
+      for (const SepRun& run : sep_runs_) {
+        // an ally's cross tail (j >= A) only where, in some env, the ally is within Rc of the
+        // box in both axes. Exact: elsewhere one axis, say x, has fl(bx0 - xi) >= Rc (or xi -
+        // bx1), so every living partner j has |fl(xj - xi)| >= Rc by monotone rounding, fl(dx
+        // dx) >= fl(Rc Rc) >= R2 and d2 = fma(dy, dy, dx dx) >= R2: the pair fails d2 < R2
+        // anyway (a dead i or j: NaN)
+        int q1 = run.q1;
+        if (run.qc < q1) {
+          const __m256 rc = _mm256_set1_ps(run.Rc), xi = x[run.i], yi = y[run.i];
+          const __m256 near = _mm256_and_ps(
+              _mm256_and_ps(_mm256_cmp_ps(_mm256_sub_ps(bx0, xi), rc, _CMP_LT_OQ), _mm256_cmp_ps(_mm256_sub_ps(xi, bx1), rc, _CMP_LT_OQ)),
+              _mm256_and_ps(_mm256_cmp_ps(_mm256_sub_ps(by0, yi), rc, _CMP_LT_OQ), _mm256_cmp_ps(_mm256_sub_ps(yi, by1), rc, _CMP_LT_OQ)));
+          if (_mm256_testz_ps(near, near)) q1 = run.qc;
+        }
+        for (int q = run.q0; q < q1; ++q) pair_push(sep_pairs_[q]);
+      }
     float* mx = &s.mv_x[static_cast<size_t>(g) * U_];
     float* my = &s.mv_y[static_cast<size_t>(g) * U_];
     if (_mm256_testz_ps(touched, touched)) {

@@ -161,6 +161,8 @@ class CombatSim {
   Buffer<float> slot_radius_rep_, slot_range_rep_, slot_speed_rep_, slot_sight2_rep_;  // radius, range, speed, sight^2
   Buffer<float> clear_tab_;       // (2, 32*32) Terrain::clearance of the ground and walker scenes
   std::vector<SepPair> sep_pairs_;  // separation's same-layer pairs in row-major order (combat_simd.h)
+  std::vector<SepRun> sep_runs_;    // sep_pairs_ by unit i, with each ally's cross tail (j >= A)
+  bool sep_cross_ = false;          // some run has a cross tail (the enemies' box is needed)
   Buffer<float> slot_reach2_;  // (U, U) (range_u + slack + r_u + r_v)^2: v is in u's weapon range
   Buffer<float> slot_reach2_ally_;  // (A, kBlock * U + 16) slot_reach2_ of block slot k's unit on ally v
   // enemy_targets' per-enemy columns (N rounded up to 16, per ally v for the (A, ...) tables)

@@ -12,14 +12,24 @@ struct SepPair {
   float R, R2;
 };
 
+// Unit i's pairs in a row-major SepPair list: [q0, q1), of which [qc, q1) are its partners on the
+// other side (i an ally, j >= A; a run's tail, j ascending), Rc their largest R (0 when none).
+struct SepRun {
+  int32_t i, q0, qc, q1;
+  float Rc;
+};
+
 inline constexpr int kSepEnvs16Units = 80;  // separation_envs_avx512's register tiles (5 chunks of 16; the maps have <= 66 units)
 
 // CombatSim::separation_envs with the 16 envs of a block per lane vector: the pushes of every
 // overlapping pair (pairs in row-major order, so each unit sums in ascending partner order) of
 // envs 0..envs-1 (envs <= 16) of the (envs, U) rows at x / y / alive (readable up to envs * U
 // + 16), into the (16, U) rows mx / my (+ 16 writable padding). A dead unit enters as x = NaN.
-void separation_envs_avx512(int envs, int U, const float* x, const float* y, const uint8_t* alive, const SepPair* pairs,
-                            int n_pairs, float* mx, float* my);
+// The pairs by runs (runs[0..n_runs), ascending i); a run's cross tail (j >= A) is skipped where,
+// in every env, ally i lies at least Rc outside the box of the living units A..U-1 (no such pair
+// can overlap: the skip is exact, see CombatSim::separation_envs); `cross`: some run has a tail.
+void separation_envs_avx512(int envs, int U, int A, const float* x, const float* y, const uint8_t* alive, const SepPair* pairs,
+                            const SepRun* runs, int n_runs, bool cross, float* mx, float* my);
 
 // CombatSim::enemy_targets' scans with 16 enemies per vector: for every enemy k < N with
 // scan[k] = -1, the best ally by the scalar rule's strict update over allies v ascending (rank

@@ -54,8 +54,8 @@ constexpr Rows5 kRows5 = make_rows5();
 
 }  // namespace
 
-void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y_rows, const uint8_t* alive,
-                            const SepPair* pairs, int n_pairs, float* mx, float* my) {
+void separation_envs_avx512(int envs, int U, int A, const float* x_rows, const float* y_rows, const uint8_t* alive,
+                            const SepPair* pairs, const SepRun* runs, int n_runs, bool cross, float* mx, float* my) {
   const int C = (U + 15) / 16;  // 16-unit chunks of a row
   const __m512 zero = _mm512_setzero_ps(), one = _mm512_set1_ps(1.0f), half = _mm512_set1_ps(0.5f);
   const __m512 tiny = _mm512_set1_ps(1e-6f), nan = _mm512_set1_ps(std::numeric_limits<float>::quiet_NaN());
@@ -77,14 +77,36 @@ void separation_envs_avx512(int envs, int U, const float* x_rows, const float* y
     transpose16(xc);
     transpose16(yc);
   }
+  // per env, the box of the living units A..U-1 (+inf / -inf where none lives)
+  __m512 bx0 = _mm512_set1_ps(std::numeric_limits<float>::infinity()), by0 = bx0;
+  __m512 bx1 = _mm512_set1_ps(-std::numeric_limits<float>::infinity()), by1 = bx1;
+  for (int u = cross ? A : U; u < U; ++u) {
+    const __mmask16 live = _mm512_cmp_ps_mask(x[u], x[u], _CMP_ORD_Q);
+    bx0 = _mm512_mask_min_ps(bx0, live, bx0, x[u]);
+    bx1 = _mm512_mask_max_ps(bx1, live, bx1, x[u]);
+    by0 = _mm512_mask_min_ps(by0, live, by0, y[u]);
+    by1 = _mm512_mask_max_ps(by1, live, by1, y[u]);
+  }
   __mmask16 touched = 0;
   // the pairs of one unit i are consecutive (row-major): i's position and pushes stay in
   // registers over its partners j, which are read and updated in memory
-  for (int q = 0; q < n_pairs;) {
-    const int i = pairs[q].i;
+  for (int r = 0; r < n_runs; ++r) {
+    const SepRun& run = runs[r];
+    const int i = run.i;
     const __m512 xi = x[i], yi = y[i];
     __m512 pxi = px[i], pyi = py[i];
-    for (; q < n_pairs && pairs[q].i == i; ++q) {
+    int q1 = run.q1;
+    if (run.qc < q1) {
+      // the cross tail only where, in some env, i is within Rc of the box in both axes (false
+      // for a dead i: NaN; exact, CombatSim::separation_envs)
+      const __m512 rc = _mm512_set1_ps(run.Rc);
+      const __mmask16 near = _mm512_cmp_ps_mask(_mm512_sub_ps(bx0, xi), rc, _CMP_LT_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_sub_ps(xi, bx1), rc, _CMP_LT_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_sub_ps(by0, yi), rc, _CMP_LT_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_sub_ps(yi, by1), rc, _CMP_LT_OQ);
+      if (near == 0) q1 = run.qc;
+    }
+    for (int q = run.q0; q < q1; ++q) {
       const SepPair& p = pairs[q];
       const __m512 dx = _mm512_sub_ps(x[p.j], xi), dy = _mm512_sub_ps(y[p.j], yi);
       const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
