@@ -612,10 +612,15 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
 // (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
 // Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols);
 // col: the graph's columns (g, row order), only prefetched here for the softmax backward
-template <int VPF, bool Set>
+// Dense (H = 1, blocks of at most 32 nodes): alpha_ij and dalpha_ij go to the block's dense tiles
+// instead, dpre[(j - b)·32 + i % 32] and dpre[1024 + (j - b)·32 + i % 32] (rows zeroed here; the
+// lane of a source is its node index mod 32, so an env's sums do not depend on where its block
+// starts: joined blocks and range splits give the same bits)
+template <int VPF, bool Set, bool Dense = false>
 void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
                    const CsrTransposeView& gt, const int32_t* col, int32_t b, int32_t e, Base base) {
   constexpr int H = kNV / VPF;
+  static_assert(!Dense || H == 1, "dense tiles are for H = 1");
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
   for (int32_t j = b; j < e; ++j) {
@@ -645,6 +650,12 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
     V acc[2][kNV];
 #pragma GCC unroll 4
     for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
+    float* arow = dpre + (j - b) * 2 * kW;  // Dense: (32) alpha of j's in-edges by source
+    float* drow = arow + 4 * kW * kW;       // (32) their dalpha
+    if constexpr (Dense) {
+      vstore(arow, vzero()), vstore(arow + kW, vzero());
+      vstore(drow, vzero()), vstore(drow + kW, vzero());
+    }
     // in-edge t (i -> j), accumulator set k: alpha_ij g_i into acc[k], g_i·Wh_j per head into dpre
     auto edge = [&](int32_t t, int k) {
       const int64_t p = perm[t];
@@ -653,7 +664,13 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
       V prod[kNV];
 #pragma GCC unroll 4
       for (int v = 0; v < kNV; ++v) prod[v] = vmul(vload(gi + v * kW), x[v]);
-      head_sums<kNV, VPF>(prod, dpre + (p - base.e0) * H);
+      if constexpr (Dense) {
+        const int32_t i = src[t] & (2 * kW - 1);
+        arow[i] = alpha[p];
+        head_sums<kNV, VPF>(prod, drow + i);
+      } else {
+        head_sums<kNV, VPF>(prod, dpre + (p - base.e0) * H);
+      }
     };
     if constexpr (VPF == 1) {
       // H = 4: four in-edges' 16 dot products (edge e, head h in lane 4e + h) by one hsum16 tree
@@ -781,6 +798,65 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
   if (dsr) *dsr = sums;
 }
 
+// the softmax and LeakyReLU backward of an H = 1 block of n <= 32 nodes from its dense tiles
+// (sweep_columns<.., Dense>: a[j - b][i % 32] = alpha_ij, d[..] = dalpha_ij, 0 off the edges),
+// lane i % 32: c_i = Σ_j alpha_ij dalpha_ij, dpre_ij = LeakyReLU'(pre_ij)·alpha_ij·(dalpha_ij -
+// c_i), ds_l[i] = Σ_j dpre_ij as vector sums over j, ds_r[j] = Σ_i dpre_ij by one hsum16 per 16
+// nodes. dpre is never stored, and no lane work is per row: the row-order softmax backward (one
+// fold for c, one for ds_l, s_r by a permute, BlockDsr's expands for ds_r per row) took ~13 of the
+// one pass's ~41 us at E32 A27 sight; with these tiles the one pass runs 36.6-36.7 (session 17)
+inline void dense_softmax_backward1(float* ds_l, float* ds_r, const float* tiles, const float* s_l,
+                                    const float* s_r, int32_t b, int32_t n) {
+  const float* a = tiles;                // (32, 32)
+  const float* d = tiles + 4 * kW * kW;  // (32, 32)
+  V c[2][2] = {{vzero(), vzero()}, {vzero(), vzero()}};  // two sets of (lo, hi)
+  int32_t j = 0;
+  for (; j + 2 <= n; j += 2)
+#pragma GCC unroll 2
+    for (int k = 0; k < 2; ++k)
+#pragma GCC unroll 2
+      for (int h = 0; h < 2; ++h) c[k][h] = vfma(vload(a + (j + k) * 2 * kW + h * kW), vload(d + (j + k) * 2 * kW + h * kW), c[k][h]);
+  if (j < n)
+#pragma GCC unroll 2
+    for (int h = 0; h < 2; ++h) c[0][h] = vfma(vload(a + j * 2 * kW + h * kW), vload(d + j * 2 * kW + h * kW), c[0][h]);
+  const V c0 = vadd(c[0][0], c[1][0]), c1 = vadd(c[0][1], c[1][1]);
+  // lane l: node w + l (>= b) or w + 32 + l (< b + n): lanes [o, o + n) mod 32, o = b - w
+  const int32_t w = b & ~(2 * kW - 1), o = b - w;
+  const uint32_t m1 = uint32_t((uint64_t(1) << (o + n < 2 * kW ? o + n : 2 * kW)) - (uint64_t(1) << o));
+  const uint32_t m2 = o + n > 2 * kW ? uint32_t((uint64_t(1) << (o + n - 2 * kW)) - 1) : 0u;
+  auto sl_at = [&](int h) {  // lanes 16h .. 16h + 15
+    const V x = _mm512_maskz_loadu_ps(__mmask16(m1 >> (16 * h)), s_l + w + h * kW);
+    return _mm512_mask_loadu_ps(x, __mmask16(m2 >> (16 * h)), s_l + w + 2 * kW + h * kW);
+  };
+  const V sl0 = sl_at(0), sl1 = sl_at(1);
+  V l0 = vzero(), l1 = vzero();
+  for (int32_t j0 = 0; j0 < n; j0 += kW) {
+    V r[kW];
+#pragma GCC unroll 16
+    for (int k = 0; k < kW; ++k) {
+      const int32_t jj = j0 + k;
+      if (jj >= n) {
+        r[k] = vzero();
+        continue;
+      }
+      const V sr = vset1(s_r[b + jj]);
+      auto grad = [&](const float* at, const float* dt, V cv, V sl) {
+        const V pre = vadd(sl, sr);
+        return vmul(vmul(vload(at), vsub(vload(dt), cv)), vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope)));
+      };
+      const V g0 = grad(a + jj * 2 * kW, d + jj * 2 * kW, c0, sl0);
+      const V g1 = grad(a + jj * 2 * kW + kW, d + jj * 2 * kW + kW, c1, sl1);
+      l0 = vadd(l0, g0), l1 = vadd(l1, g1);
+      r[k] = vadd(g0, g1);
+    }
+    vstore(ds_r + j0, hsum16(r));
+  }
+  alignas(64) float lanes[4 * kW];  // ds_l by lane, twice: node b + k at lanes[o + k]
+  vstore(lanes, l0), vstore(lanes + kW, l1), vstore(lanes + 2 * kW, l0), vstore(lanes + 3 * kW, l1);
+  const int n0 = n < kW ? int(n) : kW, n1 = n > kW ? int(n - kW) : 0;
+  vstore_n(ds_l, vload(lanes + o), n0), vstore_n(ds_l + kW, vload(lanes + o + kW), n1);
+}
+
 // nodes [c0, c1) of a chunk, sl / sr their ds_l / ds_r (c1 - c0, H): dwh_j += sl_j·a_l + sr_j·a_r
 // and da_l += sl_j·Wh_j, da_r += sr_j·Wh_j in one loop, a_l, a_r and the sums in registers - the
 // FMAs of block_scores' three loops (score part, then attention_vector_grad twice) in their order,
@@ -858,7 +934,8 @@ void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const
 }
 
 // gat_aggregate_backward for the tile shapes: per env block (backward_blocks), the column sweep,
-// the block's softmax backward, then the score part
+// the block's softmax backward, then the score part; H = 1 blocks of <= 32 nodes on dense tiles
+// (dense_softmax_backward1: other sums' order than the two phases, within 1e-5 of them)
 template <int VPF, bool Set>
 void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* wh,
                       const float* s_l, const float* s_r, const float* a_l, const float* a_r, const CsrView& g,
@@ -866,6 +943,15 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
   constexpr int H = kNV / VPF;
   backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
                   [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
+                    if constexpr (H == 1) {
+                      if (e - b <= 2 * kW) {  // dense tiles in the (stack) dpre tile
+                        sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
+                        alignas(64) float ds_r[2 * kW];  // (e - b)
+                        dense_softmax_backward1(ds_l, ds_r, dpre, s_l, s_r, b, e - b);
+                        block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
+                        return;
+                      }
+                    }
                     sweep_columns<VPF, Set>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
                     const bool small = H == 1 && e - b <= 2 * kW;  // ds_r summed in the softmax backward
                     BlockDsr dsr;
