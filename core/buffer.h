@@ -8,6 +8,7 @@
 #include <span>
 #include <type_traits>
 #include <utility>
+#include <vector>
 
 #include "core/error.h"
 
@@ -81,6 +82,21 @@ class Buffer {
   T* data_ = nullptr;
   size_t size_ = 0;
 };
+
+// The standard allocator interface over allocate_block, for std::vectors that should get the same
+// pages (vecenv/step_buffers.h: E envs' obs, 142 MB at 27m_vs_30m x 1024 envs).
+template <typename T>
+struct BlockAllocator {
+  using value_type = T;
+  BlockAllocator() = default;
+  template <typename U>
+  BlockAllocator(const BlockAllocator<U>&) noexcept {}
+  T* allocate(size_t n) { return static_cast<T*>(allocate_block(n * sizeof(T))); }
+  void deallocate(T* p, size_t n) noexcept { free_block(p, n * sizeof(T)); }
+  friend bool operator==(const BlockAllocator&, const BlockAllocator&) { return true; }
+};
+template <typename T>
+using BlockVector = std::vector<T, BlockAllocator<T>>;
 
 // Bump allocator over one aligned block. mark()/reset(mark) free everything allocated after the
 // mark. Sized once (reserve) from computed sizes; a request past capacity is a bug (CHECK), so a

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/buffer.h"
 #include "vecenv/vecenv.h"
 
 namespace matgat {
@@ -37,11 +38,12 @@ struct StepBuffers {
   const uint8_t* avail_of(int e, int i) const { return &avail[(size_t(e) * A + i) * K]; }
 
   int E, A, O, S, K;
-  std::vector<float> obs, state, reward;          // (E, A, O), (E, S), (E)
-  std::vector<uint8_t> avail, active;             // (E, A, K) discrete only, (E, A)
-  std::vector<uint8_t> terminated, truncated;     // (E), (E)
-  std::vector<EpisodeInfo> info;                  // (E)
-  std::vector<int32_t> row_ptr, col_idx;          // (E*A + 1), (E*A*A) when graph
+  // on transparent huge pages when large (core/buffer.h): the env's stores walk them every step
+  BlockVector<float> obs, state, reward;          // (E, A, O), (E, S), (E)
+  BlockVector<uint8_t> avail, active;             // (E, A, K) discrete only, (E, A)
+  BlockVector<uint8_t> terminated, truncated;     // (E), (E)
+  BlockVector<EpisodeInfo> info;                  // (E)
+  BlockVector<int32_t> row_ptr, col_idx;          // (E*A + 1), (E*A*A) when graph
   StepOut out;
 };
 
