@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "core/buffer.h"
 #include "kernels/attention.h"
 #include "kernels/csr.h"
 #include "kernels/dense.h"
@@ -27,21 +28,12 @@ namespace {
 
 constexpr int kC = 64;  // model width (MAT n_embd)
 
-// 64-byte aligned float storage, as the model's activation arena hands out (model/acts.cpp): a
-// std::vector's 16-byte alignment makes every 64-byte row load of the AVX-512 kernels split two
-// cache lines (the fused GAT at E32 A27 H1 sight: 82.6 us aligned, 108.4 us at 16 bytes)
-template <typename T>
-struct Aligned64 {
-  using value_type = T;
-  Aligned64() = default;
-  template <typename U>
-  Aligned64(const Aligned64<U>&) {}
-  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
-  void deallocate(T* p, size_t) { ::operator delete(p, std::align_val_t(64)); }
-  template <typename U>
-  bool operator==(const Aligned64<U>&) const { return true; }
-};
-using Floats = std::vector<float, Aligned64<float>>;
+// Float storage as the model's activation arena hands it out (model/acts.cpp, core/buffer.h):
+// 64-byte aligned, since a std::vector's 16-byte alignment makes every 64-byte row load of the
+// AVX-512 kernels split two cache lines (the fused GAT at E32 A27 H1 sight: 82.6 us aligned, 108.4
+// us at 16 bytes), and from 4 MiB on transparent huge pages (causal attention fwd+bwd B3200 H4
+// 1.13x, the Set form at H1 1.16x over 4 KiB pages).
+using Floats = BlockVector<float>;
 
 Floats random_floats(size_t n, uint32_t seed, float lo = -1.f, float hi = 1.f) {
   std::mt19937 gen(seed);
