@@ -86,21 +86,30 @@ struct ObsNonzeros {
 
   void clear() { chunks.clear(), rp_size = nz_size = 0, cursor = 0; }
   // room for a batch of `rows` rows of O in chunks of >= min(A, kObsChunk) rows, so that no pass
-  // allocates (a sparse chunk holds <= a quarter of its entries; pages are touched only as used)
+  // allocates (the sparse chunks hold <= a quarter of their entries, and the chunk being
+  // compressed may write up to kObsChunk x O before the caps stop it; pages are touched only as used)
   void reserve(I64 rows, int32_t O, int32_t A) {
     const I64 max_chunks = rows / std::min<I64>(A, kObsChunk) + 2;
     chunks.reserve(static_cast<size_t>(max_chunks));
     rp.need(static_cast<size_t>(rows + max_chunks), 0);
-    col.need(static_cast<size_t>(rows * O / 4 + 1), 0);
-    val.need(static_cast<size_t>(rows * O / 4 + 1), 0);
+    col.need(static_cast<size_t>(rows * O / 4 + I64{kObsChunk} * O), 0);
+    val.need(static_cast<size_t>(rows * O / 4 + I64{kObsChunk} * O), 0);
   }
-  void append(const SparseRows& x, bool sparse) {
-    const I64 nz = sparse ? x.row_ptr[x.n] : 0, nrp = sparse ? x.n + 1 : 0;
-    std::memcpy(rp.need(rp_size + nrp, rp_size) + rp_size, x.row_ptr, sizeof(int32_t) * nrp);
-    std::memcpy(col.need(nz_size + nz, nz_size) + nz_size, x.col, sizeof(int32_t) * nz);
-    std::memcpy(val.need(nz_size + nz, nz_size) + nz_size, x.val, sizeof(float) * nz);
-    chunks.push_back({rp_size, nz_size, x.n, sparse});
-    rp_size += nrp, nz_size += nz;
+  // the next chunk's storage at the arrays' ends, for compress_rows to write in place
+  struct Slot {
+    int32_t* row_ptr;  // (n + 1)
+    int32_t* col;      // (n x O)
+    float* val;        // (n x O)
+  };
+  Slot open(int32_t n, int32_t O) {
+    const size_t nz = static_cast<size_t>(nz_size), room = nz + static_cast<size_t>(n) * O;
+    return {rp.need(static_cast<size_t>(rp_size + n + 1), static_cast<size_t>(rp_size)) + rp_size,
+            col.need(room, nz) + nz, val.need(room, nz) + nz};
+  }
+  // records the chunk of n rows open() gave: its nonzeros kept when sparse, a dense mark otherwise
+  void commit(int32_t n, bool sparse) {
+    chunks.push_back({rp_size, nz_size, n, sparse});
+    if (sparse) nz_size += rp.p[static_cast<size_t>(rp_size + n)], rp_size += n + 1;
   }
   // the next chunk of a pass over n rows
   SparseRows next(int32_t n, int32_t O, bool* sparse) {
@@ -178,7 +187,7 @@ class MatPolicy final : public Policy {
   // forward pieces over the samples [s0, s1) of a batch of B
   // train: the GELUs keep their slopes for backward() (evaluate); act() needs only the outputs.
   void encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1, bool train);
-  void obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1);
+  void obs_embed_forward(const float* obs, int shard, int32_t r0, int32_t r1);
   void mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1);
   void shift_actions(const int32_t* actions, const float* actions_cont, int32_t s0, int32_t s1);
   void decoder_forward(int32_t B, int32_t s0, int32_t s1);
@@ -189,7 +198,7 @@ class MatPolicy final : public Policy {
   void value_head_backward(int shard, int32_t B, const float* dvalue, int32_t s0, int32_t s1);
   void encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1);
   void mix_backward(int shard, int l, int32_t B, const float* x, const float* dout, float* dx, int32_t s0, int32_t s1);
-  void obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1);
+  void obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, int32_t r1);
   void obs_embed_fold(int shard);
   void fold_obs_weights();
   // before a forward pass over obs: reuse the cached nonzeros (same nonzero tag, pointer and
@@ -219,10 +228,9 @@ class MatPolicy final : public Policy {
   Buffer<float> shard_grads_[kShards];
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
-  // per shard: the obs LN output chunk (kObsChunk, O) or its nonzeros' values, then G = sum xhat^T dz
+  // per shard: the obs LN output chunk (kObsChunk, O), then G = sum xhat^T dz
   // (O, C), S = sum dz (C) and q = sum rstd mean dz (C) of the sparse chunks (obs_embed_backward)
   Buffer<float> shard_scratch_[kShards];
-  Buffer<int32_t> shard_cols_[kShards];  // a compressed chunk's row_ptr (kObsChunk + 1), then col
   ObsNonzeros obs_nz_[kShards];
   Buffer<float> obs_fold_;  // g = gamma^T W (C), c = beta^T W + b (C)
   // the obs the cached nonzeros are of (EvalIn::obs_tag; 0 = none), and whether this pass reuses them
@@ -260,7 +268,6 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
     shard_dstd_[s].resize(static_cast<size_t>(K_));
     shard_scratch_[s].resize(obs_chunk_floats() + static_cast<size_t>(O_) * C_ + 2 * static_cast<size_t>(C_));
-    shard_cols_[s].resize(kObsChunk + 1 + obs_chunk_floats());
     obs_nz_[s].reserve(static_cast<I64>(max_batch_) * A_, O_, A_);
   }
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
@@ -322,9 +329,7 @@ void MatPolicy::begin_obs(uint64_t tag, const float* obs, int32_t B) {
 SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse) {
   ObsNonzeros& nz = obs_nz_[shard];
   if (backward || reuse_obs_) return nz.next(n, O_, sparse);
-  int32_t* row_ptr = shard_cols_[shard].data();  // (n + 1)
-  int32_t* col = row_ptr + kObsChunk + 1;         // (nnz)
-  float* val = shard_scratch_[shard].data();      // (nnz)
+  const ObsNonzeros::Slot x = nz.open(n, O_);  // compressed in place into the shard's cache
   // The decision is obs_rows_sparse's either way; a count of the first rows picks the cheaper
   // order: compress at once, stopping at the first row past the caps (sparse-looking obs), or
   // count the whole chunk first (dense-looking obs, which then cost one read)
@@ -336,21 +341,19 @@ SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t
   if (widest > caps.max_row) {
     *sparse = false;
   } else if (4 * head <= static_cast<I64>(probe) * O_) {
-    *sparse = compress_rows(row_ptr, col, val, x0, n, O_, caps.max_nnz, caps.max_row) >= 0;
+    *sparse = compress_rows(x.row_ptr, x.col, x.val, x0, n, O_, caps.max_nnz, caps.max_row) >= 0;
   } else {
     const int64_t nnz = count_nonzeros(x0, n, O_, &widest);
     *sparse = obs_rows_sparse(nnz, n, widest, O_);
-    if (*sparse) compress_rows(row_ptr, col, val, x0, n, O_);
+    if (*sparse) compress_rows(x.row_ptr, x.col, x.val, x0, n, O_);
   }
-  const SparseRows x{row_ptr, col, val, n, O_};
-  nz.append(x, *sparse);
-  return x;
+  nz.commit(n, *sparse);
+  return SparseRows{x.row_ptr, x.col, x.val, n, O_};
 }
 
 // z = LN(obs) W + b per chunk of rows: from the nonzeros through the folded weights when the
-// chunk is sparse enough (sparse_chunk), else LN into the scratch then the dense linear layer.
-void MatPolicy::obs_embed_forward(int32_t B, const float* obs, int shard, int32_t r0, int32_t r1) {
-  (void)B;
+// chunk is sparse enough (obs_chunk), else LN into the scratch then the dense linear layer.
+void MatPolicy::obs_embed_forward(const float* obs, int shard, int32_t r0, int32_t r1) {
   float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
   const float* gc = obs_fold_.data();  // g (C), c (C)
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
@@ -392,7 +395,7 @@ void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, i
   Acts& a = acts_;
   const auto act_gelu = [&](float* y, float* x) { train ? gelu_train(y, x, C_, r0, r1) : gelu(y, x, C_, r0, r1); };
   // obs embedding: LN -> Linear -> GELU, then the encoder's LN
-  obs_embed_forward(B, obs, shard, r0, r1);
+  obs_embed_forward(obs, shard, r0, r1);
   act_gelu(a.emb, a.obs_fc);
   ln(a.x0, a.enc_ln, a.emb, w_.enc_ln, N, r0, r1);
   // encoder blocks: x = LN(x + Mix(x)); x = LN(x + MLP(x))
@@ -656,7 +659,7 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
   // x0 = LN(GELU(obs_fc)); g.rep = d(x0)
   ln_back(g.res, gw.enc_ln, g.rep, a.emb, a.enc_ln, w_.enc_ln, N, r0, r1, Dx::Set);
   gelu_back(g.y, g.res, a.obs_fc, C_, r0, r1, Dx::Set);
-  obs_embed_backward(shard, B, g.y, r0, r1);
+  obs_embed_backward(shard, g.y, r0, r1);
 }
 
 // The obs embedding z = LN(x) W + b with LN(x) = xhat * gamma + beta factors through
@@ -664,10 +667,9 @@ void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
 //   dW = diag(gamma) G + beta S^T,  db = S,  dgamma_o = sum_c W_oc G_oc,  dbeta_o = sum_c W_oc S_c.
 // So backward needs no d(LN output) (an (N, O) GEMM) and no LN backward pass. A dense chunk adds
 // xhat^T dz with xhat rebuilt from the cached statistics (storing it would cost N x O floats); a
-// sparse chunk (sparse_chunk) adds sum_r x_r^T (rstd_r dz_r) from the forward's nonzeros of x and
+// sparse chunk (obs_chunk) adds sum_r x_r^T (rstd_r dz_r) from the forward's nonzeros of x and
 // keeps q = sum_r rstd_r mean_r dz_r, which obs_embed_fold subtracts from every row of G.
-void MatPolicy::obs_embed_backward(int shard, int32_t B, const float* dobs_fc, int32_t r0, int32_t r1) {
-  (void)B;
+void MatPolicy::obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, int32_t r1) {
   float* xhat = shard_scratch_[shard].data();                       // (kObsChunk, O)
   float* G = xhat + obs_chunk_floats();                             // (O, C)
   float* S = G + static_cast<size_t>(O_) * C_;                      // (C)
