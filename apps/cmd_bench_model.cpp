@@ -170,8 +170,9 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
                 g.view, ActRng{2, 0, 0}, false,
                 {actions.data() + static_cast<size_t>(s0) * A, nullptr, logp.data(), value.data()});
   }
-  // update: one PPO epoch = evaluate + backward over E x T samples (after the first epoch: the obs
-  // nonzeros kept, EvalIn::obs_tag)
+  // update: one PPO epoch = evaluate + backward over E x T samples in the trainer's fused pass,
+  // chunk by chunk (the loss gradients here are fixed arrays, so the chunk loss has nothing to do;
+  // after the first epoch the obs nonzeros are kept, EvalIn::obs_tag)
   std::vector<float> dl(logp.size(), 1e-3f), de(logp.size(), 1e-4f), dv(logp.size(), 1e-3f);
   EvalIn in;
   in.batch = S;
@@ -181,9 +182,9 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   in.actions = actions.data();
   in.obs_tag = 1;  // the obs stay the same across calls, as across the trainer's PPO epochs
   const double t_eval = time_per_call(a.seconds, [&] { policy->evaluate(in, {logp.data(), ent.data(), value.data()}); });
+  auto no_loss = [](int32_t, int32_t) {};
   const double t_upd = time_per_call(a.seconds, [&] {
-    policy->evaluate(in, {logp.data(), ent.data(), value.data()});
-    policy->backward(dl.data(), de.data(), dv.data());
+    policy->evaluate_backward(in, {logp.data(), ent.data(), value.data()}, {dl.data(), de.data(), dv.data()}, no_loss);
   });
   const double obs_in_roll = model::obs_embed_inputs(obs.data(), static_cast<int64_t>(E) * A, m.obs_dim);
   const double obs_in_upd = model::obs_embed_inputs(obs.data(), static_cast<int64_t>(S) * A, m.obs_dim);

@@ -82,9 +82,11 @@ struct ObsNonzeros {
   Grow<int32_t> rp, col;
   Grow<float> val;
   I64 rp_size = 0, nz_size = 0;
-  size_t cursor = 0;  // the next chunk a pass reads
+  // the next chunk a forward that reuses them reads, and the next chunk a backward reads (a fused
+  // evaluate_backward runs both, a chunk apart)
+  size_t fwd_cursor = 0, bwd_cursor = 0;
 
-  void clear() { chunks.clear(), rp_size = nz_size = 0, cursor = 0; }
+  void clear() { chunks.clear(), rp_size = nz_size = 0, fwd_cursor = bwd_cursor = 0; }
   // room for a batch of `rows` rows of O in chunks of >= min(A, kObsChunk) rows, so that no pass
   // allocates (the sparse chunks hold <= a quarter of their entries, and the chunk being
   // compressed may write up to kObsChunk x O before the caps stop it; pages are touched only as used)
@@ -111,8 +113,8 @@ struct ObsNonzeros {
     chunks.push_back({rp_size, nz_size, n, sparse});
     if (sparse) nz_size += rp.p[static_cast<size_t>(rp_size + n)], rp_size += n + 1;
   }
-  // the next chunk of a pass over n rows
-  SparseRows next(int32_t n, int32_t O, bool* sparse) {
+  // the next chunk of a pass over n rows (cursor: fwd_cursor or bwd_cursor)
+  SparseRows next(size_t& cursor, int32_t n, int32_t O, bool* sparse) {
     MATGAT_CHECK(cursor < chunks.size() && chunks[cursor].n == n, "policy: obs chunks out of step with the forward");
     const Chunk& c = chunks[cursor++];
     *sparse = c.sparse;
@@ -171,6 +173,7 @@ class MatPolicy final : public Policy {
            bool deterministic, const ActOut& out) override;
   void evaluate(const EvalIn& in, const EvalOut& out) override;
   void backward(const float* dlogp, const float* dentropy, const float* dvalue) override;
+  void evaluate_backward(const EvalIn& in, const EvalOut& out, const LossGrads& d, ChunkLoss loss) override;
   std::span<float> params() override { return params_.span(); }
   std::span<float> grads() override { return grads_.span(); }
   const std::vector<ParamTensor>& tensors() const override { return tensors_; }
@@ -183,6 +186,15 @@ class MatPolicy final : public Policy {
 
   void check_inputs(int32_t B, const float* obs, const CsrView& graph) const;
   void build_transpose(const CsrView& g, int32_t N);
+
+  // the update's passes: evaluate() = forward_chunk over every chunk; backward() = backward_chunk
+  // over every chunk; evaluate_backward() = both, a chunk at a time
+  void begin_evaluate(const EvalIn& in);  // checks, per-pass caches, last_ = in
+  void forward_chunk(int shard, int32_t c0, int32_t c1);
+  void copy_outputs(const EvalOut& out, int32_t c0, int32_t c1) const;  // rows of samples [c0, c1)
+  void begin_backward(int shard);  // zeroes the shard's gradient and obs-embedding sums
+  void backward_chunk(int shard, const float* dlogp, const float* dentropy, const float* dvalue, int32_t c0, int32_t c1);
+  void sum_shard_grads();
 
   // forward pieces over the samples [s0, s1) of a batch of B
   // train: the GELUs keep their slopes for backward() (evaluate); act() needs only the outputs.
@@ -321,14 +333,15 @@ void MatPolicy::begin_obs(uint64_t tag, const float* obs, int32_t B) {
   reuse_obs_ = tag != 0 && tag == obs_tag_ && obs == obs_ptr_ && B == obs_batch_;
   for (ObsNonzeros& nz : obs_nz_) {
     if (!reuse_obs_) nz.clear();
-    nz.cursor = 0;
+    nz.fwd_cursor = 0;
   }
   obs_tag_ = tag, obs_ptr_ = obs, obs_batch_ = B;
 }
 
 SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse) {
   ObsNonzeros& nz = obs_nz_[shard];
-  if (backward || reuse_obs_) return nz.next(n, O_, sparse);
+  if (backward) return nz.next(nz.bwd_cursor, n, O_, sparse);
+  if (reuse_obs_) return nz.next(nz.fwd_cursor, n, O_, sparse);
   const ObsNonzeros::Slot x = nz.open(n, O_);  // compressed in place into the shard's cache
   // The decision is obs_rows_sparse's either way; a count of the first rows picks the cheaper
   // order: compress at once, stopping at the first row past the caps (sparse-looking obs), or
@@ -503,7 +516,7 @@ void MatPolicy::build_transpose(const CsrView& g, int32_t N) {
   gt_ = CsrTransposeView{out.view(), acts_.gt_perm};
 }
 
-void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
+void MatPolicy::begin_evaluate(const EvalIn& in) {
   const int32_t B = in.batch;
   check_inputs(B, in.obs, in.graph);
   if (cfg_.discrete ? !in.actions : !in.actions_cont) throw Error("policy: evaluate needs the actions taken");
@@ -512,19 +525,31 @@ void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
   if (gat_) build_transpose(in.graph, B * A_);
   fold_obs_weights();
   begin_obs(in.obs_tag, in.obs, B);
-  for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
-    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      encoder_forward(B, in.obs, in.graph, shard, c0, c1, /*train=*/true);
-      shift_actions(in.actions, in.actions_cont, c0, c1);
-      decoder_forward(B, c0, c1);
-      distribution_forward(B, in.avail, in.actions, in.actions_cont, c0, c1);
-    });
-  });
-  const size_t N = static_cast<size_t>(B) * A_, per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
-  if (out.logp) std::memcpy(out.logp, acts_.logp, sizeof(float) * N * per);
-  if (out.entropy) std::memcpy(out.entropy, acts_.entropy, sizeof(float) * N * per);
-  if (out.value) std::memcpy(out.value, acts_.value, sizeof(float) * N);
   last_ = in;
+}
+
+void MatPolicy::forward_chunk(int shard, int32_t c0, int32_t c1) {
+  const EvalIn& in = last_;
+  encoder_forward(in.batch, in.obs, in.graph, shard, c0, c1, /*train=*/true);
+  shift_actions(in.actions, in.actions_cont, c0, c1);
+  decoder_forward(in.batch, c0, c1);
+  distribution_forward(in.batch, in.avail, in.actions, in.actions_cont, c0, c1);
+}
+
+void MatPolicy::copy_outputs(const EvalOut& out, int32_t c0, int32_t c1) const {
+  const size_t per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
+  const size_t e0 = static_cast<size_t>(c0) * A_, n = static_cast<size_t>(c1 - c0) * A_;  // agent entries
+  if (out.logp) std::memcpy(out.logp + e0 * per, acts_.logp + e0 * per, sizeof(float) * n * per);
+  if (out.entropy) std::memcpy(out.entropy + e0 * per, acts_.entropy + e0 * per, sizeof(float) * n * per);
+  if (out.value) std::memcpy(out.value + e0, acts_.value + e0, sizeof(float) * n);
+}
+
+void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
+  begin_evaluate(in);
+  for_shards(in.batch, [&](int shard, int32_t s0, int32_t s1) {
+    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) { forward_chunk(shard, c0, c1); });
+  });
+  copy_outputs(out, 0, in.batch);
   have_eval_ = true;
 }
 
@@ -725,23 +750,54 @@ void MatPolicy::obs_embed_fold(int shard) {
   for (int32_t c = 0; c < C_; ++c) gw.obs_fc.b[c] += S[c];
 }
 
+void MatPolicy::begin_backward(int shard) {
+  shard_grads_[shard].zero();
+  float* GS = shard_scratch_[shard].data() + obs_chunk_floats();
+  std::fill(GS, GS + static_cast<size_t>(O_) * C_ + 2 * C_, 0.0f);  // G (O, C), S (C), q (C)
+  obs_nz_[shard].bwd_cursor = 0;
+}
+
+void MatPolicy::backward_chunk(int shard, const float* dlogp, const float* dentropy, const float* dvalue, int32_t c0,
+                               int32_t c1) {
+  const int32_t B = last_.batch;
+  zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
+  decoder_backward(shard, B, dlogp, dentropy, c0, c1);
+  if (dvalue) value_head_backward(shard, B, dvalue, c0, c1);
+  encoder_backward(shard, B, c0, c1);
+}
+
 void MatPolicy::backward(const float* dlogp, const float* dentropy, const float* dvalue) {
   MATGAT_CHECK(have_eval_, "Policy::backward without a preceding evaluate()");
-  const int32_t B = last_.batch;
-  for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
-    shard_grads_[shard].zero();
-    float* GS = shard_scratch_[shard].data() + obs_chunk_floats();
-    std::fill(GS, GS + static_cast<size_t>(O_) * C_ + 2 * C_, 0.0f);  // G (O, C), S (C), q (C)
-    obs_nz_[shard].cursor = 0;
+  for_shards(last_.batch, [&](int shard, int32_t s0, int32_t s1) {
+    begin_backward(shard);
+    for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) { backward_chunk(shard, dlogp, dentropy, dvalue, c0, c1); });
+    obs_embed_fold(shard);
+  });
+  sum_shard_grads();
+}
+
+void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const LossGrads& d, ChunkLoss loss) {
+  if (!out.logp || !out.entropy || !out.value || !d.dlogp)
+    throw Error("policy: evaluate_backward needs logp, entropy and value outputs and dlogp");
+  begin_evaluate(in);
+  have_eval_ = false;  // until the pass is done
+  for_shards(in.batch, [&](int shard, int32_t s0, int32_t s1) {
+    begin_backward(shard);
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
-      decoder_backward(shard, B, dlogp, dentropy, c0, c1);
-      if (dvalue) value_head_backward(shard, B, dvalue, c0, c1);
-      encoder_backward(shard, B, c0, c1);
+      forward_chunk(shard, c0, c1);
+      copy_outputs(out, c0, c1);
+      loss(c0, c1);
+      backward_chunk(shard, d.dlogp, d.dentropy, d.dvalue, c0, c1);
     });
     obs_embed_fold(shard);
   });
-  // shard gradients summed in shard order
+  sum_shard_grads();
+  have_eval_ = true;
+}
+
+// the shard gradients added into grads_, in shard order
+void MatPolicy::sum_shard_grads() {
+  const int32_t B = last_.batch;
   for (int s = 0; s < kShards; ++s) {
     const auto [s0, s1] = static_chunk(B, kShards, s);
     if (s0 >= s1) continue;

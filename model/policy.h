@@ -17,11 +17,10 @@
 #include <string>
 #include <vector>
 
+#include "core/thread_pool.h"
 #include "kernels/csr_view.h"
 
 namespace matgat {
-
-class ThreadPool;
 
 struct ModelConfig {
   std::string kind = "mat-gat";  // "mat-gat" | "mat"
@@ -80,6 +79,17 @@ struct EvalOut {
   float* value = nullptr;    // (B, A)
 };
 
+// d(loss)/d(EvalOut), shapes as EvalOut; dentropy and dvalue may be null (no such term).
+struct LossGrads {
+  float* dlogp = nullptr;
+  float* dentropy = nullptr;
+  float* dvalue = nullptr;
+};
+
+// loss(s0, s1): writes the rows of samples [s0, s1) of a LossGrads from the same rows of the
+// EvalOut, touching nothing another range's call touches (calls run concurrently on disjoint ranges).
+using ChunkLoss = FunctionRef<void(int32_t s0, int32_t s1)>;
+
 class Policy {
  public:
   virtual ~Policy() = default;
@@ -96,6 +106,12 @@ class Policy {
   // Accumulates parameter gradients (+=) into grads() from d(loss)/d(outputs) of the last
   // evaluate(); shapes as EvalOut.
   virtual void backward(const float* dlogp, const float* dentropy, const float* dvalue) = 0;
+  // The two in one pass, chunk by chunk of samples: a chunk's forward writes its rows of `out`,
+  // loss(s0, s1) turns them into its rows of `d`, and the chunk's backward runs while its
+  // activations are still in cache (evaluate() then backward() write them all out to memory and
+  // read them back). Same outputs and the same gradient bits as evaluate(in, out), the loss over
+  // every row, then backward(d). Every EvalOut array must be given, and d.dlogp.
+  virtual void evaluate_backward(const EvalIn& in, const EvalOut& out, const LossGrads& d, ChunkLoss loss) = 0;
 
   // The flat buffers: parameters, gradients and (for the trainer's Adam) nothing else.
   virtual std::span<float> params() = 0;

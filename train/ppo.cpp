@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 
 namespace matgat {
 
@@ -113,9 +114,26 @@ double value_term(double v, double v_old, double target, const PpoLossParams& p,
   return *dv = 0.5 * (go + gc), lo;  // torch.max splits the gradient on ties
 }
 
+// An agent entry's weight in the policy and in the value means (its active mask, or 1).
+std::pair<double, double> entry_weights(const PpoLossIn& in, const PpoLossParams& p, size_t j) {
+  return {p.policy_active_masks ? in.active[j] : 1.0, p.value_active_masks ? in.active[j] : 1.0};
+}
+
+// One entry's ratio r = exp(logp - old_logp) and the two surrogates r·a and clip(r)·a.
+struct Surrogate {
+  double lr, r, s1, s2;
+};
+Surrogate surrogate(const PpoLossIn& in, size_t i, double a, double lo, double hi) {
+  Surrogate s;
+  s.lr = static_cast<double>(in.logp[i]) - in.old_logp[i];
+  s.r = std::exp(s.lr);
+  s.s1 = s.r * a, s.s2 = std::clamp(s.r, lo, hi) * a;
+  return s;
+}
+
 }  // namespace
 
-PpoLossOut ppo_loss(const PpoLossIn& in, const PpoLossParams& p, float* dlogp, float* dentropy, float* dvalue) {
+PpoLossNorm ppo_loss_norm(const PpoLossIn& in, const PpoLossParams& p) {
   const size_t n = in.n, kd = static_cast<size_t>(in.kd);
   double wp = 0, wv = 0;  // policy and value normalisers (active count, or entry count)
   for (size_t j = 0; j < n; ++j) {
@@ -123,38 +141,58 @@ PpoLossOut ppo_loss(const PpoLossIn& in, const PpoLossParams& p, float* dlogp, f
     wv += p.value_active_masks ? in.active[j] : 1.0;
   }
   // MAT: masked means divide by the active agent count; the unmasked entropy is a mean over n*kd
-  const double pol_den = wp > 0 ? wp : 1.0, val_den = wv > 0 ? wv : 1.0;
-  const double ent_den = p.policy_active_masks ? pol_den : static_cast<double>(n * kd);
+  PpoLossNorm nm;
+  nm.pol_den = wp > 0 ? wp : 1.0, nm.val_den = wv > 0 ? wv : 1.0;
+  nm.ent_den = p.policy_active_masks ? nm.pol_den : static_cast<double>(n * kd);
+  return nm;
+}
+
+void ppo_loss_grad(const PpoLossIn& in, const PpoLossParams& p, const PpoLossNorm& nm, size_t j0, size_t j1,
+                   float* dlogp, float* dentropy, float* dvalue) {
+  const size_t kd = static_cast<size_t>(in.kd);
+  const double lo = 1.0 - p.clip, hi = 1.0 + p.clip;
+  for (size_t j = j0; j < j1; ++j) {
+    const auto [wpj, wvj] = entry_weights(in, p, j);
+    const double a = in.adv[j];
+    // the clipped surrogate's derivative in logp; torch.min splits it on ties
+    for (size_t d = 0; d < kd; ++d) {
+      const size_t i = j * kd + d;
+      const auto [lr, r, s1, s2] = surrogate(in, i, a, lo, hi);
+      const double g1 = r * a, g2 = (r > lo && r < hi) ? r * a : 0.0;
+      const double g = s1 < s2 ? g1 : (s2 < s1 ? g2 : 0.5 * (g1 + g2));
+      dlogp[i] = static_cast<float>(-wpj * g / nm.pol_den);
+      dentropy[i] = static_cast<float>(-p.entropy_coef * wpj / nm.ent_den);
+    }
+    double dv = 0;
+    value_term(in.value[j], in.old_value[j], in.target[j], p, &dv);
+    dvalue[j] = static_cast<float>(p.value_coef * wvj * dv / nm.val_den);
+  }
+}
+
+PpoLossOut ppo_loss(const PpoLossIn& in, const PpoLossParams& p, float* dlogp, float* dentropy, float* dvalue) {
+  const size_t n = in.n, kd = static_cast<size_t>(in.kd);
+  const PpoLossNorm nm = ppo_loss_norm(in, p);
   const double lo = 1.0 - p.clip, hi = 1.0 + p.clip;
   PpoLossOut out;
   double kl = 0, clipped = 0, kl_den = 0;
   for (size_t j = 0; j < n; ++j) {
-    const double wpj = p.policy_active_masks ? in.active[j] : 1.0;
-    const double wvj = p.value_active_masks ? in.active[j] : 1.0;
+    const auto [wpj, wvj] = entry_weights(in, p, j);
     const double a = in.adv[j];
     // clipped surrogate, summed over action dims
     for (size_t d = 0; d < kd; ++d) {
       const size_t i = j * kd + d;
-      const double lr = static_cast<double>(in.logp[i]) - in.old_logp[i];
-      const double r = std::exp(lr);
-      const double s1 = r * a, s2 = std::clamp(r, lo, hi) * a;
-      out.policy_loss -= wpj * std::min(s1, s2) / pol_den;
-      out.entropy += wpj * in.entropy[i] / ent_den;
+      const auto [lr, r, s1, s2] = surrogate(in, i, a, lo, hi);
+      out.policy_loss -= wpj * std::min(s1, s2) / nm.pol_den;
+      out.entropy += wpj * in.entropy[i] / nm.ent_den;
       kl += wpj * ((r - 1.0) - lr);
       clipped += wpj * (std::abs(r - 1.0) > p.clip ? 1.0 : 0.0);
       kl_den += wpj;
-      if (dlogp) {
-        const double g1 = r * a, g2 = (r > lo && r < hi) ? r * a : 0.0;
-        const double g = s1 < s2 ? g1 : (s2 < s1 ? g2 : 0.5 * (g1 + g2));
-        dlogp[i] = static_cast<float>(-wpj * g / pol_den);
-      }
-      if (dentropy) dentropy[i] = static_cast<float>(-p.entropy_coef * wpj / ent_den);
     }
     // clipped value loss on normalised returns
     double dv = 0;
-    out.value_loss += wvj * value_term(in.value[j], in.old_value[j], in.target[j], p, &dv) / val_den;
-    if (dvalue) dvalue[j] = static_cast<float>(p.value_coef * wvj * dv / val_den);
+    out.value_loss += wvj * value_term(in.value[j], in.old_value[j], in.target[j], p, &dv) / nm.val_den;
   }
+  if (dlogp) ppo_loss_grad(in, p, nm, 0, n, dlogp, dentropy, dvalue);
   out.approx_kl = kl_den > 0 ? kl / kl_den : 0;
   out.clipfrac = kl_den > 0 ? clipped / kl_den : 0;
   out.loss = out.policy_loss - p.entropy_coef * out.entropy + p.value_coef * out.value_loss;

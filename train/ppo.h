@@ -99,8 +99,20 @@ struct PpoLossOut {
   double clipfrac = 0;     // fraction with |r - 1| > clip, over the policy mask
 };
 
-// Forward of the loss and, when d* are non-null, d(loss)/d(logp, entropy, value) written (=, not +=).
+// Forward of the loss and, when d* are non-null (all three or none), d(loss)/d(logp, entropy,
+// value) written (=, not +=).
 PpoLossOut ppo_loss(const PpoLossIn& in, const PpoLossParams& p, float* dlogp, float* dentropy, float* dvalue);
+
+// The loss's means over the minibatch divide by these (active counts, or entry counts); they
+// depend on the active masks only, so they are known before the outputs are.
+struct PpoLossNorm {
+  double pol_den = 1, val_den = 1, ent_den = 1;
+};
+PpoLossNorm ppo_loss_norm(const PpoLossIn& in, const PpoLossParams& p);
+// d(loss)/d(logp, entropy, value) of the agent entries [j0, j1) only, from their outputs: the
+// values ppo_loss writes there (a fused evaluate + backward asks for them chunk by chunk).
+void ppo_loss_grad(const PpoLossIn& in, const PpoLossParams& p, const PpoLossNorm& nm, size_t j0, size_t j1,
+                   float* dlogp, float* dentropy, float* dvalue);
 
 // Huber loss of MAT's util.py: e^2/2 inside |e| <= d, d(|e| - d/2) outside.
 double huber(double e, double d);

@@ -289,17 +289,24 @@ UpdateStats Trainer::update() {
       } else {
         std::memcpy(target, mb_.returns.data(), BA * sizeof(float));
       }
-      policy_->evaluate(mb_.eval_in(), {mb_.logp.data(), mb_.entropy.data(), mb_.value.data()});
+      // evaluate + loss gradient + backward in one pass, chunk by chunk; then the loss's statistics
       const PpoLossIn in{BA, shape_.kd(), mb_.logp.data(), mb_.old_logp.data(), mb_.entropy.data(), mb_.value.data(),
                          mb_.old_value.data(), target, mb_.adv.data(), mb_.active.data()};
-      const PpoLossOut lo = ppo_loss(in, loss_params_, mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data());
+      const PpoLossNorm nm = ppo_loss_norm(in, loss_params_);
+      const size_t A = static_cast<size_t>(shape_.A);
+      auto chunk_loss = [&](int32_t s0, int32_t s1) {
+        ppo_loss_grad(in, loss_params_, nm, static_cast<size_t>(s0) * A, static_cast<size_t>(s1) * A,
+                      mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data());
+      };
+      std::span<float> g = policy_->grads();
+      std::memset(g.data(), 0, g.size() * sizeof(float));
+      policy_->evaluate_backward(mb_.eval_in(), {mb_.logp.data(), mb_.entropy.data(), mb_.value.data()},
+                                 {mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data()}, chunk_loss);
+      const PpoLossOut lo = ppo_loss(in, loss_params_, nullptr, nullptr, nullptr);
       if (!std::isfinite(lo.loss))
         throw Error(cat("non-finite loss at update ", update_ + 1, " (epoch ", epoch, ", minibatch ", m,
                         "): policy ", lo.policy_loss, ", value ", lo.value_loss, ", entropy ", lo.entropy,
                         "; the update was stopped and no parameters were saved"));
-      std::span<float> g = policy_->grads();
-      std::memset(g.data(), 0, g.size() * sizeof(float));
-      policy_->backward(mb_.dlogp.data(), mb_.dentropy.data(), mb_.dvalue.data());
       if (comm_->size() > 1) {  // decentralised distributed PPO
         if (grad_weight_ != 1.0f)
           for (float& x : g) x *= grad_weight_;

@@ -2,6 +2,7 @@
 // differ only in the Mix layer, determinism at 1 and 2 threads, no allocation after warm-up.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <set>
@@ -368,6 +369,89 @@ TEST(Determinism, BitIdenticalAtOneAndTwoThreads) {
     }
 }
 
+// A loss whose gradients depend on the outputs, so a fused pass that handed the chunk loss the
+// wrong rows (or rows not yet written) would change the gradients.
+void chunk_loss_grads(const Outputs& o, int32_t A, size_t per, int32_t s0, int32_t s1, std::vector<float>& dl,
+                      std::vector<float>& de, std::vector<float>& dv) {
+  for (size_t j = size_t(s0) * A; j < size_t(s1) * A; ++j) {
+    for (size_t d = 0; d < per; ++d) {
+      const size_t i = j * per + d;
+      dl[i] = 0.3f * o.logp[i] - 0.01f * float(i % 7);
+      de[i] = 0.05f * o.ent[i];
+    }
+    dv[j] = o.value[j] - 0.2f;
+  }
+}
+
+// evaluate_backward (chunk by chunk: forward, loss, backward) against evaluate, the loss over the
+// whole batch, backward: the same outputs, loss gradients and parameter gradients, bit for bit, in
+// two PPO epochs over the same obs (the second reuses the obs nonzeros), at 1 and 2 threads, with
+// several chunks per shard.
+TEST(Fused, EvaluateBackwardEqualsEvaluateThenBackward) {
+  for (double density : {1.0, 0.15})
+    for (const char* kind : {"mat", "mat-gat"})
+      for (bool discrete : {true, false}) {
+        ModelConfig cfg = tiny_config(kind, discrete, 6, 40, 5);
+        cfg.n_embd = 16;
+        const int32_t B = 200, A = cfg.n_agents;  // 1,200 rows: 3 chunks in each of the 2 shards
+        const Batch b = make_batch(cfg, B, 77, true, false, density);
+        const size_t N = size_t(B) * A, per = discrete ? 1 : size_t(cfg.action_dim);
+        EvalIn in = b.eval_in();
+        in.obs_tag = 5;
+        const std::string what = std::string(kind) + (discrete ? " discrete" : " continuous") + " obs density " +
+                                 std::to_string(density);
+        // two passes, two epochs (an Adam-like change of the parameters between them)
+        std::vector<Outputs> two(2);
+        {
+          ThreadPool pool(2);
+          auto p = make_policy(cfg, B, &pool);
+          randomize_params(*p, 31, 0.5f);
+          for (Outputs& o : two) {
+            o.logp.resize(N * per), o.ent.resize(N * per), o.value.resize(N);
+            std::vector<float> dl(N * per), de(N * per), dv(N);
+            p->evaluate(in, {o.logp.data(), o.ent.data(), o.value.data()});
+            chunk_loss_grads(o, A, per, 0, B, dl, de, dv);
+            std::fill(p->grads().begin(), p->grads().end(), 0.0f);
+            p->backward(dl.data(), de.data(), dv.data());
+            o.grads.assign(p->grads().begin(), p->grads().end());
+            o.act_c = dl;  // the loss gradients, compared too
+            for (size_t i = 0; i < p->params().size(); ++i) p->params()[i] -= 1e-2f * p->grads()[i];
+          }
+        }
+        for (int threads : {1, 2}) {
+          ThreadPool pool(threads);
+          auto p = make_policy(cfg, B, &pool);
+          randomize_params(*p, 31, 0.5f);
+          for (int epoch = 0; epoch < 2; ++epoch) {
+            Outputs o;
+            o.logp.resize(N * per), o.ent.resize(N * per), o.value.resize(N);
+            std::vector<float> dl(N * per, NAN), de(N * per, NAN), dv(N, NAN);
+            std::atomic<int> calls{0};
+            std::atomic<int32_t> rows{0};
+            auto loss = [&](int32_t s0, int32_t s1) {
+              chunk_loss_grads(o, A, per, s0, s1, dl, de, dv);
+              rows += s1 - s0;
+              ++calls;
+            };
+            std::fill(p->grads().begin(), p->grads().end(), 0.0f);
+            p->evaluate_backward(in, {o.logp.data(), o.ent.data(), o.value.data()}, {dl.data(), de.data(), dv.data()},
+                                 loss);
+            o.grads.assign(p->grads().begin(), p->grads().end());
+            o.act_c = dl;
+            const std::string at = what + " threads " + std::to_string(threads) + " epoch " + std::to_string(epoch);
+            EXPECT_EQ(rows.load(), B) << at;
+            EXPECT_GE(calls.load(), 6) << at;
+            EXPECT_EQ(o.logp, two[epoch].logp) << at;
+            EXPECT_EQ(o.ent, two[epoch].ent) << at;
+            EXPECT_EQ(o.value, two[epoch].value) << at;
+            EXPECT_EQ(o.act_c, two[epoch].act_c) << at;
+            EXPECT_EQ(o.grads, two[epoch].grads) << at;
+            for (size_t i = 0; i < p->params().size(); ++i) p->params()[i] -= 1e-2f * p->grads()[i];
+          }
+        }
+      }
+}
+
 TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
   for (double density : {1.0, 0.15})  // dense obs and sparse obs (the sparse embedding's stores)
   for (const char* kind : {"mat", "mat-gat"})
@@ -385,10 +469,13 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
       const ActOut out{act.data(), act_c.data(), logp.data(), value.data()};
       const EvalIn in = b.eval_in();
       const EvalOut eo{logp.data(), ent.data(), value.data()};
+      const LossGrads d{dl.data(), de.data(), dv.data()};
+      auto no_loss = [](int32_t, int32_t) {};
       for (int warm = 0; warm < 2; ++warm) {
         p->act(B, b.obs.data(), in.avail, b.graph, ActRng{}, false, out);
         p->evaluate(in, eo);
         p->backward(dl.data(), de.data(), dv.data());
+        p->evaluate_backward(in, eo, d, no_loss);
       }
       AllocationScope scope;
       for (int it = 0; it < 3; ++it) {
@@ -397,6 +484,7 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
         p->act(Bs, b.obs.data(), in.avail, gs, ActRng{}, false, out);
         p->evaluate(in, eo);
         p->backward(dl.data(), de.data(), dv.data());
+        p->evaluate_backward(in, eo, d, no_loss);
       }
       EXPECT_EQ(scope.count(), 0) << kind << (discrete ? " discrete" : " continuous");
     }
