@@ -5,6 +5,7 @@
 // slices, so their ratio sees one machine state; each slice is followed by a streaming-store
 // probe on the same workers, so the ceiling is measured beside the rate it bounds.
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <ctime>
 #include <cstdio>
@@ -234,6 +235,43 @@ std::pair<double, double> streaming_write_gbs(ThreadPool& pool, Buffer<float>& b
   return {gbs[0], gbs[1]};
 }
 
+// Bytes of each worker's own buffer in the cache probe: larger than a core's L1, well inside its
+// L2 (1 MiB on Zen 5), so the probe's stores stay in the core's own caches.
+constexpr size_t kCacheProbeBytes = size_t{256} << 10;
+constexpr int kCacheProbePasses = 256;  // 64 MiB of stores per worker, ~0.3 ms on the session-18 VM
+
+// Store bandwidth of the pool's workers into their own cache-resident buffers, in GB/s summed over
+// workers: plain 32-byte stores, kCacheProbePasses passes over kCacheProbeBytes (bufs: one per
+// worker), each worker timing its own passes from a common start. The workers share nothing, so
+// where each vCPU has a core to itself the rate at T workers is T times the rate at 1; the T / 1
+// ratio in the same rounds is the scaling the host allowed cached stores - what 3m's output
+// writers do - while the env's ratio was measured (session 18: a standalone 384 KiB private store
+// loop read 1.31-1.36 at 2 / 1 threads in one lock hold and 1.93-1.99 in the next).
+double cache_store_gbs(ThreadPool& pool, std::vector<Buffer<float>>& bufs) {
+  const int W = pool.size();
+  std::atomic<int> arrived{0};
+  std::vector<double> secs(static_cast<size_t>(W));
+  auto body = [&](int w) {
+    float* p = bufs[static_cast<size_t>(w)].data();
+    const size_t n = bufs[static_cast<size_t>(w)].size();
+    __m256 v = _mm256_set1_ps(static_cast<float>(w + 1));
+    // every worker starts when all have arrived (a sleeping worker's wake-up is not timed), and
+    // times its own passes
+    arrived.fetch_add(1, std::memory_order_acq_rel);
+    while (arrived.load(std::memory_order_acquire) < W) _mm_pause();
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int pass = 0; pass < kCacheProbePasses; ++pass) {
+      for (size_t i = 0; i < n; i += 8) _mm256_store_ps(p + i, v);
+      v = _mm256_add_ps(v, v);  // a new value each pass (the stores are not dead)
+    }
+    secs[static_cast<size_t>(w)] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
+  pool.run(FunctionRef<void(int)>(body));
+  double gbs = 0;
+  for (const double t : secs) gbs += static_cast<double>(kCacheProbeBytes) * kCacheProbePasses / t * 1e-9;
+  return gbs;
+}
+
 // A baseline measured on a point's own workers right after each of its slices: given the pool
 // and seconds, runs that long and returns its rate (cheetah: a plain mj_step loop).
 using Baseline = std::function<double(ThreadPool&, double)>;
@@ -248,12 +286,15 @@ struct Point {
   std::vector<double> baseline_rate;  // (rounds) the baseline's rate right after each slice
   std::vector<double> write_gbs;      // (rounds) streaming_write_gbs' second pass on the point's workers after each slice
   std::vector<double> write_gbs_cold; // (rounds) its first pass (address translations cold)
+  std::vector<double> cache_gbs;      // (rounds) cache_store_gbs on the point's workers after each slice
 };
 
 std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& threads, const BenchEnvArgs& a,
                                   const Baseline& baseline, Buffer<float>& probe) {
   std::vector<Point> pts;
-  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}, {}});
+  for (const int T : threads) pts.push_back(Point{std::make_unique<Replay>(o, T, a), {}, {}, {}, {}, {}});
+  std::vector<Buffer<float>> cache_bufs;  // (max threads) cache_store_gbs' per-worker buffers
+  for (int w = 0; w < *std::max_element(threads.begin(), threads.end()); ++w) cache_bufs.emplace_back(kCacheProbeBytes / sizeof(float));
   auto unfinished = [&] {
     return std::any_of(pts.begin(), pts.end(), [&](const Point& p) { return p.rep->timed() < a.seconds; });
   };
@@ -264,6 +305,7 @@ std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& t
       const auto [cold, warm] = streaming_write_gbs(p.rep->pool(), probe);
       p.write_gbs_cold.push_back(cold);
       p.write_gbs.push_back(warm);
+      p.cache_gbs.push_back(cache_store_gbs(p.rep->pool(), cache_bufs));
     }
   return pts;
 }
@@ -345,8 +387,8 @@ int bench_env(const BenchEnvArgs& a) {
   j["graph"] = a.graph;
   nlohmann::ordered_json rows = nlohmann::ordered_json::array();
   if (!a.json)
-    std::printf("%-22s %7s %3s %13s %14s %8s %11s %8s %13s %7s %6s %s\n", "env", "envs", "thr", "env_steps/s",
-                "agent_steps/s", "B/step", "obs+st GB/s", "wr GB/s", "wr_ceiling/s", "of_ceil", "2t/1t", "extra");
+    std::printf("%-22s %7s %3s %13s %14s %8s %11s %8s %13s %7s %6s %6s %s\n", "env", "envs", "thr", "env_steps/s",
+                "agent_steps/s", "B/step", "obs+st GB/s", "wr GB/s", "wr_ceiling/s", "of_ceil", "2t/1t", "cache", "extra");
   for (const auto& id : ids) {
     for (const int E : envs) {
       EnvOptions o;
@@ -366,6 +408,7 @@ int bench_env(const BenchEnvArgs& a) {
         const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
         const double gbs = rate * bytes * 1e-9;
         const double vs_first = median_ratio(pts[k].rate, pts[0].rate);  // per round
+        const double host_vs_first = median_ratio(pts[k].cache_gbs, pts[0].cache_gbs);  // the cache probe's, same rounds
         // the env steps/s at which the obs + state stores alone would use all of the write
         // bandwidth measured on these workers in the same rounds (an upper bound on the rate)
         const double wr = median(pts[k].write_gbs);
@@ -389,6 +432,8 @@ int bench_env(const BenchEnvArgs& a) {
         r["write_ceiling_env_steps_per_s"] = ceiling;
         r["fraction_of_write_ceiling"] = rate / ceiling;
         r["ratio_to_first_thread_count"] = vs_first;
+        r["cache_store_gbs_at_threads"] = median(pts[k].cache_gbs);
+        r["cache_probe_ratio_to_first_thread_count"] = host_vs_first;
         r["rounds"] = pts[k].rate.size();
         std::string extra = cat("all outputs ", static_cast<int64_t>(all_bytes + 0.5), " B/step");
 #ifdef MATGAT_HAVE_COMBAT
@@ -407,8 +452,8 @@ int bench_env(const BenchEnvArgs& a) {
         }
 #endif
         if (!a.json)
-          std::printf("%-22s %7d %3d %13.0f %14.0f %8.0f %11.3f %8.2f %13.0f %7.3f %6.2f %s\n", id.c_str(), E, T, rate,
-                      rate * spec.n_agents, bytes, gbs, wr, ceiling, rate / ceiling, vs_first, extra.c_str());
+          std::printf("%-22s %7d %3d %13.0f %14.0f %8.0f %11.3f %8.2f %13.0f %7.3f %6.2f %6.2f %s\n", id.c_str(), E, T, rate,
+                      rate * spec.n_agents, bytes, gbs, wr, ceiling, rate / ceiling, vs_first, host_vs_first, extra.c_str());
         rows.push_back(r);
       }
     }
@@ -421,7 +466,8 @@ int bench_env(const BenchEnvArgs& a) {
                 "B/step = obs + state bytes per env step; wr GB/s = %d-byte streaming stores of the point's threads "
                 "after each slice, the second of two passes (median; the first, with cold address translations, is JSON "
                 "write_gbs_cold_at_threads); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
-                "env_steps/s / wr_ceiling/s; all outputs = B/step + avail, active, reward, done flags, EpisodeInfo and the graph "
+                "env_steps/s / wr_ceiling/s; cache = the same T / first ratio of a store loop into each worker's own "
+                "cache-resident 256 KiB after each slice (nothing shared: the scaling the host allowed in those rounds); all outputs = B/step + avail, active, reward, done flags, EpisodeInfo and the graph "
                 "CSR (row offsets, the last step's edges) per env step\n",
                 roof.write_gbs, max_threads, roof.simd, kSliceSeconds, probe_store_bytes());
   return 0;
