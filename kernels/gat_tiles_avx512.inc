@@ -140,7 +140,8 @@ inline void row_aggregate(float* o, const float* a, const float* wh, const int32
 // (the edge-major lanes took four 4-float loads and three inserts per 4 edges: E32 A27 sight H4
 // forward 33.5 -> 25.4 us with them removed). Loaded when a row's columns leave the window: at
 // the start of each env of a block-diagonal batch
-struct SrWindow4 {
+template <int Caller>
+struct SrWindowH4 {
   int32_t w = -1;
   V sr[4][2];
   // whether the edges [p0, p1) of a row take the window, loading it at col[p0] when needed; rows
@@ -194,6 +195,10 @@ struct SrWindow4 {
     y[3] = _mm512_castpd_ps(_mm512_unpackhi_pd(u2, u3));
   }
 };
+// one type per caller (0: the forward, 1: the one pass's softmax backward), so that GCC inlines and
+// schedules each copy on its own: with one type the forward's code changed and ran 4% slower at
+// E3200 (harness, 3 rounds)
+using SrWindow4 = SrWindowH4<0>;
 // H = 1: s_r of the 32 nodes [w, w + 32) in two vectors, kept while rows' columns stay inside
 // (RowSr's two loads, once per env instead of once per row: E32 A27 sight H1 forward 20.8-21.0 ->
 // 20.2-20.4 us, E3200 A3 162 -> 137-138); rows spanning >= 32 nodes take RowSr
@@ -798,6 +803,73 @@ void block_softmax_backward(float* dpre, float* ds_l, const float* alpha, const 
   if (dsr) *dsr = sums;
 }
 
+// H = 4: block_softmax_backward's arithmetic with dalpha read from da and dpre written to dp = da -
+// kW (the block tile, dalpha one vector up): the stores of a row's vector k land on its dalpha
+// already read (vector k - 1's, or the row before's), never on the next rows', so every vector
+// but a row's last is loaded and stored whole (no masks), the last stored whole with its lanes
+// past the row zeroed. The s_r lanes come from a 32-node window (SrWindowH4, as the forward's)
+// where the row allows, else by s_r_lanes. The same values through the same operations: the same
+// bits as block_softmax_backward<4>. LeakyReLU' from the window's LeakyReLU scores: > 0 exactly
+// where pre > 0 (slope 0.2 keeps the sign)
+void block_softmax_backward4(float* dp, const float* da, float* ds_l, const float* alpha, const float* s_l,
+                             const float* s_r, const CsrView& g, int32_t b, int32_t e, Base base) {
+  constexpr int H = 4;
+  SrWindowH4<1> win;
+  for (int32_t b0 = b; b0 < e; b0 += kBatch) {
+    const int nb = b0 + kBatch < e ? kBatch : int(e - b0);
+    const Batch<H> rows{g.row_ptr, b0, nb};
+    V vc[kBatch];
+    // c_h = Σ alpha·dalpha per head
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow br = rows[r];
+      const float* a = alpha + int64_t(br.p0) * H;  // (n)
+      const float* d = da + (br.p0 - base.e0) * H;  // (n)
+      V c = vzero();
+      int32_t k = 0;
+      for (; k + kW <= br.n; k += kW) c = vfma(vload(a + k), vload(d + k), c);
+      if (k < br.n) c = vfma(vload_n(a + k, br.n - k), vload_n(d + k, br.n - k), c);
+      vc[r] = vfold_heads_sum<H>(c);
+    }
+    // dpre = LeakyReLU'(pre)·alpha·(dalpha - c_h), ds_l = Σ dpre per head
+    for (int r = 0; r < nb; ++r) {
+      const BatchRow br = rows[r];
+      float* dsl = ds_l + int64_t(br.i - base.n0) * H;  // (H)
+      if (br.n == 0) {
+        for (int h = 0; h < H; ++h) dsl[h] = 0.f;
+        continue;
+      }
+      const float* a = alpha + int64_t(br.p0) * H;  // (n)
+      const float* d = da + (br.p0 - base.e0) * H;  // (n)
+      float* o = dp + (br.p0 - base.e0) * H;        // (n)
+      V vsum = vzero();
+      // block vector k of the row, sign: LeakyReLU' taken where sign > 0
+      auto grad = [&](int32_t k, V sign) {
+        const int m = br.n - k < kW ? int(br.n - k) : kW;
+        const V x = m == kW ? vload(a + k) : vload_n(a + k, m), y = m == kW ? vload(d + k) : vload_n(d + k, m);
+        V gr = vmul(vmul(x, vsub(y, vc[r])), vselect(vgt(sign, vzero()), vset1(1.f), vset1(kSlope)));
+        if (m < kW) gr = vkeep(gr, mask_n(m));
+        vstore(o + k, gr);
+        vsum = vadd(vsum, gr);
+      };
+      if (win.take(s_r, g.col_idx, br.p0, br.p1, g.n_rows)) {
+        for (int32_t q = br.p0; q < br.p1; q += kW) {
+          V y[4];  // LeakyReLU(pre) of 16 edges, edge-major
+          win.scores(y, s_l, br.i, g.col_idx, q, br.p1);
+          const int32_t k0 = (q - br.p0) * 4;
+#pragma GCC unroll 4
+          for (int m = 0; m < 4; ++m)
+            if (k0 + m * kW < br.n) grad(k0 + m * kW, y[m]);
+        }
+      } else {
+        const V vsl = s_l_lanes<H>(s_l, br.i);
+        for (int32_t k = 0; k < br.n; k += kW) grad(k, vadd(vsl, s_r_lanes<H>(s_r, g.col_idx, br.p0 + k / H, br.p1)));
+      }
+      const V sl = vfold_heads_sum<H>(vsum);
+      _mm_storeu_ps(dsl, _mm512_castps512_ps128(sl));
+    }
+  }
+}
+
 // the softmax and LeakyReLU backward of an H = 1 block of n <= 32 nodes from its dense tiles
 // (sweep_columns<.., Dense>: a[j - b][i % 32] = alpha_ij, d[..] = dalpha_ij, 0 off the edges),
 // lane i % 32: c_i = Σ_j alpha_ij dalpha_ij, dpre_ij = LeakyReLU'(pre_ij)·alpha_ij·(dalpha_ij -
@@ -949,6 +1021,15 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
                         alignas(64) float ds_r[2 * kW];  // (e - b)
                         dense_softmax_backward1(ds_l, ds_r, dpre, s_l, s_r, b, e - b);
                         block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
+                        return;
+                      }
+                    }
+                    if constexpr (H == 4) {
+                      // dalpha one vector up the tile, dpre at its start (block_softmax_backward4)
+                      if (int64_t(g.row_ptr[e] - g.row_ptr[b]) * H + kW <= kGatBlockTile) {
+                        sweep_columns<VPF, Set>(dwh, dpre + kW, dout, alpha, wh, gt, g.col_idx, b, e, base);
+                        block_softmax_backward4(dpre, dpre + kW, ds_l, alpha, s_l, s_r, g, b, e, base);
+                        block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base);
                         return;
                       }
                     }
