@@ -193,6 +193,8 @@ class MatPolicy final : public Policy {
   void forward_chunk(int shard, int32_t c0, int32_t c1);
   void copy_outputs(const EvalOut& out, int32_t c0, int32_t c1) const;  // rows of samples [c0, c1)
   void begin_backward(int shard);  // zeroes the shard's gradient and obs-embedding sums
+  // pass_[shard] = the view that puts real samples [c0, c1) at samples [shard P, shard P + c1 - c0)
+  void shift_pass(int shard, int32_t c0, int32_t c1);
   void backward_chunk(int shard, const float* dlogp, const float* dentropy, const float* dvalue, int32_t c0, int32_t c1);
   void sum_shard_grads();
 
@@ -258,6 +260,21 @@ class MatPolicy final : public Policy {
   EvalIn last_;
   bool have_eval_ = false;
   CsrTransposeView gt_;
+  // What a shard's chunk passes read: last_ and gt_ (evaluate, backward), or in evaluate_backward a
+  // view of them shifted so that each chunk of the shard lands on the same rows of the activations
+  // (kept in cache from chunk to chunk) - shard s's chunks at samples [s P, s P + n), P = the most a
+  // chunk holds - with its graph and transpose renumbered into per-shard arrays.
+  struct PassIn {
+    EvalIn in;
+    CsrTransposeView gt;
+  };
+  PassIn pass_[kShards];
+  int32_t chunk_samples_ = 0;           // P
+  struct ShiftedGraph {
+    Buffer<int32_t> rp, col, trp, tcol, perm;  // (2 P A + 1), (2 P A A) each
+  };
+  ShiftedGraph shifted_[kShards];
+  bool can_shift_ = false;              // max_batch >= 2 P: room for both shards' chunk rows
 };
 
 MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool)
@@ -287,6 +304,14 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
   act_i_.resize(sz.ints);
   act_u_.resize(sz.bytes_u8);
   carve_acts(cfg_, max_batch_, act_f_.data(), act_i_.data(), act_u_.data(), &acts_);
+  chunk_samples_ = std::max<int32_t>(1, kChunkRows / A_);
+  can_shift_ = max_batch_ >= kShards * chunk_samples_;
+  if (can_shift_ && gat_)
+    for (ShiftedGraph& sg : shifted_) {
+      const size_t rows = static_cast<size_t>(kShards) * chunk_samples_ * A_, edges = rows * A_;
+      sg.rp.resize(rows + 1), sg.trp.resize(rows + 1), sg.col.resize(edges), sg.tcol.resize(edges);
+      sg.perm.resize(edges);
+    }
 }
 
 template <typename F>
@@ -526,10 +551,11 @@ void MatPolicy::begin_evaluate(const EvalIn& in) {
   fold_obs_weights();
   begin_obs(in.obs_tag, in.obs, B);
   last_ = in;
+  for (PassIn& p : pass_) p = {last_, gt_};
 }
 
 void MatPolicy::forward_chunk(int shard, int32_t c0, int32_t c1) {
-  const EvalIn& in = last_;
+  const EvalIn& in = pass_[shard].in;
   encoder_forward(in.batch, in.obs, in.graph, shard, c0, c1, /*train=*/true);
   shift_actions(in.actions, in.actions_cont, c0, c1);
   decoder_forward(in.batch, c0, c1);
@@ -563,13 +589,14 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
   Weights& gw = sw_[shard];
   // distribution -> dlogits
   if (cfg_.discrete) {
-    categorical_backward(g.logits, dlogp, dentropy, a.logits, a.lse, last_.avail, a.entropy, last_.actions, N, K_, r0,
+    const EvalIn& in = pass_[shard].in;
+    categorical_backward(g.logits, dlogp, dentropy, a.logits, a.lse, in.avail, a.entropy, in.actions, N, K_, r0,
                          r1, Dx::Set);
   } else {
     zero_rows(g.logits, K_, r0, r1);
     float* dstd = shard_dstd_[shard].data();
     std::fill(dstd, dstd + K_, 0.0f);
-    gaussian_backward(g.logits, dstd, dlogp, dentropy, last_.actions_cont, a.logits, a.std, N, K_, r0, r1);
+    gaussian_backward(g.logits, dstd, dlogp, dentropy, pass_[shard].in.actions_cont, a.logits, a.std, N, K_, r0, r1);
     // std = 0.5 sigmoid(theta): dtheta = dstd * 0.5 s (1 - s)
     for (int32_t k = 0; k < K_; ++k) {
       const float s = sigmoid(w_.log_std[k]);
@@ -648,7 +675,7 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
     const int32_t HF = H_ * F_;
     // one pass per env block (the rows [r0, r1) are whole samples of the block-diagonal graph)
     gat_aggregate_backward(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, a.wh, a.s_l, a.s_r, w.gat.a_l, w.gat.a_r,
-                           last_.graph, gt_, H_, F_, gat_heads_, r0, r1, Dx::Set);
+                           pass_[shard].in.graph, pass_[shard].gt, H_, F_, gat_heads_, r0, r1, Dx::Set);
     linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
     return;
   }
@@ -705,7 +732,7 @@ void MatPolicy::obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, 
     const float* rstd = acts_.obs_ln.rstd + c0;
     const float* dz = dobs_fc + static_cast<I64>(c0) * C_;         // (n, C)
     bool sparse = false;
-    const SparseRows xs = obs_chunk(shard, last_.obs, c0, n, /*backward=*/true, &sparse);
+    const SparseRows xs = obs_chunk(shard, pass_[shard].in.obs, c0, n, /*backward=*/true, &sparse);
     if (sparse) {
       sparse_rows_tmatmul_acc(G, xs, rstd, dz, C_);
       for (int32_t r = 0; r < n; ++r) {
@@ -715,7 +742,7 @@ void MatPolicy::obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, 
       }
       continue;
     }
-    const float* x = last_.obs + static_cast<I64>(c0) * O_;       // (n, O)
+    const float* x = pass_[shard].in.obs + static_cast<I64>(c0) * O_;  // (n, O)
     for (int32_t r = 0; r < n; ++r) {
       const float m = mean[r], s = rstd[r];
       const float* xr = x + static_cast<I64>(r) * O_;
@@ -759,7 +786,7 @@ void MatPolicy::begin_backward(int shard) {
 
 void MatPolicy::backward_chunk(int shard, const float* dlogp, const float* dentropy, const float* dvalue, int32_t c0,
                                int32_t c1) {
-  const int32_t B = last_.batch;
+  const int32_t B = pass_[shard].in.batch;
   zero_rows(acts_.grad.rep, C_, c0 * A_, c1 * A_);
   decoder_backward(shard, B, dlogp, dentropy, c0, c1);
   if (dvalue) value_head_backward(shard, B, dvalue, c0, c1);
@@ -780,19 +807,60 @@ void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const Lo
   if (!out.logp || !out.entropy || !out.value || !d.dlogp)
     throw Error("policy: evaluate_backward needs logp, entropy and value outputs and dlogp");
   begin_evaluate(in);
-  have_eval_ = false;  // until the pass is done
+  have_eval_ = false;
+  const size_t per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
+  // shift when every chunk of shard s starts at or after sample s P (so the view's pointers stay
+  // inside the caller's arrays)
+  const bool shift = can_shift_ && in.batch >= kShards * chunk_samples_;
   for_shards(in.batch, [&](int shard, int32_t s0, int32_t s1) {
     begin_backward(shard);
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      forward_chunk(shard, c0, c1);
-      copy_outputs(out, c0, c1);
+      const int32_t v0 = shift ? shard * chunk_samples_ : c0, v1 = v0 + (c1 - c0);  // the rows it runs on
+      if (shift) shift_pass(shard, c0, c1);
+      forward_chunk(shard, v0, v1);
+      const size_t e = static_cast<size_t>(c0 - v0) * A_;  // agent entries from the view's rows to the real ones
+      copy_outputs({out.logp + e * per, out.entropy + e * per, out.value + e}, v0, v1);
       loss(c0, c1);
-      backward_chunk(shard, d.dlogp, d.dentropy, d.dvalue, c0, c1);
+      backward_chunk(shard, d.dlogp + e * per, d.dentropy ? d.dentropy + e * per : nullptr,
+                     d.dvalue ? d.dvalue + e : nullptr, v0, v1);
     });
     obs_embed_fold(shard);
   });
+  for (PassIn& p : pass_) p = {last_, gt_};
   sum_shard_grads();
-  have_eval_ = true;
+  have_eval_ = false;  // the activations are not evaluate()'s layout: no backward() from them
+}
+
+void MatPolicy::shift_pass(int shard, int32_t c0, int32_t c1) {
+  const int32_t v0 = shard * chunk_samples_, n = c1 - c0;
+  const I64 by = static_cast<I64>(c0 - v0) * A_;  // rows (agent entries) the view is shifted by
+  const size_t per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
+  PassIn& p = pass_[shard];
+  p.in = last_;
+  p.in.obs = last_.obs + by * O_;
+  if (last_.avail) p.in.avail = last_.avail + by * K_;
+  if (last_.actions) p.in.actions = last_.actions + by;
+  if (last_.actions_cont) p.in.actions_cont = last_.actions_cont + by * static_cast<I64>(per);
+  if (!gat_) return;
+  // the chunk's rows of the graph and of its transpose, at rows [v0 A, (v0 + n) A) and edge ids from
+  // v0 A A (block-diagonal: the chunk's edges and transposed entries are contiguous, from e0)
+  ShiftedGraph& sg = shifted_[shard];
+  const CsrView& g = last_.graph;
+  const CsrView& t = gt_.view;
+  const int32_t r0 = c0 * A_, r1 = c1 * A_, vr0 = v0 * A_, vr1 = vr0 + n * A_;
+  const int32_t e0 = g.row_ptr[r0], ne = g.row_ptr[r1] - e0, ve0 = vr0 * A_;
+  const int32_t rows_by = r0 - vr0, edges_by = e0 - ve0;
+  for (int32_t vr = vr0; vr <= vr1; ++vr) {
+    sg.rp[vr] = g.row_ptr[vr + rows_by] - edges_by;
+    sg.trp[vr] = t.row_ptr[vr + rows_by] - edges_by;
+  }
+  for (int32_t ve = ve0; ve < ve0 + ne; ++ve) {
+    sg.col[ve] = g.col_idx[ve + edges_by] - rows_by;
+    sg.tcol[ve] = t.col_idx[ve + edges_by] - rows_by;
+    sg.perm[ve] = gt_.perm[ve + edges_by] - edges_by;
+  }
+  p.in.graph = CsrView{vr1, ve0 + ne, sg.rp.data(), sg.col.data()};
+  p.gt = CsrTransposeView{CsrView{vr1, ve0 + ne, sg.trp.data(), sg.tcol.data()}, sg.perm.data()};
 }
 
 // the shard gradients added into grads_, in shard order

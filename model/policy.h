@@ -110,7 +110,8 @@ class Policy {
   // loss(s0, s1) turns them into its rows of `d`, and the chunk's backward runs while its
   // activations are still in cache (evaluate() then backward() write them all out to memory and
   // read them back). Same outputs and the same gradient bits as evaluate(in, out), the loss over
-  // every row, then backward(d). Every EvalOut array must be given, and d.dlogp.
+  // every row, then backward(d). Every EvalOut array must be given, and d.dlogp. It leaves
+  // nothing for a later backward() (which needs an evaluate()).
   virtual void evaluate_backward(const EvalIn& in, const EvalOut& out, const LossGrads& d, ChunkLoss loss) = 0;
 
   // The flat buffers: parameters, gradients and (for the trainer's Adam) nothing else.
