@@ -191,6 +191,41 @@ TEST(CombatLayout, UnavailableActionAnywhereIsNamed) {
     }
 }
 
+// With a pool the workers check the actions, each the envs of its static chunk of blocks: a bad
+// action in either worker's chunk is named, and nothing is stepped (the next valid step gives
+// the same outputs as on a batch that never saw the bad one).
+TEST(CombatLayout, UnavailableActionIsNamedWhenTheWorkersCheck) {
+  ThreadPool pool(2);
+  EnvOptions o;
+  o.id = "smac:3m";
+  o.num_envs = 40;  // 3 blocks: worker 0 checks envs 0..31, worker 1 envs 32..39
+  auto env = make_combat_env(o, &pool), fresh = make_combat_env(o, &pool);
+  const int E = 40, A = 3;
+  test::Outputs out(env->spec(), E), ref(env->spec(), E);
+  std::vector<int32_t> stop(E * A, 1);
+  ActionsIn in_stop;
+  in_stop.discrete = stop.data();
+  for (int f : {4, 95, 96, 3 * 35 + 2, E * A - 1}) {
+    env->reset(3, out.out);
+    std::vector<int32_t> act(stop);
+    act[f] = -1;
+    ActionsIn in;
+    in.discrete = act.data();
+    try {
+      env->step(in, out.out);
+      ADD_FAILURE() << "action -1 at " << f << " was accepted";
+    } catch (const Error& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find(cat("env ", f / A, " agent ", f % A, " chose action -1")), std::string::npos) << m;
+    }
+    env->step(in_stop, out.out);
+    fresh->reset(3, ref.out);
+    fresh->step(in_stop, ref.out);
+    EXPECT_EQ(0, std::memcmp(out.obs.data(), ref.obs.data(), out.obs.size() * sizeof(float))) << "bad action at " << f;
+    EXPECT_EQ(0, std::memcmp(out.state.data(), ref.state.data(), out.state.size() * sizeof(float))) << "bad action at " << f;
+  }
+}
+
 TEST(CombatLayout, UnavailableActionIsAnErrorOrStop) {
   EnvOptions o;
   o.id = "smac:3m";

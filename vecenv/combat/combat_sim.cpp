@@ -1,6 +1,7 @@
 #include "vecenv/combat/combat_sim.h"
 
 #include <algorithm>
+#include <atomic>
 #include <bit>
 #include <chrono>
 #include <cmath>
@@ -382,15 +383,18 @@ void CombatSim::refresh(const StepOut& out) {
 // ---- one agent step ----------------------------------------------------------------------------
 
 void CombatSim::validate_actions(const int32_t* actions) const {
-  // 8 actions at a time: in [0, K) and available (byte gathers from the + 16 padded mask); the
-  // scalar loop below names the first bad one
-  const int64_t n = static_cast<int64_t>(E_) * A_;
+  if (!actions_valid(actions, 0, static_cast<int64_t>(E_) * A_)) name_invalid_action(actions);
+}
+
+// Whether actions [f0, f1) of the (E, A) batch are in [0, K) and available: 8 at a time (byte
+// gathers from the + 16 padded mask), the rest one by one.
+bool CombatSim::actions_valid(const int32_t* actions, int64_t f0, int64_t f1) const {
   const int* avail4 = reinterpret_cast<const int*>(agent_avail_.data());
   const __m256i K = _mm256_set1_epi32(K_), minus1 = _mm256_set1_epi32(-1), byte = _mm256_set1_epi32(0xFF);
   const __m256i lane_k = _mm256_mullo_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), K);
   __m256i bad = _mm256_setzero_si256();
-  int64_t f = 0;
-  for (; f + 8 <= n; f += 8) {
+  int64_t f = f0;
+  for (; f + 8 <= f1; f += 8) {
     const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(actions + f));
     const __m256i in = _mm256_and_si256(_mm256_cmpgt_epi32(a, minus1), _mm256_cmpgt_epi32(K, a));
     const __m256i idx = _mm256_add_epi32(_mm256_add_epi32(_mm256_set1_epi32(static_cast<int32_t>(f * K_)), lane_k), a);
@@ -398,11 +402,15 @@ void CombatSim::validate_actions(const int32_t* actions) const {
     bad = _mm256_or_si256(bad, _mm256_cmpeq_epi32(av, _mm256_setzero_si256()));
   }
   bool any_bad = !_mm256_testz_si256(bad, bad);
-  for (; f < n; ++f) {
+  for (; f < f1; ++f) {
     const int32_t a = actions[f];
     any_bad |= !(a >= 0 && a < K_ && agent_avail_[static_cast<size_t>(f) * K_ + a]);
   }
-  if (!any_bad) return;
+  return !any_bad;
+}
+
+// Throws the error naming the first unavailable action of the batch (the caller found one).
+void CombatSim::name_invalid_action(const int32_t* actions) const {
   for (int e = 0; e < E_; ++e)
     for (int i = 0; i < A_; ++i) {
       const int32_t a = actions[static_cast<size_t>(e) * A_ + i];
@@ -412,10 +420,33 @@ void CombatSim::validate_actions(const int32_t* actions) const {
                         ", which is not available (", a < 0 || a >= K_ ? "outside [0, " + std::to_string(K_) + ")" :
                         "masked out", "; env option invalid_action=stop treats it as stop)"));
     }
+  throw Error(cat("smac:", map_.def->name, ": an action was found unavailable but none is named (internal error)"));
+}
+
+// With a pool, the workers check the actions: worker w the envs of its static chunk of blocks,
+// the chunk parallel_for_balanced starts it on, whose avail rows it wrote in the last step (a
+// check on the calling thread read the other workers' rows, and their next writes took the lines
+// back: 3m at 2 threads stepped ~5 % faster without the check, session 18). Nothing is stepped
+// before every chunk is checked, so a bad action still leaves the batch as it was.
+void CombatSim::validate_actions_in_workers(const int32_t* actions, int64_t blocks) const {
+  const int W = pool_->size();
+  std::atomic<bool> bad{false};
+  pool_->parallel_for(W, [&](int, int64_t w0, int64_t w1) {
+    for (int64_t w = w0; w < w1; ++w) {
+      const auto [b0, b1] = static_chunk(blocks, W, static_cast<int>(w));
+      const int64_t f0 = b0 * kBlock * A_, f1 = std::min<int64_t>(E_, b1 * kBlock) * A_;
+      if (!actions_valid(actions, f0, f1)) bad.store(true, std::memory_order_relaxed);
+    }
+  });
+  if (bad.load(std::memory_order_relaxed)) name_invalid_action(actions);
 }
 
 void CombatSim::step(const int32_t* actions, const StepOut& out) {
-  if (opt_.invalid_is_error) validate_actions(actions);
+  const int64_t blocks_all = (E_ + kBlock - 1) / kBlock;
+  if (opt_.invalid_is_error) {
+    if (pool_ && pool_->size() > 1) validate_actions_in_workers(actions, blocks_all);
+    else validate_actions(actions);
+  }
   // blocks of kBlock envs, balanced: a worker that finishes its share takes the others' last
   // blocks (a block's results do not depend on the worker: its Scratch holds only temporaries)
   auto block = [&](int w, int64_t k) {

@@ -92,6 +92,9 @@ class CombatSim {
  private:
   struct Scratch;
   void validate_actions(const int32_t* actions) const;
+  bool actions_valid(const int32_t* actions, int64_t f0, int64_t f1) const;
+  [[noreturn]] void name_invalid_action(const int32_t* actions) const;
+  void validate_actions_in_workers(const int32_t* actions, int64_t blocks) const;
   void step_block(Scratch& s, int b0, int b1, const int32_t* actions, const StepOut& out);
   void reset_env(int e);
   void apply_commands(Scratch& s, int e, const int32_t* actions);
