@@ -28,6 +28,7 @@ constexpr int kRowF = kNV * kW;  // 64
 constexpr int kTileVecs = 16;   // rows of up to 16 block vectors (H1: 256 edges, H4: 64) use a tile
 constexpr int kBatch = 8;       // rows per batch
 constexpr int kPrefetchNodes = 32;  // nodes ahead whose 64-float rows the three passes prefetch
+constexpr int32_t kPrefetchListNodes = 8192;  // H = 4 sweeps prefetch the edge lists from this many nodes
 
 
 // s_l[i] of every lane of a block vector (lane l: head l % H)
@@ -639,10 +640,11 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
       const char* pa = reinterpret_cast<const char*>(alpha + int64_t(gt.view.row_ptr[j + kPrefetchNodes]) * H);
 #pragma GCC unroll 4
       for (int c = 0; c < H; ++c) _mm_prefetch(pa + 64 * c, _MM_HINT_T0);
-      // H = 1: also the env ahead's in-edge lists (perm, src) and its columns in row order (the
-      // softmax backward's), one line each from the same edge: E3200 A27 sight one pass 6.03 ->
-      // 5.54 ms (H4 with them: 0.97x at E32, also when skipped below 8192 nodes; not taken)
-      if constexpr (VPF == 4) {
+      // also the env ahead's in-edge lists (perm, src) and its columns in row order (the softmax
+      // backward's), one line each from the same edge: H = 1 E3200 A27 sight one pass 6.03 ->
+      // 5.54 ms; H = 4 on graphs of >= kPrefetchListNodes nodes only (session 18: E3200 8.58-8.61
+      // -> 8.09-8.12 ms; session 17 had them at 0.97x on E32 A27)
+      if (VPF == 4 || gt.view.n_rows >= kPrefetchListNodes) {
         const int32_t tq = gt.view.row_ptr[j + kPrefetchNodes];
         _mm_prefetch(reinterpret_cast<const char*>(perm + tq), _MM_HINT_T0);
         _mm_prefetch(reinterpret_cast<const char*>(src + tq), _MM_HINT_T0);
