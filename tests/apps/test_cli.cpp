@@ -76,6 +76,9 @@ TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
   EXPECT_GE(all, 960.0 + 3 * 9);
   EXPECT_LT(all, 2 * 960.0);
   EXPECT_GT(r["write_gbs_cold_at_threads"].get<double>(), 0);
+  // the cache probe beside each slice: a store rate, and the first thread count is its own baseline
+  EXPECT_GT(r["cache_store_gbs_at_threads"].get<double>(), 0);
+  EXPECT_EQ(r["cache_probe_ratio_to_first_thread_count"].get<double>(), 1.0);
 }
 
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
