@@ -21,7 +21,9 @@ inline size_t round_up(size_t n, size_t a) { return (n + a - 1) / a * a; }
 // Blocks of at least kHugeBlockMin bytes are 2 MiB aligned, whole 2 MiB pages, and advised for
 // transparent huge pages (Linux, THP in "madvise" mode as on Debian 12): a 27m_vs_30m PPO update
 // streams ~2 GB of activations, and on 4 KiB pages every page is a TLB walk in the update and a
-// page fault at set-up (~10 us each on a VM). Smaller blocks take the heap's pages.
+// page fault at set-up (~10 us each on a VM). They are mapped from the kernel, whose pages are zero
+// and faulted in on first touch, so a block's untouched pages take no memory. Smaller blocks take
+// the heap's pages (zero-filled).
 inline constexpr size_t kHugePage = size_t{2} << 20;
 inline constexpr size_t kHugeBlockMin = size_t{4} << 20;
 
