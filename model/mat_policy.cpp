@@ -807,6 +807,7 @@ void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const Lo
   if (!out.logp || !out.entropy || !out.value || !d.dlogp)
     throw Error("policy: evaluate_backward needs logp, entropy and value outputs and dlogp");
   begin_evaluate(in);
+  // the activations it leaves are not evaluate()'s layout: no backward() from them (also if it throws)
   have_eval_ = false;
   const size_t per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
   // shift when every chunk of shard s starts at or after sample s P (so the view's pointers stay
@@ -828,7 +829,6 @@ void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const Lo
   });
   for (PassIn& p : pass_) p = {last_, gt_};
   sum_shard_grads();
-  have_eval_ = false;  // the activations are not evaluate()'s layout: no backward() from them
 }
 
 void MatPolicy::shift_pass(int shard, int32_t c0, int32_t c1) {
