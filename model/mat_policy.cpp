@@ -827,7 +827,6 @@ void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const Lo
     });
     obs_embed_fold(shard);
   });
-  for (PassIn& p : pass_) p = {last_, gt_};
   sum_shard_grads();
 }
 

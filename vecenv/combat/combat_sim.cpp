@@ -442,9 +442,9 @@ void CombatSim::validate_actions_in_workers(const int32_t* actions, int64_t bloc
 }
 
 void CombatSim::step(const int32_t* actions, const StepOut& out) {
-  const int64_t blocks_all = (E_ + kBlock - 1) / kBlock;
+  const int64_t blocks = (E_ + kBlock - 1) / kBlock;
   if (opt_.invalid_is_error) {
-    if (pool_ && pool_->size() > 1) validate_actions_in_workers(actions, blocks_all);
+    if (pool_ && pool_->size() > 1) validate_actions_in_workers(actions, blocks);
     else validate_actions(actions);
   }
   // blocks of kBlock envs, balanced: a worker that finishes its share takes the others' last
@@ -454,7 +454,6 @@ void CombatSim::step(const int32_t* actions, const StepOut& out) {
     step_block(*scratch_[w], b0, std::min(E_, b0 + kBlock), actions, out);
     _mm_sfence();  // streaming stores are visible before the pool's join
   };
-  const int64_t blocks = (E_ + kBlock - 1) / kBlock;
   if (pool_) pool_->parallel_for_balanced(blocks, block);
   else
     for (int64_t k = 0; k < blocks; ++k) block(0, k);
