@@ -742,15 +742,15 @@ inline Mask group_keys(int32_t n, int32_t m) {
   return k >= 4 ? kAllLanes : k <= 0 ? Mask(0) : Mask((1u << (4 * k)) - 1u);
 }
 
-// p rows r (SG apart, ng key groups) = softmax per (row, head) over the keys < n[r] of scale · p:
+// p rows r (SG apart, ng key groups) = exp(scale · p - shift) per (row, head) over the keys < n[r]
+// and ir[r] = the inverses of their sums (lane 4f + h: head h's), so ir[r] · p row r is the softmax:
 // the heads are the lanes h of every 128-bit block, so a row's four softmaxes are one sweep over
 // its groups, with the sums and maxima folded over the blocks; the four rows go together so their
 // exp / sum / division chains interleave. Shift: each (row, head)'s key-0 score (block 0 of group
 // 0), unless a score exceeds it by more than 30 (then the maxima, for the whole tile). Lanes from
-// n[r] on and the groups [ng, NG) are 0.
+// n[r] on are 0; the groups [ng, NG) are left as they are.
 template <int SG>
-[[gnu::always_inline]] inline void softmax_il(float* p, int32_t ng, const int32_t* n, float scale) {
-  constexpr int NG = SG / kW;
+[[gnu::always_inline]] inline void exp_sums_il(float* p, V* ir, int32_t ng, const int32_t* n, float scale) {
   const V sc = vset1(scale), lim = vset1(30.f / scale);
   V sh[kR];
   Mask big = 0;
@@ -784,20 +784,19 @@ template <int SG>
   all = _mm512_mask_blend_ps(0x0F00, all, vfold_heads_sum<4>(sum[2]));
   all = _mm512_mask_blend_ps(0xF000, all, vfold_heads_sum<4>(sum[3]));
   const V inv = vdiv(vset1(1.f), all);
-  const V ir[kR] = {_mm512_shuffle_f32x4(inv, inv, 0x00), _mm512_shuffle_f32x4(inv, inv, 0x55),
-                    _mm512_shuffle_f32x4(inv, inv, 0xAA), _mm512_shuffle_f32x4(inv, inv, 0xFF)};
-  for (int32_t m = 0; m < NG; ++m)
-    for (int r = 0; r < kR; ++r) {
-      float* pm = p + r * SG + m * kW;
-      vstore(pm, m < ng ? vmul(vload(pm), ir[r]) : vzero());
-    }
+  ir[0] = _mm512_shuffle_f32x4(inv, inv, 0x00);
+  ir[1] = _mm512_shuffle_f32x4(inv, inv, 0x55);
+  ir[2] = _mm512_shuffle_f32x4(inv, inv, 0xAA);
+  ir[3] = _mm512_shuffle_f32x4(inv, inv, 0xFF);
 }
 
 // forward of one sample at H = 4, D = 16 in interleaved lanes: q and v permuted into stack copies,
 // K transposed in key groups; per 4-row tile the scores of the four heads over 4 x 4 (key, head)
-// lanes (causal tiles stop at the last row's key group) into a stack tile, their softmaxes
-// (att written back per head: 8 permutes per 16 keys of a row), then the four output rows as one
-// interleaved register tile; each tile prefetches four rows of the next sample's q, k, v.
+// lanes (causal tiles stop at the last row's key group) into a stack tile, their exps and inverse
+// sums, att = exps x inverse sums written back per head (8 permutes per 16 keys of a row), then
+// the four output rows as one interleaved register tile of exp-weighted v rows times the inverse
+// sums (the normalisation in the two passes that read the exps, not a pass of its own); each
+// tile prefetches four rows of the next sample's q, k, v.
 // Streamed (Stream), att goes to a stack copy of the sample's block first and out rows straight
 // to memory. q/k/v/out (L, 64), a (4, L, L).
 template <int NL, bool Stream>
@@ -833,19 +832,24 @@ void forward_sample_il(float* out, float* a, const float* q, const float* k, con
         for (int r = 0; r < kR; ++r)
           for (int t = 0; t < MB; ++t) vstore(p + r * SG + (m0 + t) * kW, s[r][t]);
       });
-    softmax_il<SG>(p, ng, n, scale);
-    // att rows, head by head
+    V ir[kR];  // (4) inverse sums, lane 4f + h: head h's
+    exp_sums_il<SG>(p, ir, ng, n, scale);
+    // att rows, head by head (the groups from ng on 0)
     for (int r = 0; r < kR && i0 + r < L; ++r)
       for (int t = 0; t < NL; ++t) {
         V x[4], y[4];
-        for (int u = 0; u < 4; ++u) y[u] = vload(p + r * SG + (4 * t + u) * kW);
+        for (int u = 0; u < 4; ++u)
+          y[u] = 4 * t + u < ng ? vmul(vload(p + r * SG + (4 * t + u) * kW), ir[r]) : vzero();
         deinterleave4(x, y);
         for (int h = 0; h < 4; ++h) vstore_m(as + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
       }
     // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
     V o[kR][4], rows[kR][4];
     weighted_tile_il<SG>(o, 0, n[kR - 1], p, 4, vi);
-    for (int r = 0; r < kR; ++r) deinterleave4(rows[r], o[r]);
+    for (int r = 0; r < kR; ++r) {
+      for (int g = 0; g < 4; ++g) o[r][g] = vmul(o[r][g], ir[r]);
+      deinterleave4(rows[r], o[r]);
+    }
     if constexpr (Stream) stream_rows<4>(out, rows, i0, L);
     else tile_to_rows<4>(out, rows, i0, L, false);
   }
