@@ -7,3 +7,6 @@ matgat_library(matgat_kernels
 matgat_library(matgat_kernels_oracle
   SOURCES gat_graphblas.cpp
   DEPS matgat_kernels SuiteSparse::GraphBLAS)
+# GCC 12.2 has no Zen 4/5 tuning; its generic tuning spills the GAT one pass's pointers to vector
+# registers (~1,000 vmovq in gat_avx512.o, 18 with this). Same instructions' results, same bits
+set_property(SOURCE gat_avx512.cpp APPEND PROPERTY COMPILE_OPTIONS -mtune=icelake-server)
