@@ -95,6 +95,47 @@ void ThreadPool::check_balanced_size(int64_t n) {
   if (n >= (int64_t{1} << 31)) throw Error(cat("ThreadPool::parallel_for_balanced: ", n, " items; at most 2^31 - 1"));
 }
 
+void ThreadPool::run_quiet(FunctionRef<void(int)> fn) {
+  job_ = &fn;
+  quiet_ = true;
+  pending_.store(n_ - 1, std::memory_order_relaxed);
+  // seq_cst pairs with worker_loop's: a worker that missed the new generation counted itself asleep
+  generation_.fetch_add(1, std::memory_order_seq_cst);
+  if (sleepers_.load(std::memory_order_seq_cst) > 0) generation_.notify_all();
+  in_worker_ = true;
+  worker_id_ = 0;
+  fn(0);
+  in_worker_ = false;
+  // Spin for the others, then sleep on the counter (the last worker sees caller_sleeps_)
+  spin_until([&] { return pending_.load(std::memory_order_acquire) == 0; }, spin_ns_);
+  if (pending_.load(std::memory_order_acquire) != 0) {
+    caller_sleeps_.store(true, std::memory_order_seq_cst);
+    for (int p; (p = pending_.load(std::memory_order_seq_cst)) != 0;) pending_.wait(p, std::memory_order_acquire);
+    caller_sleeps_.store(false, std::memory_order_relaxed);
+  }
+  quiet_ = false;
+  job_ = nullptr;
+}
+
+void ThreadPool::region_barrier() {
+  RegionSync& s = *sync_;
+  // the phase before this worker's arrival cannot move on until it has arrived
+  const uint32_t ph = s.phase.load(std::memory_order_acquire);
+  if (s.arrived.fetch_add(1, std::memory_order_acq_rel) == n_ - 1) {
+    s.arrived.store(0, std::memory_order_relaxed);
+    s.phase.store(ph + 1, std::memory_order_seq_cst);
+    if (s.sleepers.load(std::memory_order_seq_cst) > 0) s.phase.notify_all();
+    return;
+  }
+  spin_until([&] { return s.phase.load(std::memory_order_acquire) != ph; }, spin_ns_);
+  // seq_cst pairs with the opener's: it either sees this sleeper or this thread sees the new phase
+  while (s.phase.load(std::memory_order_acquire) == ph) {
+    s.sleepers.fetch_add(1, std::memory_order_seq_cst);
+    if (s.phase.load(std::memory_order_seq_cst) == ph) s.phase.wait(ph, std::memory_order_acquire);
+    s.sleepers.fetch_sub(1, std::memory_order_relaxed);
+  }
+}
+
 int64_t ThreadPool::claim(int w, bool from_back) {
   std::atomic<uint64_t>& r = ranges_[w].lo_hi;
   uint64_t x = r.load(std::memory_order_relaxed);
@@ -114,14 +155,20 @@ void ThreadPool::worker_loop(int id) {
     // Spin for the next job, then sleep on the generation counter.
     uint64_t g = seen;
     spin_until([&] { return (g = generation_.load(std::memory_order_acquire)) != seen; }, spin_ns_);
+    // counted asleep (seq_cst, as run_quiet's check) before the last look at the counter
     while (g == seen) {
-      generation_.wait(seen, std::memory_order_acquire);
+      sleepers_.fetch_add(1, std::memory_order_seq_cst);
+      if (generation_.load(std::memory_order_seq_cst) == seen) generation_.wait(seen, std::memory_order_acquire);
+      sleepers_.fetch_sub(1, std::memory_order_relaxed);
       g = generation_.load(std::memory_order_acquire);
     }
     seen = g;
     if (stop_.load(std::memory_order_acquire)) return;
+    const bool quiet = quiet_;
     (*job_)(id);
-    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
+    // run()'s caller is woken always, run_quiet's only when it sleeps (seq_cst pairs with its flag)
+    if (pending_.fetch_sub(1, std::memory_order_seq_cst) == 1 && (!quiet || caller_sleeps_.load(std::memory_order_seq_cst)))
+      pending_.notify_one();
   }
 }
 

@@ -130,6 +130,103 @@ TEST(ThreadPool, BalancedForNestsInlineAndDoesNotAllocate) {
   EXPECT_EQ(total.load(), 200 * 6 * 3);
 }
 
+TEST(ThreadPool, PhasedForRunsEveryPhaseInOrder) {
+  // Every prologue before any item, every item once and before any epilogue, on every pool size.
+  for (int workers : {1, 2, 3, 4}) {
+    ThreadPool pool(workers);
+    for (int64_t n : {0, 1, 2, 5, 64, 1000}) {
+      std::atomic<int> pro{0}, epi{0};
+      std::vector<std::atomic<int>> hits(static_cast<size_t>(n));
+      std::vector<int> pro_seen(static_cast<size_t>(workers), 0), epi_seen(static_cast<size_t>(workers), 0);
+      const bool ok = pool.parallel_for_balanced_phased(
+          n,
+          [&](int w) {
+            pro_seen[static_cast<size_t>(w)] += 1;
+            pro.fetch_add(1);
+            return true;
+          },
+          [&](int w, int64_t i) {
+            EXPECT_EQ(pro.load(), workers) << "an item ran before every prologue";
+            EXPECT_EQ(epi.load(), 0) << "an item ran after an epilogue";
+            EXPECT_LT(w, workers);
+            hits[static_cast<size_t>(i)].fetch_add(1);
+          },
+          [&](int w) {
+            for (int64_t i = 0; i < n; ++i) EXPECT_EQ(hits[static_cast<size_t>(i)].load(), 1) << "epilogue before item " << i;
+            epi_seen[static_cast<size_t>(w)] += 1;
+            epi.fetch_add(1);
+          });
+      EXPECT_TRUE(ok);
+      EXPECT_EQ(epi.load(), workers);
+      for (int w = 0; w < workers; ++w) EXPECT_EQ(pro_seen[static_cast<size_t>(w)], 1) << "workers " << workers << " w " << w;
+      for (int w = 0; w < workers; ++w) EXPECT_EQ(epi_seen[static_cast<size_t>(w)], 1) << "workers " << workers << " w " << w;
+    }
+  }
+}
+
+TEST(ThreadPool, PhasedForStopsWhenAPrologueRefuses) {
+  // Any one worker refusing stops the items and epilogues of all; the next call runs normally.
+  for (int workers : {1, 2, 3}) {
+    ThreadPool pool(workers);
+    for (int refuser = 0; refuser < workers; ++refuser) {
+      std::atomic<int> items{0}, epis{0};
+      const bool ok = pool.parallel_for_balanced_phased(
+          100, [&](int w) { return w != refuser; }, [&](int, int64_t) { items.fetch_add(1); }, [&](int) { epis.fetch_add(1); });
+      EXPECT_FALSE(ok) << "refuser " << refuser;
+      EXPECT_EQ(items.load(), 0);
+      EXPECT_EQ(epis.load(), 0);
+      const bool ok2 = pool.parallel_for_balanced_phased(
+          100, [](int) { return true; }, [&](int, int64_t) { items.fetch_add(1); }, [&](int) { epis.fetch_add(1); });
+      EXPECT_TRUE(ok2);
+      EXPECT_EQ(items.load(), 100);
+      EXPECT_EQ(epis.load(), workers);
+    }
+  }
+}
+
+TEST(ThreadPool, PhasedForEpilogueSeesTheOthersItems) {
+  // Plain (non-atomic) writes of the items are visible to every epilogue: the barrier orders them.
+  ThreadPool pool(2);
+  const int64_t n = 4096;
+  std::vector<int64_t> v(static_cast<size_t>(n));
+  std::atomic<int> bad{0};
+  for (int rep = 0; rep < 300; ++rep) {
+    pool.parallel_for_balanced_phased(
+        n, [](int) { return true; }, [&](int, int64_t i) { v[static_cast<size_t>(i)] = rep * n + i; },
+        [&](int w) {
+          int64_t sum = 0;
+          for (int64_t i = w; i < n; i += 2) sum += v[static_cast<size_t>(i)] - rep * n - i;
+          if (sum != 0) bad.fetch_add(1);
+        });
+  }
+  EXPECT_EQ(bad.load(), 0);
+}
+
+TEST(ThreadPool, PhasedForNestsInlineAndDoesNotAllocate) {
+  ThreadPool pool(2);
+  std::atomic<int64_t> total{0};
+  auto yes = [](int) { return true; };
+  auto none = [](int) {};
+  pool.parallel_for_balanced_phased(8, yes, [](int, int64_t) {}, none);  // warm-up
+  test::AllocationScope scope;
+  for (int rep = 0; rep < 200; ++rep)
+    pool.parallel_for_balanced_phased(
+        6, yes,
+        [&](int w, int64_t) {
+          // inline on the calling worker: both prologues, the items, both epilogues
+          pool.parallel_for_balanced_phased(
+              3, yes,
+              [&](int inner, int64_t) {
+                EXPECT_EQ(inner, w);
+                total.fetch_add(1);
+              },
+              [&](int) { total.fetch_add(100); });
+        },
+        none);
+  EXPECT_EQ(scope.count(), 0);
+  EXPECT_EQ(total.load(), 200 * 6 * (3 + 2 * 100));
+}
+
 // Sets MATGAT_SPIN_US for one scope and restores the previous value.
 class SpinEnv {
  public:
@@ -176,6 +273,28 @@ TEST(ThreadPool, ZeroAndLongSpinBudgetsRunEveryJob) {
       if (rep % 100 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(2));  // the worker sleeps
     }
     EXPECT_EQ(total.load(), 300 * 10) << "MATGAT_SPIN_US=" << us;
+    // the phased region's quiet wake-ups: the worker asleep at the start, a slow worker at the
+    // barrier and at the join (with 0, every such wait sleeps on the futex)
+    std::atomic<int64_t> phased{0};
+    for (int rep = 0; rep < 300; ++rep) {
+      const int slow = rep % 3;  // 0: none, 1: worker 0, 2: worker 1 holds up its phase
+      auto nap = [&](int w) {
+        if (slow == w + 1 && rep % 10 == 0) std::this_thread::sleep_for(std::chrono::microseconds(300));
+      };
+      pool.parallel_for_balanced_phased(
+          10,
+          [&](int w) {
+            nap(w);
+            return true;
+          },
+          [&](int, int64_t) { phased.fetch_add(1); },
+          [&](int w) {
+            nap(w);
+            phased.fetch_add(1000);
+          });
+      if (rep % 100 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(2));  // the worker sleeps
+    }
+    EXPECT_EQ(phased.load(), 300 * (10 + 2 * 1000)) << "MATGAT_SPIN_US=" << us;
   }
 }
 
