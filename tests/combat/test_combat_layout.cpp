@@ -261,8 +261,11 @@ TEST(CombatLayout, UnavailableActionIsAnErrorOrStop) {
   EXPECT_GT(bad, 0);
 }
 
-// Runs `steps` random-action steps and returns a checksum-free copy of every output.
-std::vector<float> trajectory(const char* map, int threads, uint64_t seed, int steps, const char* graph = "sight") {
+// Runs `steps` random-action steps and returns a checksum-free copy of every output. on_worker1:
+// each step is called from worker 1 of the pool, where it runs inline (one worker steps every
+// block, those of worker 0's static chunk too, and writes all of the graph's rows).
+std::vector<float> trajectory(const char* map, int threads, uint64_t seed, int steps, const char* graph = "sight",
+                              bool on_worker1 = false) {
   ThreadPool pool(threads);
   EnvOptions o;
   o.id = map;
@@ -280,7 +283,14 @@ std::vector<float> trajectory(const char* map, int threads, uint64_t seed, int s
                            &act[static_cast<size_t>(e) * env->spec().n_agents]);
     ActionsIn in;
     in.discrete = act.data();
-    env->step(in, out.out);
+    if (on_worker1) {
+      auto body = [&](int w) {
+        if (w == 1) env->step(in, out.out);
+      };
+      pool.run(FunctionRef<void(int)>(body));
+    } else {
+      env->step(in, out.out);
+    }
     all.insert(all.end(), out.obs.begin(), out.obs.end());
     all.insert(all.end(), out.state.begin(), out.state.end());
     all.insert(all.end(), out.reward.begin(), out.reward.end());
@@ -299,6 +309,16 @@ TEST(CombatDeterminism, SameSeedSameTrajectoryAtOneAndTwoThreads) {
     EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << map;
     const auto c = trajectory(map, 2, 12, 150, "los");
     EXPECT_NE(0, std::memcmp(a.data(), c.data(), std::min(a.size(), c.size()) * sizeof(float))) << map;
+  }
+}
+
+TEST(CombatDeterminism, OneWorkerSteppingEveryBlockWritesTheWholeGraph) {
+  // 37 envs: 3 blocks, 2 in worker 0's static chunk; worker 1 steps and writes them all
+  for (const char* map : {"smac:3m", "smac:MMM2"}) {
+    const auto a = trajectory(map, 1, 11, 60, "sight");
+    const auto b = trajectory(map, 2, 11, 60, "sight", true);
+    ASSERT_EQ(a.size(), b.size());
+    EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << map;
   }
 }
 

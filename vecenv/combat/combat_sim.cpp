@@ -1,12 +1,12 @@
 #include "vecenv/combat/combat_sim.h"
 
 #include <algorithm>
-#include <atomic>
 #include <bit>
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <numeric>
 #include <immintrin.h>  // AVX2 is the baseline ISA (x86-64-v3)
 
 #include "core/cpu.h"
@@ -104,6 +104,9 @@ struct CombatSim::Scratch {
   RayPacket packet;
   int n_pending[2] = {0, 0};
   int block_e0 = 0;  // first env of the block being displaced
+  Buffer<int32_t> stepped;           // (blocks) the blocks this worker stepped in the current step
+  int n_stepped = 0;
+  Buffer<int32_t> block_off;         // (blocks) the first edge of each block's rows (this worker's copy)
   CombatStats stats;
 };
 
@@ -198,6 +201,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   agent_graph_bits_.resize(static_cast<size_t>(E_) * A_);
   env_nnz_.resize(E_);
   block_off_.resize((E_ + kBlock - 1) / kBlock);
+  block_nnz_.resize((E_ + kBlock - 1) / kBlock);
   env_steps_.resize(E_);
   env_invalid_.resize(E_);
   env_return_.resize(E_);
@@ -283,6 +287,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->prev_alive.resize(kBlock * N_);
     s->enemy_attacker.resize((N_ + 15) / 16 * 16);
     s->enemy_scan.resize((N_ + 15) / 16 * 16);
+    s->stepped.resize((E_ + kBlock - 1) / kBlock);
+    s->block_off.resize((E_ + kBlock - 1) / kBlock);
     scratch_.push_back(std::move(s));
   }
 }
@@ -423,41 +429,51 @@ void CombatSim::name_invalid_action(const int32_t* actions) const {
   throw Error(cat("smac:", map_.def->name, ": an action was found unavailable but none is named (internal error)"));
 }
 
-// With a pool, the workers check the actions: worker w the envs of its static chunk of blocks,
-// the chunk parallel_for_balanced starts it on, whose avail rows it wrote in the last step (a
-// check on the calling thread read the other workers' rows, and their next writes took the lines
-// back: 3m at 2 threads stepped ~5 % faster without the check, session 18). Nothing is stepped
-// before every chunk is checked, so a bad action still leaves the batch as it was.
-void CombatSim::validate_actions_in_workers(const int32_t* actions, int64_t blocks) const {
-  const int W = pool_->size();
-  std::atomic<bool> bad{false};
-  pool_->parallel_for(W, [&](int, int64_t w0, int64_t w1) {
-    for (int64_t w = w0; w < w1; ++w) {
-      const auto [b0, b1] = static_chunk(blocks, W, static_cast<int>(w));
-      const int64_t f0 = b0 * kBlock * A_, f1 = std::min<int64_t>(E_, b1 * kBlock) * A_;
-      if (!actions_valid(actions, f0, f1)) bad.store(true, std::memory_order_relaxed);
-    }
-  });
-  if (bad.load(std::memory_order_relaxed)) name_invalid_action(actions);
-}
-
 void CombatSim::step(const int32_t* actions, const StepOut& out) {
   const int64_t blocks = (E_ + kBlock - 1) / kBlock;
-  if (opt_.invalid_is_error) {
-    if (pool_ && pool_->size() > 1) validate_actions_in_workers(actions, blocks);
-    else validate_actions(actions);
-  }
-  // blocks of kBlock envs, balanced: a worker that finishes its share takes the others' last
-  // blocks (a block's results do not depend on the worker: its Scratch holds only temporaries)
-  auto block = [&](int w, int64_t k) {
+  if (pool_ && pool_->size() > 1) return step_in_one_region(actions, blocks, out);
+  if (opt_.invalid_is_error) validate_actions(actions);
+  for (int64_t k = 0; k < blocks; ++k) {
     const int b0 = static_cast<int>(k) * kBlock;
-    step_block(*scratch_[w], b0, std::min(E_, b0 + kBlock), actions, out);
-    _mm_sfence();  // streaming stores are visible before the pool's join
-  };
-  if (pool_) pool_->parallel_for_balanced(blocks, block);
-  else
-    for (int64_t k = 0; k < blocks; ++k) block(0, k);
+    step_block(*scratch_[0], b0, std::min(E_, b0 + kBlock), actions, out);
+    _mm_sfence();  // streaming stores are visible before the caller reads the outputs
+  }
   write_graph(out);
+}
+
+// With a pool, a step is one pool region in three phases. (1) Worker w checks the actions of its
+// static chunk of blocks, the chunk parallel_for_balanced starts it on, whose avail rows it wrote
+// last step (a check on the calling thread read the other worker's lines and their next writes
+// took them back, session 18). (2) If every chunk passed (so a bad action leaves the batch as it
+// was), the blocks, balanced: a worker that finishes its share takes the others' last blocks (a
+// block's results do not depend on the worker: its Scratch holds only temporaries). (3) Each
+// worker writes the graph CSR rows of the blocks it stepped, whose bits are in its own cache.
+// Three regions a step (check, blocks, the CSR) cost 3m at 2 threads ~4 % (session 19).
+void CombatSim::step_in_one_region(const int32_t* actions, int64_t blocks, const StepOut& out) {
+  const int W = pool_->size();
+  auto check = [&](int w) {
+    Scratch& s = *scratch_[w];
+    s.n_stepped = 0;
+    if (!opt_.invalid_is_error) return true;
+    const auto [b0, b1] = static_chunk(blocks, W, w);
+    return actions_valid(actions, b0 * kBlock * A_, std::min<int64_t>(E_, b1 * kBlock) * A_);
+  };
+  auto block = [&](int w, int64_t k) {
+    Scratch& s = *scratch_[w];
+    const int b0 = static_cast<int>(k) * kBlock, b1 = std::min(E_, b0 + kBlock);
+    step_block(s, b0, b1, actions, out);
+    if (out.graph.row_ptr) block_nnz_[k] = std::accumulate(&env_nnz_[b0], &env_nnz_[b0] + (b1 - b0), int32_t{0});
+    s.stepped[s.n_stepped++] = static_cast<int32_t>(k);
+    _mm_sfence();  // streaming stores are visible before the region's barrier
+  };
+  auto csr = [&](int w) { graph_rows_stepped(*scratch_[w], w == 0, out); };
+  if (!pool_->parallel_for_balanced_phased(blocks, check, block, csr)) name_invalid_action(actions);
+  if (!out.graph.row_ptr) return;
+  // the CSR's checks, as write_graph makes them (a worker skips the CSR when either fails)
+  MATGAT_CHECK(out.graph.n_rows == static_cast<int64_t>(E_) * A_, "graph.n_rows ", out.graph.n_rows, " != E*A ",
+               static_cast<int64_t>(E_) * A_);
+  const int64_t nnz = std::accumulate(&block_nnz_[0], &block_nnz_[0] + blocks, int64_t{0});
+  MATGAT_CHECK(nnz <= out.graph.capacity, "graph capacity ", out.graph.capacity, " < nnz ", nnz);
 }
 
 void CombatSim::step_block(Scratch& s, int b0, int b1, const int32_t* actions, const StepOut& out) {
@@ -1743,6 +1759,26 @@ void CombatSim::write_graph(const StepOut& out) {
   };
   if (pool_) pool_->parallel_for(blocks, body);
   else body(0, 0, blocks);
+}
+
+// The CSR rows of the blocks this worker stepped: every block's first edge from the blocks' edge
+// counts (block_nnz_, a pass over the blocks on every worker), and with `last_row` the end offset.
+// Writes nothing when n_rows or the capacity is wrong (the caller then names the error).
+void CombatSim::graph_rows_stepped(Scratch& s, bool last_row, const StepOut& out) {
+  const int64_t rows = static_cast<int64_t>(E_) * A_;
+  if (!out.graph.row_ptr || out.graph.n_rows != rows) return;
+  const int blocks = (E_ + kBlock - 1) / kBlock;
+  int64_t nnz = 0;
+  for (int k = 0; k < blocks; ++k) {
+    s.block_off[k] = static_cast<int32_t>(nnz);  // nnz <= E * A * A < 2^31 (checked at construction)
+    nnz += block_nnz_[k];
+  }
+  if (nnz > out.graph.capacity) return;
+  if (last_row) out.graph.row_ptr[rows] = static_cast<int32_t>(nnz);
+  for (int j = 0; j < s.n_stepped; ++j) {
+    const int k = s.stepped[j];
+    graph_rows(k * kBlock, std::min(E_, (k + 1) * kBlock), s.block_off[k], out);
+  }
 }
 
 // Row offsets and columns of envs [e0, e1)'s rows, their first edge at off.

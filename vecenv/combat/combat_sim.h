@@ -94,7 +94,7 @@ class CombatSim {
   void validate_actions(const int32_t* actions) const;
   bool actions_valid(const int32_t* actions, int64_t f0, int64_t f1) const;
   [[noreturn]] void name_invalid_action(const int32_t* actions) const;
-  void validate_actions_in_workers(const int32_t* actions, int64_t blocks) const;
+  void step_in_one_region(const int32_t* actions, int64_t blocks, const StepOut& out);
   void step_block(Scratch& s, int b0, int b1, const int32_t* actions, const StepOut& out);
   void reset_env(int e);
   void apply_commands(Scratch& s, int e, const int32_t* actions);
@@ -128,6 +128,7 @@ class CombatSim {
   int32_t write_graph_bits(Scratch& s, int e);
   void write_graph(const StepOut& out);
   void graph_rows(int e0, int e1, int32_t off, const StepOut& out) const;
+  void graph_rows_stepped(Scratch& s, bool last_row, const StepOut& out);
   void flush_rays(Scratch& s, SceneKind scene);
 
   MapInfo map_;
@@ -186,6 +187,7 @@ class CombatSim {
   Buffer<uint32_t> agent_graph_bits_;  // (E, A) row i's neighbours as bits
   Buffer<int32_t> env_nnz_;            // (E) the env's graph edges (its rows' bits)
   Buffer<int32_t> block_off_;          // (blocks of kBlock envs) the first edge of each block's rows
+  Buffer<int32_t> block_nnz_;          // (blocks) the block's graph edges (step_in_one_region)
   Buffer<int32_t> env_steps_, env_invalid_;  // (E)
   Buffer<float> env_return_;                 // (E)
   Buffer<RngState> env_rng_;                 // (E)
