@@ -1,7 +1,7 @@
 # kernels/: pure compute over raw buffers (owned by the kernels issue).
 # The hot library: Eigen (baseline AVX2+FMA TUs only), CXSparse for the library CSR path.
 matgat_library(matgat_kernels
-  SOURCES dense.cpp dense_avx2.cpp dense_avx512.cpp linear_avx2.cpp linear_avx512.cpp distributions.cpp distributions_avx2.cpp distributions_avx512.cpp attention.cpp attention_avx2.cpp attention_avx512.cpp attention_decode_avx512.cpp gat.cpp gat_avx2.cpp gat_avx512.cpp csr.cpp csr_suitesparse.cpp sparse_rows.cpp sparse_rows_avx2.cpp sparse_rows_avx512.cpp
+  SOURCES dense.cpp dense_avx2.cpp dense_avx512.cpp linear_avx2.cpp linear_avx512.cpp distributions.cpp distributions_avx2.cpp distributions_avx512.cpp attention.cpp attention_avx2.cpp attention_avx512.cpp attention_decode_avx512.cpp gat.cpp gat_avx2.cpp gat_avx512.cpp csr.cpp csr_avx512.cpp csr_suitesparse.cpp sparse_rows.cpp sparse_rows_avx2.cpp sparse_rows_avx512.cpp
   DEPS matgat_core Eigen3::Eigen SuiteSparse::CXSparse)
 # The GraphBLAS formulation of GAT: test oracle and benchmark baseline, kept off the hot library.
 matgat_library(matgat_kernels_oracle

@@ -4,8 +4,10 @@
 #include <bit>
 #include <cstring>
 
+#include "core/cpu.h"
 #include "core/error.h"
 #include "kernels/csr.h"
+#include "kernels/csr_simd.h"
 
 namespace matgat {
 namespace {
@@ -64,6 +66,40 @@ int32_t append_adjacency_row(int32_t* col, int32_t nnz, const uint8_t* row, int3
   return nnz;
 }
 
+// Edges already in (row, column) order without duplicates are their own CSR: checked and copied
+// in blocks, each block's order and ranges first (a reduction the compiler vectorises), then its
+// columns and its rows' ends (row_ptr[r + 1] = k + 1 for every edge; empty rows get their
+// predecessor's end from a running max afterwards; the order check in AVX-512 where there is
+// one). Returns false, before anything is final, at
+// the first block with an edge out of order or out of range: the counting sort then takes over
+// (and names a bad id as before).
+bool csr_from_sorted_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, int32_t n_edges, int32_t n_rows,
+                           int32_t n_cols) {
+  constexpr int32_t kBlock = 1024;
+  const bool simd = active_simd() == SimdLevel::Avx512;
+  std::fill(out.row_ptr, out.row_ptr + n_rows + 1, 0);
+  int32_t prev_r = 0, prev_c = -1;
+  for (int32_t k0 = 0; k0 < n_edges; k0 += kBlock) {
+    const int32_t k1 = std::min(n_edges, k0 + kBlock);
+    // the block's first edge against the previous block's last, then each against its predecessor
+    bool bad = uint32_t(rows[k0]) >= uint32_t(n_rows) || uint32_t(cols[k0]) >= uint32_t(n_cols) ||
+               rows[k0] < prev_r || (rows[k0] == prev_r && cols[k0] <= prev_c);
+    if (simd) {
+      bad = bad || !detail::edges_ordered_avx512(rows, cols, k0 + 1, k1, n_rows, n_cols);
+    } else {
+      for (int32_t k = k0 + 1; k < k1; ++k)
+        bad |= (uint32_t(rows[k]) >= uint32_t(n_rows)) | (uint32_t(cols[k]) >= uint32_t(n_cols)) |
+               (rows[k] < rows[k - 1]) | ((rows[k] == rows[k - 1]) & (cols[k] <= cols[k - 1]));
+    }
+    if (bad) return false;
+    std::copy(cols + k0, cols + k1, out.col_idx + k0);
+    for (int32_t k = k0; k < k1; ++k) out.row_ptr[rows[k] + 1] = k + 1;
+    prev_r = rows[k1 - 1], prev_c = cols[k1 - 1];
+  }
+  for (int32_t i = 0; i < n_rows; ++i) out.row_ptr[i + 1] = std::max(out.row_ptr[i + 1], out.row_ptr[i]);
+  return true;
+}
+
 }  // namespace
 
 void csr_validate(const CsrView& g, int32_t n_cols, const char* what) {
@@ -91,7 +127,16 @@ void csr_from_adjacency(CsrOut& out, const uint8_t* adj, int32_t E, int32_t A, b
   out.n_rows = E * A;
   int32_t nnz = 0;
   out.row_ptr[0] = 0;
-  for (int32_t e = 0; e < E; ++e)
+  int32_t e = 0;
+  // the envs with room for A·A columns each (and 16 slots past them for whole-vector stores) go
+  // through the SIMD rows, the rest row by row below
+  if (active_simd() == SimdLevel::Avx512 && A > 0) {
+    const int64_t room = std::max<int64_t>(0, int64_t(out.capacity) - 16);
+    const int32_t fit = static_cast<int32_t>(std::min<int64_t>(E, room / (int64_t(A) * A)));
+    nnz = detail::csr_adjacency_rows_avx512(out.row_ptr, out.col_idx, 0, adj, 0, fit, A, add_self_loops);
+    e = fit;
+  }
+  for (; e < E; ++e)
     for (int32_t i = 0; i < A; ++i) {
       const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
       const int32_t self = add_self_loops ? i : -1;
@@ -113,6 +158,7 @@ int32_t csr_from_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, in
                        int32_t n_cols) {
   check_capacity(out, n_edges, "csr_from_edges");
   out.n_rows = n_rows;
+  if (n_edges > 0 && csr_from_sorted_edges(out, rows, cols, n_edges, n_rows, n_cols)) return n_edges;
   // count per row into row_ptr[i+1]
   std::fill(out.row_ptr, out.row_ptr + n_rows + 1, 0);
   for (int32_t k = 0; k < n_edges; ++k) {
@@ -143,6 +189,9 @@ int32_t csr_from_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, in
 void csr_transpose(CsrOut& out, int32_t* perm, const CsrView& in, int32_t n_cols) {
   check_capacity(out, in.nnz, "csr_transpose");
   out.n_rows = n_cols;
+  // block-diagonal graphs (every agent graph): the AVX-512 block transpose, else the counting sort
+  if (active_simd() == SimdLevel::Avx512 && n_cols == in.n_rows && detail::csr_transpose_blocks_avx512(out, perm, in))
+    return;
   std::fill(out.row_ptr, out.row_ptr + n_cols + 1, 0);
   for (int32_t p = 0; p < in.nnz; ++p) ++out.row_ptr[in.col_idx[p] + 1];
   for (int32_t j = 0; j < n_cols; ++j) out.row_ptr[j + 1] += out.row_ptr[j];

@@ -371,7 +371,9 @@ void bm_gat_graphblas(benchmark::State& st, int E, int A, double density, int H)
 
 // ---- CSR construction --------------------------------------------------------------------
 
-void bm_csr_build(benchmark::State& st, int E, int A, bool suitesparse) {
+// Edges in row order (as a producer walking its rows emits them: the direct builder's one-pass
+// path) or shuffled (its counting sort).
+void bm_csr_build(benchmark::State& st, int E, int A, bool suitesparse, bool shuffled = false) {
   const auto adj = block_adjacency(E, A, 0.5, 41);
   std::vector<int32_t> rows, cols;
   for (int e = 0; e < E; ++e)
@@ -379,6 +381,13 @@ void bm_csr_build(benchmark::State& st, int E, int A, bool suitesparse) {
       for (int j = 0; j < A; ++j)
         if (adj[(size_t(e) * A + i) * A + j] || i == j) rows.push_back(e * A + i), cols.push_back(e * A + j);
   const int n = E * A, m = int(rows.size());
+  if (shuffled) {
+    std::mt19937 gen(42);
+    for (int k = m - 1; k > 0; --k) {
+      const int j = int(gen() % uint32_t(k + 1));
+      std::swap(rows[k], rows[j]), std::swap(cols[k], cols[j]);
+    }
+  }
   std::vector<int32_t> rp(n + 1), col(m), trp(n + 1), tcol(m), perm(m);
   CsrOut out{n, m, rp.data(), col.data()}, t{n, m, trp.data(), tcol.data()};
   for (auto _ : st) {
@@ -481,6 +490,8 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
   // CSR: a rollout step's graph (32 envs x 27 agents) and a whole rollout's worth
   for (int E : batches) {
     add("csr_build_transpose/direct/E" + s(E) + "/A27", t, [E](benchmark::State& st) { bm_csr_build(st, E, 27, false); });
+    add("csr_build_transpose/direct_shuffled/E" + s(E) + "/A27", t,
+        [E](benchmark::State& st) { bm_csr_build(st, E, 27, false, true); });
     add("csr_build_transpose/cxsparse/E" + s(E) + "/A27", t,
         [E](benchmark::State& st) { bm_csr_build(st, E, 27, true); });
     add("csr_from_adjacency/E" + s(E) + "/A27", t, [E](benchmark::State& st) { bm_csr_adjacency(st, E, 27); });

@@ -57,6 +57,86 @@ TEST(Csr, EdgeBuilderSortsAndMergesAndMatchesCXSparse) {
   EXPECT_THROW(csr_from_edges(small, rows.data(), cols.data(), 7, 3, 4), Error);
 }
 
+// The edges of g in CSR order: what a producer that walks its rows emits.
+void csr_edges(const TestGraph& g, std::vector<int32_t>& rows, std::vector<int32_t>& cols) {
+  rows.clear(), cols.clear();
+  for (int32_t i = 0; i < g.n; ++i)
+    for (int32_t p = g.row_ptr[i]; p < g.row_ptr[i + 1]; ++p) rows.push_back(i), cols.push_back(g.col[p]);
+}
+
+TEST(Csr, EdgeBuilderOnSortedEdgesMatchesCXSparse) {
+  // edges already in (row, column) order take the one-pass path: blocks of 1024 edges, empty rows
+  // (degree 0), rows at the ends; out-of-order, duplicate or out-of-range edges anywhere fall back to
+  // the counting sort (same CSR, the same error)
+  for (int32_t n : {1, 5, 300, 3000}) {
+    const TestGraph g = random_graph(n, {0, 1, 3, 0, 9, 27}, uint32_t(n));
+    std::vector<int32_t> rows, cols;
+    csr_edges(g, rows, cols);
+    const int32_t m = int32_t(rows.size());
+    for (int variant = 0; variant < 4; ++variant) {
+      std::vector<int32_t> r = rows, c = cols;
+      if (variant == 1 && m > 2) std::swap(r[m / 2], r[m / 2 + 1]), std::swap(c[m / 2], c[m / 2 + 1]);  // out of order
+      if (variant == 2 && m > 0) r.push_back(r[m - 1]), c.push_back(c[m - 1]);                            // duplicate
+      if (variant == 3 && m > 0) r.insert(r.begin(), r[0]), c.insert(c.begin(), c[0]);                     // duplicate first
+      const int32_t k = int32_t(r.size());
+      std::vector<int32_t> rp(n + 1), col(k + 1), rp2(n + 1), col2(k + 1);
+      CsrOut a{n, k + 1, rp.data(), col.data()}, b{n, k + 1, rp2.data(), col2.data()};
+      const int32_t nnz = csr_from_edges(a, r.data(), c.data(), k, n, n);
+      ASSERT_EQ(nnz, csr_from_edges_suitesparse(b, r.data(), c.data(), k, n, n)) << "n " << n << " variant " << variant;
+      ASSERT_EQ(rp, rp2) << "n " << n << " variant " << variant;
+      ASSERT_EQ(std::vector<int32_t>(col.begin(), col.begin() + nnz), std::vector<int32_t>(col2.begin(), col2.begin() + nnz));
+      if (variant == 0) {
+        ASSERT_EQ(nnz, m);
+      }
+    }
+    // an id out of range deep in sorted edges is named as by the counting sort
+    if (m > 1500) {
+      std::vector<int32_t> c = cols;
+      c[1500] = n;
+      std::vector<int32_t> rp(n + 1), col(m);
+      CsrOut a{n, m, rp.data(), col.data()};
+      try {
+        csr_from_edges(a, rows.data(), c.data(), m, n, n);
+        FAIL() << "expected an error";
+      } catch (const Error& e) {
+        EXPECT_THAT(e.what(), HasSubstr("edge 1500: column " + std::to_string(n) + " out of range"));
+      }
+    }
+  }
+}
+
+TEST(Csr, TransposeOfBlockDiagonalGraphsMatchesCXSparse) {
+  // block-diagonal agent graphs take the block transpose (groups <= 32 rows) on AVX-512 machines:
+  // widths across the two 16-row halves; a graph with one edge across two blocks, and groups wider
+  // than 32, take the counting sort; all must equal CXSparse's transpose and permutation
+  auto check = [](const TestGraph& g, const char* what) {
+    const int32_t nnz = g.row_ptr[g.n];
+    std::vector<int32_t> rp(g.n + 1), col(nnz), perm(nnz), rp2(g.n + 1), col2(nnz), perm2(nnz);
+    CsrOut t{g.n, nnz, rp.data(), col.data()}, t2{g.n, nnz, rp2.data(), col2.data()};
+    csr_transpose(t, perm.data(), g.view(), g.n);
+    csr_transpose_suitesparse(t2, perm2.data(), g.view(), g.n);
+    ASSERT_EQ(rp, rp2) << what;
+    ASSERT_EQ(col, col2) << what;
+    ASSERT_EQ(perm, perm2) << what;
+  };
+  for (int32_t A : {1, 2, 3, 15, 16, 17, 27, 31, 32, 33, 64})
+    for (double density : {0.0, 0.5, 1.0}) {
+      const TestGraph g = block_graph(37, A, density, uint32_t(A));
+      check(g, ("A " + std::to_string(A) + " density " + std::to_string(density)).c_str());
+    }
+  // one edge from block 0's last row into block 1: the two blocks are one group (54 rows > 32)
+  TestGraph g = block_graph(5, 27, 0.5, 4);
+  TestGraph h = g;
+  std::vector<int32_t> rows, cols;
+  csr_edges(g, rows, cols);
+  rows.push_back(26), cols.push_back(27);
+  std::vector<int32_t> rp(g.n + 1), col(rows.size());
+  CsrOut a{g.n, int32_t(col.size()), rp.data(), col.data()};
+  csr_from_edges(a, rows.data(), cols.data(), int32_t(rows.size()), g.n, g.n);
+  h.row_ptr = rp, h.col = col;
+  check(h, "an edge across blocks");
+}
+
 TEST(Csr, TransposeMatchesCXSparseAndInverts) {
   const TestGraph g = random_graph(50, {0, 1, 2, 27, 9}, 3);
   const int32_t nnz = g.row_ptr[g.n];
@@ -104,22 +184,24 @@ std::vector<int32_t> plain_adjacency_csr(const std::vector<uint8_t>& adj, int E,
 }
 
 TEST(Csr, AdjacencyBuilderMatchesPlainLoopAtAllWidths) {
-  // byte values beyond 0/1 (0x80, 0xff) count as edges; widths around the 8-byte words and the
-  // 64-column masks; self-loops on and off
+  // byte values beyond 0/1 (0x80, 0xff) count as edges; widths around the 8-byte words, the
+  // 16-column vectors and the 64-column masks; self-loops on and off; capacities where the
+  // AVX-512 rows take every env (E·A·A + 16) or leave the last to the checked loop (+ 1)
   std::mt19937 rng(5);
-  for (int A : {1, 2, 7, 8, 9, 27, 63, 64, 65, 130})
-    for (bool self : {false, true}) {
-      const int E = 3;
-      std::vector<uint8_t> adj(size_t(E) * A * A);
-      for (auto& b : adj) b = rng() % 2 ? uint8_t(1 + rng() % 255) : 0;
-      std::vector<int32_t> want_rp;
-      const std::vector<int32_t> want = plain_adjacency_csr(adj, E, A, self, want_rp);
-      std::vector<int32_t> rp(E * A + 1), col(size_t(E) * A * A + 1, -7);
-      CsrOut out{E * A, int32_t(col.size()), rp.data(), col.data()};
-      csr_from_adjacency(out, adj.data(), E, A, self);
-      ASSERT_EQ(rp, want_rp) << "A " << A << " self " << self;
-      ASSERT_EQ(std::vector<int32_t>(col.begin(), col.begin() + rp.back()), want) << "A " << A;
-    }
+  for (int A : {1, 2, 7, 8, 9, 15, 16, 17, 27, 33, 63, 64, 65, 130})
+    for (bool self : {false, true})
+      for (int extra : {1, 16}) {
+        const int E = 3;
+        std::vector<uint8_t> adj(size_t(E) * A * A);
+        for (auto& b : adj) b = rng() % 2 ? uint8_t(1 + rng() % 255) : 0;
+        std::vector<int32_t> want_rp;
+        const std::vector<int32_t> want = plain_adjacency_csr(adj, E, A, self, want_rp);
+        std::vector<int32_t> rp(E * A + 1), col(size_t(E) * A * A + extra, -7);
+        CsrOut out{E * A, int32_t(col.size()), rp.data(), col.data()};
+        csr_from_adjacency(out, adj.data(), E, A, self);
+        ASSERT_EQ(rp, want_rp) << "A " << A << " self " << self << " extra " << extra;
+        ASSERT_EQ(std::vector<int32_t>(col.begin(), col.begin() + rp.back()), want) << "A " << A;
+      }
 }
 
 TEST(Csr, AdjacencyBuilderAtExactCapacityAndOverflowNamed) {

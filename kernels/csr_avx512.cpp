@@ -1,0 +1,135 @@
+// AVX-512 CSR builders (kernels/csr.h), chosen in csr.cpp at run time; csr.cpp's plain loops are
+// their references (MATGAT_SIMD=avx2 / scalar run those).
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstdint>
+
+#include "kernels/csr.h"
+#include "kernels/csr_simd.h"
+
+namespace matgat::detail {
+namespace {
+
+// One adjacency row's columns base + j (A bytes; j == self forced on), 16 columns per compare:
+// the set lanes of iota + base + j0 compressed into col + nnz in ascending order. Returns the
+// new nnz. Whole 16-lane stores: writes up to 16 entries past the row's last (the caller keeps
+// that room; the next row overwrites them).
+inline int32_t append_row(int32_t* col, int32_t nnz, const uint8_t* row, int32_t A, int32_t base, int32_t self) {
+  const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  for (int32_t j0 = 0; j0 < A; j0 += 16) {
+    const int32_t w = std::min<int32_t>(16, A - j0);
+    const __mmask16 in = static_cast<__mmask16>((1u << w) - 1);
+    const __m128i b = _mm_maskz_loadu_epi8(in, row + j0);  // (16) bytes, zero past the row
+    __mmask16 m = _mm_test_epi8_mask(b, b);
+    if (static_cast<uint32_t>(self - j0) < 16u) m = static_cast<__mmask16>(m | (1u << (self - j0)));
+    const __m512i c = _mm512_add_epi32(iota, _mm512_set1_epi32(base + j0));
+    _mm512_storeu_si512(col + nnz, _mm512_maskz_compress_epi32(m, c));
+    nnz += __builtin_popcount(m);
+  }
+  return nnz;
+}
+
+// The group of rows starting at r0 whose columns all lie in [r0, r1), r1 - r0 <= 32: each row's
+// columns as a bit mask m (bit d: column r0 + d; a row's <= 32 columns in two vector shifts and an
+// OR reduction). Returns r1, or -1 when the rows from r0 on do not close within 32 (a column below
+// r0 or 32 or more past it). Rows are sorted: their first and last columns bound the rest.
+inline int32_t block_masks(uint32_t* m, const CsrView& in, int32_t r0) {
+  const __m512i base = _mm512_set1_epi32(r0), one = _mm512_set1_epi32(1);
+  int32_t r1 = r0 + 1;
+  for (int32_t i = r0; i < r1; ++i) {
+    if (i - r0 >= 32 || i >= in.n_rows) return -1;
+    const int32_t p0 = in.row_ptr[i], len = in.row_ptr[i + 1] - p0;
+    uint32_t mk = 0;
+    if (len > 0) {
+      const int32_t lo = in.col_idx[p0] - r0, hi = in.col_idx[p0 + len - 1] - r0;
+      if (lo < 0 || hi >= 32 || len > 32) return -1;
+      r1 = std::max(r1, r0 + hi + 1);
+      const __mmask16 k0 = len >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << len) - 1);
+      __m512i b = _mm512_maskz_sllv_epi32(k0, one, _mm512_sub_epi32(_mm512_maskz_loadu_epi32(k0, in.col_idx + p0), base));
+      if (len > 16) {
+        const __mmask16 k1 = __mmask16((1u << (len - 16)) - 1);
+        const __m512i d1 = _mm512_sub_epi32(_mm512_maskz_loadu_epi32(k1, in.col_idx + p0 + 16), base);
+        b = _mm512_or_si512(b, _mm512_maskz_sllv_epi32(k1, one, d1));
+      }
+      mk = uint32_t(_mm512_reduce_or_epi32(b));
+    }
+    m[i - r0] = mk;
+  }
+  return r1;
+}
+
+// The lanes t of a and b compressed to dst_a / dst_b (whole 16-lane stores when room, else masked)
+inline void put(int32_t* dst_a, int32_t* dst_b, __m512i a, __m512i b, __mmask16 t, bool room) {
+  if (room) {
+    _mm512_storeu_si512(dst_a, _mm512_maskz_compress_epi32(t, a));
+    _mm512_storeu_si512(dst_b, _mm512_maskz_compress_epi32(t, b));
+  } else {
+    _mm512_mask_compressstoreu_epi32(dst_a, t, a);
+    _mm512_mask_compressstoreu_epi32(dst_b, t, b);
+  }
+}
+
+}  // namespace
+
+bool csr_transpose_blocks_avx512(CsrOut& out, int32_t* perm, const CsrView& in) {
+  const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15), one = _mm512_set1_epi32(1);
+  alignas(64) uint32_t m[32];  // (32) the group's rows as column masks
+  out.row_ptr[0] = 0;
+  for (int32_t r0 = 0; r0 < in.n_rows;) {
+    const int32_t r1 = block_masks(m, in, r0);
+    if (r1 < 0) return false;
+    const int32_t g = r1 - r0;
+    const __mmask16 v0 = g >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << g) - 1);
+    const __mmask16 v1 = g > 16 ? __mmask16((1u << (g - 16)) - 1) : __mmask16(0);
+    const __m512i m0 = _mm512_maskz_loadu_epi32(v0, m), m1 = _mm512_maskz_loadu_epi32(v1, m + 16);
+    // each row's next edge: the transposed rows come out in column order, so row i's edges in turn
+    __m512i c0 = _mm512_maskz_loadu_epi32(v0, in.row_ptr + r0), c1 = _mm512_maskz_loadu_epi32(v1, in.row_ptr + r0 + 16);
+    const __m512i i0 = _mm512_add_epi32(iota, _mm512_set1_epi32(r0)), i1 = _mm512_add_epi32(i0, _mm512_set1_epi32(16));
+    int32_t pos = in.row_ptr[r0];
+    for (int32_t j = 0; j < g; ++j) {
+      const __m512i bit = _mm512_set1_epi32(int32_t(1u << j));
+      const __mmask16 t0 = _mm512_test_epi32_mask(m0, bit), t1 = _mm512_test_epi32_mask(m1, bit);
+      const bool room = pos + 32 <= in.nnz;
+      put(out.col_idx + pos, perm + pos, i0, c0, t0, room);
+      pos += __builtin_popcount(t0);
+      if (t1) put(out.col_idx + pos, perm + pos, i1, c1, t1, room);
+      pos += __builtin_popcount(t1);
+      c0 = _mm512_mask_add_epi32(c0, t0, c0, one), c1 = _mm512_mask_add_epi32(c1, t1, c1, one);
+      out.row_ptr[r0 + j + 1] = pos;
+    }
+    r0 = r1;
+  }
+  return true;
+}
+
+int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, int32_t nnz, const uint8_t* adj, int32_t e0,
+                                  int32_t e1, int32_t A, bool add_self_loops) {
+  for (int32_t e = e0; e < e1; ++e)
+    for (int32_t i = 0; i < A; ++i) {
+      const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
+      nnz = append_row(col, nnz, row, A, e * A, add_self_loops ? i : -1);
+      row_ptr[e * A + i + 1] = nnz;
+    }
+  return nnz;
+}
+
+bool edges_ordered_avx512(const int32_t* rows, const int32_t* cols, int32_t k0, int32_t k1, int32_t n_rows,
+                          int32_t n_cols) {
+  const __m512i nr = _mm512_set1_epi32(n_rows), nc = _mm512_set1_epi32(n_cols);
+  __mmask16 bad = 0;
+  int32_t k = k0;
+  for (; k + 16 <= k1; k += 16) {
+    const __m512i r = _mm512_loadu_si512(rows + k), c = _mm512_loadu_si512(cols + k);
+    const __m512i rp = _mm512_loadu_si512(rows + k - 1), cp = _mm512_loadu_si512(cols + k - 1);  // predecessors
+    bad |= _mm512_cmpge_epu32_mask(r, nr) | _mm512_cmpge_epu32_mask(c, nc) | _mm512_cmplt_epi32_mask(r, rp) |
+           _mm512_mask_cmple_epi32_mask(_mm512_cmpeq_epi32_mask(r, rp), c, cp);
+  }
+  bool tail = false;
+  for (; k < k1; ++k)
+    tail |= uint32_t(rows[k]) >= uint32_t(n_rows) || uint32_t(cols[k]) >= uint32_t(n_cols) || rows[k] < rows[k - 1] ||
+            (rows[k] == rows[k - 1] && cols[k] <= cols[k - 1]);
+  return bad == 0 && !tail;
+}
+
+}  // namespace matgat::detail

@@ -1,0 +1,28 @@
+// Internal: the ISA-specific CSR builders (csr_avx512.cpp), chosen in csr.cpp. csr.cpp's plain
+// loops are their references and serve AVX2 / scalar machines.
+#pragma once
+
+#include <cstdint>
+
+#include "kernels/csr_view.h"
+
+namespace matgat::detail {
+
+// Rows of envs [e0, e1) of csr_from_adjacency (adj (E, A, A)): their columns appended at col + nnz,
+// row_ptr[e·A + i + 1] set; returns the new nnz. The caller guarantees A·A slots per env plus
+// 16 past the last (whole-vector stores).
+int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, int32_t nnz, const uint8_t* adj, int32_t e0,
+                                  int32_t e1, int32_t A, bool add_self_loops);
+
+// Edges (rows[k], cols[k]) for k in [k0, k1), k0 >= 1: every id in range and each edge after its
+// predecessor k - 1 in (row, column) order, strictly.
+bool edges_ordered_avx512(const int32_t* rows, const int32_t* cols, int32_t k0, int32_t k1, int32_t n_rows,
+                          int32_t n_cols);
+
+// csr_transpose of a graph made of closed groups of <= 32 rows (rows r0..r1 - 1 with columns only in
+// [r0, r1): block-diagonal agent graphs): per group, rows as column bit masks, then each column's
+// rows compressed out in order with each row's next edge index as perm. Same output as the
+// counting sort. Returns false (out partial) when the graph is not of that form.
+bool csr_transpose_blocks_avx512(CsrOut& out, int32_t* perm, const CsrView& in);
+
+}  // namespace matgat::detail
