@@ -618,15 +618,14 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
 // (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
 // Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols);
 // col: the graph's columns (g, row order), only prefetched here for the softmax backward
-// Dense (H = 1, blocks of at most 32 nodes): alpha_ij and dalpha_ij go to the block's dense tiles
-// instead, dpre[(j - b)·32 + i % 32] and dpre[1024 + (j - b)·32 + i % 32] (rows zeroed here; the
+// Dense (blocks of at most 32 nodes): alpha_ij and dalpha_ij go to the block's dense tiles instead,
+// dpre[((j - b)·32 + i % 32)·H + h] and dpre[1024·H + ((j - b)·32 + i % 32)·H + h] (rows zeroed here; the
 // lane of a source is its node index mod 32, so an env's sums do not depend on where its block
 // starts: joined blocks and range splits give the same bits)
 template <int VPF, bool Set, bool Dense = false>
 void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
                    const CsrTransposeView& gt, const int32_t* col, int32_t b, int32_t e, Base base) {
   constexpr int H = kNV / VPF;
-  static_assert(!Dense || H == 1, "dense tiles are for H = 1");
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
   for (int32_t j = b; j < e; ++j) {
@@ -657,11 +656,11 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
     V acc[2][kNV];
 #pragma GCC unroll 4
     for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
-    float* arow = dpre + (j - b) * 2 * kW;  // Dense: (32) alpha of j's in-edges by source
-    float* drow = arow + 4 * kW * kW;       // (32) their dalpha
+    float* arow = dpre + (j - b) * 2 * kW * H;  // Dense: (32, H) alpha of j's in-edges by source
+    float* drow = arow + 4 * kW * kW * H;       // (32, H) their dalpha
     if constexpr (Dense) {
-      vstore(arow, vzero()), vstore(arow + kW, vzero());
-      vstore(drow, vzero()), vstore(drow + kW, vzero());
+#pragma GCC unroll 8
+      for (int v = 0; v < 2 * H; ++v) vstore(arow + v * kW, vzero()), vstore(drow + v * kW, vzero());
     }
     // in-edge t (i -> j), accumulator set k: alpha_ij g_i into acc[k], g_i·Wh_j per head into dpre
     auto edge = [&](int32_t t, int k) {
@@ -698,7 +697,17 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
           for (int h = 0; h < 4; ++h) p[4 * k + h] = vmul(vload(gi + h * kW), x[h]);
         }
         const V d = hsum16(p);
-        auto put = [&](int k, __m128 q) { _mm_storeu_ps(dpre + (perm[t + k] - base.e0) * H, q); };
+        auto put = [&](int k, __m128 q) {
+          // Dense: alpha_ij is copied beside dalpha_ij here, not in the edge loop (there E32 A27
+          // sight H4 one pass 41.3 -> 48.5 us, both without the softmax backward)
+          if constexpr (Dense) {
+            const int32_t i = src[t + k] & (2 * kW - 1);
+            _mm_storeu_ps(arow + i * H, _mm_loadu_ps(alpha + int64_t(perm[t + k]) * H));
+            _mm_storeu_ps(drow + i * H, q);
+          } else {
+            _mm_storeu_ps(dpre + (perm[t + k] - base.e0) * H, q);
+          }
+        };
         put(0, _mm512_castps512_ps128(d));
         if (ne > 1) put(1, _mm512_extractf32x4_ps(d, 1));
         if (ne > 2) put(2, _mm512_extractf32x4_ps(d, 2));
@@ -931,6 +940,83 @@ inline void dense_softmax_backward1(float* ds_l, float* ds_r, const float* tiles
   vstore_n(ds_l, vload(lanes + o), n0), vstore_n(ds_l + kW, vload(lanes + o + kW), n1);
 }
 
+// H = 4: dense_softmax_backward1's scheme on (32, 32, 4) tiles (sweep_columns<1, .., Dense>: row j -
+// b holds alpha_ij / dalpha_ij at lanes 4·(i % 32) + h, 0 off the edges): c, dpre and ds_l are
+// lane-wise over (source, head) with s_l as plain loads and s_r_j one 4-float broadcast, ds_r_j
+// by a block fold of row j's dpre sum. No gathers, permutes or per-row folds, dpre never stored
+inline void dense_softmax_backward4(float* ds_l, float* ds_r, const float* tiles, const float* s_l,
+                                    const float* s_r, int32_t b, int32_t n) {
+  constexpr int NV = 8;                      // vectors of a tile row: 32 sources x 4 heads
+  const float* a = tiles;                    // (32, 32, 4)
+  const float* d = tiles + 4 * kW * kW * 4;  // (32, 32, 4)
+  // s_l lanes: source w + q (>= b) or w + 32 + q (< b + n) at lanes 4q + h, q = i % 32
+  const int32_t w = b & ~(2 * kW - 1), o = b - w;
+  const uint32_t m1 = uint32_t((uint64_t(1) << (o + n < 2 * kW ? o + n : 2 * kW)) - (uint64_t(1) << o));
+  const uint32_t m2 = o + n > 2 * kW ? uint32_t((uint64_t(1) << (o + n - 2 * kW)) - 1) : 0u;
+  auto lanes_of = [](uint32_t m, int v) {  // the 16 lanes of sources 4v .. 4v + 3 in node mask m
+    uint32_t k = 0;
+    for (int q = 0; q < 4; ++q) k |= ((m >> (4 * v + q)) & 1u) * (0xFu << (4 * q));
+    return __mmask16(k);
+  };
+  // c = Σ_j alpha·dalpha per (source, head) lane, rows alternating between two sets
+  alignas(64) float cv[NV * kW];  // (32, 4)
+  {
+    V c2[2][NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) c2[0][v] = vzero(), c2[1][v] = vzero();
+    int32_t j = 0;
+    for (; j + 2 <= n; j += 2)
+#pragma GCC unroll 2
+      for (int k = 0; k < 2; ++k)
+#pragma GCC unroll 8
+        for (int v = 0; v < NV; ++v)
+          c2[k][v] = vfma(vload(a + (j + k) * NV * kW + v * kW), vload(d + (j + k) * NV * kW + v * kW), c2[k][v]);
+    if (j < n)
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) c2[0][v] = vfma(vload(a + j * NV * kW + v * kW), vload(d + j * NV * kW + v * kW), c2[0][v]);
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) vstore(cv + v * kW, vadd(c2[0][v], c2[1][v]));
+  }
+  alignas(64) float half[2 * kW * kW];   // (32, 16) row j's dpre sum over the first half's vectors
+  alignas(64) float lanes[2 * NV * kW];  // ds_l by lane, twice: node b + k at lanes[4·(o + k)]
+  // two halves of 4 vectors (sources 16u .. 16u + 15), so that c, s_l and ds_l stay in registers
+#pragma GCC unroll 1
+  for (int u = 0; u < 2; ++u) {
+    const float* au = a + u * 4 * kW;
+    const float* du = d + u * 4 * kW;
+    V c[4], sl[4], l[4];
+#pragma GCC unroll 4
+    for (int v = 0; v < 4; ++v) {
+      const int lv = 4 * u + v;
+      const V x = _mm512_maskz_loadu_ps(lanes_of(m1, lv), s_l + int64_t(w) * 4 + lv * kW);
+      sl[v] = _mm512_mask_loadu_ps(x, lanes_of(m2, lv), s_l + int64_t(w + 2 * kW) * 4 + lv * kW);
+      c[v] = vload(cv + lv * kW), l[v] = vzero();
+    }
+    for (int32_t j = 0; j < n; ++j) {
+      // LeakyReLU' = 1 where s_l + s_r_j > 0, i.e. where s_l > -s_r_j (the rounded sum keeps the sign)
+      const V nsr = vsub(vzero(), _mm512_broadcast_f32x4(_mm_loadu_ps(s_r + int64_t(b + j) * 4)));
+      V g[4];
+#pragma GCC unroll 4
+      for (int v = 0; v < 4; ++v) {
+        const V x = vload(au + j * NV * kW + v * kW);
+        const V t = _mm512_fmsub_ps(x, vload(du + j * NV * kW + v * kW), vmul(x, c[v]));  // alpha·(dalpha - c)
+        const Mask neg = _mm512_cmp_ps_mask(sl[v], nsr, _CMP_NGT_UQ);
+        g[v] = _mm512_mask_mul_ps(t, neg, t, vset1(kSlope));
+        l[v] = vadd(l[v], g[v]);
+      }
+      const V r = vadd(vadd(g[0], g[1]), vadd(g[2], g[3]));
+      if (u == 0) vstore(half + j * kW, r);
+      else _mm_storeu_ps(ds_r + j * 4, _mm512_castps512_ps128(vfold_heads_sum<4>(vadd(vload(half + j * kW), r))));
+    }
+#pragma GCC unroll 4
+    for (int v = 0; v < 4; ++v) vstore(lanes + (4 * u + v) * kW, l[v]), vstore(lanes + (NV + 4 * u + v) * kW, l[v]);
+  }
+  for (int32_t k = 0; k < 4 * n; k += kW) {
+    const int m = 4 * n - k < kW ? 4 * n - k : kW;
+    vstore_n(ds_l + k, vload(lanes + 4 * o + k), m);
+  }
+}
+
 // nodes [c0, c1) of a chunk, sl / sr their ds_l / ds_r (c1 - c0, H): dwh_j += sl_j·a_l + sr_j·a_r
 // and da_l += sl_j·Wh_j, da_r += sr_j·Wh_j in one loop, a_l, a_r and the sums in registers - the
 // FMAs of block_scores' three loops (score part, then attention_vector_grad twice) in their order,
@@ -1008,8 +1094,8 @@ void block_scores(float* dwh, float* da_l, float* da_r, const float* dpre, const
 }
 
 // gat_aggregate_backward for the tile shapes: per env block (backward_blocks), the column sweep,
-// the block's softmax backward, then the score part; H = 1 blocks of <= 32 nodes on dense tiles
-// (dense_softmax_backward1: other sums' order than the two phases, within 1e-5 of them)
+// the block's softmax backward, then the score part; blocks of <= 32 nodes on dense tiles
+// (dense_softmax_backward1 / 4: other sums' order than the two phases, within 1e-5 of them)
 template <int VPF, bool Set>
 void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, const float* alpha, const float* wh,
                       const float* s_l, const float* s_r, const float* a_l, const float* a_r, const CsrView& g,
@@ -1018,7 +1104,10 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
   backward_blocks(g, gt, H, r0, r1, [](float*, float*, int32_t, int32_t, Base) {},
                   [&](float* dpre, float* ds_l, int32_t b, int32_t e, Base base) {
                     if constexpr (H == 1) {
-                      if (e - b <= 2 * kW) {  // dense tiles in the (stack) dpre tile
+                      // blocks of <= 32 nodes on dense tiles, as at H = 1 (E32 A27 sight one pass
+                      // 52.1-52.5 -> 49.2-50.0 us; A3's joined blocks, ~1/8 of the tile on edges,
+                      // run 0.94x: a condition excluding them moved the H = 1 code, 1.7 -> 2.7 us)
+                      if (e - b <= 2 * kW) {
                         sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
                         alignas(64) float ds_r[2 * kW];  // (e - b)
                         dense_softmax_backward1(ds_l, ds_r, dpre, s_l, s_r, b, e - b);
@@ -1027,6 +1116,16 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
                       }
                     }
                     if constexpr (H == 4) {
+                      // blocks of <= 32 nodes on dense tiles, as at H = 1 (E32 A27 sight one pass
+                      // 52.1-52.5 -> 49.2-50.0 us; A3's joined blocks, ~1/8 of the tile on edges,
+                      // run 0.94x: a condition excluding them moved the H = 1 code, 1.7 -> 2.7 us)
+                      if (e - b <= 2 * kW) {
+                        sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
+                        alignas(64) float ds_r[2 * kW * 4];  // (e - b, 4)
+                        dense_softmax_backward4(ds_l, ds_r, dpre, s_l, s_r, b, e - b);
+                        block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
+                        return;
+                      }
                       // dalpha one vector up the tile, dpre at its start (block_softmax_backward4)
                       if (int64_t(g.row_ptr[e] - g.row_ptr[b]) * H + kW <= kGatBlockTile) {
                         sweep_columns<VPF, Set>(dwh, dpre + kW, dout, alpha, wh, gt, g.col_idx, b, e, base);

@@ -2,7 +2,7 @@
 // reference, SIMD vs reference at remainder sizes, GAT == dense attention on a complete graph,
 // 1 vs 2 threads bit-identical, no allocation, scores far apart, env graphs around the AVX-512 H4
 // forward's s_r window; the one-pass backward (gat_aggregate_backward) vs the reference and
-// bitwise vs the two phases (1e-5 on AVX-512's H = 1 dense blocks), Set = Add onto zero,
+// bitwise vs the two phases (1e-5 on AVX-512's H = 1 and H = 4 dense blocks), Set = Add onto zero,
 // unclosed ranges rejected.
 #include "kernels/gat.h"
 
@@ -376,14 +376,16 @@ OnePass run_one_pass(const GatCase& c, const std::vector<float>& alpha, const st
 
 // At every level (the reference too), every shape: = the composed reference within 1e-5, and
 // bitwise the level's two phases (rows then cols; dwh from 0.5), Set bitwise = Add onto zero
-// (Set's dwh starts as NaN: it must not be read). AVX-512's H = 1, F = 64 blocks of <= 32 nodes
-// run on dense tiles, whose sums go in another order: there within 1e-5 of the two phases
+// (Set's dwh starts as NaN: it must not be read). AVX-512's H = 1, F = 64 and H = 4, F = 16 blocks
+// of <= 32 nodes run on dense tiles, whose sums go in another order: there within 1e-5 of the two
+// phases
 TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
   // 27-node envs (a block each), 3-node envs (joined into blocks of 24 rows, 3m's shape), and
   // 32- / 33-node envs (the largest dense block, the smallest that is not)
-  for (const TestGraph& g : {env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141), env_graph(19, 3, {0, 1, 2, 3}, 142),
-                             env_graph(3, 32, {0, 1, 2, 31, 5, 14, 3, 20}, 143),
-                             env_graph(3, 33, {0, 1, 2, 32, 5, 14, 3, 20}, 144)}) {
+  for (const auto& [A, g] : {std::pair{27, env_graph(5, 27, {0, 1, 2, 27, 5, 14, 3}, 141)},
+                             std::pair{3, env_graph(19, 3, {0, 1, 2, 3}, 142)},
+                             std::pair{32, env_graph(3, 32, {0, 1, 2, 31, 5, 14, 3, 20}, 143)},
+                             std::pair{33, env_graph(3, 33, {0, 1, 2, 32, 5, 14, 3, 20}, 144)}}) {
     std::vector<SimdLevel> levels = simd_levels();
     levels.insert(levels.begin(), SimdLevel::Scalar);
     const float nan = std::numeric_limits<float>::quiet_NaN();
@@ -405,7 +407,8 @@ TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
             expect_close(add.dwh, want.dwh, 1e-5, tag + " dwh");
             expect_close(add.dal, want.dal, 1e-5, tag + " da_l");
             expect_close(add.dar, want.dar, 1e-5, tag + " da_r");
-            if (level == SimdLevel::Avx512 && H == 1 && F == 64 && !mean) {
+            const bool dense4 = H == 4 && F == 16 && A <= 32;  // blocks of <= 32 nodes
+            if (level == SimdLevel::Avx512 && ((H == 1 && F == 64) || dense4) && !mean) {
               expect_close(add.dwh, two.dwh, 1e-5, tag + " dwh ~ two phases");
               expect_close(add.dal, two.dal, 1e-5, tag + " da_l ~ two phases");
               expect_close(add.dar, two.dar, 1e-5, tag + " da_r ~ two phases");
