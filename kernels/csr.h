@@ -28,13 +28,16 @@ void csr_validate(const CsrView& g, int32_t n_cols, const char* what = "graph");
 void csr_from_adjacency(CsrOut& out, const uint8_t* adj, int32_t E, int32_t A, bool add_self_loops);
 
 // CSR from an edge list (rows[k], cols[k]), k < n_edges, any order; duplicate edges are merged.
-// Counting sort into out (no allocation): out.row_ptr (n_rows+1), out.col_idx (capacity >= n_edges).
+// Counting sort into out (no allocation): out.row_ptr (n_rows+1), out.col_idx (capacity >= n_edges);
+// edges already in (row, column) order without duplicates are copied in one checked pass instead.
 // Returns nnz. Throws on a node id outside [0, n_rows) or n_cols.
 int32_t csr_from_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, int32_t n_edges,
                        int32_t n_rows, int32_t n_cols);
 
 // Transpose: out.row_ptr (n_cols+1), out.col_idx (nnz), perm (nnz). No allocation, one thread.
-// Rows of the result are sorted (a stable counting sort over the sorted input).
+// Rows of the result are sorted (a stable counting sort over the sorted input; on AVX-512, graphs
+// made of closed groups of <= 32 rows - block-diagonal agent graphs - by a block transpose with
+// the same output).
 void csr_transpose(CsrOut& out, int32_t* perm, const CsrView& in, int32_t n_cols);
 
 // The same two operations through SuiteSparse CXSparse (cs_compress / cs_transpose), allocating

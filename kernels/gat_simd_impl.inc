@@ -518,6 +518,7 @@ void aggregate_backward_cols(float* dwh, float* da_l, float* da_r, const float* 
 // ---- the one-pass backward ---------------------------------------------------------------
 constexpr int64_t kBlockDsl = 1024;  // floats of a block's ds_l stack tile (256 nodes x 4 heads)
 constexpr int32_t kJoinRows = 24;    // env blocks shorter than this are joined with the next ones
+constexpr int32_t kJoinMaxRows = 32; // but never past this: the AVX-512 dense tiles' block size
 
 // For each block [b, e) of whole envs of [r0, r1) (gat_next_block), rows(dpre, ds_l, b, e, base) fills
 // the block's dpre and ds_l tiles, then cols(dpre, ds_l, b, e, base) reads them: one env's Wh,
@@ -534,6 +535,9 @@ void backward_blocks(const CsrView& g, const CsrTransposeView& gt, int32_t H, in
     while (e < r1 && e - b < kJoinRows) {
       const int32_t e2 = gat_next_block(g, gt, e, r0, r1);
       if (int64_t(g.row_ptr[e2] - g.row_ptr[b]) * H > kGatBlockTile || int64_t(e2 - b) * H > kBlockDsl) break;
+      // a joined block stays within the dense tiles' 32 nodes, so whether an env runs dense depends
+      // on its own size, not on where the range began: the bits do not depend on the thread split
+      if (e2 - b > kJoinMaxRows) break;
       e = e2;
     }
     const int64_t nd = int64_t(g.row_ptr[e] - g.row_ptr[b]) * H, ns = int64_t(e - b) * H;

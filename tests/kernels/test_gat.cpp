@@ -424,11 +424,13 @@ TEST(GatOnePass, MatchesReferenceAndTheTwoPhases) {
 }
 
 // Env-aligned ranges in reverse order and two threads give the whole range's dwh bitwise (27-node
-// envs, a block each, and 3-node envs, joined into blocks the ranges cut); a block over the stack
+// envs, a block each, and 3-node envs, joined into blocks the ranges cut; 20- and 11-node envs,
+// whose joins would pass the AVX-512 dense tiles' 32 nodes, so a range's last env alone would run
+// dense and the joined ones sparse, unless joins stop at 32); a block over the stack
 // tile (one 300-node block of rows up to 300 edges) goes through the per-thread buffer and still
 // matches the reference
 TEST(GatOnePass, RangesThreadsAndBigBlocks) {
-  for (const auto& [E, A] : {std::pair{32, 27}, std::pair{40, 3}}) {
+  for (const auto& [E, A] : {std::pair{32, 27}, std::pair{40, 3}, std::pair{24, 20}, std::pair{30, 11}}) {
     const TestGraph g = block_graph(E, A, A == 3 ? 0.7 : 0.5, 151);
     for (int H : {1, 4}) {
       const std::string tag = "A=" + std::to_string(A) + " H=" + std::to_string(H);
