@@ -76,45 +76,32 @@ void ThreadPool::run(FunctionRef<void(int)> fn) {
     for (int w = 0; w < n_; ++w) fn(w);
     return;
   }
+  // The start and the end wake a thread only when it sleeps: std::atomic's notify makes a futex
+  // call whenever any thread of the process sleeps on an address of the same slot of libstdc++'s
+  // 16-slot waiter table - another pool's idle worker does (bench env's roofline pool): ~1.7 us a
+  // call on this VM (session 19).
   job_ = &fn;
   pending_.store(n_ - 1, std::memory_order_relaxed);
-  generation_.fetch_add(1, std::memory_order_release);
-  generation_.notify_all();
+  // seq_cst pairs with worker_loop's: a worker that missed the new generation counted itself asleep
+  generation_.fetch_add(1, std::memory_order_seq_cst);
+  if (sleepers_.load(std::memory_order_seq_cst) > 0) generation_.notify_all();
   // The caller is worker 0.
   in_worker_ = true;
   worker_id_ = 0;
   fn(0);
   in_worker_ = false;
-  // Spin for the others (jobs are short), then sleep on the counter.
-  spin_until([&] { return pending_.load(std::memory_order_acquire) == 0; }, spin_ns_);
-  for (int p; (p = pending_.load(std::memory_order_acquire)) != 0;) pending_.wait(p, std::memory_order_acquire);
-  job_ = nullptr;
-}
-
-void ThreadPool::check_balanced_size(int64_t n) {
-  if (n >= (int64_t{1} << 31)) throw Error(cat("ThreadPool::parallel_for_balanced: ", n, " items; at most 2^31 - 1"));
-}
-
-void ThreadPool::run_quiet(FunctionRef<void(int)> fn) {
-  job_ = &fn;
-  quiet_ = true;
-  pending_.store(n_ - 1, std::memory_order_relaxed);
-  // seq_cst pairs with worker_loop's: a worker that missed the new generation counted itself asleep
-  generation_.fetch_add(1, std::memory_order_seq_cst);
-  if (sleepers_.load(std::memory_order_seq_cst) > 0) generation_.notify_all();
-  in_worker_ = true;
-  worker_id_ = 0;
-  fn(0);
-  in_worker_ = false;
-  // Spin for the others, then sleep on the counter (the last worker sees caller_sleeps_)
+  // Spin for the others (jobs are short), then sleep on the counter (the last worker sees caller_sleeps_)
   spin_until([&] { return pending_.load(std::memory_order_acquire) == 0; }, spin_ns_);
   if (pending_.load(std::memory_order_acquire) != 0) {
     caller_sleeps_.store(true, std::memory_order_seq_cst);
     for (int p; (p = pending_.load(std::memory_order_seq_cst)) != 0;) pending_.wait(p, std::memory_order_acquire);
     caller_sleeps_.store(false, std::memory_order_relaxed);
   }
-  quiet_ = false;
   job_ = nullptr;
+}
+
+void ThreadPool::check_balanced_size(int64_t n) {
+  if (n >= (int64_t{1} << 31)) throw Error(cat("ThreadPool::parallel_for_balanced: ", n, " items; at most 2^31 - 1"));
 }
 
 void ThreadPool::region_barrier() {
@@ -155,7 +142,7 @@ void ThreadPool::worker_loop(int id) {
     // Spin for the next job, then sleep on the generation counter.
     uint64_t g = seen;
     spin_until([&] { return (g = generation_.load(std::memory_order_acquire)) != seen; }, spin_ns_);
-    // counted asleep (seq_cst, as run_quiet's check) before the last look at the counter
+    // counted asleep (seq_cst, as run's check) before the last look at the counter
     while (g == seen) {
       sleepers_.fetch_add(1, std::memory_order_seq_cst);
       if (generation_.load(std::memory_order_seq_cst) == seen) generation_.wait(seen, std::memory_order_acquire);
@@ -164,10 +151,9 @@ void ThreadPool::worker_loop(int id) {
     }
     seen = g;
     if (stop_.load(std::memory_order_acquire)) return;
-    const bool quiet = quiet_;
     (*job_)(id);
-    // run()'s caller is woken always, run_quiet's only when it sleeps (seq_cst pairs with its flag)
-    if (pending_.fetch_sub(1, std::memory_order_seq_cst) == 1 && (!quiet || caller_sleeps_.load(std::memory_order_seq_cst)))
+    // the last one wakes the caller if it sleeps (seq_cst pairs with its flag)
+    if (pending_.fetch_sub(1, std::memory_order_seq_cst) == 1 && caller_sleeps_.load(std::memory_order_seq_cst))
       pending_.notify_one();
   }
 }

@@ -79,16 +79,8 @@ class ThreadPool {
       for (int64_t i = 0; i < n; ++i) fn(in_worker_ ? worker_id_ : 0, i);
       return;
     }
-    check_balanced_size(n);
-    for (int w = 0; w < n_; ++w) {
-      const auto [b, e] = static_chunk(n, n_, w);
-      ranges_[w].lo_hi.store(pack_range(b, e), std::memory_order_relaxed);
-    }
-    auto body = [&](int w) {
-      for (int64_t i; (i = claim(w, false)) >= 0;) fn(w, i);
-      for (int k = 1; k < n_; ++k)
-        for (int64_t i; (i = claim((w + k) % n_, true)) >= 0;) fn(w, i);
-    };
+    deal_ranges(n);
+    auto body = [&](int w) { run_items(w, fn); };
     run(FunctionRef<void(int)>(body));
   }
 
@@ -97,8 +89,8 @@ class ThreadPool {
   // as parallel_for_balanced runs them (fn(w, i)); once all items are done, epilogue(w) on every
   // worker. Returns whether every prologue returned true (if not, no item and no epilogue ran).
   // The phases meet at barriers inside the region: one hand-off to the workers where three calls
-  // cost three, and the region's wake-ups make a futex call only when a thread sleeps (see
-  // run_quiet). Called from inside a worker, runs every prologue, item and epilogue inline.
+  // cost three, and the barriers' wake-ups make a futex call only when a thread sleeps (as run's).
+  // Called from inside a worker, runs every prologue, item and epilogue inline.
   template <typename Pro, typename F, typename Epi>
   bool parallel_for_balanced_phased(int64_t n, Pro&& prologue, F&& fn, Epi&& epilogue) {
     if (n_ == 1 || in_worker_) {
@@ -109,23 +101,17 @@ class ThreadPool {
       for (int w = 0; w < n_; ++w) epilogue(w);
       return true;
     }
-    check_balanced_size(n);
-    for (int w = 0; w < n_; ++w) {
-      const auto [b, e] = static_chunk(n, n_, w);
-      ranges_[w].lo_hi.store(pack_range(b, e), std::memory_order_relaxed);
-    }
+    deal_ranges(n);
     sync_->refused.store(false, std::memory_order_relaxed);
     auto body = [&](int w) {
       if (!prologue(w)) sync_->refused.store(true, std::memory_order_relaxed);
       region_barrier();
       if (sync_->refused.load(std::memory_order_relaxed)) return;
-      for (int64_t i; (i = claim(w, false)) >= 0;) fn(w, i);
-      for (int k = 1; k < n_; ++k)
-        for (int64_t i; (i = claim((w + k) % n_, true)) >= 0;) fn(w, i);
+      run_items(w, fn);
       region_barrier();
       epilogue(w);
     };
-    run_quiet(FunctionRef<void(int)>(body));
+    run(FunctionRef<void(int)>(body));
     return !sync_->refused.load(std::memory_order_relaxed);
   }
 
@@ -151,13 +137,23 @@ class ThreadPool {
     std::atomic<bool> refused{false};
   };
   static void check_balanced_size(int64_t n);
+  // Each worker's static chunk of [0, n) as its range of unclaimed items (balanced calls).
+  void deal_ranges(int64_t n) {
+    check_balanced_size(n);
+    for (int w = 0; w < n_; ++w) {
+      const auto [b, e] = static_chunk(n, n_, w);
+      ranges_[w].lo_hi.store(pack_range(b, e), std::memory_order_relaxed);
+    }
+  }
+  // Worker w's share of a balanced call: its own range front to back, then the others' from the back.
+  template <typename F>
+  void run_items(int w, F& fn) {
+    for (int64_t i; (i = claim(w, false)) >= 0;) fn(w, i);
+    for (int k = 1; k < n_; ++k)
+      for (int64_t i; (i = claim((w + k) % n_, true)) >= 0;) fn(w, i);
+  }
   // Waits until all n_ workers of the running region have called it (spin, then futex).
   void region_barrier();
-  // run() whose wake-ups (the job's start, its end) call notify only when the thread to wake
-  // sleeps. std::atomic's notify makes a futex call whenever any thread of the process sleeps on
-  // an address of the same slot of libstdc++'s 16-slot waiter table - another pool's idle worker
-  // does (bench env's roofline pool): ~1.7 us a call on this VM (session 19).
-  void run_quiet(FunctionRef<void(int)> fn);
   // The lowest (or, from_back, the highest) unclaimed item of range w, or -1 when none is left.
   int64_t claim(int w, bool from_back);
   void worker_loop(int id);
@@ -170,10 +166,9 @@ class ThreadPool {
   std::atomic<uint64_t> generation_{0};
   std::atomic<int> pending_{0};
   std::atomic<bool> stop_{false};
-  // run_quiet's bookkeeping (after the members above, which keep their offsets)
+  // who sleeps, so run's wake-ups notify only then (after the members above, which keep their offsets)
   std::atomic<int> sleepers_{0};            // workers asleep on generation_
-  std::atomic<bool> caller_sleeps_{false};  // run_quiet's caller asleep on pending_
-  bool quiet_ = false;                      // the running job came from run_quiet
+  std::atomic<bool> caller_sleeps_{false};  // run's caller asleep on pending_
   std::unique_ptr<RegionSync> sync_ = std::make_unique<RegionSync>();  // parallel_for_balanced_phased's barriers
   inline static thread_local bool in_worker_ = false;
   inline static thread_local int worker_id_ = 0;

@@ -67,34 +67,24 @@ int32_t append_adjacency_row(int32_t* col, int32_t nnz, const uint8_t* row, int3
 }
 
 // Edges already in (row, column) order without duplicates are their own CSR: checked and copied
-// in blocks, each block's order and ranges first (a reduction the compiler vectorises), then its
-// columns and its rows' ends (row_ptr[r + 1] = k + 1 for every edge; empty rows get their
-// predecessor's end from a running max afterwards; the order check in AVX-512 where there is
-// one). Returns false, before anything is final, at
-// the first block with an edge out of order or out of range: the counting sort then takes over
-// (and names a bad id as before).
+// in blocks, each block's order and ranges first (every edge against its predecessor; AVX-512
+// where there is one), then its columns and its rows' ends (row_ptr[r + 1] = k + 1 for every
+// edge; empty rows get their predecessor's end from a running max afterwards). Returns false,
+// before anything is final, at the first block with an edge out of order or out of range: the
+// counting sort then takes over (and names a bad id as before).
 bool csr_from_sorted_edges(CsrOut& out, const int32_t* rows, const int32_t* cols, int32_t n_edges, int32_t n_rows,
                            int32_t n_cols) {
   constexpr int32_t kBlock = 1024;
   const bool simd = active_simd() == SimdLevel::Avx512;
+  if (uint32_t(rows[0]) >= uint32_t(n_rows) || uint32_t(cols[0]) >= uint32_t(n_cols)) return false;
   std::fill(out.row_ptr, out.row_ptr + n_rows + 1, 0);
-  int32_t prev_r = 0, prev_c = -1;
   for (int32_t k0 = 0; k0 < n_edges; k0 += kBlock) {
-    const int32_t k1 = std::min(n_edges, k0 + kBlock);
-    // the block's first edge against the previous block's last, then each against its predecessor
-    bool bad = uint32_t(rows[k0]) >= uint32_t(n_rows) || uint32_t(cols[k0]) >= uint32_t(n_cols) ||
-               rows[k0] < prev_r || (rows[k0] == prev_r && cols[k0] <= prev_c);
-    if (simd) {
-      bad = bad || !detail::edges_ordered_avx512(rows, cols, k0 + 1, k1, n_rows, n_cols);
-    } else {
-      for (int32_t k = k0 + 1; k < k1; ++k)
-        bad |= (uint32_t(rows[k]) >= uint32_t(n_rows)) | (uint32_t(cols[k]) >= uint32_t(n_cols)) |
-               (rows[k] < rows[k - 1]) | ((rows[k] == rows[k - 1]) & (cols[k] <= cols[k - 1]));
-    }
-    if (bad) return false;
+    const int32_t k1 = std::min(n_edges, k0 + kBlock), c0 = std::max(k0, 1);  // edge 0 has no predecessor
+    if (!(simd ? detail::edges_ordered_avx512(rows, cols, c0, k1, n_rows, n_cols)
+               : detail::edges_ordered(rows, cols, c0, k1, n_rows, n_cols)))
+      return false;
     std::copy(cols + k0, cols + k1, out.col_idx + k0);
     for (int32_t k = k0; k < k1; ++k) out.row_ptr[rows[k] + 1] = k + 1;
-    prev_r = rows[k1 - 1], prev_c = cols[k1 - 1];
   }
   for (int32_t i = 0; i < n_rows; ++i) out.row_ptr[i + 1] = std::max(out.row_ptr[i + 1], out.row_ptr[i]);
   return true;
@@ -133,7 +123,7 @@ void csr_from_adjacency(CsrOut& out, const uint8_t* adj, int32_t E, int32_t A, b
   if (active_simd() == SimdLevel::Avx512 && A > 0) {
     const int64_t room = std::max<int64_t>(0, int64_t(out.capacity) - 16);
     const int32_t fit = static_cast<int32_t>(std::min<int64_t>(E, room / (int64_t(A) * A)));
-    nnz = detail::csr_adjacency_rows_avx512(out.row_ptr, out.col_idx, 0, adj, 0, fit, A, add_self_loops);
+    nnz = detail::csr_adjacency_rows_avx512(out.row_ptr, out.col_idx, adj, fit, A, add_self_loops);
     e = fit;
   }
   for (; e < E; ++e)

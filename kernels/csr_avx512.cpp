@@ -103,9 +103,10 @@ bool csr_transpose_blocks_avx512(CsrOut& out, int32_t* perm, const CsrView& in) 
   return true;
 }
 
-int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, int32_t nnz, const uint8_t* adj, int32_t e0,
-                                  int32_t e1, int32_t A, bool add_self_loops) {
-  for (int32_t e = e0; e < e1; ++e)
+int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, const uint8_t* adj, int32_t E, int32_t A,
+                                  bool add_self_loops) {
+  int32_t nnz = 0;
+  for (int32_t e = 0; e < E; ++e)
     for (int32_t i = 0; i < A; ++i) {
       const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
       nnz = append_row(col, nnz, row, A, e * A, add_self_loops ? i : -1);
@@ -125,11 +126,7 @@ bool edges_ordered_avx512(const int32_t* rows, const int32_t* cols, int32_t k0, 
     bad |= _mm512_cmpge_epu32_mask(r, nr) | _mm512_cmpge_epu32_mask(c, nc) | _mm512_cmplt_epi32_mask(r, rp) |
            _mm512_mask_cmple_epi32_mask(_mm512_cmpeq_epi32_mask(r, rp), c, cp);
   }
-  bool tail = false;
-  for (; k < k1; ++k)
-    tail |= uint32_t(rows[k]) >= uint32_t(n_rows) || uint32_t(cols[k]) >= uint32_t(n_cols) || rows[k] < rows[k - 1] ||
-            (rows[k] == rows[k - 1] && cols[k] <= cols[k - 1]);
-  return bad == 0 && !tail;
+  return bad == 0 && edges_ordered(rows, cols, k, k1, n_rows, n_cols);
 }
 
 }  // namespace matgat::detail

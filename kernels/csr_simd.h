@@ -8,14 +8,23 @@
 
 namespace matgat::detail {
 
-// Rows of envs [e0, e1) of csr_from_adjacency (adj (E, A, A)): their columns appended at col + nnz,
-// row_ptr[e·A + i + 1] set; returns the new nnz. The caller guarantees A·A slots per env plus
-// 16 past the last (whole-vector stores).
-int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, int32_t nnz, const uint8_t* adj, int32_t e0,
-                                  int32_t e1, int32_t A, bool add_self_loops);
+// The rows of the first E envs of csr_from_adjacency (adj (>= E, A, A)) from col[0] on, row_ptr[e·A + i + 1]
+// set; returns their nnz. The caller guarantees A·A slots per env plus 16 past the last
+// (whole-vector stores).
+int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, const uint8_t* adj, int32_t E, int32_t A,
+                                  bool add_self_loops);
 
 // Edges (rows[k], cols[k]) for k in [k0, k1), k0 >= 1: every id in range and each edge after its
-// predecessor k - 1 in (row, column) order, strictly.
+// predecessor k - 1 in (row, column) order, strictly. The plain form is the reference and the
+// AVX-512 one's tail.
+inline bool edges_ordered(const int32_t* rows, const int32_t* cols, int32_t k0, int32_t k1, int32_t n_rows,
+                          int32_t n_cols) {
+  bool bad = false;
+  for (int32_t k = k0; k < k1; ++k)
+    bad |= (uint32_t(rows[k]) >= uint32_t(n_rows)) | (uint32_t(cols[k]) >= uint32_t(n_cols)) |
+           (rows[k] < rows[k - 1]) | ((rows[k] == rows[k - 1]) & (cols[k] <= cols[k - 1]));
+  return !bad;
+}
 bool edges_ordered_avx512(const int32_t* rows, const int32_t* cols, int32_t k0, int32_t k1, int32_t n_rows,
                           int32_t n_cols);
 
