@@ -91,13 +91,40 @@ inline int32_t reach(const int32_t* rp, const int32_t* col, int32_t e, int32_t b
 
 }  // namespace
 
-int32_t gat_next_block(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
-  // grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it
+namespace {
+
+// grow [b, hi) until every row in it has its neighbours (g) and its in-edge sources (gt) in it;
+// throws naming the first row with an edge out of [r0, r1)
+int32_t next_block_checked(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
   int32_t hi = b + 1;
   for (int32_t e = b; e < hi; ++e) {
     hi = reach(g.row_ptr, g.col_idx, e, b, r0, r1, hi, "neighbour");
     hi = reach(gt.view.row_ptr, gt.view.col_idx, e, b, r0, r1, hi, "an in-edge from");
   }
+  return hi;
+}
+
+}  // namespace
+
+int32_t gat_next_block(const CsrView& g, const CsrTransposeView& gt, int32_t b, int32_t r0, int32_t r1) {
+  // [b, hi) grown under g alone: if no edge leaves it and it has as many in-edges (gt) as
+  // out-edges (g), none comes from outside, so it is closed under gt too and is the block the
+  // checked walk finds, from half its loads (no gt columns read); else that walk grows or throws
+  const int32_t* rp = g.row_ptr;
+  const int32_t* col = g.col_idx;
+  int32_t hi = b + 1, p0 = rp[b];
+  for (int32_t e = b; e < hi; ++e) {
+    const int32_t p1 = rp[e + 1];
+    if (p1 != p0) {
+      const int32_t lo = col[p0], last = col[p1 - 1];
+      if (lo < b || last >= r1) [[unlikely]]
+        return next_block_checked(g, gt, b, r0, r1);
+      hi = last + 1 > hi ? last + 1 : hi;
+    }
+    p0 = p1;
+  }
+  if (gt.view.row_ptr[hi] - gt.view.row_ptr[b] != rp[hi] - rp[b]) [[unlikely]]
+    return next_block_checked(g, gt, b, r0, r1);
   return hi;
 }
 

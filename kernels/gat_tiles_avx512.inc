@@ -614,6 +614,35 @@ void backward_cols(float* dwh, float* da_l, float* da_r, const float* dout, cons
 // g_i in the other. Then the softmax backward over the block's rows (dalpha in the dpre tile,
 // overwritten by dpre), then per node ds_r, the score part of dWh and da_l / da_r.
 
+// H = 1 dense sweep, in-edges t and t + 1 (i -> j, i' -> j): alpha g into acc[0] / acc[1], the
+// dots g·Wh_j (x) into drow at lanes i % 32, i' % 32, alpha into arow there. The two 16-lane
+// products fold together: two block shuffles and a block swap for both (vhsum's two lane-crossing
+// extracts per edge: they and the FMAs share the pipes this loop is bound by), then in-lane
+// adds; the sums in vhsum's order, so the same bits
+inline void dense_edge_pair1(V (*acc)[kNV], float* arow, float* drow, const V* x, const float* dout,
+                             const float* alpha, const int32_t* perm, const int32_t* src, int32_t t) {
+  V d[2];
+  int32_t i[2];
+#pragma GCC unroll 2
+  for (int k = 0; k < 2; ++k) {
+    i[k] = src[t + k] & (2 * kW - 1);
+    const float* gi = dout + int64_t(src[t + k]) * kRowF;  // (64)
+    const V a = vset1(alpha[perm[t + k]]);                 // a broadcast load, lane 0 stored
+    V g[kNV];
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) g[v] = vload(gi + v * kW), acc[k][v] = vfma(a, g[v], acc[k][v]);
+    _mm_store_ss(arow + i[k], _mm512_castps512_ps128(a));
+    d[k] = vfma(g[3], x[3], vfma(g[2], x[2], vfma(g[0], x[0], vmul(g[1], x[1]))));
+  }
+  // blocks [d0 b0+b2, d0 b1+b3, d1 b0+b2, d1 b1+b3], then each block plus its neighbour
+  const V s = vadd(_mm512_shuffle_f32x4(d[0], d[1], 0x44), _mm512_shuffle_f32x4(d[0], d[1], 0xEE));
+  const V u = vadd(s, _mm512_shuffle_f32x4(s, s, 0xB1));
+  const V w = vadd(u, _mm512_permute_ps(u, 0x4E));
+  const V z = vadd(w, _mm512_permute_ps(w, 0xB1));  // lane 0: edge t's dot, lane 8: edge t + 1's
+  _mm_store_ss(drow + i[0], _mm512_castps512_ps128(z));
+  _mm512_mask_storeu_ps(drow + i[1] - 8, __mmask16(0x100), z);
+}
+
 // the column sweep of a block [b, e): dpre (the block tile, edge p at (p - e0)·H) gets dalpha
 // (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
 // Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols);
@@ -666,11 +695,21 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
     auto edge = [&](int32_t t, int k) {
       const int64_t p = perm[t];
       const float* gi = dout + int64_t(src[t]) * kRowF;  // (64)
-      edge_fma_row<VPF>(acc[k], alpha + p * H, gi);
+      if constexpr (!(Dense && VPF == 4)) edge_fma_row<VPF>(acc[k], alpha + p * H, gi);
       V prod[kNV];
 #pragma GCC unroll 4
       for (int v = 0; v < kNV; ++v) prod[v] = vmul(vload(gi + v * kW), x[v]);
-      if constexpr (Dense) {
+      if constexpr (Dense && VPF == 4) {
+        // alpha_ij as one broadcast load and its lane 0 stored: a scalar load broadcast in a
+        // register is a lane-crossing shuffle, on the FMA pipes this loop is bound by
+        const int32_t i = src[t] & (2 * kW - 1);
+        const V a = vset1(alpha[p]);
+#pragma GCC unroll 4
+        for (int v = 0; v < kNV; ++v) acc[k][v] = vfma(a, vload(gi + v * kW), acc[k][v]);
+        _mm_store_ss(arow + i, _mm512_castps512_ps128(a));
+        head_sums<kNV, VPF>(prod, drow + i);
+        return;
+      } else if constexpr (Dense) {
         const int32_t i = src[t] & (2 * kW - 1);
         arow[i] = alpha[p];
         head_sums<kNV, VPF>(prod, drow + i);
@@ -713,6 +752,10 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
         if (ne > 2) put(2, _mm512_extractf32x4_ps(d, 2));
         if (ne > 3) put(3, _mm512_extractf32x4_ps(d, 3));
       }
+    } else if constexpr (Dense) {
+      int32_t t = t0;
+      for (; t + 2 <= t1; t += 2) dense_edge_pair1(acc, arow, drow, x, dout, alpha, perm, src, t);
+      if (t < t1) edge(t, 0);
     } else {
       int32_t t = t0;
       for (; t + 2 <= t1; t += 2) edge(t, 0), edge(t + 1, 1);
