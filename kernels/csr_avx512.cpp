@@ -30,6 +30,24 @@ inline int32_t append_row(int32_t* col, int32_t nnz, const uint8_t* row, int32_t
   return nnz;
 }
 
+// A row of A <= 32 columns (SMAC's and the cheetah's envs): the whole row in one masked load and
+// byte test, the self bit OR-ed in, then the mask's low and (Wide: A > 16) high halves compressed
+// in turn. The same whole-16-lane stores as append_row: at most 16 entries past the row's last.
+// (bench_kernels csr_from_adjacency E3200 A27 398-400 -> 182-236 us, E32 4.0 -> 1.8-2.0 us.)
+template <bool Wide>
+inline int32_t append_short_row(int32_t* col, int32_t nnz, const uint8_t* row, __mmask32 in, int32_t base,
+                                uint32_t self_bit) {
+  const __m512i c0 = _mm512_add_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+                                      _mm512_set1_epi32(base));
+  const __m256i b = _mm256_maskz_loadu_epi8(in, row);  // (32) bytes, zero past the row
+  const uint32_t m = _cvtmask32_u32(_mm256_test_epi8_mask(b, b)) | self_bit;
+  _mm512_storeu_si512(col + nnz, _mm512_maskz_compress_epi32(__mmask16(m), c0));
+  if (!Wide) return nnz + __builtin_popcount(m);
+  const int32_t lo = __builtin_popcount(m & 0xFFFFu);
+  _mm512_storeu_si512(col + nnz + lo, _mm512_maskz_compress_epi32(__mmask16(m >> 16), _mm512_add_epi32(c0, _mm512_set1_epi32(16))));
+  return nnz + __builtin_popcount(m);
+}
+
 // The group of rows starting at r0 whose columns all lie in [r0, r1), r1 - r0 <= 32: each row's
 // columns as a bit mask m (bit d: column r0 + d; a row's <= 32 columns in two vector shifts and an
 // OR reduction). Returns r1, or -1 when the rows from r0 on do not close within 32 (a column below
@@ -106,6 +124,18 @@ bool csr_transpose_blocks_avx512(CsrOut& out, int32_t* perm, const CsrView& in) 
 int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, const uint8_t* adj, int32_t E, int32_t A,
                                   bool add_self_loops) {
   int32_t nnz = 0;
+  if (A <= 32) {
+    const __mmask32 in = A == 32 ? __mmask32(0xFFFFFFFFu) : __mmask32((1u << A) - 1);
+    for (int32_t e = 0; e < E; ++e)
+      for (int32_t i = 0; i < A; ++i) {
+        const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
+        const uint32_t self_bit = add_self_loops ? 1u << i : 0u;
+        nnz = A <= 16 ? append_short_row<false>(col, nnz, row, in, e * A, self_bit)
+                      : append_short_row<true>(col, nnz, row, in, e * A, self_bit);
+        row_ptr[e * A + i + 1] = nnz;
+      }
+    return nnz;
+  }
   for (int32_t e = 0; e < E; ++e)
     for (int32_t i = 0; i < A; ++i) {
       const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)

@@ -188,7 +188,7 @@ TEST(Csr, AdjacencyBuilderMatchesPlainLoopAtAllWidths) {
   // 16-column vectors and the 64-column masks; self-loops on and off; capacities where the
   // AVX-512 rows take every env (E·A·A + 16) or leave the last to the checked loop (+ 1)
   std::mt19937 rng(5);
-  for (int A : {1, 2, 7, 8, 9, 15, 16, 17, 27, 33, 63, 64, 65, 130})
+  for (int A : {1, 2, 7, 8, 9, 15, 16, 17, 27, 31, 32, 33, 63, 64, 65, 130})
     for (bool self : {false, true})
       for (int extra : {1, 16}) {
         const int E = 3;
