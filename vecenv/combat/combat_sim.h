@@ -141,6 +141,9 @@ class CombatSim {
   bool enemy_rows16_ = false;    // AVX-512, 5-wide enemy rows, >= 8 enemies: the obs' enemy rows 16 at a time (enemy_rows5_avx512)
   bool geometry16_ = false;      // AVX-512 and U > 8: agent_geometry 16 units per vector (agent_geometry_avx512)
   bool enemy_scan16_ = false;    // AVX-512: enemy_targets' scans 16 enemies per vector (enemy_scan_avx512)
+  bool scan_threats_only_ = false;  // no ally is a healer (enemy_scan_avx512's key update)
+  bool radius_uniform_ = false;     // every unit has one radius (decide_block_avx512 needs no radius gathers)
+  bool scan_uniform_ = false;       // every enemy weapon hits every ally, one reach per enemy (enemy_scan_avx512)
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
@@ -156,6 +159,7 @@ class CombatSim {
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_;  // (U rounded up to 16)
   Buffer<float> slot_hp_max_, slot_shield_max_;                       // (kBlock * U + 16) repeated per env
   Buffer<uint8_t> slot_layer_;
+  Buffer<uint8_t> slot_can_hit_;  // (A, N) ally i's weapon hits enemy k's layer (apply_commands)
   // (kBlock * U + 16): slot k % U, repeated for the envs of a block (also hp_max, shield_max)
   Buffer<float> slot_hp_regen_;   // zerg hp per loop
   Buffer<int32_t> slot_ground_;   // -1: moves through a terrain scene (not air)

@@ -38,9 +38,11 @@ void separation_envs_avx512(int envs, int U, int A, const float* x, const float*
 // enemies; readable up to A + Npad); healer (A) -1 for a medivac, whose threat is heal[v] >= 0;
 // sight2, scan, att (Npad); reach2, hit_by (A, Npad) as CombatSim's ally_reach2_ / ally_hit_by_.
 // Two enemy vectors share one pass over the allies (two independent update chains).
+// threats_only: no ally is a healer (the update by one key compare); uniform: every hit_by entry
+// is -1 and reach2's rows are equal (row 0 read once). Both only select faster code, same results.
 void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
                        const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
-                       const float* reach2, const int32_t* hit_by, int16_t* target);
+                       const float* reach2, const int32_t* hit_by, bool threats_only, bool uniform, int16_t* target);
 
 // enemy_targets' pre-pass with 16 enemies per vector, for A <= 32 allies: enemy k < N (unit A + k
 // of the env's rows ux, uy, alive, order, calm, hit_by, target; readable up to A + Npad, ux / uy /
@@ -88,6 +90,7 @@ struct DecideBlockArgs {
   const int32_t* slot_unit;                         // (n + 16) k % U
   const float *range_rep, *radius_rep, *speed_rep, *sight2_rep;  // (n + 16) per block slot
   const float* radius;                              // (max(U, 48)) per unit, zero padded
+  bool radius_uniform;                              // every unit has radius[0] (window 0: no radius gathers)
   const float* reach2;                              // (U, U) CombatSim::slot_reach2_
   const float* reach2_ally;                         // (A, reach2_ally_stride) slot_reach2_ of slot k's unit on ally v
   int reach2_ally_stride;

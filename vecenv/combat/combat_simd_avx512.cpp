@@ -147,16 +147,24 @@ void separation_envs_avx512(int envs, int U, int A, const float* x_rows, const f
   }
 }
 
-void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
-                       const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
-                       const float* reach2, const int32_t* hit_by, int16_t* target) {
+namespace {
+// enemy_scan_avx512's body. kKey (every ally a threat, so a candidate ranks 2 or 3): the strict
+// update as one unsigned compare of a key, d2's bits with the top bit set out of weapon range,
+// all ones for a non-candidate (non-negative floats order as their bits, so key < best ==
+// higher rank, or the same rank and a smaller d2; the best key by vpminud, a one-cycle chain).
+// kUniform (hit_by all -1, reach2's rows equal): the per-ally table loads are left out.
+template <bool kKey, bool kUniform>
+void enemy_scan16(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
+                  const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att, const float* reach2,
+                  const int32_t* hit_by, int16_t* target) {
   const __m512i minus1 = _mm512_set1_epi32(-1), two = _mm512_set1_epi32(2), one = _mm512_set1_epi32(1);
+  const __m512i top = _mm512_set1_epi32(static_cast<int32_t>(0x80000000u));
   // one 16-enemy vector's scan state: its enemies, and the best ally so far
   struct Scan {
     __mmask16 need;
     __m512 ex, ey, vs2;
-    __m512i vatt, best, best_rank;
-    __m512 best_d2;
+    __m512i vatt, best, best_rank;  // best_rank: the best key with kKey
+    __m512 best_d2, reach;          // reach: kUniform's reach2 row
   };
   auto start = [&](int k0) {
     Scan c;
@@ -165,6 +173,7 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
     c.vs2 = _mm512_loadu_ps(sight2 + k0);
     c.vatt = _mm512_loadu_si512(att + k0);
     c.best = minus1, c.best_rank = minus1, c.best_d2 = _mm512_setzero_ps();
+    c.reach = kUniform ? _mm512_loadu_ps(reach2 + k0) : _mm512_setzero_ps();
     return c;
   };
   // ally v (at vx, vy; a threat or not) against the vector's enemies k0..k0+15
@@ -172,9 +181,20 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
     const __m512 dx = _mm512_sub_ps(vx, c.ex), dy = _mm512_sub_ps(vy, c.ey);
     const __m512 d2 = _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx));
     const __mmask16 seen = _mm512_cmp_ps_mask(d2, c.vs2, _CMP_LT_OQ) | _mm512_cmpeq_epi32_mask(c.vatt, _mm512_set1_epi32(v));
-    const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
-    const __mmask16 cand = seen & _mm512_test_epi32_mask(hb, hb);
-    const __mmask16 inr = _mm512_cmp_ps_mask(d2, _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0), _CMP_LE_OQ);
+    __mmask16 cand = seen;
+    if (!kUniform) {
+      const __m512i hb = _mm512_loadu_si512(hit_by + static_cast<size_t>(v) * Npad + k0);
+      cand &= _mm512_test_epi32_mask(hb, hb);
+    }
+    const __m512 rch = kUniform ? c.reach : _mm512_loadu_ps(reach2 + static_cast<size_t>(v) * Npad + k0);
+    const __mmask16 inr = _mm512_cmp_ps_mask(d2, rch, _CMP_LE_OQ);
+    if (kKey) {
+      const __m512i bits = _mm512_castps_si512(d2);
+      const __m512i key = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_or_epi32(bits, static_cast<__mmask16>(~inr), bits, top));
+      c.best = _mm512_mask_mov_epi32(c.best, _mm512_cmplt_epu32_mask(key, c.best_rank), _mm512_set1_epi32(v));
+      c.best_rank = _mm512_min_epu32(c.best_rank, key);
+      return;
+    }
     // rank = 2 * threat + in range for candidates, -1 otherwise
     const __m512i base = threat ? two : _mm512_setzero_si512();
     const __m512i rk = _mm512_mask_blend_epi32(cand, minus1, _mm512_mask_add_epi32(base, inr, base, one));
@@ -193,7 +213,7 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
       target[k0 + l] = static_cast<int16_t>(lanes[l]);
     }
   };
-  auto threat_of = [&](int v) { return healer[v] ? heal[v] >= 0 : true; };
+  auto threat_of = [&](int v) { return kKey || (healer[v] ? heal[v] >= 0 : true); };
   // two enemy vectors per pass over the allies: two independent update chains
   int k0 = 0;
   for (; k0 + 16 < N; k0 += 32) {
@@ -215,6 +235,16 @@ void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy,
   for (int v = 0; v < A; ++v)
     if (alive[v]) step(c, k0, v, _mm512_set1_ps(ux[v]), _mm512_set1_ps(uy[v]), threat_of(v));
   finish(c, k0);
+}
+
+}  // namespace
+
+void enemy_scan_avx512(int A, int N, int Npad, const float* ux, const float* uy, const uint8_t* alive, const int32_t* healer,
+                       const int16_t* heal, const float* sight2, const int32_t* scan, const int32_t* att,
+                       const float* reach2, const int32_t* hit_by, bool threats_only, bool uniform, int16_t* target) {
+  auto* f = threats_only ? (uniform ? enemy_scan16<true, true> : enemy_scan16<true, false>)
+                         : (uniform ? enemy_scan16<false, true> : enemy_scan16<false, false>);
+  f(A, N, Npad, ux, uy, alive, healer, heal, sight2, scan, att, reach2, hit_by, target);
 }
 
 void agent_geometry_avx512(int A, int U, const float* x, const float* y, const uint8_t* alive, float sight, float* dist,
@@ -325,8 +355,10 @@ void decide_block16(const DecideBlockArgs& a) {
     const __m512i r = _mm512_permutex2var_epi32(w0, idx, w1);
     return W == 3 ? _mm512_mask_permutexvar_epi32(r, _mm512_cmpgt_epi32_mask(idx, _mm512_set1_epi32(31)), idx, w2) : r;
   };
+  const __m512 rad_all = _mm512_set1_ps(a.radius[0]);
   auto radius_of = [&](__m512i t, __mmask16 m) {
-    return W ? pick(rad0, rad1, rad2, t) : _mm512_mask_i32gather_ps(zero, m, t, a.radius, 4);
+    if (W) return pick(rad0, rad1, rad2, t);
+    return a.radius_uniform ? rad_all : _mm512_mask_i32gather_ps(zero, m, t, a.radius, 4);  // lanes off m: unused
   };
   alignas(64) int32_t lanes[16];
   for (int k0 = 0; k0 < n; k0 += 16) {
