@@ -188,13 +188,6 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
       ally_hit_by_[static_cast<size_t>(v) * Npad + k] = (slot_layer_[v] == kLayerAir ? s.hits_air : s.hits_ground) ? -1 : 0;
     }
   }
-  // apply_commands' table: ally i's weapon hits enemy k's layer (A, N)
-  slot_can_hit_.resize(static_cast<size_t>(A_) * N_);
-  for (int i = 0; i < A_; ++i)
-    for (int k = 0; k < N_; ++k) {
-      const UnitStats& st = *map_.slot_stats[i];
-      slot_can_hit_[static_cast<size_t>(i) * N_ + k] = map_.slot_stats[A_ + k]->layer == kLayerAir ? st.hits_air : st.hits_ground;
-    }
   radius_uniform_ = std::all_of(&slot_radius_[0], &slot_radius_[0] + U_, [&](float r) { return r == slot_radius_[0]; });
   // enemy_scan_avx512's faster forms: no ally healer; every weapon hits every ally at one reach
   scan_threats_only_ = true;
@@ -516,36 +509,41 @@ void CombatSim::step_block(Scratch& s, int b0, int b1, const int32_t* actions, c
 }
 
 // SMAC's commands (spec §3): stop, move 2 cells, attack enemy j / heal ally j; queue replaced.
-// Without branches on the action (random actions mispredicted ~2 per agent): every field is
-// written as a select of its new and old value; a dead agent or a no-op changes nothing.
 void CombatSim::apply_commands(Scratch&, int e, const int32_t* actions) {
   const size_t o = static_cast<size_t>(e) * U_;
   for (int i = 0; i < A_; ++i) {
     int32_t a = actions[static_cast<size_t>(e) * A_ + i];
     const bool ok = a >= 0 && a < K_ && agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_ + a];
-    if (!ok) [[unlikely]] {
+    if (!ok) {
       env_invalid_[e]++;
       a = unit_alive_[o + i] ? 1 : 0;
     }
     agent_last_action_[static_cast<size_t>(e) * A_ + i] = a;
-    const bool act = unit_alive_[o + i] && a != 0;
-    const bool move = a >= 2 && a <= 5, target = a >= 6;
-    const int j = target ? a - 6 : 0;  // the enemy (or the healer's ally) of an attack / heal
-    const bool healer = slot_healer_[i] != 0;
-    // an attack the weapon cannot make (SC2 rejects it): the unit just stops
-    const bool hits = healer || slot_can_hit_[static_cast<size_t>(i) * N_ + (j < N_ ? j : 0)];
-    const uint8_t order = move ? kOrderMove : !target ? kOrderIdle : healer ? kOrderHeal : hits ? kOrderAttack : kOrderIdle;
-    const float dx = a == 4 ? kMoveAmount : a == 5 ? -kMoveAmount : 0;
-    const float dy = a == 2 ? kMoveAmount : a == 3 ? -kMoveAmount : 0;
-    uint8_t& ord = unit_order_[o + i];
-    float& gx = unit_goal_x_[o + i];
-    float& gy = unit_goal_y_[o + i];
-    int16_t& tg = unit_target_[o + i];
-    const float nx = unit_x_[o + i] + dx, ny = unit_y_[o + i] + dy;
-    ord = act ? order : ord;
-    gx = act && move ? nx : gx;
-    gy = act && move ? ny : gy;
-    tg = act && target && hits ? static_cast<int16_t>(healer ? j : A_ + j) : tg;
+    if (!unit_alive_[o + i] || a == 0) continue;
+    const UnitStats& st = *map_.slot_stats[i];
+    uint8_t& order = unit_order_[o + i];
+    if (a == 1) {
+      order = kOrderIdle;
+    } else if (a <= 5) {
+      const float dx = a == 4 ? kMoveAmount : a == 5 ? -kMoveAmount : 0;
+      const float dy = a == 2 ? kMoveAmount : a == 3 ? -kMoveAmount : 0;
+      order = kOrderMove;
+      unit_goal_x_[o + i] = unit_x_[o + i] + dx;
+      unit_goal_y_[o + i] = unit_y_[o + i] + dy;
+    } else if (st.healer) {
+      order = kOrderHeal;
+      unit_target_[o + i] = static_cast<int16_t>(a - 6);
+    } else {
+      const int t = A_ + (a - 6);
+      const bool air = map_.slot_stats[t]->layer == kLayerAir;
+      // SC2 rejects an attack on a unit the weapon cannot hit: the unit then just stops.
+      if (air ? st.hits_air : st.hits_ground) {
+        order = kOrderAttack;
+        unit_target_[o + i] = static_cast<int16_t>(t);
+      } else {
+        order = kOrderIdle;
+      }
+    }
   }
 }
 

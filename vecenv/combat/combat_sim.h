@@ -159,7 +159,6 @@ class CombatSim {
   Buffer<float> slot_radius_, slot_sep_, slot_range_, slot_speed_;  // (U rounded up to 16)
   Buffer<float> slot_hp_max_, slot_shield_max_;                       // (kBlock * U + 16) repeated per env
   Buffer<uint8_t> slot_layer_;
-  Buffer<uint8_t> slot_can_hit_;  // (A, N) ally i's weapon hits enemy k's layer (apply_commands)
   // (kBlock * U + 16): slot k % U, repeated for the envs of a block (also hp_max, shield_max)
   Buffer<float> slot_hp_regen_;   // zerg hp per loop
   Buffer<int32_t> slot_ground_;   // -1: moves through a terrain scene (not air)
