@@ -657,6 +657,7 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
   constexpr int H = kNV / VPF;
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
+  const bool pf_dwh = gt.view.n_rows >= kPrefetchListNodes && gt.view.nnz > 4 * int64_t(gt.view.n_rows);
   for (int32_t j = b; j < e; ++j) {
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
     // L1 prefetch, kPrefetchNodes ahead: the Wh and dout rows of that node, and 16 edges of alpha
@@ -677,6 +678,13 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
         _mm_prefetch(reinterpret_cast<const char*>(perm + tq), _MM_HINT_T0);
         _mm_prefetch(reinterpret_cast<const char*>(src + tq), _MM_HINT_T0);
         _mm_prefetch(reinterpret_cast<const char*>(col + tq), _MM_HINT_T0);
+      }
+      // and the dWh row written there, for writing (prefetchw, in asm: GCC 12 without -mprfchw
+      // emits prefetcht0 for _MM_HINT_ET0), on graphs of >= kPrefetchListNodes nodes whose rows
+      // average > 4 edges (3m's short sweeps, 4 more hints a node: E3200 A3 0.98x)
+      if (pf_dwh) {
+        const char* px = reinterpret_cast<const char*>(dwh + int64_t(j + kPrefetchNodes) * kRowF);
+        for (int c = 0; c < kRowF / 16; ++c) asm volatile("prefetchw %0" : : "m"(px[64 * c]));
       }
     }
     V x[kNV];  // Wh_j
