@@ -205,14 +205,8 @@ void enemy_scan16(int A, int N, int Npad, const float* ux, const float* uy, cons
     c.best_rank = _mm512_mask_mov_epi32(c.best_rank, better, rk);
     c.best_d2 = _mm512_mask_mov_ps(c.best_d2, better, d2);
   };
-  auto finish = [&](const Scan& c, int k0) {
-    alignas(64) int32_t lanes[16];
-    _mm512_store_si512(lanes, c.best);
-    for (unsigned bits = c.need; bits; bits &= bits - 1) {
-      const int l = std::countr_zero(bits);
-      target[k0 + l] = static_cast<int16_t>(lanes[l]);
-    }
-  };
+  // the need lanes' best allies to target (a masked truncating store: only those entries written)
+  auto finish = [&](const Scan& c, int k0) { _mm512_mask_cvtepi32_storeu_epi16(target + k0, c.need, c.best); };
   auto threat_of = [&](int v) { return kKey || (healer[v] ? heal[v] >= 0 : true); };
   // two enemy vectors per pass over the allies: two independent update chains
   int k0 = 0;
