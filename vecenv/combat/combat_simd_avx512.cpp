@@ -354,7 +354,6 @@ void decide_block16(const DecideBlockArgs& a) {
     if (W) return pick(rad0, rad1, rad2, t);
     return a.radius_uniform ? rad_all : _mm512_mask_i32gather_ps(zero, m, t, a.radius, 4);  // lanes off m: unused
   };
-  alignas(64) int32_t lanes[16];
   for (int k0 = 0; k0 < n; k0 += 16) {
     const int base = k0 - a.slot_unit[k0];  // row of the first lane's env: the window's start
     const __mmask16 in = first_lanes(n - k0);
@@ -431,11 +430,7 @@ void decide_block16(const DecideBlockArgs& a) {
           best_d2 = _mm512_mask_mov_ps(best_d2, better, vd2);
         }
         tgt = _mm512_mask_mov_epi32(tgt, scan, best);
-        _mm512_store_si512(lanes, tgt);
-        for (unsigned bits = scan; bits; bits &= bits - 1) {
-          const int l = std::countr_zero(bits);
-          a.target[k0 + l] = static_cast<int16_t>(lanes[l]);
-        }
+        _mm512_mask_cvtepi32_storeu_epi16(a.target + k0, scan, tgt);  // the scanned lanes' targets only
       }
     }
     // engage: attack-move with a target, or an attack order on a living target
@@ -477,8 +472,7 @@ void decide_block16(const DecideBlockArgs& a) {
     _mm512_storeu_ps(a.mv_x + k0, mx);
     _mm512_storeu_ps(a.mv_y + k0, my);
     // orders that end: a move that arrives, an attack whose target is gone (allies are Passive)
-    for (unsigned bits = arrive | (atk & static_cast<__mmask16>(~atk_live)); bits; bits &= bits - 1)
-      a.order[k0 + std::countr_zero(bits)] = 0;
+    _mm_mask_storeu_epi8(a.order + k0, arrive | (atk & static_cast<__mmask16>(~atk_live)), _mm_setzero_si128());
   }
 }
 
