@@ -222,6 +222,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
   wide_stream_ = active_simd() == SimdLevel::Avx512;
   enemy_rows16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_e == 0 && N_ >= 8;  // the marine maps but 3m
+  ally_rows16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && A_ >= 8;
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
   sep_avx512_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // 16 envs per vector (separation_envs_avx512)
@@ -1639,12 +1640,18 @@ void CombatSim::write_obs_mat(Scratch& s, int e, int i, float* ob) const {
   const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
   const int aw = 5 + map_.utb + map_.sh_a + K_;
   float* p = ob;
-  for (int j = 0; j < A_; ++j) {
-    if (j == i) continue;
-    const uint32_t m = seen_mask(unit_alive_[o + j], d[j]);
-    float* q = unit_row(hot, p, m, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
-    if (last[j] >= 0) hot.set(q + last[j], keep(1.0f, m));
-    p += aw;
+  if (ally_rows16_) {
+    // the 5-wide fields 16 allies at a time, then the last actions' one-hots in ally order
+    hot.n += ally_rows5_avx512(A_, i, aw, &unit_alive_[o], d, dn, dxn, dyn, hp, last, ob, 0, hot.at + hot.n);
+    p += static_cast<size_t>(A_ - 1) * aw;
+  } else {
+    for (int j = 0; j < A_; ++j) {
+      if (j == i) continue;
+      const uint32_t m = seen_mask(unit_alive_[o + j], d[j]);
+      float* q = unit_row(hot, p, m, 1, dn[j], dxn[j], dyn[j], hp[j], map_.sh_a, sh[j], map_.utb, map_.slot_type_id[j]);
+      if (last[j] >= 0) hot.set(q + last[j], keep(1.0f, m));
+      p += aw;
+    }
   }
   p = write_enemy_rows(s, e, i, ob, hot.n, p);
   for (int m = 0; m < 4; ++m) p[m] = av[2 + m];

@@ -139,6 +139,7 @@ class CombatSim {
   uint64_t env_offset_;
   bool stream_outputs_ = false;  // SimOptions::stream resolved
   bool enemy_rows16_ = false;    // AVX-512, 5-wide enemy rows, >= 8 enemies: the obs' enemy rows 16 at a time (enemy_rows5_avx512)
+  bool ally_rows16_ = false;     // AVX-512, 5-wide ally rows, >= 8 allies: MAT's ally rows 16 at a time (ally_rows5_avx512)
   bool geometry16_ = false;      // AVX-512 and U > 8: agent_geometry 16 units per vector (agent_geometry_avx512)
   bool enemy_scan16_ = false;    // AVX-512: enemy_targets' scans 16 enemies per vector (enemy_scan_avx512)
   bool scan_threats_only_ = false;  // no ally is a healer (enemy_scan_avx512's key update)

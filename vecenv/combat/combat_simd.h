@@ -75,6 +75,16 @@ void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float ra
 void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* dist_n,
                         const float* dx_n, const float* dy_n, const float* hp, float* p);
 
+// write_obs_mat's ally rows 16 at a time, for maps with 5-wide ally fields (no shield, no type
+// bits): ally j != i gets [1, dist_n, dx_n, dy_n, hp] where alive and within sight (dist < 9),
+// else +0 (unit_row's result), at ob + p0 + (j - (j > i)) aw, +0 to the row's floats 5..7 (aw >=
+// 8: one-hot slots, zero before), then float 5 + last[j] of the row set to the lead (1 or +0)
+// where last[j] >= 0, its offset from ob appended to hot (ally order; 16 writable past the
+// count). alive, dist, dist_n, dx_n, dy_n, hp, last: the allies' entries (A). Returns the
+// number of offsets appended.
+int ally_rows5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* dist_n, const float* dx_n,
+                      const float* dy_n, const float* hp, const int32_t* last, float* ob, int p0, int32_t* hot);
+
 // CombatSim::decide_block's arguments: a block's n = envs * U (env, unit) slots, slot k = unit k % U
 // of the block's env k / U; unit arrays from the block's first slot (readable up to n + 48).
 struct DecideBlockArgs {

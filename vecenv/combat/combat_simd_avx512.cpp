@@ -327,6 +327,60 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
   }
 }
 
+int ally_rows5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* dist_n, const float* dx_n,
+                      const float* dy_n, const float* hp, const int32_t* last, float* ob, int p0, int32_t* hot) {
+  const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
+  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  float* p = ob + p0;
+  int n_hot = 0;
+  // 128-bit blocks (a0, b0, a1, b1) and (a2, b2, a3, b3) of a pair of vectors
+  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
+  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
+  for (int k0 = 0; k0 < A; k0 += 16) {
+    const int n = A - k0 < 16 ? A - k0 : 16;
+    const __mmask16 in = first_lanes(n);
+    const __mmask16 seen = in & _mm_test_epi8_mask(_mm_maskz_loadu_epi8(in, alive + k0), _mm_set1_epi8(-1)) &
+                           _mm512_cmp_ps_mask(_mm512_maskz_loadu_ps(in, dist + k0), _mm512_set1_ps(9.0f), _CMP_LT_OQ);
+    // the five fields of 16 allies (lead 1), +0 where unseen
+    const __m512 f0 = _mm512_maskz_mov_ps(seen, one), f1 = _mm512_maskz_loadu_ps(seen, dist_n + k0);
+    const __m512 f2 = _mm512_maskz_loadu_ps(seen, dx_n + k0), f3 = _mm512_maskz_loadu_ps(seen, dy_n + k0);
+    const __m512 f4 = _mm512_maskz_loadu_ps(seen, hp + k0);
+    // transposed in 128-bit blocks: block q of u[m] is fields 0..3 of ally 4q + m, of v[m] field 4 and zeros
+    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
+    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
+    const __m512 t4 = _mm512_unpacklo_ps(f4, z), t5 = _mm512_unpackhi_ps(f4, z);
+    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
+                         _mm512_shuffle_ps(t1, t3, 0xEE)};
+    const __m512 v[4] = {_mm512_shuffle_ps(t4, z, 0x44), _mm512_shuffle_ps(t4, z, 0xEE), _mm512_shuffle_ps(t5, z, 0x44),
+                         _mm512_shuffle_ps(t5, z, 0xEE)};
+    // ally l's 8 floats (its 5 fields, 3 zeros) as 256-bit half l / 4 % 2 of w[m][l / 8], m = l % 4
+    __m256 row8[16];
+    for (int m = 0; m < 4; ++m) {
+      const __m512 w0 = _mm512_permutex2var_ps(u[m], lo, v[m]), w1 = _mm512_permutex2var_ps(u[m], hi, v[m]);
+      row8[m] = _mm512_castps512_ps256(w0);
+      row8[4 + m] = _mm512_extractf32x8_ps(w0, 1);
+      row8[8 + m] = _mm512_castps512_ps256(w1);
+      row8[12 + m] = _mm512_extractf32x8_ps(w1, 1);
+    }
+    // ally j's row: row j, less one past agent i
+    for (int l = 0; l < n; ++l) {
+      const int j = k0 + l;
+      if (j != i) _mm256_storeu_ps(p + static_cast<size_t>(j - (j > i)) * aw, row8[l]);
+    }
+    // the last actions' one-hots (1 where seen, else +0) by a scatter after the rows, their
+    // offsets in ally order onto the hot list
+    const __m512i j = _mm512_add_epi32(_mm512_set1_epi32(k0), lane);
+    const __m512i a = _mm512_maskz_loadu_epi32(in, last + k0);
+    const __mmask16 act = in & _mm512_cmpneq_epi32_mask(j, _mm512_set1_epi32(i)) & _mm512_cmpge_epi32_mask(a, _mm512_setzero_si512());
+    const __m512i slot = _mm512_mask_sub_epi32(j, _mm512_cmpgt_epi32_mask(j, _mm512_set1_epi32(i)), j, _mm512_set1_epi32(1));
+    const __m512i off = _mm512_add_epi32(_mm512_add_epi32(_mm512_mullo_epi32(slot, _mm512_set1_epi32(aw)), a), _mm512_set1_epi32(p0 + 5));
+    _mm512_mask_i32scatter_ps(ob, act, off, f0, 4);
+    _mm512_storeu_si512(hot + n_hot, _mm512_maskz_compress_epi32(act, off));
+    n_hot += std::popcount(static_cast<unsigned>(act));
+  }
+  return n_hot;
+}
+
 namespace {
 
 // W: 0 other units by gathers, 2 / 3 by permutes of a 32 / 48-slot window from the row of the
