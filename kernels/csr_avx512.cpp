@@ -11,32 +11,16 @@
 namespace matgat::detail {
 namespace {
 
-// One adjacency row's columns base + j (A bytes; j == self forced on), 16 columns per compare:
-// the set lanes of iota + base + j0 compressed into col + nnz in ascending order. Returns the
-// new nnz. Whole 16-lane stores: writes up to 16 entries past the row's last (the caller keeps
-// that room; the next row overwrites them).
-inline int32_t append_row(int32_t* col, int32_t nnz, const uint8_t* row, int32_t A, int32_t base, int32_t self) {
-  const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-  for (int32_t j0 = 0; j0 < A; j0 += 16) {
-    const int32_t w = std::min<int32_t>(16, A - j0);
-    const __mmask16 in = static_cast<__mmask16>((1u << w) - 1);
-    const __m128i b = _mm_maskz_loadu_epi8(in, row + j0);  // (16) bytes, zero past the row
-    __mmask16 m = _mm_test_epi8_mask(b, b);
-    if (static_cast<uint32_t>(self - j0) < 16u) m = static_cast<__mmask16>(m | (1u << (self - j0)));
-    const __m512i c = _mm512_add_epi32(iota, _mm512_set1_epi32(base + j0));
-    _mm512_storeu_si512(col + nnz, _mm512_maskz_compress_epi32(m, c));
-    nnz += __builtin_popcount(m);
-  }
-  return nnz;
-}
-
-// A row of A <= 32 columns (SMAC's and the cheetah's envs): the whole row in one masked load and
-// byte test, the self bit OR-ed in, then the mask's low and (Wide: A > 16) high halves compressed
-// in turn. The same whole-16-lane stores as append_row: at most 16 entries past the row's last.
-// (bench_kernels csr_from_adjacency E3200 A27 398-400 -> 182-236 us, E32 4.0 -> 1.8-2.0 us.)
+// 32 columns of an adjacency row (bytes row[0 .. 31] under `in`; columns base + j): a masked byte
+// load and test, self_bit OR-ed into the mask, then its low and (Wide: more than 16 columns) high
+// halves' lanes of iota + base compressed into col + nnz in ascending order. Returns the new nnz.
+// Whole 16-lane stores: writes up to 16 entries past the last (the caller keeps that room; the
+// next row overwrites them). A row of <= 32 columns (every SMAC map, the cheetah) is one step,
+// with its mask hoisted out of the row loop (session 20: csr_from_adjacency E3200 A27 398-400 ->
+// 182-236 us against 16-column steps; a loop of 32-column steps for every width 300 us).
 template <bool Wide>
-inline int32_t append_short_row(int32_t* col, int32_t nnz, const uint8_t* row, __mmask32 in, int32_t base,
-                                uint32_t self_bit) {
+inline int32_t append_step(int32_t* col, int32_t nnz, const uint8_t* row, __mmask32 in, int32_t base,
+                           uint32_t self_bit) {
   const __m512i c0 = _mm512_add_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
                                       _mm512_set1_epi32(base));
   const __m256i b = _mm256_maskz_loadu_epi8(in, row);  // (32) bytes, zero past the row
@@ -46,6 +30,19 @@ inline int32_t append_short_row(int32_t* col, int32_t nnz, const uint8_t* row, _
   const int32_t lo = __builtin_popcount(m & 0xFFFFu);
   _mm512_storeu_si512(col + nnz + lo, _mm512_maskz_compress_epi32(__mmask16(m >> 16), _mm512_add_epi32(c0, _mm512_set1_epi32(16))));
   return nnz + __builtin_popcount(m);
+}
+
+inline __mmask32 first_bytes(int32_t w) { return w >= 32 ? __mmask32(0xFFFFFFFFu) : __mmask32((1u << w) - 1); }
+
+// A row of A > 32 columns (j == self forced on) in 32-column steps
+inline int32_t append_wide_row(int32_t* col, int32_t nnz, const uint8_t* row, int32_t A, int32_t base, int32_t self) {
+  for (int32_t j0 = 0; j0 < A; j0 += 32) {
+    const int32_t w = std::min<int32_t>(32, A - j0);
+    const uint32_t self_bit = static_cast<uint32_t>(self - j0) < 32u ? 1u << (self - j0) : 0u;
+    nnz = w > 16 ? append_step<true>(col, nnz, row + j0, first_bytes(w), base + j0, self_bit)
+                 : append_step<false>(col, nnz, row + j0, first_bytes(w), base + j0, self_bit);
+  }
+  return nnz;
 }
 
 // The group of rows starting at r0 whose columns all lie in [r0, r1), r1 - r0 <= 32: each row's
@@ -124,24 +121,24 @@ bool csr_transpose_blocks_avx512(CsrOut& out, int32_t* perm, const CsrView& in) 
 int32_t csr_adjacency_rows_avx512(int32_t* row_ptr, int32_t* col, const uint8_t* adj, int32_t E, int32_t A,
                                   bool add_self_loops) {
   int32_t nnz = 0;
-  if (A <= 32) {
-    const __mmask32 in = A == 32 ? __mmask32(0xFFFFFFFFu) : __mmask32((1u << A) - 1);
+  // every row by append(row, base, i) -> nnz; the width's form chosen once, outside the loop
+  auto rows = [&](auto append) {
     for (int32_t e = 0; e < E; ++e)
       for (int32_t i = 0; i < A; ++i) {
-        const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
-        const uint32_t self_bit = add_self_loops ? 1u << i : 0u;
-        nnz = A <= 16 ? append_short_row<false>(col, nnz, row, in, e * A, self_bit)
-                      : append_short_row<true>(col, nnz, row, in, e * A, self_bit);
+        nnz = append(adj + (int64_t(e) * A + i) * A, e * A, i);  // row (A)
         row_ptr[e * A + i + 1] = nnz;
       }
-    return nnz;
-  }
-  for (int32_t e = 0; e < E; ++e)
-    for (int32_t i = 0; i < A; ++i) {
-      const uint8_t* row = adj + (int64_t(e) * A + i) * A;  // (A)
-      nnz = append_row(col, nnz, row, A, e * A, add_self_loops ? i : -1);
-      row_ptr[e * A + i + 1] = nnz;
-    }
+  };
+  const __mmask32 in = first_bytes(A);
+  auto self_bit = [&](int32_t i) { return add_self_loops ? 1u << i : 0u; };
+  if (A > 32)
+    rows([&](const uint8_t* row, int32_t base, int32_t i) {
+      return append_wide_row(col, nnz, row, A, base, add_self_loops ? i : -1);
+    });
+  else if (A > 16)
+    rows([&](const uint8_t* row, int32_t base, int32_t i) { return append_step<true>(col, nnz, row, in, base, self_bit(i)); });
+  else
+    rows([&](const uint8_t* row, int32_t base, int32_t i) { return append_step<false>(col, nnz, row, in, base, self_bit(i)); });
   return nnz;
 }
 

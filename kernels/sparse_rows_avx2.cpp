@@ -15,16 +15,12 @@ namespace {
 constexpr float kLnEps = kLayerNormEps;
 #include "kernels/vec_avx2.inc"
 
-// How far ahead of the columns being compressed or counted the rows are prefetched (as on
-// AVX-512: the hardware prefetcher alone leaves the loads waiting on memory).
-constexpr int32_t kAheadBytes = 2048;
-
 // One row's nonzeros: per 8 columns, the lanes not ±0 (unordered compare: NaN kept) from the
 // compare's bit mask, one at a time (AVX2 has no compress).
 inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K) {
   int32_t p = 0, k = 0;
   for (; k + kW <= K; k += kW) {
-    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kAheadBytes, _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kCompressAheadBytes, _MM_HINT_T0);
     unsigned m = unsigned(_mm256_movemask_ps(_mm256_cmp_ps(_mm256_loadu_ps(x + k), _mm256_setzero_ps(), _CMP_NEQ_UQ)));
     for (; m; m &= m - 1) {
       const int32_t i = k + __builtin_ctz(m);
@@ -40,7 +36,7 @@ inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K)
 inline int32_t count_row(const float* x, int32_t K) {
   int32_t n = 0, k = 0;
   for (; k + kW <= K; k += kW) {
-    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kAheadBytes, _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kCompressAheadBytes, _MM_HINT_T0);
     n += __builtin_popcount(unsigned(_mm256_movemask_ps(_mm256_cmp_ps(_mm256_loadu_ps(x + k), _mm256_setzero_ps(), _CMP_NEQ_UQ))));
   }
   for (; k < K; ++k) n += !(x[k] == 0.0f);

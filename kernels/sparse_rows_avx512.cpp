@@ -14,11 +14,6 @@ namespace {
 constexpr float kLnEps = kLayerNormEps;
 #include "kernels/vec_avx512.inc"
 
-// How far ahead of the chunk being compressed or counted its rows are prefetched: the hardware
-// prefetcher alone left the loads waiting on memory (compress_rows M8640 5.9 -> 2.0 ms with it,
-// in a harness, session 20; 512 to 4096 bytes measured the same).
-constexpr int32_t kAheadBytes = 2048;
-
 // One row's nonzeros: per 16 columns, the lanes not ±0 (unordered compare: NaN kept) by the
 // compressing store. (Zen 4 microcodes that store form; on this Zen 5 it is the faster one: a
 // 1288-wide row at 8% nonzero in cache 197 ns against 303 ns compressed into a register and stored
@@ -27,7 +22,7 @@ inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K)
   const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   int32_t p = 0, k = 0;
   for (; k < K; k += kW) {
-    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kAheadBytes, _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kCompressAheadBytes, _MM_HINT_T0);
     const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);
     const __m512 v = _mm512_maskz_loadu_ps(in, x + k);
     const __mmask16 m = _mm512_mask_cmp_ps_mask(in, v, _mm512_setzero_ps(), _CMP_NEQ_UQ);
@@ -42,7 +37,7 @@ inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K)
 inline int32_t count_row(const float* x, int32_t K) {
   int32_t n = 0;
   for (int32_t k = 0; k < K; k += kW) {
-    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kAheadBytes, _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(x + k) + kCompressAheadBytes, _MM_HINT_T0);
     const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);
     n += __builtin_popcount(_mm512_mask_cmp_ps_mask(in, _mm512_maskz_loadu_ps(in, x + k), _mm512_setzero_ps(), _CMP_NEQ_UQ));
   }

@@ -8,6 +8,11 @@
 
 namespace matgat::detail {
 
+// How far ahead of the chunk being compressed or counted the rows are prefetched (both ISAs): the
+// hardware prefetcher alone left the loads waiting on memory (compress_rows M8640 5.9 -> 2.0 ms on
+// AVX-512 with it, in a harness, session 20; 512 to 4096 bytes measured the same).
+constexpr int32_t kCompressAheadBytes = 2048;
+
 int64_t compress_rows_avx512(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
                              int64_t max_nnz, int32_t max_row);
 int64_t compress_rows_avx2(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,

@@ -293,7 +293,9 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     s->sh_frac.resize(U_ + 16);
     s->obs_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
     s->zero_row.resize(std::max(map_.mat_obs_dim, map_.smac_obs_dim));
-    s->hot.resize(2 * U_ + 4);  // per unit row a type and a last-action one-hot; own row + agent id
+    // per unit row a type and a last-action one-hot; own row + agent id; + 16: ally_rows5_avx512's
+    // whole-vector store of its offsets
+    s->hot.resize(2 * U_ + 4 + 16);
     s->state_row.resize(map_.state_dim);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
