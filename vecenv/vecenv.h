@@ -28,6 +28,9 @@ struct EnvSpec {
   int32_t action_dim = 0;    // K: discrete action count, or continuous action width per agent
   bool discrete = true;
   int32_t episode_limit = 0; // agent steps before truncation
+  // The most nonzeros one observation row can hold; > 0: the env can also write its observations
+  // as their nonzeros (StepOut::obs_rows, vecenv/obs_rows.h), 0: dense rows only.
+  int32_t obs_row_nnz = 0;
   // How the env counts a time-limit end for value targets: true = bootstrap from V(s_T)
   // (a real truncation), false = treat as terminal (what MAT does). The trainer may override.
   bool bootstrap_on_timeout = false;
@@ -46,10 +49,23 @@ struct EpisodeInfo {
   int32_t invalid_actions = 0;  // actions clipped or replaced, over the episode
 };
 
+// The observations as their nonzeros, env by env: env e's A rows packed in a block of its own of
+// cap = obs_env_cap(spec) entries (vecenv/obs_rows.h), row i of env e at entries
+// [row_ptr[e*(A+1) + i], row_ptr[e*(A+1) + i + 1]) of that block, columns ascending. The entries
+// are exactly those of the dense row that are not +-0 (NaN and Inf kept): what compress_rows
+// (kernels/sparse_rows.h) keeps of the env's A dense rows, so the two forms carry the same values.
+struct ObsRowsOut {
+  int32_t* row_ptr = nullptr;  // (E, A + 1) offsets within the env's block, row_ptr[e*(A+1)] = 0
+  int32_t* col = nullptr;      // (E, cap)
+  float* val = nullptr;        // (E, cap)
+};
+
 // Caller-owned outputs for the E envs. Pointers may be null where the field is not wanted
-// (state, graph); obs, reward, terminated, truncated, info and active are always written.
+// (state, graph); reward, terminated, truncated, info and active are always written, and the
+// observations in exactly one form: obs (dense), or obs_rows when spec().obs_row_nnz > 0.
 struct StepOut {
-  float* obs = nullptr;          // (E, A, O)
+  float* obs = nullptr;          // (E, A, O) dense; null when obs_rows is set
+  ObsRowsOut obs_rows;           // the nonzeros form; row_ptr null = not wanted
   float* state = nullptr;        // (E, S), may be null
   uint8_t* avail = nullptr;      // (E, A, K) discrete only: 1 = action allowed; may be null for continuous
   uint8_t* active = nullptr;     // (E, A) 1 = agent alive this step (MAT's active_masks)
