@@ -58,11 +58,26 @@ double mean_degree(const Trainer& t) {
   return nnz / ((static_cast<double>(s.T) + 1) * s.E * s.A);
 }
 
+// model::obs_embed_inputs of slot k kept as nonzeros: the row lengths are the counts.
+double obs_rows_inputs(const RolloutBuffer& b, int32_t k) {
+  const RolloutShape& s = b.shape();
+  const int64_t rows = int64_t(s.E) * s.A;
+  int64_t nnz = 0, widest = 0;
+  for (int32_t e = 0; e < s.E; ++e) {
+    const int32_t* rp = b.obs_rp_.data() + (int64_t(k) * s.E + e) * (s.A + 1);  // (A + 1)
+    nnz += rp[s.A];
+    for (int32_t i = 0; i < s.A; ++i) widest = std::max<int64_t>(widest, rp[i + 1] - rp[i]);
+  }
+  if (!model::obs_rows_sparse(nnz, rows, widest, s.O)) return s.O;
+  return static_cast<double>(nnz) / static_cast<double>(rows);
+}
+
 // The obs entries the embedding multiplies per row over the rollout (model::obs_embed_inputs).
 double obs_inputs(const Trainer& t) {
   const RolloutShape& s = t.buffer().shape();
   double sum = 0;
-  for (int32_t k = 0; k <= s.T; ++k) sum += model::obs_embed_inputs(t.buffer().obs(k), int64_t(s.E) * s.A, s.O);
+  for (int32_t k = 0; k <= s.T; ++k)
+    sum += s.obs_rows() ? obs_rows_inputs(t.buffer(), k) : model::obs_embed_inputs(t.buffer().obs(k), int64_t(s.E) * s.A, s.O);
   return sum / (static_cast<double>(s.T) + 1);
 }
 

@@ -34,6 +34,7 @@ struct TrainArgs {
         gae_lambda = 0.95f;
   int32_t eval_interval = 0, eval_episodes = 0, checkpoint_interval = 0, keep_checkpoints = 3;
   bool policy_masks = true, value_masks = false, bootstrap = false, value_norm = true, huber = true, clipped = true;
+  bool obs_rows = true;
   bool progress = true, print_config = false;
   float preempt_fraction = 0.6f, watchdog_seconds = 600;
   // MAT's store_false switches: present = off
@@ -201,6 +202,8 @@ void add_train(CLI::App& root, CommandTable& table) {
   bool_opt(*c, a, "bootstrap-on-timeout", a.bootstrap, &TrainConfig::bootstrap_on_timeout,
            "bootstrap GAE through time-limit ends (MAT, every env: off = the time limit is terminal)");
   bool_opt(*c, a, "value-norm", a.value_norm, &TrainConfig::value_norm, "MAT's ValueNorm on the returns");
+  bool_opt(*c, a, "obs-rows", a.obs_rows, &TrainConfig::obs_rows,
+           "take the env's observations as their nonzeros where it can write them (the same values, fewer bytes)");
   bool_opt(*c, a, "huber", a.huber, &TrainConfig::huber, "Huber value loss (off = squared error)");
   bool_opt(*c, a, "clipped-value-loss", a.clipped, &TrainConfig::clipped_value_loss, "PPO-clipped value loss");
   fixed(*c, a, "--n-embd,--n_embd", a.n_embd, &TrainConfig::n_embd, "model width")->check(CLI::Range(1, 4096));

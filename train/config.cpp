@@ -121,6 +121,7 @@ std::string config_to_json(const TrainConfig& c) {
   j["value-active-masks"] = c.value_active_masks;
   j["bootstrap-on-timeout"] = c.bootstrap_on_timeout;
   j["value-norm"] = c.value_norm;
+  j["obs-rows"] = c.obs_rows;
   j["huber"] = c.huber;
   j["clipped-value-loss"] = c.clipped_value_loss;
   j["n-embd"] = c.n_embd;
@@ -182,6 +183,7 @@ TrainConfig config_from_json(const std::string& text, const std::string& source)
   get("value-active-masks", c.value_active_masks);
   get("bootstrap-on-timeout", c.bootstrap_on_timeout);
   get("value-norm", c.value_norm);
+  get("obs-rows", c.obs_rows);
   get("huber", c.huber);
   get("clipped-value-loss", c.clipped_value_loss);
   get("n-embd", c.n_embd);

@@ -6,13 +6,21 @@
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"
+#include "vecenv/obs_rows.h"
 
 namespace matgat {
 
 RolloutBuffer::RolloutBuffer(const RolloutShape& s) : s_(s) {
   MATGAT_CHECK(s.T > 0 && s.E > 0 && s.A > 0 && s.O > 0 && s.K > 0, "bad rollout shape");
   const size_t S = static_cast<size_t>(s.T) + 1, EA = static_cast<size_t>(s.E) * s.A;
-  obs_.resize(S * EA * s.O);
+  if (s.obs_rows()) {
+    obs_rp_.resize(S * (EA + s.E));
+    obs_col_.resize(S * s.E * static_cast<size_t>(s.obs_cap));
+    obs_val_.resize(S * s.E * static_cast<size_t>(s.obs_cap));
+    obs_dense_.resize(EA * s.O);
+  } else {
+    obs_.resize(S * EA * s.O);
+  }
   if (s.discrete) avail_.resize(S * EA * s.K), actions_.resize(S * EA);
   else actions_cont_.resize(S * EA * s.K);
   active_.resize(S * EA);
@@ -34,7 +42,12 @@ StepOut state_and_outcome(RolloutBuffer& b, int32_t state_slot, int32_t outcome)
   const RolloutShape& s = b.shape();
   const size_t EA = static_cast<size_t>(s.E) * s.A;
   StepOut o;
-  o.obs = b.obs_.data() + b.slot(state_slot) * s.O;
+  if (s.obs_rows()) {
+    const size_t slot = static_cast<size_t>(state_slot), E = static_cast<size_t>(s.E), cap = static_cast<size_t>(s.obs_cap);
+    o.obs_rows = {b.obs_rp_.data() + slot * (EA + E), b.obs_col_.data() + slot * E * cap, b.obs_val_.data() + slot * E * cap};
+  } else {
+    o.obs = b.obs_.data() + b.slot(state_slot) * s.O;
+  }
   o.avail = s.discrete ? b.avail_.data() + b.slot(state_slot) * s.K : nullptr;
   o.active = b.active_.data() + b.slot(state_slot);
   o.reward = b.reward_.data() + b.trans(outcome);
@@ -51,6 +64,21 @@ StepOut state_and_outcome(RolloutBuffer& b, int32_t state_slot, int32_t outcome)
 }
 
 }  // namespace
+
+const float* RolloutBuffer::obs(int32_t t) const {
+  MATGAT_CHECK(!s_.obs_rows(), "RolloutBuffer::obs: the slots hold the nonzeros form (dense_obs expands it)");
+  return obs_.data() + slot(t) * s_.O;
+}
+
+const float* RolloutBuffer::dense_obs(int32_t t) {
+  if (!s_.obs_rows()) return obs(t);
+  const size_t E = static_cast<size_t>(s_.E), A = static_cast<size_t>(s_.A), cap = static_cast<size_t>(s_.obs_cap);
+  const size_t slot = static_cast<size_t>(t);
+  for (size_t e = 0; e < E; ++e)
+    expand_obs_rows(obs_dense_.data() + e * A * s_.O, obs_rp_.data() + (slot * E + e) * (A + 1),
+                    obs_col_.data() + (slot * E + e) * cap, obs_val_.data() + (slot * E + e) * cap, s_.A, s_.O);
+  return obs_dense_.data();
+}
 
 StepOut RolloutBuffer::step_out(int32_t t) {
   MATGAT_DCHECK(t >= 0 && t < s_.T);
@@ -86,7 +114,14 @@ CsrView RolloutBuffer::graph(int32_t t) const {
 void RolloutBuffer::carry_slot(int32_t t) {
   MATGAT_CHECK(t >= 1 && t <= s_.T, "carry_slot(", t, ") of a buffer with ", s_.T, " steps");
   const size_t EA = static_cast<size_t>(s_.E) * s_.A, T = static_cast<size_t>(t);
-  std::memcpy(obs_.data(), obs_.data() + T * EA * s_.O, EA * s_.O * sizeof(float));
+  if (s_.obs_rows()) {
+    const size_t E = static_cast<size_t>(s_.E), EC = E * static_cast<size_t>(s_.obs_cap);
+    std::memcpy(obs_rp_.data(), obs_rp_.data() + T * (EA + E), (EA + E) * sizeof(int32_t));
+    std::memcpy(obs_col_.data(), obs_col_.data() + T * EC, EC * sizeof(int32_t));
+    std::memcpy(obs_val_.data(), obs_val_.data() + T * EC, EC * sizeof(float));
+  } else {
+    std::memcpy(obs_.data(), obs_.data() + T * EA * s_.O, EA * s_.O * sizeof(float));
+  }
   if (s_.discrete) std::memcpy(avail_.data(), avail_.data() + T * EA * s_.K, EA * s_.K);
   std::memcpy(active_.data(), active_.data() + T * EA, EA);
   if (s_.graph) {
@@ -130,11 +165,11 @@ void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B, 
 }
 
 void Minibatch::copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b) {
-  const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), K = static_cast<size_t>(s_.K);
+  const size_t A = static_cast<size_t>(s_.A), K = static_cast<size_t>(s_.K);
   const size_t kd = static_cast<size_t>(s_.kd()), E = static_cast<size_t>(s_.E);
   const size_t t = static_cast<size_t>(sample) / E, e = static_cast<size_t>(sample) % E;
   const size_t src = t * E * A + e * A, dst = static_cast<size_t>(b) * A;  // agent-entry offsets
-  std::memcpy(obs.data() + dst * O, buf.obs_.data() + src * O, A * O * sizeof(float));
+  copy_obs(buf, t, e, dst);
   if (s_.discrete) {
     std::memcpy(avail.data() + dst * K, buf.avail_.data() + src * K, A * K);
     std::memcpy(actions.data() + dst, buf.actions_.data() + src, A * sizeof(int32_t));
@@ -158,6 +193,17 @@ void Minibatch::copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b)
     if (i + 1 < A) row_ptr[dst + i + 1] = out;
   }
   MATGAT_DCHECK(out == row_ptr[dst + A]);
+}
+
+void Minibatch::copy_obs(const RolloutBuffer& buf, size_t t, size_t e, size_t dst) {
+  const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), E = static_cast<size_t>(s_.E);
+  if (!s_.obs_rows()) {
+    std::memcpy(obs.data() + dst * O, buf.obs_.data() + (t * E + e) * A * O, A * O * sizeof(float));
+    return;
+  }
+  const size_t block = t * E + e, cap = static_cast<size_t>(s_.obs_cap);
+  expand_obs_rows(obs.data() + dst * O, buf.obs_rp_.data() + block * (A + 1), buf.obs_col_.data() + block * cap,
+                  buf.obs_val_.data() + block * cap, s_.A, s_.O);
 }
 
 EvalIn Minibatch::eval_in() const {

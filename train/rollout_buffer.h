@@ -25,6 +25,10 @@ struct RolloutShape {
   int32_t K = 0;  // discrete action count or continuous width
   bool discrete = true;
   bool graph = true;  // keep the env's agent graph per slot (MAT-GAT); MAT ignores it
+  // > 0: the slots keep the env's observations as their nonzeros (StepOut::obs_rows), obs_cap
+  // entries an env (obs_env_cap of the env's spec); 0: dense rows
+  int64_t obs_cap = 0;
+  bool obs_rows() const { return obs_cap > 0; }
   int32_t kd() const { return discrete ? 1 : K; }  // log-prob width per agent
 };
 
@@ -47,14 +51,21 @@ class RolloutBuffer {
   // Slot t (the state after a rollout cut short at t steps) becomes slot 0.
   void carry_slot(int32_t t);
 
-  const float* obs(int32_t t) const { return obs_.data() + slot(t) * s_.O; }
+  // Slot t's observations as dense rows (E, A, O): the slot itself, or (nonzeros form) expanded
+  // into a scratch that the next call overwrites.
+  const float* dense_obs(int32_t t);
+  const float* obs(int32_t t) const;  // dense form only
   const uint8_t* avail(int32_t t) const { return s_.discrete ? avail_.data() + slot(t) * s_.K : nullptr; }
   const uint8_t* active(int32_t t) const { return active_.data() + slot(t); }
 
   size_t slot(int32_t t) const { return static_cast<size_t>(t) * s_.E * s_.A; }  // agent-entry offset of slot t
   size_t trans(int32_t t) const { return static_cast<size_t>(t) * s_.E; }       // env offset of transition t
 
-  Buffer<float> obs_;          // (T+1, E, A, O)
+  Buffer<float> obs_;          // (T+1, E, A, O) dense form
+  Buffer<int32_t> obs_rp_;     // (T+1, E, A+1) nonzeros form: env-local row offsets
+  Buffer<int32_t> obs_col_;    // (T+1, E, obs_cap)
+  Buffer<float> obs_val_;      // (T+1, E, obs_cap)
+  Buffer<float> obs_dense_;    // (E, A, O) nonzeros form: dense_obs()'s scratch
   Buffer<uint8_t> avail_;      // (T+1, E, A, K) discrete only
   Buffer<uint8_t> active_;     // (T+1, E, A)
   Buffer<int32_t> row_ptr_;    // (T+1, E*A+1)
@@ -107,6 +118,7 @@ class Minibatch {
 
  private:
   void copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b);  // into rows b*A..
+  void copy_obs(const RolloutBuffer& buf, size_t t, size_t e, size_t dst);  // sample (t, e)'s (A, O) rows at row dst
 
   RolloutShape s_;
   int32_t max_ = 0;

@@ -12,6 +12,7 @@
 
 #include "core/atomic_file.h"
 #include "core/error.h"
+#include "vecenv/obs_rows.h"
 
 namespace matgat {
 
@@ -42,7 +43,8 @@ EnvOptions env_options(const TrainConfig& c, int32_t n, uint64_t offset) {
 }
 
 RolloutShape shape_of(const EnvSpec& s, const TrainConfig& c, int32_t T, int32_t E) {
-  return {T, E, s.n_agents, s.obs_dim, s.action_dim, s.discrete, c.model == "mat-gat"};
+  const int64_t cap = c.obs_rows && s.obs_row_nnz > 0 ? obs_env_cap(s) : 0;  // the env's nonzeros form when it has one
+  return {T, E, s.n_agents, s.obs_dim, s.action_dim, s.discrete, c.model == "mat-gat", cap};
 }
 
 int32_t eval_env_count(const TrainConfig& c) { return std::max(1, std::min(c.eval_episodes, 32)); }
@@ -170,7 +172,7 @@ void Trainer::collect_rollout() {
     if (race_ && t >= min_steps_ && race_->done_ranks() >= preempt_needed_) break;
     const double t0 = now_s();
     const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + t)};
-    policy_->act(E, buf_.obs(t), buf_.avail(t), buf_.graph(t), rng, false, buf_.act_out(t));
+    policy_->act(E, buf_.dense_obs(t), buf_.avail(t), buf_.graph(t), rng, false, buf_.act_out(t));
     const double t1 = now_s();
     env_->step(buf_.actions_in(t), buf_.step_out(t));
     const double t2 = now_s();
@@ -193,7 +195,7 @@ void Trainer::collect_rollout() {
   // from the state where it stopped, as if the rollout had been t steps long)
   const double t0 = now_s();
   const ActRng rng{policy_seed, env_offset, static_cast<uint64_t>(vstep + t)};
-  policy_->act(E, buf_.obs(t), buf_.avail(t), buf_.graph(t), rng, true, buf_.act_out(t));
+  policy_->act(E, buf_.dense_obs(t), buf_.avail(t), buf_.graph(t), rng, true, buf_.act_out(t));
   t_infer_ += now_s() - t0;
   agree_on_rollout();
 }
@@ -373,7 +375,7 @@ EvalSummary Trainer::evaluate(int32_t episodes) {
   const int64_t limit = static_cast<int64_t>(std::max(env_->spec().episode_limit, 1)) * (episodes / Ee + 2) * 4;
   int32_t done = 0;
   for (int64_t step = 0; done < episodes && step < limit; ++step) {
-    policy_->act(Ee, eb.obs(0), eb.avail(0), eb.graph(0), ActRng{0, 0, static_cast<uint64_t>(step)}, true,
+    policy_->act(Ee, eb.dense_obs(0), eb.avail(0), eb.graph(0), ActRng{0, 0, static_cast<uint64_t>(step)}, true,
                  eb.act_out(0));
     eval_env_->step(eb.actions_in(0), eb.step_out(0));
     for (int32_t e = 0; e < Ee; ++e) {

@@ -1,6 +1,6 @@
 matgat_test(test_train_units
   SOURCES test_ppo.cpp test_optim.cpp test_records.cpp
-  DEPS matgat_ppo
+  DEPS matgat_ppo matgat_kernels
   LABELS train)
 # The loop's tests need the model and a simulator (they skip when the build has no simulator).
 if(TARGET matgat_train)

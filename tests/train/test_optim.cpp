@@ -7,6 +7,7 @@
 
 #include "core/rng.h"
 #include "core/thread_pool.h"
+#include "kernels/sparse_rows.h"
 #include "train/optim.h"
 #include "train/rollout_buffer.h"
 
@@ -116,6 +117,43 @@ TEST(RolloutBuffer, SlotsAndGatherRemapGraph) {
   buf.carry_last_slot();
   EXPECT_EQ(buf.obs(0)[0], 200.f);
   EXPECT_EQ(buf.graph(0).nnz, 12);
+}
+
+// A buffer whose slots keep the env's nonzeros form (StepOut::obs_rows) gives the same dense rows
+// as one that keeps them dense: dense_obs(t), minibatch gathers and the carried slot.
+TEST(RolloutBuffer, ObsRowsSlotsGiveTheDenseRows) {
+  RolloutShape dense_sh{3, 4, 3, 37, 5, true, false};
+  RolloutShape rows_sh = dense_sh;
+  rows_sh.obs_cap = (3 * 37 + 15) / 16 * 16;  // obs_env_cap of rows that may be full
+  RolloutBuffer dense(dense_sh), rows(rows_sh);
+  Rng rng(5, 6);
+  const int EA = dense_sh.E * dense_sh.A, A = dense_sh.A, O = dense_sh.O;
+  std::vector<float> x(static_cast<size_t>(EA) * O);
+  for (int t = 0; t <= dense_sh.T; ++t) {
+    // ~20% nonzeros, env 1's rows all zero at t = 1, env 2's agent 0 a full row
+    for (size_t i = 0; i < x.size(); ++i) x[i] = rng.below(5) == 0 ? rng.uniform(-1.0f, 1.0f) : 0.0f;
+    if (t == 1) std::fill(x.begin() + A * O, x.begin() + 2 * A * O, 0.0f);
+    for (int k = 0; k < O; ++k) x[static_cast<size_t>(2 * A * O + k)] = 1.0f + k;
+    StepOut d = t == 0 ? dense.reset_out() : dense.step_out(t - 1);
+    StepOut r = t == 0 ? rows.reset_out() : rows.step_out(t - 1);
+    ASSERT_EQ(r.obs, nullptr);
+    ASSERT_NE(r.obs_rows.row_ptr, nullptr);
+    std::copy(x.begin(), x.end(), d.obs);
+    for (int e = 0; e < dense_sh.E; ++e)
+      compress_rows(r.obs_rows.row_ptr + e * (A + 1), r.obs_rows.col + e * rows_sh.obs_cap, r.obs_rows.val + e * rows_sh.obs_cap,
+                    x.data() + static_cast<size_t>(e) * A * O, A, O);
+  }
+  for (int t = 0; t <= dense_sh.T; ++t)
+    EXPECT_TRUE(std::equal(dense.obs(t), dense.obs(t) + EA * O, rows.dense_obs(t))) << "slot " << t;
+  EXPECT_DEATH(rows.obs(0), "nonzeros form");
+  const int32_t idx[4] = {11, 1, 4, 6};  // (t, e) = (2, 3), (0, 1), (1, 0), (1, 2)
+  Minibatch md(dense_sh, 4), mr(rows_sh, 4);
+  md.gather(dense, idx, 4);
+  mr.gather(rows, idx, 4);
+  EXPECT_TRUE(std::equal(md.obs.data(), md.obs.data() + md.obs.size(), mr.obs.data()));
+  dense.carry_last_slot();
+  rows.carry_last_slot();
+  EXPECT_TRUE(std::equal(dense.obs(0), dense.obs(0) + EA * O, rows.dense_obs(0)));
 }
 
 TEST(RolloutBuffer, GatherOnThePoolEqualsTheSerialGather) {

@@ -64,6 +64,26 @@ TEST(Trainer, SameResultAtOneAndTwoThreads) {
   EXPECT_NE(params_after(other, 2, nullptr), p2);
 }
 
+// The env's nonzeros form of the observations (StepOut::obs_rows) carries the dense rows' values,
+// so a run that takes it trains bit-identically to one that takes dense rows.
+TEST(Trainer, ObsRowsTrainExactlyAsDenseRows) {
+  MATGAT_NEED_ENV(env);
+  TrainConfig rows = test::tiny_config(env, 2), dense = rows;
+  dense.obs_rows = false;
+  {
+    Trainer t(rows, "");
+    if (t.env_spec().obs_row_nnz == 0) GTEST_SKIP() << env << " writes dense observations only";
+    ASSERT_TRUE(t.buffer().shape().obs_rows());
+    Trainer d(dense, "");
+    ASSERT_FALSE(d.buffer().shape().obs_rows());
+  }
+  double m1 = 0, m2 = 0;
+  const auto p1 = params_after(rows, 2, &m1), p2 = params_after(dense, 2, &m2);
+  ASSERT_EQ(p1.size(), p2.size());
+  EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0);
+  EXPECT_EQ(m1, m2);
+}
+
 TEST(Trainer, CheckpointRoundTripIsByteIdentical) {
   MATGAT_NEED_ENV(env);
   const TrainConfig c = test::tiny_config(env, 2);
