@@ -23,6 +23,7 @@ class CombatEnv final : public VecEnv {
     spec_.action_dim = m.n_actions;
     spec_.discrete = true;
     spec_.episode_limit = def.episode_limit;
+    spec_.obs_row_nnz = sim_.obs_row_nnz();  // the observations also as their nonzeros (StepOut::obs_rows)
     spec_.bootstrap_on_timeout = false;  // SMAC/MAT: a timeout is a loss, treated as terminal
     const char* graphs[] = {"sight", "full", "los"};
     graph_name_ = graphs[so.graph];

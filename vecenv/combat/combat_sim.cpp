@@ -13,6 +13,7 @@
 #include "core/error.h"
 #include "core/thread_pool.h"
 #include "vecenv/combat/combat_simd.h"
+#include "vecenv/obs_rows.h"
 
 namespace matgat::combat {
 namespace {
@@ -97,6 +98,9 @@ struct CombatSim::Scratch {
   Buffer<float> zero_row;            // (obs_dim) all zero: a dead agent's observation (MAT: + its id)
   Buffer<int32_t> hot;               // (2 U + 4) offsets of the one-hot entries written into obs_row
   int n_hot = 0;
+  Buffer<int32_t> rows_col;          // (obs_env_cap + O + 32) the env's nonzeros composed in cache (rows form)
+  Buffer<float> rows_val;            // (obs_env_cap + O + 32)
+  Buffer<int32_t> rows_ptr;          // (A + 1) env-local row offsets
   Buffer<float> prev_hs;             // (kBlock, N) enemy hp + shield at step start
   Buffer<uint8_t> prev_alive;        // (kBlock, N)
   Buffer<int32_t> enemy_attacker, enemy_scan;  // (N rounded up to 8) enemy_targets: respond-to slot, -1: scan
@@ -232,6 +236,16 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   state16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && map_.sh_e == 0 && U_ > 8 &&
              std::none_of(map_.slot_stats.begin(), map_.slot_stats.begin() + A_, [](const UnitStats* st) { return st->healer; });
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
+  // the most nonzeros a row can hold: every field of every unit block, one entry per one-hot
+  // group (type, last action), the move feats, the own fields (MAT: lead, hp, [shield], [type],
+  // last action, agent id; its three constant zeros never count)
+  const int ally_nz = 5 + map_.sh_a + (map_.utb > 0), enemy_nz = 5 + map_.sh_e + (map_.utb > 0);
+  row_nnz_ = opt_.obs == kObsMat ? (A_ - 1) * (ally_nz + 1) + N_ * enemy_nz + 4 + (2 + map_.sh_a + (map_.utb > 0)) + 2
+                                 : 4 + N_ * enemy_nz + (A_ - 1) * ally_nz + 1 + map_.sh_a + (map_.utb > 0);
+  EnvSpec rows_spec;
+  rows_spec.n_agents = A_;
+  rows_spec.obs_row_nnz = row_nnz_;
+  env_cap_ = matgat::obs_env_cap(rows_spec);
   // MAT's rows of both kinds 16 units at a time compute dist / 9, dx / 9, dy / 9 themselves
   geometry_dist_only_ = geometry16_ && enemy_rows16_ && ally_rows16_ && opt_.obs == kObsMat;
   enemy_scan16_ = active_simd() == SimdLevel::Avx512 && N_ > 8;  // 8m: one 8-wide vector
@@ -307,6 +321,11 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
     // whole-vector store of its offsets
     s->hot.resize(2 * U_ + 4 + 16);
     s->state_row.resize(map_.state_dim);
+    // + O + 32: a row's entries are checked against row_nnz_ after it is composed, and the
+    // compresses store whole vectors past the count
+    s->rows_col.resize(static_cast<size_t>(env_cap_) + obs_dim() + 32);
+    s->rows_val.resize(static_cast<size_t>(env_cap_) + obs_dim() + 32);
+    s->rows_ptr.resize(A_ + 1);
     s->prev_hs.resize(kBlock * N_);
     s->prev_alive.resize(kBlock * N_);
     s->enemy_attacker.resize((N_ + 15) / 16 * 16);
@@ -360,6 +379,7 @@ void CombatSim::reset_env(int e) {
 }
 
 void CombatSim::reset(uint64_t seed, const StepOut& out) {
+  check_out(out);
   for (int e = 0; e < E_; ++e) env_rng_[e] = Rng(seed, rng_stream(RngDomain::Env, env_offset_ + e)).state();
   auto body = [&](int w, int64_t b, int64_t end) {
     Scratch& s = *scratch_[w];
@@ -371,6 +391,7 @@ void CombatSim::reset(uint64_t seed, const StepOut& out) {
       out.info[e] = EpisodeInfo{};
       write_outputs(s, static_cast<int>(e), out);
     }
+    _mm_sfence();  // streaming stores are visible before the caller reads the outputs
   };
   if (pool_) pool_->parallel_for(E_, body);
   else body(0, 0, E_);
@@ -405,6 +426,7 @@ void CombatSim::set_attack_move(int e, int u) {
 }
 
 void CombatSim::refresh(const StepOut& out) {
+  check_out(out);
   Scratch& s = *scratch_[0];
   for (int e = 0; e < E_; ++e) write_outputs(s, e, out);
   write_graph(out);
@@ -454,6 +476,7 @@ void CombatSim::name_invalid_action(const int32_t* actions) const {
 }
 
 void CombatSim::step(const int32_t* actions, const StepOut& out) {
+  check_out(out);
   const int64_t blocks = (E_ + kBlock - 1) / kBlock;
   if (pool_ && pool_->size() > 1) return step_in_one_region(actions, blocks, out);
   if (opt_.invalid_is_error) validate_actions(actions);
@@ -1430,21 +1453,45 @@ void CombatSim::finish_step(Scratch&, int e, const float* prev_hs, const uint8_t
 
 // ---- outputs (spec §4) -------------------------------------------------------------------------
 
-// The outputs of env e: every row is composed in the worker's cache and then copied out whole.
-// An observation row's writes cover every entry except the one-hots (type, last action, agent
-// id), whose entries vary between agents: those are listed as written and zeroed after the
-// copy, so the row is never cleared whole. A dead agent's observation is copied from zero_row
-// (in MAT's layout with its agent id set for the copy).
+// The observations in exactly one form (dense obs, or the nonzeros form obs_rows).
+void CombatSim::check_out(const StepOut& out) const {
+  const bool rows = out.obs_rows.row_ptr != nullptr;
+  if (rows == (out.obs != nullptr))
+    throw Error(cat("smac:", map_.def->name, ": StepOut needs the observations in exactly one form, obs (dense) or obs_rows (nonzeros); ",
+                    rows ? "both are" : "neither is", " set"));
+  if (rows && !(out.obs_rows.col && out.obs_rows.val))
+    throw Error(cat("smac:", map_.def->name, ": StepOut::obs_rows needs row_ptr, col and val"));
+}
+
+// The outputs of env e: the observations (dense or as their nonzeros), avail, active, state and
+// the graph bits; every row is composed in the worker's cache and then moved out whole.
 void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
   const size_t o = static_cast<size_t>(e) * U_;
   unit_fractions(s, e);
   agent_geometry(s, e);
   write_avail(s, e);
+  for (int i = 0; i < A_; ++i) out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
+  if (out.obs) write_obs_dense(s, e, out.obs + static_cast<size_t>(e) * A_ * obs_dim());
+  else write_obs_rows(s, e, out.obs_rows);
+  if (out.avail)
+    std::memcpy(out.avail + static_cast<size_t>(e) * A_ * K_, &agent_avail_[static_cast<size_t>(e) * A_ * K_],
+                static_cast<size_t>(A_) * K_);
+  if (out.state) {
+    write_state(e, s.state_row.data());
+    move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim, true);
+  }
+  if (out.graph.row_ptr) env_nnz_[e] = write_graph_bits(s, e);
+}
+
+// Env e's A dense rows (A, O) at dst. An observation row's writes cover every entry except the
+// one-hots (type, last action, agent id), whose entries vary between agents: those are listed as
+// written and zeroed after the copy, so the row is never cleared whole. A dead agent's
+// observation is copied from zero_row (in MAT's layout with its agent id set for the copy).
+void CombatSim::write_obs_dense(Scratch& s, int e, float* dst) {
+  const size_t o = static_cast<size_t>(e) * U_;
   const int O = obs_dim();
   float* row = s.obs_row.data();  // (O) zero but for the entries every row write sets
-  for (int i = 0; i < A_; ++i) {
-    float* dst = out.obs + (static_cast<size_t>(e) * A_ + i) * O;
-    out.active[static_cast<size_t>(e) * A_ + i] = unit_alive_[o + i];
+  for (int i = 0; i < A_; ++i, dst += O) {
     if (!unit_alive_[o + i]) {
       // SMAC: all zero; MAT: all zero but the agent id, which MAT's get_obs_agent appends outside
       // its alive block (PKU-MARL/Multi-Agent-Transformer mat/envs/starcraft2/StarCraft2_Env.py)
@@ -1460,14 +1507,68 @@ void CombatSim::write_outputs(Scratch& s, int e, const StepOut& out) {
     for (int k = 0; k < s.n_hot; ++k) row[s.hot[k]] = 0;
     s.n_hot = 0;
   }
-  if (out.avail)
-    std::memcpy(out.avail + static_cast<size_t>(e) * A_ * K_, &agent_avail_[static_cast<size_t>(e) * A_ * K_],
-                static_cast<size_t>(A_) * K_);
-  if (out.state) {
-    write_state(e, s.state_row.data());
-    move_out(out.state + static_cast<size_t>(e) * map_.state_dim, s.state_row.data(), map_.state_dim, true);
+}
+
+// Env e's A rows as their nonzeros (StepOut::obs_rows): composed in the worker's scratch - the
+// dense row composed as write_obs_dense does, then compressed - then moved out as the env's block. Exactly
+// compress_rows' entries of the dense rows (kernels/sparse_rows.h): +-0 dropped, NaN kept.
+void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const int O = obs_dim();
+  float* row = s.obs_row.data();  // (O) zero but for the entries every row write sets
+  int32_t* col = s.rows_col.data();
+  float* val = s.rows_val.data();
+  int nz = 0;
+  for (int i = 0; i < A_; ++i) {
+    s.rows_ptr[i] = nz;
+    int n = 0;
+    if (!unit_alive_[o + i]) {
+      // SMAC: no entry; MAT: the agent id alone (write_obs_dense)
+      if (opt_.obs == kObsMat) col[nz] = O - A_ + i, val[nz] = 1, n = 1;
+    } else {
+      if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
+      else write_obs_mat(s, e, i, row);
+      n = compress_row(col + nz, val + nz, row, O);
+      for (int k = 0; k < s.n_hot; ++k) row[s.hot[k]] = 0;
+      s.n_hot = 0;
+    }
+    // more would overrun the env's block into the next env's
+    MATGAT_CHECK(n <= row_nnz_, "smac:", map_.def->name, ": env ", e, " agent ", i, "'s observation has ", n,
+                 " nonzeros, more than obs_row_nnz ", row_nnz_);
+    nz += n;
   }
-  if (out.graph.row_ptr) env_nnz_[e] = write_graph_bits(s, e);
+  s.rows_ptr[A_] = nz;
+  move_out_rows(s, e, nz, rows);
+}
+
+// The entries of row (n) that are not +-0, in column order: 16 per compress on AVX-512, else 8
+// per compare and the set bits one by one. Returns the count (col, val writable 16 past it).
+int CombatSim::compress_row(int32_t* col, float* val, const float* row, int n) const {
+  if (wide_stream_) return compress_row_avx512(col, val, row, n);
+  const __m256 zero = _mm256_setzero_ps();
+  int c = 0, k = 0;
+  for (; k + 8 <= n; k += 8)
+    for (unsigned m = static_cast<unsigned>(_mm256_movemask_ps(_mm256_cmp_ps(_mm256_loadu_ps(row + k), zero, _CMP_NEQ_UQ))); m;
+         m &= m - 1) {
+      const int b = std::countr_zero(m);
+      col[c] = k + b;
+      val[c++] = row[k + b];
+    }
+  for (; k < n; ++k)
+    if (row[k] != 0.0f) col[c] = k, val[c++] = row[k];
+  return c;
+}
+
+// Env e's composed nonzeros (nz entries, row offsets rows_ptr) to its block of the rows form: the
+// entries as whole 64-byte lines of the block (the last line's unused entries zero), by
+// move_out's streaming stores where stream_outputs_ says so; the A + 1 offsets by plain stores.
+void CombatSim::move_out_rows(Scratch& s, int e, int nz, const ObsRowsOut& rows) const {
+  const int whole = (nz + 15) / 16 * 16;  // <= env_cap_, a multiple of 16
+  for (int k = nz; k < whole; ++k) s.rows_col[k] = 0, s.rows_val[k] = 0;
+  const size_t at = static_cast<size_t>(e) * env_cap_;
+  move_out_words(rows.val + at, s.rows_val.data(), whole);
+  move_out_words(rows.col + at, s.rows_col.data(), whole);
+  std::memcpy(rows.row_ptr + static_cast<size_t>(e) * (A_ + 1), s.rows_ptr.data(), sizeof(int32_t) * (A_ + 1));
 }
 
 // n floats of the composed row to dst, and with `clear` the row zeroed behind for the next
@@ -1491,6 +1592,21 @@ void CombatSim::move_out(float* dst, float* row, int n, bool clear) const {
     }
   }
   for (; k < n; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
+}
+
+// n 32-bit words from src to dst, as move_out moves a row: by streaming stores where
+// stream_outputs_ says so (64-byte ones on AVX-512), the words of dst's partial lines by memcpy.
+void CombatSim::move_out_words(void* dst, const void* src, int n) const {
+  if (!stream_outputs_) return static_cast<void>(std::memcpy(dst, src, sizeof(int32_t) * n));
+  if (wide_stream_) return stream_words_avx512(dst, src, n);
+  char* d = static_cast<char*>(dst);
+  const char* p = static_cast<const char*>(src);
+  const int head = std::min(n, static_cast<int>((32 - reinterpret_cast<uintptr_t>(d) % 32) % 32 / 4));
+  std::memcpy(d, p, sizeof(int32_t) * head);
+  int k = head;
+  for (; k + 8 <= n; k += 8)
+    _mm256_stream_si256(reinterpret_cast<__m256i*>(d + 4 * k), _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 4 * k)));
+  std::memcpy(d + 4 * k, p + 4 * k, sizeof(int32_t) * (n - k));
 }
 
 // hp / max and shield / max of every unit of env e (U), divided once for all observers.

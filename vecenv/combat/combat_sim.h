@@ -60,6 +60,10 @@ class CombatSim {
   const MapInfo& map() const { return map_; }
   const Terrain& terrain() const { return *terrain_; }
   int obs_dim() const { return opt_.obs == kObsMat ? map_.mat_obs_dim : map_.smac_obs_dim; }
+  // The most nonzeros one observation row of the layout can hold (EnvSpec::obs_row_nnz;
+  // docs/combat.md "Session 22" counts it), and an env's block of the nonzeros form.
+  int obs_row_nnz() const { return row_nnz_; }
+  int64_t obs_env_cap() const { return env_cap_; }
   int num_envs() const { return E_; }
 
   void reset(uint64_t seed, const StepOut& out);
@@ -117,6 +121,12 @@ class CombatSim {
   void regenerate(int b0, int b1);
   void finish_step(Scratch& s, int e, const float* prev_hs, const uint8_t* prev_alive, const StepOut& out);
   void write_outputs(Scratch& s, int e, const StepOut& out);
+  void check_out(const StepOut& out) const;
+  void write_obs_dense(Scratch& s, int e, float* dst);
+  void write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows);
+  int compress_row(int32_t* col, float* val, const float* row, int n) const;
+  void move_out_rows(Scratch& s, int e, int nnz, const ObsRowsOut& rows) const;
+  void move_out_words(void* dst, const void* src, int n) const;
   void move_out(float* dst, float* row, int n, bool clear) const;
   void unit_fractions(Scratch& s, int e);
   void agent_geometry(Scratch& s, int e);
@@ -148,6 +158,8 @@ class CombatSim {
   bool scan_threats_only_ = false;  // no ally is a healer (enemy_scan_avx512's key update)
   bool radius_uniform_ = false;     // every unit has one radius (decide_block_avx512 needs no radius gathers)
   bool scan_uniform_ = false;       // every enemy weapon hits every ally, one reach per enemy (enemy_scan_avx512)
+  int row_nnz_ = 0;              // obs_row_nnz()
+  int64_t env_cap_ = 0;          // obs_env_cap()
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)

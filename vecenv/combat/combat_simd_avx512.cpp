@@ -1,8 +1,10 @@
 // AVX-512 separation pass over 16 envs (combat_simd.h); the AVX2 path is CombatSim::separation_envs (8 envs, same results).
 #include <immintrin.h>
 
+#include <algorithm>
 #include <bit>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 
 #include "vecenv/combat/combat_simd.h"
@@ -332,6 +334,41 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
       _mm512_mask_storeu_ps(p + 16 * q, first_lanes(left), out);
     }
   }
+}
+
+namespace {
+
+// The lanes of v (columns c0 + 0..15) that are not +-0 (NaN kept) among `in`, appended to col /
+// val at c (16 writable past it); returns the new count.
+inline int append_nonzeros(__mmask16 in, __m512 v, __m512i cols, int32_t* col, float* val, int c) {
+  const __mmask16 m = in & _mm512_cmp_ps_mask(v, _mm512_setzero_ps(), _CMP_NEQ_UQ);
+  _mm512_storeu_ps(val + c, _mm512_maskz_compress_ps(m, v));
+  _mm512_storeu_si512(col + c, _mm512_maskz_compress_epi32(m, cols));
+  return c + std::popcount(static_cast<unsigned>(m));
+}
+
+// lanes 0..15 (a function: a namespace-scope vector would run AVX-512 code at static initialisation)
+inline __m512i iota16() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15); }
+
+}  // namespace
+
+int compress_row_avx512(int32_t* col, float* val, const float* row, int n) {
+  const __m512i sixteen = _mm512_set1_epi32(16);
+  __m512i idx = iota16();
+  int c = 0, k = 0;
+  for (; k + 16 <= n; k += 16, idx = _mm512_add_epi32(idx, sixteen)) c = append_nonzeros(0xFFFF, _mm512_loadu_ps(row + k), idx, col, val, c);
+  if (k < n) c = append_nonzeros(first_lanes(n - k), _mm512_maskz_loadu_ps(first_lanes(n - k), row + k), idx, col, val, c);
+  return c;
+}
+
+void stream_words_avx512(void* dst, const void* src, int n) {
+  char* d = static_cast<char*>(dst);
+  const char* p = static_cast<const char*>(src);
+  const int head = std::min(n, static_cast<int>((64 - reinterpret_cast<uintptr_t>(d) % 64) % 64 / 4));
+  std::memcpy(d, p, 4 * static_cast<size_t>(head));
+  int k = head;
+  for (; k + 16 <= n; k += 16) _mm512_stream_si512(reinterpret_cast<__m512i*>(d + 4 * k), _mm512_loadu_si512(p + 4 * k));
+  std::memcpy(d + 4 * k, p + 4 * k, 4 * static_cast<size_t>(n - k));
 }
 
 void state_rows43_avx512(int A, int N, const uint8_t* alive, const float* hp, const float* cd, const float* x, const float* y,
