@@ -48,7 +48,15 @@ struct BenchEnvArgs {
   int steps = 128;           // recorded action steps replayed per timed pass
   bool graph = true;
   bool json = false;
+  std::string obs = "auto";  // the observations' form: auto (rows where the env has them), rows, dense
 };
+
+// Whether a point's env writes its observations as their nonzeros (StepOut::obs_rows): --obs
+// rows, or auto where the spec has obs_row_nnz > 0 (the form the trainer takes); else dense.
+bool wants_rows(const EnvSpec& s, const std::string& obs) {
+  if (obs == "rows" && s.obs_row_nnz <= 0) throw Error(cat("--obs rows: ", s.name, " writes dense observations only"));
+  return obs == "rows" || (obs == "auto" && s.obs_row_nnz > 0);
+}
 
 std::vector<std::string> split(const std::string& s) {
   std::vector<std::string> out;
@@ -92,7 +100,8 @@ double median(std::vector<double> v) {
 class Replay {
  public:
   Replay(const EnvOptions& o, int threads, const BenchEnvArgs& a)
-      : pool_(threads), env_(make_vecenv(o, &pool_)), slot_(env_->spec(), o.num_envs, a.graph), steps_(a.steps) {
+      : pool_(threads), env_(make_vecenv(o, &pool_)), slot_(env_->spec(), o.num_envs, a.graph, wants_rows(env_->spec(), a.obs)),
+        steps_(a.steps) {
     record();
   }
 
@@ -115,6 +124,7 @@ class Replay {
       env_->step(in, slot_.out);
       t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       n += slot_.E;
+      if (slot_.cap > 0) count_nonzeros();  // untimed
       next_ = (next_ + 1) % steps_;
     }
     cpu_ += process_cpu_seconds() - c0 - reset_cpu;
@@ -126,17 +136,25 @@ class Replay {
 
   ThreadPool& pool() { return pool_; }
   VecEnv& env() { return *env_; }
+  const VecEnv& env() const { return *env_; }
   const StepBuffers& outputs() const { return slot_; }
   double timed() const { return timed_; }
   double last_seconds() const { return last_seconds_; }
   int64_t env_steps() const { return env_steps_; }                                // timed
   int64_t recorded_env_steps() const { return int64_t{slot_.E} * steps_; }          // untimed
+  bool rows() const { return slot_.cap > 0; }
+  // the rows form's mean nonzeros per env step over the timed steps (0: dense form)
+  double nonzeros_per_env_step() const { return env_steps_ > 0 ? static_cast<double>(nonzeros_) / static_cast<double>(env_steps_) : 0; }
   double env_steps_per_s() const { return timed_ > 0 ? static_cast<double>(env_steps_) / timed_ : 0; }
   // per second of the process's CPU time during the slices' steps (all its threads, the pool's
   // waits included; resets excluded): on a shared machine the other processes' load does not count
   double env_steps_per_cpu_s() const { return cpu_ > 0 ? static_cast<double>(env_steps_) / cpu_ : 0; }
 
  private:
+  // the nonzeros the last step wrote, from each env's row offsets
+  void count_nonzeros() {
+    for (int e = 0; e < slot_.E; ++e) nonzeros_ += slot_.obs_rp[static_cast<size_t>(e) * (slot_.A + 1) + slot_.A];
+  }
   ActionsIn actions(int t) const {
     ActionsIn in;
     if (env_->spec().discrete) in.discrete = &disc_[per_step() * t];
@@ -185,7 +203,18 @@ class Replay {
   int next_ = 0;               // next recorded step to replay (0: reset first)
   double timed_ = 0, last_seconds_ = 0, cpu_ = 0;
   int64_t env_steps_ = 0;
+  int64_t nonzeros_ = 0;  // rows form: nonzeros written by the timed steps
 };
+
+// Bytes of the observations and the state one env step writes: dense (A O + S) floats; rows form
+// the state, the A + 1 row offsets and 8 bytes per nonzero (column + value; the mean over the
+// timed steps; each env's block goes out in whole 64-byte lines, <= 120 bytes more, not counted).
+double obs_state_bytes(const Replay& rep) {
+  const EnvSpec& s = rep.env().spec();
+  const double st = static_cast<double>(s.state_dim) * sizeof(float);
+  if (!rep.rows()) return (static_cast<double>(s.n_agents) * s.obs_dim) * sizeof(float) + st;
+  return st + (s.n_agents + 1.0) * sizeof(int32_t) + rep.nonzeros_per_env_step() * (sizeof(int32_t) + sizeof(float));
+}
 
 // One worker's share [lo, hi) of the probe in 64-byte streaming stores: the widest the CPU has
 // on AVX-512 (this file is compiled for the AVX2 baseline, so the function names its own ISA).
@@ -313,9 +342,10 @@ std::vector<Point> measure_points(const EnvOptions& o, const std::vector<int>& t
 // Bytes of every output one env step writes (the obs + state of `bytes`, the avail masks, active,
 // reward, the done flags, EpisodeInfo and the graph CSR: A row offsets and the last step's edges per
 // env), as the caller's buffers receive them; for the rate these bytes imply beside the obs + state.
-double all_output_bytes(const StepBuffers& b) {
+double all_output_bytes(const Replay& rep) {
+  const StepBuffers& b = rep.outputs();
   const double E = b.E;
-  double v = (static_cast<double>(b.A) * b.O + b.S) * sizeof(float);
+  double v = obs_state_bytes(rep);
   v += static_cast<double>(b.avail.size() + b.active.size()) / E + sizeof(float) + 2 + sizeof(EpisodeInfo);
   if (!b.row_ptr.empty()) v += (static_cast<double>(b.A) + static_cast<double>(b.row_ptr.back()) / E) * sizeof(int32_t);
   return v;
@@ -374,7 +404,7 @@ int bench_env(const BenchEnvArgs& a) {
     o.id = id;
     o.num_envs = 1;
     o.kv = kv;
-    make_vecenv(o, nullptr);
+    wants_rows(make_vecenv(o, nullptr)->spec(), a.obs);  // --obs rows needs an env with the nonzeros form
   }
   const int max_threads = *std::max_element(threads.begin(), threads.end());
   ThreadPool roof_pool(max_threads);
@@ -387,7 +417,7 @@ int bench_env(const BenchEnvArgs& a) {
   j["graph"] = a.graph;
   nlohmann::ordered_json rows = nlohmann::ordered_json::array();
   if (!a.json)
-    std::printf("%-22s %7s %3s %13s %14s %8s %11s %8s %13s %7s %6s %6s %s\n", "env", "envs", "thr", "env_steps/s",
+    std::printf("%-22s %7s %3s %5s %13s %14s %8s %11s %8s %13s %7s %6s %6s %s\n", "env", "envs", "thr", "obs", "env_steps/s",
                 "agent_steps/s", "B/step", "obs+st GB/s", "wr GB/s", "wr_ceiling/s", "of_ceil", "2t/1t", "cache", "extra");
   for (const auto& id : ids) {
     for (const int E : envs) {
@@ -405,7 +435,8 @@ int bench_env(const BenchEnvArgs& a) {
         const int T = threads[k];
         const EnvSpec& spec = rep.env().spec();
         const double rate = rep.env_steps_per_s();
-        const double bytes = (static_cast<double>(spec.n_agents) * spec.obs_dim + spec.state_dim) * sizeof(float);
+        const double bytes = obs_state_bytes(rep);
+        const char* form = rep.rows() ? "rows" : "dense";
         const double gbs = rate * bytes * 1e-9;
         const double vs_first = median_ratio(pts[k].rate, pts[0].rate);  // per round
         const double host_vs_first = median_ratio(pts[k].cache_gbs, pts[0].cache_gbs);  // the cache probe's, same rounds
@@ -417,7 +448,10 @@ int bench_env(const BenchEnvArgs& a) {
         r["env"] = id;
         r["envs"] = E;
         r["threads"] = T;
+        r["obs_form"] = form;
         r["obs_dim"] = spec.obs_dim;
+        r["obs_row_nnz"] = spec.obs_row_nnz;
+        r["obs_nonzeros_per_env_step"] = rep.nonzeros_per_env_step();
         r["state_dim"] = spec.state_dim;
         r["env_steps_per_s"] = rate;
         r["env_steps_per_cpu_s"] = rep.env_steps_per_cpu_s();
@@ -425,7 +459,7 @@ int bench_env(const BenchEnvArgs& a) {
         r["obs_state_gbs"] = gbs;
         r["fraction_of_write_bw"] = roof.write_gbs > 0 ? gbs / roof.write_gbs : 0;
         r["obs_state_bytes_per_env_step"] = bytes;
-        const double all_bytes = all_output_bytes(rep.outputs());
+        const double all_bytes = all_output_bytes(rep);
         r["all_output_bytes_per_env_step"] = all_bytes;
         r["write_gbs_at_threads"] = wr;
         r["write_gbs_cold_at_threads"] = median(pts[k].write_gbs_cold);
@@ -452,7 +486,7 @@ int bench_env(const BenchEnvArgs& a) {
         }
 #endif
         if (!a.json)
-          std::printf("%-22s %7d %3d %13.0f %14.0f %8.0f %11.3f %8.2f %13.0f %7.3f %6.2f %6.2f %s\n", id.c_str(), E, T, rate,
+          std::printf("%-22s %7d %3d %5s %13.0f %14.0f %8.0f %11.3f %8.2f %13.0f %7.3f %6.2f %6.2f %s\n", id.c_str(), E, T, form, rate,
                       rate * spec.n_agents, bytes, gbs, wr, ceiling, rate / ceiling, vs_first, host_vs_first, extra.c_str());
         rows.push_back(r);
       }
@@ -463,7 +497,9 @@ int bench_env(const BenchEnvArgs& a) {
   else
     std::printf("machine write bandwidth %.1f GB/s (%d threads, %s); thread counts (and cheetah's raw loop) measured in "
                 "alternating %.1f s slices, ratios are medians over the rounds\n"
-                "B/step = obs + state bytes per env step; wr GB/s = %d-byte streaming stores of the point's threads "
+                "obs = the observations' form (--obs: rows = their nonzeros, StepOut::obs_rows; dense); B/step = obs + state "
+                "bytes per env step (rows: the state, the A + 1 row offsets and 8 bytes per nonzero, the mean nonzeros of "
+                "the timed steps); wr GB/s = %d-byte streaming stores of the point's threads "
                 "after each slice, the second of two passes (median; the first, with cold address translations, is JSON "
                 "write_gbs_cold_at_threads); wr_ceiling/s = wr / B/step, the env steps/s those stores alone allow; of_ceil = "
                 "env_steps/s / wr_ceiling/s; cache = the same T / first ratio of a store loop into each worker's own "
@@ -483,6 +519,9 @@ void add_bench_env(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--env-opt", a->env_opts, "Env option key=value (repeatable), e.g. obs=smac");
   cmd->add_option("--seconds", a->seconds, "Timed seconds per point")->check(CLI::Range(0.01, 600.0))->capture_default_str();
   cmd->add_option("--steps", a->steps, "Recorded action steps replayed per timed pass")->check(CLI::Range(1, 100000))->capture_default_str();
+  cmd->add_option("--obs", a->obs, "Observation form: auto (rows where the env writes them, else dense), rows, dense")
+      ->check(CLI::IsMember({"auto", "rows", "dense"}))
+      ->capture_default_str();
   add_bool_flag(*cmd, "graph", a->graph, "Also write the agent graph CSR each step");
   add_bool_flag(*cmd, "json", a->json, "Print JSON");
   table.run[cmd] = [a] { return bench_env(*a); };
