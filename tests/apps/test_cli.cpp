@@ -56,10 +56,11 @@ TEST(BenchEnvCli, TextTableHasOneRowPerPointAndTheBandwidthLine) {
 
 #if MATGAT_HAVE_COMBAT_TESTS
 TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
-  const auto j = run_json("bench env --map 3m --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
+  const auto j = run_json("bench env --map 3m --obs dense --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
   ASSERT_EQ(j["results"].size(), 1u);
   const auto& r = j["results"][0];
   EXPECT_EQ(r["env"], "smac:3m");
+  EXPECT_EQ(r["obs_form"], "dense");
   EXPECT_EQ(r["obs_dim"], 64);  // MAT's layout for 3m
   EXPECT_GT(r["env_steps_per_s"].get<double>(), 0);
   EXPECT_GE(r["embree_share_of_step"].get<double>(), 0);
@@ -79,6 +80,20 @@ TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
   // the cache probe beside each slice: a store rate, and the first thread count is its own baseline
   EXPECT_GT(r["cache_store_gbs_at_threads"].get<double>(), 0);
   EXPECT_EQ(r["cache_probe_ratio_to_first_thread_count"].get<double>(), 1.0);
+}
+
+// The default form of a combat env is its nonzeros (--obs auto): B/step counts the state, the
+// A + 1 row offsets and 8 bytes per nonzero written.
+TEST(BenchEnvCli, CombatRowsFormCountsTheBytesItWrites) {
+  const auto j = run_json("bench env --map 3m --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
+  const auto& r = j["results"][0];
+  EXPECT_EQ(r["obs_form"], "rows");
+  const double nz = r["obs_nonzeros_per_env_step"].get<double>();
+  EXPECT_GT(nz, 0);
+  EXPECT_LE(nz, 3 * r["obs_row_nnz"].get<double>());
+  const double bytes = 48 * 4.0 + 4 * 4.0 + 8 * nz;
+  EXPECT_NEAR(r["obs_state_bytes_per_env_step"].get<double>(), bytes, 1e-9 * bytes);
+  EXPECT_NE(run_command(kBin + " bench env --env cheetah --obs rows --envs 2 2>&1").output.find("writes dense observations only"), std::string::npos);
 }
 
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
