@@ -236,6 +236,7 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   state16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && map_.sh_e == 0 && U_ > 8 &&
              std::none_of(map_.slot_stats.begin(), map_.slot_stats.begin() + A_, [](const UnitStats* st) { return st->healer; });
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
+  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_;
   // the most nonzeros a row can hold: every field of every unit block, one entry per one-hot
   // group (type, last action), the move feats, the own fields (MAT: lead, hp, [shield], [type],
   // last action, agent id; its three constant zeros never count)
@@ -1509,8 +1510,9 @@ void CombatSim::write_obs_dense(Scratch& s, int e, float* dst) {
   }
 }
 
-// Env e's A rows as their nonzeros (StepOut::obs_rows): composed in the worker's scratch - the
-// dense row composed as write_obs_dense does, then compressed - then moved out as the env's block. Exactly
+// Env e's A rows as their nonzeros (StepOut::obs_rows): composed in the worker's scratch - from
+// the unit vectors straight as (column, value) pairs where rows_pairs_ allows, else the dense row
+// composed as write_obs_dense does and compressed - then moved out as the env's block. Exactly
 // compress_rows' entries of the dense rows (kernels/sparse_rows.h): +-0 dropped, NaN kept.
 void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
   const size_t o = static_cast<size_t>(e) * U_;
@@ -1525,6 +1527,8 @@ void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
     if (!unit_alive_[o + i]) {
       // SMAC: no entry; MAT: the agent id alone (write_obs_dense)
       if (opt_.obs == kObsMat) col[nz] = O - A_ + i, val[nz] = 1, n = 1;
+    } else if (rows_pairs_) {
+      n = compose_row_pairs(s, e, i, col + nz, val + nz);
     } else {
       if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
       else write_obs_mat(s, e, i, row);
@@ -1539,6 +1543,33 @@ void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
   }
   s.rows_ptr[A_] = nz;
   move_out_rows(s, e, nz, rows);
+}
+
+// Agent i's MAT row as (column, value) pairs, columns ascending (rows_pairs_: no shields, no type
+// bits, AVX-512): the ally and enemy rows from their 16-unit vectors, then the move feats and the
+// own fields one by one. The same values as write_obs_mat's, zeros dropped. Returns the count
+// (col, val writable 16 past it).
+int CombatSim::compose_row_pairs(Scratch& s, int e, int i, int32_t* col, float* val) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
+  const float *d = &s.dist[i * U_], *hp = s.hp_frac.data();
+  const int aw = 5 + K_;
+  int n = ally_pairs5_avx512(A_, i, aw, &unit_alive_[o], d, &unit_x_[o], &unit_y_[o], kSightRange, hp, last, col, val);
+  int c = (A_ - 1) * aw;  // the enemy rows' first column
+  n += enemy_pairs5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, &unit_x_[o + A_], &unit_y_[o + A_], unit_x_[o + i], unit_y_[o + i],
+                           kSightRange, hp + A_, c, col + n, val + n);
+  c += 5 * N_;
+  auto put = [&](int k, float v) {
+    if (v != 0.0f) col[n] = k, val[n] = v, ++n;  // NaN != 0: kept, as compress_rows keeps it
+  };
+  for (int m = 0; m < 4; ++m) put(c + m, av[2 + m]);
+  c += 4;
+  put(c, 1);  // own row: lead 1, three zeros, hp, last action, agent id
+  put(c + 4, hp[i]);
+  if (last[i] >= 0) put(c + 5 + last[i], 1);
+  put(c + 5 + K_ + i, 1);
+  return n;
 }
 
 // The entries of row (n) that are not +-0, in column order: 16 per compress on AVX-512, else 8

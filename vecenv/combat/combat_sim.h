@@ -124,6 +124,7 @@ class CombatSim {
   void check_out(const StepOut& out) const;
   void write_obs_dense(Scratch& s, int e, float* dst);
   void write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows);
+  int compose_row_pairs(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int compress_row(int32_t* col, float* val, const float* row, int n) const;
   void move_out_rows(Scratch& s, int e, int nnz, const ObsRowsOut& rows) const;
   void move_out_words(void* dst, const void* src, int n) const;
@@ -158,6 +159,7 @@ class CombatSim {
   bool scan_threats_only_ = false;  // no ally is a healer (enemy_scan_avx512's key update)
   bool radius_uniform_ = false;     // every unit has one radius (decide_block_avx512 needs no radius gathers)
   bool scan_uniform_ = false;       // every enemy weapon hits every ally, one reach per enemy (enemy_scan_avx512)
+  bool rows_pairs_ = false;      // MAT layout with ally_rows16_ and enemy_rows16_: rows form's pairs straight from the unit vectors (ally_pairs5_avx512, enemy_pairs5_avx512)
   int row_nnz_ = 0;              // obs_row_nnz()
   int64_t env_cap_ = 0;          // obs_env_cap()
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)

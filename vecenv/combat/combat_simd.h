@@ -77,6 +77,12 @@ void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float ra
 void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
                         float yi, float sight, const float* hp, float* p);
 
+// enemy_rows5_avx512's rows as their nonzeros: the entries that are not +-0 (NaN kept) of the
+// 5 N floats, their columns col0 + offset, appended in column order to col / val (16 writable
+// past the count). Returns the count.
+int enemy_pairs5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
+                        float yi, float sight, const float* hp, int col0, int32_t* col, float* val);
+
 // CombatSim::write_state's unit rows on maps without shields, type bits or ally healers: ally i <
 // A at st + 4 i [hp / hp_max, max(0, cooldown) / cd_norm, (x - 16) / 32, (y - 16) / 32], enemy k
 // < N at st + 4 A + 3 k [hp / hp_max, (x - 16) / 32, (y - 16) / 32], +0 for dead units (A, N <=
@@ -94,6 +100,14 @@ void state_rows43_avx512(int A, int N, const uint8_t* alive, const float* hp, co
 // alive, dist, x, y, hp, last: the allies' entries (A). Returns the number of offsets appended.
 int ally_rows5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* x, const float* y, float sight,
                       const float* hp, const int32_t* last, float* ob, int p0, int32_t* hot);
+
+// ally_rows5_avx512's rows of agent i as their nonzeros, columns ascending from 0 (the first
+// ally row): per ally j != i, seen (alive, dist < 9), the nonzero fields of [1, dist_n, dx_n,
+// dy_n, hp] at (j - (j > i)) aw + 0..4 and its last action's 1 at + 5 + last[j] (last[j] >= 0).
+// The values are ally_rows5_avx512's; two allies per compress (8 lanes each: 6 entries, 2 zeros).
+// col / val writable 16 past the count. Returns the count.
+int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* x, const float* y, float sight,
+                       const float* hp, const int32_t* last, int32_t* col, float* val);
 
 // The entries of row (n floats) that are not +-0 (NaN and Inf kept), in column order, 16 per
 // compress: col / val writable 16 past the count. Returns the count.

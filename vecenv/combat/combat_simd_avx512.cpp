@@ -311,10 +311,16 @@ void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float ra
   }
 }
 
-void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
-                        float yi, float sight, const float* hp, float* p) {
+namespace {
+
+// enemy_rows5_avx512's vectors: the interleaved rows of 16 enemies at a time, each vector handed
+// to sink(at, v, left) with its position at (floats from the first enemy row) and its floats
+// (left: the first min(16, left) lanes are rows, the rest zero).
+template <class Sink>
+void enemy_rows5(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi, float yi,
+                 float sight, const float* hp, Sink&& sink) {
   const __m512 vx = _mm512_set1_ps(xi), vy = _mm512_set1_ps(yi), vsight = _mm512_set1_ps(sight);
-  for (int k0 = 0; k0 < N; k0 += 16, p += 80) {
+  for (int k0 = 0; k0 < N; k0 += 16) {
     const int n = N - k0 < 16 ? N - k0 : 16;
     const __mmask16 in = first_lanes(n);
     const __mmask16 seen = in & _mm_test_epi8_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(alive + k0)), _mm_set1_epi8(-1)) &
@@ -330,13 +336,10 @@ void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
       const __m512i idx = _mm512_load_si512(kRows5.enemy[q]);
       __m512 out = _mm512_setzero_ps();
       for (int c = 0; c < 5; ++c) out = _mm512_mask_permutexvar_ps(out, kRows5.field[q][c], idx, f[c]);
-      const int left = 5 * n - 16 * q;
-      _mm512_mask_storeu_ps(p + 16 * q, first_lanes(left), out);
+      sink(5 * k0 + 16 * q, out, 5 * n - 16 * q);
     }
   }
 }
-
-namespace {
 
 // The lanes of v (columns c0 + 0..15) that are not +-0 (NaN kept) among `in`, appended to col /
 // val at c (16 writable past it); returns the new count.
@@ -352,12 +355,86 @@ inline __m512i iota16() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9,
 
 }  // namespace
 
+void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
+                        float yi, float sight, const float* hp, float* p) {
+  enemy_rows5(N, av, alive, dist, x, y, xi, yi, sight, hp,
+              [&](int at, __m512 v, int left) { _mm512_mask_storeu_ps(p + at, first_lanes(left), v); });
+}
+
+int enemy_pairs5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
+                        float yi, float sight, const float* hp, int col0, int32_t* col, float* val) {
+  int c = 0;
+  const __m512i iota = iota16();
+  enemy_rows5(N, av, alive, dist, x, y, xi, yi, sight, hp, [&](int at, __m512 v, int left) {
+    c = append_nonzeros(first_lanes(left), v, _mm512_add_epi32(iota, _mm512_set1_epi32(col0 + at)), col, val, c);
+  });
+  return c;
+}
+
 int compress_row_avx512(int32_t* col, float* val, const float* row, int n) {
   const __m512i sixteen = _mm512_set1_epi32(16);
   __m512i idx = iota16();
   int c = 0, k = 0;
   for (; k + 16 <= n; k += 16, idx = _mm512_add_epi32(idx, sixteen)) c = append_nonzeros(0xFFFF, _mm512_loadu_ps(row + k), idx, col, val, c);
   if (k < n) c = append_nonzeros(first_lanes(n - k), _mm512_maskz_loadu_ps(first_lanes(n - k), row + k), idx, col, val, c);
+  return c;
+}
+
+int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* x, const float* y, float sight,
+                       const float* hp, const int32_t* last, int32_t* col, float* val) {
+  const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
+  const __m512 vx = _mm512_set1_ps(x[i]), vy = _mm512_set1_ps(y[i]), vsight = _mm512_set1_ps(sight);
+  const __m512i lane = iota16();
+  // 128-bit blocks (a0, b0, a1, b1) and (a2, b2, a3, b3) of a pair of vectors
+  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
+  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
+  // a pair's two allies (lanes 0-7: the first, 8-15: the second) and their 8 column offsets
+  const __m512i pair = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
+  const __m512i offs = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
+  int c = 0;
+  for (int k0 = 0; k0 < A; k0 += 16) {
+    const int n = A - k0 < 16 ? A - k0 : 16;
+    const __mmask16 in = first_lanes(n);
+    const __mmask16 self = i >= k0 && i < k0 + 16 ? static_cast<__mmask16>(1u << (i - k0)) : 0;
+    const __mmask16 seen = in & ~self & _mm_test_epi8_mask(_mm_maskz_loadu_epi8(in, alive + k0), _mm_set1_epi8(-1)) &
+                           _mm512_cmp_ps_mask(_mm512_maskz_loadu_ps(in, dist + k0), _mm512_set1_ps(9.0f), _CMP_LT_OQ);
+    // the five fields of 16 allies (lead 1) and the last action's 1, +0 where unseen (as ally_rows5_avx512)
+    const __m512i a = _mm512_maskz_loadu_epi32(in, last + k0);
+    const __m512 f0 = _mm512_maskz_mov_ps(seen, one), f1 = _mm512_maskz_div_ps(seen, _mm512_maskz_loadu_ps(in, dist + k0), vsight);
+    const __m512 f2 = _mm512_maskz_div_ps(seen, _mm512_sub_ps(_mm512_maskz_loadu_ps(in, x + k0), vx), vsight);
+    const __m512 f3 = _mm512_maskz_div_ps(seen, _mm512_sub_ps(_mm512_maskz_loadu_ps(in, y + k0), vy), vsight);
+    const __m512 f4 = _mm512_maskz_loadu_ps(seen, hp + k0);
+    const __m512 f5 = _mm512_maskz_mov_ps(seen & _mm512_cmpge_epi32_mask(a, _mm512_setzero_si512()), one);
+    // columns: ally j's row at (j - (j > i)) aw, its last action's one-hot at + 5 + last[j]
+    const __m512i j = _mm512_add_epi32(_mm512_set1_epi32(k0), lane);
+    const __m512i slot = _mm512_mask_sub_epi32(j, _mm512_cmpgt_epi32_mask(j, _mm512_set1_epi32(i)), j, _mm512_set1_epi32(1));
+    const __m512i base = _mm512_mullo_epi32(slot, _mm512_set1_epi32(aw));
+    const __m512i hot = _mm512_add_epi32(base, _mm512_add_epi32(a, _mm512_set1_epi32(5)));
+    // transposed in 128-bit blocks: block q of u[m] is fields 0..3 of ally 4q + m, of v[m] fields 4, 5 and zeros
+    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
+    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
+    const __m512 t4 = _mm512_unpacklo_ps(f4, f5), t5 = _mm512_unpackhi_ps(f4, f5);
+    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
+                         _mm512_shuffle_ps(t1, t3, 0xEE)};
+    const __m512 v[4] = {_mm512_shuffle_ps(t4, z, 0x44), _mm512_shuffle_ps(t4, z, 0xEE), _mm512_shuffle_ps(t5, z, 0x44),
+                         _mm512_shuffle_ps(t5, z, 0xEE)};
+    // w0[m]: allies m and 4 + m (8 floats each), w1[m]: allies 8 + m and 12 + m
+    __m512 w0[4], w1[4];
+    for (int m = 0; m < 4; ++m) {
+      w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
+      w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
+    }
+    // allies 2p and 2p + 1 in one vector, in ally order
+    const __m512 P[8] = {_mm512_shuffle_f32x4(w0[0], w0[1], 0x44), _mm512_shuffle_f32x4(w0[2], w0[3], 0x44),
+                         _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE),
+                         _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), _mm512_shuffle_f32x4(w1[2], w1[3], 0x44),
+                         _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE)};
+    for (int p = 0; 2 * p < n; ++p) {
+      const __m512i idx = _mm512_add_epi32(pair, _mm512_set1_epi32(2 * p));
+      const __m512i cols = _mm512_mask_permutexvar_epi32(_mm512_add_epi32(_mm512_permutexvar_epi32(idx, base), offs), 0x2020, idx, hot);
+      c = append_nonzeros(0xFFFF, P[p], cols, col, val, c);
+    }
+  }
   return c;
 }
 
