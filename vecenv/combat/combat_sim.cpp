@@ -230,6 +230,10 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   // outputs far larger than the caches go out with streaming stores (no read-for-ownership)
   const size_t out_bytes = static_cast<size_t>(E_) * (static_cast<size_t>(A_) * obs_dim() + map_.state_dim) * sizeof(float);
   stream_outputs_ = opt_.stream < 0 ? out_bytes >= kStreamBytes : opt_.stream > 0;
+  // the rows form's blocks stream at any size unless stream=off: with plain stores 3m's 0.9 MB of
+  // blocks ran 1.04-1.13x slower at 2 threads (a block's lines move between the workers, whose
+  // balanced split of the blocks changes from step to step), ~1.0 at 1 thread
+  rows_stream_ = opt_.stream != 0;
   wide_stream_ = active_simd() == SimdLevel::Avx512;
   enemy_rows16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_e == 0 && N_ >= 8;  // the marine maps but 3m
   ally_rows16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && A_ >= 8;
@@ -1592,7 +1596,7 @@ int CombatSim::compress_row(int32_t* col, float* val, const float* row, int n) c
 
 // Env e's composed nonzeros (nz entries, row offsets rows_ptr) to its block of the rows form: the
 // entries as whole 64-byte lines of the block (the last line's unused entries zero), by
-// move_out's streaming stores where stream_outputs_ says so; the A + 1 offsets by plain stores.
+// streaming stores where rows_stream_ says so; the A + 1 offsets by plain stores.
 void CombatSim::move_out_rows(Scratch& s, int e, int nz, const ObsRowsOut& rows) const {
   const int whole = (nz + 15) / 16 * 16;  // <= env_cap_, a multiple of 16
   for (int k = nz; k < whole; ++k) s.rows_col[k] = 0, s.rows_val[k] = 0;
@@ -1625,10 +1629,10 @@ void CombatSim::move_out(float* dst, float* row, int n, bool clear) const {
   for (; k < n; ++k) dst[k] = row[k], row[k] = clear ? 0 : row[k];
 }
 
-// n 32-bit words from src to dst, as move_out moves a row: by streaming stores where
-// stream_outputs_ says so (64-byte ones on AVX-512), the words of dst's partial lines by memcpy.
+// n 32-bit words from src to dst (the rows form's blocks): by streaming stores where rows_stream_
+// says so (64-byte ones on AVX-512), the words of dst's partial lines by memcpy.
 void CombatSim::move_out_words(void* dst, const void* src, int n) const {
-  if (!stream_outputs_) return static_cast<void>(std::memcpy(dst, src, sizeof(int32_t) * n));
+  if (!rows_stream_) return static_cast<void>(std::memcpy(dst, src, sizeof(int32_t) * n));
   if (wide_stream_) return stream_words_avx512(dst, src, n);
   char* d = static_cast<char*>(dst);
   const char* p = static_cast<const char*>(src);

@@ -31,7 +31,7 @@ struct SimOptions {
   GraphMode graph = kGraphSight;
   bool invalid_is_error = true;  // false: an unavailable action counts and acts as stop (no-op if dead)
   bool profile = false;          // time the Embree calls (steady_clock around each packet)
-  int8_t stream = -1;            // outputs by streaming stores: -1 when obs + state of all envs >= 8 MB, 0 never, 1 always
+  int8_t stream = -1;            // outputs by streaming stores: -1 when obs + state of all envs >= 8 MB (the rows form's blocks: always), 0 never, 1 always
 };
 
 // Per-loop constants of the rules (shared by the SoA step and the reference, which cite them).
@@ -162,6 +162,7 @@ class CombatSim {
   bool rows_pairs_ = false;      // MAT layout with ally_rows16_ and enemy_rows16_: rows form's pairs straight from the unit vectors (ally_pairs5_avx512, enemy_pairs5_avx512)
   int row_nnz_ = 0;              // obs_row_nnz()
   int64_t env_cap_ = 0;          // obs_env_cap()
+  bool rows_stream_ = false;     // the rows form's blocks by streaming stores (SimOptions::stream != 0)
   bool wide_stream_ = false;     // AVX-512: streamed outputs go out by 64-byte stores (stream_row_avx512)
   bool sep_avx512_ = false;      // separation over 16 envs per vector (separation_envs_avx512; core/cpu.h active_simd at construction), else separation_envs
   bool enemy_batch_ = false;     // >= 8 allies: the enemies' target scans run 8 enemies at a time (enemy_targets)
