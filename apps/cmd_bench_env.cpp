@@ -124,7 +124,7 @@ class Replay {
       env_->step(in, slot_.out);
       t += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       n += slot_.E;
-      if (slot_.cap > 0) count_nonzeros();  // untimed
+      if (slot_.cap > 0) nonzeros_ += step_nonzeros_[next_];
       next_ = (next_ + 1) % steps_;
     }
     cpu_ += process_cpu_seconds() - c0 - reset_cpu;
@@ -152,8 +152,10 @@ class Replay {
 
  private:
   // the nonzeros the last step wrote, from each env's row offsets
-  void count_nonzeros() {
-    for (int e = 0; e < slot_.E; ++e) nonzeros_ += slot_.obs_rp[static_cast<size_t>(e) * (slot_.A + 1) + slot_.A];
+  int64_t count_nonzeros() const {
+    int64_t n = 0;
+    for (int e = 0; e < slot_.E; ++e) n += slot_.obs_rp[static_cast<size_t>(e) * (slot_.A + 1) + slot_.A];
+    return n;
   }
   ActionsIn actions(int t) const {
     ActionsIn in;
@@ -191,6 +193,7 @@ class Replay {
         for (size_t i = 0; i < per; ++i) cont_[per * t + i] = rng.uniform(-1.0f, 1.0f);
       }
       env_->step(actions(t), slot_.out);
+      if (slot_.cap > 0) step_nonzeros_.push_back(count_nonzeros());
     }
   }
 
@@ -203,6 +206,11 @@ class Replay {
   int next_ = 0;               // next recorded step to replay (0: reset first)
   double timed_ = 0, last_seconds_ = 0, cpu_ = 0;
   int64_t env_steps_ = 0;
+  // rows form: the nonzeros of each recorded step, counted from the outputs as it is recorded (a
+  // replay from the same reset and actions writes the same rows); read back between the timed
+  // steps, where reading the outputs themselves made the workers' next writes to them cost
+  // cache-line transfers (3m 2 threads 3.2 M instead of 3.7 M env steps/s)
+  std::vector<int64_t> step_nonzeros_;
   int64_t nonzeros_ = 0;  // rows form: nonzeros written by the timed steps
 };
 
