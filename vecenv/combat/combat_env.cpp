@@ -67,6 +67,7 @@ std::vector<std::pair<std::string, std::string>> CombatEnv::describe() const {
           {"obs_layout", obs_name_},
           {"smac_obs_dim", std::to_string(m.smac_obs_dim)},
           {"mat_obs_dim", std::to_string(m.mat_obs_dim)},
+          {"obs_row_nnz", std::to_string(sim_.obs_row_nnz())},  // of the layout built (obs_layout)
           {"smac_state_dim", std::to_string(m.state_dim)},
           {"unit_type_bits", std::to_string(m.utb)},
           {"shield_bits_ally", std::to_string(m.sh_a)},
