@@ -48,15 +48,12 @@ struct BenchEnvArgs {
   int steps = 128;           // recorded action steps replayed per timed pass
   bool graph = true;
   bool json = false;
-  std::string obs = "auto";  // the observations' form: auto (rows where the env has them), rows, dense
+  std::string obs = "auto";  // the observations' form: auto (rows where they pay, obs_rows_chosen), rows, dense
 };
 
 // Whether a point's env writes its observations as their nonzeros (StepOut::obs_rows): --obs
-// rows, or auto where the spec has obs_row_nnz > 0 (the form the trainer takes); else dense.
-bool wants_rows(const EnvSpec& s, const std::string& obs) {
-  if (obs == "rows" && s.obs_row_nnz <= 0) throw Error(cat("--obs rows: ", s.name, " writes dense observations only"));
-  return obs == "rows" || (obs == "auto" && s.obs_row_nnz > 0);
-}
+// rows, or auto where they pay (obs_rows_chosen: the form the trainer takes); else dense.
+bool wants_rows(const EnvSpec& s, const std::string& obs) { return obs_rows_chosen(s, obs); }
 
 std::vector<std::string> split(const std::string& s) {
   std::vector<std::string> out;
@@ -527,7 +524,7 @@ void add_bench_env(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--env-opt", a->env_opts, "Env option key=value (repeatable), e.g. obs=smac");
   cmd->add_option("--seconds", a->seconds, "Timed seconds per point")->check(CLI::Range(0.01, 600.0))->capture_default_str();
   cmd->add_option("--steps", a->steps, "Recorded action steps replayed per timed pass")->check(CLI::Range(1, 100000))->capture_default_str();
-  cmd->add_option("--obs", a->obs, "Observation form: auto (rows where the env writes them, else dense), rows, dense")
+  cmd->add_option("--obs", a->obs, "Observation form: auto (rows where they pay, as the trainer takes them; else dense), rows, dense")
       ->check(CLI::IsMember({"auto", "rows", "dense"}))
       ->capture_default_str();
   add_bool_flag(*cmd, "graph", a->graph, "Also write the agent graph CSR each step");

@@ -26,7 +26,7 @@ namespace {
 
 // Values as typed; per-env ones are applied only when given (count() > 0).
 struct TrainArgs {
-  std::string env = "smac:3m", model = "mat-gat", run_dir, resume;
+  std::string env = "smac:3m", model = "mat-gat", run_dir, resume, obs = "auto";
   std::vector<std::string> disable_joint, env_opts;
   int64_t steps = 0, seed = 1;
   int32_t envs = 0, rollout = 0, threads = 0, ppo_epoch = 0, num_mini_batch = 0, n_embd = 64, n_block = 1, n_head = 1;
@@ -34,7 +34,6 @@ struct TrainArgs {
         gae_lambda = 0.95f;
   int32_t eval_interval = 0, eval_episodes = 0, checkpoint_interval = 0, keep_checkpoints = 3;
   bool policy_masks = true, value_masks = false, bootstrap = false, value_norm = true, huber = true, clipped = true;
-  bool obs_rows = true;
   bool progress = true, print_config = false;
   float preempt_fraction = 0.6f, watchdog_seconds = 600;
   // MAT's store_false switches: present = off
@@ -202,8 +201,9 @@ void add_train(CLI::App& root, CommandTable& table) {
   bool_opt(*c, a, "bootstrap-on-timeout", a.bootstrap, &TrainConfig::bootstrap_on_timeout,
            "bootstrap GAE through time-limit ends (MAT, every env: off = the time limit is terminal)");
   bool_opt(*c, a, "value-norm", a.value_norm, &TrainConfig::value_norm, "MAT's ValueNorm on the returns");
-  bool_opt(*c, a, "obs-rows", a.obs_rows, &TrainConfig::obs_rows,
-           "take the env's observations as their nonzeros where it can write them (the same values, fewer bytes)");
+  fixed(*c, a, "--obs", a.obs, &TrainConfig::obs,
+        "observations from the env as auto (their nonzeros where that pays: same values, fewer bytes), rows or dense")
+      ->check(CLI::IsMember({"auto", "rows", "dense"}));
   bool_opt(*c, a, "huber", a.huber, &TrainConfig::huber, "Huber value loss (off = squared error)");
   bool_opt(*c, a, "clipped-value-loss", a.clipped, &TrainConfig::clipped_value_loss, "PPO-clipped value loss");
   fixed(*c, a, "--n-embd,--n_embd", a.n_embd, &TrainConfig::n_embd, "model width")->check(CLI::Range(1, 4096));

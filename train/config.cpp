@@ -62,6 +62,7 @@ void check_range(const char* key, T v, T lo, T hi) {
 
 void validate(const TrainConfig& c) {
   if (c.model != "mat-gat" && c.model != "mat") throw_unknown_name("model", c.model, {"mat-gat", "mat"});
+  if (c.obs != "auto" && c.obs != "rows" && c.obs != "dense") throw_unknown_name("obs", c.obs, {"auto", "rows", "dense"});
   check_range<int64_t>("steps", c.steps, 1, int64_t{1} << 40);
   check_range<int32_t>("envs", c.envs, 1, 4096);
   check_range<int32_t>("rollout", c.rollout, 1, 100000);
@@ -121,7 +122,7 @@ std::string config_to_json(const TrainConfig& c) {
   j["value-active-masks"] = c.value_active_masks;
   j["bootstrap-on-timeout"] = c.bootstrap_on_timeout;
   j["value-norm"] = c.value_norm;
-  j["obs-rows"] = c.obs_rows;
+  j["obs"] = c.obs;
   j["huber"] = c.huber;
   j["clipped-value-loss"] = c.clipped_value_loss;
   j["n-embd"] = c.n_embd;
@@ -183,7 +184,7 @@ TrainConfig config_from_json(const std::string& text, const std::string& source)
   get("value-active-masks", c.value_active_masks);
   get("bootstrap-on-timeout", c.bootstrap_on_timeout);
   get("value-norm", c.value_norm);
-  get("obs-rows", c.obs_rows);
+  get("obs", c.obs);
   get("huber", c.huber);
   get("clipped-value-loss", c.clipped_value_loss);
   get("n-embd", c.n_embd);

@@ -19,8 +19,8 @@ struct TrainConfig {
   int32_t envs = 0;         // n_rollout_threads
   int32_t rollout = 0;      // episode_length: steps per env per update
   int32_t threads = 2;
-  bool obs_rows = true;     // take the env's observations as their nonzeros when it can write them
-                            // (EnvSpec::obs_row_nnz > 0): the same values, fewer bytes; off = dense rows
+  std::string obs = "auto";  // the form the env writes the observations in (vecenv/obs_rows.h
+                             // obs_rows_chosen): auto (their nonzeros where that pays), rows, dense
   int64_t seed = 1;
   std::string run_dir;
   // PPO (mat_trainer.py)

@@ -43,7 +43,7 @@ EnvOptions env_options(const TrainConfig& c, int32_t n, uint64_t offset) {
 }
 
 RolloutShape shape_of(const EnvSpec& s, const TrainConfig& c, int32_t T, int32_t E) {
-  const int64_t cap = c.obs_rows && s.obs_row_nnz > 0 ? obs_env_cap(s) : 0;  // the env's nonzeros form when it has one
+  const int64_t cap = obs_rows_chosen(s, c.obs) ? obs_env_cap(s) : 0;  // the env's nonzeros form where it pays
   return {T, E, s.n_agents, s.obs_dim, s.action_dim, s.discrete, c.model == "mat-gat", cap};
 }
 

@@ -82,10 +82,10 @@ TEST(BenchEnvCli, CombatPointReportsThroughputAndEmbreeShare) {
   EXPECT_EQ(r["cache_probe_ratio_to_first_thread_count"].get<double>(), 1.0);
 }
 
-// The default form of a combat env is its nonzeros (--obs auto): B/step counts the state, the
-// A + 1 row offsets and 8 bytes per nonzero written.
+// The rows form (--obs rows): B/step counts the state, the A + 1 row offsets and 8 bytes per
+// nonzero written. --obs auto takes it where it pays (27m_vs_30m), not on 3m.
 TEST(BenchEnvCli, CombatRowsFormCountsTheBytesItWrites) {
-  const auto j = run_json("bench env --map 3m --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
+  const auto j = run_json("bench env --map 3m --obs rows --envs 8 --threads 1 --seconds 0.02 --steps 4 --json");
   const auto& r = j["results"][0];
   EXPECT_EQ(r["obs_form"], "rows");
   const double nz = r["obs_nonzeros_per_env_step"].get<double>();
@@ -94,6 +94,10 @@ TEST(BenchEnvCli, CombatRowsFormCountsTheBytesItWrites) {
   const double bytes = 48 * 4.0 + 4 * 4.0 + 8 * nz;
   EXPECT_NEAR(r["obs_state_bytes_per_env_step"].get<double>(), bytes, 1e-9 * bytes);
   EXPECT_NE(run_command(kBin + " bench env --env cheetah --obs rows --envs 2 2>&1").output.find("writes dense observations only"), std::string::npos);
+  const auto a = run_json("bench env --map 3m,27m_vs_30m --envs 4 --threads 1 --seconds 0.02 --steps 4 --json");
+  ASSERT_EQ(a["results"].size(), 2u);
+  EXPECT_EQ(a["results"][0]["obs_form"], "dense");
+  EXPECT_EQ(a["results"][1]["obs_form"], "rows");
 }
 
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {

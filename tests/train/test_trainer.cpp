@@ -69,10 +69,10 @@ TEST(Trainer, SameResultAtOneAndTwoThreads) {
 TEST(Trainer, ObsRowsTrainExactlyAsDenseRows) {
   MATGAT_NEED_ENV(env);
   TrainConfig rows = test::tiny_config(env, 2), dense = rows;
-  dense.obs_rows = false;
+  rows.obs = "rows", dense.obs = "dense";  // 3m's auto is dense (obs_rows_chosen)
   {
+    if (env == "cheetah") GTEST_SKIP() << env << " writes dense observations only";
     Trainer t(rows, "");
-    if (t.env_spec().obs_row_nnz == 0) GTEST_SKIP() << env << " writes dense observations only";
     ASSERT_TRUE(t.buffer().shape().obs_rows());
     Trainer d(dense, "");
     ASSERT_FALSE(d.buffer().shape().obs_rows());
