@@ -20,11 +20,12 @@
 namespace matgat::combat {
 namespace {
 
-std::unique_ptr<VecEnv> make_env(const std::string& map, const char* obs, const char* stream, ThreadPool* pool, int E) {
+std::unique_ptr<VecEnv> make_env(const std::string& map, const char* obs, const char* stream, ThreadPool* pool, int E,
+                                 const char* writer = "units") {
   EnvOptions o;
   o.id = "smac:" + map;
   o.num_envs = E;
-  o.kv = {{"obs", obs}, {"stream", stream}};
+  o.kv = {{"obs", obs}, {"stream", stream}, {"rows_writer", writer}};
   return make_combat_env(o, pool);
 }
 
@@ -55,16 +56,18 @@ int expect_env_equal(const test::Outputs& dense, const test::Outputs& rows, int 
 struct RowsCase {
   bool avx2;  // build both envs under set_simd_override(Avx2)
   int threads;
+  const char* writer = "units";  // the rows env's rows_writer: units (the pairs) or compress (the dense row compressed)
 };
 
 // `steps` random-action steps of 37 envs (blocks of 16, 16, 5) with auto reset: the rows form
 // equals the compressed dense form after reset and after every step, and so do the other outputs.
 void check_map(const std::string& map, const char* obs, const char* stream, const RowsCase& c, int steps) {
-  SCOPED_TRACE(testing::Message() << map << " obs " << obs << " stream " << stream << " threads " << c.threads << (c.avx2 ? " avx2" : ""));
+  SCOPED_TRACE(testing::Message() << map << " obs " << obs << " stream " << stream << " threads " << c.threads << (c.avx2 ? " avx2" : "")
+                                  << " writer " << c.writer);
   const int E = 37;
   ThreadPool pool(c.threads);
   if (c.avx2) set_simd_override(SimdLevel::Avx2);
-  auto de = make_env(map, obs, stream, &pool, E), re = make_env(map, obs, stream, &pool, E);
+  auto de = make_env(map, obs, stream, &pool, E), re = make_env(map, obs, stream, &pool, E, c.writer);
   if (c.avx2) clear_simd_override();
   const EnvSpec& spec = re->spec();
   ASSERT_GT(spec.obs_row_nnz, 0);
@@ -107,6 +110,12 @@ TEST(RowsForm, EqualsCompressedDenseRowsOnTheAvx2Path) {
   for (const std::string map : {"27m_vs_30m", "8m", "2c_vs_64zg", "MMM2", "3s5z_vs_3s6z", "3m"})
     for (const char* obs : {"mat", "smac"})
       for (int threads : {1, 2}) check_map(map, obs, threads == 1 ? "on" : "off", RowsCase{true, threads}, 120);
+}
+
+TEST(RowsForm, TheCompressWriterEqualsCompressedDenseRows) {
+  for (const std::string map : {"27m_vs_30m", "MMM2", "3s5z_vs_3s6z", "2c_vs_64zg", "3m"})
+    for (const char* obs : {"mat", "smac"})
+      for (bool avx2 : {false, true}) check_map(map, obs, "on", RowsCase{avx2, 2, "compress"}, 80);
 }
 
 TEST(RowsForm, OneAndTwoThreadsWriteTheSameRows) {

@@ -240,7 +240,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   state16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && map_.sh_e == 0 && U_ > 8 &&
              std::none_of(map_.slot_stats.begin(), map_.slot_stats.begin() + A_, [](const UnitStats* st) { return st->healer; });
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
-  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_;
+  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_ && !opt_.rows_compress;
+  rows_units_ = !opt_.rows_compress && active_simd() == SimdLevel::Avx512;
   // the most nonzeros a row can hold: every field of every unit block, one entry per one-hot
   // group (type, last action), the move feats, the own fields (MAT: lead, hp, [shield], [type],
   // last action, agent id; its three constant zeros never count)
@@ -1533,6 +1534,8 @@ void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
       if (opt_.obs == kObsMat) col[nz] = O - A_ + i, val[nz] = 1, n = 1;
     } else if (rows_pairs_) {
       n = compose_row_pairs(s, e, i, col + nz, val + nz);
+    } else if (rows_units_) {
+      n = opt_.obs == kObsSmac ? compose_smac_units(s, e, i, col + nz, val + nz) : compose_mat_units(s, e, i, col + nz, val + nz);
     } else {
       if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
       else write_obs_mat(s, e, i, row);
@@ -1749,6 +1752,109 @@ float* unit_row(HotList& hot, float* p, uint32_t m, float lead, float dn, float 
 // all ones when unit u of the env is alive and strictly within sight (distance d)
 uint32_t seen_mask(uint8_t alive, float d) { return (alive != 0) & (d < kSightRange) ? ~0u : 0u; }
 }  // namespace
+
+namespace {
+// (column, value) pairs appended without a branch: every entry is stored, counted when not +-0
+// (NaN != 0: kept, as compress_rows keeps it)
+struct Pairs {
+  int32_t* col;
+  float* val;
+  int n;
+  void put(int k, float v) {
+    col[n] = k;
+    val[n] = v;
+    n += v != 0.0f;
+  }
+};
+
+}  // namespace
+
+// A run of n units of env e from unit u0 (agent i's rows of them, geometry in s) as UnitRunIn.
+UnitRunIn CombatSim::unit_run(Scratch& s, int e, int i, int u0, int n, int w, int col0, int sh_bits) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  UnitRunIn r;
+  r.n = n;
+  r.w = w;
+  r.col0 = col0;
+  r.alive = &unit_alive_[o + u0];
+  r.dist = &s.dist[i * U_ + u0];
+  r.dn = &s.dist_n[i * U_ + u0];
+  r.dxn = &s.dx_n[i * U_ + u0];
+  r.dyn = &s.dy_n[i * U_ + u0];
+  r.hp = &s.hp_frac[u0];
+  r.sh = sh_bits ? &s.sh_frac[u0] : nullptr;
+  r.type = &map_.slot_type_id[u0];
+  r.utb = map_.utb;
+  r.sight = kSightRange;
+  return r;
+}
+
+// Agent i's enemy rows from column c as pairs (write_enemy_rows' values, zeros dropped): the
+// 16-wide enemy_pairs5_avx512 where enemy_rows16_, else the unit run's. Returns the count.
+int CombatSim::enemy_units_pairs(Scratch& s, int e, int i, int c, int32_t* col, float* val) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  if (enemy_rows16_)
+    return enemy_pairs5_avx512(N_, av + 6, &unit_alive_[o + A_], &s.dist[i * U_ + A_], &unit_x_[o + A_], &unit_y_[o + A_],
+                               unit_x_[o + i], unit_y_[o + i], kSightRange, s.hp_frac.data() + A_, c, col, val);
+  UnitRunIn r = unit_run(s, e, i, A_, N_, 5 + map_.utb + map_.sh_e, c, map_.sh_e);
+  r.lead = av + 6;
+  return unit_run_pairs_avx512(r, col, val);
+}
+
+// Agent i's MAT row as pairs straight from the unit fields (rows_units_: the AVX-512 maps
+// rows_pairs_ does not cover), columns ascending: write_obs_mat's values, zeros dropped, no dense
+// row composed. Returns the count (col, val writable 16 past it).
+int CombatSim::compose_mat_units(Scratch& s, int e, int i, int32_t* col, float* val) const {
+  const size_t o = static_cast<size_t>(e) * U_;
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
+  const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
+  const int aw = 5 + map_.utb + map_.sh_a + K_;
+  Pairs q{col, val, 0};
+  if (ally_rows16_) {
+    q.n = ally_pairs5_avx512(A_, i, aw, &unit_alive_[o], &s.dist[i * U_], &unit_x_[o], &unit_y_[o], kSightRange, hp, last, col, val);
+  } else {
+    UnitRunIn r = unit_run(s, e, i, 0, A_, aw, 0, map_.sh_a);
+    r.self = i;
+    r.last = last;
+    q.n = unit_run_pairs_avx512(r, col, val);
+  }
+  int c = (A_ - 1) * aw;  // the enemy rows' first column
+  q.n += enemy_units_pairs(s, e, i, c, col + q.n, val + q.n);
+  c += (5 + map_.utb + map_.sh_e) * N_;
+  for (int m = 0; m < 4; ++m) q.put(c + m, av[2 + m]);
+  c += 4;
+  // own row: lead 1, three zeros, hp, (shield), (type), last action, agent id
+  q.put(c, 1);
+  q.put(c + 4, hp[i]);
+  c += 5;
+  if (map_.sh_a) q.put(c++, sh[i]);
+  if (map_.utb) q.put(c + map_.slot_type_id[i], 1);
+  c += map_.utb;
+  if (last[i] >= 0) q.put(c + last[i], 1);
+  q.put(c + K_ + i, 1);
+  return q.n;
+}
+
+// Agent i's SMAC row as pairs straight from the unit fields, columns ascending: write_obs_smac's
+// values, zeros dropped. Returns the count (col, val writable 16 past it).
+int CombatSim::compose_smac_units(Scratch& s, int e, int i, int32_t* col, float* val) const {
+  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
+  const float *hp = s.hp_frac.data(), *sh = s.sh_frac.data();
+  Pairs q{col, val, 0};
+  for (int m = 0; m < 4; ++m) q.put(m, av[2 + m]);
+  q.n += enemy_units_pairs(s, e, i, 4, col + q.n, val + q.n);
+  int c = 4 + (5 + map_.utb + map_.sh_e) * N_;
+  UnitRunIn r = unit_run(s, e, i, 0, A_, 5 + map_.utb + map_.sh_a, c, map_.sh_a);
+  r.self = i;
+  q.n += unit_run_pairs_avx512(r, col + q.n, val + q.n);
+  c += (A_ - 1) * (5 + map_.utb + map_.sh_a);
+  q.put(c, hp[i]);
+  if (map_.sh_a) q.put(c + 1, sh[i]);
+  if (map_.utb) q.put(c + 1 + map_.sh_a + map_.slot_type_id[i], 1);
+  return q.n;
+}
 
 // Agent i's enemy rows (both layouts share them) from p, one-hots appended to ob's hot list of
 // n_hot entries; returns the position after them. The 16-wide AVX-512 rows where the map allows.

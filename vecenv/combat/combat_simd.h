@@ -77,6 +77,27 @@ void enemy_avail_avx512(int N, const uint8_t* alive, const float* dist, float ra
 void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
                         float yi, float sight, const float* hp, float* p);
 
+// A run of unit blocks of an observation row (unit_row's layout: [lead, dist/9, dx/9, dy/9,
+// hp/max, (shield/max), (type one-hot), (last action one-hot)], w floats from col0, unit `self`
+// skipped and the blocks after it closed up), all fields +0 where the unit is dead or not strictly
+// within sight (dist < sight). Every array holds the run's n units (read masked, no padding).
+struct UnitRunIn {
+  int n = 0, self = -1, w = 0, col0 = 0;
+  const uint8_t* lead = nullptr;  // (n) the lead field (enemies: the attack's availability); nullptr: 1
+  const uint8_t* alive = nullptr;
+  const float *dist = nullptr, *dn = nullptr, *dxn = nullptr, *dyn = nullptr, *hp = nullptr;
+  const float* sh = nullptr;       // (n) shield / max; nullptr: no shield field
+  const uint8_t* type = nullptr;   // (n) the type one-hot's index; utb 0: no type field
+  int utb = 0;
+  const int32_t* last = nullptr;   // (n) last actions (< 0: none); nullptr: no last-action field
+  float sight = 9;
+};
+
+// The run's entries that are not +-0 (NaN kept) as (column, value) pairs in column order,
+// appended to col / val (16 writable past the count): 16 units at a time, each unit's up to 8
+// entries in 8 lanes (a transpose), two units per compress. Returns the count.
+int unit_run_pairs_avx512(const UnitRunIn& r, int32_t* col, float* val);
+
 // enemy_rows5_avx512's rows as their nonzeros: the entries that are not +-0 (NaN kept) of the
 // 5 N floats, their columns col0 + offset, appended in column order to col / val (16 writable
 // past the count). Returns the count.
