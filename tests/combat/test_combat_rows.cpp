@@ -21,7 +21,7 @@ namespace matgat::combat {
 namespace {
 
 std::unique_ptr<VecEnv> make_env(const std::string& map, const char* obs, const char* stream, ThreadPool* pool, int E,
-                                 const char* writer = "units") {
+                                 const char* writer = "auto") {
   EnvOptions o;
   o.id = "smac:" + map;
   o.num_envs = E;
@@ -56,7 +56,7 @@ int expect_env_equal(const test::Outputs& dense, const test::Outputs& rows, int 
 struct RowsCase {
   bool avx2;  // build both envs under set_simd_override(Avx2)
   int threads;
-  const char* writer = "units";  // the rows env's rows_writer: units (the pairs) or compress (the dense row compressed)
+  const char* writer = "auto";  // the rows env's rows_writer: auto, units (the pairs from runs of units) or compress (the dense row compressed)
 };
 
 // `steps` random-action steps of 37 envs (blocks of 16, 16, 5) with auto reset: the rows form
@@ -112,7 +112,9 @@ TEST(RowsForm, EqualsCompressedDenseRowsOnTheAvx2Path) {
       for (int threads : {1, 2}) check_map(map, obs, threads == 1 ? "on" : "off", RowsCase{true, threads}, 120);
 }
 
-TEST(RowsForm, TheCompressWriterEqualsCompressedDenseRows) {
+TEST(RowsForm, BothWritersEqualCompressedDenseRows) {
+  for (const std::string& map : map_names())
+    for (const char* obs : {"mat", "smac"}) check_map(map, obs, "on", RowsCase{false, 2, "units"}, 80);
   for (const std::string map : {"27m_vs_30m", "MMM2", "3s5z_vs_3s6z", "2c_vs_64zg", "3m"})
     for (const char* obs : {"mat", "smac"})
       for (bool avx2 : {false, true}) check_map(map, obs, "on", RowsCase{avx2, 2, "compress"}, 80);

@@ -96,7 +96,7 @@ void parse_option(const std::string& key, const std::string& value, combat::SimO
   else if (key == "invalid_action") so.invalid_is_error = pick({"error", "stop"}) == 0;
   else if (key == "profile") so.profile = pick({"0", "1"}) == 1;
   else if (key == "stream") so.stream = static_cast<int8_t>(pick({"off", "on", "auto"}) - (value == "auto" ? 3 : 0));
-  else if (key == "rows_writer") so.rows_compress = pick({"units", "compress"}) == 1;
+  else if (key == "rows_writer") so.rows_writer = static_cast<int8_t>(pick({"units", "compress", "auto"}) - (value == "auto" ? 3 : 0));
   else throw_unknown_name("smac env option", key, {"obs", "graph", "invalid_action", "profile", "stream", "rows_writer"});
 }
 

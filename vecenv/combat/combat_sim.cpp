@@ -240,8 +240,8 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   state16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && map_.sh_e == 0 && U_ > 8 &&
              std::none_of(map_.slot_stats.begin(), map_.slot_stats.begin() + A_, [](const UnitStats* st) { return st->healer; });
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
-  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_ && !opt_.rows_compress;
-  rows_units_ = !opt_.rows_compress && active_simd() == SimdLevel::Avx512;
+  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_ && opt_.rows_writer != 1;
+  rows_units_ = active_simd() == SimdLevel::Avx512 && (opt_.rows_writer == 0 || (opt_.rows_writer < 0 && units_beat_compress()));
   // the most nonzeros a row can hold: every field of every unit block, one entry per one-hot
   // group (type, last action), the move feats, the own fields (MAT: lead, hp, [shield], [type],
   // last action, agent id; its three constant zeros never count)
@@ -1513,6 +1513,18 @@ void CombatSim::write_obs_dense(Scratch& s, int e, float* dst) {
     for (int k = 0; k < s.n_hot; ++k) row[s.hot[k]] = 0;
     s.n_hot = 0;
   }
+}
+
+// rows_writer auto: the pairs from runs of units where a row has >= 16 other units (a run's
+// transpose mostly full) and >= 8 floats per unit (wide blocks: type bits, shields or MAT's
+// last-action one-hots, which the compress pays for). Measured units / compress, 3 rounds each
+// alternated at 1 thread (00:59-01:10 UTC): MAT MMM2 (21 units, 370 floats) 1.06, MMM 1.07,
+// 1c3s5z (17, 310) 1.08, 3s5z_vs_3s6z 1.07, SMAC MMM2 (21, 176) 1.04, SMAC 1c3s5z 1.04; SMAC
+// 10m_vs_11m (20, 105) 0.99, SMAC 27m_vs_30m (56, 285) 1.02, MAT 6h_vs_8z (13) 0.99, 5m_vs_6m
+// (10) 0.98, 3m (5) 0.92.
+bool CombatSim::units_beat_compress() const {
+  const int units = A_ - 1 + N_;
+  return units >= 16 && obs_dim() >= 8 * units;
 }
 
 // Env e's A rows as their nonzeros (StepOut::obs_rows): composed in the worker's scratch - from

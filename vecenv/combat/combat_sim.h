@@ -31,7 +31,7 @@ struct SimOptions {
   GraphMode graph = kGraphSight;
   bool invalid_is_error = true;  // false: an unavailable action counts and acts as stop (no-op if dead)
   bool profile = false;          // time the Embree calls (steady_clock around each packet)
-  bool rows_compress = false;    // rows form: every row composed dense and compressed (the reference writer), not as pairs
+  int8_t rows_writer = -1;       // rows form: -1 the cheaper for the map (CombatSim's count), 0 pairs from the units (AVX-512), 1 every row composed dense and compressed (the reference writer)
   int8_t stream = -1;            // outputs by streaming stores: -1 when obs + state of all envs >= 8 MB (the rows form's blocks: always), 0 never, 1 always
 };
 
@@ -129,6 +129,7 @@ class CombatSim {
   int compose_mat_units(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int compose_smac_units(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int enemy_units_pairs(Scratch& s, int e, int i, int c, int32_t* col, float* val) const;
+  bool units_beat_compress() const;
   UnitRunIn unit_run(Scratch& s, int e, int i, int u0, int n, int w, int col0, int sh_bits) const;
   int compress_row(int32_t* col, float* val, const float* row, int n) const;
   void move_out_rows(Scratch& s, int e, int nnz, const ObsRowsOut& rows) const;
