@@ -438,68 +438,6 @@ int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* 
   return c;
 }
 
-int unit_run_pairs_avx512(const UnitRunIn& r, int32_t* col, float* val) {
-  const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
-  const __m512i lane = iota16(), zi = _mm512_setzero_si512();
-  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
-  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
-  const __m512i pair = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
-  const __m512i offs = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
-  const int self = r.self < 0 ? 1 << 30 : r.self, sh = r.sh ? 1 : 0;
-  int c = 0;
-  for (int k0 = 0; k0 < r.n; k0 += 16) {
-    const int n = r.n - k0 < 16 ? r.n - k0 : 16;
-    const __mmask16 in = first_lanes(n);
-    const __mmask16 me = self >= k0 && self < k0 + 16 ? static_cast<__mmask16>(1u << (self - k0)) : 0;
-    const __mmask16 seen = in & ~me & _mm_test_epi8_mask(_mm_maskz_loadu_epi8(in, r.alive + k0), _mm_set1_epi8(-1)) &
-                           _mm512_cmp_ps_mask(_mm512_maskz_loadu_ps(in, r.dist + k0), _mm512_set1_ps(r.sight), _CMP_LT_OQ);
-    // the unit's 8 lanes: the five fields, shield, type's 1, last action's 1 (+0 where absent or unseen)
-    const __m512 f0 = r.lead ? _mm512_maskz_cvtepi32_ps(seen, _mm512_cvtepu8_epi32(_mm_maskz_loadu_epi8(in, r.lead + k0)))
-                             : _mm512_maskz_mov_ps(seen, one);
-    const __m512 f1 = _mm512_maskz_loadu_ps(seen, r.dn + k0), f2 = _mm512_maskz_loadu_ps(seen, r.dxn + k0);
-    const __m512 f3 = _mm512_maskz_loadu_ps(seen, r.dyn + k0), f4 = _mm512_maskz_loadu_ps(seen, r.hp + k0);
-    const __m512 f5 = sh ? _mm512_maskz_loadu_ps(seen, r.sh + k0) : z;
-    const __m512 f6 = r.utb ? _mm512_maskz_mov_ps(seen, one) : z;
-    const __m512i a = r.last ? _mm512_maskz_loadu_epi32(in, r.last + k0) : _mm512_set1_epi32(-1);
-    const __m512 f7 = _mm512_maskz_mov_ps(seen & _mm512_cmpge_epi32_mask(a, zi), one);
-    // columns: unit j's block at col0 + (j - (j > self)) w, its type's 1 at + 5 + sh + type, its last action's at + 5 + sh + utb + last
-    const __m512i j = _mm512_add_epi32(_mm512_set1_epi32(k0), lane);
-    const __m512i slot = _mm512_mask_sub_epi32(j, _mm512_cmpgt_epi32_mask(j, _mm512_set1_epi32(self)), j, _mm512_set1_epi32(1));
-    const __m512i base = _mm512_add_epi32(_mm512_mullo_epi32(slot, _mm512_set1_epi32(r.w)), _mm512_set1_epi32(r.col0));
-    const __m512i ty = r.utb ? _mm512_cvtepu8_epi32(_mm_maskz_loadu_epi8(in, r.type + k0)) : zi;
-    const __m512i c6 = _mm512_add_epi32(base, _mm512_add_epi32(ty, _mm512_set1_epi32(5 + sh)));
-    const __m512i c7 = _mm512_add_epi32(base, _mm512_add_epi32(a, _mm512_set1_epi32(5 + sh + r.utb)));
-    // transposed in 128-bit blocks: block q of u[m] is lanes 0..3 of unit 4q + m, of v[m] lanes 4..7
-    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
-    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
-    const __m512 t4 = _mm512_unpacklo_ps(f4, f5), t5 = _mm512_unpackhi_ps(f4, f5);
-    const __m512 t6 = _mm512_unpacklo_ps(f6, f7), t7 = _mm512_unpackhi_ps(f6, f7);
-    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
-                         _mm512_shuffle_ps(t1, t3, 0xEE)};
-    const __m512 v[4] = {_mm512_shuffle_ps(t4, t6, 0x44), _mm512_shuffle_ps(t4, t6, 0xEE), _mm512_shuffle_ps(t5, t7, 0x44),
-                         _mm512_shuffle_ps(t5, t7, 0xEE)};
-    // w0[m]: units m and 4 + m (8 lanes each), w1[m]: units 8 + m and 12 + m
-    __m512 w0[4], w1[4];
-    for (int m = 0; m < 4; ++m) {
-      w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
-      w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
-    }
-    // units 2p and 2p + 1 in one vector, in unit order
-    const __m512 P[8] = {_mm512_shuffle_f32x4(w0[0], w0[1], 0x44), _mm512_shuffle_f32x4(w0[2], w0[3], 0x44),
-                         _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), _mm512_shuffle_f32x4(w1[2], w1[3], 0x44),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE)};
-    for (int p = 0; 2 * p < n; ++p) {
-      const __m512i idx = _mm512_add_epi32(pair, _mm512_set1_epi32(2 * p));
-      __m512i cols = _mm512_add_epi32(_mm512_permutexvar_epi32(idx, base), offs);
-      cols = _mm512_mask_permutexvar_epi32(cols, 0x4040, idx, c6);
-      cols = _mm512_mask_permutexvar_epi32(cols, 0x8080, idx, c7);
-      c = append_nonzeros(0xFFFF, P[p], cols, col, val, c);
-    }
-  }
-  return c;
-}
-
 void stream_words_avx512(void* dst, const void* src, int n) {
   char* d = static_cast<char*>(dst);
   const char* p = static_cast<const char*>(src);
@@ -850,6 +788,68 @@ void graph_rows_avx512(int envs, int A, const uint32_t* bits, int32_t node0, int
       }
     }
   }
+}
+
+int unit_run_pairs_avx512(const UnitRunIn& r, int32_t* col, float* val) {
+  const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
+  const __m512i lane = iota16(), zi = _mm512_setzero_si512();
+  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
+  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
+  const __m512i pair = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
+  const __m512i offs = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
+  const int self = r.self < 0 ? 1 << 30 : r.self, sh = r.sh ? 1 : 0;
+  int c = 0;
+  for (int k0 = 0; k0 < r.n; k0 += 16) {
+    const int n = r.n - k0 < 16 ? r.n - k0 : 16;
+    const __mmask16 in = first_lanes(n);
+    const __mmask16 me = self >= k0 && self < k0 + 16 ? static_cast<__mmask16>(1u << (self - k0)) : 0;
+    const __mmask16 seen = in & ~me & _mm_test_epi8_mask(_mm_maskz_loadu_epi8(in, r.alive + k0), _mm_set1_epi8(-1)) &
+                           _mm512_cmp_ps_mask(_mm512_maskz_loadu_ps(in, r.dist + k0), _mm512_set1_ps(r.sight), _CMP_LT_OQ);
+    // the unit's 8 lanes: the five fields, shield, type's 1, last action's 1 (+0 where absent or unseen)
+    const __m512 f0 = r.lead ? _mm512_maskz_cvtepi32_ps(seen, _mm512_cvtepu8_epi32(_mm_maskz_loadu_epi8(in, r.lead + k0)))
+                             : _mm512_maskz_mov_ps(seen, one);
+    const __m512 f1 = _mm512_maskz_loadu_ps(seen, r.dn + k0), f2 = _mm512_maskz_loadu_ps(seen, r.dxn + k0);
+    const __m512 f3 = _mm512_maskz_loadu_ps(seen, r.dyn + k0), f4 = _mm512_maskz_loadu_ps(seen, r.hp + k0);
+    const __m512 f5 = sh ? _mm512_maskz_loadu_ps(seen, r.sh + k0) : z;
+    const __m512 f6 = r.utb ? _mm512_maskz_mov_ps(seen, one) : z;
+    const __m512i a = r.last ? _mm512_maskz_loadu_epi32(in, r.last + k0) : _mm512_set1_epi32(-1);
+    const __m512 f7 = _mm512_maskz_mov_ps(seen & _mm512_cmpge_epi32_mask(a, zi), one);
+    // columns: unit j's block at col0 + (j - (j > self)) w, its type's 1 at + 5 + sh + type, its last action's at + 5 + sh + utb + last
+    const __m512i j = _mm512_add_epi32(_mm512_set1_epi32(k0), lane);
+    const __m512i slot = _mm512_mask_sub_epi32(j, _mm512_cmpgt_epi32_mask(j, _mm512_set1_epi32(self)), j, _mm512_set1_epi32(1));
+    const __m512i base = _mm512_add_epi32(_mm512_mullo_epi32(slot, _mm512_set1_epi32(r.w)), _mm512_set1_epi32(r.col0));
+    const __m512i ty = r.utb ? _mm512_cvtepu8_epi32(_mm_maskz_loadu_epi8(in, r.type + k0)) : zi;
+    const __m512i c6 = _mm512_add_epi32(base, _mm512_add_epi32(ty, _mm512_set1_epi32(5 + sh)));
+    const __m512i c7 = _mm512_add_epi32(base, _mm512_add_epi32(a, _mm512_set1_epi32(5 + sh + r.utb)));
+    // transposed in 128-bit blocks: block q of u[m] is lanes 0..3 of unit 4q + m, of v[m] lanes 4..7
+    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
+    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
+    const __m512 t4 = _mm512_unpacklo_ps(f4, f5), t5 = _mm512_unpackhi_ps(f4, f5);
+    const __m512 t6 = _mm512_unpacklo_ps(f6, f7), t7 = _mm512_unpackhi_ps(f6, f7);
+    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
+                         _mm512_shuffle_ps(t1, t3, 0xEE)};
+    const __m512 v[4] = {_mm512_shuffle_ps(t4, t6, 0x44), _mm512_shuffle_ps(t4, t6, 0xEE), _mm512_shuffle_ps(t5, t7, 0x44),
+                         _mm512_shuffle_ps(t5, t7, 0xEE)};
+    // w0[m]: units m and 4 + m (8 lanes each), w1[m]: units 8 + m and 12 + m
+    __m512 w0[4], w1[4];
+    for (int m = 0; m < 4; ++m) {
+      w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
+      w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
+    }
+    // units 2p and 2p + 1 in one vector, in unit order
+    const __m512 P[8] = {_mm512_shuffle_f32x4(w0[0], w0[1], 0x44), _mm512_shuffle_f32x4(w0[2], w0[3], 0x44),
+                         _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE),
+                         _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), _mm512_shuffle_f32x4(w1[2], w1[3], 0x44),
+                         _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE)};
+    for (int p = 0; 2 * p < n; ++p) {
+      const __m512i idx = _mm512_add_epi32(pair, _mm512_set1_epi32(2 * p));
+      __m512i cols = _mm512_add_epi32(_mm512_permutexvar_epi32(idx, base), offs);
+      cols = _mm512_mask_permutexvar_epi32(cols, 0x4040, idx, c6);
+      cols = _mm512_mask_permutexvar_epi32(cols, 0x8080, idx, c7);
+      c = append_nonzeros(0xFFFF, P[p], cols, col, val, c);
+    }
+  }
+  return c;
 }
 
 }  // namespace matgat::combat
