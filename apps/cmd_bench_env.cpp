@@ -51,10 +51,6 @@ struct BenchEnvArgs {
   std::string obs = "auto";  // the observations' form: auto (rows where they pay, obs_rows_chosen), rows, dense
 };
 
-// Whether a point's env writes its observations as their nonzeros (StepOut::obs_rows): --obs
-// rows, or auto where they pay (obs_rows_chosen: the form the trainer takes); else dense.
-bool wants_rows(const EnvSpec& s, const std::string& obs) { return obs_rows_chosen(s, obs); }
-
 std::vector<std::string> split(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream ss(s);
@@ -97,7 +93,7 @@ double median(std::vector<double> v) {
 class Replay {
  public:
   Replay(const EnvOptions& o, int threads, const BenchEnvArgs& a)
-      : pool_(threads), env_(make_vecenv(o, &pool_)), slot_(env_->spec(), o.num_envs, a.graph, wants_rows(env_->spec(), a.obs)),
+      : pool_(threads), env_(make_vecenv(o, &pool_)), slot_(env_->spec(), o.num_envs, a.graph, obs_rows_chosen(env_->spec(), a.obs)),
         steps_(a.steps) {
     record();
   }
@@ -409,7 +405,7 @@ int bench_env(const BenchEnvArgs& a) {
     o.id = id;
     o.num_envs = 1;
     o.kv = kv;
-    wants_rows(make_vecenv(o, nullptr)->spec(), a.obs);  // --obs rows needs an env with the nonzeros form
+    obs_rows_chosen(make_vecenv(o, nullptr)->spec(), a.obs);  // --obs rows needs an env with the nonzeros form
   }
   const int max_threads = *std::max_element(threads.begin(), threads.end());
   ThreadPool roof_pool(max_threads);

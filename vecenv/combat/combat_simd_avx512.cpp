@@ -353,6 +353,33 @@ inline int append_nonzeros(__mmask16 in, __m512 v, __m512i cols, int32_t* col, f
 // lanes 0..15 (a function: a namespace-scope vector would run AVX-512 code at static initialisation)
 inline __m512i iota16() { return _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15); }
 
+// 16 units' 8 lanes (f[l]: lane l of every unit) as 8 vectors of two units each, in unit order:
+// P[p] holds unit 2p's 8 lanes, then unit 2p + 1's (the pairs writers' compress input)
+inline void units_to_pairs(const __m512 f[8], __m512 P[8]) {
+  // 128-bit blocks (a0, b0, a1, b1) and (a2, b2, a3, b3) of a pair of vectors
+  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
+  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
+  // transposed in 128-bit blocks: block q of u[m] is lanes 0..3 of unit 4q + m, of v[m] lanes 4..7
+  const __m512 t0 = _mm512_unpacklo_ps(f[0], f[1]), t1 = _mm512_unpackhi_ps(f[0], f[1]);
+  const __m512 t2 = _mm512_unpacklo_ps(f[2], f[3]), t3 = _mm512_unpackhi_ps(f[2], f[3]);
+  const __m512 t4 = _mm512_unpacklo_ps(f[4], f[5]), t5 = _mm512_unpackhi_ps(f[4], f[5]);
+  const __m512 t6 = _mm512_unpacklo_ps(f[6], f[7]), t7 = _mm512_unpackhi_ps(f[6], f[7]);
+  const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
+                       _mm512_shuffle_ps(t1, t3, 0xEE)};
+  const __m512 v[4] = {_mm512_shuffle_ps(t4, t6, 0x44), _mm512_shuffle_ps(t4, t6, 0xEE), _mm512_shuffle_ps(t5, t7, 0x44),
+                       _mm512_shuffle_ps(t5, t7, 0xEE)};
+  // w0[m]: units m and 4 + m (8 lanes each), w1[m]: units 8 + m and 12 + m
+  __m512 w0[4], w1[4];
+  for (int m = 0; m < 4; ++m) {
+    w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
+    w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
+  }
+  P[0] = _mm512_shuffle_f32x4(w0[0], w0[1], 0x44), P[1] = _mm512_shuffle_f32x4(w0[2], w0[3], 0x44);
+  P[2] = _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), P[3] = _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE);
+  P[4] = _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), P[5] = _mm512_shuffle_f32x4(w1[2], w1[3], 0x44);
+  P[6] = _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), P[7] = _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE);
+}
+
 }  // namespace
 
 void enemy_rows5_avx512(int N, const uint8_t* av, const uint8_t* alive, const float* dist, const float* x, const float* y, float xi,
@@ -385,9 +412,6 @@ int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* 
   const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
   const __m512 vx = _mm512_set1_ps(x[i]), vy = _mm512_set1_ps(y[i]), vsight = _mm512_set1_ps(sight);
   const __m512i lane = iota16();
-  // 128-bit blocks (a0, b0, a1, b1) and (a2, b2, a3, b3) of a pair of vectors
-  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
-  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
   // a pair's two allies (lanes 0-7: the first, 8-15: the second) and their 8 column offsets
   const __m512i pair = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
   const __m512i offs = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
@@ -410,25 +434,10 @@ int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* 
     const __m512i slot = _mm512_mask_sub_epi32(j, _mm512_cmpgt_epi32_mask(j, _mm512_set1_epi32(i)), j, _mm512_set1_epi32(1));
     const __m512i base = _mm512_mullo_epi32(slot, _mm512_set1_epi32(aw));
     const __m512i hot = _mm512_add_epi32(base, _mm512_add_epi32(a, _mm512_set1_epi32(5)));
-    // transposed in 128-bit blocks: block q of u[m] is fields 0..3 of ally 4q + m, of v[m] fields 4, 5 and zeros
-    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
-    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
-    const __m512 t4 = _mm512_unpacklo_ps(f4, f5), t5 = _mm512_unpackhi_ps(f4, f5);
-    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
-                         _mm512_shuffle_ps(t1, t3, 0xEE)};
-    const __m512 v[4] = {_mm512_shuffle_ps(t4, z, 0x44), _mm512_shuffle_ps(t4, z, 0xEE), _mm512_shuffle_ps(t5, z, 0x44),
-                         _mm512_shuffle_ps(t5, z, 0xEE)};
-    // w0[m]: allies m and 4 + m (8 floats each), w1[m]: allies 8 + m and 12 + m
-    __m512 w0[4], w1[4];
-    for (int m = 0; m < 4; ++m) {
-      w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
-      w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
-    }
-    // allies 2p and 2p + 1 in one vector, in ally order
-    const __m512 P[8] = {_mm512_shuffle_f32x4(w0[0], w0[1], 0x44), _mm512_shuffle_f32x4(w0[2], w0[3], 0x44),
-                         _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), _mm512_shuffle_f32x4(w1[2], w1[3], 0x44),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE)};
+    // allies 2p and 2p + 1 in one vector, in ally order (lanes 6, 7 zero)
+    const __m512 f[8] = {f0, f1, f2, f3, f4, f5, z, z};
+    __m512 P[8];
+    units_to_pairs(f, P);
     for (int p = 0; 2 * p < n; ++p) {
       const __m512i idx = _mm512_add_epi32(pair, _mm512_set1_epi32(2 * p));
       const __m512i cols = _mm512_mask_permutexvar_epi32(_mm512_add_epi32(_mm512_permutexvar_epi32(idx, base), offs), 0x2020, idx, hot);
@@ -793,8 +802,6 @@ void graph_rows_avx512(int envs, int A, const uint32_t* bits, int32_t node0, int
 int unit_run_pairs_avx512(const UnitRunIn& r, int32_t* col, float* val) {
   const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
   const __m512i lane = iota16(), zi = _mm512_setzero_si512();
-  const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23);
-  const __m512i hi = _mm512_add_epi32(lo, _mm512_set1_epi32(8));
   const __m512i pair = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
   const __m512i offs = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 0, 1, 2, 3, 4, 5, 6, 7);
   const int self = r.self < 0 ? 1 << 30 : r.self, sh = r.sh ? 1 : 0;
@@ -821,26 +828,10 @@ int unit_run_pairs_avx512(const UnitRunIn& r, int32_t* col, float* val) {
     const __m512i ty = r.utb ? _mm512_cvtepu8_epi32(_mm_maskz_loadu_epi8(in, r.type + k0)) : zi;
     const __m512i c6 = _mm512_add_epi32(base, _mm512_add_epi32(ty, _mm512_set1_epi32(5 + sh)));
     const __m512i c7 = _mm512_add_epi32(base, _mm512_add_epi32(a, _mm512_set1_epi32(5 + sh + r.utb)));
-    // transposed in 128-bit blocks: block q of u[m] is lanes 0..3 of unit 4q + m, of v[m] lanes 4..7
-    const __m512 t0 = _mm512_unpacklo_ps(f0, f1), t1 = _mm512_unpackhi_ps(f0, f1);
-    const __m512 t2 = _mm512_unpacklo_ps(f2, f3), t3 = _mm512_unpackhi_ps(f2, f3);
-    const __m512 t4 = _mm512_unpacklo_ps(f4, f5), t5 = _mm512_unpackhi_ps(f4, f5);
-    const __m512 t6 = _mm512_unpacklo_ps(f6, f7), t7 = _mm512_unpackhi_ps(f6, f7);
-    const __m512 u[4] = {_mm512_shuffle_ps(t0, t2, 0x44), _mm512_shuffle_ps(t0, t2, 0xEE), _mm512_shuffle_ps(t1, t3, 0x44),
-                         _mm512_shuffle_ps(t1, t3, 0xEE)};
-    const __m512 v[4] = {_mm512_shuffle_ps(t4, t6, 0x44), _mm512_shuffle_ps(t4, t6, 0xEE), _mm512_shuffle_ps(t5, t7, 0x44),
-                         _mm512_shuffle_ps(t5, t7, 0xEE)};
-    // w0[m]: units m and 4 + m (8 lanes each), w1[m]: units 8 + m and 12 + m
-    __m512 w0[4], w1[4];
-    for (int m = 0; m < 4; ++m) {
-      w0[m] = _mm512_permutex2var_ps(u[m], lo, v[m]);
-      w1[m] = _mm512_permutex2var_ps(u[m], hi, v[m]);
-    }
     // units 2p and 2p + 1 in one vector, in unit order
-    const __m512 P[8] = {_mm512_shuffle_f32x4(w0[0], w0[1], 0x44), _mm512_shuffle_f32x4(w0[2], w0[3], 0x44),
-                         _mm512_shuffle_f32x4(w0[0], w0[1], 0xEE), _mm512_shuffle_f32x4(w0[2], w0[3], 0xEE),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0x44), _mm512_shuffle_f32x4(w1[2], w1[3], 0x44),
-                         _mm512_shuffle_f32x4(w1[0], w1[1], 0xEE), _mm512_shuffle_f32x4(w1[2], w1[3], 0xEE)};
+    const __m512 f[8] = {f0, f1, f2, f3, f4, f5, f6, f7};
+    __m512 P[8];
+    units_to_pairs(f, P);
     for (int p = 0; 2 * p < n; ++p) {
       const __m512i idx = _mm512_add_epi32(pair, _mm512_set1_epi32(2 * p));
       __m512i cols = _mm512_add_epi32(_mm512_permutexvar_epi32(idx, base), offs);
