@@ -144,8 +144,9 @@ nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a
   j["peak_gflops"] = peak;
   j["fraction_of_peak"] = peak > 0 ? gflops / peak : 0;
   const double ref = mat_reference_sps(map);
-  j["mat_pytorch_env_steps_per_s"] = ref;
-  j["speedup_vs_mat"] = ref > 0 ? samples / wall / ref : 0;
+  // null where issue 7 measured no MAT reference for the map
+  j["mat_pytorch_env_steps_per_s"] = ref > 0 ? nlohmann::ordered_json(ref) : nlohmann::ordered_json();
+  j["speedup_vs_mat"] = ref > 0 ? nlohmann::ordered_json(samples / wall / ref) : nlohmann::ordered_json();
   return j;
 }
 
@@ -327,12 +328,15 @@ int run_bench_train(const BenchTrainArgs& a) {
   for (const auto& m : a.maps) {
     const auto j = bench_map(m, a, roof.fma_gflops_all);
     out["results"].push_back(j);
-    if (!a.json)
-      std::printf("%-12s %-8s %9.0f %9.2f %6.1f %6.1f %6.1f %8.1f %7.1f %8.2f\n", m.c_str(), a.model.c_str(),
+    if (!a.json) {
+      char vs_mat[16] = "-";
+      if (!j["speedup_vs_mat"].is_null()) std::snprintf(vs_mat, sizeof vs_mat, "%.2f", j["speedup_vs_mat"].get<double>());
+      std::printf("%-12s %-8s %9.0f %9.2f %6.1f %6.1f %6.1f %8.1f %7.1f %8s\n", m.c_str(), a.model.c_str(),
                   j["env_steps_per_s"].get<double>(), j["wall_s_per_update"].get<double>(),
                   100 * j["sim_fraction"].get<double>(), 100 * j["inference_fraction"].get<double>(),
                   100 * j["update_fraction"].get<double>(), j["useful_gflops"].get<double>(),
-                  100 * j["fraction_of_peak"].get<double>(), j["speedup_vs_mat"].get<double>());
+                  100 * j["fraction_of_peak"].get<double>(), vs_mat);
+    }
   }
   if (a.json) std::printf("%s\n", out.dump(2).c_str());
   else std::printf("fp32 FMA peak (%s, %d threads): %.1f GFLOP/s\n", roof.simd, a.threads, roof.fma_gflops_all);
