@@ -185,6 +185,77 @@ int32_t narrow_rows(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_
 
 #include "kernels/linear_driver.inc"
 
+// The backward of a 64-wide layer (K <= 128): dW and db by bands of kMaxR rows, each band's dy
+// rows in registers and every dW row read and written in L1, so x streams from memory once at a
+// steady rate under the FMAs. (The 256-row chunks' dW by 6-row strips of dW took a chunk's x from
+// memory in the first of its 11 strips, the FMAs idling on it, and the rest from L2; bands
+// interleaved with dx row by row ran slower than either product alone.) Each dW and db element
+// still takes fma / add over t ascending from its value: the same bits as linear_backward_rows.
+constexpr int32_t kBandMaxWeights = 128 * 64;  // dW kept in L1 (32 KiB) across the bands
+constexpr int32_t kBandGroupRows = 1536;       // rows of dy per group (384 KiB at N = 64: in L2)
+
+#define MATGAT_DY_ROW(r)                                                                           \
+  __m512 d##r##0, d##r##1, d##r##2, d##r##3;                                                       \
+  if constexpr (R > r) {                                                                           \
+    d##r##0 = _mm512_loadu_ps(dy + r * 64), d##r##1 = _mm512_loadu_ps(dy + r * 64 + 16);          \
+    d##r##2 = _mm512_loadu_ps(dy + r * 64 + 32), d##r##3 = _mm512_loadu_ps(dy + r * 64 + 48);     \
+  }
+#define MATGAT_DW_FMA(r)                                  \
+  if constexpr (R > r) {                                  \
+    const __m512 av = _mm512_set1_ps(x[r * K + k]);       \
+    w0 = _mm512_fmadd_ps(av, d##r##0, w0);                \
+    w1 = _mm512_fmadd_ps(av, d##r##1, w1);                \
+    w2 = _mm512_fmadd_ps(av, d##r##2, w2);                \
+    w3 = _mm512_fmadd_ps(av, d##r##3, w3);                \
+  }
+
+// dW[k, :] += Σ_r x[r, k]·dy[r, :] over the band's R rows, r ascending. dW (K, 64), x (R, K), dy (R, 64)
+template <int R>
+void dw_band64(float* dW, const float* x, int32_t K, const float* dy) {
+  MATGAT_DY_ROW(0) MATGAT_DY_ROW(1) MATGAT_DY_ROW(2) MATGAT_DY_ROW(3) MATGAT_DY_ROW(4) MATGAT_DY_ROW(5)
+  for (int32_t k = 0; k < K; ++k) {
+    float* w = dW + int64_t(k) * 64;
+    __m512 w0 = _mm512_loadu_ps(w), w1 = _mm512_loadu_ps(w + 16), w2 = _mm512_loadu_ps(w + 32),
+           w3 = _mm512_loadu_ps(w + 48);
+    MATGAT_DW_FMA(0) MATGAT_DW_FMA(1) MATGAT_DW_FMA(2) MATGAT_DW_FMA(3) MATGAT_DW_FMA(4) MATGAT_DW_FMA(5)
+    _mm512_storeu_ps(w, w0), _mm512_storeu_ps(w + 16, w1), _mm512_storeu_ps(w + 32, w2), _mm512_storeu_ps(w + 48, w3);
+  }
+}
+#undef MATGAT_DY_ROW
+#undef MATGAT_DW_FMA
+
+using DwBandFn = void (*)(float*, const float*, int32_t, const float*);
+constexpr DwBandFn kDwBand[kMaxR + 1] = {nullptr,       dw_band64<1>, dw_band64<2>, dw_band64<3>,
+                                         dw_band64<4>,  dw_band64<5>, dw_band64<6>};
+
+// db (64) += the band's R rows of dy, in four accumulators kept across bands
+inline void db_band64(__m512 (&acc)[4], const float* dy, int R) {
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < 4; ++v) acc[v] = _mm512_add_ps(acc[v], _mm512_loadu_ps(dy + r * 64 + v * kLanes));
+}
+
+void linear_backward_bands64(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
+                             int32_t K, int32_t r0, int32_t r1, bool set_dx) {
+  constexpr int32_t N = 64;
+  alignas(64) float wt[kLinearSimdMaxWeights];  // (N, K) Wᵀ
+  if (dx) transpose_weights(wt, W, K, N);
+  __m512 dbv[4];
+  for (int v = 0; v < 4; ++v) dbv[v] = db ? _mm512_loadu_ps(db + v * kLanes) : _mm512_setzero_ps();
+  // a group's dx by the tiles, then its dW and db by bands while its dy is still in L2
+  for (int32_t g0 = r0; g0 < r1; g0 += kBandGroupRows) {
+    const int32_t g1 = r1 - g0 < kBandGroupRows ? r1 : g0 + kBandGroupRows;
+    if (dx) gemm(dx + int64_t(g0) * K, K, dy + int64_t(g0) * N, N, 1, wt, K, g1 - g0, N, K, !set_dx, nullptr);
+    for (int32_t t0 = g0; t0 < g1; t0 += kMaxR) {
+      const int R = g1 - t0 < kMaxR ? g1 - t0 : kMaxR;
+      const float* dyb = dy + int64_t(t0) * N;  // (R, N)
+      if (dW) kDwBand[R](dW, x + int64_t(t0) * K, K, dyb);
+      if (db) db_band64(dbv, dyb, R);
+    }
+  }
+  if (db)
+    for (int v = 0; v < 4; ++v) _mm512_storeu_ps(db + v * kLanes, dbv[v]);
+}
+
 }  // namespace
 
 void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
@@ -194,6 +265,8 @@ void linear_forward_avx512(float* y, const float* x, const float* W, const float
 
 void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                             int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
+  if (N == 64 && int64_t(K) * N <= kBandMaxWeights)
+    return linear_backward_bands64(dx, dW, db, dy, x, W, K, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }
 
