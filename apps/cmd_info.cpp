@@ -1,4 +1,5 @@
 // `matgat info`: what this binary is and what it can do here; with --env, an env's spec.
+#include <charconv>
 #include <cstdio>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -43,6 +44,18 @@ nlohmann::ordered_json build_json() {
   return j;
 }
 
+// A describe() value as JSON: an integer, a number or true / false when the whole text is one,
+// else the text ("27 marine", "32x32")
+nlohmann::ordered_json typed_value(const std::string& v) {
+  if (v == "true" || v == "false") return v == "true";
+  const char *b = v.data(), *e = v.data() + v.size();
+  int64_t i = 0;
+  if (auto r = std::from_chars(b, e, i); r.ec == std::errc() && r.ptr == e && !v.empty()) return i;
+  double d = 0;
+  if (auto r = std::from_chars(b, e, d); r.ec == std::errc() && r.ptr == e && !v.empty()) return d;
+  return v;
+}
+
 nlohmann::ordered_json env_json(const InfoArgs& a) {
   EnvOptions o;
   o.id = a.env;
@@ -62,7 +75,7 @@ nlohmann::ordered_json env_json(const InfoArgs& a) {
   j["actions"] = s.discrete ? "discrete" : "continuous";
   j["episode_limit"] = s.episode_limit;
   j["bootstrap_on_timeout"] = s.bootstrap_on_timeout;
-  for (const auto& [k, v] : env->describe()) j[k] = v;
+  for (const auto& [k, v] : env->describe()) j[k] = typed_value(v);
   return j;
 }
 

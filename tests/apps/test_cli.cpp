@@ -112,6 +112,11 @@ TEST(InfoCli, MapSpecAsJson) {
   EXPECT_EQ(j["agents"], 27);
   EXPECT_EQ(j["action_dim"], 36);  // 6 + 30 enemies (SMAC)
   EXPECT_EQ(j["episode_limit"], 180);
+  // describe()'s values keep their type: counts as numbers, text as strings
+  EXPECT_EQ(j["obs_row_nnz"], 314);
+  EXPECT_EQ(j["n_enemies"], 30);
+  EXPECT_EQ(j["map_size"], "32x32");
+  EXPECT_EQ(j["allies"], "27 marine");
 }
 #endif
 
