@@ -122,6 +122,23 @@ struct ObsNonzeros {
   }
 };
 
+// The obs of a pass: dense rows (N, O), or (rows.row_ptr set) their nonzeros, row_ptr (N + 1)
+// offsets into rows.col / rows.val (EvalIn::obs_rows).
+struct ObsIn {
+  const float* dense = nullptr;  // (N, O)
+  SparseRows rows;
+  bool nonzeros() const { return rows.row_ptr != nullptr; }
+};
+ObsIn obs_of(const EvalIn& in) { return {in.obs, in.obs_rows}; }
+
+// A chunk of n obs rows as the embedding reads it: its nonzeros (chunk-local row_ptr) when it
+// takes the sparse path, else its dense rows.
+struct ObsChunk {
+  SparseRows x;
+  const float* dense = nullptr;  // (n, O)
+  bool sparse = false;
+};
+
 void zero_rows(float* p, int32_t width, int32_t r0, int32_t r1) {
   std::memset(p + static_cast<I64>(r0) * width, 0, sizeof(float) * static_cast<size_t>(r1 - r0) * width);
 }
@@ -184,7 +201,8 @@ class MatPolicy final : public Policy {
   template <typename F>
   void for_shards(int32_t B, F&& fn);
 
-  void check_inputs(int32_t B, const float* obs, const CsrView& graph) const;
+  void check_inputs(int32_t B, bool has_obs, const CsrView& graph) const;
+  void check_obs_rows(const EvalIn& in) const;  // exactly one obs form, the nonzeros' shape
   void build_transpose(const CsrView& g, int32_t N);
 
   // the update's passes: evaluate() = forward_chunk over every chunk; backward() = backward_chunk
@@ -200,8 +218,8 @@ class MatPolicy final : public Policy {
 
   // forward pieces over the samples [s0, s1) of a batch of B
   // train: the GELUs keep their slopes for backward() (evaluate); act() needs only the outputs.
-  void encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1, bool train);
-  void obs_embed_forward(const float* obs, int shard, int32_t r0, int32_t r1);
+  void encoder_forward(int32_t B, const ObsIn& obs, const CsrView& g, int shard, int32_t s0, int32_t s1, bool train);
+  void obs_embed_forward(const ObsIn& obs, int shard, int32_t r0, int32_t r1);
   void mix_forward(int l, int32_t B, const float* x, const CsrView& g, int32_t s0, int32_t s1);
   void shift_actions(const int32_t* actions, const float* actions_cont, int32_t s0, int32_t s1);
   void decoder_forward(int32_t B, int32_t s0, int32_t s1);
@@ -218,9 +236,10 @@ class MatPolicy final : public Policy {
   // before a forward pass over obs: reuse the cached nonzeros (same nonzero tag, pointer and
   // batch as the last pass), or clear them for the pass to compress afresh
   void begin_obs(uint64_t tag, const float* obs, int32_t B);
-  // the nonzeros of obs rows [c0, c0 + n) for a forward (compressed, or the cached ones when
-  // reuse_obs_) or a backward (cached); whether the chunk takes the sparse path
-  SparseRows obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse);
+  // obs rows [c0, c0 + n) for a forward or a backward: a slice of the caller's nonzeros (rows_chunk),
+  // or from dense rows their nonzeros (compressed, or the cached ones when reuse_obs_ or backward)
+  ObsChunk obs_chunk(int shard, const ObsIn& obs, int32_t c0, int32_t n, bool backward);
+  ObsChunk rows_chunk(int shard, const SparseRows& rows, int32_t c0, int32_t n);
   // act() pieces: agent i of samples [s0, s1)
   void decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                     const ActOut& out, int32_t s0, int32_t s1);
@@ -229,6 +248,10 @@ class MatPolicy final : public Policy {
 
   const float* rep() const { return acts_.enc.back().x2; }
   size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_; }
+  // where in the shard's scratch a dense chunk of the nonzeros input is expanded (after G, S, q)
+  float* expanded_rows(int shard) {
+    return shard_scratch_[shard].data() + obs_chunk_floats() + static_cast<size_t>(O_) * C_ + 2 * static_cast<size_t>(C_);
+  }
 
   ModelConfig cfg_;
   int32_t max_batch_;
@@ -243,8 +266,10 @@ class MatPolicy final : public Policy {
   Weights sw_[kShards];
   Buffer<float> shard_dstd_[kShards];   // (K) continuous
   // per shard: the obs LN output chunk (kObsChunk, O), then G = sum xhat^T dz
-  // (O, C), S = sum dz (C) and q = sum rstd mean dz (C) of the sparse chunks (obs_embed_backward)
+  // (O, C), S = sum dz (C) and q = sum rstd mean dz (C) of the sparse chunks (obs_embed_backward),
+  // then a dense chunk of the nonzeros input expanded (kObsChunk, O)
   Buffer<float> shard_scratch_[kShards];
+  Buffer<int32_t> chunk_rp_[kShards];   // (kObsChunk + 1) a chunk of the nonzeros input, row_ptr rebased
   ObsNonzeros obs_nz_[kShards];
   Buffer<float> obs_fold_;  // g = gamma^T W (C), c = beta^T W + b (C)
   // the obs the cached nonzeros are of (EvalIn::obs_tag; 0 = none), and whether this pass reuses them
@@ -296,7 +321,8 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     shard_grads_[s].resize(P);
     sw_[s] = bind_weights(cfg_, shard_grads_[s].data());
     shard_dstd_[s].resize(static_cast<size_t>(K_));
-    shard_scratch_[s].resize(obs_chunk_floats() + static_cast<size_t>(O_) * C_ + 2 * static_cast<size_t>(C_));
+    shard_scratch_[s].resize(2 * obs_chunk_floats() + static_cast<size_t>(O_) * C_ + 2 * static_cast<size_t>(C_));
+    chunk_rp_[s].resize(static_cast<size_t>(kObsChunk) + 1);
     obs_nz_[s].reserve(static_cast<I64>(max_batch_) * A_, O_, A_);
   }
   const ActsSize sz = carve_acts(cfg_, max_batch_, nullptr, nullptr, nullptr, nullptr);
@@ -326,10 +352,10 @@ void MatPolicy::for_shards(int32_t B, F&& fn) {
   else run(0, 0, kShards);
 }
 
-void MatPolicy::check_inputs(int32_t B, const float* obs, const CsrView& g) const {
+void MatPolicy::check_inputs(int32_t B, bool has_obs, const CsrView& g) const {
   if (B < 1 || B > max_batch_)
     throw Error(cat("policy: batch ", B, " outside [1, max_batch = ", max_batch_, "]"));
-  if (!obs) throw Error("policy: obs is null");
+  if (!has_obs) throw Error("policy: obs is null");
   if (!gat_) return;
   const int32_t N = B * A_;
   if (g.n_rows != N || !g.row_ptr || !g.col_idx)
@@ -342,6 +368,14 @@ void MatPolicy::check_inputs(int32_t B, const float* obs, const CsrView& g) cons
         throw Error(cat("policy: graph row ", r, " has neighbour ", g.col_idx[e], " outside its sample's nodes [", lo,
                         ", ", hi, ")"));
   }
+}
+
+void MatPolicy::check_obs_rows(const EvalIn& in) const {
+  const SparseRows& r = in.obs_rows;
+  if (!r.row_ptr) return;
+  if (in.obs) throw Error("policy: EvalIn holds both obs and obs_rows (exactly one)");
+  if (r.n != in.batch * A_ || r.K != O_ || !r.col || !r.val)
+    throw Error(cat("policy: obs_rows of ", r.n, " rows of ", r.K, ", expected B*A = ", in.batch * A_, " of O = ", O_));
 }
 
 // ---- encoder --------------------------------------------------------------------------------
@@ -363,35 +397,66 @@ void MatPolicy::begin_obs(uint64_t tag, const float* obs, int32_t B) {
   obs_tag_ = tag, obs_ptr_ = obs, obs_batch_ = B;
 }
 
-SparseRows MatPolicy::obs_chunk(int shard, const float* obs, int32_t c0, int32_t n, bool backward, bool* sparse) {
+ObsChunk MatPolicy::obs_chunk(int shard, const ObsIn& obs, int32_t c0, int32_t n, bool backward) {
+  if (obs.nonzeros()) return rows_chunk(shard, obs.rows, c0, n);
+  ObsChunk out;
+  out.dense = obs.dense + static_cast<I64>(c0) * O_;  // (n, O)
   ObsNonzeros& nz = obs_nz_[shard];
-  if (backward) return nz.next(nz.bwd_cursor, n, O_, sparse);
-  if (reuse_obs_) return nz.next(nz.fwd_cursor, n, O_, sparse);
+  if (backward || reuse_obs_) {
+    out.x = nz.next(backward ? nz.bwd_cursor : nz.fwd_cursor, n, O_, &out.sparse);
+    return out;
+  }
   const ObsNonzeros::Slot x = nz.open(n, O_);  // compressed in place into the shard's cache
   // The decision is obs_rows_sparse's either way; a count of the first rows picks the cheaper
   // order: compress at once, stopping at the first row past the caps (sparse-looking obs), or
   // count the whole chunk first (dense-looking obs, which then cost one read)
-  const float* x0 = obs + static_cast<I64>(c0) * O_;  // (n, O)
+  const float* x0 = out.dense;
   const ObsSparseCaps caps = obs_sparse_caps(n, O_);
   const int32_t probe = std::min<int32_t>(n, 8);
   int32_t widest = 0;
   const int64_t head = count_nonzeros(x0, probe, O_, &widest);
   if (widest > caps.max_row) {
-    *sparse = false;
+    out.sparse = false;
   } else if (4 * head <= static_cast<I64>(probe) * O_) {
-    *sparse = compress_rows(x.row_ptr, x.col, x.val, x0, n, O_, caps.max_nnz, caps.max_row) >= 0;
+    out.sparse = compress_rows(x.row_ptr, x.col, x.val, x0, n, O_, caps.max_nnz, caps.max_row) >= 0;
   } else {
     const int64_t nnz = count_nonzeros(x0, n, O_, &widest);
-    *sparse = obs_rows_sparse(nnz, n, widest, O_);
-    if (*sparse) compress_rows(x.row_ptr, x.col, x.val, x0, n, O_);
+    out.sparse = obs_rows_sparse(nnz, n, widest, O_);
+    if (out.sparse) compress_rows(x.row_ptr, x.col, x.val, x0, n, O_);
   }
-  nz.commit(n, *sparse);
-  return SparseRows{x.row_ptr, x.col, x.val, n, O_};
+  nz.commit(n, out.sparse);
+  out.x = SparseRows{x.row_ptr, x.col, x.val, n, O_};
+  return out;
+}
+
+// Rows [c0, c0 + n) of the caller's nonzeros, read in place: row_ptr rebased into the shard's
+// chunk_rp_, and the rule obs_rows_sparse's on the counts the dense form's compression finds (the
+// same entries), so each chunk takes the path it takes from dense rows. A dense chunk is expanded
+// into the shard's scratch (the forward's and the backward's calls each expand it).
+ObsChunk MatPolicy::rows_chunk(int shard, const SparseRows& rows, int32_t c0, int32_t n) {
+  const int32_t* rp = rows.row_ptr + c0;  // (n + 1)
+  int32_t* local = chunk_rp_[shard].data();
+  int32_t widest = 0;
+  local[0] = 0;
+  for (int32_t r = 0; r < n; ++r) {
+    local[r + 1] = rp[r + 1] - rp[0];
+    widest = std::max(widest, rp[r + 1] - rp[r]);
+  }
+  ObsChunk out;
+  out.x = SparseRows{local, rows.col + rp[0], rows.val + rp[0], n, O_};
+  out.sparse = obs_rows_sparse(local[n], n, widest, O_);
+  if (out.sparse) return out;
+  float* d = expanded_rows(shard);  // (n, O)
+  std::memset(d, 0, sizeof(float) * static_cast<size_t>(n) * O_);
+  for (int32_t r = 0; r < n; ++r)
+    for (int32_t k = local[r]; k < local[r + 1]; ++k) d[static_cast<I64>(r) * O_ + out.x.col[k]] = out.x.val[k];
+  out.dense = d;
+  return out;
 }
 
 // z = LN(obs) W + b per chunk of rows: from the nonzeros through the folded weights when the
 // chunk is sparse enough (obs_chunk), else LN into the scratch then the dense linear layer.
-void MatPolicy::obs_embed_forward(const float* obs, int shard, int32_t r0, int32_t r1) {
+void MatPolicy::obs_embed_forward(const ObsIn& obs, int shard, int32_t r0, int32_t r1) {
   float* ln_out = shard_scratch_[shard].data();  // (kObsChunk, O)
   const float* gc = obs_fold_.data();  // g (C), c (C)
   for (int32_t c0 = r0; c0 < r1; c0 += kObsChunk) {
@@ -399,14 +464,13 @@ void MatPolicy::obs_embed_forward(const float* obs, int shard, int32_t r0, int32
     float* mean = acts_.obs_ln.mean + c0;
     float* rstd = acts_.obs_ln.rstd + c0;
     float* z = acts_.obs_fc + static_cast<I64>(c0) * C_;  // (n, C)
-    bool sparse = false;
-    const SparseRows x = obs_chunk(shard, obs, c0, n, /*backward=*/false, &sparse);
-    if (sparse) {
-      sparse_rows_ln_stats(mean, rstd, x);
-      sparse_rows_ln_linear_forward(z, x, mean, rstd, w_.obs_ln.g, w_.obs_fc.W, gc, gc + C_, C_);
+    const ObsChunk x = obs_chunk(shard, obs, c0, n, /*backward=*/false);
+    if (x.sparse) {
+      sparse_rows_ln_stats(mean, rstd, x.x);
+      sparse_rows_ln_linear_forward(z, x.x, mean, rstd, w_.obs_ln.g, w_.obs_fc.W, gc, gc + C_, C_);
       continue;
     }
-    layernorm_forward(ln_out, mean, rstd, obs + static_cast<I64>(c0) * O_, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
+    layernorm_forward(ln_out, mean, rstd, x.dense, w_.obs_ln.g, w_.obs_ln.b, n, O_, 0, n);
     linear_forward(z, ln_out, w_.obs_fc.W, w_.obs_fc.b, n, O_, C_, 0, n);
   }
 }
@@ -427,7 +491,7 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
   lin(a.r1, a.y, w.attn.proj, N, r0, r1);
 }
 
-void MatPolicy::encoder_forward(int32_t B, const float* obs, const CsrView& g, int shard, int32_t s0, int32_t s1,
+void MatPolicy::encoder_forward(int32_t B, const ObsIn& obs, const CsrView& g, int shard, int32_t s0, int32_t s1,
                                 bool train) {
   const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
   Acts& a = acts_;
@@ -543,20 +607,21 @@ void MatPolicy::build_transpose(const CsrView& g, int32_t N) {
 
 void MatPolicy::begin_evaluate(const EvalIn& in) {
   const int32_t B = in.batch;
-  check_inputs(B, in.obs, in.graph);
+  check_inputs(B, in.obs || in.obs_rows.row_ptr, in.graph);
+  check_obs_rows(in);
   if (cfg_.discrete ? !in.actions : !in.actions_cont) throw Error("policy: evaluate needs the actions taken");
   if (!cfg_.discrete)
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   if (gat_) build_transpose(in.graph, B * A_);
   fold_obs_weights();
-  begin_obs(in.obs_tag, in.obs, B);
+  begin_obs(in.obs ? in.obs_tag : 0, in.obs, B);  // the nonzeros input needs no cache
   last_ = in;
   for (PassIn& p : pass_) p = {last_, gt_};
 }
 
 void MatPolicy::forward_chunk(int shard, int32_t c0, int32_t c1) {
   const EvalIn& in = pass_[shard].in;
-  encoder_forward(in.batch, in.obs, in.graph, shard, c0, c1, /*train=*/true);
+  encoder_forward(in.batch, obs_of(in), in.graph, shard, c0, c1, /*train=*/true);
   shift_actions(in.actions, in.actions_cont, c0, c1);
   decoder_forward(in.batch, c0, c1);
   distribution_forward(in.batch, in.avail, in.actions, in.actions_cont, c0, c1);
@@ -731,10 +796,9 @@ void MatPolicy::obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, 
     const float* mean = acts_.obs_ln.mean + c0;
     const float* rstd = acts_.obs_ln.rstd + c0;
     const float* dz = dobs_fc + static_cast<I64>(c0) * C_;         // (n, C)
-    bool sparse = false;
-    const SparseRows xs = obs_chunk(shard, pass_[shard].in.obs, c0, n, /*backward=*/true, &sparse);
-    if (sparse) {
-      sparse_rows_tmatmul_acc(G, xs, rstd, dz, C_);
+    const ObsChunk xs = obs_chunk(shard, obs_of(pass_[shard].in), c0, n, /*backward=*/true);
+    if (xs.sparse) {
+      sparse_rows_tmatmul_acc(G, xs.x, rstd, dz, C_);
       for (int32_t r = 0; r < n; ++r) {
         const float* dzr = dz + static_cast<I64>(r) * C_;
         const float sm = rstd[r] * mean[r];
@@ -742,7 +806,7 @@ void MatPolicy::obs_embed_backward(int shard, const float* dobs_fc, int32_t r0, 
       }
       continue;
     }
-    const float* x = pass_[shard].in.obs + static_cast<I64>(c0) * O_;  // (n, O)
+    const float* x = xs.dense;  // (n, O)
     for (int32_t r = 0; r < n; ++r) {
       const float m = mean[r], s = rstd[r];
       const float* xr = x + static_cast<I64>(r) * O_;
@@ -836,7 +900,8 @@ void MatPolicy::shift_pass(int shard, int32_t c0, int32_t c1) {
   const size_t per = cfg_.discrete ? 1 : static_cast<size_t>(K_);
   PassIn& p = pass_[shard];
   p.in = last_;
-  p.in.obs = last_.obs + by * O_;
+  if (last_.obs) p.in.obs = last_.obs + by * O_;
+  else p.in.obs_rows.row_ptr = last_.obs_rows.row_ptr + by, p.in.obs_rows.n -= static_cast<int32_t>(by);
   if (last_.avail) p.in.avail = last_.avail + by * K_;
   if (last_.actions) p.in.actions = last_.actions + by;
   if (last_.actions_cont) p.in.actions_cont = last_.actions_cont + by * static_cast<I64>(per);
@@ -1000,7 +1065,7 @@ void MatPolicy::sample_agent(int32_t B, int32_t i, const uint8_t* avail, const A
 
 void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView graph, const ActRng& rng,
                     bool deterministic, const ActOut& out) {
-  check_inputs(B, obs, graph);
+  check_inputs(B, obs != nullptr, graph);
   if (cfg_.discrete ? !out.actions : !out.actions_cont) throw Error("policy: act needs an actions output");
   if (!cfg_.discrete)
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
@@ -1010,7 +1075,7 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     const int32_t N = B * A_;
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
-      encoder_forward(B, obs, graph, shard, c0, c1, /*train=*/false);
+      encoder_forward(B, ObsIn{obs, {}}, graph, shard, c0, c1, /*train=*/false);
       for (int l = 0; l < cfg_.n_block; ++l)
         lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, c0 * A_, c1 * A_);
     });

@@ -2,8 +2,8 @@
 // implement it; the trainer, evaluation and benchmarks see only this.
 //
 // Model engineer's notes (issue 6, additive only): evaluate() keeps pointers to EvalIn's arrays
-// (obs, actions, avail, graph) for backward(), so they must stay valid until backward() returns; act()
-// reuses evaluate()'s caches, so call backward() before the next act(). Both batch sizes are
+// (obs or obs_rows, actions, avail, graph) for backward(), so they must stay valid until
+// backward() returns; act() reuses evaluate()'s caches, so call backward() before the next act(). Both batch sizes are
 // bounded by make_policy's max_batch. grads() is accumulated (+=) by backward(): zero it first.
 //
 // Shapes: B samples (a sample = one env at one step, all A agents as one sequence), A agents,
@@ -19,6 +19,7 @@
 
 #include "core/thread_pool.h"
 #include "kernels/csr_view.h"
+#include "kernels/sparse_rows.h"
 
 namespace matgat {
 
@@ -62,13 +63,17 @@ struct ActOut {
 
 struct EvalIn {
   int32_t batch = 0;                 // B
-  const float* obs = nullptr;        // (B, A, O)
+  const float* obs = nullptr;        // (B, A, O) dense rows, or null when obs_rows is set
+  // The same rows as their nonzeros (exactly one of obs and obs_rows.row_ptr is set): n = B*A rows
+  // of K = O, row_ptr (B*A + 1) offsets into col / val, the entries that are not +-0, columns
+  // ascending (what compress_rows keeps of the dense rows). Results are bit-identical to obs.
+  SparseRows obs_rows;
   const uint8_t* avail = nullptr;    // (B, A, K) discrete, may be null (all allowed)
   CsrView graph;                     // over B*A nodes (ignored by MAT)
   const int32_t* actions = nullptr;  // (B, A) discrete
   const float* actions_cont = nullptr;  // (B, A, K) continuous
-  // Nonzero: obs holds exactly what it held at the last evaluate() given this tag, pointer and
-  // batch (a minibatch evaluated again in the next PPO epoch), so the policy may reuse what it
+  // Nonzero (dense obs only): obs holds exactly what it held at the last evaluate() given this
+  // tag, pointer and batch (a minibatch evaluated again in the next PPO epoch), so the policy may reuse what it
   // derived from it (the obs rows' nonzeros). 0: nothing is assumed.
   uint64_t obs_tag = 0;
 };

@@ -132,7 +132,14 @@ void RolloutBuffer::carry_slot(int32_t t) {
 
 Minibatch::Minibatch(const RolloutShape& s, int32_t max_batch) : s_(s), max_(max_batch) {
   const size_t BA = static_cast<size_t>(max_batch) * s.A, kd = static_cast<size_t>(s.kd());
-  obs.resize(BA * s.O);
+  if (s.obs_rows()) {
+    // the nonzeros' pages are touched only as far as a gather fills them
+    obs_rp.resize(BA + 1);
+    obs_col.resize(static_cast<size_t>(max_batch) * static_cast<size_t>(s.obs_cap));
+    obs_val.resize(static_cast<size_t>(max_batch) * static_cast<size_t>(s.obs_cap));
+  } else {
+    obs.resize(BA * s.O);
+  }
   if (s.discrete) avail.resize(BA * s.K), actions.resize(BA);
   else actions_cont.resize(BA * s.K);
   if (s.graph) row_ptr.resize(BA + 1), col_idx.resize(BA * s.A);
@@ -156,6 +163,7 @@ void Minibatch::gather(const RolloutBuffer& buf, const int32_t* idx, int32_t B, 
       row_ptr[static_cast<size_t>(b + 1) * A] = row_ptr[static_cast<size_t>(b) * A] + g.row_ptr[(e + 1) * A] - g.row_ptr[e * A];
     }
   }
+  if (s_.obs_rows()) obs_row_offsets(buf, idx, B);
   // then the samples' copies, which write disjoint rows, split over the workers
   auto copy = [&](int, int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) copy_sample(buf, idx[b], static_cast<int32_t>(b));
@@ -195,21 +203,41 @@ void Minibatch::copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b)
   MATGAT_DCHECK(out == row_ptr[dst + A]);
 }
 
+// Each sample's first nonzero: a prefix sum over the samples' nonzero counts (int32 offsets,
+// checked: B*A rows of O entries could pass 2^31).
+void Minibatch::obs_row_offsets(const RolloutBuffer& buf, const int32_t* idx, int32_t B) {
+  const size_t A = static_cast<size_t>(s_.A);
+  int64_t at = 0;
+  obs_rp[0] = 0;
+  for (int32_t b = 0; b < B; ++b) {
+    at += buf.obs_rp_[static_cast<size_t>(idx[b]) * (A + 1) + A];  // block idx[b] = t*E + e
+    MATGAT_CHECK(at <= INT32_MAX, "minibatch obs nonzeros past int32 offsets");
+    obs_rp[static_cast<size_t>(b + 1) * A] = static_cast<int32_t>(at);
+  }
+}
+
 void Minibatch::copy_obs(const RolloutBuffer& buf, size_t t, size_t e, size_t dst) {
   const size_t A = static_cast<size_t>(s_.A), O = static_cast<size_t>(s_.O), E = static_cast<size_t>(s_.E);
   if (!s_.obs_rows()) {
     std::memcpy(obs.data() + dst * O, buf.obs_.data() + (t * E + e) * A * O, A * O * sizeof(float));
     return;
   }
+  // the block's rows at the sample's first nonzero: row offsets moved, entries copied as they are
+  // (obs_rp[dst] and obs_rp[dst + A] came from obs_row_offsets)
   const size_t block = t * E + e, cap = static_cast<size_t>(s_.obs_cap);
-  expand_obs_rows(obs.data() + dst * O, buf.obs_rp_.data() + block * (A + 1), buf.obs_col_.data() + block * cap,
-                  buf.obs_val_.data() + block * cap, s_.A, s_.O);
+  const int32_t* rp = buf.obs_rp_.data() + block * (A + 1);  // (A + 1)
+  const int32_t at = obs_rp[dst];
+  for (size_t i = 1; i < A; ++i) obs_rp[dst + i] = at + rp[i];
+  const size_t nnz = static_cast<size_t>(rp[A]);
+  std::memcpy(obs_col.data() + at, buf.obs_col_.data() + block * cap, nnz * sizeof(int32_t));
+  std::memcpy(obs_val.data() + at, buf.obs_val_.data() + block * cap, nnz * sizeof(float));
 }
 
 EvalIn Minibatch::eval_in() const {
   EvalIn in;
   in.batch = B_;
-  in.obs = obs.data();
+  if (s_.obs_rows()) in.obs_rows = {obs_rp.data(), obs_col.data(), obs_val.data(), B_ * s_.A, s_.O};
+  else in.obs = obs.data();
   in.avail = s_.discrete ? avail.data() : nullptr;
   if (s_.graph) {
     const int32_t n = B_ * s_.A;

@@ -87,7 +87,9 @@ class RolloutBuffer {
 };
 
 // A minibatch gathered from the buffer: B samples (t, e), each a sequence of A agents, with the
-// graph remapped to a block-diagonal CSR over B*A nodes (node b*A + i).
+// graph remapped to a block-diagonal CSR over B*A nodes (node b*A + i). The observations keep the
+// buffer's form: dense rows, or (nonzeros form) the samples' nonzeros one after another with
+// row_ptr over the B*A rows, which the policy takes as they are (EvalIn::obs_rows).
 class Minibatch {
  public:
   Minibatch(const RolloutShape& s, int32_t max_batch);
@@ -97,7 +99,10 @@ class Minibatch {
   EvalIn eval_in() const;
   int32_t batch() const { return B_; }
 
-  Buffer<float> obs;          // (B, A, O)
+  Buffer<float> obs;          // (B, A, O) dense form
+  Buffer<int32_t> obs_rp;     // (B*A+1) nonzeros form: offsets into obs_col / obs_val
+  Buffer<int32_t> obs_col;    // (B, obs_cap) at most, packed
+  Buffer<float> obs_val;      // (B, obs_cap) at most, packed
   Buffer<uint8_t> avail;      // (B, A, K)
   Buffer<int32_t> actions;    // (B, A)
   Buffer<float> actions_cont; // (B, A, K)
@@ -118,7 +123,8 @@ class Minibatch {
 
  private:
   void copy_sample(const RolloutBuffer& buf, int32_t sample, int32_t b);  // into rows b*A..
-  void copy_obs(const RolloutBuffer& buf, size_t t, size_t e, size_t dst);  // sample (t, e)'s (A, O) rows at row dst
+  void copy_obs(const RolloutBuffer& buf, size_t t, size_t e, size_t dst);  // sample (t, e)'s A rows at row dst
+  void obs_row_offsets(const RolloutBuffer& buf, const int32_t* idx, int32_t B);  // obs_rp[b*A] of every sample
 
   RolloutShape s_;
   int32_t max_ = 0;

@@ -74,6 +74,7 @@ class Trainer {
   int64_t env_steps() const { return env_steps_; }
   const ValueNorm& value_norm() const { return vn_; }
   const RolloutBuffer& buffer() const { return buf_; }
+  const Minibatch& minibatch() const { return mb_; }
   const std::vector<MetricsRow>& history() const { return history_; }
   // Seconds spent this iteration in simulation, inference and update.
   double t_sim() const { return t_sim_; }

@@ -9,6 +9,7 @@
 
 #include "core/rng.h"
 #include "kernels/csr.h"
+#include "kernels/sparse_rows.h"
 #include "model/policy.h"
 
 namespace matgat::test {
@@ -48,6 +49,31 @@ struct Batch {
     return in;
   }
 };
+
+// A batch's obs as their nonzeros (compress_rows of the dense rows), for EvalIn::obs_rows.
+struct ObsRows {
+  std::vector<int32_t> row_ptr, col;  // (B*A + 1), (nnz)
+  std::vector<float> val;             // (nnz)
+};
+
+inline ObsRows obs_rows_of(const Batch& b, int32_t O) {
+  const int32_t n = static_cast<int32_t>(b.obs.size() / static_cast<size_t>(O));
+  ObsRows r;
+  r.row_ptr.resize(static_cast<size_t>(n) + 1);
+  r.col.resize(b.obs.size() + 1);
+  r.val.resize(b.obs.size() + 1);
+  const int64_t nnz = compress_rows(r.row_ptr.data(), r.col.data(), r.val.data(), b.obs.data(), n, O);
+  r.col.resize(static_cast<size_t>(nnz)), r.val.resize(static_cast<size_t>(nnz));
+  return r;
+}
+
+// b.eval_in() with the obs given as r's nonzeros instead of dense rows.
+inline EvalIn rows_eval_in(const Batch& b, const ObsRows& r, int32_t O, bool with_mask = true) {
+  EvalIn in = b.eval_in(with_mask);
+  in.obs = nullptr;
+  in.obs_rows = {r.row_ptr.data(), r.col.data(), r.val.data(), static_cast<int32_t>(r.row_ptr.size() - 1), O};
+  return in;
+}
 
 // complete = every pair connected; otherwise each off-diagonal pair with probability 1/2
 // (self-loops always), so rows have different lengths. obs_density < 1: each obs entry kept with

@@ -452,6 +452,87 @@ TEST(Fused, EvaluateBackwardEqualsEvaluateThenBackward) {
       }
 }
 
+// Two PPO epochs over one batch given as `in`: the outputs, the loss gradients (in act_c) and the
+// parameter gradients of each, through evaluate then backward, or evaluate_backward (fused).
+std::vector<Outputs> two_epochs(const ModelConfig& cfg, const EvalIn& in, int threads, bool fused) {
+  const int32_t B = in.batch, A = cfg.n_agents;
+  const size_t N = size_t(B) * A, per = cfg.discrete ? 1 : size_t(cfg.action_dim);
+  ThreadPool pool(threads);
+  auto p = make_policy(cfg, B, &pool);
+  randomize_params(*p, 31, 0.5f);
+  std::vector<Outputs> two(2);
+  for (Outputs& o : two) {
+    o.logp.resize(N * per), o.ent.resize(N * per), o.value.resize(N);
+    std::vector<float> dl(N * per, NAN), de(N * per, NAN), dv(N, NAN);
+    std::fill(p->grads().begin(), p->grads().end(), 0.0f);
+    if (fused) {
+      auto loss = [&](int32_t s0, int32_t s1) { chunk_loss_grads(o, A, per, s0, s1, dl, de, dv); };
+      p->evaluate_backward(in, {o.logp.data(), o.ent.data(), o.value.data()}, {dl.data(), de.data(), dv.data()}, loss);
+    } else {
+      p->evaluate(in, {o.logp.data(), o.ent.data(), o.value.data()});
+      chunk_loss_grads(o, A, per, 0, B, dl, de, dv);
+      p->backward(dl.data(), de.data(), dv.data());
+    }
+    o.grads.assign(p->grads().begin(), p->grads().end());
+    o.act_c = dl;
+    for (size_t i = 0; i < p->params().size(); ++i) p->params()[i] -= 1e-2f * p->grads()[i];
+  }
+  return two;
+}
+
+// The batch's nonzeros (EvalIn::obs_rows) in place of its dense obs: the same outputs, loss
+// gradients and parameter gradients, bit for bit, through evaluate + backward and through
+// evaluate_backward (its shifted views), over two epochs (the dense form reuses its cached
+// nonzeros in the second), at 1 and 2 threads. Batches: sparse chunks with one made dense by a
+// full row (the widest-row rule) and an all-zero sample; all chunks dense (expanded from the
+// nonzeros); a band of dense samples amid sparse ones (both kinds in a shard).
+TEST(ObsRows, NonzerosInputEqualsDenseObsBitwise) {
+  for (int mix : {0, 1, 2})
+    for (const char* kind : {"mat", "mat-gat"})
+      for (bool discrete : {true, false}) {
+        ModelConfig cfg = tiny_config(kind, discrete, 6, 40, 5);
+        cfg.n_embd = 16;
+        const int32_t B = 200, A = 6, O = 40;  // 1,200 rows: 3 chunks in each of the 2 shards
+        Batch b = make_batch(cfg, B, 77, true, false, mix == 1 ? 0.6 : 0.15);
+        if (mix == 0) {
+          std::fill(b.obs.begin() + 3 * A * O, b.obs.begin() + 4 * A * O, 0.0f);       // sample 3: empty rows
+          std::fill(b.obs.begin() + 190 * A * O, b.obs.begin() + 190 * A * O + O, 0.5f);  // a full row
+        }
+        if (mix == 2)
+          for (size_t i = size_t(50) * A * O; i < size_t(120) * A * O; i += 2) b.obs[i] = b.obs[i] == 0.0f ? 0.5f : b.obs[i];
+        const ObsRows r = obs_rows_of(b, O);
+        EvalIn dense = b.eval_in(), rows = rows_eval_in(b, r, O);
+        dense.obs_tag = rows.obs_tag = 5;
+        for (bool fused : {false, true})
+          for (int threads : {1, 2}) {
+            const std::vector<Outputs> d = two_epochs(cfg, dense, threads, fused), s = two_epochs(cfg, rows, threads, fused);
+            for (int e = 0; e < 2; ++e)
+              expect_same(d[e], s[e], std::string(kind) + (discrete ? " discrete" : " continuous") + " mix " +
+                                          std::to_string(mix) + (fused ? " fused" : " evaluate+backward") + " threads " +
+                                          std::to_string(threads) + " epoch " + std::to_string(e));
+          }
+      }
+}
+
+TEST(ObsRows, ExactlyOneObsForm) {
+  ModelConfig cfg = tiny_config("mat-gat", true, 3, 8, 4);
+  auto p = make_policy(cfg, 4, nullptr);
+  const Batch b = make_batch(cfg, 4, 3, true, false, 0.2);
+  const ObsRows r = obs_rows_of(b, 8);
+  const size_t N = 12;
+  std::vector<float> logp(N), ent(N), value(N);
+  EvalIn both = rows_eval_in(b, r, 8);
+  both.obs = b.obs.data();
+  EXPECT_THROW(p->evaluate(both, {logp.data(), ent.data(), value.data()}), Error);
+  EvalIn neither = b.eval_in();
+  neither.obs = nullptr;
+  EXPECT_THROW(p->evaluate(neither, {logp.data(), ent.data(), value.data()}), Error);
+  EvalIn short_rows = rows_eval_in(b, r, 8);
+  short_rows.obs_rows.n -= 1;
+  EXPECT_THROW(p->evaluate(short_rows, {logp.data(), ent.data(), value.data()}), Error);
+  EXPECT_NO_THROW(p->evaluate(rows_eval_in(b, r, 8), {logp.data(), ent.data(), value.data()}));
+}
+
 TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
   for (double density : {1.0, 0.15})  // dense obs and sparse obs (the sparse embedding's stores)
   for (const char* kind : {"mat", "mat-gat"})
@@ -468,6 +549,8 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
       std::vector<float> dl(N * per, 0.25f), de(N * per, 0.1f), dv(N, -0.5f);
       const ActOut out{act.data(), act_c.data(), logp.data(), value.data()};
       const EvalIn in = b.eval_in();
+      const ObsRows r = obs_rows_of(b, cfg.obs_dim);
+      const EvalIn in_rows = rows_eval_in(b, r, cfg.obs_dim);  // the nonzeros input too
       const EvalOut eo{logp.data(), ent.data(), value.data()};
       const LossGrads d{dl.data(), de.data(), dv.data()};
       auto no_loss = [](int32_t, int32_t) {};
@@ -476,6 +559,7 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
         p->evaluate(in, eo);
         p->backward(dl.data(), de.data(), dv.data());
         p->evaluate_backward(in, eo, d, no_loss);
+        p->evaluate_backward(in_rows, eo, d, no_loss);
       }
       AllocationScope scope;
       for (int it = 0; it < 3; ++it) {
@@ -485,6 +569,9 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
         p->evaluate(in, eo);
         p->backward(dl.data(), de.data(), dv.data());
         p->evaluate_backward(in, eo, d, no_loss);
+        p->evaluate(in_rows, eo);
+        p->backward(dl.data(), de.data(), dv.data());
+        p->evaluate_backward(in_rows, eo, d, no_loss);
       }
       EXPECT_EQ(scope.count(), 0) << kind << (discrete ? " discrete" : " continuous");
     }

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <vector>
 
 #include "core/rng.h"
@@ -119,8 +120,18 @@ TEST(RolloutBuffer, SlotsAndGatherRemapGraph) {
   EXPECT_EQ(buf.graph(0).nnz, 12);
 }
 
+// The dense rows (B*A, O) of a minibatch's nonzeros (EvalIn::obs_rows).
+std::vector<float> expand_minibatch_rows(const EvalIn& in, int32_t O) {
+  const SparseRows& r = in.obs_rows;
+  std::vector<float> d(static_cast<size_t>(r.n) * O, 0.0f);
+  for (int32_t i = 0; i < r.n; ++i)
+    for (int32_t k = r.row_ptr[i]; k < r.row_ptr[i + 1]; ++k) d[static_cast<size_t>(i) * O + r.col[k]] = r.val[k];
+  return d;
+}
+
 // A buffer whose slots keep the env's nonzeros form (StepOut::obs_rows) gives the same dense rows
-// as one that keeps them dense: dense_obs(t), minibatch gathers and the carried slot.
+// as one that keeps them dense: dense_obs(t), minibatch gathers (which keep the nonzeros: the
+// same entries, columns ascending, on the pool as serially) and the carried slot.
 TEST(RolloutBuffer, ObsRowsSlotsGiveTheDenseRows) {
   RolloutShape dense_sh{3, 4, 3, 37, 5, true, false};
   RolloutShape rows_sh = dense_sh;
@@ -147,10 +158,31 @@ TEST(RolloutBuffer, ObsRowsSlotsGiveTheDenseRows) {
     EXPECT_TRUE(std::equal(dense.obs(t), dense.obs(t) + EA * O, rows.dense_obs(t))) << "slot " << t;
   EXPECT_DEATH(rows.obs(0), "nonzeros form");
   const int32_t idx[4] = {11, 1, 4, 6};  // (t, e) = (2, 3), (0, 1), (1, 0), (1, 2)
-  Minibatch md(dense_sh, 4), mr(rows_sh, 4);
+  Minibatch md(dense_sh, 4), mr(rows_sh, 4), mp(rows_sh, 4);
   md.gather(dense, idx, 4);
   mr.gather(rows, idx, 4);
-  EXPECT_TRUE(std::equal(md.obs.data(), md.obs.data() + md.obs.size(), mr.obs.data()));
+  ThreadPool pool(2);
+  mp.gather(rows, idx, 4, &pool);
+  const EvalIn ed = md.eval_in(), er = mr.eval_in(), ep = mp.eval_in();
+  ASSERT_NE(ed.obs, nullptr);
+  ASSERT_EQ(ed.obs_rows.row_ptr, nullptr);
+  ASSERT_EQ(er.obs, nullptr);
+  ASSERT_EQ(er.obs_rows.n, 4 * A);
+  ASSERT_EQ(er.obs_rows.K, O);
+  EXPECT_EQ(er.obs_rows.row_ptr[0], 0);
+  const std::vector<float> x_rows = expand_minibatch_rows(er, O);
+  EXPECT_TRUE(std::equal(md.obs.data(), md.obs.data() + md.obs.size(), x_rows.data()));
+  // exactly compress_rows of the dense minibatch, and the same on the pool
+  std::vector<int32_t> rp(4 * A + 1), col(md.obs.size());
+  std::vector<float> val(md.obs.size());
+  const int64_t nnz = compress_rows(rp.data(), col.data(), val.data(), md.obs.data(), 4 * A, O);
+  ASSERT_EQ(er.obs_rows.row_ptr[4 * A], nnz);
+  EXPECT_TRUE(std::equal(rp.begin(), rp.end(), er.obs_rows.row_ptr));
+  EXPECT_TRUE(std::equal(col.begin(), col.begin() + nnz, er.obs_rows.col));
+  EXPECT_EQ(std::memcmp(val.data(), er.obs_rows.val, static_cast<size_t>(nnz) * sizeof(float)), 0);
+  EXPECT_TRUE(std::equal(rp.begin(), rp.end(), ep.obs_rows.row_ptr));
+  EXPECT_TRUE(std::equal(col.begin(), col.begin() + nnz, ep.obs_rows.col));
+  EXPECT_EQ(std::memcmp(val.data(), ep.obs_rows.val, static_cast<size_t>(nnz) * sizeof(float)), 0);
   dense.carry_last_slot();
   rows.carry_last_slot();
   EXPECT_TRUE(std::equal(dense.obs(0), dense.obs(0) + EA * O, rows.dense_obs(0)));

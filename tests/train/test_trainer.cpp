@@ -3,6 +3,7 @@
 // evaluation plays the asked episodes, and a non-finite loss stops the update naming it.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -65,7 +66,8 @@ TEST(Trainer, SameResultAtOneAndTwoThreads) {
 }
 
 // The env's nonzeros form of the observations (StepOut::obs_rows) carries the dense rows' values,
-// so a run that takes it trains bit-identically to one that takes dense rows.
+// so a run that takes it - the rollout and the minibatches keep the nonzeros, the policy takes
+// them as they are (EvalIn::obs_rows) - trains bit-identically to one that takes dense rows.
 TEST(Trainer, ObsRowsTrainExactlyAsDenseRows) {
   MATGAT_NEED_ENV(env);
   TrainConfig rows = test::tiny_config(env, 2), dense = rows;
@@ -74,14 +76,38 @@ TEST(Trainer, ObsRowsTrainExactlyAsDenseRows) {
     if (env == "cheetah") GTEST_SKIP() << env << " writes dense observations only";
     Trainer t(rows, "");
     ASSERT_TRUE(t.buffer().shape().obs_rows());
+    ASSERT_EQ(t.minibatch().eval_in().obs, nullptr);
+    ASSERT_NE(t.minibatch().eval_in().obs_rows.row_ptr, nullptr);
     Trainer d(dense, "");
     ASSERT_FALSE(d.buffer().shape().obs_rows());
+    ASSERT_NE(d.minibatch().eval_in().obs, nullptr);
   }
   double m1 = 0, m2 = 0;
   const auto p1 = params_after(rows, 2, &m1), p2 = params_after(dense, 2, &m2);
   ASSERT_EQ(p1.size(), p2.size());
   EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0);
   EXPECT_EQ(m1, m2);
+}
+
+// The same on the maps whose rows form is the default ("auto") and whose minibatches' obs chunks
+// take the sparse embedding from the nonzeros (27m_vs_30m ~8% nonzeros, MMM2 ~14%).
+TEST(Trainer, ObsRowsTrainExactlyAsDenseRowsOnTheRowsMaps) {
+  const auto ids = vecenv_ids();
+  for (const char* env : {"smac:MMM2", "smac:27m_vs_30m"}) {
+    if (std::find(ids.begin(), ids.end(), env) == ids.end()) GTEST_SKIP() << "no " << env << " in this build";
+    TrainConfig rows = test::tiny_config(env, 2), dense = rows;
+    dense.obs = "dense";
+    {
+      Trainer t(rows, "");
+      ASSERT_TRUE(t.buffer().shape().obs_rows()) << env;
+      ASSERT_EQ(t.minibatch().eval_in().obs, nullptr) << env;
+    }
+    double m1 = 0, m2 = 0;
+    const auto p1 = params_after(rows, 2, &m1), p2 = params_after(dense, 2, &m2);
+    ASSERT_EQ(p1.size(), p2.size());
+    EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0) << env;
+    EXPECT_EQ(m1, m2) << env;
+  }
 }
 
 TEST(Trainer, CheckpointRoundTripIsByteIdentical) {
