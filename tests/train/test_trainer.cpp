@@ -90,7 +90,8 @@ TEST(Trainer, ObsRowsTrainExactlyAsDenseRows) {
 }
 
 // The same on the maps whose rows form is the default ("auto") and whose minibatches' obs chunks
-// take the sparse embedding from the nonzeros (27m_vs_30m ~8% nonzeros, MMM2 ~14%).
+// take the sparse embedding from the nonzeros (27m_vs_30m ~8% nonzeros, MMM2 ~14%), and at 1
+// thread as at 2.
 TEST(Trainer, ObsRowsTrainExactlyAsDenseRowsOnTheRowsMaps) {
   const auto ids = vecenv_ids();
   for (const char* env : {"smac:MMM2", "smac:27m_vs_30m"}) {
@@ -102,11 +103,15 @@ TEST(Trainer, ObsRowsTrainExactlyAsDenseRowsOnTheRowsMaps) {
       ASSERT_TRUE(t.buffer().shape().obs_rows()) << env;
       ASSERT_EQ(t.minibatch().eval_in().obs, nullptr) << env;
     }
-    double m1 = 0, m2 = 0;
-    const auto p1 = params_after(rows, 2, &m1), p2 = params_after(dense, 2, &m2);
+    TrainConfig rows1 = rows;
+    rows1.threads = 1;
+    double m1 = 0, m2 = 0, m3 = 0;
+    const auto p1 = params_after(rows, 2, &m1), p2 = params_after(dense, 2, &m2), p3 = params_after(rows1, 2, &m3);
     ASSERT_EQ(p1.size(), p2.size());
     EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0) << env;
     EXPECT_EQ(m1, m2) << env;
+    EXPECT_EQ(p1, p3) << env << ": 1 thread against 2";
+    EXPECT_EQ(m1, m3) << env;
   }
 }
 
