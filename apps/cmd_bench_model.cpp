@@ -15,8 +15,10 @@
 #include "core/rng.h"
 #include "core/thread_pool.h"
 #include "kernels/csr.h"
+#include "kernels/sparse_rows.h"
 #include "model/flops.h"
 #include "model/policy.h"
+#include "vecenv/obs_rows.h"
 #include "vecenv/vecenv.h"
 
 namespace matgat {
@@ -47,6 +49,7 @@ struct BenchArgs {
   double seconds = 1.0;
   double density = 0.5;
   std::string obs = "env";
+  std::string obs_form = "auto";  // the update batch's obs as the trainer hands them: rows | dense | auto
   bool json = false;
 };
 
@@ -136,6 +139,13 @@ void env_inputs(const MapShape& m, int32_t E, int32_t T, std::vector<float>& obs
   }
 }
 
+// Whether the update batch takes the obs as nonzeros: the trainer's --obs rule on the map's spec
+bool update_obs_as_rows(const MapShape& m, const std::string& form) {
+  EnvOptions o;
+  o.id = std::string("smac:") + m.name;
+  return obs_rows_chosen(make_vecenv(o, nullptr)->spec(), form);
+}
+
 nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, const BenchArgs& a, ThreadPool& pool,
                                  const Roofline& roof) {
   ModelConfig cfg;
@@ -176,11 +186,25 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   std::vector<float> dl(logp.size(), 1e-3f), de(logp.size(), 1e-4f), dv(logp.size(), 1e-3f);
   EvalIn in;
   in.batch = S;
-  in.obs = obs.data();
   in.avail = avail.data();
   in.graph = g_upd.view;
   in.actions = actions.data();
-  in.obs_tag = 1;  // the obs stay the same across calls, as across the trainer's PPO epochs
+  // the obs dense (the policy keeps their nonzeros across calls, as across the trainer's PPO
+  // epochs: obs_tag), or as the trainer's minibatch holds them for a rows map (EvalIn::obs_rows)
+  const bool rows = update_obs_as_rows(m, a.obs_form);
+  std::vector<int32_t> rp, col;
+  std::vector<float> val;
+  if (rows) {
+    const int32_t n = S * A;
+    rp.resize(static_cast<size_t>(n) + 1);
+    const int64_t nnz = count_nonzeros(obs.data(), n, m.obs_dim, nullptr);
+    col.resize(static_cast<size_t>(nnz)), val.resize(static_cast<size_t>(nnz));
+    compress_rows(rp.data(), col.data(), val.data(), obs.data(), n, m.obs_dim);
+    in.obs_rows = SparseRows{rp.data(), col.data(), val.data(), n, m.obs_dim};
+  } else {
+    in.obs = obs.data();
+    in.obs_tag = 1;
+  }
   const double t_eval = time_per_call(a.seconds, [&] { policy->evaluate(in, {logp.data(), ent.data(), value.data()}); });
   auto no_loss = [](int32_t, int32_t) {};
   const double t_upd = time_per_call(a.seconds, [&] {
@@ -213,6 +237,7 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   j["update_fraction_of_peak"] = upd_gflops / roof.fma_gflops_all;
   j["graph_avg_degree"] = g_upd.avg_degree;
   j["obs"] = a.obs;
+  j["update_obs_form"] = rows ? "rows" : "dense";
   j["obs_embed_inputs_per_row"] = obs_in_upd;
   if (m.mat_rollout_steps_s > 0) {
     j["mat_pytorch_rollout_env_steps_per_s"] = m.mat_rollout_steps_s;
@@ -221,6 +246,14 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
     j["update_x_mat"] = m.mat_update_s / (15 * t_upd);
   }
   return j;
+}
+
+// a ratio to MAT's PyTorch figure, or "-" for a map without one
+std::string x_mat(const nlohmann::ordered_json& j, const char* key) {
+  if (!j.contains(key)) return "-";
+  char b[32];
+  std::snprintf(b, sizeof b, "%.1f", j[key].get<double>());
+  return b;
 }
 
 void add_bench_model(CLI::App& bench, CommandTable& table) {
@@ -235,6 +268,9 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--density", a->density, "Agent-graph edge probability (MAT-GAT)")->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--obs", a->obs, "Obs: env = the map's own from random play, uniform = dense U(-1, 1)")
       ->check(CLI::IsMember({"env", "uniform"}));
+  cmd->add_option("--obs-form", a->obs_form,
+                  "Update batch's obs: rows = their nonzeros (EvalIn::obs_rows), dense, auto = the trainer's choice for the map")
+      ->check(CLI::IsMember({"auto", "rows", "dense"}));
   add_bool_flag(*cmd, "json", a->json, "Print JSON");
   table.run[cmd] = [a] {
     for (const std::string& k : a->models)
@@ -251,17 +287,18 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
       std::printf("FMA peak %.1f GFLOP/s (1 core), %.1f (all %d), simd %s\n", roof.fma_gflops_1core, roof.fma_gflops_all,
                   pool.size(), roof.simd);
     if (!a->json)
-      std::printf("%-12s %-8s %12s %8s %8s %10s %10s %8s %8s %8s\n", "map", "model", "act steps/s", "x MAT", "act %pk",
-                  "upd smp/s", "15ep s", "x MAT", "GFLOP/s", "upd %pk");
+      std::printf("%-12s %-8s %12s %8s %8s %6s %10s %10s %8s %8s %8s\n", "map", "model", "act steps/s", "x MAT", "act %pk",
+                  "obs", "upd smp/s", "15ep s", "x MAT", "GFLOP/s", "upd %pk");
     for (const std::string& mname : a->maps)
       for (const std::string& kind : a->models) {
         const auto j = bench_one(find_map(mname), kind, *a, pool, roof);
         out["results"].push_back(j);
         if (!a->json)
-          std::printf("%-12s %-8s %12.0f %8.1f %7.1f%% %10.0f %10.3f %8.1f %8.1f %7.1f%%\n", mname.c_str(), kind.c_str(),
-                      j["rollout_env_steps_per_s"].get<double>(), j.value("rollout_x_mat", 0.0),
-                      100 * j["rollout_fraction_of_peak"].get<double>(), j["update_samples_per_s"].get<double>(),
-                      j["update_15_epochs_s"].get<double>(), j.value("update_x_mat", 0.0), j["update_gflops"].get<double>(),
+          std::printf("%-12s %-8s %12.0f %8s %7.1f%% %6s %10.0f %10.3f %8s %8.1f %7.1f%%\n", mname.c_str(), kind.c_str(),
+                      j["rollout_env_steps_per_s"].get<double>(), x_mat(j, "rollout_x_mat").c_str(),
+                      100 * j["rollout_fraction_of_peak"].get<double>(), j["update_obs_form"].get<std::string>().c_str(),
+                      j["update_samples_per_s"].get<double>(), j["update_15_epochs_s"].get<double>(),
+                      x_mat(j, "update_x_mat").c_str(), j["update_gflops"].get<double>(),
                       100 * j["update_fraction_of_peak"].get<double>());
       }
     if (a->json) std::printf("%s\n", out.dump(2).c_str());

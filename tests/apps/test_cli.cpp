@@ -100,6 +100,20 @@ TEST(BenchEnvCli, CombatRowsFormCountsTheBytesItWrites) {
   EXPECT_EQ(a["results"][1]["obs_form"], "rows");
 }
 
+// bench model's update batch takes the obs in the form the trainer's minibatch holds for the map
+// (auto: rows at 27m_vs_30m, dense at 3m), or the form asked for; a map without a MAT figure has
+// no ratio to it
+TEST(BenchModelCli, UpdateTakesTheTrainersObsForm) {
+  const auto a = run_json("bench model --map 27m_vs_30m,3m,MMM2 --model mat --envs 2 --steps 2 --seconds 0.01 --json");
+  ASSERT_EQ(a["results"].size(), 3u);
+  EXPECT_EQ(a["results"][0]["update_obs_form"], "rows");
+  EXPECT_EQ(a["results"][1]["update_obs_form"], "dense");
+  EXPECT_FALSE(a["results"][2].contains("update_x_mat"));
+  for (const auto& r : a["results"]) EXPECT_GT(r["update_samples_per_s"].get<double>(), 0);
+  const auto d = run_json("bench model --map 27m_vs_30m --model mat --envs 2 --steps 2 --seconds 0.01 --obs-form dense --json");
+  EXPECT_EQ(d["results"][0]["update_obs_form"], "dense");
+}
+
 TEST(BenchEnvCli, UnknownMapFailsBeforeMeasuringAndNamesTheClosest) {
   const auto r = run_command(kBin + " bench env --map 3mm --envs 4 2>&1");
   EXPECT_EQ(r.exit_code, 2) << r.output;
