@@ -5,12 +5,10 @@
 //
 // The products run over column panels of up to 4 vectors (64 columns on AVX-512, 32 on AVX2),
 // the last panel's last vector under a lane mask. A forward row keeps two accumulator sets
-// (even and odd nonzeros), so consecutive FMAs into one vector are two nonzeros apart; the
-// nonzeros' weight rows come from L2 (27m_vs_30m's W is 1288 x 64 floats, 330 KB). Stats, forward
-// and product together take ~4.3 ns a nonzero against ~1.9 ns an entry for LN + the dense layer
-// (`bench kernels --filter obs_embed`), which is why the policy takes this path only below a
-// quarter of the entries. (The product by columns, each gradient row summed in registers, measured
-// the same: 3,730-3,739 against 3,733-3,764 µs; dropped.)
+// (even and odd nonzeros), so consecutive FMAs into one vector are two nonzeros apart. Rows wider
+// than kBlockCols (27m_vs_30m's 1,288) go through K in blocks (below); narrower rows (MMM2's 370)
+// in one pass a row. (The product by columns, each gradient row summed in registers, measured
+// the same as the row form: 3,730-3,739 against 3,733-3,764 µs, session 16; dropped.)
 
 constexpr int32_t kPanelVecs = 4;
 constexpr int32_t kPanel = kPanelVecs * kW;
@@ -104,6 +102,56 @@ void tmatmul_row(float* dW, const int32_t* col, const float* val, int32_t nz, co
   }
 }
 
+// one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
+// them): z = the block's partial sum Σ_j (val_j·gamma[col_j])·W[col_j] added to z's (First: to
+// zero), the last block z = rstd·(Σ − mean·g) + c. Two accumulator sets (even / odd nonzeros of
+// the block); W, g, c, z at the panel's column.
+template <int NV, bool Whole, bool First, bool Last>
+void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
+                       const float* gamma, const float* W, int32_t N, float m, float s, const float* g, const float* c,
+                       Mask last) {
+  V a0[NV], a1[NV];
+  for (int v = 0; v < NV; ++v) a0[v] = First ? vzero() : sr_load<NV, Whole>(z, v, last), a1[v] = vzero();
+  for (; j + 1 < e && (Last || col[j + 1] < kend); j += 2) {
+    const V x0 = vset1(val[j] * gamma[col[j]]), x1 = vset1(val[j + 1] * gamma[col[j + 1]]);
+    const float* w0 = W + int64_t(col[j]) * N;
+    const float* w1 = W + int64_t(col[j + 1]) * N;
+    for (int v = 0; v < NV; ++v) {
+      a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
+      a1[v] = vfma(x1, sr_load<NV, Whole>(w1, v, last), a1[v]);
+    }
+  }
+  if (j < e && (Last || col[j] < kend)) {
+    const V x0 = vset1(val[j] * gamma[col[j]]);
+    const float* w0 = W + int64_t(col[j]) * N;
+    for (int v = 0; v < NV; ++v) a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
+    ++j;
+  }
+  if constexpr (Last) {
+    const V mv = vset1(m), sv = vset1(s);
+    for (int v = 0; v < NV; ++v) {
+      const V t = vfnma(mv, sr_load<NV, Whole>(g, v, last), vadd(a0[v], a1[v]));
+      sr_store<NV, Whole>(z, vfma(sv, t, sr_load<NV, Whole>(c, v, last)), v, last);
+    }
+  } else {
+    for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(z, vadd(a0[v], a1[v]), v, last);
+  }
+}
+
+// one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
+// them): dW[col_j] += val_j·(s·dy)
+template <int NV, bool Whole>
+void tmatmul_row_block(float* dW, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
+                       const float* dy, float s, int32_t N, Mask last) {
+  V d[NV];
+  for (int v = 0; v < NV; ++v) d[v] = vmul(vset1(s), sr_load<NV, Whole>(dy, v, last));
+  for (; j < e && col[j] < kend; ++j) {
+    const V x = vset1(val[j]);
+    float* p = dW + int64_t(col[j]) * N;
+    for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p, vfma(x, d[v], sr_load<NV, Whole>(p, v, last)), v, last);
+  }
+}
+
 // fn.template operator()<NV, Whole>(column offset, last mask) for each panel of N columns
 template <typename F>
 void for_panels(int32_t N, F&& fn) {
@@ -124,9 +172,59 @@ void for_panels(int32_t N, F&& fn) {
   }
 }
 
+// Rows of K > kBlockCols go in tiles of kRowTile rows and, within a tile, through K in blocks of
+// kBlockCols columns: each tile row takes its nonzeros of the block (a cursor per row into its
+// ascending columns), its z partial between blocks (the tile's z, 64 KB, through L2); the
+// product's last block is the row form on each row's rest. Why (session 23, docs/kernels.md): a
+// 256-row tile of real 27m_vs_30m observations uses ~430 distinct columns, 110 KB of W rows at
+// N = 64 (~190 columns below 768, ~250 above, each half ~48 of a row's ~96 nonzeros), so one pass
+// a row cycles 110 KB through the 48 KB L1 while each of two blocks reuses 47-63 KB across the
+// tile's rows (the agents of an env see the same units). Harness, 256-row calls, 64-byte aligned
+// buffers: real rows forward 2.05 -> 1.29 ns a nonzero, product 2.32 -> 1.78; i.i.d. rows of the
+// same density 1.67 -> 1.67 and 2.45 -> 2.33. Blocks of 128 columns (W rows of a block in L1
+// whatever the rows) lost on every input (i.i.d. forward 1.69 -> 2.74 ns: each row-block's loop
+// exit and z round trip cost more than the L2 fetches they save); 512 to 1,024 measured within 5%
+// of 768 on real rows. A row's result depends on its own nonzeros only: not on the tile, the
+// call's rows or the thread count.
+constexpr int32_t kBlockCols = 768;
+constexpr int32_t kRowTile = 256;
+
+// the rows [t0, t1) of one panel through one block of K below kend
+template <int NV, bool Whole, bool First, bool Last>
+void forward_tile_block(float* z, const SparseRows& x, int32_t* cur, int32_t t0, int32_t t1, int32_t kend,
+                        const float* mean, const float* rstd, const float* gamma, const float* W, const float* g,
+                        const float* c, int32_t N, Mask last) {
+  for (int32_t r = t0; r < t1; ++r) {
+    int32_t& j = cur[r - t0];
+    const int32_t e = x.row_ptr[r + 1];
+    if (!First && !Last && !(j < e && x.col[j] < kend)) continue;  // nothing of this row in the block
+    forward_row_block<NV, Whole, First, Last>(z + int64_t(r) * N, x.col, x.val, j, e, kend, gamma, W, N, mean[r],
+                                              rstd[r], g, c, last);
+  }
+}
+
+// one panel of the rows [t0, t1) block by block
+template <int NV, bool Whole>
+void forward_tile(float* z, const SparseRows& x, int32_t t0, int32_t t1, const float* mean, const float* rstd,
+                  const float* gamma, const float* W, const float* g, const float* c, int32_t N, Mask last) {
+  int32_t cur[kRowTile];  // (t1 - t0) each row's next nonzero
+  for (int32_t r = t0; r < t1; ++r) cur[r - t0] = x.row_ptr[r];
+  forward_tile_block<NV, Whole, true, false>(z, x, cur, t0, t1, kBlockCols, mean, rstd, gamma, W, g, c, N, last);
+  int32_t kend = 2 * kBlockCols;
+  for (; kend < x.K; kend += kBlockCols)
+    forward_tile_block<NV, Whole, false, false>(z, x, cur, t0, t1, kend, mean, rstd, gamma, W, g, c, N, last);
+  forward_tile_block<NV, Whole, false, true>(z, x, cur, t0, t1, kend, mean, rstd, gamma, W, g, c, N, last);
+}
+
 void ln_linear_forward_impl(float* z, const SparseRows& x, const float* mean, const float* rstd, const float* gamma,
                             const float* W, const float* g, const float* c, int32_t N) {
   for_panels(N, [&]<int NV, bool Whole>(int32_t o, Mask last) {
+    if (x.K > kBlockCols) {
+      for (int32_t t0 = 0; t0 < x.n; t0 += kRowTile)
+        forward_tile<NV, Whole>(z + o, x, t0, std::min(x.n, t0 + kRowTile), mean, rstd, gamma, W + o, g + o, c + o, N,
+                                last);
+      return;
+    }
     for (int32_t r = 0; r < x.n; ++r) {
       const int32_t j0 = x.row_ptr[r];
       forward_row<NV, Whole>(z + int64_t(r) * N + o, x.col + j0, x.val + j0, x.row_ptr[r + 1] - j0, gamma, W + o, N,
@@ -135,8 +233,32 @@ void ln_linear_forward_impl(float* z, const SparseRows& x, const float* mean, co
   });
 }
 
+// one panel of the rows [t0, t1) block by block, the last block's rest of each row by tmatmul_row
+template <int NV, bool Whole>
+void tmatmul_tile(float* dW, const SparseRows& x, int32_t t0, int32_t t1, const float* s, const float* dy, int32_t N,
+                  Mask last) {
+  int32_t cur[kRowTile];  // (t1 - t0) each row's next nonzero
+  for (int32_t r = t0; r < t1; ++r) cur[r - t0] = x.row_ptr[r];
+  for (int32_t kend = kBlockCols; kend < x.K; kend += kBlockCols)
+    for (int32_t r = t0; r < t1; ++r) {
+      int32_t& j = cur[r - t0];
+      const int32_t e = x.row_ptr[r + 1];
+      if (!(j < e && x.col[j] < kend)) continue;  // nothing of this row in the block
+      tmatmul_row_block<NV, Whole>(dW, x.col, x.val, j, e, kend, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
+    }
+  for (int32_t r = t0; r < t1; ++r) {
+    const int32_t j = cur[r - t0], e = x.row_ptr[r + 1];
+    if (j < e) tmatmul_row<NV, Whole>(dW, x.col + j, x.val + j, e - j, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
+  }
+}
+
 void tmatmul_acc_impl(float* dW, const SparseRows& x, const float* s, const float* dy, int32_t N) {
   for_panels(N, [&]<int NV, bool Whole>(int32_t o, Mask last) {
+    if (x.K > kBlockCols) {
+      for (int32_t t0 = 0; t0 < x.n; t0 += kRowTile)
+        tmatmul_tile<NV, Whole>(dW + o, x, t0, std::min(x.n, t0 + kRowTile), s, dy + o, N, last);
+      return;
+    }
     for (int32_t r = 0; r < x.n; ++r) {
       const int32_t j0 = x.row_ptr[r];
       tmatmul_row<NV, Whole>(dW + o, x.col + j0, x.val + j0, x.row_ptr[r + 1] - j0, dy + int64_t(r) * N + o,

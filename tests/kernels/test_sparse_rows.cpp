@@ -2,6 +2,7 @@
 // layernorm -> linear forward and its weight-gradient product against LN then linear in double.
 #include "kernels/sparse_rows.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -170,6 +171,75 @@ TEST(SparseRows, TransposedProductAccumulatesAsReference) {
             }
           expect_close(dW, ref, 1e-5, "dW K=" + std::to_string(K) + " N=" + std::to_string(N));
         }
+      }
+}
+
+// (n, K) rows whose nonzeros cluster: row r % 5 == 2 only in the first 40 columns, == 3 only in
+// the last 40, == 4 in one run of 41-column unit blocks (5 set of each, as MAT's unit features),
+// else i.i.d. at `density`; rows 0 and 1 as sparse_matrix's (empty, one entry)
+std::vector<float> clustered_matrix(int n, int K, double density, uint32_t seed) {
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0), v(-2.0, 2.0);
+  std::vector<float> x(size_t(n) * K, 0.0f);
+  for (int r = 1; r < n; ++r)
+    for (int k = 0; k < K; ++k) {
+      bool set = r == 1 ? k == K / 2 : u(gen) < density;
+      if (r > 1 && r % 5 == 2) set = k < 40 && u(gen) < 0.5;
+      if (r > 1 && r % 5 == 3) set = k >= K - 40 && u(gen) < 0.5;
+      if (r > 1 && r % 5 == 4) set = k % 41 < 5;
+      if (set) x[size_t(r) * K + k] = float(v(gen));
+    }
+  return x;
+}
+
+// The blocked products (K over the kernels' column block, rows over their row tile: K = 769 just
+// past one block, 1288 and 1700 two and three; n = 300 over a 256-row tile) against the double
+// oracles, and each row's result independent of how the rows are split into calls (bitwise: the
+// model calls per chunk of rows and per thread shard).
+TEST(SparseRows, BlockedProductsMatchOraclesAndAnyRowSplit) {
+  for (SimdLevel level : simd_levels())
+    for (int K : {769, 1288, 1700})
+      for (int N : {7, 64, 130}) {
+        const int n = 300;
+        const auto x = clustered_matrix(n, K, 0.08, 41 + K);
+        auto gamma = random_vec<float>(K, 42, 0.7, 1.3), beta = random_vec<float>(K, 43, -0.3, 0.3);
+        const auto W = random_vec<float>(size_t(K) * N, 44), b = random_vec<float>(N, 45);
+        const auto dy = random_vec<float>(size_t(n) * N, 46), s = random_vec<float>(n, 47, 0.5, 2.0);
+        std::vector<float> g, c;
+        fold(g, c, gamma, beta, W, b, K, N);
+        const std::string at = "K=" + std::to_string(K) + " N=" + std::to_string(N);
+        set_simd_override(level);
+        const Compressed cx = compress(x, n, K);
+        std::vector<float> mean(n), rstd(n), z(size_t(n) * N), dW(size_t(K) * N, 0.25f);
+        sparse_rows_ln_stats(mean.data(), rstd.data(), cx.view(n, K));
+        sparse_rows_ln_linear_forward(z.data(), cx.view(n, K), mean.data(), rstd.data(), gamma.data(), W.data(),
+                                      g.data(), c.data(), N);
+        sparse_rows_tmatmul_acc(dW.data(), cx.view(n, K), s.data(), dy.data(), N);
+        // the same rows in calls of 17, 256, 27 rows
+        std::vector<float> z2(size_t(n) * N), dW2(size_t(K) * N, 0.25f);
+        const int calls[3] = {17, 256, 27};
+        for (int r0 = 0, i = 0; r0 < n; ++i) {
+          const int m = std::min(n - r0, calls[i % 3]);
+          const SparseRows part{cx.row_ptr.data() + r0, cx.col.data(), cx.val.data(), m, K};
+          sparse_rows_ln_linear_forward(z2.data() + size_t(r0) * N, part, mean.data() + r0, rstd.data() + r0,
+                                        gamma.data(), W.data(), g.data(), c.data(), N);
+          sparse_rows_tmatmul_acc(dW2.data(), part, s.data() + r0, dy.data() + size_t(r0) * N, N);
+          r0 += m;
+        }
+        clear_simd_override();
+        std::vector<double> zd, md, rd;
+        ln_linear_double(zd, md, rd, x, gamma, beta, W, b, n, K, N);
+        expect_close(z, to<float>(zd), 2e-5, "z " + at);
+        std::vector<float> ref(size_t(K) * N);
+        for (int k = 0; k < K; ++k)
+          for (int o = 0; o < N; ++o) {
+            double a = 0.25;
+            for (int r = 0; r < n; ++r) a += double(x[size_t(r) * K + k]) * s[r] * dy[size_t(r) * N + o];
+            ref[size_t(k) * N + o] = float(a);
+          }
+        expect_close(dW, ref, 1e-5, "dW " + at);
+        for (size_t i = 0; i < z.size(); ++i) ASSERT_EQ(z[i], z2[i]) << "z split " << at << " at " << i;
+        for (size_t i = 0; i < dW.size(); ++i) ASSERT_EQ(dW[i], dW2[i]) << "dW split " << at << " at " << i;
       }
 }
 
