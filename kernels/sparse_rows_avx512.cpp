@@ -14,13 +14,33 @@ namespace {
 constexpr float kLnEps = kLayerNormEps;
 #include "kernels/vec_avx512.inc"
 
-// One row's nonzeros: per 16 columns, the lanes not ±0 (unordered compare: NaN kept) by the
-// compressing store. (Zen 4 microcodes that store form; on this Zen 5 it is the faster one: a
-// 1288-wide row at 8% nonzero in cache 197 ns against 303 ns compressed into a register and stored
-// whole, harness /work/lead-s16/cmp.cpp.)
+// One row's nonzeros: per 64 columns, four compares (unordered: NaN kept); a step whose 64 columns
+// are all zero stores nothing (most of a real observation row: the unit blocks out of sight),
+// else each 16 by the compressing store; the last K % 64 columns 16 at a time under a mask. (Zen
+// 4 microcodes that store form; on this Zen 5 it is the faster one: a 1288-wide row at 8% nonzero
+// in cache 197 ns against 303 ns compressed into a register and stored whole, harness
+// /work/lead-s16/cmp.cpp. The 64-column step, session 23 harness on real 27m_vs_30m rows: 864-row
+// act batches 212 -> 125 ns a row, the 8,640-row batch from memory 219 -> 155, i.i.d. 8% rows
+// 229 -> 204 (full-vector steps); a test per 16 columns instead lost on i.i.d. rows, 470 ns, its
+// branch unpredictable there.)
 inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K) {
   const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   int32_t p = 0, k = 0;
+  for (; k + 4 * kW <= K; k += 4 * kW) {
+    V v[4];
+    __mmask16 m[4];
+    for (int i = 0; i < 4; ++i) {
+      _mm_prefetch(reinterpret_cast<const char*>(x + k + i * kW) + kCompressAheadBytes, _MM_HINT_T0);
+      v[i] = _mm512_loadu_ps(x + k + i * kW);
+      m[i] = _mm512_cmp_ps_mask(v[i], _mm512_setzero_ps(), _CMP_NEQ_UQ);
+    }
+    if ((m[0] | m[1] | m[2] | m[3]) == 0) continue;  // 64 zeros
+    for (int i = 0; i < 4; ++i) {
+      _mm512_mask_compressstoreu_ps(val + p, m[i], v[i]);
+      _mm512_mask_compressstoreu_epi32(col + p, m[i], _mm512_add_epi32(iota, _mm512_set1_epi32(k + i * kW)));
+      p += __builtin_popcount(m[i]);
+    }
+  }
   for (; k < K; k += kW) {
     _mm_prefetch(reinterpret_cast<const char*>(x + k) + kCompressAheadBytes, _MM_HINT_T0);
     const __mmask16 in = K - k >= kW ? __mmask16(0xFFFF) : mask_n(K - k);

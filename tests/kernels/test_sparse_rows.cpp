@@ -28,6 +28,24 @@ std::vector<float> sparse_matrix(int n, int K, double density, uint32_t seed) {
   return x;
 }
 
+// (n, K) rows whose nonzeros cluster: row r % 5 == 2 only in the first 40 columns, == 3 only in
+// the last 40, == 4 in one run of 41-column unit blocks (5 set of each, as MAT's unit features),
+// else i.i.d. at `density`; rows 0 and 1 as sparse_matrix's (empty, one entry)
+std::vector<float> clustered_matrix(int n, int K, double density, uint32_t seed) {
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0), v(-2.0, 2.0);
+  std::vector<float> x(size_t(n) * K, 0.0f);
+  for (int r = 1; r < n; ++r)
+    for (int k = 0; k < K; ++k) {
+      bool set = r == 1 ? k == K / 2 : u(gen) < density;
+      if (r > 1 && r % 5 == 2) set = k < 40 && u(gen) < 0.5;
+      if (r > 1 && r % 5 == 3) set = k >= K - 40 && u(gen) < 0.5;
+      if (r > 1 && r % 5 == 4) set = k % 41 < 5;
+      if (set) x[size_t(r) * K + k] = float(v(gen));
+    }
+  return x;
+}
+
 struct Compressed {
   std::vector<int32_t> row_ptr, col;
   std::vector<float> val;
@@ -46,10 +64,10 @@ Compressed compress(const std::vector<float>& x, int n, int K) {
 
 TEST(SparseRows, CompressMatchesReferenceWithRemainders) {
   for (SimdLevel level : simd_levels())
-    for (int K : {1, 7, 8, 15, 16, 17, 64, 65, 1288})
-      for (double density : {0.0, 0.08, 0.5, 1.0}) {
-        const int n = 9;
-        auto x = sparse_matrix(n, K, density, 3 + K);
+    for (int K : {1, 7, 8, 15, 16, 17, 63, 64, 65, 127, 128, 129, 370, 1288})
+      for (double density : {0.0, 0.08, 0.5, 1.0, -1.0}) {
+        const int n = 9;  // density -1: clustered_matrix's rows (whole 64-column steps of zeros)
+        auto x = density < 0 ? clustered_matrix(n, K, 0.08, 3 + K) : sparse_matrix(n, K, density, 3 + K);
         x[size_t(2) * K] = -0.0f;  // negative zero is a zero
         if (K > 3) x[size_t(3) * K + 3] = std::numeric_limits<float>::quiet_NaN();  // NaN is kept
         set_simd_override(level);
@@ -172,24 +190,6 @@ TEST(SparseRows, TransposedProductAccumulatesAsReference) {
           expect_close(dW, ref, 1e-5, "dW K=" + std::to_string(K) + " N=" + std::to_string(N));
         }
       }
-}
-
-// (n, K) rows whose nonzeros cluster: row r % 5 == 2 only in the first 40 columns, == 3 only in
-// the last 40, == 4 in one run of 41-column unit blocks (5 set of each, as MAT's unit features),
-// else i.i.d. at `density`; rows 0 and 1 as sparse_matrix's (empty, one entry)
-std::vector<float> clustered_matrix(int n, int K, double density, uint32_t seed) {
-  std::mt19937 gen(seed);
-  std::uniform_real_distribution<double> u(0.0, 1.0), v(-2.0, 2.0);
-  std::vector<float> x(size_t(n) * K, 0.0f);
-  for (int r = 1; r < n; ++r)
-    for (int k = 0; k < K; ++k) {
-      bool set = r == 1 ? k == K / 2 : u(gen) < density;
-      if (r > 1 && r % 5 == 2) set = k < 40 && u(gen) < 0.5;
-      if (r > 1 && r % 5 == 3) set = k >= K - 40 && u(gen) < 0.5;
-      if (r > 1 && r % 5 == 4) set = k % 41 < 5;
-      if (set) x[size_t(r) * K + k] = float(v(gen));
-    }
-  return x;
 }
 
 // The blocked products (K over the kernels' column block, rows over their row tile: K = 769 just
