@@ -16,13 +16,15 @@ constexpr float kLnEps = kLayerNormEps;
 
 // One row's nonzeros: per 64 columns, four compares (unordered: NaN kept); a step whose 64 columns
 // are all zero stores nothing (most of a real observation row: the unit blocks out of sight),
-// else each 16 by the compressing store; the last K % 64 columns 16 at a time under a mask. (Zen
-// 4 microcodes that store form; on this Zen 5 it is the faster one: a 1288-wide row at 8% nonzero
-// in cache 197 ns against 303 ns compressed into a register and stored whole, harness
-// /work/lead-s16/cmp.cpp. The 64-column step, session 23 harness on real 27m_vs_30m rows: 864-row
-// act batches 212 -> 125 ns a row, the 8,640-row batch from memory 219 -> 155, i.i.d. 8% rows
-// 229 -> 204 (full-vector steps); a test per 16 columns instead lost on i.i.d. rows, 470 ns, its
-// branch unpredictable there.)
+// else each 16 compressed in a register and stored whole (its lanes past the count are garbage
+// until the next store; a whole store at output p for the vector at column c of row r ends by
+// r·K + c + 16 <= n·K, inside the caller's capacity); the last K % 64 columns 16 at a time by the
+// masked compressing store. Session 23 harness on real 27m_vs_30m rows (/tmp/sparse/hc.cpp):
+// 864-row act batches 212 ns a row (16-column steps, compressing stores) -> 120 (64-column steps)
+// -> 98 (and register compress), the 8,640-row batch from memory 219 -> 153 -> 125, i.i.d. 8%
+// rows 229 -> 165 -> 137. (Session 16 measured the register form slower than the compressing
+// store in 16-column steps, 240-260 against 200 ns; a zero test per 16 columns loses on i.i.d.
+// rows, 470 ns, its branch unpredictable there.)
 inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K) {
   const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   int32_t p = 0, k = 0;
@@ -36,8 +38,8 @@ inline int32_t compress_row(int32_t* col, float* val, const float* x, int32_t K)
     }
     if ((m[0] | m[1] | m[2] | m[3]) == 0) continue;  // 64 zeros
     for (int i = 0; i < 4; ++i) {
-      _mm512_mask_compressstoreu_ps(val + p, m[i], v[i]);
-      _mm512_mask_compressstoreu_epi32(col + p, m[i], _mm512_add_epi32(iota, _mm512_set1_epi32(k + i * kW)));
+      _mm512_storeu_ps(val + p, _mm512_maskz_compress_ps(m[i], v[i]));
+      _mm512_storeu_si512(col + p, _mm512_maskz_compress_epi32(m[i], _mm512_add_epi32(iota, _mm512_set1_epi32(k + i * kW))));
       p += __builtin_popcount(m[i]);
     }
   }

@@ -53,12 +53,14 @@ struct Compressed {
   SparseRows view(int n, int K) const { return SparseRows{row_ptr.data(), col.data(), val.data(), n, K}; }
 };
 
+// (the outputs get 32 guard entries past their n·K capacity, which compress_rows must not touch)
 Compressed compress(const std::vector<float>& x, int n, int K) {
   Compressed c;
   c.row_ptr.assign(size_t(n) + 1, -1);
-  c.col.assign(size_t(n) * K, -1);
-  c.val.assign(size_t(n) * K, 0.0f);
+  c.col.assign(size_t(n) * K + 32, -1);
+  c.val.assign(size_t(n) * K + 32, -7.0f);
   c.nnz = compress_rows(c.row_ptr.data(), c.col.data(), c.val.data(), x.data(), n, K);
+  for (size_t j = size_t(n) * K; j < c.col.size(); ++j) EXPECT_TRUE(c.col[j] == -1 && c.val[j] == -7.0f) << j;
   return c;
 }
 
