@@ -175,11 +175,13 @@ void for_panels(int32_t N, F&& fn) {
 // Rows of K > kBlockCols go in tiles of kRowTile rows and, within a tile, through K in blocks of
 // kBlockCols columns: each tile row takes its nonzeros of the block (a cursor per row into its
 // ascending columns), its z partial between blocks (the tile's z, 64 KB, through L2); the
-// product's last block is the row form on each row's rest. Why (session 23, docs/kernels.md): a
-// 256-row tile of real 27m_vs_30m observations uses ~430 distinct columns, 110 KB of W rows at
-// N = 64 (~190 columns below 768, ~250 above, each half ~48 of a row's ~96 nonzeros), so one pass
-// a row cycles 110 KB through the 48 KB L1 while each of two blocks reuses 47-63 KB across the
-// tile's rows (the agents of an env see the same units). Harness, 256-row calls, 64-byte aligned
+// product's last block is the row form on each row's rest. Why (session 23, docs/kernels.md): in
+// real 27m_vs_30m observations a live agent's row holds ~178 nonzeros (46% of the rows hold < 20),
+// 45 KB of W rows at N = 64, about the 48 KB L1, and shares ~85% of its columns with the previous
+// live row (the agents of an env see the same units): in one pass a row evicts what the next row
+// reuses, while a row's half in each of two blocks (~92 nonzeros below column 768, ~90 above,
+// ~23 KB) stays in L1 for the next row. (Synthetic rows of ~100 nonzeros with the same sharing run
+// the one-pass form at the blocked form's rate, 1.24 ns.) Harness, 256-row calls, 64-byte aligned
 // buffers: real rows forward 2.05 -> 1.29 ns a nonzero, product 2.32 -> 1.78; i.i.d. rows of the
 // same density 1.67 -> 1.67 and 2.45 -> 2.33. Blocks of 128 columns (W rows of a block in L1
 // whatever the rows) lost on every input (i.i.d. forward 1.69 -> 2.74 ns: each row-block's loop

@@ -108,13 +108,44 @@ Floats sparse_obs(int M, int K, double density, uint32_t seed) {
   return x;
 }
 
+// Obs rows shaped like random-play 27m_vs_30m MAT rows (K = 1288), where the sparse kernels
+// behave unlike i.i.d. rows (session 23: a live agent's ~180 nonzeros, 45 KB of W rows at N = 64,
+// mostly shared with the next agent of its env): envs of 27 agents; an env sees each of 30
+// 41-column unit blocks with probability 0.97, a live agent a seen unit with 0.9 (6 fixed
+// feature columns; the allies, blocks 15-29, also their last action's one-hot, one per env and
+// ally), 8 own features and the agent id in the last 58 columns; an agent is dead with
+// probability 0.46 (its id and 4 own features only). ~7.7% nonzero, as the real rows' 7.5%.
+Floats env_obs(int M, uint32_t seed) {
+  constexpr int K = 1288, A = 27, U = 30, B = 41;
+  std::mt19937 gen(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  Floats x(size_t(M) * K, 0.0f);
+  bool seen[U];
+  int act[U];
+  for (int r = 0; r < M; ++r) {
+    if (r % A == 0)
+      for (int k = 0; k < U; ++k) seen[k] = u(gen) < 0.97, act[k] = int(u(gen) * 35.999);
+    float* row = x.data() + size_t(r) * K;
+    const bool live = u(gen) >= 0.46;
+    for (int k = 0; live && k < U; ++k)
+      if (seen[k] && u(gen) < 0.9) {
+        for (int f : {0, 1, 2, 3, 4, 7}) row[B * k + f] = float(0.1 + 0.9 * u(gen));
+        if (k >= U / 2) row[B * k + std::min(5 + act[k], B - 1)] = 1.0f;
+      }
+    for (int f = 0; f < (live ? 8 : 4); ++f) row[U * B + 3 * f] = float(0.1 + 0.9 * u(gen));
+    row[K - A + r % A] = 1.0f;
+  }
+  return x;
+}
+
 // The obs embedding z = LN(x)·W + b forward and its weight gradient, as the model runs it on a
 // chunk of rows: sparse = from the rows' nonzeros (kept compressed, as across PPO epochs) through
 // the folded form; dense = LN, linear, then dW += yᵀ·dz (the model's dense path, which rebuilds
 // x̂ instead of y). flop: the multiply-adds done; bytes: what each path streams (the nonzeros'
 // index and value twice, or x and the LN output; z written, dz read; W, dW once).
-void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, bool sparse) {
-  const auto x = sparse_obs(M, K, density, 21), W = random_floats(size_t(K) * N, 22), dz = random_floats(size_t(M) * N, 23);
+// (envs: env_obs's rows, K = 1288, density unused)
+void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, bool sparse, bool envs = false) {
+  const auto x = envs ? env_obs(M, 21) : sparse_obs(M, K, density, 21), W = random_floats(size_t(K) * N, 22), dz = random_floats(size_t(M) * N, 23);
   const auto gamma = random_floats(K, 24, 0.5f, 1.5f), beta = random_floats(K, 25), b = random_floats(N, 26);
   const auto gc = random_floats(2 * size_t(N), 27);
   Floats z(size_t(M) * N), y(sparse ? 0 : size_t(M) * K), mean(M), rstd(M), dW(size_t(K) * N), db(N);
@@ -144,8 +175,8 @@ void bm_obs_embed(benchmark::State& st, int M, int K, int N, double density, boo
 }
 
 // Compressing the obs rows (once per update in the trainer): x read, the nonzeros written.
-void bm_compress_rows(benchmark::State& st, int M, int K, double density) {
-  const auto x = sparse_obs(M, K, density, 21);
+void bm_compress_rows(benchmark::State& st, int M, int K, double density, bool envs = false) {
+  const auto x = envs ? env_obs(M, 21) : sparse_obs(M, K, density, 21);
   std::vector<int32_t> rp(size_t(M) + 1), col(size_t(M) * K);
   Floats val(size_t(M) * K);
   int64_t nnz = 0;
@@ -464,6 +495,11 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
       [obs_rows](benchmark::State& st) { bm_obs_embed(st, obs_rows, 1288, 64, 0.08, false); });
   add("compress_rows/M" + s(obs_rows) + "/K1288/d8", t,
       [obs_rows](benchmark::State& st) { bm_compress_rows(st, obs_rows, 1288, 0.08); });
+  // the same on rows shaped like the model's (env_obs), where the kernels' caching differs
+  add("obs_embed_fwd_bwd/sparse_envs/M" + s(obs_rows) + "/K1288/N64", t,
+      [obs_rows](benchmark::State& st) { bm_obs_embed(st, obs_rows, 1288, 64, 0.0, true, true); });
+  add("compress_rows_envs/M" + s(obs_rows) + "/K1288", t,
+      [obs_rows](benchmark::State& st) { bm_compress_rows(st, obs_rows, 1288, 0.0, true); });
   // attention: B = envs x steps, L = agents
   const std::vector<int> batches = o.quick ? std::vector<int>{32} : std::vector<int>{32, 3200};
   for (int B : batches)
