@@ -198,7 +198,8 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
     const int32_t n = S * A;
     rp.resize(static_cast<size_t>(n) + 1);
     const int64_t nnz = count_nonzeros(obs.data(), n, m.obs_dim, nullptr);
-    col.resize(static_cast<size_t>(nnz)), val.resize(static_cast<size_t>(nnz));
+    const size_t cap = static_cast<size_t>(std::min<int64_t>(int64_t(n) * m.obs_dim, nnz + kCompressRowsSlack));
+    col.resize(cap), val.resize(cap);
     compress_rows(rp.data(), col.data(), val.data(), obs.data(), n, m.obs_dim);
     in.obs_rows = SparseRows{rp.data(), col.data(), val.data(), n, m.obs_dim};
   } else {

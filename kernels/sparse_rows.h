@@ -29,11 +29,15 @@ struct SparseRows {
 // The entries of x (n, K) that are not ±0, and (widest != nullptr) the most in one row.
 int64_t count_nonzeros(const float* x, int32_t n, int32_t K, int32_t* widest);
 
+// Entries past the count that compress_rows may overwrite (its whole 16-lane stores).
+constexpr int64_t kCompressRowsSlack = 16;
+
 // The nonzeros of x (n, K): every entry that is not ±0 (NaN and ±Inf are kept, so they reach the
 // output as the dense product would carry them). row_ptr (n + 1); col, val capacity
-// n·K (entries past the returned count, within it, may be overwritten). Returns nnz, or -1 as soon as the rows so far hold more than max_nnz
-// nonzeros or one row more than max_row (a caller that takes the sparse form only below those
-// stops there; the outputs are then partial).
+// min(n·K, nnz + kCompressRowsSlack), nnz the rows' count (count_nonzeros), or n·K when it is not
+// known; entries past nnz within the capacity may be overwritten. Returns nnz, or -1 as soon as
+// the rows so far hold more than max_nnz nonzeros or one row more than max_row (a caller that
+// takes the sparse form only below those stops there; the outputs are then partial).
 int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
                       int64_t max_nnz = INT64_MAX, int32_t max_row = INT32_MAX);
 

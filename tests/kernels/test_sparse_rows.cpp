@@ -53,14 +53,16 @@ struct Compressed {
   SparseRows view(int n, int K) const { return SparseRows{row_ptr.data(), col.data(), val.data(), n, K}; }
 };
 
-// (the outputs get 32 guard entries past their n·K capacity, which compress_rows must not touch)
+// (the outputs get 32 guard entries past the capacity the header states for a known count,
+// min(n·K, nnz + kCompressRowsSlack), which compress_rows must not touch)
 Compressed compress(const std::vector<float>& x, int n, int K) {
   Compressed c;
+  const size_t cap = size_t(std::min<int64_t>(int64_t(n) * K, ref::count_nonzeros(x.data(), n, K, nullptr) + kCompressRowsSlack));
   c.row_ptr.assign(size_t(n) + 1, -1);
-  c.col.assign(size_t(n) * K + 32, -1);
-  c.val.assign(size_t(n) * K + 32, -7.0f);
+  c.col.assign(cap + 32, -1);
+  c.val.assign(cap + 32, -7.0f);
   c.nnz = compress_rows(c.row_ptr.data(), c.col.data(), c.val.data(), x.data(), n, K);
-  for (size_t j = size_t(n) * K; j < c.col.size(); ++j) EXPECT_TRUE(c.col[j] == -1 && c.val[j] == -7.0f) << j;
+  for (size_t j = cap; j < c.col.size(); ++j) EXPECT_TRUE(c.col[j] == -1 && c.val[j] == -7.0f) << j;
   return c;
 }
 
