@@ -324,23 +324,29 @@ void expect_near(const std::vector<float>& a, const std::vector<float>& b, doubl
 // SMAC-like sparse obs take the folded sparse embedding; the same obs with every zero replaced by
 // 1e-30 (a change far below float rounding of the result) are dense and take LN then linear.
 // Outputs and every gradient agree, so the folding (forward and backward) is the same function.
+// O = 1288 (27m_vs_30m's width) takes the sparse products' K blocks of rows wider than 768. Its
+// forward outputs get 5e-5: the two forms' rounding grows with the row's length (measured as a
+// fraction of 1e-5: O = 40 up to 0.55, O = 700, below the blocks, up to 1.7, O = 1288 up to 1.0,
+// O = 1500 up to 2.7, all in the value head; the gradients within 0.06 of 1e-4 at every width).
 TEST(SparseObs, SameResultsAsTheDensePath) {
+  for (int32_t O : {40, 1288})
   for (const char* kind : {"mat", "mat-gat"})
     for (bool discrete : {true, false}) {
-      ModelConfig cfg = tiny_config(kind, discrete, 6, 40, 5);
+      ModelConfig cfg = tiny_config(kind, discrete, 6, O, 5);
       cfg.n_embd = 16;
       const int32_t B = 13;
       const Batch sparse = make_batch(cfg, B, 77, true, false, 0.15);
-      ASSERT_LT(model::obs_embed_inputs(sparse.obs.data(), int64_t(B) * 6, 40), 40.0) << "not sparse";
+      ASSERT_LT(model::obs_embed_inputs(sparse.obs.data(), int64_t(B) * 6, O), double(O)) << "not sparse";
       Batch dense = sparse;
       for (float& x : dense.obs) x = x == 0.0f ? 1e-30f : x;
-      ASSERT_EQ(model::obs_embed_inputs(dense.obs.data(), int64_t(B) * 6, 40), 40.0);
+      ASSERT_EQ(model::obs_embed_inputs(dense.obs.data(), int64_t(B) * 6, O), double(O));
       const Outputs a = run_everything(cfg, 2, B, 1.0, &sparse), b = run_everything(cfg, 2, B, 1.0, &dense);
-      const std::string what = std::string(kind) + (discrete ? " discrete" : " continuous");
+      const std::string what = std::string(kind) + (discrete ? " discrete" : " continuous") + " O=" + std::to_string(O);
+      const double rel = O > 64 ? 5e-5 : 1e-5;
       EXPECT_EQ(a.act, b.act) << what;
-      expect_near(a.act_logp, b.act_logp, 1e-5, what + " act logp");
-      expect_near(a.logp, b.logp, 1e-5, what + " logp");
-      expect_near(a.value, b.value, 1e-5, what + " value");
+      expect_near(a.act_logp, b.act_logp, rel, what + " act logp");
+      expect_near(a.logp, b.logp, rel, what + " logp");
+      expect_near(a.value, b.value, rel, what + " value");
       expect_near(a.grads, b.grads, 1e-4, what + " grads");
     }
 }
