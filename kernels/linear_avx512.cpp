@@ -185,7 +185,8 @@ int32_t narrow_rows(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_
 
 #include "kernels/linear_driver.inc"
 
-// The backward of a 64-wide layer (K <= 128): dW and db by bands of kMaxR rows, each band's dy
+// The backward of a 64-wide layer (K <= 128), backward_by_chunks with groups of kBandGroupRows
+// rows: a group's dx by the tiles, then its dW and db by bands of kMaxR rows, each band's dy
 // rows in registers and every dW row read and written in L1, so x streams from memory once at a
 // steady rate under the FMAs. (The 256-row chunks' dW by 6-row strips of dW took a chunk's x from
 // memory in the first of its 11 strips, the FMAs idling on it, and the rest from L2; bands
@@ -228,32 +229,21 @@ using DwBandFn = void (*)(float*, const float*, int32_t, const float*);
 constexpr DwBandFn kDwBand[kMaxR + 1] = {nullptr,       dw_band64<1>, dw_band64<2>, dw_band64<3>,
                                          dw_band64<4>,  dw_band64<5>, dw_band64<6>};
 
-// db (64) += the band's R rows of dy, in four accumulators kept across bands
-inline void db_band64(__m512 (&acc)[4], const float* dy, int R) {
-  for (int r = 0; r < R; ++r)
-    for (int v = 0; v < 4; ++v) acc[v] = _mm512_add_ps(acc[v], _mm512_loadu_ps(dy + r * 64 + v * kLanes));
-}
-
-void linear_backward_bands64(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
-                             int32_t K, int32_t r0, int32_t r1, bool set_dx) {
-  constexpr int32_t N = 64;
-  alignas(64) float wt[kLinearSimdMaxWeights];  // (N, K) Wᵀ
-  if (dx) transpose_weights(wt, W, K, N);
-  __m512 dbv[4];
-  for (int v = 0; v < 4; ++v) dbv[v] = db ? _mm512_loadu_ps(db + v * kLanes) : _mm512_setzero_ps();
-  // a group's dx by the tiles, then its dW and db by bands while its dy is still in L2
-  for (int32_t g0 = r0; g0 < r1; g0 += kBandGroupRows) {
-    const int32_t g1 = r1 - g0 < kBandGroupRows ? r1 : g0 + kBandGroupRows;
-    if (dx) gemm(dx + int64_t(g0) * K, K, dy + int64_t(g0) * N, N, 1, wt, K, g1 - g0, N, K, !set_dx, nullptr);
-    for (int32_t t0 = g0; t0 < g1; t0 += kMaxR) {
-      const int R = g1 - t0 < kMaxR ? g1 - t0 : kMaxR;
-      const float* dyb = dy + int64_t(t0) * N;  // (R, N)
-      if (dW) kDwBand[R](dW, x + int64_t(t0) * K, K, dyb);
-      if (db) db_band64(dbv, dyb, R);
-    }
+// A group's dW (K, 64) and db (64) by bands of its T rows (x (T, K), dy (T, 64)): db in four
+// accumulators across the bands
+void dw_db_by_bands(float* dW, float* db, const float* x, const float* dy, int32_t K, int32_t, int32_t T) {
+  __m512 acc[4];
+  for (int v = 0; v < 4; ++v) acc[v] = db ? _mm512_loadu_ps(db + v * kLanes) : _mm512_setzero_ps();
+  for (int32_t t0 = 0; t0 < T; t0 += kMaxR) {
+    const int R = T - t0 < kMaxR ? T - t0 : kMaxR;
+    const float* dyb = dy + int64_t(t0) * 64;  // (R, 64)
+    if (dW) kDwBand[R](dW, x + int64_t(t0) * K, K, dyb);
+    if (db)
+      for (int r = 0; r < R; ++r)
+        for (int v = 0; v < 4; ++v) acc[v] = _mm512_add_ps(acc[v], _mm512_loadu_ps(dyb + r * 64 + v * kLanes));
   }
   if (db)
-    for (int v = 0; v < 4; ++v) _mm512_storeu_ps(db + v * kLanes, dbv[v]);
+    for (int v = 0; v < 4; ++v) _mm512_storeu_ps(db + v * kLanes, acc[v]);
 }
 
 }  // namespace
@@ -266,7 +256,7 @@ void linear_forward_avx512(float* y, const float* x, const float* W, const float
 void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                             int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   if (N == 64 && int64_t(K) * N <= kBandMaxWeights)
-    return linear_backward_bands64(dx, dW, db, dy, x, W, K, r0, r1, set_dx);
+    return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, dw_db_by_bands);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }
 

@@ -71,18 +71,31 @@ void linear_forward_rows(float* y, const float* x, const float* W, const float* 
   gemm(y + int64_t(r0) * N, N, x + int64_t(r0) * K, K, 1, W, N, r1 - r0, K, N, false, b);
 }
 
-// set_dx: each dx element is written by exactly one tile (one row band, one column strip), which
-// then starts from zero instead of loading dx
-void linear_backward_rows(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
-                          int32_t N, int32_t r0, int32_t r1, bool set_dx) {
+// a chunk's share of dW (K, N) and db (N) from its T rows of x (T, K) and dy (T, N): dW by the
+// tiles' strips over the chunk, db summed over its rows
+void dw_db_by_strips(float* dW, float* db, const float* x, const float* dy, int32_t K, int32_t N, int32_t T) {
+  if (dW) gemm(dW, N, x, 1, K, dy, N, K, T, N, true, nullptr);
+  if (db) sum_rows(db, dy, T, N);
+}
+
+using DwDbFn = void (*)(float*, float*, const float*, const float*, int32_t, int32_t, int32_t);
+
+// The backward over rows [r0, r1) in chunks of `chunk` rows: a chunk's dx, then its dW and db by
+// dw_db while its rows of dy are still in L2. set_dx: each dx element is written by exactly one
+// tile (one row band, one column strip), which then starts from zero instead of loading dx.
+void backward_by_chunks(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
+                        int32_t N, int32_t r0, int32_t r1, bool set_dx, int32_t chunk, DwDbFn dw_db) {
   // Wᵀ (N, K) in a stack tile
   alignas(64) float wt[kLinearSimdMaxWeights];
   if (dx) transpose_weights(wt, W, K, N);
-  // a chunk's dx, then its dW and db while its rows of dy are still in L2
-  for (int32_t t0 = r0; t0 < r1; t0 += kRowChunk) {
-    const int32_t T = r1 - t0 < kRowChunk ? r1 - t0 : kRowChunk;
+  for (int32_t t0 = r0; t0 < r1; t0 += chunk) {
+    const int32_t T = r1 - t0 < chunk ? r1 - t0 : chunk;
     if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, !set_dx, nullptr);
-    if (dW) gemm(dW, N, x + int64_t(t0) * K, 1, K, dy + int64_t(t0) * N, N, K, T, N, true, nullptr);
-    if (db) sum_rows(db, dy + int64_t(t0) * N, T, N);
+    if (dW || db) dw_db(dW, db, x + int64_t(t0) * K, dy + int64_t(t0) * N, K, N, T);
   }
+}
+
+void linear_backward_rows(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
+                          int32_t N, int32_t r0, int32_t r1, bool set_dx) {
+  backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kRowChunk, dw_db_by_strips);
 }

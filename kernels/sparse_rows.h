@@ -14,7 +14,9 @@
 // chosen at run time; the plain references are kernels/ref/sparse_rows_ref.h.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
+#include <cstring>
 
 namespace matgat {
 
@@ -40,6 +42,13 @@ constexpr int64_t kCompressRowsSlack = 16;
 // takes the sparse form only below those stops there; the outputs are then partial).
 int64_t compress_rows(int32_t* row_ptr, int32_t* col, float* val, const float* x, int32_t n, int32_t K,
                       int64_t max_nnz = INT64_MAX, int32_t max_row = INT32_MAX);
+
+// The dense rows (x.n, x.K) of x: zeros, then its entries (the inverse of compress_rows).
+inline void expand_rows(float* dense, const SparseRows& x) {
+  std::memset(dense, 0, sizeof(float) * static_cast<size_t>(x.n) * static_cast<size_t>(x.K));
+  for (int32_t r = 0; r < x.n; ++r)
+    for (int32_t k = x.row_ptr[r]; k < x.row_ptr[r + 1]; ++k) dense[static_cast<int64_t>(r) * x.K + x.col[k]] = x.val[k];
+}
 
 // The layernorm statistics of the dense rows, from their nonzeros: mean = Σ x / K,
 // var = (Σ_nz (x − mean)² + (K − nnz)·mean²) / K (biased), rstd = 1 / sqrt(var + 1e-5).

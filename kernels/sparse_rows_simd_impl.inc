@@ -60,52 +60,11 @@ void ln_stats_impl(float* mean, float* rstd, const SparseRows& x) {
   }
 }
 
-// one row's panel: z = rstd·(Σ_j (val_j·gamma[col_j])·W[col_j] − mean·g) + c; W, g, c, z at the
-// panel's column
-template <int NV, bool Whole>
-void forward_row(float* z, const int32_t* col, const float* val, int32_t nz, const float* gamma, const float* W,
-                 int32_t N, float m, float s, const float* g, const float* c, Mask last) {
-  V a0[NV], a1[NV];  // even / odd nonzeros
-  for (int v = 0; v < NV; ++v) a0[v] = a1[v] = vzero();
-  int32_t j = 0;
-  for (; j + 2 <= nz; j += 2) {
-    const V x0 = vset1(val[j] * gamma[col[j]]), x1 = vset1(val[j + 1] * gamma[col[j + 1]]);
-    const float* w0 = W + int64_t(col[j]) * N;
-    const float* w1 = W + int64_t(col[j + 1]) * N;
-    for (int v = 0; v < NV; ++v) {
-      a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
-      a1[v] = vfma(x1, sr_load<NV, Whole>(w1, v, last), a1[v]);
-    }
-  }
-  if (j < nz) {
-    const V x0 = vset1(val[j] * gamma[col[j]]);
-    const float* w0 = W + int64_t(col[j]) * N;
-    for (int v = 0; v < NV; ++v) a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
-  }
-  const V mv = vset1(m), sv = vset1(s);
-  for (int v = 0; v < NV; ++v) {
-    const V t = vfnma(mv, sr_load<NV, Whole>(g, v, last), vadd(a0[v], a1[v]));
-    sr_store<NV, Whole>(z, vfma(sv, t, sr_load<NV, Whole>(c, v, last)), v, last);
-  }
-}
-
-// one row's panel: dW[col_j] += val_j·(s·dy)
-template <int NV, bool Whole>
-void tmatmul_row(float* dW, const int32_t* col, const float* val, int32_t nz, const float* dy, float s, int32_t N,
-                 Mask last) {
-  V d[NV];
-  for (int v = 0; v < NV; ++v) d[v] = vmul(vset1(s), sr_load<NV, Whole>(dy, v, last));
-  for (int32_t j = 0; j < nz; ++j) {
-    const V x = vset1(val[j]);
-    float* p = dW + int64_t(col[j]) * N;
-    for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p, vfma(x, d[v], sr_load<NV, Whole>(p, v, last)), v, last);
-  }
-}
-
 // one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
-// them): z = the block's partial sum Σ_j (val_j·gamma[col_j])·W[col_j] added to z's (First: to
-// zero), the last block z = rstd·(Σ − mean·g) + c. Two accumulator sets (even / odd nonzeros of
-// the block); W, g, c, z at the panel's column.
+// them; Last: all of the rest): z = the block's partial sum Σ_j (val_j·gamma[col_j])·W[col_j]
+// added to z's (First: to zero), the last block z = rstd·(Σ − mean·g) + c, so <First, Last> is a
+// whole row's panel. Two accumulator sets (even / odd nonzeros of the block); W, g, c, z at the
+// panel's column.
 template <int NV, bool Whole, bool First, bool Last>
 void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
                        const float* gamma, const float* W, int32_t N, float m, float s, const float* g, const float* c,
@@ -139,13 +98,13 @@ void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& 
 }
 
 // one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
-// them): dW[col_j] += val_j·(s·dy)
-template <int NV, bool Whole>
+// them; Last: all of the rest): dW[col_j] += val_j·(s·dy)
+template <int NV, bool Whole, bool Last>
 void tmatmul_row_block(float* dW, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
                        const float* dy, float s, int32_t N, Mask last) {
   V d[NV];
   for (int v = 0; v < NV; ++v) d[v] = vmul(vset1(s), sr_load<NV, Whole>(dy, v, last));
-  for (; j < e && col[j] < kend; ++j) {
+  for (; j < e && (Last || col[j] < kend); ++j) {
     const V x = vset1(val[j]);
     float* p = dW + int64_t(col[j]) * N;
     for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p, vfma(x, d[v], sr_load<NV, Whole>(p, v, last)), v, last);
@@ -228,9 +187,9 @@ void ln_linear_forward_impl(float* z, const SparseRows& x, const float* mean, co
       return;
     }
     for (int32_t r = 0; r < x.n; ++r) {
-      const int32_t j0 = x.row_ptr[r];
-      forward_row<NV, Whole>(z + int64_t(r) * N + o, x.col + j0, x.val + j0, x.row_ptr[r + 1] - j0, gamma, W + o, N,
-                             mean[r], rstd[r], g + o, c + o, last);
+      int32_t j = x.row_ptr[r];
+      forward_row_block<NV, Whole, true, true>(z + int64_t(r) * N + o, x.col, x.val, j, x.row_ptr[r + 1], x.K, gamma,
+                                               W + o, N, mean[r], rstd[r], g + o, c + o, last);
     }
   });
 }
@@ -246,11 +205,12 @@ void tmatmul_tile(float* dW, const SparseRows& x, int32_t t0, int32_t t1, const 
       int32_t& j = cur[r - t0];
       const int32_t e = x.row_ptr[r + 1];
       if (!(j < e && x.col[j] < kend)) continue;  // nothing of this row in the block
-      tmatmul_row_block<NV, Whole>(dW, x.col, x.val, j, e, kend, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
+      tmatmul_row_block<NV, Whole, false>(dW, x.col, x.val, j, e, kend, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
     }
   for (int32_t r = t0; r < t1; ++r) {
-    const int32_t j = cur[r - t0], e = x.row_ptr[r + 1];
-    if (j < e) tmatmul_row<NV, Whole>(dW, x.col + j, x.val + j, e - j, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
+    int32_t& j = cur[r - t0];
+    const int32_t e = x.row_ptr[r + 1];
+    if (j < e) tmatmul_row_block<NV, Whole, true>(dW, x.col, x.val, j, e, x.K, dy + int64_t(r) * N, s ? s[r] : 1.0f, N, last);
   }
 }
 
@@ -262,9 +222,9 @@ void tmatmul_acc_impl(float* dW, const SparseRows& x, const float* s, const floa
       return;
     }
     for (int32_t r = 0; r < x.n; ++r) {
-      const int32_t j0 = x.row_ptr[r];
-      tmatmul_row<NV, Whole>(dW + o, x.col + j0, x.val + j0, x.row_ptr[r + 1] - j0, dy + int64_t(r) * N + o,
-                             s ? s[r] : 1.0f, N, last);
+      int32_t j = x.row_ptr[r];
+      tmatmul_row_block<NV, Whole, true>(dW + o, x.col, x.val, j, x.row_ptr[r + 1], x.K, dy + int64_t(r) * N + o,
+                                         s ? s[r] : 1.0f, N, last);
     }
   });
 }

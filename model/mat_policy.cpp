@@ -447,9 +447,7 @@ ObsChunk MatPolicy::rows_chunk(int shard, const SparseRows& rows, int32_t c0, in
   out.sparse = obs_rows_sparse(local[n], n, widest, O_);
   if (out.sparse) return out;
   float* d = expanded_rows(shard);  // (n, O)
-  std::memset(d, 0, sizeof(float) * static_cast<size_t>(n) * O_);
-  for (int32_t r = 0; r < n; ++r)
-    for (int32_t k = local[r]; k < local[r + 1]; ++k) d[static_cast<I64>(r) * O_ + out.x.col[k]] = out.x.val[k];
+  expand_rows(d, out.x);
   out.dense = d;
   return out;
 }

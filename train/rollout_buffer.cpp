@@ -6,6 +6,7 @@
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"
+#include "kernels/sparse_rows.h"
 #include "vecenv/obs_rows.h"
 
 namespace matgat {
@@ -75,8 +76,9 @@ const float* RolloutBuffer::dense_obs(int32_t t) {
   const size_t E = static_cast<size_t>(s_.E), A = static_cast<size_t>(s_.A), cap = static_cast<size_t>(s_.obs_cap);
   const size_t slot = static_cast<size_t>(t);
   for (size_t e = 0; e < E; ++e)
-    expand_obs_rows(obs_dense_.data() + e * A * s_.O, obs_rp_.data() + (slot * E + e) * (A + 1),
-                    obs_col_.data() + (slot * E + e) * cap, obs_val_.data() + (slot * E + e) * cap, s_.A, s_.O);
+    expand_rows(obs_dense_.data() + e * A * s_.O, SparseRows{obs_rp_.data() + (slot * E + e) * (A + 1),
+                                                             obs_col_.data() + (slot * E + e) * cap,
+                                                             obs_val_.data() + (slot * E + e) * cap, s_.A, s_.O});
   return obs_dense_.data();
 }
 

@@ -1,5 +1,6 @@
-// The observations' nonzeros form (StepOut::obs_rows): the capacity of an env's block, and the
-// conversions to and from dense rows that callers (the rollout buffer) and tests use.
+// The observations' nonzeros form (StepOut::obs_rows): the capacity of an env's block and the
+// choice of form (an env's block is SparseRows of its A rows: kernels/sparse_rows.h expand_rows
+// gives them dense).
 //
 // Why the form exists: MAT's SMAC rows are mostly zeros (27m_vs_30m: ~100 of 1288 entries), so an
 // env that writes only the nonzeros writes ~1/6 of the bytes, and 1024 envs' dense rows (~140 MB a
@@ -7,7 +8,6 @@
 #pragma once
 
 #include <cstdint>
-#include <cstring>
 #include <string>
 
 #include "core/error.h"
@@ -36,15 +36,6 @@ inline bool obs_rows_chosen(const EnvSpec& s, const std::string& form) {
   }
   if (form != "auto") throw_unknown_name("obs form", form, {"auto", "rows", "dense"});
   return s.obs_row_nnz > 0 && 2 * static_cast<int64_t>(s.obs_row_nnz) <= s.obs_dim;
-}
-
-// The A dense rows (A, O) of one env from its block (row_ptr (A + 1), col, val): zeros, then the
-// entries.
-inline void expand_obs_rows(float* dense, const int32_t* row_ptr, const int32_t* col, const float* val, int32_t A,
-                            int32_t O) {
-  std::memset(dense, 0, sizeof(float) * static_cast<size_t>(A) * O);
-  for (int32_t i = 0; i < A; ++i)
-    for (int32_t k = row_ptr[i]; k < row_ptr[i + 1]; ++k) dense[static_cast<size_t>(i) * O + col[k]] = val[k];
 }
 
 }  // namespace matgat

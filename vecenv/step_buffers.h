@@ -9,6 +9,7 @@
 
 #include "core/buffer.h"
 #include "core/error.h"
+#include "kernels/sparse_rows.h"
 #include "vecenv/obs_rows.h"
 #include "vecenv/vecenv.h"
 
@@ -44,7 +45,7 @@ struct StepBuffers {
   const float* obs_of(int e, int i) const { return &obs[(size_t(e) * A + i) * O]; }  // dense form
   // env e's A dense rows (A, O) from the nonzeros form
   void expand_env(int e, float* dense) const {
-    expand_obs_rows(dense, &obs_rp[size_t(e) * (A + 1)], &obs_col[size_t(e) * cap], &obs_val[size_t(e) * cap], A, O);
+    expand_rows(dense, SparseRows{&obs_rp[size_t(e) * (A + 1)], &obs_col[size_t(e) * cap], &obs_val[size_t(e) * cap], A, O});
   }
   const uint8_t* avail_of(int e, int i) const { return &avail[(size_t(e) * A + i) * K]; }
 

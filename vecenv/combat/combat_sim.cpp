@@ -12,6 +12,7 @@
 #include "core/cpu.h"
 #include "core/error.h"
 #include "core/thread_pool.h"
+#include "kernels/sparse_rows.h"
 #include "vecenv/combat/combat_simd.h"
 #include "vecenv/obs_rows.h"
 
@@ -240,8 +241,11 @@ CombatSim::CombatSim(const MapDef& def, int num_envs, uint64_t env_offset, const
   state16_ = active_simd() == SimdLevel::Avx512 && map_.utb == 0 && map_.sh_a == 0 && map_.sh_e == 0 && U_ > 8 &&
              std::none_of(map_.slot_stats.begin(), map_.slot_stats.begin() + A_, [](const UnitStats* st) { return st->healer; });
   geometry16_ = active_simd() == SimdLevel::Avx512 && U_ > 8;  // U <= 8: one 8-wide vector per agent
-  rows_pairs_ = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_ && opt_.rows_writer != 1;
-  rows_units_ = active_simd() == SimdLevel::Avx512 && (opt_.rows_writer == 0 || (opt_.rows_writer < 0 && units_beat_compress()));
+  // the rows form straight from the unit data (no dense row): MAT's 16-wide ally and enemy rows,
+  // else runs of units where they beat compressing the composed row
+  const bool pairs16 = opt_.obs == kObsMat && ally_rows16_ && enemy_rows16_ && opt_.rows_writer != 1;
+  rows_units_ = pairs16 || (active_simd() == SimdLevel::Avx512 &&
+                            (opt_.rows_writer == 0 || (opt_.rows_writer < 0 && units_beat_compress())));
   // the most nonzeros a row can hold: every field of every unit block, one entry per one-hot
   // group (type, last action), the move feats, the own fields (MAT: lead, hp, [shield], [type],
   // last action, agent id; its three constant zeros never count)
@@ -1528,7 +1532,7 @@ bool CombatSim::units_beat_compress() const {
 }
 
 // Env e's A rows as their nonzeros (StepOut::obs_rows): composed in the worker's scratch - from
-// the unit vectors straight as (column, value) pairs where rows_pairs_ allows, else the dense row
+// the unit data straight as (column, value) pairs where rows_units_ allows, else the dense row
 // composed as write_obs_dense does and compressed - then moved out as the env's block. Exactly
 // compress_rows' entries of the dense rows (kernels/sparse_rows.h): +-0 dropped, NaN kept.
 void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
@@ -1544,14 +1548,13 @@ void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
     if (!unit_alive_[o + i]) {
       // SMAC: no entry; MAT: the agent id alone (write_obs_dense)
       if (opt_.obs == kObsMat) col[nz] = O - A_ + i, val[nz] = 1, n = 1;
-    } else if (rows_pairs_) {
-      n = compose_row_pairs(s, e, i, col + nz, val + nz);
     } else if (rows_units_) {
       n = opt_.obs == kObsSmac ? compose_smac_units(s, e, i, col + nz, val + nz) : compose_mat_units(s, e, i, col + nz, val + nz);
     } else {
       if (opt_.obs == kObsSmac) write_obs_smac(s, e, i, row);
       else write_obs_mat(s, e, i, row);
-      n = compress_row(col + nz, val + nz, row, O);
+      int32_t rp[2];  // the row's offsets
+      n = static_cast<int>(compress_rows(rp, col + nz, val + nz, row, 1, O));  // kCompressRowsSlack <= the scratch's 32
       for (int k = 0; k < s.n_hot; ++k) row[s.hot[k]] = 0;
       s.n_hot = 0;
     }
@@ -1562,51 +1565,6 @@ void CombatSim::write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows) {
   }
   s.rows_ptr[A_] = nz;
   move_out_rows(s, e, nz, rows);
-}
-
-// Agent i's MAT row as (column, value) pairs, columns ascending (rows_pairs_: no shields, no type
-// bits, AVX-512): the ally and enemy rows from their 16-unit vectors, then the move feats and the
-// own fields one by one. The same values as write_obs_mat's, zeros dropped. Returns the count
-// (col, val writable 16 past it).
-int CombatSim::compose_row_pairs(Scratch& s, int e, int i, int32_t* col, float* val) const {
-  const size_t o = static_cast<size_t>(e) * U_;
-  const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];
-  const int32_t* last = &agent_last_action_[static_cast<size_t>(e) * A_];
-  const float *d = &s.dist[i * U_], *hp = s.hp_frac.data();
-  const int aw = 5 + K_;
-  int n = ally_pairs5_avx512(A_, i, aw, &unit_alive_[o], d, &unit_x_[o], &unit_y_[o], kSightRange, hp, last, col, val);
-  int c = (A_ - 1) * aw;  // the enemy rows' first column
-  n += enemy_pairs5_avx512(N_, av + 6, &unit_alive_[o + A_], d + A_, &unit_x_[o + A_], &unit_y_[o + A_], unit_x_[o + i], unit_y_[o + i],
-                           kSightRange, hp + A_, c, col + n, val + n);
-  c += 5 * N_;
-  auto put = [&](int k, float v) {
-    if (v != 0.0f) col[n] = k, val[n] = v, ++n;  // NaN != 0: kept, as compress_rows keeps it
-  };
-  for (int m = 0; m < 4; ++m) put(c + m, av[2 + m]);
-  c += 4;
-  put(c, 1);  // own row: lead 1, three zeros, hp, last action, agent id
-  put(c + 4, hp[i]);
-  if (last[i] >= 0) put(c + 5 + last[i], 1);
-  put(c + 5 + K_ + i, 1);
-  return n;
-}
-
-// The entries of row (n) that are not +-0, in column order: 16 per compress on AVX-512, else 8
-// per compare and the set bits one by one. Returns the count (col, val writable 16 past it).
-int CombatSim::compress_row(int32_t* col, float* val, const float* row, int n) const {
-  if (wide_stream_) return compress_row_avx512(col, val, row, n);
-  const __m256 zero = _mm256_setzero_ps();
-  int c = 0, k = 0;
-  for (; k + 8 <= n; k += 8)
-    for (unsigned m = static_cast<unsigned>(_mm256_movemask_ps(_mm256_cmp_ps(_mm256_loadu_ps(row + k), zero, _CMP_NEQ_UQ))); m;
-         m &= m - 1) {
-      const int b = std::countr_zero(m);
-      col[c] = k + b;
-      val[c++] = row[k + b];
-    }
-  for (; k < n; ++k)
-    if (row[k] != 0.0f) col[c] = k, val[c++] = row[k];
-  return c;
 }
 
 // Env e's composed nonzeros (nz entries, row offsets rows_ptr) to its block of the rows form: the
@@ -1814,9 +1772,9 @@ int CombatSim::enemy_units_pairs(Scratch& s, int e, int i, int c, int32_t* col, 
   return unit_run_pairs_avx512(r, col, val);
 }
 
-// Agent i's MAT row as pairs straight from the unit fields (rows_units_: the AVX-512 maps
-// rows_pairs_ does not cover), columns ascending: write_obs_mat's values, zeros dropped, no dense
-// row composed. Returns the count (col, val writable 16 past it).
+// Agent i's MAT row as pairs straight from the unit fields (rows_units_; the 16-wide ally and
+// enemy writers where the map has them), columns ascending: write_obs_mat's values, zeros dropped,
+// no dense row composed. Returns the count (col, val writable 16 past it).
 int CombatSim::compose_mat_units(Scratch& s, int e, int i, int32_t* col, float* val) const {
   const size_t o = static_cast<size_t>(e) * U_;
   const uint8_t* av = &agent_avail_[(static_cast<size_t>(e) * A_ + i) * K_];

@@ -125,13 +125,11 @@ class CombatSim {
   void check_out(const StepOut& out) const;
   void write_obs_dense(Scratch& s, int e, float* dst);
   void write_obs_rows(Scratch& s, int e, const ObsRowsOut& rows);
-  int compose_row_pairs(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int compose_mat_units(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int compose_smac_units(Scratch& s, int e, int i, int32_t* col, float* val) const;
   int enemy_units_pairs(Scratch& s, int e, int i, int c, int32_t* col, float* val) const;
   bool units_beat_compress() const;
   UnitRunIn unit_run(Scratch& s, int e, int i, int u0, int n, int w, int col0, int sh_bits) const;
-  int compress_row(int32_t* col, float* val, const float* row, int n) const;
   void move_out_rows(Scratch& s, int e, int nnz, const ObsRowsOut& rows) const;
   void move_out_words(void* dst, const void* src, int n) const;
   void move_out(float* dst, float* row, int n, bool clear) const;
@@ -165,8 +163,7 @@ class CombatSim {
   bool scan_threats_only_ = false;  // no ally is a healer (enemy_scan_avx512's key update)
   bool radius_uniform_ = false;     // every unit has one radius (decide_block_avx512 needs no radius gathers)
   bool scan_uniform_ = false;       // every enemy weapon hits every ally, one reach per enemy (enemy_scan_avx512)
-  bool rows_units_ = false;      // AVX-512, rows form where rows_pairs_ does not apply: the pairs from runs of units (unit_run_pairs_avx512), no dense row
-  bool rows_pairs_ = false;      // MAT layout with ally_rows16_ and enemy_rows16_: rows form's pairs straight from the unit vectors (ally_pairs5_avx512, enemy_pairs5_avx512)
+  bool rows_units_ = false;      // rows form straight from the unit data, no dense row: the 16-wide ally / enemy pairs (MAT, ally_rows16_ and enemy_rows16_) or runs of units (unit_run_pairs_avx512); else composed dense and compressed
   int row_nnz_ = 0;              // obs_row_nnz()
   int64_t env_cap_ = 0;          // obs_env_cap()
   bool rows_stream_ = false;     // the rows form's blocks by streaming stores (SimOptions::stream != 0)

@@ -130,10 +130,6 @@ int ally_rows5_avx512(int A, int i, int aw, const uint8_t* alive, const float* d
 int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* x, const float* y, float sight,
                        const float* hp, const int32_t* last, int32_t* col, float* val);
 
-// The entries of row (n floats) that are not +-0 (NaN and Inf kept), in column order, 16 per
-// compress: col / val writable 16 past the count. Returns the count.
-int compress_row_avx512(int32_t* col, float* val, const float* row, int n);
-
 // n 32-bit words of src to dst: dst's whole 64-byte lines by streaming stores, the words of its
 // partial first and last lines by memcpy. The caller fences (_mm_sfence).
 void stream_words_avx512(void* dst, const void* src, int n);

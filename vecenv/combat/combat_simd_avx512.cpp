@@ -398,15 +398,6 @@ int enemy_pairs5_avx512(int N, const uint8_t* av, const uint8_t* alive, const fl
   return c;
 }
 
-int compress_row_avx512(int32_t* col, float* val, const float* row, int n) {
-  const __m512i sixteen = _mm512_set1_epi32(16);
-  __m512i idx = iota16();
-  int c = 0, k = 0;
-  for (; k + 16 <= n; k += 16, idx = _mm512_add_epi32(idx, sixteen)) c = append_nonzeros(0xFFFF, _mm512_loadu_ps(row + k), idx, col, val, c);
-  if (k < n) c = append_nonzeros(first_lanes(n - k), _mm512_maskz_loadu_ps(first_lanes(n - k), row + k), idx, col, val, c);
-  return c;
-}
-
 int ally_pairs5_avx512(int A, int i, int aw, const uint8_t* alive, const float* dist, const float* x, const float* y, float sight,
                        const float* hp, const int32_t* last, int32_t* col, float* val) {
   const __m512 one = _mm512_set1_ps(1.0f), z = _mm512_setzero_ps();
