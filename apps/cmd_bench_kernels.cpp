@@ -82,6 +82,27 @@ double cache_aware_bound(const Line& l, const Roofline& roof) {
   return std::max(compulsory_bound(l, roof), l.reread / (level_gbs * 1e9));
 }
 
+// The faster of two probes in each figure: the bound the kernels are held to is the better of the
+// host's states seen before and after them (a shared host moves between states within minutes,
+// so one probe in a slow state would make every memory-bound line read high).
+Roofline best_of(const Roofline& a, const Roofline& b) {
+  Roofline r = a;
+  r.fma_gflops_1core = std::max(a.fma_gflops_1core, b.fma_gflops_1core);
+  r.fma_gflops_all = std::max(a.fma_gflops_all, b.fma_gflops_all);
+  r.triad_gbs = std::max(a.triad_gbs, b.triad_gbs);
+  r.write_gbs = std::max(a.write_gbs, b.write_gbs);
+  r.read_gbs_1core = std::max(a.read_gbs_1core, b.read_gbs_1core);
+  r.l2_read_gbs_1core = std::max(a.l2_read_gbs_1core, b.l2_read_gbs_1core);
+  return r;
+}
+
+nlohmann::ordered_json probe_json(const Roofline& p) {
+  return {{"fma_gflops_1core", p.fma_gflops_1core},
+          {"triad_gbs_1core", p.triad_gbs},
+          {"read_gbs_1core", p.read_gbs_1core},
+          {"l2_read_gbs_1core", p.l2_read_gbs_1core}};
+}
+
 int run_kernel_bench(const KernelBenchArgs& a) {
   KernelBenchOptions o;
   o.quick = a.quick;
@@ -91,12 +112,15 @@ int run_kernel_bench(const KernelBenchArgs& a) {
   char arg0[] = "matgat";
   char* argv[] = {arg0, nullptr};
   benchmark::Initialize(&argc, argv);
+  ThreadPool one(1);
+  std::fprintf(stderr, "measuring the roofline (1 core), before the kernels...\n");
+  const Roofline before = measure_roofline(one, 1.0);
   Collector collect;
   if (benchmark::RunSpecifiedBenchmarks(&collect, a.filter) == 0)
     throw_config_error("filter", "'" + a.filter + "'", "a regex matching at least one kernel benchmark name");
-  ThreadPool one(1);
-  std::fprintf(stderr, "measuring the roofline (1 core)...\n");
-  const Roofline roof = measure_roofline(one, 1.0);
+  std::fprintf(stderr, "measuring the roofline (1 core), after the kernels...\n");
+  const Roofline after = measure_roofline(one, 1.0);
+  const Roofline roof = best_of(before, after);
 
   nlohmann::ordered_json j;
   j["simd"] = simd_name(active_simd());
@@ -107,7 +131,8 @@ int run_kernel_bench(const KernelBenchArgs& a) {
                    {"read_gbs_1core", roof.read_gbs_1core},
                    {"l2_read_gbs_1core", roof.l2_read_gbs_1core},
                    {"l2_bytes", roof.l2_bytes},
-                   {"simd", roof.simd}};
+                   {"simd", roof.simd},
+                   {"probes", {probe_json(before), probe_json(after)}}};
   nlohmann::ordered_json ks = nlohmann::ordered_json::array();
   std::map<std::string, double> fused, graphblas, dense, fast, reference;
   for (const Line& l : collect.lines) {
@@ -157,9 +182,10 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     std::printf("%s\n", j.dump(2).c_str());
     return 0;
   }
-  std::printf("simd %s, 1 thread; roofline: FMA %.1f GFLOP/s, triad %.1f GB/s, read %.1f GB/s, L2 read %.1f GB/s\n",
-              simd_name(active_simd()), roof.fma_gflops_1core, roof.triad_gbs, roof.read_gbs_1core,
-              roof.l2_read_gbs_1core);
+  std::printf("simd %s, 1 thread; roofline (the better of a probe before and one after the kernels): FMA %.1f GFLOP/s "
+              "(%.1f / %.1f), triad %.1f GB/s (%.1f / %.1f), read %.1f GB/s, L2 read %.1f GB/s\n",
+              simd_name(active_simd()), roof.fma_gflops_1core, before.fma_gflops_1core, after.fma_gflops_1core,
+              roof.triad_gbs, before.triad_gbs, after.triad_gbs, roof.read_gbs_1core, roof.l2_read_gbs_1core);
   std::printf("%-58s %10s %8s %8s %7s %7s %7s\n", "kernel", "us", "GFLOP/s", "GB/s", "%peak", "%roof", "%comp");
   for (const auto& k : ks) {
     char comp[16] = "      -";

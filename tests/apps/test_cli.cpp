@@ -161,6 +161,19 @@ TEST(BenchKernelsCli, DecodeCountsItsPrefixRereads) {
   }
 }
 
+// The roofline the lines are held to is the better of a probe before and one after the kernels,
+// figure by figure, and both probes are in the JSON.
+TEST(BenchKernelsCli, BoundIsTheBetterOfTheTwoProbes) {
+  const auto j = run_json("bench kernels --quick --min-time 0.01 --json --filter 'csr_from_adjacency'");
+  const auto& roof = j["roofline"];
+  ASSERT_EQ(roof["probes"].size(), 2u) << roof.dump(1);
+  for (const char* k : {"fma_gflops_1core", "triad_gbs_1core", "read_gbs_1core", "l2_read_gbs_1core"}) {
+    const double a = roof["probes"][0][k].get<double>(), b = roof["probes"][1][k].get<double>();
+    EXPECT_GT(std::min(a, b), 0) << k;
+    EXPECT_EQ(roof[k].get<double>(), std::max(a, b)) << k;
+  }
+}
+
 TEST(BenchKernelsCli, FilterMatchingNothingNamesTheKey) {
   const auto r = run_command(kBin + " bench kernels --quick --filter 'no_such_kernel' 2>&1");
   EXPECT_EQ(r.exit_code, 2) << r.output;
