@@ -27,25 +27,34 @@ constexpr int kMaxR = 6, kMaxNV = 2, kLanes = kW;
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*8, the
 // last vector under a lane mask (the narrow layers: action logits, the value head); the others
 // plainly (a masked store costs ~12 cycles on Zen 1)
+// (its loops unrolled by pragma: without them GCC 12 stored all R x NV accumulators to the stack
+// every step, which ran the narrow layers at a third of the full tiles' rate; session 24)
 template <int R, int NV>
 void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb, int32_t T,
           int32_t ncols, bool accumulate, const float* bias) {
   const Mask last = mask_n(ncols - (NV - 1) * kLanes);  // 1..8 lanes
   auto load = [&](const float* p, int v) { return v == NV - 1 ? _mm256_maskload_ps(p, last) : _mm256_loadu_ps(p); };
   __m256 acc[R][NV];
+  #pragma GCC unroll 8
   for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v)
       acc[r][v] = accumulate ? load(c + r * ldc + v * kLanes, v)
                              : (bias ? load(bias + v * kLanes, v) : _mm256_setzero_ps());
   for (int32_t t = 0; t < T; ++t) {
     __m256 bv[NV];
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) bv[v] = load(b + t * ldb + v * kLanes, v);
+    #pragma GCC unroll 8
     for (int r = 0; r < R; ++r) {
       const __m256 av = _mm256_broadcast_ss(a + r * lda_r + t * lda_t);
+      #pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
     }
   }
+  #pragma GCC unroll 8
   for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) {
       if (v == NV - 1)
         _mm256_maskstore_ps(c + r * ldc + v * kLanes, last, acc[r][v]);

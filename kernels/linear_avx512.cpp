@@ -23,12 +23,16 @@ constexpr int kMaxR = 6, kMaxNV = 4, kLanes = 16;
 inline __mmask16 lane_mask(int32_t n) { return n >= kLanes ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); }
 
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*16
+// (its loops unrolled by pragma: without them GCC 12 stored all R x NV accumulators to the stack
+// every step, which ran the narrow layers at a third of the full tiles' rate; session 24)
 template <int R, int NV>
 void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb, int32_t T,
           int32_t ncols, bool accumulate, const float* bias) {
   const __mmask16 last = lane_mask(ncols - (NV - 1) * kLanes);
   __m512 acc[R][NV];
+  #pragma GCC unroll 8
   for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) {
       const __mmask16 m = v == NV - 1 ? last : __mmask16(0xFFFF);
       acc[r][v] = accumulate ? _mm512_maskz_loadu_ps(m, c + r * ldc + v * kLanes)
@@ -36,14 +40,19 @@ void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
     }
   for (int32_t t = 0; t < T; ++t) {
     __m512 bv[NV];
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v)
       bv[v] = _mm512_maskz_loadu_ps(v == NV - 1 ? last : __mmask16(0xFFFF), b + t * ldb + v * kLanes);
+    #pragma GCC unroll 8
     for (int r = 0; r < R; ++r) {
       const __m512 av = _mm512_set1_ps(a[r * lda_r + t * lda_t]);
+      #pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
     }
   }
+  #pragma GCC unroll 8
   for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
     for (int v = 0; v < NV; ++v)
       _mm512_mask_storeu_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : __mmask16(0xFFFF), acc[r][v]);
 }
@@ -142,10 +151,12 @@ void narrow_block(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t 
   const __m512i rows = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
                                           _mm512_set1_epi32(int32_t(ldc)));  // (16) row offsets in c
   __m512 acc[NC];
+  #pragma GCC unroll 16
   for (int n = 0; n < NC; ++n)
     acc[n] = accumulate ? _mm512_i32gather_ps(rows, c + n, 4)
                         : (bias ? _mm512_set1_ps(bias[n]) : _mm512_setzero_ps());
   const auto step = [&](__m512 col, int32_t t) {
+    #pragma GCC unroll 16
     for (int n = 0; n < NC; ++n) acc[n] = _mm512_fmadd_ps(col, _mm512_set1_ps(b[t * ldb + n]), acc[n]);
   };
   if (lda_r == 1) {
@@ -163,6 +174,7 @@ void narrow_block(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t 
       for (int32_t k = 0; k < nt; ++k) step(_mm512_load_ps(at[k]), t0 + k);
     }
   }
+  #pragma GCC unroll 16
   for (int n = 0; n < NC; ++n) _mm512_i32scatter_ps(c + n, rows, acc[n], 4);
 }
 

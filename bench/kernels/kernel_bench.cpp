@@ -470,6 +470,9 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
   for (int M : rows) {
     add("linear_forward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 64); });
     add("linear_backward/M" + s(M) + "/K64/N64", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 64); });
+    // the action head of 27m_vs_30m (36 actions): the masked tiles of the narrow layers
+    add("linear_forward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 36); });
+    add("linear_backward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 36); });
     add("layernorm_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, false); });
     add("layernorm_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, true); });
     add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, false); });
