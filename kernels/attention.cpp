@@ -8,7 +8,9 @@
 // attention_avx2.cpp's (sample, head) units in lockstep when D is whole 8-lane vectors, else
 // (D = 7, 17) it scores its query against the cached keys 8 lanes at a time, takes softmax_row
 // over them and accumulates the weighted values; beyond kMaxFastL positions, the reference's
-// online softmax.
+// online softmax. attention_forward_il / attention_backward_il (H4 D16 rows in the head-interleaved
+// column order) take the AVX-512 kernel's interleaved form without its row permutes; elsewhere
+// they permute each sample through stack copies and call the natural-order entry points.
 #include "kernels/attention.h"
 
 #include <Eigen/Core>
@@ -17,6 +19,7 @@
 #include <initializer_list>
 
 #include "core/cpu.h"
+#include "core/error.h"
 #include "kernels/attention_simd.h"
 #include "kernels/ref/attention_ref.h"
 #include "kernels/simd_math_avx2.h"
@@ -165,6 +168,65 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
       if (dq) HeadView(dq + o, L, D, Stride(C)).noalias() += dS * K;
       if (dk) HeadView(dk + o, L, D, Stride(C)).noalias() += dS.transpose() * Q;
     }
+}
+
+namespace {
+
+constexpr int32_t kIlC = 64;  // C of the interleaved entry points (H = 4, D = 16)
+
+// rows [0, L) of x (L, 64) from the interleaved column order to the natural one (to_il: back)
+void permute_cols(float* dst, const float* src, int32_t L, bool to_il) {
+  for (int32_t i = 0; i < L; ++i)
+    for (int32_t c = 0; c < kIlC; ++c) {
+      const int32_t ci = attention_il_column(c);
+      if (to_il) dst[i * kIlC + ci] = src[i * kIlC + c];
+      else dst[i * kIlC + c] = src[i * kIlC + ci];
+    }
+}
+
+}  // namespace
+
+void attention_forward_il(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
+                          int32_t L, bool causal, int32_t b0, int32_t b1) {
+  MATGAT_CHECK(L <= detail::kAttnMaxL, "attention_forward_il: L ", L, " > ", detail::kAttnMaxL);
+  if (use_avx512(L, 16)) return detail::attention_forward_avx512(out, att, q, k, v, B, L, 4, 16, causal, b0, b1, true);
+  // per sample: the rows permuted to the natural order, attention_forward, out permuted back
+  constexpr int64_t n = int64_t(detail::kAttnMaxL) * kIlC;
+  alignas(64) float qn[n], kn[n], vn[n], on[n];  // (L, 64) q, k, v, out
+  const int64_t per = int64_t(L) * kIlC;
+  for (int32_t b = b0; b < b1; ++b) {
+    permute_cols(qn, q + b * per, L, false);
+    permute_cols(kn, k + b * per, L, false);
+    permute_cols(vn, v + b * per, L, false);
+    attention_forward(on, att + int64_t(b) * 4 * L * L, qn, kn, vn, 1, L, 4, 16, causal, 0, 1);
+    permute_cols(out + b * per, on, L, true);
+  }
+}
+
+void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                           const float* k, const float* v, int32_t B, int32_t L, bool causal, int32_t b0, int32_t b1,
+                           Dx dx_mode) {
+  MATGAT_CHECK(L <= detail::kAttnMaxL, "attention_backward_il: L ", L, " > ", detail::kAttnMaxL);
+  if (use_avx512(L, 16))
+    return detail::attention_backward_avx512(dq, dk, dv, dout, att, q, k, v, B, L, 4, 16, causal, b0, b1,
+                                             dx_mode == Dx::Set, true);
+  // per sample: inputs (and, for Add, the gradients) permuted to the natural order, then back
+  constexpr int64_t n = int64_t(detail::kAttnMaxL) * kIlC;
+  alignas(64) float xn[4][n];  // (L, 64) dout, q, k, v
+  alignas(64) float gn[3][n];  // (L, 64) dq, dk, dv
+  const int64_t per = int64_t(L) * kIlC;
+  float* gs[3] = {dq, dk, dv};
+  for (int32_t b = b0; b < b1; ++b) {
+    const float* xs[4] = {dout, q, k, v};
+    for (int x = 0; x < 4; ++x) permute_cols(xn[x], xs[x] + b * per, L, false);
+    if (dx_mode == Dx::Add)
+      for (int g = 0; g < 3; ++g)
+        if (gs[g]) permute_cols(gn[g], gs[g] + b * per, L, false);
+    attention_backward(dq ? gn[0] : nullptr, dk ? gn[1] : nullptr, dv ? gn[2] : nullptr, xn[0],
+                       att + int64_t(b) * 4 * L * L, xn[1], xn[2], xn[3], 1, L, 4, 16, causal, 0, 1, dx_mode);
+    for (int g = 0; g < 3; ++g)
+      if (gs[g]) permute_cols(gs[g] + b * per, gn[g], L, true);
+  }
 }
 
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,

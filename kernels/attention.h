@@ -27,6 +27,21 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
                         int32_t B, int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1,
                         Dx dx_mode = Dx::Add);
 
+// H = 4 heads of D = 16 (C = 64) with q, k, v, out (and dout, dq, dk, dv) in the head-interleaved
+// column order: column 4d + h holds feature d of head h (natural column 16h + d; see
+// attention_il_column). That order is a permutation of the q/k/v projections' output columns and
+// of the output projection's input rows, so it leaves a model's function unchanged, and the
+// AVX-512 kernel then skips permuting every row in and out. att is attention_forward's (B, 4, L, L).
+// L <= 64. Results are bitwise those of attention_forward / attention_backward on the rows
+// permuted back to the natural order (other SIMD levels: per sample through permuted stack copies).
+void attention_forward_il(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
+                          int32_t L, bool causal, int32_t b0, int32_t b1);
+void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                           const float* k, const float* v, int32_t B, int32_t L, bool causal, int32_t b0, int32_t b1,
+                           Dx dx_mode = Dx::Add);
+// the interleaved column of natural column c = 16h + d (H = 4, D = 16)
+constexpr int32_t attention_il_column(int32_t c) { return 4 * (c % 16) + c / 16; }
+
 // Incremental decode step for autoregressive decoding: the query of position i (q_i (B, C))
 // against cached keys/values of positions 0..i (k_cache, v_cache (B, L, C); the caller has
 // already written row i). out_i (B, C). Online softmax, O(i·C) per call, no scratch; equals row

@@ -6,7 +6,8 @@
 // time packing than multiplying at these sizes. Heads of whole-vector width (D a multiple of 16,
 // C <= 64: the model's H = 1 and H = 4 at C = 64) take all heads of a sample in one pass
 // (forward_sample / backward_sample; four heads of 16 in head-interleaved lanes,
-// forward_sample_il / backward_sample_il); other widths go head by head. No Eigen here (ODR,
+// forward_sample_il / backward_sample_il, also for rows already in that column order: cols_il,
+// attention_forward_il / attention_backward_il); other widths go head by head. No Eigen here (ODR,
 // HELPER_RULES).
 #include <immintrin.h>
 
@@ -623,6 +624,24 @@ void transpose_groups(float* xt, const float* x, int32_t L) {
   }
 }
 
+// the same xt (16, SG) from x in the interleaved column order (x[j][4d + h] = feature d of head h):
+// per group and vector g of the four rows one 4 x 4 transpose of 128-bit blocks (block f of row
+// j's vector g, the four heads' feature 4g + f, to block j of xt row 4g + f)
+template <int SG>
+void transpose_groups_from_il(float* xt, const float* x, int32_t L) {
+  for (int32_t m = 0; 4 * m < L; ++m)
+    for (int g = 0; g < 4; ++g) {
+      V r[4];
+      for (int j = 0; j < 4; ++j) r[j] = 4 * m + j < L ? vload(x + int64_t(4 * m + j) * 64 + g * kW) : vzero();
+      const V a0 = _mm512_shuffle_f32x4(r[0], r[1], 0x44), a1 = _mm512_shuffle_f32x4(r[0], r[1], 0xEE);
+      const V b0 = _mm512_shuffle_f32x4(r[2], r[3], 0x44), b1 = _mm512_shuffle_f32x4(r[2], r[3], 0xEE);
+      vstore(xt + (4 * g + 0) * SG + m * kW, _mm512_shuffle_f32x4(a0, b0, 0x88));
+      vstore(xt + (4 * g + 1) * SG + m * kW, _mm512_shuffle_f32x4(a0, b0, 0xDD));
+      vstore(xt + (4 * g + 2) * SG + m * kW, _mm512_shuffle_f32x4(a1, b1, 0x88));
+      vstore(xt + (4 * g + 3) * SG + m * kW, _mm512_shuffle_f32x4(a1, b1, 0xDD));
+    }
+}
+
 // acc (4 rows x 4 vectors, interleaved) = Σ_{i in [i0, i1)} w(r, i) · x_i over interleaved rows
 // x_i, w(r, i) = the four head weights at w + i·step + r·RS: per i four row loads and a 16-byte
 // broadcast per row
@@ -643,8 +662,10 @@ inline void weighted_tile_il(V (*acc)[4], int32_t i0, int32_t i1, const float* w
 }
 
 // rows r0 + r (< L) of g (L, 64) from an interleaved tile, as W says
-template <Put W>
+// (In: g in the interleaved column order, the tile put as it is)
+template <Put W, bool In>
 inline void put_rows_il(float* g, const V (*acc)[4], int32_t r0, int32_t L) {
+  if constexpr (In) return put_rows<4, W>(g, acc, r0, L);
   V rows[kR][4];
   for (int r = 0; r < kR; ++r) deinterleave4(rows[r], acc[r]);
   put_rows<4, W>(g, rows, r0, L);
@@ -653,8 +674,10 @@ inline void put_rows_il(float* g, const V (*acc)[4], int32_t r0, int32_t L) {
 // backward of one sample at H = 4, D = 16 in interleaved lanes: dO, q, k, att permuted into stack
 // copies and V transposed in key groups; then dS for the four heads of four rows at a time (the
 // dO·V^T tile over 4 x 4 (key, head) lanes: causal tiles stop at the last row's key group), then
-// dV and dK four rows at a time and dQ four rows at a time, each row put (W) once
-template <int NL, Put W>
+// dV and dK four rows at a time and dQ four rows at a time, each row put (W) once. In: dout, q, k,
+// v, dq, dk, dv in the interleaved column order already (attention_backward_il), read and put as
+// they are; att is permuted either way.
+template <int NL, Put W, bool In>
 void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
                         const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
   constexpr bool Stream = W == Put::Stream;
@@ -662,15 +685,21 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
   alignas(64) float vt[kW * SG];   // (16, SG) V transposed in key groups
   alignas(64) float ati[R * SG];   // (R, L/4, 4, 4) probabilities, (i, j, h); rows from L on zero
   alignas(64) float dsi[R * SG];   // (R, L/4, 4, 4) score gradients in the same order
-  alignas(64) float doi[R * C];    // (L, 64) dO rows interleaved
-  alignas(64) float qi[R * C];     // (L, 64) q rows interleaved
-  alignas(64) float ki[R * C];     // (L, 64) k rows interleaved
+  alignas(64) float doc[In ? 1 : R * C];  // (L, 64) dO rows interleaved
+  alignas(64) float qc[In ? 1 : R * C];   // (L, 64) q rows interleaved
+  alignas(64) float kc[In ? 1 : R * C];   // (L, 64) k rows interleaved
+  const float* doi = In ? dout : doc;
+  const float* qi = In ? q : qc;
+  const float* ki = In ? k : kc;
   const int32_t ngl = (L + 3) / 4;  // key groups
-  transpose_groups<SG>(vt, v, L);
+  if constexpr (In) transpose_groups_from_il<SG>(vt, v, L);
+  else transpose_groups<SG>(vt, v, L);
   for (int32_t i = 0; i < L; ++i) {
-    interleave_row(doi + i * C, dout + int64_t(i) * C);
-    if (dk) interleave_row(qi + i * C, q + int64_t(i) * C);
-    if (dq) interleave_row(ki + i * C, k + int64_t(i) * C);
+    if constexpr (!In) {
+      interleave_row(doc + i * C, dout + int64_t(i) * C);
+      if (dk) interleave_row(qc + i * C, q + int64_t(i) * C);
+      if (dq) interleave_row(kc + i * C, k + int64_t(i) * C);
+    }
     for (int t = 0; t < NL; ++t) {
       V y[4];
       const Mask m = lanes_below(L, t);
@@ -725,11 +754,11 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
       weighted_tile_il<4>(acc, i0, L, ati + j0 * 4, SG, doi);
-      put_rows_il<W>(dv, acc, j0, L);
+      put_rows_il<W, In>(dv, acc, j0, L);
     }
     if (dk) {
       weighted_tile_il<4>(acc, i0, L, dsi + j0 * 4, SG, qi);
-      put_rows_il<W>(dk, acc, j0, L);
+      put_rows_il<W, In>(dk, acc, j0, L);
     }
   }
   // dQ_i += Σ_j ds_ij k_j (j <= i when causal: up to the tile's last row)
@@ -738,7 +767,7 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
       prefetch_tile_rows<4>(nx.k, i0, L);
       if constexpr (!Stream) prefetch_tile_rows<4>(nx.dq, i0, L);
       weighted_tile_il<SG>(acc, 0, causal ? std::min(i0 + kR, L) : L, dsi + i0 * SG, 4, ki);
-      put_rows_il<W>(dq, acc, i0, L);
+      put_rows_il<W, In>(dq, acc, i0, L);
     }
 }
 
@@ -804,23 +833,30 @@ template <int SG>
 // sums (the normalisation in the two passes that read the exps, not a pass of its own); each
 // tile prefetches four rows of the next sample's q, k, v.
 // Streamed (Stream), att goes to a stack copy of the sample's block first and out rows straight
-// to memory. q/k/v/out (L, 64), a (4, L, L).
-template <int NL, bool Stream>
+// to memory. q/k/v/out (L, 64), a (4, L, L). In: q, k, v, out in the interleaved column order already
+// (attention_forward_il): q, v read as they are, out's tile stored as it is.
+template <int NL, bool Stream, bool In>
 void forward_sample_il(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
                        float scale, const Next& nx) {
   constexpr int C = 64, R = NL * kW, SG = NL * 64;
   alignas(64) float kt[kW * SG];  // (16, SG) K transposed in key groups
   alignas(64) float p[kR * SG];   // (4, L/4, 4, 4) scores, then probabilities, of the tile's rows
-  alignas(64) float qi[R * C];    // (L, 64) q rows interleaved
-  alignas(64) float vi[R * C];    // (L, 64) v rows interleaved
+  alignas(64) float qc[In ? 1 : R * C];  // (L, 64) q rows interleaved
+  alignas(64) float vc[In ? 1 : R * C];  // (L, 64) v rows interleaved
+  const float* qi = In ? q : qc;
+  const float* vi = In ? v : vc;
   alignas(64) float stage[Stream ? 4 * R * R : 1];  // (4, L, L) att of the sample when streamed
   float* as = Stream ? stage : a;
   const int32_t ngl = (L + 3) / 4;  // key groups
   const int64_t hs = int64_t(L) * L;
-  transpose_groups<SG>(kt, k, L);
-  for (int32_t i = 0; i < L; ++i) {
-    interleave_row(qi + i * C, q + int64_t(i) * C);
-    interleave_row(vi + i * C, v + int64_t(i) * C);
+  if constexpr (In) {
+    transpose_groups_from_il<SG>(kt, k, L);
+  } else {
+    transpose_groups<SG>(kt, k, L);
+    for (int32_t i = 0; i < L; ++i) {
+      interleave_row(qc + i * C, q + int64_t(i) * C);
+      interleave_row(vc + i * C, v + int64_t(i) * C);
+    }
   }
   for (int32_t i0 = 0; i0 < L; i0 += kR) {
     prefetch_tile_rows<4>(nx.q, i0, L);
@@ -854,7 +890,8 @@ void forward_sample_il(float* out, float* a, const float* q, const float* k, con
     weighted_tile_il<SG>(o, 0, n[kR - 1], p, 4, vi);
     for (int r = 0; r < kR; ++r) {
       for (int g = 0; g < 4; ++g) o[r][g] = vmul(o[r][g], ir[r]);
-      deinterleave4(rows[r], o[r]);
+      if constexpr (In) for (int g = 0; g < 4; ++g) rows[r][g] = o[r][g];
+      else deinterleave4(rows[r], o[r]);
     }
     if constexpr (Stream) stream_rows<4>(out, rows, i0, L);
     else tile_to_rows<4>(out, rows, i0, L, false);
@@ -922,7 +959,7 @@ void for_heads(int32_t L, int32_t H, int32_t D, int32_t b0, int32_t b1, F&& fn) 
 }  // namespace
 
 void attention_forward_avx512(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
-                              int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1) {
+                              int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1, bool cols_il) {
   (void)B;
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
@@ -936,8 +973,11 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
         const int64_t on = b + 1 < b1 ? o + int64_t(L) * C : o;
         const Next nx{q + on, k + on, v + on, nullptr, nullptr, nullptr, nullptr, nullptr};  // q, k, v read
         if constexpr (NC == 4 && DV == 1) {
-          if (stream) forward_sample_il<NL, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
-          else forward_sample_il<NL, false>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+          const auto run = [&]<bool S, bool In>() {
+            forward_sample_il<NL, S, In>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+          };
+          if (cols_il) stream ? run.template operator()<true, true>() : run.template operator()<false, true>();
+          else stream ? run.template operator()<true, false>() : run.template operator()<false, false>();
         } else if (stream) {
           forward_sample<NL, NC, DV, true>(out + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
         } else {
@@ -955,7 +995,7 @@ void attention_forward_avx512(float* out, float* att, const float* q, const floa
 
 void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                                const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
-                               bool causal, int32_t b0, int32_t b1, bool set) {
+                               bool causal, int32_t b0, int32_t b1, bool set, bool cols_il) {
   (void)B;
   const int32_t C = H * D;
   const float scale = 1.f / std::sqrt(float(D));
@@ -975,9 +1015,12 @@ void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dou
                       (dv ? dv : q) + on};
         float *gq = dq ? dq + o : nullptr, *gk = dk ? dk + o : nullptr, *gv = dv ? dv + o : nullptr;
         const auto run = [&]<Put W>() {
-          if constexpr (NC == 4 && DV == 1)
-            backward_sample_il<NL, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
-          else
+          if constexpr (NC == 4 && DV == 1) {
+            const auto il = [&]<bool In>() {
+              backward_sample_il<NL, W, In>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
+            };
+            cols_il ? il.template operator()<true>() : il.template operator()<false>();
+          } else
             backward_sample<NL, NC, DV, W>(gq, gk, gv, dout + o, att + ao, q + o, k + o, v + o, L, causal, scale, nx);
         };
         if (stream) run.template operator()<Put::Stream>();

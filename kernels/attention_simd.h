@@ -10,11 +10,13 @@ namespace matgat::detail {
 constexpr int32_t kAttnMaxL = 64;  // longest sequence (agents per env) of the register-tile path
 constexpr int32_t kAttnMaxD = 64;  // widest head of the register-tile path
 
+// cols_il: H = 4, D = 16 with the rows in attention_forward_il's interleaved column order
 void attention_forward_avx512(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
-                              int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1);
+                              int32_t L, int32_t H, int32_t D, bool causal, int32_t b0, int32_t b1,
+                              bool cols_il = false);
 void attention_backward_avx512(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                                const float* k, const float* v, int32_t B, int32_t L, int32_t H, int32_t D,
-                               bool causal, int32_t b0, int32_t b1, bool set);
+                               bool causal, int32_t b0, int32_t b1, bool set, bool cols_il = false);
 // the AVX2 register-tile path (kernels/attention_avx2.cpp) takes this shape: L <= kAttnMaxL and
 // heads of whole 8-lane vectors, H <= 4, C = H·D <= kAttnMaxD
 bool attention_avx2_tile_shape(int32_t L, int32_t H, int32_t D);

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "core/buffer.h"
 #include "core/cpu.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/attention_ref.h"
@@ -442,6 +443,79 @@ TEST(Attention, OptionalGradients) {
 
 namespace matgat::test {
 namespace {
+
+// x (rows of 64) from the natural column order to the interleaved one (to_il) or back
+std::vector<float> permute_il(const std::vector<float>& x, bool to_il) {
+  std::vector<float> y(x.size());
+  for (size_t r = 0; r < x.size() / 64; ++r)
+    for (int c = 0; c < 64; ++c) {
+      const int ci = attention_il_column(c);
+      if (to_il) y[r * 64 + ci] = x[r * 64 + c];
+      else y[r * 64 + c] = x[r * 64 + ci];
+    }
+  return y;
+}
+
+// attention_forward_il / attention_backward_il (H = 4, D = 16 in the interleaved column order)
+// against attention_forward / attention_backward on the natural order, bit for bit, at every
+// SIMD level (AVX-512: the kernel reading the interleaved rows; else per sample through permuted
+// copies), Add and Set, causal and full, over a range of samples [1, B - 1) called whole and
+// split in two (the thread split), with dq alone; B = 500 at L = 27 (streamed att, out and Set
+// gradients on AVX-512, 64-byte aligned) as well
+TEST(Attention, InterleavedColumnsEqualNatural) {
+  struct Case { int L, B; };
+  for (SimdLevel level : simd_levels())
+    for (Case cs : {Case{1, 4}, Case{3, 4}, Case{5, 4}, Case{17, 4}, Case{27, 5}, Case{33, 4}, Case{64, 4},
+                    Case{27, 500}})
+      for (bool causal : {true, false})
+        for (Dx mode : {Dx::Add, Dx::Set}) {
+          const int L = cs.L, B = cs.B, H = 4, D = 16, C = 64;
+          const size_t n = size_t(B) * L * C, na = size_t(B) * H * L * L;
+          const auto q = random_vec<float>(n, 151), k = random_vec<float>(n, 152), v = random_vec<float>(n, 153);
+          const auto dout = random_vec<float>(n, 154), g0 = random_vec<float>(n, 155);
+          const auto qi = permute_il(q, true), ki = permute_il(k, true), vi = permute_il(v, true);
+          const auto douti = permute_il(dout, true);
+          set_simd_override(level);
+          // natural order
+          std::vector<float> out(n), att(na), dq = g0, dk = g0, dv = g0;
+          attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 1, B - 1);
+          attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                             L, H, D, causal, 1, B - 1, mode);
+          // interleaved order, whole range and split; 64-byte aligned copies (streamed at B = 500)
+          const std::string tag = std::string(level == SimdLevel::Avx512 ? "avx512" : "avx2") + " L=" +
+                                  std::to_string(L) + " B=" + std::to_string(B) + (causal ? " causal" : " full") +
+                                  (mode == Dx::Set ? " set" : " add");
+          for (int split = 0; split < 2; ++split) {
+            BlockVector<float> o2(n), a2(na), q2(n), k2(n), v2(n);
+            const auto gi = permute_il(g0, true);
+            std::copy(gi.begin(), gi.end(), q2.begin());
+            std::copy(gi.begin(), gi.end(), k2.begin());
+            std::copy(gi.begin(), gi.end(), v2.begin());
+            const int32_t mid = split ? 2 : B - 1;
+            for (auto [b0, b1] : {std::array{1, mid}, {mid, B - 1}}) {
+              if (b0 >= b1) continue;
+              attention_forward_il(o2.data(), a2.data(), qi.data(), ki.data(), vi.data(), B, L, causal, b0, b1);
+              attention_backward_il(q2.data(), k2.data(), v2.data(), douti.data(), a2.data(), qi.data(), ki.data(),
+                                    vi.data(), B, L, causal, b0, b1, mode);
+            }
+            const auto back = [](const BlockVector<float>& x) {
+              return permute_il(std::vector<float>(x.begin(), x.end()), false);
+            };
+            const std::string t = tag + (split ? " split" : "");
+            expect_bitwise(back(o2), out, t + " out");
+            expect_bitwise(std::vector<float>(a2.begin(), a2.end()), att, t + " att");
+            expect_bitwise(back(q2), dq, t + " dq");
+            expect_bitwise(back(k2), dk, t + " dk");
+            expect_bitwise(back(v2), dv, t + " dv");
+          }
+          // dq alone
+          std::vector<float> q1 = permute_il(g0, true);
+          attention_backward_il(q1.data(), nullptr, nullptr, douti.data(), att.data(), qi.data(), ki.data(), vi.data(),
+                                B, L, causal, 1, B - 1, mode);
+          clear_simd_override();
+          expect_bitwise(permute_il(q1, false), dq, tag + " dq alone");
+        }
+}
 
 TEST(Attention, NoAllocationAfterWarmUp) {
   const int B = 4, L = 27, H = 1, D = 64, C = 64;
