@@ -229,6 +229,24 @@ void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, c
   }
 }
 
+void attention_decode_step_il(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
+                              int32_t L, int32_t i, int32_t b0, int32_t b1) {
+  (void)B;
+  MATGAT_CHECK(L <= detail::kAttnMaxL, "attention_decode_step_il: L ", L, " > ", detail::kAttnMaxL);
+  if (use_avx512(L, 16)) return detail::attention_decode_step_il_avx512(out_i, q_i, k_cache, v_cache, L, i, b0, b1);
+  // per sample: the query and cached rows 0..i permuted to the natural order, out_i back
+  constexpr int64_t n = int64_t(detail::kAttnMaxL) * kIlC;
+  alignas(64) float kn[n], vn[n], qn[kIlC], on[kIlC];  // (L, 64) caches, (64) query, output
+  const int64_t cs = int64_t(L) * kIlC;
+  for (int32_t b = b0; b < b1; ++b) {
+    permute_cols(qn, q_i + int64_t(b) * kIlC, 1, false);
+    permute_cols(kn, k_cache + b * cs, i + 1, false);
+    permute_cols(vn, v_cache + b * cs, i + 1, false);
+    attention_decode_step(on, qn, kn, vn, 1, L, 4, 16, i, 0, 1);
+    permute_cols(out_i + int64_t(b) * kIlC, on, 1, true);
+  }
+}
+
 void attention_decode_step(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
                            int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {
   const bool avx2_units = detail::attention_decode_avx2_shape(i, D) && active_simd() == SimdLevel::Avx2;

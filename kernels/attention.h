@@ -39,6 +39,11 @@ void attention_forward_il(float* out, float* att, const float* q, const float* k
 void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                            const float* k, const float* v, int32_t B, int32_t L, bool causal, int32_t b0, int32_t b1,
                            Dx dx_mode = Dx::Add);
+// attention_decode_step for H = 4, D = 16 with q_i, the caches and out_i in the interleaved column
+// order; equals attention_decode_step on the rows permuted back to float rounding (the dots'
+// sums in another order). L <= 64.
+void attention_decode_step_il(float* out_i, const float* q_i, const float* k_cache, const float* v_cache, int32_t B,
+                              int32_t L, int32_t i, int32_t b0, int32_t b1);
 // the interleaved column of natural column c = 16h + d (H = 4, D = 16)
 constexpr int32_t attention_il_column(int32_t c) { return 4 * (c % 16) + c / 16; }
 

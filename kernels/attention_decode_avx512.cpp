@@ -7,7 +7,9 @@
 // lane l = key l / H, head l % H, so all heads share one softmax. Other widths (D = 7, 17, 40,
 // H = 3) take the per-head form, four keys per hsum tree, 2-4 samples per pass so that the
 // per-sample chains overlap. A sample's arithmetic never depends on its neighbours (the same result
-// at any [b0, b1) split). Rows > i of the caches are never read.
+// at any [b0, b1) split). Rows > i of the caches are never read. H4 D16 rows in the head-interleaved
+// column order (attention_decode_step_il) take a form of their own: four FMAs a key row and a
+// block fold per four keys.
 // No Eigen here (ODR, HELPER_RULES).
 #include <immintrin.h>
 
@@ -310,7 +312,78 @@ void decode_step_tree(float* out_i, const float* q_i, const float* k_cache, cons
                               scale);
 }
 
+// ---- H = 4, D = 16 with the rows in the head-interleaved column order (attention_decode_step_il) ----
+// A row's vector g holds features 4g + f of the four heads at lane 4f + h, so the dot of a query and
+// a key row is four FMAs into one vector (lane 4f + h: head h's partial sum over the features
+// = f mod 4) and the four heads' dots come out of a block fold; the weighted values take one
+// 16-byte broadcast of a key's four head weights per row (acc lane 4f + h: head h's weight).
+
+// lane 4r + h = Σ_f x_r lane 4f + h (the block sums of x_0 .. x_3, a 4 x 4 transpose of blocks)
+inline V fold_blocks4(V x0, V x1, V x2, V x3) {
+  const V s01 = vadd(_mm512_shuffle_f32x4(x0, x1, 0x44), _mm512_shuffle_f32x4(x0, x1, 0xEE));
+  const V s23 = vadd(_mm512_shuffle_f32x4(x2, x3, 0x44), _mm512_shuffle_f32x4(x2, x3, 0xEE));
+  return vadd(_mm512_shuffle_f32x4(s01, s23, 0x88), _mm512_shuffle_f32x4(s01, s23, 0xDD));
+}
+
+// one sample: scores of q (64) against keys 0..n-1 (rows of 64) four keys a vector (lane 4r + h:
+// key 4t + r, head h), their exps relative to each head's key-0 score (its max beyond
+// kMaxShift), then the exp-weighted values over the sum, o (64)
+__attribute__((noinline)) void decode_sample_il(float* o, const float* qp, const float* k, const float* v,
+                                                int32_t n, float scale) {
+  alignas(64) float e[kAttnMaxL * 4 + kW];  // (n, 4) exps, key-major
+  V q[4];
+  for (int g = 0; g < 4; ++g) q[g] = vmul(vload(qp + g * kW), vset1(scale));
+  const int nv = (n + 3) / 4;  // score vectors
+  V mx = vset1(-INFINITY);
+  for (int t = 0; t < nv; ++t) {
+    const int keys = n - 4 * t < 4 ? n - 4 * t : 4;
+    V x[4];
+    for (int r = 0; r < 4; ++r) {
+      x[r] = vzero();
+      if (r < keys) {
+        const float* kr = k + int64_t(4 * t + r) * 64;  // (64)
+        x[r] = vmul(q[0], vload(kr));
+        for (int g = 1; g < 4; ++g) x[r] = vfma(q[g], vload(kr + g * kW), x[r]);
+      }
+    }
+    const V sv = fold_blocks4(x[0], x[1], x[2], x[3]);
+    vstore(e + t * kW, sv);
+    mx = vmax(mx, vselect(mask_n(keys * 4), sv, vset1(-INFINITY)));
+  }
+  const V e0 = vload(e);
+  const V m0 = _mm512_shuffle_f32x4(e0, e0, 0);  // (key 0, head l % 4)
+  mx = many(vgt(vsub(mx, m0), vset1(kMaxShift))) ? vfold_heads_max<4>(mx) : m0;
+  V sum = vzero();
+  for (int t = 0; t < nv; ++t) {
+    const Mask live = mask_n(n - 4 * t < 4 ? (n - 4 * t) * 4 : kW);
+    const V x = vkeep(vexp(vsub(vload(e + t * kW), mx)), live);
+    vstore(e + t * kW, x);
+    sum = vadd(sum, x);
+  }
+  V acc[2][4];
+  for (int a = 0; a < 2; ++a)
+    for (int g = 0; g < 4; ++g) acc[a][g] = vzero();
+  auto add_key = [&](V(&ac)[4], int32_t j) {
+    const float* vr = v + int64_t(j) * 64;  // (64)
+    const V w = _mm512_broadcast_f32x4(_mm_load_ps(e + 4 * j));
+    for (int g = 0; g < 4; ++g) ac[g] = vfma(w, vload(vr + g * kW), ac[g]);
+  };
+  int32_t j = 0;
+  for (; j + 2 <= n; j += 2) add_key(acc[0], j), add_key(acc[1], j + 1);
+  if (j < n) add_key(acc[0], j);
+  const V inv = vdiv(vset1(1.f), vfold_heads_sum<4>(sum));  // lane 4f + h: head h's
+  for (int g = 0; g < 4; ++g) vstore(o + g * kW, vmul(vadd(acc[0][g], acc[1][g]), inv));
+}
+
 }  // namespace
+
+void attention_decode_step_il_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
+                                     int32_t L, int32_t i, int32_t b0, int32_t b1) {
+  const float scale = 0.25f;  // 1 / √16
+  const int64_t cs = int64_t(L) * 64;  // sample stride of the caches
+  for (int32_t b = b0; b < b1; ++b)
+    decode_sample_il(out_i + int64_t(b) * 64, q_i + int64_t(b) * 64, k_cache + b * cs, v_cache + b * cs, i + 1, scale);
+}
 
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1) {

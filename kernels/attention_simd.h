@@ -34,4 +34,8 @@ void attention_decode_step_avx2(float* out_i, const float* q_i, const float* k_c
 void attention_decode_step_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
                                   int32_t L, int32_t H, int32_t D, int32_t i, int32_t b0, int32_t b1);
 
+// attention_decode_step_il (H = 4, D = 16, interleaved columns) for L <= kAttnMaxL
+void attention_decode_step_il_avx512(float* out_i, const float* q_i, const float* k_cache, const float* v_cache,
+                                     int32_t L, int32_t i, int32_t b0, int32_t b1);
+
 }  // namespace matgat::detail

@@ -517,6 +517,38 @@ TEST(Attention, InterleavedColumnsEqualNatural) {
         }
 }
 
+// attention_decode_step_il against attention_decode_step on the natural order (within 1e-5: the
+// dots sum in another order), every position of sequences around the 4-key score vectors, rows > i
+// of the caches NaN, B = 5 over the range [1, 4); with one head's scores spread by more than the
+// shift bound (the max fallback) as well
+TEST(Attention, InterleavedDecodeStepMatchesNatural) {
+  for (SimdLevel level : simd_levels())
+    for (int L : {1, 4, 5, 17, 27, 64})
+      for (float big : {1.f, 40.f}) {
+        const int B = 5, C = 64;
+        const size_t n = size_t(B) * L * C;
+        auto q = random_vec<float>(size_t(B) * C, 161);
+        const auto k = random_vec<float>(n, 162), v = random_vec<float>(n, 163);
+        for (int b = 0; b < B; ++b)
+          for (int d = 0; d < 16; ++d) q[b * C + 32 + d] *= big;  // head 2
+        const auto qi = permute_il(q, true);
+        for (int i = 0; i < L; ++i) {
+          auto kc = k, vc = v;
+          for (int b = 0; b < B; ++b)
+            for (int64_t x = (int64_t(b) * L + i + 1) * C; x < int64_t(b + 1) * L * C; ++x) kc[x] = vc[x] = NAN;
+          const auto ki = permute_il(kc, true), vi = permute_il(vc, true);
+          std::vector<float> got(size_t(B) * C, 3.f), want(size_t(B) * C, 3.f);
+          set_simd_override(level);
+          attention_decode_step_il(got.data(), qi.data(), ki.data(), vi.data(), B, L, i, 1, B - 1);
+          attention_decode_step(want.data(), q.data(), kc.data(), vc.data(), B, L, 4, 16, i, 1, B - 1);
+          clear_simd_override();
+          expect_close(permute_il(got, false), want, 1e-5,
+                       std::string(simd_name(level)) + " decode il L=" + std::to_string(L) + " i=" + std::to_string(i) +
+                           " big " + std::to_string(big));
+        }
+      }
+}
+
 TEST(Attention, NoAllocationAfterWarmUp) {
   const int B = 4, L = 27, H = 1, D = 64, C = 64;
   const size_t n = size_t(B) * L * C;
