@@ -184,6 +184,17 @@ void permute_cols(float* dst, const float* src, int32_t L, bool to_il) {
     }
 }
 
+// one sample's att between the (4, L, L) order and attention_forward_il's (L, L, 4) (to_il: into it)
+void permute_att(float* dst, const float* src, int32_t L, bool to_il) {
+  for (int32_t h = 0; h < 4; ++h)
+    for (int32_t i = 0; i < L; ++i)
+      for (int32_t j = 0; j < L; ++j) {
+        const int64_t nat = (int64_t(h) * L + i) * L + j, il = (int64_t(i) * L + j) * 4 + h;
+        if (to_il) dst[il] = src[nat];
+        else dst[nat] = src[il];
+      }
+}
+
 }  // namespace
 
 void attention_forward_il(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
@@ -193,13 +204,15 @@ void attention_forward_il(float* out, float* att, const float* q, const float* k
   // per sample: the rows permuted to the natural order, attention_forward, out permuted back
   constexpr int64_t n = int64_t(detail::kAttnMaxL) * kIlC;
   alignas(64) float qn[n], kn[n], vn[n], on[n];  // (L, 64) q, k, v, out
+  alignas(64) float an[4 * detail::kAttnMaxL * detail::kAttnMaxL];  // (4, L, L) att
   const int64_t per = int64_t(L) * kIlC;
   for (int32_t b = b0; b < b1; ++b) {
     permute_cols(qn, q + b * per, L, false);
     permute_cols(kn, k + b * per, L, false);
     permute_cols(vn, v + b * per, L, false);
-    attention_forward(on, att + int64_t(b) * 4 * L * L, qn, kn, vn, 1, L, 4, 16, causal, 0, 1);
+    attention_forward(on, an, qn, kn, vn, 1, L, 4, 16, causal, 0, 1);
     permute_cols(out + b * per, on, L, true);
+    permute_att(att + int64_t(b) * 4 * L * L, an, L, true);
   }
 }
 
@@ -214,16 +227,18 @@ void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, c
   constexpr int64_t n = int64_t(detail::kAttnMaxL) * kIlC;
   alignas(64) float xn[4][n];  // (L, 64) dout, q, k, v
   alignas(64) float gn[3][n];  // (L, 64) dq, dk, dv
+  alignas(64) float an[4 * detail::kAttnMaxL * detail::kAttnMaxL];  // (4, L, L) att
   const int64_t per = int64_t(L) * kIlC;
   float* gs[3] = {dq, dk, dv};
   for (int32_t b = b0; b < b1; ++b) {
     const float* xs[4] = {dout, q, k, v};
     for (int x = 0; x < 4; ++x) permute_cols(xn[x], xs[x] + b * per, L, false);
+    permute_att(an, att + int64_t(b) * 4 * L * L, L, false);
     if (dx_mode == Dx::Add)
       for (int g = 0; g < 3; ++g)
         if (gs[g]) permute_cols(gn[g], gs[g] + b * per, L, false);
-    attention_backward(dq ? gn[0] : nullptr, dk ? gn[1] : nullptr, dv ? gn[2] : nullptr, xn[0],
-                       att + int64_t(b) * 4 * L * L, xn[1], xn[2], xn[3], 1, L, 4, 16, causal, 0, 1, dx_mode);
+    attention_backward(dq ? gn[0] : nullptr, dk ? gn[1] : nullptr, dv ? gn[2] : nullptr, xn[0], an, xn[1], xn[2],
+                       xn[3], 1, L, 4, 16, causal, 0, 1, dx_mode);
     for (int g = 0; g < 3; ++g)
       if (gs[g]) permute_cols(gs[g] + b * per, gn[g], L, true);
   }

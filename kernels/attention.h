@@ -31,9 +31,11 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
 // column order: column 4d + h holds feature d of head h (natural column 16h + d; see
 // attention_il_column). That order is a permutation of the q/k/v projections' output columns and
 // of the output projection's input rows, so it leaves a model's function unchanged, and the
-// AVX-512 kernel then skips permuting every row in and out. att is attention_forward's (B, 4, L, L).
-// L <= 64. Results are bitwise those of attention_forward / attention_backward on the rows
-// permuted back to the natural order (other SIMD levels: per sample through permuted stack copies).
+// AVX-512 kernel then skips permuting every row in and out. att is (B, L, L, 4) here: att[b][i][j][h]
+// (the kernel's own (key, head) order, so it is neither permuted out nor back in; as many floats as
+// attention_forward's (B, 4, L, L)). L <= 64. Results are bitwise those of attention_forward /
+// attention_backward on the rows (and att) permuted back to the natural order (other SIMD levels:
+// per sample through permuted stack copies).
 void attention_forward_il(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
                           int32_t L, bool causal, int32_t b0, int32_t b1);
 void attention_backward_il(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,

@@ -661,6 +661,24 @@ inline void weighted_tile_il(V (*acc)[4], int32_t i0, int32_t i1, const float* w
   }
 }
 
+// weighted_tile_il<4> for a tile of which only rows r < live are kept: rows from live on take
+// row live - 1's weights (read in bounds; their sums are dropped)
+inline void weighted_tile_il_last(V (*acc)[4], int32_t i0, int32_t i1, const float* w, int64_t step, const float* x,
+                                  int live) {
+  for (int r = 0; r < kR; ++r)
+    for (int g = 0; g < 4; ++g) acc[r][g] = vzero();
+  for (int32_t i = i0; i < i1; ++i) {
+    const float* xi = x + int64_t(i) * 64;
+    const float* wi = w + i * step;
+    V xv[4];
+    for (int g = 0; g < 4; ++g) xv[g] = vload(xi + g * kW);
+    for (int r = 0; r < kR; ++r) {
+      const V wv = vbcast4(wi + 4 * std::min(r, live - 1));
+      for (int g = 0; g < 4; ++g) acc[r][g] = vfma(wv, xv[g], acc[r][g]);
+    }
+  }
+}
+
 // rows r0 + r (< L) of g (L, 64) from an interleaved tile, as W says
 // (In: g in the interleaved column order, the tile put as it is)
 template <Put W, bool In>
@@ -676,14 +694,14 @@ inline void put_rows_il(float* g, const V (*acc)[4], int32_t r0, int32_t L) {
 // dO·V^T tile over 4 x 4 (key, head) lanes: causal tiles stop at the last row's key group), then
 // dV and dK four rows at a time and dQ four rows at a time, each row put (W) once. In: dout, q, k,
 // v, dq, dk, dv in the interleaved column order already (attention_backward_il), read and put as
-// they are; att is permuted either way.
+// they are, and a in the (L, L, 4) order: read in place, not copied.
 template <int NL, Put W, bool In>
 void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, const float* a, const float* q,
                         const float* k, const float* v, int32_t L, bool causal, float scale, const Next& nx) {
   constexpr bool Stream = W == Put::Stream;
   constexpr int C = 64, R = NL * kW, SG = NL * 64;  // rows of the tiles, row stride of ati / dsi
   alignas(64) float vt[kW * SG];   // (16, SG) V transposed in key groups
-  alignas(64) float ati[R * SG];   // (R, L/4, 4, 4) probabilities, (i, j, h); rows from L on zero
+  alignas(64) float ati[In ? 1 : R * SG];  // (R, L/4, 4, 4) probabilities, (i, j, h); rows from L on zero
   alignas(64) float dsi[R * SG];   // (R, L/4, 4, 4) score gradients in the same order
   alignas(64) float doc[In ? 1 : R * C];  // (L, 64) dO rows interleaved
   alignas(64) float qc[In ? 1 : R * C];   // (L, 64) q rows interleaved
@@ -692,6 +710,15 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
   const float* qi = In ? q : qc;
   const float* ki = In ? k : kc;
   const int32_t ngl = (L + 3) / 4;  // key groups
+  // the probabilities in (i, j, h) order and their row stride: In, a itself (L, L, 4)
+  const float* at = In ? a : ati;
+  const int64_t ast = In ? 4 * L : SG;
+  const Mask lastg = mask_n(4 * (L - 4 * (ngl - 1)));  // lanes of a row's last key group
+  // key group m of row i of at (In: the last group masked, rows from L on as row L - 1)
+  const auto at_group = [&](int32_t i, int32_t m) {
+    if constexpr (In) return vload_m(at + std::min(i, L - 1) * ast + m * kW, m + 1 < ngl ? kAllLanes : lastg);
+    else return vload(ati + i * SG + m * kW);
+  };
   if constexpr (In) transpose_groups_from_il<SG>(vt, v, L);
   else transpose_groups<SG>(vt, v, L);
   for (int32_t i = 0; i < L; ++i) {
@@ -699,18 +726,19 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
       interleave_row(doc + i * C, dout + int64_t(i) * C);
       if (dk) interleave_row(qc + i * C, q + int64_t(i) * C);
       if (dq) interleave_row(kc + i * C, k + int64_t(i) * C);
-    }
-    for (int t = 0; t < NL; ++t) {
-      V y[4];
-      const Mask m = lanes_below(L, t);
-      const float* ar = a + int64_t(i) * L + t * kW;  // (L) of head 0
-      const int64_t hs = int64_t(L) * L;
-      interleave4(y, vload_m(ar, m), vload_m(ar + hs, m), vload_m(ar + 2 * hs, m), vload_m(ar + 3 * hs, m));
-      for (int u = 0; u < 4; ++u) vstore(ati + i * SG + (4 * t + u) * kW, y[u]);
+      for (int t = 0; t < NL; ++t) {
+        V y[4];
+        const Mask m = lanes_below(L, t);
+        const float* ar = a + int64_t(i) * L + t * kW;  // (L) of head 0
+        const int64_t hs = int64_t(L) * L;
+        interleave4(y, vload_m(ar, m), vload_m(ar + hs, m), vload_m(ar + 2 * hs, m), vload_m(ar + 3 * hs, m));
+        for (int u = 0; u < 4; ++u) vstore(ati + i * SG + (4 * t + u) * kW, y[u]);
+      }
     }
   }
-  for (int32_t i = L; i < (L + kR - 1) / kR * kR; ++i)
-    for (int32_t m = 0; m < ngl; ++m) vstore(ati + i * SG + m * kW, vzero());
+  if constexpr (!In)
+    for (int32_t i = L; i < (L + kR - 1) / kR * kR; ++i)
+      for (int32_t m = 0; m < ngl; ++m) vstore(ati + i * SG + m * kW, vzero());
   // dS = A .* (dO V^T - rowsum(A .* dO V^T)) * scale (per head: lanes h of the key groups); ati
   // and dsi are 0 above the diagonal
   const V sc = vset1(scale);
@@ -731,7 +759,7 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
         for (int r = 0; r < kR; ++r)
           for (int t = 0; t < MB; ++t) {
             const int64_t o = (i0 + r) * SG + (m0 + t) * kW;
-            dot[r] = vfma(vload(ati + o), dp[r][t], dot[r]);
+            dot[r] = vfma(at_group(i0 + r, m0 + t), dp[r][t], dot[r]);
             vstore(dsi + o, dp[r][t]);
           }
       });
@@ -739,7 +767,7 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
       const V dr4 = vfold_heads_sum<4>(dot[r]);  // every 128-bit block: the four heads' sums
       for (int32_t m = 0; m < ng; ++m) {
         const int64_t o = (i0 + r) * SG + m * kW;
-        vstore(dsi + o, vmul(vmul(vload(ati + o), vsub(vload(dsi + o), dr4)), sc));
+        vstore(dsi + o, vmul(vmul(at_group(i0 + r, m), vsub(vload(dsi + o), dr4)), sc));
       }
     }
   }
@@ -753,7 +781,8 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
     }
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
-      weighted_tile_il<4>(acc, i0, L, ati + j0 * 4, SG, doi);
+      if (In && j0 + kR > L) weighted_tile_il_last(acc, i0, L, at + j0 * 4, ast, doi, L - j0);
+      else weighted_tile_il<4>(acc, i0, L, at + j0 * 4, ast, doi);
       put_rows_il<W, In>(dv, acc, j0, L);
     }
     if (dk) {
@@ -825,6 +854,34 @@ template <int SG>
   ir[3] = _mm512_shuffle_f32x4(inv, inv, 0xFF);
 }
 
+// rows i0 + r (< L) of a (4, L, L) = the tile's probabilities p (rows SG apart, ng key groups;
+// the rest 0) times the inverse sums ir, head by head (8 permutes per 16 keys of a row)
+template <int NL>
+inline void put_att_rows(float* a, const float* p, const V* ir, int32_t i0, int32_t ng, int32_t L) {
+  constexpr int SG = NL * 64;
+  const int64_t hs = int64_t(L) * L;
+  for (int r = 0; r < kR && i0 + r < L; ++r)
+    for (int t = 0; t < NL; ++t) {
+      V x[4], y[4];
+      for (int u = 0; u < 4; ++u) y[u] = 4 * t + u < ng ? vmul(vload(p + r * SG + (4 * t + u) * kW), ir[r]) : vzero();
+      deinterleave4(x, y);
+      for (int h = 0; h < 4; ++h) vstore_m(a + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
+    }
+}
+// the same rows of a (L, L, 4) (attention_forward_il): p's key groups as they are, the last one
+// masked to the keys below L
+template <int SG>
+inline void put_att_rows_packed(float* a, const float* p, const V* ir, int32_t i0, int32_t ng, int32_t L) {
+  const int32_t ngl = (L + 3) / 4;
+  for (int r = 0; r < kR && i0 + r < L; ++r) {
+    float* ar = a + int64_t(i0 + r) * 4 * L;  // (L, 4)
+    for (int32_t m = 0; m < ngl; ++m) {
+      const V x = m < ng ? vmul(vload(p + r * SG + m * kW), ir[r]) : vzero();
+      vstore_m(ar + m * kW, x, m + 1 < ngl ? kAllLanes : mask_n(4 * (L - 4 * m)));
+    }
+  }
+}
+
 // forward of one sample at H = 4, D = 16 in interleaved lanes: q and v permuted into stack copies,
 // K transposed in key groups; per 4-row tile the scores of the four heads over 4 x 4 (key, head)
 // lanes (causal tiles stop at the last row's key group) into a stack tile, their exps and inverse
@@ -834,7 +891,8 @@ template <int SG>
 // tile prefetches four rows of the next sample's q, k, v.
 // Streamed (Stream), att goes to a stack copy of the sample's block first and out rows straight
 // to memory. q/k/v/out (L, 64), a (4, L, L). In: q, k, v, out in the interleaved column order already
-// (attention_forward_il): q, v read as they are, out's tile stored as it is.
+// (attention_forward_il): q, v read as they are, out's tile stored as it is, and a (L, L, 4) written
+// in the tile's own (i, j, h) order.
 template <int NL, bool Stream, bool In>
 void forward_sample_il(float* out, float* a, const float* q, const float* k, const float* v, int32_t L, bool causal,
                        float scale, const Next& nx) {
@@ -876,15 +934,9 @@ void forward_sample_il(float* out, float* a, const float* q, const float* k, con
       });
     V ir[kR];  // (4) inverse sums, lane 4f + h: head h's
     exp_sums_il<SG>(p, ir, ng, n, scale);
-    // att rows, head by head (the groups from ng on 0)
-    for (int r = 0; r < kR && i0 + r < L; ++r)
-      for (int t = 0; t < NL; ++t) {
-        V x[4], y[4];
-        for (int u = 0; u < 4; ++u)
-          y[u] = 4 * t + u < ng ? vmul(vload(p + r * SG + (4 * t + u) * kW), ir[r]) : vzero();
-        deinterleave4(x, y);
-        for (int h = 0; h < 4; ++h) vstore_m(as + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
-      }
+    // att rows (the groups from ng on 0): head by head, or (In) in (i, j, h) order as they are
+    if constexpr (In) put_att_rows_packed<SG>(as, p, ir, i0, ng, L);
+    else put_att_rows<NL>(as, p, ir, i0, ng, L);
     // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
     V o[kR][4], rows[kR][4];
     weighted_tile_il<SG>(o, 0, n[kR - 1], p, 4, vi);

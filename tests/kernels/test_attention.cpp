@@ -460,8 +460,8 @@ std::vector<float> permute_il(const std::vector<float>& x, bool to_il) {
 // against attention_forward / attention_backward on the natural order, bit for bit, at every
 // SIMD level (AVX-512: the kernel reading the interleaved rows; else per sample through permuted
 // copies), Add and Set, causal and full, over a range of samples [1, B - 1) called whole and
-// split in two (the thread split), with dq alone; B = 500 at L = 27 (streamed att, out and Set
-// gradients on AVX-512, 64-byte aligned) as well
+// split in two (the thread split), with dq alone, att in its (B, L, L, 4) order; B = 500 at L = 27
+// (streamed att, out and Set gradients on AVX-512, 64-byte aligned) as well
 TEST(Attention, InterleavedColumnsEqualNatural) {
   struct Case { int L, B; };
   for (SimdLevel level : simd_levels())
@@ -481,6 +481,13 @@ TEST(Attention, InterleavedColumnsEqualNatural) {
           attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 1, B - 1);
           attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
                              L, H, D, causal, 1, B - 1, mode);
+          // att in (B, L, L, 4) (samples outside the range: as the natural buffer, 0)
+          std::vector<float> att_il(na);
+          for (int b = 0; b < B; ++b)
+            for (int h = 0; h < H; ++h)
+              for (int i = 0; i < L; ++i)
+                for (int j = 0; j < L; ++j)
+                  att_il[((size_t(b) * L + i) * L + j) * 4 + h] = att[((size_t(b) * H + h) * L + i) * L + j];
           // interleaved order, whole range and split; 64-byte aligned copies (streamed at B = 500)
           const std::string tag = std::string(level == SimdLevel::Avx512 ? "avx512" : "avx2") + " L=" +
                                   std::to_string(L) + " B=" + std::to_string(B) + (causal ? " causal" : " full") +
@@ -503,15 +510,15 @@ TEST(Attention, InterleavedColumnsEqualNatural) {
             };
             const std::string t = tag + (split ? " split" : "");
             expect_bitwise(back(o2), out, t + " out");
-            expect_bitwise(std::vector<float>(a2.begin(), a2.end()), att, t + " att");
+            expect_bitwise(std::vector<float>(a2.begin(), a2.end()), att_il, t + " att");
             expect_bitwise(back(q2), dq, t + " dq");
             expect_bitwise(back(k2), dk, t + " dk");
             expect_bitwise(back(v2), dv, t + " dv");
           }
           // dq alone
           std::vector<float> q1 = permute_il(g0, true);
-          attention_backward_il(q1.data(), nullptr, nullptr, douti.data(), att.data(), qi.data(), ki.data(), vi.data(),
-                                B, L, causal, 1, B - 1, mode);
+          attention_backward_il(q1.data(), nullptr, nullptr, douti.data(), att_il.data(), qi.data(), ki.data(),
+                                vi.data(), B, L, causal, 1, B - 1, mode);
           clear_simd_override();
           expect_bitwise(permute_il(q1, false), dq, tag + " dq alone");
         }
