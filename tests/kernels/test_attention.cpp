@@ -528,6 +528,30 @@ TEST(Attention, InterleavedColumnsEqualNatural) {
 // dots sum in another order), every position of sequences around the 4-key score vectors, rows > i
 // of the caches NaN, B = 5 over the range [1, 4); with one head's scores spread by more than the
 // shift bound (the max fallback) as well
+// the interleaved entry points with the batch split over 1 and 2 threads: bit-identical
+TEST(Attention, InterleavedBatchSplitAcrossTwoThreadsIsBitIdentical) {
+  const int B = 9, L = 27, C = 64;
+  const size_t n = size_t(B) * L * C;
+  const auto q = random_vec<float>(n, 171), k = random_vec<float>(n, 172), v = random_vec<float>(n, 173);
+  const auto dout = random_vec<float>(n, 174);
+  for (Dx mode : {Dx::Add, Dx::Set}) {
+    std::vector<float> got[2][5];  // out, dq, dk, dv, the decode of position L - 1
+    for (int threads = 1; threads <= 2; ++threads) {
+      ThreadPool pool(threads);
+      std::vector<float> att(size_t(B) * 4 * L * L), out(n), dq(n, 0.5f), dk(n, 0.5f), dv(n, 0.5f), dec(size_t(B) * C);
+      pool.parallel_for(B, [&](int, int64_t b0, int64_t b1) {
+        attention_forward_il(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, true, b0, b1);
+        attention_backward_il(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                              L, true, b0, b1, mode);
+        attention_decode_step_il(dec.data(), q.data(), k.data(), v.data(), B, L, L - 1, b0, b1);
+      });
+      got[threads - 1][0] = out, got[threads - 1][1] = dq, got[threads - 1][2] = dk, got[threads - 1][3] = dv;
+      got[threads - 1][4] = dec;
+    }
+    for (int x = 0; x < 5; ++x) expect_bitwise(got[0][x], got[1][x], "il output " + std::to_string(x));
+  }
+}
+
 TEST(Attention, InterleavedDecodeStepMatchesNatural) {
   for (SimdLevel level : simd_levels())
     for (int L : {1, 4, 5, 17, 27, 64})
