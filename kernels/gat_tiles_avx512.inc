@@ -28,7 +28,8 @@ constexpr int kRowF = kNV * kW;  // 64
 constexpr int kTileVecs = 16;   // rows of up to 16 block vectors (H1: 256 edges, H4: 64) use a tile
 constexpr int kBatch = 8;       // rows per batch
 constexpr int kPrefetchNodes = 32;  // nodes ahead whose 64-float rows the three passes prefetch
-constexpr int32_t kPrefetchListNodes = 8192;  // H = 4 sweeps prefetch the edge lists from this many nodes
+constexpr int32_t kPrefetchListNodes = 8192;
+constexpr int32_t kHeadBlockEdges = 4;  // H = 4 dense sweep: nodes of more in-edges in head-block order  // H = 4 sweeps prefetch the edge lists from this many nodes
 
 
 // s_l[i] of every lane of a block vector (lane l: head l % H)
@@ -643,6 +644,86 @@ inline void dense_edge_pair1(V (*acc)[kNV], float* arow, float* drow, const V* x
   _mm512_mask_storeu_ps(drow + i[1] - 8, __mmask16(0x100), z);
 }
 
+// H = 4 rows in head-block order: vector m, block h = features 4m .. 4m + 3 of head h (the row's
+// vector h, block m). A 4 x 4 transpose of 128-bit blocks (8 block shuffles), its own inverse
+inline void block_transpose4(V* y, const V* x) {
+  const V t0 = _mm512_shuffle_f32x4(x[0], x[1], 0x44), t1 = _mm512_shuffle_f32x4(x[0], x[1], 0xEE);
+  const V t2 = _mm512_shuffle_f32x4(x[2], x[3], 0x44), t3 = _mm512_shuffle_f32x4(x[2], x[3], 0xEE);
+  y[0] = _mm512_shuffle_f32x4(t0, t2, 0x88), y[1] = _mm512_shuffle_f32x4(t0, t2, 0xDD);
+  y[2] = _mm512_shuffle_f32x4(t1, t3, 0x88), y[3] = _mm512_shuffle_f32x4(t1, t3, 0xDD);
+}
+inline void to_head_blocks(float* dst, const float* row) {  // (64) -> (64)
+  V x[kNV], y[kNV];
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) x[v] = vload(row + v * kW);
+  block_transpose4(y, x);
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) vstore(dst + v * kW, y[v]);
+}
+
+// H = 4 dense sweep, the in-edges [t0, t1) of node j (Wh_j in x): with g_i and Wh_j in head-block
+// order the dot of an edge is one vector sum of its four products (a lane per head and feature
+// mod 4), four edges' dots one in-block transpose-and-add and one permute to lanes 4e + h (hsum16
+// took 16 vectors through two levels of block shuffles); alpha_ij g_i into acc in head-block order
+// (alpha's 4 floats broadcast and permuted in lane: block h = alpha_h), the same FMAs per element
+// as edge_fma's. g_hb: the block's dout rows in head-block order, row i - b
+[[gnu::always_inline]] inline void dense_columns4(V (*acc)[kNV], float* arow, float* drow, const V* x, const float* g_hb,
+                           const float* alpha, const int32_t* perm, const int32_t* src, int32_t b, int32_t t0,
+                           int32_t t1) {
+  V xt[kNV];
+  block_transpose4(xt, x);
+  const VI block_head = _mm512_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3);
+  const VI edge_major = _mm512_setr_epi32(0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15);  // 4e + h <- 4h + e
+  for (int32_t t = t0; t < t1; t += 4) {
+    const int ne = t1 - t < 4 ? int(t1 - t) : 4;
+    V s[4];
+#pragma GCC unroll 4
+    for (int k = 0; k < 4; ++k) {
+      if (k >= ne) {
+        s[k] = vzero();
+        continue;
+      }
+      const float* gi = g_hb + int64_t(src[t + k] - b) * kRowF;  // (64)
+      const V a = _mm512_permutevar_ps(_mm512_broadcast_f32x4(_mm_loadu_ps(alpha + int64_t(perm[t + k]) * 4)), block_head);
+      V g[kNV];
+#pragma GCC unroll 4
+      for (int m = 0; m < kNV; ++m) g[m] = vload(gi + m * kW), acc[k & 1][m] = vfma(a, g[m], acc[k & 1][m]);
+      s[k] = vfma(g[3], xt[3], vfma(g[2], xt[2], vfma(g[1], xt[1], vmul(g[0], xt[0]))));
+    }
+    // block h of u01: lanes [s0 b0+b2, s1 b0+b2, s0 b1+b3, s1 b1+b3] of head h; then lane 4h + e
+    const V u01 = vadd(_mm512_unpacklo_ps(s[0], s[1]), _mm512_unpackhi_ps(s[0], s[1]));
+    const V u23 = vadd(_mm512_unpacklo_ps(s[2], s[3]), _mm512_unpackhi_ps(s[2], s[3]));
+    const V d = _mm512_permutexvar_ps(edge_major, vadd(_mm512_shuffle_ps(u01, u23, 0x44), _mm512_shuffle_ps(u01, u23, 0xEE)));
+    // alpha_ij copied beside dalpha_ij here, not in the edge loop (session 19)
+    auto put = [&](int k, __m128 q) {
+      const int32_t i = src[t + k] & (2 * kW - 1);
+      _mm_storeu_ps(arow + i * 4, _mm_loadu_ps(alpha + int64_t(perm[t + k]) * 4));
+      _mm_storeu_ps(drow + i * 4, q);
+    };
+    put(0, _mm512_castps512_ps128(d));
+    if (ne > 1) put(1, _mm512_extractf32x4_ps(d, 1));
+    if (ne > 2) put(2, _mm512_extractf32x4_ps(d, 2));
+    if (ne > 3) put(3, _mm512_extractf32x4_ps(d, 3));
+  }
+}
+
+// node j of an H = 4 dense sweep in head-block order (dense_columns4): dwh_j written (Set) or added to
+template <bool Set>
+[[gnu::always_inline]] inline void dense_node4(float* dx, float* arow, float* drow, const float* whj, const float* g_hb,
+                                               const float* alpha, const int32_t* perm, const int32_t* src, int32_t b,
+                                               int32_t t0, int32_t t1) {
+  V x[kNV], acc[2][kNV];
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) x[v] = vload(whj + v * kW), acc[0][v] = vzero(), acc[1][v] = vzero();
+  dense_columns4(acc, arow, drow, x, g_hb, alpha, perm, src, b, t0, t1);
+  V sum[kNV], y[kNV];  // the sums in head-block order, back to rows
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) sum[v] = vadd(acc[0][v], acc[1][v]);
+  block_transpose4(y, sum);
+#pragma GCC unroll 4
+  for (int v = 0; v < kNV; ++v) vstore(dx + v * kW, vadd(Set ? vzero() : vload(dx + v * kW), y[v]));
+}
+
 // the column sweep of a block [b, e): dpre (the block tile, edge p at (p - e0)·H) gets dalpha
 // (the wide form's per-edge sums: at H = 1 the bits of the row phase's), dwh_j the in-edge sums
 // Σ alpha_ij g_i (Set: from 0, else added to dwh_j; two accumulator sets, as backward_cols);
@@ -651,13 +732,21 @@ inline void dense_edge_pair1(V (*acc)[kNV], float* arow, float* drow, const V* x
 // dpre[((j - b)·32 + i % 32)·H + h] and dpre[1024·H + ((j - b)·32 + i % 32)·H + h] (rows zeroed here; the
 // lane of a source is its node index mod 32, so an env's sums do not depend on where its block
 // starts: joined blocks and range splits give the same bits)
-template <int VPF, bool Set, bool Dense = false>
+template <bool Set>
+void dense_node_hsum16(float* dwh, float* arow, const float* dout, const float* alpha, const float* wh,
+                       const CsrTransposeView& gt, const int32_t* col, int32_t j);
+template <int VPF, bool Set, bool Dense = false, bool HeadBlocks = false>
 void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
                    const CsrTransposeView& gt, const int32_t* col, int32_t b, int32_t e, Base base) {
   constexpr int H = kNV / VPF;
   const int32_t* perm = gt.perm;
   const int32_t* src = gt.view.col_idx;
   const bool pf_dwh = gt.view.n_rows >= kPrefetchListNodes && gt.view.nnz > 4 * int64_t(gt.view.n_rows);
+  // HeadBlocks (Dense, H = 4): the block's dout rows in head-block order (its sources are its nodes)
+  static_assert(!HeadBlocks || (Dense && VPF == 1), "head-block order is for the H = 4 dense sweep");
+  alignas(64) float g_hb[HeadBlocks ? 2 * kW * kRowF : 1];  // (e - b, 64)
+  if constexpr (HeadBlocks)
+    for (int32_t i = b; i < e; ++i) to_head_blocks(g_hb + (i - b) * kRowF, dout + int64_t(i) * kRowF);
   for (int32_t j = b; j < e; ++j) {
     const int32_t t0 = gt.view.row_ptr[j], t1 = gt.view.row_ptr[j + 1];
     // L1 prefetch, kPrefetchNodes ahead: the Wh and dout rows of that node, and 16 edges of alpha
@@ -687,18 +776,28 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
         for (int c = 0; c < kRowF / 16; ++c) asm volatile("prefetchw %0" : : "m"(px[64 * c]));
       }
     }
-    V x[kNV];  // Wh_j
-#pragma GCC unroll 4
-    for (int v = 0; v < kNV; ++v) x[v] = vload(wh + int64_t(j) * kRowF + v * kW);
-    V acc[2][kNV];
-#pragma GCC unroll 4
-    for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
     float* arow = dpre + (j - b) * 2 * kW * H;  // Dense: (32, H) alpha of j's in-edges by source
     float* drow = arow + 4 * kW * kW * H;       // (32, H) their dalpha
     if constexpr (Dense) {
 #pragma GCC unroll 8
       for (int v = 0; v < 2 * H; ++v) vstore(arow + v * kW, vzero()), vstore(drow + v * kW, vzero());
     }
+    // HeadBlocks: nodes of more than kHeadBlockEdges in-edges in head-block order, the others as
+    // without it, out of line (by the node's own in-degree, so an env's bits do not depend on the
+    // blocks it is joined with; with both forms inline here E32 A27 sight H4 one pass ran 45 -> 47 us)
+    if constexpr (HeadBlocks) {
+      if (t1 - t0 > kHeadBlockEdges)
+        dense_node4<Set>(dwh + int64_t(j) * kRowF, arow, drow, wh + int64_t(j) * kRowF, g_hb, alpha, perm, src, b, t0, t1);
+      else
+        dense_node_hsum16<Set>(dwh, arow, dout, alpha, wh, gt, col, j);
+      continue;
+    }
+    V x[kNV];  // Wh_j
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) x[v] = vload(wh + int64_t(j) * kRowF + v * kW);
+    V acc[2][kNV];
+#pragma GCC unroll 4
+    for (int v = 0; v < kNV; ++v) acc[0][v] = vzero(), acc[1][v] = vzero();
     // in-edge t (i -> j), accumulator set k: alpha_ij g_i into acc[k], g_i·Wh_j per head into dpre
     auto edge = [&](int32_t t, int k) {
       const int64_t p = perm[t];
@@ -773,6 +872,13 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
 #pragma GCC unroll 4
     for (int v = 0; v < kNV; ++v) vstore(dx + v * kW, vadd(Set ? vzero() : vload(dx + v * kW), vadd(acc[0][v], acc[1][v])));
   }
+}
+
+// node j of an H = 4 dense sweep as the sweep without head-block order does it (arow: its tile row)
+template <bool Set>
+[[gnu::noinline]] void dense_node_hsum16(float* dwh, float* arow, const float* dout, const float* alpha,
+                                         const float* wh, const CsrTransposeView& gt, const int32_t* col, int32_t j) {
+  sweep_columns<1, Set, true>(dwh, arow, dout, alpha, wh, gt, col, j, j + 1, Base{});
 }
 
 // ds_r of a block of at most 32 nodes at H = 1, summed from its rows' dpre vectors in row order:
@@ -1171,7 +1277,15 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
                       // 52.1-52.5 -> 49.2-50.0 us; A3's joined blocks, ~1/8 of the tile on edges,
                       // run 0.94x: a condition excluding them moved the H = 1 code, 1.7 -> 2.7 us)
                       if (e - b <= 2 * kW) {
-                        sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
+                        // head-block order where a node has > kHeadBlockEdges in-edges (A3's
+                        // joined blocks, all in head-block order, ran 0.94-0.955x: the block's
+                        // transposes for ~3 edges a node)
+                        bool any = false;
+                        for (int32_t j = b; j < e; ++j) any |= gt.view.row_ptr[j + 1] - gt.view.row_ptr[j] > kHeadBlockEdges;
+                        if (any)
+                          sweep_columns<VPF, Set, true, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
+                        else
+                          sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
                         alignas(64) float ds_r[2 * kW * 4];  // (e - b, 4)
                         dense_softmax_backward4(ds_l, ds_r, dpre, s_l, s_r, b, e - b);
                         block_scores<VPF>(dwh, da_l, da_r, dpre, ds_l, wh, a_l, a_r, gt, b, e, base, ds_r);
