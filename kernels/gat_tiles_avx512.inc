@@ -707,6 +707,16 @@ inline void to_head_blocks(float* dst, const float* row) {  // (64) -> (64)
   }
 }
 
+// whether a node of [b, e) (at most 32 nodes) has more than k in-edges: two vector compares (the
+// scalar scan cost E3200 A3 sight H4 ~1.5%)
+inline bool any_in_degree_over(const int32_t* row_ptr, int32_t b, int32_t e, int32_t k) {
+  const int n = int(e - b), n0 = n < kW ? n : kW, n1 = n - n0;
+  auto over = [&](const int32_t* rp, int m) {  // lanes of degree rp[l + 1] - rp[l] > k
+    return _mm512_mask_cmpgt_epi32_mask(mask_n(m), _mm512_sub_epi32(vi_load_n(rp + 1, m), vi_load_n(rp, m)), vi_set1(k));
+  };
+  return (over(row_ptr + b, n0) | (n1 > 0 ? over(row_ptr + b + kW, n1) : 0)) != 0;
+}
+
 // node j of an H = 4 dense sweep in head-block order (dense_columns4): dwh_j written (Set) or added to
 template <bool Set>
 [[gnu::always_inline]] inline void dense_node4(float* dx, float* arow, float* drow, const float* whj, const float* g_hb,
@@ -735,7 +745,7 @@ template <bool Set>
 template <bool Set>
 void dense_node_hsum16(float* dwh, float* arow, const float* dout, const float* alpha, const float* wh,
                        const CsrTransposeView& gt, const int32_t* col, int32_t j);
-template <int VPF, bool Set, bool Dense = false, bool HeadBlocks = false>
+template <int VPF, bool Set, bool Dense = false, bool HeadBlocks = false, int Caller = 0>
 void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alpha, const float* wh,
                    const CsrTransposeView& gt, const int32_t* col, int32_t b, int32_t e, Base base) {
   constexpr int H = kNV / VPF;
@@ -878,7 +888,8 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
 template <bool Set>
 [[gnu::noinline]] void dense_node_hsum16(float* dwh, float* arow, const float* dout, const float* alpha,
                                          const float* wh, const CsrTransposeView& gt, const int32_t* col, int32_t j) {
-  sweep_columns<1, Set, true>(dwh, arow, dout, alpha, wh, gt, col, j, j + 1, Base{});
+  // its own copy (Caller 1): with one, GCC stopped inlining the sweep of A3's blocks, 0.98x
+  sweep_columns<1, Set, true, false, 1>(dwh, arow, dout, alpha, wh, gt, col, j, j + 1, Base{});
 }
 
 // ds_r of a block of at most 32 nodes at H = 1, summed from its rows' dpre vectors in row order:
@@ -1280,9 +1291,7 @@ void one_pass_columns(float* dwh, float* da_l, float* da_r, const float* dout, c
                         // head-block order where a node has > kHeadBlockEdges in-edges (A3's
                         // joined blocks, all in head-block order, ran 0.94-0.955x: the block's
                         // transposes for ~3 edges a node)
-                        bool any = false;
-                        for (int32_t j = b; j < e; ++j) any |= gt.view.row_ptr[j + 1] - gt.view.row_ptr[j] > kHeadBlockEdges;
-                        if (any)
+                        if (any_in_degree_over(gt.view.row_ptr, b, e, kHeadBlockEdges))
                           sweep_columns<VPF, Set, true, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
                         else
                           sweep_columns<VPF, Set, true>(dwh, dpre, dout, alpha, wh, gt, g.col_idx, b, e, base);
