@@ -714,10 +714,9 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
   const float* at = In ? a : ati;
   const int64_t ast = In ? 4 * L : SG;
   const Mask lastg = mask_n(4 * (L - 4 * (ngl - 1)));  // lanes of a row's last key group
-  // key group m of row i of at (In: the last group masked, rows from L on as row L - 1)
+  // key group m of row i of a (In: the last group masked, rows from L on as row L - 1)
   const auto at_group = [&](int32_t i, int32_t m) {
-    if constexpr (In) return vload_m(at + std::min(i, L - 1) * ast + m * kW, m + 1 < ngl ? kAllLanes : lastg);
-    else return vload(ati + i * SG + m * kW);
+    return vload_m(at + std::min(i, L - 1) * ast + m * kW, m + 1 < ngl ? kAllLanes : lastg);
   };
   if constexpr (In) transpose_groups_from_il<SG>(vt, v, L);
   else transpose_groups<SG>(vt, v, L);
@@ -759,7 +758,7 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
         for (int r = 0; r < kR; ++r)
           for (int t = 0; t < MB; ++t) {
             const int64_t o = (i0 + r) * SG + (m0 + t) * kW;
-            dot[r] = vfma(at_group(i0 + r, m0 + t), dp[r][t], dot[r]);
+            dot[r] = vfma(In ? at_group(i0 + r, m0 + t) : vload(ati + o), dp[r][t], dot[r]);
             vstore(dsi + o, dp[r][t]);
           }
       });
@@ -767,7 +766,7 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
       const V dr4 = vfold_heads_sum<4>(dot[r]);  // every 128-bit block: the four heads' sums
       for (int32_t m = 0; m < ng; ++m) {
         const int64_t o = (i0 + r) * SG + m * kW;
-        vstore(dsi + o, vmul(vmul(at_group(i0 + r, m), vsub(vload(dsi + o), dr4)), sc));
+        vstore(dsi + o, vmul(vmul(In ? at_group(i0 + r, m) : vload(ati + o), vsub(vload(dsi + o), dr4)), sc));
       }
     }
   }
@@ -781,7 +780,8 @@ void backward_sample_il(float* dq, float* dk, float* dv, const float* dout, cons
     }
     const int32_t i0 = causal ? j0 : 0;
     if (dv) {
-      if (In && j0 + kR > L) weighted_tile_il_last(acc, i0, L, at + j0 * 4, ast, doi, L - j0);
+      if (!In) weighted_tile_il<4>(acc, i0, L, ati + j0 * 4, SG, doi);
+      else if (j0 + kR > L) weighted_tile_il_last(acc, i0, L, at + j0 * 4, ast, doi, L - j0);
       else weighted_tile_il<4>(acc, i0, L, at + j0 * 4, ast, doi);
       put_rows_il<W, In>(dv, acc, j0, L);
     }
@@ -854,22 +854,9 @@ template <int SG>
   ir[3] = _mm512_shuffle_f32x4(inv, inv, 0xFF);
 }
 
-// rows i0 + r (< L) of a (4, L, L) = the tile's probabilities p (rows SG apart, ng key groups;
-// the rest 0) times the inverse sums ir, head by head (8 permutes per 16 keys of a row)
-template <int NL>
-inline void put_att_rows(float* a, const float* p, const V* ir, int32_t i0, int32_t ng, int32_t L) {
-  constexpr int SG = NL * 64;
-  const int64_t hs = int64_t(L) * L;
-  for (int r = 0; r < kR && i0 + r < L; ++r)
-    for (int t = 0; t < NL; ++t) {
-      V x[4], y[4];
-      for (int u = 0; u < 4; ++u) y[u] = 4 * t + u < ng ? vmul(vload(p + r * SG + (4 * t + u) * kW), ir[r]) : vzero();
-      deinterleave4(x, y);
-      for (int h = 0; h < 4; ++h) vstore_m(a + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
-    }
-}
-// the same rows of a (L, L, 4) (attention_forward_il): p's key groups as they are, the last one
-// masked to the keys below L
+// rows i0 + r (< L) of a (L, L, 4) (attention_forward_il) = the tile's probabilities p (rows SG
+// apart, ng key groups; the rest 0) times the inverse sums ir, the key groups as they are, the
+// last one masked to the keys below L
 template <int SG>
 inline void put_att_rows_packed(float* a, const float* p, const V* ir, int32_t i0, int32_t ng, int32_t L) {
   const int32_t ngl = (L + 3) / 4;
@@ -935,8 +922,18 @@ void forward_sample_il(float* out, float* a, const float* q, const float* k, con
     V ir[kR];  // (4) inverse sums, lane 4f + h: head h's
     exp_sums_il<SG>(p, ir, ng, n, scale);
     // att rows (the groups from ng on 0): head by head, or (In) in (i, j, h) order as they are
-    if constexpr (In) put_att_rows_packed<SG>(as, p, ir, i0, ng, L);
-    else put_att_rows<NL>(as, p, ir, i0, ng, L);
+    if constexpr (In) {
+      put_att_rows_packed<SG>(as, p, ir, i0, ng, L);
+    } else {
+      for (int r = 0; r < kR && i0 + r < L; ++r)
+        for (int t = 0; t < NL; ++t) {
+          V x[4], y[4];
+          for (int u = 0; u < 4; ++u)
+            y[u] = 4 * t + u < ng ? vmul(vload(p + r * SG + (4 * t + u) * kW), ir[r]) : vzero();
+          deinterleave4(x, y);
+          for (int h = 0; h < 4; ++h) vstore_m(as + h * hs + int64_t(i0 + r) * L + t * kW, x[h], lanes_below(L, t));
+        }
+    }
     // out_i = Σ_j a_ij v_j over the keys of the tile's last row (the others' extra weights are 0)
     V o[kR][4], rows[kR][4];
     weighted_tile_il<SG>(o, 0, n[kR - 1], p, 4, vi);
