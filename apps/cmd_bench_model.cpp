@@ -45,6 +45,7 @@ struct BenchArgs {
   std::vector<std::string> models{"mat", "mat-gat"};
   int32_t envs = 32;
   int32_t steps = 100;
+  int32_t n_head = 1;  // MAT's SMAC script; 4 runs the attention in the interleaved column order
   int threads = 0;
   double seconds = 1.0;
   double density = 0.5;
@@ -151,6 +152,7 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   ModelConfig cfg;
   cfg.kind = kind;
   cfg.n_agents = m.agents, cfg.obs_dim = m.obs_dim, cfg.action_dim = m.actions;
+  cfg.n_head = a.n_head;
   const int32_t E = a.envs, S = a.envs * a.steps, A = m.agents, K = m.actions;
   auto policy = make_policy(cfg, S, &pool);
   // inputs: the map's obs and availability from random play (or uniform obs, every action
@@ -224,6 +226,8 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   j["obs_dim"] = m.obs_dim;
   j["actions"] = K;
   j["params"] = policy->trained_param_count();
+  j["n_head"] = a.n_head;
+  j["attention_order"] = policy->attention_order();
   j["threads"] = pool.size();
   j["rollout_envs"] = E;
   j["rollout_env_steps_per_s"] = E / t_act;
@@ -240,7 +244,7 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   j["obs"] = a.obs;
   j["update_obs_form"] = rows ? "rows" : "dense";
   j["obs_embed_inputs_per_row"] = obs_in_upd;
-  if (m.mat_rollout_steps_s > 0) {
+  if (m.mat_rollout_steps_s > 0 && a.n_head == 1) {  // MAT's figures are of its n_head = 1
     j["mat_pytorch_rollout_env_steps_per_s"] = m.mat_rollout_steps_s;
     j["rollout_x_mat"] = E / t_act / m.mat_rollout_steps_s;
     j["mat_pytorch_update_15_epochs_s"] = m.mat_update_s;
@@ -264,6 +268,8 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--model", a->models, "mat, mat-gat")->delimiter(',');
   cmd->add_option("--envs", a->envs, "Envs per act() call and per rollout step")->check(CLI::Range(1, 4096));
   cmd->add_option("--steps", a->steps, "Rollout length T (update batch = envs x steps)")->check(CLI::Range(1, 1000));
+  cmd->add_option("--n-head", a->n_head, "Attention heads (MAT: 1; x MAT is shown for 1 only)")
+      ->check(CLI::Range(1, 64));
   cmd->add_option("--threads", a->threads, "Worker threads (0 = one per core)")->check(CLI::Range(0, 1024));
   cmd->add_option("--seconds", a->seconds, "Minimum time per measurement")->check(CLI::Range(0.01, 600.0));
   cmd->add_option("--density", a->density, "Agent-graph edge probability (MAT-GAT)")->check(CLI::Range(0.0, 1.0));

@@ -8,8 +8,10 @@
 // needed between kernel phases and results are bit-identical at 1 and 2 threads.
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <memory>
+#include <string>
 
 #include "core/buffer.h"
 #include "core/error.h"
@@ -179,6 +181,50 @@ void add_rows(float* y, const float* x, int32_t width, int32_t r0, int32_t r1) {
   add_inplace(y, x, static_cast<I64>(r0) * width, static_cast<I64>(r1) * width);
 }
 
+// ---- H = 4 heads of D = 16 in the head-interleaved column order --------------------------------
+// attention_forward_il and its twins (kernels/attention.h) read and write q, k, v and the output
+// in the order column 4d + h = feature d of head h, where the natural kernels permute every row in
+// and out. A q/k/v projection with its output columns (and bias) permuted gives its rows in that
+// order, and the output projection with its input rows permuted takes them: the same function.
+// The natural parameters stay as they are; the policy keeps permuted copies (refreshed before each
+// evaluate pass: ~40 us against the update pass's tens of ms) and folds their gradients back.
+// act() keeps the natural order: its calls take ~0.3 ms, where the refresh would cost more than
+// the interleaved decode saves. Setting MATGAT_ATTENTION=natural keeps the natural kernels.
+
+// dst (rows, C) with column attention_il_column(c) = src's column c
+void il_permute_cols(float* dst, const float* src, int32_t rows, int32_t C) {
+  for (int32_t r = 0; r < rows; ++r)
+    for (int32_t c = 0; c < C; ++c) dst[r * C + attention_il_column(c)] = src[r * C + c];
+}
+// dst (C, cols) with row attention_il_column(c) = src's row c
+void il_permute_rows(float* dst, const float* src, int32_t C, int32_t cols) {
+  for (int32_t c = 0; c < C; ++c)
+    std::memcpy(dst + static_cast<I64>(attention_il_column(c)) * cols, src + static_cast<I64>(c) * cols,
+                sizeof(float) * static_cast<size_t>(cols));
+}
+// the inverses, added: dst (natural) += src (interleaved)
+void il_unpermute_cols_add(float* dst, const float* src, int32_t rows, int32_t C) {
+  for (int32_t r = 0; r < rows; ++r)
+    for (int32_t c = 0; c < C; ++c) dst[r * C + c] += src[r * C + attention_il_column(c)];
+}
+void il_unpermute_rows_add(float* dst, const float* src, int32_t C, int32_t cols) {
+  for (int32_t c = 0; c < C; ++c) {
+    const float* s = src + static_cast<I64>(attention_il_column(c)) * cols;
+    float* d = dst + static_cast<I64>(c) * cols;
+    for (int32_t n = 0; n < cols; ++n) d[n] += s[n];
+  }
+}
+
+// Whether H = 4, D = 16 attention runs in the interleaved order: MATGAT_ATTENTION unset or
+// "interleaved" (the default), "natural" for the natural kernels (tests compare the two).
+bool use_interleaved_attention(int32_t H, int32_t C) {
+  const char* v = std::getenv("MATGAT_ATTENTION");
+  const std::string mode = v ? v : "";
+  if (!mode.empty() && mode != "natural" && mode != "interleaved")
+    throw Error(cat("MATGAT_ATTENTION='", mode, "': expected 'natural' or 'interleaved'"));
+  return H == 4 && C == 64 && mode != "natural";
+}
+
 float sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
 
 class MatPolicy final : public Policy {
@@ -195,6 +241,7 @@ class MatPolicy final : public Policy {
   std::span<float> grads() override { return grads_.span(); }
   const std::vector<ParamTensor>& tensors() const override { return tensors_; }
   size_t trained_param_count() const override { return params_.size(); }
+  const char* attention_order() const override { return il_ ? "interleaved" : "natural"; }  // of the update
 
  private:
   // Runs fn(shard, s0, s1) over the fixed sample partition of B, on the pool when there is one.
@@ -245,6 +292,26 @@ class MatPolicy final : public Policy {
                     const ActOut& out, int32_t s0, int32_t s1);
   void sample_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                     const ActOut& out, int32_t s0, int32_t s1);
+
+  // the interleaved attention (H = 4, D = 16; il_, in the update's passes: il_on_): module m's
+  // permuted projections, their gradients per shard, and the attention calls in the pass's order
+  int attention_modules() const { return (gat_ ? 0 : cfg_.n_block) + 2 * cfg_.n_block; }
+  int enc_attn(int l) const { return l; }
+  int dec_attn(int l, bool cross) const { return (gat_ ? 0 : cfg_.n_block) + 2 * l + (cross ? 1 : 0); }
+  AttentionW& attention_module(Weights& w, int m) const;  // module m's natural views in w
+  const AttentionW& attn_w(const AttentionW& natural, int m) const { return il_on_ ? il_w_[m] : natural; }
+  const AttentionW& attn_g(int shard, const AttentionW& natural, int m) const {
+    return il_on_ ? il_g_[shard][m] : natural;
+  }
+  void bind_interleaved();
+  void refresh_interleaved();
+  void fold_interleaved_grads(int shard);
+  void attn_forward(float* out, float* att, const float* q, const float* k, const float* v, int32_t B, bool causal,
+                    int32_t s0, int32_t s1) const;
+  void attn_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                     const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const;
+  void attn_step(float* out, const float* q, const float* kc, const float* vc, int32_t B, int32_t i, int32_t s0,
+                 int32_t s1) const;
 
   const float* rep() const { return acts_.enc.back().x2; }
   size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_; }
@@ -300,6 +367,11 @@ class MatPolicy final : public Policy {
   };
   ShiftedGraph shifted_[kShards];
   bool can_shift_ = false;              // max_batch >= 2 P: room for both shards' chunk rows
+  bool il_ = false;                     // H = 4, D = 16: the update's attention in the interleaved order
+  bool il_on_ = false;                  // this pass runs it (evaluate and backward; act() does not)
+  Buffer<float> il_params_;             // (modules, 4 C C + 3 C) permuted q, k, v (W, b) and proj W
+  Buffer<float> il_grads_[kShards];     // the same per shard
+  std::vector<AttentionW> il_w_, il_g_[kShards];  // views; proj.b is the natural one's
 };
 
 MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool)
@@ -338,6 +410,80 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
       sg.rp.resize(rows + 1), sg.trp.resize(rows + 1), sg.col.resize(edges), sg.tcol.resize(edges);
       sg.perm.resize(edges);
     }
+  il_ = use_interleaved_attention(H_, C_);
+  if (il_) bind_interleaved();
+}
+
+AttentionW& MatPolicy::attention_module(Weights& w, int m) const {
+  const int enc = gat_ ? 0 : cfg_.n_block;
+  if (m < enc) return w.enc[m].attn;
+  return (m - enc) % 2 ? w.dec[(m - enc) / 2].cross_attn : w.dec[(m - enc) / 2].self_attn;
+}
+
+// views of each module's permuted copy: q, k, v (W (C, C), b (C)) then proj's W (C, C)
+void MatPolicy::bind_interleaved() {
+  const int M = attention_modules();
+  const size_t per = 4 * static_cast<size_t>(C_) * C_ + 3 * static_cast<size_t>(C_);
+  const auto bind = [&](float* base, Weights& natural, std::vector<AttentionW>& views) {
+    views.resize(M);
+    for (int m = 0; m < M; ++m) {
+      float* p = base + m * per;
+      const AttentionW& nat = attention_module(natural, m);
+      AttentionW& v = views[m];
+      for (LinearW* l : {&v.q, &v.k, &v.v}) {
+        l->in = C_, l->out = C_, l->W = p, l->b = p + static_cast<size_t>(C_) * C_;
+        p += static_cast<size_t>(C_) * C_ + C_;
+      }
+      v.proj = nat.proj;  // its bias is not permuted
+      v.proj.W = p;
+    }
+  };
+  il_params_.resize(M * per);
+  bind(il_params_.data(), w_, il_w_);
+  for (int s = 0; s < kShards; ++s) {
+    il_grads_[s].resize(M * per);
+    bind(il_grads_[s].data(), sw_[s], il_g_[s]);
+  }
+}
+
+void MatPolicy::refresh_interleaved() {
+  for (int m = 0; m < attention_modules(); ++m) {
+    const AttentionW& nat = attention_module(w_, m);
+    AttentionW& il = il_w_[m];
+    for (auto [d, s] : {std::pair{&il.q, &nat.q}, std::pair{&il.k, &nat.k}, std::pair{&il.v, &nat.v}}) {
+      il_permute_cols(d->W, s->W, C_, C_);
+      il_permute_cols(d->b, s->b, 1, C_);
+    }
+    il_permute_rows(il.proj.W, nat.proj.W, C_, C_);
+  }
+}
+
+void MatPolicy::fold_interleaved_grads(int shard) {
+  for (int m = 0; m < attention_modules(); ++m) {
+    AttentionW& nat = attention_module(sw_[shard], m);
+    const AttentionW& il = il_g_[shard][m];
+    for (auto [d, s] : {std::pair{&nat.q, &il.q}, std::pair{&nat.k, &il.k}, std::pair{&nat.v, &il.v}}) {
+      il_unpermute_cols_add(d->W, s->W, C_, C_);
+      il_unpermute_cols_add(d->b, s->b, 1, C_);
+    }
+    il_unpermute_rows_add(nat.proj.W, il.proj.W, C_, C_);
+  }
+}
+
+void MatPolicy::attn_forward(float* out, float* att, const float* q, const float* k, const float* v, int32_t B,
+                             bool causal, int32_t s0, int32_t s1) const {
+  if (il_on_) attention_forward_il(out, att, q, k, v, B, A_, causal, s0, s1);
+  else attention_forward(out, att, q, k, v, B, A_, H_, C_ / H_, causal, s0, s1);
+}
+void MatPolicy::attn_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
+                              const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const {
+  if (il_on_) attention_backward_il(dq, dk, dv, dout, att, q, k, v, B, A_, causal, s0, s1, Dx::Set);
+  else attention_backward(dq, dk, dv, dout, att, q, k, v, B, A_, H_, C_ / H_, causal, s0, s1, Dx::Set);
+}
+// act()'s decode step: always the natural order (act() does not run the interleaved form)
+void MatPolicy::attn_step(float* out, const float* q, const float* kc, const float* vc, int32_t B, int32_t i,
+                          int32_t s0, int32_t s1) const {
+  attention_decode_step(out, q, kc, vc, B, A_, H_, C_ / H_, i, s0, s1);
 }
 
 template <typename F>
@@ -482,11 +628,12 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
     gat_aggregate_forward(a.r1, a.alpha, a.wh, a.s_l, a.s_r, g, H_, F_, gat_heads_, r0, r1);
     return;
   }
-  lin(a.q, x, w.attn.q, N, r0, r1);
-  lin(a.k, x, w.attn.k, N, r0, r1);
-  lin(a.v, x, w.attn.v, N, r0, r1);
-  attention_forward(a.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1);
-  lin(a.r1, a.y, w.attn.proj, N, r0, r1);
+  const AttentionW& aw = attn_w(w.attn, enc_attn(l));
+  lin(a.q, x, aw.q, N, r0, r1);
+  lin(a.k, x, aw.k, N, r0, r1);
+  lin(a.v, x, aw.v, N, r0, r1);
+  attn_forward(a.y, a.att, a.q, a.k, a.v, B, /*causal=*/false, s0, s1);
+  lin(a.r1, a.y, aw.proj, N, r0, r1);
 }
 
 void MatPolicy::encoder_forward(int32_t B, const ObsIn& obs, const CsrView& g, int shard, int32_t s0, int32_t s1,
@@ -537,7 +684,7 @@ void MatPolicy::shift_actions(const int32_t* actions, const float* actions_cont,
 }
 
 void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
-  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_, D = C_ / H_;
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
   Acts& a = acts_;
   // action embedding: one-hot (K+1) x W without bias = a row of W; continuous: Linear
   if (cfg_.discrete) {
@@ -554,19 +701,21 @@ void MatPolicy::decoder_forward(int32_t B, int32_t s0, int32_t s1) {
     DecoderBlockActs& b = a.dec[l];
     const DecoderBlockW& w = w_.dec[l];
     // x1 = LN(x + CausalSelfAttn(x))
-    lin(b.sq, x, w.self_attn.q, N, r0, r1);
-    lin(b.sk, x, w.self_attn.k, N, r0, r1);
-    lin(b.sv, x, w.self_attn.v, N, r0, r1);
-    attention_forward(b.sy, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1);
-    lin(b.r1, b.sy, w.self_attn.proj, N, r0, r1);
+    const AttentionW& sa = attn_w(w.self_attn, dec_attn(l, false));
+    lin(b.sq, x, sa.q, N, r0, r1);
+    lin(b.sk, x, sa.k, N, r0, r1);
+    lin(b.sv, x, sa.v, N, r0, r1);
+    attn_forward(b.sy, b.satt, b.sq, b.sk, b.sv, B, /*causal=*/true, s0, s1);
+    lin(b.r1, b.sy, sa.proj, N, r0, r1);
     add_rows(b.r1, x, C_, r0, r1);
     ln(b.x1, b.ln1, b.r1, w.ln1, N, r0, r1);
     // x2 = LN(rep + CausalAttn(q = rep, k = v = x1))
-    lin(b.cq, rep(), w.cross_attn.q, N, r0, r1);
-    lin(b.ck, b.x1, w.cross_attn.k, N, r0, r1);
-    lin(b.cv, b.x1, w.cross_attn.v, N, r0, r1);
-    attention_forward(b.cy, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1);
-    lin(b.r2, b.cy, w.cross_attn.proj, N, r0, r1);
+    const AttentionW& ca = attn_w(w.cross_attn, dec_attn(l, true));
+    lin(b.cq, rep(), ca.q, N, r0, r1);
+    lin(b.ck, b.x1, ca.k, N, r0, r1);
+    lin(b.cv, b.x1, ca.v, N, r0, r1);
+    attn_forward(b.cy, b.catt, b.cq, b.ck, b.cv, B, /*causal=*/true, s0, s1);
+    lin(b.r2, b.cy, ca.proj, N, r0, r1);
     add_rows(b.r2, rep(), C_, r0, r1);
     ln(b.x2, b.ln2, b.r2, w.ln2, N, r0, r1);
     // x3 = LN(x2 + MLP(x2))
@@ -612,6 +761,8 @@ void MatPolicy::begin_evaluate(const EvalIn& in) {
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   if (gat_) build_transpose(in.graph, B * A_);
   fold_obs_weights();
+  il_on_ = il_;
+  if (il_on_) refresh_interleaved();
   begin_obs(in.obs ? in.obs_tag : 0, in.obs, B);  // the nonzeros input needs no cache
   last_ = in;
   for (PassIn& p : pass_) p = {last_, gt_};
@@ -646,7 +797,7 @@ void MatPolicy::evaluate(const EvalIn& in, const EvalOut& out) {
 
 void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const float* dentropy, int32_t s0,
                                  int32_t s1) {
-  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_, D = C_ / H_;
+  const int32_t N = B * A_, r0 = s0 * A_, r1 = s1 * A_;
   Acts& a = acts_;
   GradActs& g = a.grad;
   Weights& gw = sw_[shard];
@@ -687,20 +838,22 @@ void MatPolicy::decoder_backward(int shard, int32_t B, const float* dlogp, const
     // x2 = LN2(rep + CrossAttn(q = rep, k = v = x1)); g.stream = d(r2), g.res = d(x1)
     ln_back(g.stream, gb.ln2, g.res, b.r2, b.ln2, w.ln2, N, r0, r1, Dx::Set);
     add_rows(g.rep, g.stream, C_, r0, r1);
-    lin_back(g.y, gb.cross_attn.proj, g.stream, b.cy, w.cross_attn.proj, N, r0, r1, Dx::Set);
-    attention_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, A_, H_, D, /*causal=*/true, s0, s1,
-                       Dx::Set);
-    lin_back(g.rep, gb.cross_attn.q, g.q, rep(), w.cross_attn.q, N, r0, r1);
-    lin_back(g.res, gb.cross_attn.k, g.k, b.x1, w.cross_attn.k, N, r0, r1, Dx::Set);
-    lin_back(g.res, gb.cross_attn.v, g.v, b.x1, w.cross_attn.v, N, r0, r1);
+    const int cm = dec_attn(l, true);
+    const AttentionW &ca = attn_w(w.cross_attn, cm), &cg = attn_g(shard, gb.cross_attn, cm);
+    lin_back(g.y, cg.proj, g.stream, b.cy, ca.proj, N, r0, r1, Dx::Set);
+    attn_backward(g.q, g.k, g.v, g.y, b.catt, b.cq, b.ck, b.cv, B, /*causal=*/true, s0, s1);
+    lin_back(g.rep, cg.q, g.q, rep(), ca.q, N, r0, r1);
+    lin_back(g.res, cg.k, g.k, b.x1, ca.k, N, r0, r1, Dx::Set);
+    lin_back(g.res, cg.v, g.v, b.x1, ca.v, N, r0, r1);
     // x1 = LN1(x + CausalSelfAttn(x)); g.stream = d(r1), then d(x) with the attention's dx added
     ln_back(g.stream, gb.ln1, g.res, b.r1, b.ln1, w.ln1, N, r0, r1, Dx::Set);
-    lin_back(g.y, gb.self_attn.proj, g.stream, b.sy, w.self_attn.proj, N, r0, r1, Dx::Set);
-    attention_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, A_, H_, D, /*causal=*/true, s0, s1,
-                       Dx::Set);
-    lin_back(g.stream, gb.self_attn.q, g.q, x, w.self_attn.q, N, r0, r1);
-    lin_back(g.stream, gb.self_attn.k, g.k, x, w.self_attn.k, N, r0, r1);
-    lin_back(g.stream, gb.self_attn.v, g.v, x, w.self_attn.v, N, r0, r1);
+    const int sm = dec_attn(l, false);
+    const AttentionW &sa = attn_w(w.self_attn, sm), &sg = attn_g(shard, gb.self_attn, sm);
+    lin_back(g.y, sg.proj, g.stream, b.sy, sa.proj, N, r0, r1, Dx::Set);
+    attn_backward(g.q, g.k, g.v, g.y, b.satt, b.sq, b.sk, b.sv, B, /*causal=*/true, s0, s1);
+    lin_back(g.stream, sg.q, g.q, x, sa.q, N, r0, r1);
+    lin_back(g.stream, sg.k, g.k, x, sa.k, N, r0, r1);
+    lin_back(g.stream, sg.v, g.v, x, sa.v, N, r0, r1);
   }
   // action embedding: d0 = LN(GELU(emb))
   ln_back(g.res, gw.dec_ln, g.stream, a.ag, a.dec_ln, w_.dec_ln, N, r0, r1, Dx::Set);
@@ -742,12 +895,12 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
     linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
     return;
   }
-  lin_back(g.y, gb.attn.proj, dout, a.y, w.attn.proj, N, r0, r1, Dx::Set);
-  attention_backward(g.q, g.k, g.v, g.y, a.att, a.q, a.k, a.v, B, A_, H_, C_ / H_, /*causal=*/false, s0, s1,
-                     Dx::Set);
-  lin_back(dx, gb.attn.q, g.q, x, w.attn.q, N, r0, r1);
-  lin_back(dx, gb.attn.k, g.k, x, w.attn.k, N, r0, r1);
-  lin_back(dx, gb.attn.v, g.v, x, w.attn.v, N, r0, r1);
+  const AttentionW &aw = attn_w(w.attn, enc_attn(l)), &ag = attn_g(shard, gb.attn, enc_attn(l));
+  lin_back(g.y, ag.proj, dout, a.y, aw.proj, N, r0, r1, Dx::Set);
+  attn_backward(g.q, g.k, g.v, g.y, a.att, a.q, a.k, a.v, B, /*causal=*/false, s0, s1);
+  lin_back(dx, ag.q, g.q, x, aw.q, N, r0, r1);
+  lin_back(dx, ag.k, g.k, x, aw.k, N, r0, r1);
+  lin_back(dx, ag.v, g.v, x, aw.v, N, r0, r1);
 }
 
 void MatPolicy::encoder_backward(int shard, int32_t B, int32_t s0, int32_t s1) {
@@ -841,6 +994,7 @@ void MatPolicy::obs_embed_fold(int shard) {
 
 void MatPolicy::begin_backward(int shard) {
   shard_grads_[shard].zero();
+  if (il_on_) il_grads_[shard].zero();
   float* GS = shard_scratch_[shard].data() + obs_chunk_floats();
   std::fill(GS, GS + static_cast<size_t>(O_) * C_ + 2 * C_, 0.0f);  // G (O, C), S (C), q (C)
   obs_nz_[shard].bwd_cursor = 0;
@@ -861,6 +1015,7 @@ void MatPolicy::backward(const float* dlogp, const float* dentropy, const float*
     begin_backward(shard);
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) { backward_chunk(shard, dlogp, dentropy, dvalue, c0, c1); });
     obs_embed_fold(shard);
+    if (il_on_) fold_interleaved_grads(shard);
   });
   sum_shard_grads();
 }
@@ -888,6 +1043,7 @@ void MatPolicy::evaluate_backward(const EvalIn& in, const EvalOut& out, const Lo
                      d.dvalue ? d.dvalue + e : nullptr, v0, v1);
     });
     obs_embed_fold(shard);
+    if (il_on_) fold_interleaved_grads(shard);
   });
   sum_shard_grads();
 }
@@ -941,7 +1097,6 @@ void MatPolicy::sum_shard_grads() {
 
 void MatPolicy::decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                              const ActOut& out, int32_t s0, int32_t s1) {
-  const int32_t D = C_ / H_;
   StepActs& s = acts_.step;
   // the shifted token of agent i: start token, or agent i-1's action
   if (cfg_.discrete) {
@@ -969,23 +1124,25 @@ void MatPolicy::decode_agent(int32_t B, int32_t i, const uint8_t* avail, const A
     DecoderBlockActs& c = acts_.dec[l];
     const DecoderBlockW& w = w_.dec[l];
     // self-attention of token i against the cached tokens 0..i
-    lin(s.q, s.x, w.self_attn.q, B, s0, s1);
-    lin(s.k, s.x, w.self_attn.k, B, s0, s1);
-    lin(s.v, s.x, w.self_attn.v, B, s0, s1);
+    const AttentionW& sa = attn_w(w.self_attn, dec_attn(l, false));
+    lin(s.q, s.x, sa.q, B, s0, s1);
+    lin(s.k, s.x, sa.k, B, s0, s1);
+    lin(s.v, s.x, sa.v, B, s0, s1);
     scatter(c.sk, s.k);
     scatter(c.sv, s.v);
-    attention_decode_step(s.y, s.q, c.sk, c.sv, B, A_, H_, D, i, s0, s1);
-    lin(s.r, s.y, w.self_attn.proj, B, s0, s1);
+    attn_step(s.y, s.q, c.sk, c.sv, B, i, s0, s1);
+    lin(s.r, s.y, sa.proj, B, s0, s1);
     add_rows(s.r, s.x, C_, s0, s1);
     ln(s.x1, st, s.r, w.ln1, B, s0, s1);
     // cross attention: query = rep_i (projected for all agents after the encoder)
     gather(s.q, c.cq);
-    lin(s.k, s.x1, w.cross_attn.k, B, s0, s1);
-    lin(s.v, s.x1, w.cross_attn.v, B, s0, s1);
+    const AttentionW& ca = attn_w(w.cross_attn, dec_attn(l, true));
+    lin(s.k, s.x1, ca.k, B, s0, s1);
+    lin(s.v, s.x1, ca.v, B, s0, s1);
     scatter(c.ck, s.k);
     scatter(c.cv, s.v);
-    attention_decode_step(s.y, s.q, c.ck, c.cv, B, A_, H_, D, i, s0, s1);
-    lin(s.r, s.y, w.cross_attn.proj, B, s0, s1);
+    attn_step(s.y, s.q, c.ck, c.cv, B, i, s0, s1);
+    lin(s.r, s.y, ca.proj, B, s0, s1);
     add_rows(s.r, s.rep, C_, s0, s1);
     ln(s.x2, st, s.r, w.ln2, B, s0, s1);
     // MLP
@@ -1069,13 +1226,14 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
     for (int32_t k = 0; k < K_; ++k) acts_.std[k] = 0.5f * sigmoid(w_.log_std[k]);
   have_eval_ = false;  // act() reuses evaluate()'s caches
   fold_obs_weights();
+  il_on_ = false;  // its calls are short: re-permuting the projections would cost more than it saves
   begin_obs(0, obs, B);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     const int32_t N = B * A_;
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
       encoder_forward(B, ObsIn{obs, {}}, graph, shard, c0, c1, /*train=*/false);
       for (int l = 0; l < cfg_.n_block; ++l)
-        lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, c0 * A_, c1 * A_);
+        lin(acts_.dec[l].cq, rep(), attn_w(w_.dec[l].cross_attn, dec_attn(l, true)).q, N, c0 * A_, c1 * A_);
     });
     for (int32_t i = 0; i < A_; ++i) decode_agent(B, i, avail, rng, deterministic, out, s0, s1);
   });

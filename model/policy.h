@@ -125,6 +125,9 @@ class Policy {
   virtual const std::vector<ParamTensor>& tensors() const = 0;
   // Parameters that take part in training (sum of sizes of tensors with trained = true).
   virtual size_t trained_param_count() const = 0;
+  // The column order the attention kernels run in: "interleaved" (H = 4 heads of D = 16, unless
+  // MATGAT_ATTENTION=natural) or "natural"; the function is the same either way.
+  virtual const char* attention_order() const = 0;
 };
 
 // Builds MAT-GAT or MAT; `pool` is borrowed for splitting batch work (may be null).

@@ -286,16 +286,23 @@ double attention_byte(int B, int L, int H, int D, Dx mode = Dx::Add) {
   return 4.0 * (act * (mode == Dx::Set ? 11 : 14) + 2.0 * B * H * double(L) * L);
 }
 
-// Dx::Set: the backward writes dq, dk, dv (the model's call, no zero fill before it)
-void bm_attention(benchmark::State& st, int B, int L, int H, bool causal, Dx mode = Dx::Add) {
+// Dx::Set: the backward writes dq, dk, dv (the model's call, no zero fill before it). il: H = 4 in
+// the head-interleaved column order (attention_forward_il: the model's order for H = 4, D = 16)
+void bm_attention(benchmark::State& st, int B, int L, int H, bool causal, Dx mode = Dx::Add, bool il = false) {
   const int D = kC / H;
   const size_t n = size_t(B) * L * kC;
   const auto q = random_floats(n, 11), k = random_floats(n, 12), v = random_floats(n, 13), dout = random_floats(n, 14);
   Floats out(n), att(size_t(B) * H * L * L), dq(n), dk(n), dv(n);
   for (auto _ : st) {
-    attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
-    attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L, H,
-                       D, causal, 0, B, mode);
+    if (il) {
+      attention_forward_il(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, causal, 0, B);
+      attention_backward_il(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B,
+                            L, causal, 0, B, mode);
+    } else {
+      attention_forward(out.data(), att.data(), q.data(), k.data(), v.data(), B, L, H, D, causal, 0, B);
+      attention_backward(dq.data(), dk.data(), dv.data(), dout.data(), att.data(), q.data(), k.data(), v.data(), B, L,
+                         H, D, causal, 0, B, mode);
+    }
     benchmark::DoNotOptimize(dq.data());
   }
   set_counters(st, attention_flop(B, L, H, D, causal), attention_byte(B, L, H, D, mode));
@@ -513,6 +520,12 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
           [B, H](benchmark::State& st) { bm_attention(st, B, 27, H, true, Dx::Set); });
       add("attention_decode_all/B" + s(B) + "/L27/H" + s(H), t,
           [B, H](benchmark::State& st) { bm_attention_decode(st, B, 27, H); });
+      if (H != 4) continue;
+      // the order the model's update runs H = 4 in (model/mat_policy.cpp): the same counts
+      add("attention_causal_fwd_bwd_il/B" + s(B) + "/L27/H4", t,
+          [B](benchmark::State& st) { bm_attention(st, B, 27, 4, true, Dx::Add, true); });
+      add("attention_causal_fwd_bwd_set_il/B" + s(B) + "/L27/H4", t,
+          [B](benchmark::State& st) { bm_attention(st, B, 27, 4, true, Dx::Set, true); });
     }
   // GAT aggregation forward+backward: fused vs GraphBLAS vs dense attention on the same nodes
   for (int E : batches)

@@ -4,6 +4,7 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <set>
 #include <vector>
@@ -319,6 +320,51 @@ void expect_near(const std::vector<float>& a, const std::vector<float>& b, doubl
   for (float v : b) scale = std::max(scale, double(std::fabs(v)));
   for (size_t i = 0; i < a.size(); ++i)
     ASSERT_NEAR(a[i], b[i], rel * std::max(double(std::fabs(b[i])), 0.1 * scale) + 1e-7) << what << "[" << i << "]";
+}
+
+// H = 4 heads of D = 16 run the attention in the head-interleaved column order (permuted copies of
+// the q/k/v and output projections, attention_forward_il and its twins); MATGAT_ATTENTION=natural
+// keeps the natural kernels. Same function: evaluate's outputs and every gradient agree to float
+// rounding (the output projection sums its inputs in another order), act() is the natural form's
+// bit for bit, for MAT (encoder and decoder attention) and MAT-GAT (decoder), two blocks; the
+// interleaved form is bit-identical at one and two threads. A wrong permutation of the output
+// projection, or a bias gradient left unfolded, fails it.
+Outputs run_with_attention(const char* mode, const ModelConfig& cfg, int threads, int32_t B) {
+  setenv("MATGAT_ATTENTION", mode, 1);
+  Outputs o = run_everything(cfg, threads, B);
+  unsetenv("MATGAT_ATTENTION");
+  return o;
+}
+
+TEST(InterleavedAttention, SameResultsAsTheNaturalKernels) {
+  for (const char* kind : {"mat", "mat-gat"})
+    for (bool discrete : {true, false}) {
+      ModelConfig cfg = tiny_config(kind, discrete, 5, 12, 6);
+      cfg.n_embd = 64, cfg.n_head = 4, cfg.n_block = 2;
+      const std::string what = std::string(kind) + (discrete ? " discrete" : " continuous");
+      for (const char* mode : {"interleaved", "natural"}) {
+        setenv("MATGAT_ATTENTION", mode, 1);
+        EXPECT_STREQ(make_policy(cfg, 2, nullptr)->attention_order(), mode) << what;
+        unsetenv("MATGAT_ATTENTION");
+      }
+      const Outputs il = run_with_attention("interleaved", cfg, 2, 7), nat = run_with_attention("natural", cfg, 2, 7);
+      // act() keeps the natural order in both
+      EXPECT_EQ(il.act, nat.act) << what;
+      EXPECT_EQ(il.act_c, nat.act_c) << what;
+      EXPECT_EQ(il.act_logp, nat.act_logp) << what;
+      EXPECT_EQ(il.act_value, nat.act_value) << what;
+      // the update's pass: two blocks of another sum order (measured up to 3e-5 of a value at AVX2)
+      expect_near(il.logp, nat.logp, 1e-4, what + " logp");
+      expect_near(il.ent, nat.ent, 1e-4, what + " entropy");
+      expect_near(il.value, nat.value, 1e-4, what + " value");
+      expect_near(il.grads, nat.grads, 1e-4, what + " grads");
+      expect_same(il, run_with_attention("interleaved", cfg, 1, 7), what + " 1 vs 2 threads");
+    }
+  ModelConfig h2 = tiny_config("mat", true);  // other head shapes keep the natural order
+  EXPECT_STREQ(make_policy(h2, 2, nullptr)->attention_order(), "natural");
+  setenv("MATGAT_ATTENTION", "sideways", 1);
+  EXPECT_THROW(make_policy(h2, 2, nullptr), Error);
+  unsetenv("MATGAT_ATTENTION");
 }
 
 // SMAC-like sparse obs take the folded sparse embedding; the same obs with every zero replaced by
