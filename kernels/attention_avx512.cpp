@@ -662,7 +662,8 @@ inline void weighted_tile_il(V (*acc)[4], int32_t i0, int32_t i1, const float* w
 }
 
 // weighted_tile_il<4> for a tile of which only rows r < live are kept: rows from live on take
-// row live - 1's weights (read in bounds; their sums are dropped)
+// row live - 1's weights (read in bounds; their sums are dropped). A copy of its own: one function
+// with a live argument ran the il lines 5-10% and natural B32 H4 ~5% slower (session 24 review)
 inline void weighted_tile_il_last(V (*acc)[4], int32_t i0, int32_t i1, const float* w, int64_t step, const float* x,
                                   int live) {
   for (int r = 0; r < kR; ++r)
