@@ -60,17 +60,46 @@ void ln_stats_impl(float* mean, float* rstd, const SparseRows& x) {
   }
 }
 
+// t[q] = val[q]·gamma[col[q]], q < 4, by one SSE multiply (SSE4.1: both ISAs' files have it)
+inline void scaled4(float* t, const int32_t* col, const float* val, const float* gamma) {
+  __m128 gm = _mm_load_ss(gamma + col[0]);
+  gm = _mm_insert_ps(gm, _mm_load_ss(gamma + col[1]), 0x10);
+  gm = _mm_insert_ps(gm, _mm_load_ss(gamma + col[2]), 0x20);
+  gm = _mm_insert_ps(gm, _mm_load_ss(gamma + col[3]), 0x30);
+  _mm_store_ps(t, _mm_mul_ps(_mm_loadu_ps(val), gm));
+}
+
 // one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
 // them; Last: all of the rest): z = the block's partial sum Σ_j (val_j·gamma[col_j])·W[col_j]
 // added to z's (First: to zero), the last block z = rstd·(Σ − mean·g) + c, so <First, Last> is a
 // whole row's panel. Two accumulator sets (even / odd nonzeros of the block); W, g, c, z at the
 // panel's column.
+// Four nonzeros a step where the block holds them, their val·gamma by one 4-lane multiply (the
+// scalar multiply and gamma load a nonzero were ~0.15 of the row form's ~1.25 ns a nonzero); same
+// products, same FMAs in the same order, so the same bits. Harness on the bench's env rows
+// (/tmp/obs/h.cpp, 256-row chunks, 64-byte aligned, min of 15, 3 rounds): 1.241-1.306 -> 1.206-1.245
+// ns a nonzero, 1.191-1.194 with the cursor in a register; in the harness's copy an 8-lane gather
+// of gamma 1.268 (copy 1.273), a 4-lane gather 1.30, pairs by one 2-lane multiply 1.23.
 template <int NV, bool Whole, bool First, bool Last>
-void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
+void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& jr, int32_t e, int32_t kend,
                        const float* gamma, const float* W, int32_t N, float m, float s, const float* g, const float* c,
                        Mask last) {
+  int32_t j = jr;  // the cursor in a register (through jr the compiler stored it every step)
   V a0[NV], a1[NV];
   for (int v = 0; v < NV; ++v) a0[v] = First ? vzero() : sr_load<NV, Whole>(z, v, last), a1[v] = vzero();
+  for (; j + 3 < e && (Last || col[j + 3] < kend); j += 4) {
+    alignas(16) float t[4];  // (4) val·gamma of nonzeros j .. j + 3
+    scaled4(t, col + j, val + j, gamma);
+    for (int q = 0; q < 4; q += 2) {
+      const V x0 = vset1(t[q]), x1 = vset1(t[q + 1]);
+      const float* w0 = W + int64_t(col[j + q]) * N;
+      const float* w1 = W + int64_t(col[j + q + 1]) * N;
+      for (int v = 0; v < NV; ++v) {
+        a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
+        a1[v] = vfma(x1, sr_load<NV, Whole>(w1, v, last), a1[v]);
+      }
+    }
+  }
   for (; j + 1 < e && (Last || col[j + 1] < kend); j += 2) {
     const V x0 = vset1(val[j] * gamma[col[j]]), x1 = vset1(val[j + 1] * gamma[col[j + 1]]);
     const float* w0 = W + int64_t(col[j]) * N;
@@ -86,6 +115,7 @@ void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& 
     for (int v = 0; v < NV; ++v) a0[v] = vfma(x0, sr_load<NV, Whole>(w0, v, last), a0[v]);
     ++j;
   }
+  jr = j;
   if constexpr (Last) {
     const V mv = vset1(m), sv = vset1(s);
     for (int v = 0; v < NV; ++v) {
@@ -98,17 +128,30 @@ void forward_row_block(float* z, const int32_t* col, const float* val, int32_t& 
 }
 
 // one row's nonzeros in one block of K columns (those of [j, e) below kend, j advanced past
-// them; Last: all of the rest): dW[col_j] += val_j·(s·dy)
+// them; Last: all of the rest): dW[col_j] += val_j·(s·dy). Two nonzeros a step, then the odd one: the same
+// updates in the same order (bitwise), the cursor in a register. Harness on the bench's env rows
+// (/tmp/obs/p.cpp, 256-row chunks, min of 15, 4 rounds alternated): 1.696-1.739 -> 1.607-1.677 ns a
+// nonzero (pairs with the cursor through jr: 1.745-1.761, slower); in the harness's copy four a
+// step 1.73 against 1.74, a pair's loads before its stores 1.70 against 1.68.
 template <int NV, bool Whole, bool Last>
-void tmatmul_row_block(float* dW, const int32_t* col, const float* val, int32_t& j, int32_t e, int32_t kend,
+void tmatmul_row_block(float* dW, const int32_t* col, const float* val, int32_t& jr, int32_t e, int32_t kend,
                        const float* dy, float s, int32_t N, Mask last) {
+  int32_t j = jr;  // the cursor in a register
   V d[NV];
   for (int v = 0; v < NV; ++v) d[v] = vmul(vset1(s), sr_load<NV, Whole>(dy, v, last));
+  for (; j + 1 < e && (Last || col[j + 1] < kend); j += 2) {  // two nonzeros a step (distinct dW rows)
+    const V x0 = vset1(val[j]), x1 = vset1(val[j + 1]);
+    float* p0 = dW + int64_t(col[j]) * N;
+    float* p1 = dW + int64_t(col[j + 1]) * N;
+    for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p0, vfma(x0, d[v], sr_load<NV, Whole>(p0, v, last)), v, last);
+    for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p1, vfma(x1, d[v], sr_load<NV, Whole>(p1, v, last)), v, last);
+  }
   for (; j < e && (Last || col[j] < kend); ++j) {
     const V x = vset1(val[j]);
     float* p = dW + int64_t(col[j]) * N;
     for (int v = 0; v < NV; ++v) sr_store<NV, Whole>(p, vfma(x, d[v], sr_load<NV, Whole>(p, v, last)), v, last);
   }
+  jr = j;
 }
 
 // fn.template operator()<NV, Whole>(column offset, last mask) for each panel of N columns
