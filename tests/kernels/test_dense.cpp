@@ -279,7 +279,7 @@ TEST(LayerNorm, SimdMatchesReferenceWithRemainders) {
   // rounding is all that is left)
   for (SimdLevel level : simd_levels())
     for (int C : {64, 65, 7, 16, 33, 100, 1280, 1288})
-      for (int M : C >= 1280 ? std::vector<int>{1, 27, 131} : std::vector<int>{1, 27}) {  // 131: > 1 MB, prefetched
+      for (int M : C >= 1280 ? std::vector<int>{1, 27, 131} : std::vector<int>{1, 13, 27}) {  // 131: > 1 MB, prefetched
         const std::string tag = std::string(simd_name(level)) + " C=" + std::to_string(C) + " M=" + std::to_string(M);
         const auto x = random_vec<float>(size_t(M) * C, 41, -3, 5), g = random_vec<float>(C, 42, 0.5, 1.5);
         const auto b = random_vec<float>(C, 43), dy = random_vec<float>(size_t(M) * C, 44);
@@ -333,6 +333,30 @@ TEST(LayerNorm, RowRangeTouchesOnlyItsRows) {
           ASSERT_EQ(y[size_t(i) * C + c] == 7.f, !inside) << i << "," << c;
           ASSERT_EQ(dx[size_t(i) * C + c] == 7.f, !inside) << i << "," << c;
         }
+      }
+    }
+}
+
+// The forward takes rows in groups (the register path: 4 rows, then single rows): a row's outputs
+// have the same bits whichever way it is taken, and a call over [r0, r1) writes only those rows.
+TEST(LayerNorm, ForwardRowsSameBitsInAnyGroup) {
+  for (SimdLevel level : simd_levels())
+    for (int C : {16, 33, 64, 65, 100}) {
+      const int M = 31, r0 = 2, r1 = 30;  // 28 rows: 7 groups of 4; one row a call
+      const std::string tag = std::string(simd_name(level)) + " C=" + std::to_string(C);
+      const auto x = random_vec<float>(size_t(M) * C, 55, -3, 5), g = random_vec<float>(C, 56), b = random_vec<float>(C, 57);
+      std::vector<float> y(size_t(M) * C, 7.f), mean(M, 7.f), rstd(M, 7.f), y1(y), mean1(mean), rstd1(rstd);
+      set_simd_override(level);
+      layernorm_forward(y.data(), mean.data(), rstd.data(), x.data(), g.data(), b.data(), M, C, r0, r1);
+      for (int i = r0; i < r1; ++i)
+        layernorm_forward(y1.data(), mean1.data(), rstd1.data(), x.data(), g.data(), b.data(), M, C, i, i + 1);
+      clear_simd_override();
+      expect_bitwise(y, y1, tag + " y");
+      expect_bitwise(mean, mean1, tag + " mean");
+      expect_bitwise(rstd, rstd1, tag + " rstd");
+      for (int i : {0, 1, 30}) {
+        EXPECT_EQ(mean[i], 7.f) << tag;
+        EXPECT_EQ(y[size_t(i) * C + C - 1], 7.f) << tag;
       }
     }
 }
