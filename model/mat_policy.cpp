@@ -294,7 +294,8 @@ class MatPolicy final : public Policy {
                     const ActOut& out, int32_t s0, int32_t s1);
 
   // the interleaved attention (H = 4, D = 16; il_, in the update's passes: il_on_): module m's
-  // permuted projections, their gradients per shard, and the attention calls in the pass's order
+  // permuted projections, their gradients per shard, and the update's attention calls in the
+  // pass's order (act() runs the natural weights and kernels directly)
   int attention_modules() const { return (gat_ ? 0 : cfg_.n_block) + 2 * cfg_.n_block; }
   int enc_attn(int l) const { return l; }
   int dec_attn(int l, bool cross) const { return (gat_ ? 0 : cfg_.n_block) + 2 * l + (cross ? 1 : 0); }
@@ -310,8 +311,6 @@ class MatPolicy final : public Policy {
                     int32_t s0, int32_t s1) const;
   void attn_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                      const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const;
-  void attn_step(float* out, const float* q, const float* kc, const float* vc, int32_t B, int32_t i, int32_t s0,
-                 int32_t s1) const;
 
   const float* rep() const { return acts_.enc.back().x2; }
   size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_; }
@@ -479,11 +478,6 @@ void MatPolicy::attn_backward(float* dq, float* dk, float* dv, const float* dout
                               const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const {
   if (il_on_) attention_backward_il(dq, dk, dv, dout, att, q, k, v, B, A_, causal, s0, s1, Dx::Set);
   else attention_backward(dq, dk, dv, dout, att, q, k, v, B, A_, H_, C_ / H_, causal, s0, s1, Dx::Set);
-}
-// act()'s decode step: always the natural order (act() does not run the interleaved form)
-void MatPolicy::attn_step(float* out, const float* q, const float* kc, const float* vc, int32_t B, int32_t i,
-                          int32_t s0, int32_t s1) const {
-  attention_decode_step(out, q, kc, vc, B, A_, H_, C_ / H_, i, s0, s1);
 }
 
 template <typename F>
@@ -1097,6 +1091,7 @@ void MatPolicy::sum_shard_grads() {
 
 void MatPolicy::decode_agent(int32_t B, int32_t i, const uint8_t* avail, const ActRng& rng, bool deterministic,
                              const ActOut& out, int32_t s0, int32_t s1) {
+  const int32_t D = C_ / H_;
   StepActs& s = acts_.step;
   // the shifted token of agent i: start token, or agent i-1's action
   if (cfg_.discrete) {
@@ -1124,25 +1119,23 @@ void MatPolicy::decode_agent(int32_t B, int32_t i, const uint8_t* avail, const A
     DecoderBlockActs& c = acts_.dec[l];
     const DecoderBlockW& w = w_.dec[l];
     // self-attention of token i against the cached tokens 0..i
-    const AttentionW& sa = attn_w(w.self_attn, dec_attn(l, false));
-    lin(s.q, s.x, sa.q, B, s0, s1);
-    lin(s.k, s.x, sa.k, B, s0, s1);
-    lin(s.v, s.x, sa.v, B, s0, s1);
+    lin(s.q, s.x, w.self_attn.q, B, s0, s1);
+    lin(s.k, s.x, w.self_attn.k, B, s0, s1);
+    lin(s.v, s.x, w.self_attn.v, B, s0, s1);
     scatter(c.sk, s.k);
     scatter(c.sv, s.v);
-    attn_step(s.y, s.q, c.sk, c.sv, B, i, s0, s1);
-    lin(s.r, s.y, sa.proj, B, s0, s1);
+    attention_decode_step(s.y, s.q, c.sk, c.sv, B, A_, H_, D, i, s0, s1);
+    lin(s.r, s.y, w.self_attn.proj, B, s0, s1);
     add_rows(s.r, s.x, C_, s0, s1);
     ln(s.x1, st, s.r, w.ln1, B, s0, s1);
     // cross attention: query = rep_i (projected for all agents after the encoder)
     gather(s.q, c.cq);
-    const AttentionW& ca = attn_w(w.cross_attn, dec_attn(l, true));
-    lin(s.k, s.x1, ca.k, B, s0, s1);
-    lin(s.v, s.x1, ca.v, B, s0, s1);
+    lin(s.k, s.x1, w.cross_attn.k, B, s0, s1);
+    lin(s.v, s.x1, w.cross_attn.v, B, s0, s1);
     scatter(c.ck, s.k);
     scatter(c.cv, s.v);
-    attn_step(s.y, s.q, c.ck, c.cv, B, i, s0, s1);
-    lin(s.r, s.y, ca.proj, B, s0, s1);
+    attention_decode_step(s.y, s.q, c.ck, c.cv, B, A_, H_, D, i, s0, s1);
+    lin(s.r, s.y, w.cross_attn.proj, B, s0, s1);
     add_rows(s.r, s.rep, C_, s0, s1);
     ln(s.x2, st, s.r, w.ln2, B, s0, s1);
     // MLP
@@ -1233,7 +1226,7 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
     for_chunks(A_, s0, s1, [&](int32_t c0, int32_t c1) {
       encoder_forward(B, ObsIn{obs, {}}, graph, shard, c0, c1, /*train=*/false);
       for (int l = 0; l < cfg_.n_block; ++l)
-        lin(acts_.dec[l].cq, rep(), attn_w(w_.dec[l].cross_attn, dec_attn(l, true)).q, N, c0 * A_, c1 * A_);
+        lin(acts_.dec[l].cq, rep(), w_.dec[l].cross_attn.q, N, c0 * A_, c1 * A_);
     });
     for (int32_t i = 0; i < A_; ++i) decode_agent(B, i, avail, rng, deterministic, out, s0, s1);
   });
