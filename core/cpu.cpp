@@ -46,6 +46,20 @@ SimdLevel active_simd() {
 void set_simd_override(SimdLevel level) { g_override.store(static_cast<int>(level)); }
 void clear_simd_override() { g_override.store(-1); }
 
+bool avx512_bf16_available() {
+  static const bool has = [] {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx512bf16") != 0;
+  }();
+  return has && active_simd() == SimdLevel::Avx512;
+}
+
+void require_avx512_bf16(const char* what, const char* shape_error) {
+  if (!avx512_bf16_available())
+    throw Error(cat(what, ": AVX512-BF16 is not available (CPU without it, or MATGAT_SIMD below avx512)"));
+  if (shape_error) throw Error(cat(what, ": ", shape_error));
+}
+
 const char* simd_name(SimdLevel level) {
   switch (level) {
     case SimdLevel::Scalar: return "scalar";

@@ -16,6 +16,13 @@ SimdLevel active_simd();
 void set_simd_override(SimdLevel level);
 void clear_simd_override();
 
+// AVX512-BF16 (vdpbf16ps, vcvtne2ps2bf16) on this CPU with the active level avx512: the condition of
+// the bf16 kernels (kernels/dense.h linear_*_bf16). False under MATGAT_SIMD=avx2 / scalar.
+bool avx512_bf16_available();
+// Throws Error("<what>: ...") unless avx512_bf16_available(), or with `shape_error` when that is not
+// null: the bf16 kernels' entry check, kept out of their AVX-512 translation unit.
+void require_avx512_bf16(const char* what, const char* shape_error = nullptr);
+
 const char* simd_name(SimdLevel level);
 std::string cpu_model_name();
 

@@ -26,6 +26,28 @@ void linear_forward(float* y, const float* x, const float* W, const float* b,
 void linear_backward(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                      int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
 
+// Linear in bf16 (AVX512-BF16 only: core/cpu.h avx512_bf16_available(); elsewhere, and for K or N
+// over kLinearBf16MaxDim, each entry point throws Error saying why). The inputs x, dy and W are
+// rounded to bf16 (nearest even) and their products summed in fp32 (vdpbf16ps), so each output is
+// within ~4e-3·Σ|a·b| of the exact product (2^-9 per rounded input; measured median 2.3e-3 relative
+// at the model's shapes, fp32 1.2e-7); db is summed in fp32. W is used packed, once per weight
+// update: pairs of bf16 in uint32 words (kernels/linear_bf16_avx512.cpp). Same contract as linear_*
+// otherwise; results depend on r0 (dW pairs rows from r0), not on how [r0, r1) was reached.
+constexpr int32_t kLinearBf16MaxDim = 128;
+// words of the forward's packed W: (⌈K/2⌉, ⌈N/16⌉·16) and of the backward's packed Wᵀ: (⌈N/2⌉, ⌈K/16⌉·16)
+int64_t linear_bf16_packed_words(int32_t K, int32_t N);
+int64_t linear_bf16_packed_t_words(int32_t K, int32_t N);
+// Wp = W (K, N) packed for linear_forward_bf16; Wtp = the same W packed for linear_backward_bf16
+void linear_bf16_pack(uint32_t* Wp, const float* W, int32_t K, int32_t N);
+void linear_bf16_pack_t(uint32_t* Wtp, const float* W, int32_t K, int32_t N);
+// y = x·W + b over rows [r0, r1): y (M, N), x (M, K), Wp packed W, b (N) or nullptr
+void linear_forward_bf16(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t M, int32_t K,
+                         int32_t N, int32_t r0, int32_t r1);
+// dx (+)= dy·Wᵀ, dW += xᵀ·dy, db += Σ dy over rows [r0, r1); dx, dW, db may each be nullptr.
+// Wtp packed Wᵀ (linear_bf16_pack_t; unused when dx is nullptr)
+void linear_backward_bf16(float* dx, float* dW, float* db, const float* dy, const float* x, const uint32_t* Wtp,
+                          int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1, Dx dx_mode = Dx::Add);
+
 // LayerNorm over the last dim, eps = 1e-5 (PyTorch nn.LayerNorm default), biased variance.
 // y (M, C), mean (M), rstd (M) caches, x (M, C), gamma (C), beta (C).
 constexpr float kLayerNormEps = 1e-5f;

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "core/buffer.h"
+#include "core/cpu.h"
 #include "kernels/attention.h"
 #include "kernels/csr.h"
 #include "kernels/dense.h"
@@ -68,6 +69,35 @@ void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
     benchmark::DoNotOptimize(dx.data());
   }
   // dx = dy W^T, dW = x^T dy (2 GEMMs); bytes: dy, x read, dx read+write, W read, dW read+write
+  set_counters(st, 4.0 * M * K * N + double(M) * N,
+               4.0 * (double(M) * N + double(M) * K * 3 + 3.0 * K * N + 2.0 * N));
+}
+
+// The bf16 linear (AVX512-BF16; registered only where it runs): x / dy converted in the call, W
+// packed once outside the loop (the model packs once per weight update). The counts are the fp32
+// lines' (useful FLOPs, fp32 bytes in and out), so the two read side by side; their % of roofline
+// is of the fp32 FMA peak, which vdpbf16ps exceeds (~1.85x its multiply-add rate on this Zen 5).
+void bm_linear_forward_bf16(benchmark::State& st, int M, int K, int N) {
+  const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), b = random_floats(N, 3);
+  Floats y(size_t(M) * N);
+  BlockVector<uint32_t> Wp(size_t(linear_bf16_packed_words(K, N)));
+  linear_bf16_pack(Wp.data(), W.data(), K, N);
+  for (auto _ : st) {
+    linear_forward_bf16(y.data(), x.data(), Wp.data(), b.data(), M, K, N, 0, M);
+    benchmark::DoNotOptimize(y.data());
+  }
+  set_counters(st, 2.0 * M * K * N, 4.0 * (double(M) * K + double(K) * N + double(M) * N + N));
+}
+
+void bm_linear_backward_bf16(benchmark::State& st, int M, int K, int N) {
+  const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), dy = random_floats(size_t(M) * N, 3);
+  Floats dx(size_t(M) * K), dW(size_t(K) * N), db(N);
+  BlockVector<uint32_t> Wtp(size_t(linear_bf16_packed_t_words(K, N)));
+  linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+  for (auto _ : st) {
+    linear_backward_bf16(dx.data(), dW.data(), db.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 0, M);
+    benchmark::DoNotOptimize(dx.data());
+  }
   set_counters(st, 4.0 * M * K * N + double(M) * N,
                4.0 * (double(M) * N + double(M) * K * 3 + 3.0 * K * N + 2.0 * N));
 }
@@ -480,6 +510,13 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     // the action head of 27m_vs_30m (36 actions): the masked tiles of the narrow layers
     add("linear_forward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 36); });
     add("linear_backward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 36); });
+    if (avx512_bf16_available())
+      for (int N : {64, 36}) {
+        add("linear_forward_bf16/M" + s(M) + "/K64/N" + s(N), t,
+            [M, N](benchmark::State& st) { bm_linear_forward_bf16(st, M, 64, N); });
+        add("linear_backward_bf16/M" + s(M) + "/K64/N" + s(N), t,
+            [M, N](benchmark::State& st) { bm_linear_backward_bf16(st, M, 64, N); });
+      }
     add("layernorm_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, false); });
     add("layernorm_fwd_bwd_ref/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_layernorm(st, M, 64, true); });
     add("gelu_fwd_bwd/M" + s(M) + "/C64", t, [M](benchmark::State& st) { bm_gelu(st, int64_t(M) * 64, false); });

@@ -2,9 +2,11 @@
 // thread-split invariance.
 #include "kernels/dense.h"
 
+#include <cstring>
 #include <string>
 
 #include "core/cpu.h"
+#include "core/error.h"
 #include "core/thread_pool.h"
 #include "kernels/ref/dense_ref.h"
 #include "kernel_test_util.h"
@@ -511,6 +513,203 @@ TEST(DenseBackward, SetModeIsAddOntoZero) {
     }
     clear_simd_override();
   }
+}
+
+}  // namespace
+}  // namespace matgat::test
+
+// ---- bf16 linear (AVX512-BF16 only) -------------------------------------------------------
+namespace matgat::test {
+namespace {
+
+// Products of bf16-rounded inputs (8 significant bits, u = 2^-8) summed in fp32: each output is
+// within (2u + u²)·Σ|a·b| of the exact sum, plus fp32's summation error (K·2^-24·Σ|a·b|)
+constexpr double kBf16ProductBound = 8.0e-3;
+
+// c (rows, cols) = Σ_t a(r, t)·b(t, c) in double, and bound (rows, cols) = its Σ|a·b|
+void product_ref(std::vector<double>& c, std::vector<double>& bound, const std::vector<float>& a, int64_t lda_r,
+                 int64_t lda_t, const std::vector<float>& b, int rows, int T, int cols) {
+  c.assign(size_t(rows) * cols, 0.0), bound.assign(size_t(rows) * cols, 0.0);
+  for (int r = 0; r < rows; ++r)
+    for (int t = 0; t < T; ++t) {
+      const double av = a[r * lda_r + t * lda_t];
+      for (int n = 0; n < cols; ++n) {
+        c[size_t(r) * cols + n] += av * b[size_t(t) * cols + n];
+        bound[size_t(r) * cols + n] += std::abs(av * b[size_t(t) * cols + n]);
+      }
+    }
+}
+
+// |got - (start + ref)| <= kBf16ProductBound·bound + fp32 rounding of the start and the result
+void expect_within_bf16(const std::vector<float>& got, const std::vector<double>& ref, const std::vector<double>& bound,
+                        float start, const std::string& name) {
+  ASSERT_EQ(got.size(), ref.size()) << name;
+  for (size_t k = 0; k < got.size(); ++k) {
+    const double want = start + ref[k];
+    ASSERT_LE(std::abs(got[k] - want), kBf16ProductBound * bound[k] + 1e-6 * (std::abs(want) + std::abs(start)) + 1e-30)
+        << name << "[" << k << "]: " << got[k] << " vs " << want << " (Σ|a·b| " << bound[k] << ")";
+  }
+}
+
+float bf16_round(float v) {  // round to nearest even to 8 significant bits (finite values)
+  uint32_t u;
+  std::memcpy(&u, &v, 4);
+  u = (u + 0x7FFFu + ((u >> 16) & 1u)) & 0xFFFF0000u;
+  std::memcpy(&v, &u, 4);
+  return v;
+}
+float bf16_word(uint32_t w, int half) {
+  const uint32_t u = (half ? w >> 16 : w & 0xFFFFu) << 16;
+  float v;
+  std::memcpy(&v, &u, 4);
+  return v;
+}
+
+TEST(LinearBf16, PackedWeightsAreTheRoundedPairs) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  for (int K : {1, 7, 64, 65})
+    for (int N : {1, 7, 36, 64, 65, 128}) {
+      const std::string tag = "K=" + std::to_string(K) + " N=" + std::to_string(N);
+      const auto W = random_vec<float>(K * N, 71);
+      const int ldp = (N + 15) / 16 * 16, ldt = (K + 15) / 16 * 16;
+      ASSERT_EQ(linear_bf16_packed_words(K, N), int64_t((K + 1) / 2) * ldp) << tag;
+      ASSERT_EQ(linear_bf16_packed_t_words(K, N), int64_t((N + 1) / 2) * ldt) << tag;
+      std::vector<uint32_t> Wp(linear_bf16_packed_words(K, N), 0xDEADBEEFu), Wtp(linear_bf16_packed_t_words(K, N), 7u);
+      linear_bf16_pack(Wp.data(), W.data(), K, N);
+      linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+      const auto w = [&](int k, int n) { return k < K && n < N ? bf16_round(W[k * N + n]) : 0.f; };
+      for (int p = 0; p < (K + 1) / 2; ++p)
+        for (int n = 0; n < ldp; ++n) {
+          ASSERT_EQ(bf16_word(Wp[p * ldp + n], 0), w(2 * p, n)) << tag << " Wp " << p << "," << n;
+          ASSERT_EQ(bf16_word(Wp[p * ldp + n], 1), w(2 * p + 1, n)) << tag << " Wp " << p << "," << n;
+        }
+      for (int p = 0; p < (N + 1) / 2; ++p)
+        for (int k = 0; k < ldt; ++k) {
+          ASSERT_EQ(bf16_word(Wtp[p * ldt + k], 0), w(k, 2 * p)) << tag << " Wtp " << p << "," << k;
+          ASSERT_EQ(bf16_word(Wtp[p * ldt + k], 1), w(k, 2 * p + 1)) << tag << " Wtp " << p << "," << k;
+        }
+    }
+}
+
+// Forward and backward against double products (the reference whose gradients
+// Linear.FiniteDifferenceGradients checks) within the bf16 bound, at remainders in M (tile
+// heights, odd rows of the dW pairs, more than one 128-row pair chunk), K and N (odd, masked
+// vectors, more than one 64-column strip); both dx modes, dx / dW / db absent, a range off row 0.
+TEST(LinearBf16, MatchesDoubleProductsWithinTheBf16Bound) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  for (int M : {1, 2, 5, 27, 243, 300})
+    for (int K : {1, 7, 64, 65, 128})
+      for (int N : {1, 7, 36, 64, 65, 128}) {
+        const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) + " N=" + std::to_string(N);
+        const auto x = random_vec<float>(M * K, 81), W = random_vec<float>(K * N, 82, -0.3, 0.3);
+        const auto b = random_vec<float>(N, 83), dy = random_vec<float>(M * N, 84, -0.01, 0.01);
+        std::vector<uint32_t> Wp(linear_bf16_packed_words(K, N)), Wtp(linear_bf16_packed_t_words(K, N));
+        linear_bf16_pack(Wp.data(), W.data(), K, N);
+        linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+        const int r0 = M > 2 ? 1 : 0, r1 = M;  // rows [r0, r1)
+        std::vector<double> ry, by, rdx, bdx, rdw, bdw;
+        product_ref(ry, by, x, K, 1, W, M, K, N);
+        std::vector<float> Wt(size_t(N) * K);
+        for (int k = 0; k < K; ++k)
+          for (int n = 0; n < N; ++n) Wt[size_t(n) * K + k] = W[size_t(k) * N + n];
+        product_ref(rdx, bdx, dy, N, 1, Wt, M, N, K);
+        // dW over rows [r0, r1): a(k, t) = x[r0 + t, k]
+        const std::vector<float> xs(x.begin() + r0 * K, x.end()), dys(dy.begin() + r0 * N, dy.end());
+        product_ref(rdw, bdw, xs, 1, K, dys, K, r1 - r0, N);
+        for (int m = 0; m < M; ++m)
+          for (int n = 0; n < N; ++n) ry[size_t(m) * N + n] += b[n];
+        std::vector<float> y(size_t(M) * N, 0.f);
+        linear_forward_bf16(y.data(), x.data(), Wp.data(), b.data(), M, K, N, 0, M);
+        expect_within_bf16(y, ry, by, 0.f, "y " + tag);
+        std::vector<float> y_nb(size_t(M) * N, 0.f);
+        linear_forward_bf16(y_nb.data(), x.data(), Wp.data(), nullptr, M, K, N, 0, M);
+        for (int m = 0; m < M; ++m)
+          for (int n = 0; n < N; ++n) ry[size_t(m) * N + n] -= b[n];
+        expect_within_bf16(y_nb, ry, by, 0.f, "y (no bias) " + tag);
+        for (Dx mode : {Dx::Add, Dx::Set}) {
+          const float start = mode == Dx::Add ? 0.5f : 0.f;
+          std::vector<float> dx(size_t(M) * K, mode == Dx::Add ? 0.5f : -7.f), dW(size_t(K) * N, 0.25f), db(N, 1.f);
+          linear_backward_bf16(dx.data(), dW.data(), db.data(), dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
+          for (int i = 0; i < r0 * K; ++i) ASSERT_EQ(dx[i], mode == Dx::Add ? 0.5f : -7.f) << "dx outside " << tag;
+          const std::vector<float> dx_rows(dx.begin() + r0 * K, dx.end());
+          const std::vector<double> rdx_rows(rdx.begin() + r0 * K, rdx.end()), bdx_rows(bdx.begin() + r0 * K, bdx.end());
+          expect_within_bf16(dx_rows, rdx_rows, bdx_rows, start, "dx " + tag);
+          expect_within_bf16(dW, rdw, bdw, 0.25f, "dW " + tag);
+          for (int n = 0; n < N; ++n) {  // db in fp32
+            double s = 1.0, a = 1.0;
+            for (int m = r0; m < r1; ++m) s += dy[size_t(m) * N + n], a += std::abs(dy[size_t(m) * N + n]);
+            ASSERT_NEAR(db[n], s, 1e-6 * a) << "db " << tag;
+          }
+          // each gradient alone: the same bits as with the others
+          std::vector<float> dx1(size_t(M) * K, mode == Dx::Add ? 0.5f : -7.f), dW1(size_t(K) * N, 0.25f), db1(N, 1.f);
+          linear_backward_bf16(dx1.data(), nullptr, nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
+          linear_backward_bf16(nullptr, dW1.data(), nullptr, dy.data(), x.data(), nullptr, M, K, N, r0, r1);
+          linear_backward_bf16(nullptr, nullptr, db1.data(), dy.data(), x.data(), nullptr, M, K, N, r0, r1);
+          for (size_t i = r0 * K; i < dx.size(); ++i) ASSERT_EQ(dx1[i], dx[i]) << "dx alone " << tag;
+          expect_bitwise(dW1, dW, "dW alone " + tag);
+          expect_bitwise(db1, db, "db alone " + tag);
+        }
+      }
+}
+
+// Set gives the bits of Add onto zeros; forward and dx rows do not depend on the row split, dW and
+// db on the split only through r0 (rows paired from r0 in 128-row chunks): a split on that grid
+// gives the bits of one call, so the model's fixed chunks give the same bits at any thread count.
+TEST(LinearBf16, SplitsAndSetModeAreBitIdentical) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  for (int N : {36, 64}) {
+    const int M = 864, K = 64;
+    const auto x = random_vec<float>(M * K, 91), W = random_vec<float>(K * N, 92), b = random_vec<float>(N, 93);
+    const auto dy = random_vec<float>(M * N, 94);
+    std::vector<uint32_t> Wp(linear_bf16_packed_words(K, N)), Wtp(linear_bf16_packed_t_words(K, N));
+    linear_bf16_pack(Wp.data(), W.data(), K, N);
+    linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+    std::vector<float> y1(M * N), y2(M * N), dx1(M * K, 0.f), dx2(M * K, 3.f), dW1(K * N), dW2(K * N), db1(N), db2(N);
+    linear_forward_bf16(y1.data(), x.data(), Wp.data(), b.data(), M, K, N, 0, M);
+    linear_forward_bf16(y2.data(), x.data(), Wp.data(), b.data(), M, K, N, 0, 431);
+    linear_forward_bf16(y2.data(), x.data(), Wp.data(), b.data(), M, K, N, 431, M);
+    expect_bitwise(y1, y2, "y");
+    linear_backward_bf16(dx1.data(), dW1.data(), db1.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 0, M);
+    linear_backward_bf16(dx2.data(), dW2.data(), db2.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 0, 256, Dx::Set);
+    linear_backward_bf16(dx2.data(), dW2.data(), db2.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 256, M, Dx::Set);
+    expect_bitwise(dx1, dx2, "dx");
+    expect_bitwise(dW1, dW2, "dW");
+    std::vector<float> dx3(M * K, 0.f);
+    linear_backward_bf16(dx3.data(), nullptr, nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, 0, 431);
+    linear_backward_bf16(dx3.data(), nullptr, nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, 431, M);
+    expect_bitwise(dx1, dx3, "dx split off the grid");
+    AllocationScope scope;
+    linear_forward_bf16(y1.data(), x.data(), Wp.data(), b.data(), M, K, N, 0, M);
+    linear_backward_bf16(dx1.data(), dW1.data(), db1.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 0, M);
+    EXPECT_EQ(scope.count(), 0);
+  }
+}
+
+// Without AVX512-BF16 (or under MATGAT_SIMD=avx2), and for K or N over kLinearBf16MaxDim, every
+// entry point throws an Error that says why; nothing of the AVX-512 file runs.
+TEST(LinearBf16, UnavailableOrTooWideSaysSo) {
+  std::vector<float> x(64), W(64), y(64);
+  std::vector<uint32_t> Wp(1024);
+  const auto expect_message = [](const auto& call, const std::string& want) {
+    try {
+      call();
+      ADD_FAILURE() << "no error, expected '" << want << "'";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(want), std::string::npos) << e.what();
+    }
+  };
+  set_simd_override(SimdLevel::Avx2);
+  EXPECT_FALSE(avx512_bf16_available());
+  expect_message([&] { linear_bf16_pack(Wp.data(), W.data(), 8, 8); }, "linear_bf16_pack: AVX512-BF16 is not available");
+  expect_message([&] { linear_forward_bf16(y.data(), x.data(), Wp.data(), nullptr, 8, 8, 8, 0, 8); },
+                 "linear_forward_bf16: AVX512-BF16 is not available");
+  expect_message([&] { linear_backward_bf16(y.data(), nullptr, nullptr, y.data(), x.data(), Wp.data(), 8, 8, 8, 0, 8); },
+                 "linear_backward_bf16: AVX512-BF16 is not available");
+  clear_simd_override();
+  if (!avx512_bf16_available()) return;
+  expect_message([&] { linear_forward_bf16(y.data(), x.data(), Wp.data(), nullptr, 1, 129, 8, 0, 1); },
+                 "K and N must be in [1, 128]");
+  expect_message([&] { linear_bf16_pack_t(Wp.data(), W.data(), 8, 129); }, "K and N must be in [1, 128]");
 }
 
 }  // namespace

@@ -1,0 +1,223 @@
+// AVX512-BF16 linear: inputs rounded to bf16 (round to nearest even, vcvtne2ps2bf16), products
+// summed in fp32 by vdpbf16ps, which adds a[2i]·b[2i] + a[2i+1]·b[2i+1] into fp32 lane i. So every
+// product takes its reduction index in pairs:
+//   forward  y  = x·W + b    pairs along k: x rows converted per 6-row band, W packed (K/2, N16)
+//   backward dx  = dy·Wᵀ     pairs along n: dy rows converted per band, Wᵀ packed (N/2, K16)
+//   backward dW += xᵀ·dy     pairs along m: rows 2i, 2i+1 of x and of dy interleaved per chunk
+// db is summed in fp32 from dy as it is packed. A word of a packed buffer (uint32) holds one pair,
+// the lower bf16 the even index. Odd K / N / row counts pair their last element with a zero.
+// Tiles: R <= 6 rows x NV <= 4 vectors of 16 fp32 accumulators, the register tile of the fp32
+// micro-kernel (linear_avx512.cpp) with half its steps. Built with -mavx512bf16: each entry point
+// first calls require_avx512_bf16 (core/cpu.cpp, baseline code), which throws on any other CPU, so
+// no instruction of this file runs there. It includes declarations only (no inline code shared with
+// other translation units: the ODR rule of the ISA files).
+#include <immintrin.h>
+
+#include <cstdint>
+
+#include "core/cpu.h"
+#include "kernels/dense.h"
+
+namespace matgat {
+namespace {
+
+constexpr int kMaxR = 6, kMaxNV = 4, kLanes = 16;
+constexpr int32_t kPairRows = 128;  // rows of x and dy per dW chunk: 64 pairs, 2 x 32 KiB at width 64
+
+inline __mmask16 lane_mask(int32_t n) {
+  return n >= kLanes ? __mmask16(0xFFFF) : n <= 0 ? __mmask16(0) : __mmask16((1u << n) - 1u);
+}
+inline int32_t round16(int32_t n) { return (n + kLanes - 1) / kLanes * kLanes; }
+inline int32_t pairs(int32_t n) { return (n + 1) / 2; }
+
+// 32 bf16 words from two vectors of 16 floats: lo's in the lower half
+inline __m512i to_bf16(__m512 lo, __m512 hi) { return (__m512i)_mm512_cvtne2ps_pbh(hi, lo); }
+
+// 16 pair words (a[i], b[i]) from two vectors of 16 floats
+inline __m512i interleave_bf16(__m512 a, __m512 b) {
+  const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8, 23, 7, 22, 6, 21, 5,
+                                       20, 4, 19, 3, 18, 2, 17, 1, 16, 0);  // word 2i <- a[i], 2i+1 <- b[i]
+  return _mm512_permutexvar_epi16(idx, to_bf16(a, b));
+}
+
+// dst (pairs(n) words) = the n floats of src in bf16, a zero after an odd last one
+void row_to_pairs(uint32_t* dst, const float* src, int32_t n) {
+  for (int32_t i = 0; i < n; i += 2 * kLanes) {
+    const __m512 lo = _mm512_maskz_loadu_ps(lane_mask(n - i), src + i);
+    const __m512 hi = _mm512_maskz_loadu_ps(lane_mask(n - i - kLanes), src + i + kLanes);
+    _mm512_mask_storeu_epi32(dst + i / 2, lane_mask(pairs(n - i)), to_bf16(lo, hi));
+  }
+}
+
+// c[r, 0 .. ncols) (op)= Σ_p dot2(a[r*lda_r + p*lda_p], b[p*ldb + 0 .. ncols)) over P pair steps
+// (a, b in pair words; b rows padded with zeros to NV*16 columns, so its loads are whole)
+template <int R, int NV>
+void tile(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda_p, const uint32_t* b, int64_t ldb,
+          int32_t P, int32_t ncols, bool accumulate, const float* bias) {
+  const __mmask16 last = lane_mask(ncols - (NV - 1) * kLanes);
+  __m512 acc[R][NV];
+  #pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) {
+      const __mmask16 m = v == NV - 1 ? last : __mmask16(0xFFFF);
+      acc[r][v] = accumulate ? _mm512_maskz_loadu_ps(m, c + r * ldc + v * kLanes)
+                             : (bias ? _mm512_maskz_loadu_ps(m, bias + v * kLanes) : _mm512_setzero_ps());
+    }
+  for (int32_t p = 0; p < P; ++p) {
+    __m512bh bv[NV];
+    #pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) bv[v] = (__m512bh)_mm512_loadu_si512(b + p * ldb + v * kLanes);
+    #pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const __m512bh av = (__m512bh)_mm512_set1_epi32(int32_t(a[r * lda_r + p * lda_p]));
+      #pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], av, bv[v]);
+    }
+  }
+  #pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v)
+      _mm512_mask_storeu_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : __mmask16(0xFFFF), acc[r][v]);
+}
+
+using Bf16TileFn = void (*)(float*, int64_t, const uint32_t*, int64_t, int64_t, const uint32_t*, int64_t, int32_t,
+                            int32_t, bool, const float*);
+
+template <int R>
+Bf16TileFn tile_of_height(int32_t ncols) {
+  switch ((ncols + kLanes - 1) / kLanes) {
+    case 1: return tile<R, 1>;
+    case 2: return tile<R, 2>;
+    case 3: return tile<R, 3>;
+    default: return tile<R, 4>;
+  }
+}
+
+Bf16TileFn tile_for(int r, int32_t ncols) {
+  switch (r) {
+    case 1: return tile_of_height<1>(ncols);
+    case 2: return tile_of_height<2>(ncols);
+    case 3: return tile_of_height<3>(ncols);
+    case 4: return tile_of_height<4>(ncols);
+    case 5: return tile_of_height<5>(ncols);
+    default: return tile_of_height<6>(ncols);
+  }
+}
+
+// the column strips of rows' (r rows of a) product: C[r, N] (op)= A·B over P pair steps
+void strips(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda_p, const uint32_t* b, int64_t ldb,
+            int r, int32_t P, int32_t N, bool accumulate, const float* bias) {
+  constexpr int32_t kStrip = kMaxNV * kLanes;
+  for (int32_t n0 = 0; n0 < N; n0 += kStrip) {
+    const int32_t ncols = N - n0 < kStrip ? N - n0 : kStrip;
+    tile_for(r, ncols)(c + n0, ldc, a, lda_r, lda_p, b + n0, ldb, P, ncols, accumulate, bias ? bias + n0 : nullptr);
+  }
+}
+
+// C (rows, N) (op)= A·Bᵀ-pairs where A's rows are fp32 (rows, T) converted per band of kMaxR rows
+// into pair words on the stack; B (pairs(T), round16(N)) packed
+void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_t T, int32_t N, bool accumulate,
+               const float* bias) {
+  const int32_t P = pairs(T), ldb = round16(N);
+  alignas(64) uint32_t band[kMaxR * kLinearBf16MaxDim / 2];  // (R, P)
+  for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
+    const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
+    for (int i = 0; i < r; ++i) row_to_pairs(band + i * P, a + int64_t(r0 + i) * T, T);
+    strips(c + int64_t(r0) * N, N, band, P, 1, b, ldb, r, P, N, accumulate, bias);
+  }
+}
+
+// out (pairs(T), ld) = rows (2i, 2i+1) of src (T, n) interleaved, a zero row after an odd last;
+// columns n .. ld zero. db (n) += Σ_t src[t, :] in fp32 when given
+void rows_to_pairs(uint32_t* out, int32_t ld, float* db, const float* src, int32_t T, int32_t n) {
+  for (int32_t j = 0; j < ld; j += kLanes) {
+    const __mmask16 m = lane_mask(n - j);
+    __m512 s = _mm512_setzero_ps();
+    for (int32_t t = 0; t < T; t += 2) {
+      const __m512 a = _mm512_maskz_loadu_ps(m, src + int64_t(t) * n + j);
+      const __m512 b = t + 1 < T ? _mm512_maskz_loadu_ps(m, src + int64_t(t + 1) * n + j) : _mm512_setzero_ps();
+      _mm512_storeu_si512(out + int64_t(t / 2) * ld + j, interleave_bf16(a, b));
+      if (db) s = _mm512_add_ps(s, _mm512_add_ps(a, b));
+    }
+    if (db) _mm512_mask_storeu_ps(db + j, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + j), s));
+  }
+}
+
+// Wp (pairs(K), round16(N)): word (p, n) = (W[2p, n], W[2p+1, n]); zeros past K and N
+void pack(uint32_t* Wp, const float* W, int32_t K, int32_t N) { rows_to_pairs(Wp, round16(N), nullptr, W, K, N); }
+
+// Wtp (pairs(N), round16(K)): word (p, k) = (W[k, 2p], W[k, 2p+1]); zeros past N and K
+void pack_t(uint32_t* Wtp, const float* W, int32_t K, int32_t N) {
+  const int32_t ld = round16(K);
+  alignas(64) uint32_t row[kLinearBf16MaxDim / 2];  // (pairs(N)) of one W row
+  for (int32_t p = 0; p < pairs(N); ++p)
+    for (int32_t k = K; k < ld; ++k) Wtp[int64_t(p) * ld + k] = 0;
+  for (int32_t k = 0; k < K; ++k) {
+    row_to_pairs(row, W + int64_t(k) * N, N);
+    for (int32_t p = 0; p < pairs(N); ++p) Wtp[int64_t(p) * ld + k] = row[p];
+  }
+}
+
+__attribute__((noinline)) void forward(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t K,
+                                       int32_t N, int32_t r0, int32_t r1) {
+  gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b);
+}
+
+// dx by bands over all rows, then dW and db by chunks of kPairRows rows packed in pairs
+__attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
+                                        const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
+                                        bool set_dx) {
+  if (dx) gemm_rows(dx + int64_t(r0) * K, dy + int64_t(r0) * N, Wtp, r1 - r0, N, K, !set_dx, nullptr);
+  if (!dW && !db) return;
+  const int32_t ldx = round16(K), ldy = round16(N);
+  alignas(64) uint32_t xp[kPairRows / 2 * kLinearBf16MaxDim];   // (pairs(T), ldx)
+  alignas(64) uint32_t dyp[kPairRows / 2 * kLinearBf16MaxDim];  // (pairs(T), ldy)
+  for (int32_t t0 = r0; t0 < r1; t0 += kPairRows) {
+    const int32_t T = r1 - t0 < kPairRows ? r1 - t0 : kPairRows;
+    rows_to_pairs(dyp, ldy, db, dy + int64_t(t0) * N, T, N);
+    if (!dW) continue;
+    rows_to_pairs(xp, ldx, nullptr, x + int64_t(t0) * K, T, K);
+    // dW rows k in bands: a(k, p) = xp[p, k], b row p = dyp[p, :]
+    for (int32_t k0 = 0; k0 < K; k0 += kMaxR) {
+      const int r = K - k0 < kMaxR ? K - k0 : kMaxR;
+      strips(dW + int64_t(k0) * N, N, xp + k0, 1, ldx, dyp, ldy, r, pairs(T), N, true, nullptr);
+    }
+  }
+}
+
+const char* shape_error(int32_t K, int32_t N) {
+  return K < 1 || N < 1 || K > kLinearBf16MaxDim || N > kLinearBf16MaxDim ? "K and N must be in [1, 128]" : nullptr;
+}
+
+}  // namespace
+
+int64_t linear_bf16_packed_words(int32_t K, int32_t N) { return int64_t(pairs(K)) * round16(N); }
+int64_t linear_bf16_packed_t_words(int32_t K, int32_t N) { return int64_t(pairs(N)) * round16(K); }
+
+void linear_bf16_pack(uint32_t* Wp, const float* W, int32_t K, int32_t N) {
+  require_avx512_bf16("linear_bf16_pack", shape_error(K, N));
+  pack(Wp, W, K, N);
+}
+
+void linear_bf16_pack_t(uint32_t* Wtp, const float* W, int32_t K, int32_t N) {
+  require_avx512_bf16("linear_bf16_pack_t", shape_error(K, N));
+  pack_t(Wtp, W, K, N);
+}
+
+void linear_forward_bf16(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t M, int32_t K,
+                         int32_t N, int32_t r0, int32_t r1) {
+  require_avx512_bf16("linear_forward_bf16", shape_error(K, N));
+  (void)M;
+  forward(y, x, Wp, b, K, N, r0, r1);
+}
+
+void linear_backward_bf16(float* dx, float* dW, float* db, const float* dy, const float* x, const uint32_t* Wtp,
+                          int32_t M, int32_t K, int32_t N, int32_t r0, int32_t r1, Dx dx_mode) {
+  require_avx512_bf16("linear_backward_bf16", shape_error(K, N));
+  (void)M;
+  backward(dx, dW, db, dy, x, Wtp, K, N, r0, r1, dx_mode == Dx::Set);
+}
+
+}  // namespace matgat
