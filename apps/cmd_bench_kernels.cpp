@@ -39,6 +39,7 @@ struct Line {
   std::string name;
   double seconds = 0, flop = 0, byte = 0, nnz = 0;
   double reread = 0, reread_set = 0;  // bytes a kernel's contract reads again (decode's prefixes), and their set
+  bool bf16 = false;                  // multiplies bf16 pairs (vdpbf16ps): held to the bf16 peak, not the fp32 FMA's
 };
 
 // Collects the iteration runs Google Benchmark reports.
@@ -56,6 +57,7 @@ class Collector : public benchmark::BenchmarkReporter {
       auto get = [&](const char* k) { auto it = r.counters.find(k); return it == r.counters.end() ? 0.0 : double(it->second); };
       l.flop = get("flop"), l.byte = get("byte"), l.nnz = get("nnz"), l.reread = get("reread_byte"),
       l.reread_set = get("reread_set_byte");
+      l.bf16 = get("bf16") != 0;
       lines.push_back(l);
       std::fprintf(stderr, "  %-58s %10.1f us\n", l.name.c_str(), l.seconds * 1e6);
     }
@@ -69,9 +71,14 @@ bool shape_of(const std::string& name, const std::string& prefix, std::string& s
   return true;
 }
 
+// The compute peak a line is held to: the bf16 multiply-add's for the bf16 kernels, else the fp32 FMA's.
+double peak_gflops(const Line& l, const Roofline& roof) {
+  return l.bf16 ? roof.bf16_gflops_1core : roof.fma_gflops_1core;
+}
+
 // Roofline bound with compulsory traffic only: the slower of compute at peak and bytes at triad.
 double compulsory_bound(const Line& l, const Roofline& roof) {
-  return std::max(l.flop / (roof.fma_gflops_1core * 1e9), l.byte / (roof.triad_gbs * 1e9));
+  return std::max(l.flop / (peak_gflops(l, roof) * 1e9), l.byte / (roof.triad_gbs * 1e9));
 }
 
 // Cache-aware bound: also the re-read bytes, at the L2's read rate when the set they come from fits
@@ -89,6 +96,7 @@ Roofline best_of(const Roofline& a, const Roofline& b) {
   Roofline r = a;
   r.fma_gflops_1core = std::max(a.fma_gflops_1core, b.fma_gflops_1core);
   r.fma_gflops_all = std::max(a.fma_gflops_all, b.fma_gflops_all);
+  r.bf16_gflops_1core = std::max(a.bf16_gflops_1core, b.bf16_gflops_1core);
   r.triad_gbs = std::max(a.triad_gbs, b.triad_gbs);
   r.write_gbs = std::max(a.write_gbs, b.write_gbs);
   r.read_gbs_1core = std::max(a.read_gbs_1core, b.read_gbs_1core);
@@ -98,6 +106,7 @@ Roofline best_of(const Roofline& a, const Roofline& b) {
 
 nlohmann::ordered_json probe_json(const Roofline& p) {
   return {{"fma_gflops_1core", p.fma_gflops_1core},
+          {"bf16_gflops_1core", p.bf16_gflops_1core},
           {"triad_gbs_1core", p.triad_gbs},
           {"read_gbs_1core", p.read_gbs_1core},
           {"l2_read_gbs_1core", p.l2_read_gbs_1core}};
@@ -127,6 +136,7 @@ int run_kernel_bench(const KernelBenchArgs& a) {
   j["cpu"] = cpu_model_name();
   j["threads"] = 1;
   j["roofline"] = {{"fma_gflops_1core", roof.fma_gflops_1core},
+                   {"bf16_gflops_1core", roof.bf16_gflops_1core},
                    {"triad_gbs_1core", roof.triad_gbs},
                    {"read_gbs_1core", roof.read_gbs_1core},
                    {"l2_read_gbs_1core", roof.l2_read_gbs_1core},
@@ -143,7 +153,8 @@ int run_kernel_bench(const KernelBenchArgs& a) {
     k["us"] = l.seconds * 1e6;
     k["gflops"] = gflops;
     k["gbs"] = gbs;
-    k["frac_fma_peak"] = gflops / roof.fma_gflops_1core;
+    k["frac_fma_peak"] = gflops / peak_gflops(l, roof);  // of the bf16 peak for a bf16 line
+    k["peak"] = l.bf16 ? "bf16" : "fp32";
     k["frac_roofline"] = bound / l.seconds;
     if (l.reread > 0) {
       k["reread_byte"] = l.reread;
@@ -186,6 +197,9 @@ int run_kernel_bench(const KernelBenchArgs& a) {
               "(%.1f / %.1f), triad %.1f GB/s (%.1f / %.1f), read %.1f GB/s, L2 read %.1f GB/s\n",
               simd_name(active_simd()), roof.fma_gflops_1core, before.fma_gflops_1core, after.fma_gflops_1core,
               roof.triad_gbs, before.triad_gbs, after.triad_gbs, roof.read_gbs_1core, roof.l2_read_gbs_1core);
+  if (roof.bf16_gflops_1core > 0)
+    std::printf("bf16 multiply-add peak (vdpbf16ps) %.1f GFLOP/s: the _bf16 lines' %%peak and %%roof are of it\n",
+                roof.bf16_gflops_1core);
   std::printf("%-58s %10s %8s %8s %7s %7s %7s\n", "kernel", "us", "GFLOP/s", "GB/s", "%peak", "%roof", "%comp");
   for (const auto& k : ks) {
     char comp[16] = "      -";

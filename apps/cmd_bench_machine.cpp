@@ -30,6 +30,7 @@ void add_bench_machine(CLI::App& bench, CommandTable& table) {
     j["simd"] = r.simd;
     j["fma_gflops_1core"] = r.fma_gflops_1core;
     j["fma_gflops_all"] = r.fma_gflops_all;
+    j["bf16_gflops_1core"] = r.bf16_gflops_1core;  // 0 without AVX512-BF16
     j["triad_gbs"] = r.triad_gbs;
     j["write_gbs"] = r.write_gbs;
     j["read_gbs_1core"] = r.read_gbs_1core;
@@ -40,6 +41,7 @@ void add_bench_machine(CLI::App& bench, CommandTable& table) {
     } else {
       std::printf("threads %d  simd %s\n", pool.size(), r.simd);
       std::printf("fp32 FMA peak: %.1f GFLOP/s (1 core), %.1f GFLOP/s (all)\n", r.fma_gflops_1core, r.fma_gflops_all);
+      if (r.bf16_gflops_1core > 0) std::printf("bf16 multiply-add peak (vdpbf16ps): %.1f GFLOP/s (1 core)\n", r.bf16_gflops_1core);
       std::printf("memory: triad %.1f GB/s, write %.1f GB/s\n", r.triad_gbs, r.write_gbs);
       std::printf("1 core reads: memory %.1f GB/s, L2 (%.0f KiB) %.1f GB/s\n", r.read_gbs_1core, r.l2_bytes / 1024,
                   r.l2_read_gbs_1core);

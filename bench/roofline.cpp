@@ -14,6 +14,7 @@ namespace matgat {
 
 float fma_probe_avx512(int64_t iters);
 float fma_probe_avx2(int64_t iters);
+float bf16_probe_avx512(int64_t iters);
 float read_probe_avx512(const float* a, const float* b, int64_t n, int reps);
 float read_probe_avx2(const float* a, const float* b, int64_t n, int reps);
 
@@ -102,6 +103,10 @@ Roofline measure_roofline(ThreadPool& pool, double seconds) {
   const double flops = fma_flops_per_iter(s) * static_cast<double>(iters);
   r.fma_gflops_1core = flops / best_time(pool, false, 3, [&](int) { g_sink = run_fma(s, iters); }) * 1e-9;
   r.fma_gflops_all = pool.size() * flops / best_time(pool, true, 3, [&](int) { g_sink = run_fma(s, iters); }) * 1e-9;
+  // bf16: the same iteration count; 16 chains x 16 lanes x 2 products x 2 flop an iteration
+  if (avx512_bf16_available())
+    r.bf16_gflops_1core = 1024.0 * static_cast<double>(iters) /
+                          best_time(pool, false, 3, [&](int) { g_sink = bf16_probe_avx512(iters); }) * 1e-9;
 
   // Memory: 3 arrays of 32 MiB each, far past the last-level cache, split by worker.
   const size_t n = (size_t{32} << 20) / sizeof(float);

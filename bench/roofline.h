@@ -9,6 +9,7 @@ class ThreadPool;
 struct Roofline {
   double fma_gflops_1core = 0;  // fp32 FMA peak of one core at the active SIMD level
   double fma_gflops_all = 0;    // the same on every worker of the pool at once
+  double bf16_gflops_1core = 0; // bf16 multiply-add peak of one core (vdpbf16ps, AVX512-BF16; 0 without it)
   double triad_gbs = 0;         // STREAM-style triad a = b + s*c, all workers (bytes read + written)
   double write_gbs = 0;         // pure stores, all workers
   double read_gbs_1core = 0;    // reads of two of the triad's arrays on one core (no writes)

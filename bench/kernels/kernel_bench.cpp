@@ -75,8 +75,8 @@ void bm_linear_backward(benchmark::State& st, int M, int K, int N) {
 
 // The bf16 linear (AVX512-BF16; registered only where it runs): x / dy converted in the call, W
 // packed once outside the loop (the model packs once per weight update). The counts are the fp32
-// lines' (useful FLOPs, fp32 bytes in and out), so the two read side by side; their % of roofline
-// is of the fp32 FMA peak, which vdpbf16ps exceeds (~1.85x its multiply-add rate on this Zen 5).
+// lines' (useful FLOPs, fp32 bytes in and out), so the two read side by side; the "bf16" counter
+// holds them to the roofline's bf16 peak (vdpbf16ps, ~1.85x the fp32 FMA's on this Zen 5).
 void bm_linear_forward_bf16(benchmark::State& st, int M, int K, int N) {
   const auto x = random_floats(size_t(M) * K, 1), W = random_floats(size_t(K) * N, 2), b = random_floats(N, 3);
   Floats y(size_t(M) * N);
@@ -87,6 +87,7 @@ void bm_linear_forward_bf16(benchmark::State& st, int M, int K, int N) {
     benchmark::DoNotOptimize(y.data());
   }
   set_counters(st, 2.0 * M * K * N, 4.0 * (double(M) * K + double(K) * N + double(M) * N + N));
+  st.counters["bf16"] = 1;
 }
 
 void bm_linear_backward_bf16(benchmark::State& st, int M, int K, int N) {
@@ -100,6 +101,7 @@ void bm_linear_backward_bf16(benchmark::State& st, int M, int K, int N) {
   }
   set_counters(st, 4.0 * M * K * N + double(M) * N,
                4.0 * (double(M) * N + double(M) * K * 3 + 3.0 * K * N + 2.0 * N));
+  st.counters["bf16"] = 1;
 }
 
 // reference = the plain loops of kernels/ref/dense_ref.h, the baseline of the SIMD path in the

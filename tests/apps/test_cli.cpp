@@ -174,6 +174,26 @@ TEST(BenchKernelsCli, BoundIsTheBetterOfTheTwoProbes) {
   }
 }
 
+// A bf16 line is held to the bf16 multiply-add peak (vdpbf16ps), measured in the same probes; an
+// fp32 line beside it to the fp32 FMA peak.
+TEST(BenchKernelsCli, Bf16LinesAreHeldToTheBf16Peak) {
+  const auto j = run_json("bench kernels --quick --min-time 0.01 --json --filter 'linear_forward(_bf16)?/M864/K64/N64'");
+  const auto& roof = j["roofline"];
+  const double fp32 = roof["fma_gflops_1core"].get<double>(), bf16 = roof["bf16_gflops_1core"].get<double>();
+  if (bf16 == 0) {  // no AVX512-BF16 (or MATGAT_SIMD below avx512): no bf16 line either
+    EXPECT_EQ(j["kernels"].size(), 1u) << j.dump(1);
+    GTEST_SKIP() << "no AVX512-BF16 here";
+  }
+  EXPECT_GT(bf16, fp32) << roof.dump(1);
+  for (const auto& p : roof["probes"]) EXPECT_GT(p["bf16_gflops_1core"].get<double>(), 0) << p.dump();
+  ASSERT_EQ(j["kernels"].size(), 2u) << j.dump(1);
+  for (const auto& k : j["kernels"]) {
+    const bool is_bf16 = k["name"].get<std::string>().find("_bf16") != std::string::npos;
+    EXPECT_EQ(k["peak"], is_bf16 ? "bf16" : "fp32");
+    EXPECT_NEAR(k["frac_fma_peak"].get<double>(), k["gflops"].get<double>() / (is_bf16 ? bf16 : fp32), 1e-9);
+  }
+}
+
 TEST(BenchKernelsCli, FilterMatchingNothingNamesTheKey) {
   const auto r = run_command(kBin + " bench kernels --quick --filter 'no_such_kernel' 2>&1");
   EXPECT_EQ(r.exit_code, 2) << r.output;
