@@ -165,17 +165,14 @@ __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t*
   gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b);
 }
 
-// dx by bands over all rows, then dW and db by chunks of kPairRows rows packed in pairs
-__attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
-                                        const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
-                                        bool set_dx) {
-  if (dx) gemm_rows(dx + int64_t(r0) * K, dy + int64_t(r0) * N, Wtp, r1 - r0, N, K, !set_dx, nullptr);
-  if (!dW && !db) return;
+// dW and db of rows [t0, t1) by chunks of kPairRows rows packed in pairs (chunks from t0)
+void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32_t K, int32_t N, int32_t t0,
+                    int32_t t1) {
   const int32_t ldx = round16(K), ldy = round16(N);
   alignas(64) uint32_t xp[kPairRows / 2 * kLinearBf16MaxDim];   // (pairs(T), ldx)
   alignas(64) uint32_t dyp[kPairRows / 2 * kLinearBf16MaxDim];  // (pairs(T), ldy)
-  for (int32_t t0 = r0; t0 < r1; t0 += kPairRows) {
-    const int32_t T = r1 - t0 < kPairRows ? r1 - t0 : kPairRows;
+  for (; t0 < t1; t0 += kPairRows) {
+    const int32_t T = t1 - t0 < kPairRows ? t1 - t0 : kPairRows;
     rows_to_pairs(dyp, ldy, db, dy + int64_t(t0) * N, T, N);
     if (!dW) continue;
     rows_to_pairs(xp, ldx, nullptr, x + int64_t(t0) * K, T, K);
@@ -184,6 +181,21 @@ __attribute__((noinline)) void backward(float* dx, float* dW, float* db, const f
       const int r = K - k0 < kMaxR ? K - k0 : kMaxR;
       strips(dW + int64_t(k0) * N, N, xp + k0, 1, ldx, dyp, ldy, r, pairs(T), N, true, nullptr);
     }
+  }
+}
+
+// Rows a group's dx and then its dW take together: its dy (<= 384 KiB) is read from L2 the second
+// time. A multiple of kPairRows, so dW pairs the same rows as one pass over [r0, r1) would.
+constexpr int32_t kGroupRows = 12 * kPairRows;
+
+// per group of kGroupRows rows from r0: dx by bands, then dW and db by chunks of kPairRows rows
+__attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
+                                        const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
+                                        bool set_dx) {
+  for (int32_t g0 = r0; g0 < r1; g0 += kGroupRows) {
+    const int32_t g1 = r1 - g0 < kGroupRows ? r1 : g0 + kGroupRows;
+    if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr);
+    if (dW || db) dw_db_by_pairs(dW, db, dy, x, K, N, g0, g1);
   }
 }
 
