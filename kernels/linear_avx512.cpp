@@ -258,6 +258,91 @@ void dw_db_by_bands(float* dW, float* db, const float* x, const float* dy, int32
     for (int v = 0; v < 4; ++v) _mm512_storeu_ps(db + v * kLanes, acc[v]);
 }
 
+// The backward of a narrow layer (16 < N < 64, K <= 64: the action heads, N = 36 at 27m_vs_30m,
+// 18 at MMM2), the same groups with dW held transposed: dWᵀ[n, :] += dy[t, n]·x[t, :] takes x's
+// 64-wide rows as its vectors, so every FMA uses its 16 lanes (dW's N-wide strips use 36 of 48
+// at N = 36) and x streams once. fma(x, dy, w) = fma(dy, x, w) exactly, so each element still
+// takes the tiles' fma over t ascending from its value: the same bits. dWᵀ (N, 64) stays in L1.
+constexpr int32_t kNarrowBandMaxK = 64;
+
+// dWᵀ[n, 0 .. K) += Σ_r dy[r, n]·x[r, 0 .. K) over the band's R rows, r ascending, for n < N.
+// dwt (N, 64), x (R, K), dy (R, N); KV = ceil(K / 16) vectors, the last one masked
+template <int R, int KV>
+void dwt_band(float* dwt, const float* x, int32_t K, const float* dy, int32_t N) {
+  const __mmask16 last = lane_mask(K - (KV - 1) * kLanes);
+  __m512 xr[R][KV];
+  #pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 4
+    for (int v = 0; v < KV; ++v)
+      xr[r][v] = _mm512_maskz_loadu_ps(v == KV - 1 ? last : __mmask16(0xFFFF), x + r * K + v * kLanes);
+  for (int32_t n = 0; n < N; ++n) {
+    float* w = dwt + n * kNarrowBandMaxK;
+    __m512 acc[KV];
+    #pragma GCC unroll 4
+    for (int v = 0; v < KV; ++v) acc[v] = _mm512_maskz_loadu_ps(v == KV - 1 ? last : __mmask16(0xFFFF), w + v * kLanes);
+    #pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const __m512 dv = _mm512_set1_ps(dy[r * N + n]);
+      #pragma GCC unroll 4
+      for (int v = 0; v < KV; ++v) acc[v] = _mm512_fmadd_ps(dv, xr[r][v], acc[v]);
+    }
+    #pragma GCC unroll 4
+    for (int v = 0; v < KV; ++v) _mm512_mask_storeu_ps(w + v * kLanes, v == KV - 1 ? last : __mmask16(0xFFFF), acc[v]);
+  }
+}
+
+using DwtBandFn = void (*)(float*, const float*, int32_t, const float*, int32_t);
+template <int KV>
+constexpr std::array<DwtBandFn, kMaxR + 1> dwt_band_row() {
+  return {nullptr, dwt_band<1, KV>, dwt_band<2, KV>, dwt_band<3, KV>, dwt_band<4, KV>, dwt_band<5, KV>, dwt_band<6, KV>};
+}
+constexpr std::array<DwtBandFn, kMaxR + 1> kDwtBand[4] = {dwt_band_row<1>(), dwt_band_row<2>(), dwt_band_row<3>(),
+                                                          dwt_band_row<4>()};
+
+// x and dy rows of the band two ahead into L1: the bands' loads of x otherwise wait on memory at
+// each band's start (harness, dW + db alone at M86400 N36: 2.83-3.04 -> 2.07-2.10 ms; one band
+// ahead or four measured no better)
+constexpr int32_t kPrefetchRows = 2 * kMaxR;
+inline void prefetch_band(const float* x, int32_t K, const float* dy, int32_t N) {
+  const char* px = reinterpret_cast<const char*>(x);  // (kMaxR, K)
+  const char* py = reinterpret_cast<const char*>(dy);  // (kMaxR, N)
+  for (int32_t i = 0; i < kMaxR * K * 4; i += 64) _mm_prefetch(px + i, _MM_HINT_T0);
+  for (int32_t i = 0; i < kMaxR * N * 4; i += 64) _mm_prefetch(py + i, _MM_HINT_T0);
+}
+
+// A group's dWᵀ (N, 64) and db (N) by bands of its T rows (x (T, K), dy (T, N)): db in
+// ceil(N / 16) masked accumulators across the bands, each column's adds over t ascending
+void dwt_db_by_bands(float* dwt, float* db, const float* x, const float* dy, int32_t K, int32_t N, int32_t T) {
+  const int NV = (N + kLanes - 1) / kLanes;
+  __m512 acc[4];
+  for (int v = 0; v < NV; ++v) acc[v] = db ? _mm512_maskz_loadu_ps(lane_mask(N - v * kLanes), db + v * kLanes)
+                                           : _mm512_setzero_ps();
+  const auto& band = kDwtBand[(K + kLanes - 1) / kLanes - 1];
+  for (int32_t t0 = 0; t0 < T; t0 += kMaxR) {
+    const int R = T - t0 < kMaxR ? T - t0 : kMaxR;
+    const float* dyb = dy + int64_t(t0) * N;  // (R, N)
+    if (t0 + kPrefetchRows < T)
+      prefetch_band(x + int64_t(t0 + kPrefetchRows) * K, K, dy + int64_t(t0 + kPrefetchRows) * N, N);
+    if (dwt) band[R](dwt, x + int64_t(t0) * K, K, dyb, N);
+    if (db)
+      for (int r = 0; r < R; ++r)
+        for (int v = 0; v < NV; ++v)
+          acc[v] = _mm512_add_ps(acc[v], _mm512_maskz_loadu_ps(lane_mask(N - v * kLanes), dyb + r * N + v * kLanes));
+  }
+  if (db)
+    for (int v = 0; v < NV; ++v) _mm512_mask_storeu_ps(db + v * kLanes, lane_mask(N - v * kLanes), acc[v]);
+}
+
+// the narrow backward: dW (K, N) into dWᵀ on the stack, the groups, dWᵀ back (exact copies)
+void backward_narrow_by_bands(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
+                              int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
+  alignas(64) float dwt[64 * kNarrowBandMaxK];  // (N, 64)
+  if (dW) transpose_matrix(dwt, kNarrowBandMaxK, dW, N, K, N);
+  backward_by_chunks(dx, dW ? dwt : nullptr, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, dwt_db_by_bands);
+  if (dW) transpose_matrix(dW, N, dwt, kNarrowBandMaxK, N, K);
+}
+
 }  // namespace
 
 void linear_forward_avx512(float* y, const float* x, const float* W, const float* b, int32_t K, int32_t N, int32_t r0,
@@ -269,6 +354,8 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
                             int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   if (N == 64 && int64_t(K) * N <= kBandMaxWeights)
     return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, dw_db_by_bands);
+  if (16 < N && N < 64 && K <= kNarrowBandMaxK)
+    return backward_narrow_by_bands(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }
 

@@ -37,15 +37,18 @@ void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
   }
 }
 
-// wt (N, K) = Wᵀ of W (K, N): whole blocks in registers, the remainder strips per element
-void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) {
-  const int32_t Kb = K / kLanes * kLanes, Nb = N / kLanes * kLanes;
-  for (int32_t k0 = 0; k0 < Kb; k0 += kLanes)
-    for (int32_t n0 = 0; n0 < Nb; n0 += kLanes)
-      transpose_block(wt + int64_t(n0) * K + k0, K, W + int64_t(k0) * N + n0, N);
-  for (int32_t k = 0; k < K; ++k)
-    for (int32_t n = k < Kb ? Nb : 0; n < N; ++n) wt[int64_t(n) * K + k] = W[int64_t(k) * N + n];
+// dst[c * ldd + r] = src[r * lds + c] for r < rows, c < cols: whole blocks in registers, the
+// remainder strips per element
+void transpose_matrix(float* dst, int64_t ldd, const float* src, int64_t lds, int32_t rows, int32_t cols) {
+  const int32_t Rb = rows / kLanes * kLanes, Cb = cols / kLanes * kLanes;
+  for (int32_t r0 = 0; r0 < Rb; r0 += kLanes)
+    for (int32_t c0 = 0; c0 < Cb; c0 += kLanes) transpose_block(dst + c0 * ldd + r0, ldd, src + r0 * lds + c0, lds);
+  for (int32_t r = 0; r < rows; ++r)
+    for (int32_t c = r < Rb ? Cb : 0; c < cols; ++c) dst[c * ldd + r] = src[r * lds + c];
 }
+
+// wt (N, K) = Wᵀ of W (K, N)
+void transpose_weights(float* wt, const float* W, int32_t K, int32_t N) { transpose_matrix(wt, K, W, N, K, N); }
 
 // db (N) += Σ_t dy[t, :] over T rows, each column summed over t in order: 64 columns at a time in
 // a local block the compiler keeps in registers (summing into db itself stalls every row on the

@@ -126,41 +126,43 @@ TEST(Linear, NarrowOutputsEqualTheAvx2TilesBitwise) {
 }
 
 // 64-wide layers with K <= 128 take AVX-512's backward by bands (dW rows read and written per
-// 6-row band, 1,536-row groups): each dW, db and dx element keeps the tiles' order over t, so the
-// results equal the AVX2 tiles' bit for bit, in both dx modes and with dx or dW absent, at row
-// counts with a remainder band, more than one group, and a range that starts off the band grid.
+// 6-row band, 1,536-row groups), and narrow ones (16 < N < 64, K <= 64) the same groups with dW
+// held transposed (dWᵀ rows of K per band): each dW, db and dx element keeps the tiles' order
+// over t, so the results equal the AVX2 tiles' bit for bit, in both dx modes and with dx or dW
+// absent, at row counts with a remainder band, more than one group, and a range that starts off
+// the band grid; K around the vector widths and past the bands' limits.
 TEST(Linear, BandBackwardEqualsTheAvx2TilesBitwise) {
   if (!(int(SimdLevel::Avx512) <= int(active_simd()))) GTEST_SKIP() << "no AVX-512 here";
-  const int N = 64;
-  for (int K : {1, 7, 64, 65, 128, 129})
-    for (int M : {5, 300, 3100})
-      for (Dx mode : {Dx::Add, Dx::Set})
-        for (int parts : {0, 1, 2}) {  // 0: dx, dW, db; 1: dx only; 2: dW and db only
-          const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) +
-                                  " set=" + std::to_string(mode == Dx::Set) + " parts=" + std::to_string(parts);
-          const auto x = random_vec<float>(M * K, 61), W = random_vec<float>(K * N, 62);
-          const auto dy = random_vec<float>(M * N, 64);
-          std::vector<float> dx[2], dW[2], db[2];
-          int k = 0;
-          for (SimdLevel level : {SimdLevel::Avx2, SimdLevel::Avx512}) {
-            set_simd_override(level);
-            dx[k].assign(M * K, 0.5f), dW[k].assign(K * N, 0.25f), db[k].assign(N, 1.f);
-            float* pdx = parts == 2 ? nullptr : dx[k].data();
-            float* pdW = parts == 1 ? nullptr : dW[k].data();
-            float* pdb = parts == 1 ? nullptr : db[k].data();
-            const int split = M > 3 ? 3 : 0;
-            linear_backward(pdx, pdW, pdb, dy.data(), x.data(), W.data(), M, K, N, 0, split, mode);
-            linear_backward(pdx, pdW, pdb, dy.data(), x.data(), W.data(), M, K, N, split, M, mode);
-            ++k;
+  for (int N : {64, 17, 18, 36, 63})
+    for (int K : {1, 7, 16, 33, 64, 65, 128, 129})
+      for (int M : {5, 300, 3100})
+        for (Dx mode : {Dx::Add, Dx::Set})
+          for (int parts : {0, 1, 2}) {  // 0: dx, dW, db; 1: dx only; 2: dW and db only
+            const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) + " N=" + std::to_string(N) +
+                                    " set=" + std::to_string(mode == Dx::Set) + " parts=" + std::to_string(parts);
+            const auto x = random_vec<float>(M * K, 61), W = random_vec<float>(K * N, 62);
+            const auto dy = random_vec<float>(M * N, 64);
+            std::vector<float> dx[2], dW[2], db[2];
+            int k = 0;
+            for (SimdLevel level : {SimdLevel::Avx2, SimdLevel::Avx512}) {
+              set_simd_override(level);
+              dx[k].assign(M * K, 0.5f), dW[k].assign(K * N, 0.25f), db[k].assign(N, 1.f);
+              float* pdx = parts == 2 ? nullptr : dx[k].data();
+              float* pdW = parts == 1 ? nullptr : dW[k].data();
+              float* pdb = parts == 1 ? nullptr : db[k].data();
+              const int split = M > 3 ? 3 : 0;
+              linear_backward(pdx, pdW, pdb, dy.data(), x.data(), W.data(), M, K, N, 0, split, mode);
+              linear_backward(pdx, pdW, pdb, dy.data(), x.data(), W.data(), M, K, N, split, M, mode);
+              ++k;
+            }
+            clear_simd_override();
+            expect_bitwise(dx[0], dx[1], "dx " + tag);
+            expect_bitwise(dW[0], dW[1], "dW " + tag);
+            expect_bitwise(db[0], db[1], "db " + tag);
+            if (parts != 1) {
+              EXPECT_NE(dW[1][0], 0.25f) << tag;  // the product ran
+            }
           }
-          clear_simd_override();
-          expect_bitwise(dx[0], dx[1], "dx " + tag);
-          expect_bitwise(dW[0], dW[1], "dW " + tag);
-          expect_bitwise(db[0], db[1], "db " + tag);
-          if (parts != 1) {
-            EXPECT_NE(dW[1][0], 0.25f) << tag;  // the product ran
-          }
-        }
 }
 
 TEST(Linear, NoAllocationAfterWarmUp) {
