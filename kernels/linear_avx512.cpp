@@ -241,14 +241,30 @@ using DwBandFn = void (*)(float*, const float*, int32_t, const float*);
 constexpr DwBandFn kDwBand[kMaxR + 1] = {nullptr,       dw_band64<1>, dw_band64<2>, dw_band64<3>,
                                          dw_band64<4>,  dw_band64<5>, dw_band64<6>};
 
+// x and dy rows of the band two ahead into L1: past L2 the bands' loads of x otherwise wait on
+// memory at each band's start (harness, dW + db alone at M86400: N36 2.83-3.04 -> 2.07-2.10 ms,
+// N64 3.66-3.69 -> 3.25-3.29; one band ahead or four measured no better). Only for calls of more
+// than one group: at the model's 256-row chunks and at M864, in L2, the prefetches cost 1.5%.
+constexpr int32_t kPrefetchRows = 2 * kMaxR;
+inline bool prefetch_bands(int32_t r0, int32_t r1) { return r1 - r0 > kBandGroupRows; }
+inline void prefetch_band(const float* x, int32_t K, const float* dy, int32_t N) {
+  const char* px = reinterpret_cast<const char*>(x);  // (kMaxR, K)
+  const char* py = reinterpret_cast<const char*>(dy);  // (kMaxR, N)
+  for (int32_t i = 0; i < kMaxR * K * 4; i += 64) _mm_prefetch(px + i, _MM_HINT_T0);
+  for (int32_t i = 0; i < kMaxR * N * 4; i += 64) _mm_prefetch(py + i, _MM_HINT_T0);
+}
+
 // A group's dW (K, 64) and db (64) by bands of its T rows (x (T, K), dy (T, 64)): db in four
 // accumulators across the bands
+template <bool kPrefetch>
 void dw_db_by_bands(float* dW, float* db, const float* x, const float* dy, int32_t K, int32_t, int32_t T) {
   __m512 acc[4];
   for (int v = 0; v < 4; ++v) acc[v] = db ? _mm512_loadu_ps(db + v * kLanes) : _mm512_setzero_ps();
   for (int32_t t0 = 0; t0 < T; t0 += kMaxR) {
     const int R = T - t0 < kMaxR ? T - t0 : kMaxR;
     const float* dyb = dy + int64_t(t0) * 64;  // (R, 64)
+    if (kPrefetch && t0 + kPrefetchRows < T)
+      prefetch_band(x + int64_t(t0 + kPrefetchRows) * K, K, dyb + kPrefetchRows * 64, 64);
     if (dW) kDwBand[R](dW, x + int64_t(t0) * K, K, dyb);
     if (db)
       for (int r = 0; r < R; ++r)
@@ -300,19 +316,9 @@ constexpr std::array<DwtBandFn, kMaxR + 1> dwt_band_row() {
 constexpr std::array<DwtBandFn, kMaxR + 1> kDwtBand[4] = {dwt_band_row<1>(), dwt_band_row<2>(), dwt_band_row<3>(),
                                                           dwt_band_row<4>()};
 
-// x and dy rows of the band two ahead into L1: the bands' loads of x otherwise wait on memory at
-// each band's start (harness, dW + db alone at M86400 N36: 2.83-3.04 -> 2.07-2.10 ms; one band
-// ahead or four measured no better)
-constexpr int32_t kPrefetchRows = 2 * kMaxR;
-inline void prefetch_band(const float* x, int32_t K, const float* dy, int32_t N) {
-  const char* px = reinterpret_cast<const char*>(x);  // (kMaxR, K)
-  const char* py = reinterpret_cast<const char*>(dy);  // (kMaxR, N)
-  for (int32_t i = 0; i < kMaxR * K * 4; i += 64) _mm_prefetch(px + i, _MM_HINT_T0);
-  for (int32_t i = 0; i < kMaxR * N * 4; i += 64) _mm_prefetch(py + i, _MM_HINT_T0);
-}
-
 // A group's dWᵀ (N, 64) and db (N) by bands of its T rows (x (T, K), dy (T, N)): db in
 // ceil(N / 16) masked accumulators across the bands, each column's adds over t ascending
+template <bool kPrefetch>
 void dwt_db_by_bands(float* dwt, float* db, const float* x, const float* dy, int32_t K, int32_t N, int32_t T) {
   const int NV = (N + kLanes - 1) / kLanes;
   __m512 acc[4];
@@ -322,7 +328,7 @@ void dwt_db_by_bands(float* dwt, float* db, const float* x, const float* dy, int
   for (int32_t t0 = 0; t0 < T; t0 += kMaxR) {
     const int R = T - t0 < kMaxR ? T - t0 : kMaxR;
     const float* dyb = dy + int64_t(t0) * N;  // (R, N)
-    if (t0 + kPrefetchRows < T)
+    if (kPrefetch && t0 + kPrefetchRows < T)
       prefetch_band(x + int64_t(t0 + kPrefetchRows) * K, K, dy + int64_t(t0 + kPrefetchRows) * N, N);
     if (dwt) band[R](dwt, x + int64_t(t0) * K, K, dyb, N);
     if (db)
@@ -339,7 +345,8 @@ void backward_narrow_by_bands(float* dx, float* dW, float* db, const float* dy, 
                               int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   alignas(64) float dwt[64 * kNarrowBandMaxK];  // (N, 64)
   if (dW) transpose_matrix(dwt, kNarrowBandMaxK, dW, N, K, N);
-  backward_by_chunks(dx, dW ? dwt : nullptr, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, dwt_db_by_bands);
+  const DwDbFn bands = prefetch_bands(r0, r1) ? dwt_db_by_bands<true> : dwt_db_by_bands<false>;
+  backward_by_chunks(dx, dW ? dwt : nullptr, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, bands);
   if (dW) transpose_matrix(dW, N, dwt, kNarrowBandMaxK, N, K);
 }
 
@@ -353,7 +360,8 @@ void linear_forward_avx512(float* y, const float* x, const float* W, const float
 void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W,
                             int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   if (N == 64 && int64_t(K) * N <= kBandMaxWeights)
-    return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, dw_db_by_bands);
+    return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows,
+                              prefetch_bands(r0, r1) ? dw_db_by_bands<true> : dw_db_by_bands<false>);
   if (16 < N && N < 64 && K <= kNarrowBandMaxK)
     return backward_narrow_by_bands(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
