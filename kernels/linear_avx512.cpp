@@ -345,8 +345,9 @@ void backward_narrow_by_bands(float* dx, float* dW, float* db, const float* dy, 
                               int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   alignas(64) float dwt[64 * kNarrowBandMaxK];  // (N, 64)
   if (dW) transpose_matrix(dwt, kNarrowBandMaxK, dW, N, K, N);
-  const DwDbFn bands = prefetch_bands(r0, r1) ? dwt_db_by_bands<true> : dwt_db_by_bands<false>;
-  backward_by_chunks(dx, dW ? dwt : nullptr, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows, bands);
+  const bool pf = prefetch_bands(r0, r1);
+  backward_by_chunks(dx, dW ? dwt : nullptr, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows,
+                     pf ? dwt_db_by_bands<true> : dwt_db_by_bands<false>, pf);
   if (dW) transpose_matrix(dW, N, dwt, kNarrowBandMaxK, N, K);
 }
 
@@ -361,7 +362,8 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
                             int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx) {
   if (N == 64 && int64_t(K) * N <= kBandMaxWeights)
     return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows,
-                              prefetch_bands(r0, r1) ? dw_db_by_bands<true> : dw_db_by_bands<false>);
+                              prefetch_bands(r0, r1) ? dw_db_by_bands<true> : dw_db_by_bands<false>,
+                              prefetch_bands(r0, r1));
   if (16 < N && N < 64 && K <= kNarrowBandMaxK)
     return backward_narrow_by_bands(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);

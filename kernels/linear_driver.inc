@@ -83,17 +83,47 @@ void dw_db_by_strips(float* dW, float* db, const float* x, const float* dy, int3
 
 using DwDbFn = void (*)(float*, float*, const float*, const float*, int32_t, int32_t, int32_t);
 
-// The backward over rows [r0, r1) in chunks of `chunk` rows: a chunk's dx, then its dW and db by
-// dw_db while its rows of dy are still in L2. set_dx: each dx element is written by exactly one
+// rows [0, n) of a row-major buffer with `width` floats a row into L1
+inline void prefetch_rows(const float* p, int32_t n, int32_t width) {
+  const char* c = reinterpret_cast<const char*>(p);
+  for (int64_t i = 0; i < int64_t(n) * width * 4; i += 64) _mm_prefetch(c + i, _MM_HINT_T0);
+}
+
+// dx (T, K) (op)= dy (T, N)·Wᵀ by kMaxR-row bands as gemm's, the dy rows (and dx rows when they
+// are accumulated) of the band two ahead prefetched: past L2 each band's first loads otherwise
+// wait on memory. Same tiles, same bits.
+void dx_by_bands_prefetched(float* dx, const float* dy, const float* wt, int32_t K, int32_t N, int32_t T,
+                            bool accumulate) {
+  constexpr int32_t kStrip = kMaxNV * kLanes, kAhead = 2 * kMaxR;
+  for (int32_t r0 = 0; r0 < T; r0 += kMaxR) {
+    const int r = T - r0 < kMaxR ? T - r0 : kMaxR;
+    if (r0 + kAhead + kMaxR <= T) {
+      prefetch_rows(dy + int64_t(r0 + kAhead) * N, kMaxR, N);
+      if (accumulate) prefetch_rows(dx + int64_t(r0 + kAhead) * K, kMaxR, K);
+    }
+    for (int32_t n0 = 0; n0 < K; n0 += kStrip) {
+      const int32_t ncols = K - n0 < kStrip ? K - n0 : kStrip;
+      tile_for(r, ncols)(dx + int64_t(r0) * K + n0, K, dy + int64_t(r0) * N, N, 1, wt + n0, K, N, ncols, accumulate,
+                         nullptr);
+    }
+  }
+}
+
+// The backward over rows [r0, r1) in chunks of `chunk` rows: a chunk's dx (prefetch: by
+// dx_by_bands_prefetched), then its dW and db by dw_db while its rows of dy are still in L2. set_dx: each dx element is written by exactly one
 // tile (one row band, one column strip), which then starts from zero instead of loading dx.
 void backward_by_chunks(float* dx, float* dW, float* db, const float* dy, const float* x, const float* W, int32_t K,
-                        int32_t N, int32_t r0, int32_t r1, bool set_dx, int32_t chunk, DwDbFn dw_db) {
+                        int32_t N, int32_t r0, int32_t r1, bool set_dx, int32_t chunk, DwDbFn dw_db,
+                        bool prefetch = false) {
   // Wᵀ (N, K) in a stack tile
   alignas(64) float wt[kLinearSimdMaxWeights];
   if (dx) transpose_weights(wt, W, K, N);
   for (int32_t t0 = r0; t0 < r1; t0 += chunk) {
     const int32_t T = r1 - t0 < chunk ? r1 - t0 : chunk;
-    if (dx) gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, !set_dx, nullptr);
+    if (dx && prefetch && K > kLanes)
+      dx_by_bands_prefetched(dx + int64_t(t0) * K, dy + int64_t(t0) * N, wt, K, N, T, !set_dx);
+    else if (dx)
+      gemm(dx + int64_t(t0) * K, K, dy + int64_t(t0) * N, N, 1, wt, K, T, N, K, !set_dx, nullptr);
     if (dW || db) dw_db(dW, db, x + int64_t(t0) * K, dy + int64_t(t0) * N, K, N, T);
   }
 }
