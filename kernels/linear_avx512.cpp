@@ -364,7 +364,7 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
     return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows,
                               prefetch_bands(r0, r1) ? dw_db_by_bands<true> : dw_db_by_bands<false>,
                               prefetch_bands(r0, r1));
-  if (16 < N && N < 64 && K <= kNarrowBandMaxK)
+  if (N < 64 && K <= kNarrowBandMaxK)
     return backward_narrow_by_bands(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }

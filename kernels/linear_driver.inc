@@ -99,7 +99,7 @@ void dx_by_bands_prefetched(float* dx, const float* dy, const float* wt, int32_t
     const int r = T - r0 < kMaxR ? T - r0 : kMaxR;
     if (r0 + kAhead + kMaxR <= T) {
       prefetch_rows(dy + int64_t(r0 + kAhead) * N, kMaxR, N);
-      if (accumulate) prefetch_rows(dx + int64_t(r0 + kAhead) * K, kMaxR, K);
+      prefetch_rows(dx + int64_t(r0 + kAhead) * K, kMaxR, K);
     }
     for (int32_t n0 = 0; n0 < K; n0 += kStrip) {
       const int32_t ncols = K - n0 < kStrip ? K - n0 : kStrip;

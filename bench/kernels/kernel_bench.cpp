@@ -512,6 +512,9 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     // the action head of 27m_vs_30m (36 actions): the masked tiles of the narrow layers
     add("linear_forward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_forward(st, M, 64, 36); });
     add("linear_backward/M" + s(M) + "/K64/N36", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 36); });
+    // diagnostics: MMM2's action head (18 actions) and the value head (1), the narrow backward's bands
+    add("linear_backward/M" + s(M) + "/K64/N18", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 18); });
+    add("linear_backward/M" + s(M) + "/K64/N1", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 1); });
     if (avx512_bf16_available())
       for (int N : {64, 36}) {
         add("linear_forward_bf16/M" + s(M) + "/K64/N" + s(N), t,

@@ -133,7 +133,7 @@ TEST(Linear, NarrowOutputsEqualTheAvx2TilesBitwise) {
 // the band grid; K around the vector widths and past the bands' limits.
 TEST(Linear, BandBackwardEqualsTheAvx2TilesBitwise) {
   if (!(int(SimdLevel::Avx512) <= int(active_simd()))) GTEST_SKIP() << "no AVX-512 here";
-  for (int N : {64, 17, 18, 36, 63})
+  for (int N : {64, 1, 9, 16, 17, 18, 36, 63})
     for (int K : {1, 7, 16, 33, 64, 65, 128, 129})
       for (int M : {5, 300, 3100})
         for (Dx mode : {Dx::Add, Dx::Set})
