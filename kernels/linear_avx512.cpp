@@ -280,6 +280,9 @@ void dw_db_by_bands(float* dW, float* db, const float* x, const float* dy, int32
 // at N = 36) and x streams once. fma(x, dy, w) = fma(dy, x, w) exactly, so each element still
 // takes the tiles' fma over t ascending from its value: the same bits. dWᵀ (N, 64) stays in L1.
 constexpr int32_t kNarrowBandMaxK = 64;
+// fewer rows keep the strips: dW's two transposes cost ~0.1-0.3 us a call (harness, M3: N1 0.13
+// -> 0.23 us, N36 0.49 -> 0.78; M27 about even; M85 N36 4.72 -> 4.27)
+constexpr int32_t kNarrowBandMinRows = 48;
 
 // dWᵀ[n, 0 .. K) += Σ_r dy[r, n]·x[r, 0 .. K) over the band's R rows, r ascending, for n < N.
 // dwt (N, 64), x (R, K), dy (R, N); KV = ceil(K / 16) vectors, the last one masked
@@ -364,7 +367,7 @@ void linear_backward_avx512(float* dx, float* dW, float* db, const float* dy, co
     return backward_by_chunks(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx, kBandGroupRows,
                               prefetch_bands(r0, r1) ? dw_db_by_bands<true> : dw_db_by_bands<false>,
                               prefetch_bands(r0, r1));
-  if (N < 64 && K <= kNarrowBandMaxK)
+  if (N < 64 && K <= kNarrowBandMaxK && r1 - r0 >= kNarrowBandMinRows)
     return backward_narrow_by_bands(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
   linear_backward_rows(dx, dW, db, dy, x, W, K, N, r0, r1, set_dx);
 }

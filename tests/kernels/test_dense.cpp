@@ -130,12 +130,13 @@ TEST(Linear, NarrowOutputsEqualTheAvx2TilesBitwise) {
 // held transposed (dWᵀ rows of K per band): each dW, db and dx element keeps the tiles' order
 // over t, so the results equal the AVX2 tiles' bit for bit, in both dx modes and with dx or dW
 // absent, at row counts with a remainder band, more than one group, and a range that starts off
-// the band grid; K around the vector widths and past the bands' limits.
+// the band grid; K around the vector widths and past the bands' limits; the narrow path's first
+// call of 3 rows keeps the strips (fewer than 48 rows), the second takes the bands.
 TEST(Linear, BandBackwardEqualsTheAvx2TilesBitwise) {
   if (!(int(SimdLevel::Avx512) <= int(active_simd()))) GTEST_SKIP() << "no AVX-512 here";
   for (int N : {64, 1, 9, 16, 17, 18, 36, 63})
     for (int K : {1, 7, 16, 33, 64, 65, 128, 129})
-      for (int M : {5, 300, 3100})
+      for (int M : {5, 60, 300, 3100})
         for (Dx mode : {Dx::Add, Dx::Set})
           for (int parts : {0, 1, 2}) {  // 0: dx, dW, db; 1: dx only; 2: dW and db only
             const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) + " N=" + std::to_string(N) +
