@@ -30,6 +30,18 @@ inline __mmask16 lane_mask(int32_t n) {
 inline int32_t round16(int32_t n) { return (n + kLanes - 1) / kLanes * kLanes; }
 inline int32_t pairs(int32_t n) { return (n + 1) / 2; }
 
+// Rows a backward group's dx and then its dW take together: its dy (<= 384 KiB) is read from L2 the
+// second time. A multiple of kPairRows, so dW pairs the same rows as one pass over [r0, r1) would.
+constexpr int32_t kGroupRows = 12 * kPairRows;
+// Backward calls over more than one group stream from memory: they fetch the rows two bands ahead
+// (the fp32 backward's rule, linear_avx512.cpp; in L2 the hints cost more than they save). The
+// forward does not: at M86400 its prefetches measured 0.96x
+constexpr int32_t kPrefetchRows = 2 * kMaxR;
+inline bool streams(int32_t r0, int32_t r1) { return r1 - r0 > kGroupRows; }
+inline void prefetch_rows(const float* p, int32_t floats) {
+  for (int32_t i = 0; i < floats; i += kLanes) _mm_prefetch(reinterpret_cast<const char*>(p + i), _MM_HINT_T0);
+}
+
 // 32 bf16 words from two vectors of 16 floats: lo's in the lower half
 inline __m512i to_bf16(__m512 lo, __m512 hi) { return (__m512i)_mm512_cvtne2ps_pbh(hi, lo); }
 
@@ -119,11 +131,15 @@ void strips(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda
 // C (rows, N) (op)= A·Bᵀ-pairs where A's rows are fp32 (rows, T) converted per band of kMaxR rows
 // into pair words on the stack; B (pairs(T), round16(N)) packed
 void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_t T, int32_t N, bool accumulate,
-               const float* bias) {
+               const float* bias, bool prefetch = false) {
   const int32_t P = pairs(T), ldb = round16(N);
   alignas(64) uint32_t band[kMaxR * kLinearBf16MaxDim / 2];  // (R, P)
   for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
     const int r = rows - r0 < kMaxR ? rows - r0 : kMaxR;
+    if (prefetch && r0 + kPrefetchRows + kMaxR <= rows) {
+      prefetch_rows(a + int64_t(r0 + kPrefetchRows) * T, kMaxR * T);
+      if (accumulate) prefetch_rows(c + int64_t(r0 + kPrefetchRows) * N, kMaxR * N);
+    }
     for (int i = 0; i < r; ++i) row_to_pairs(band + i * P, a + int64_t(r0 + i) * T, T);
     strips(c + int64_t(r0) * N, N, band, P, 1, b, ldb, r, P, N, accumulate, bias);
   }
@@ -131,11 +147,13 @@ void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_
 
 // out (pairs(T), ld) = rows (2i, 2i+1) of src (T, n) interleaved, a zero row after an odd last;
 // columns n .. ld zero. db (n) += Σ_t src[t, :] in fp32 when given
-void rows_to_pairs(uint32_t* out, int32_t ld, float* db, const float* src, int32_t T, int32_t n) {
+void rows_to_pairs(uint32_t* out, int32_t ld, float* db, const float* src, int32_t T, int32_t n,
+                   bool prefetch = false) {
   for (int32_t j = 0; j < ld; j += kLanes) {
     const __mmask16 m = lane_mask(n - j);
     __m512 s = _mm512_setzero_ps();
     for (int32_t t = 0; t < T; t += 2) {
+      if (prefetch && j == 0 && t + 2 * kPrefetchRows + 2 <= T) prefetch_rows(src + int64_t(t + 2 * kPrefetchRows) * n, 2 * n);
       const __m512 a = _mm512_maskz_loadu_ps(m, src + int64_t(t) * n + j);
       const __m512 b = t + 1 < T ? _mm512_maskz_loadu_ps(m, src + int64_t(t + 1) * n + j) : _mm512_setzero_ps();
       _mm512_storeu_si512(out + int64_t(t / 2) * ld + j, interleave_bf16(a, b));
@@ -167,7 +185,7 @@ __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t*
 
 // dW and db of rows [t0, t1) by chunks of kPairRows rows packed in pairs (chunks from t0)
 void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32_t K, int32_t N, int32_t t0,
-                    int32_t t1) {
+                    int32_t t1, bool prefetch) {
   const int32_t ldx = round16(K), ldy = round16(N);
   alignas(64) uint32_t xp[kPairRows / 2 * kLinearBf16MaxDim];   // (pairs(T), ldx)
   alignas(64) uint32_t dyp[kPairRows / 2 * kLinearBf16MaxDim];  // (pairs(T), ldy)
@@ -175,7 +193,7 @@ void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32
     const int32_t T = t1 - t0 < kPairRows ? t1 - t0 : kPairRows;
     rows_to_pairs(dyp, ldy, db, dy + int64_t(t0) * N, T, N);
     if (!dW) continue;
-    rows_to_pairs(xp, ldx, nullptr, x + int64_t(t0) * K, T, K);
+    rows_to_pairs(xp, ldx, nullptr, x + int64_t(t0) * K, T, K, prefetch);
     // dW rows k in bands: a(k, p) = xp[p, k], b row p = dyp[p, :]
     for (int32_t k0 = 0; k0 < K; k0 += kMaxR) {
       const int r = K - k0 < kMaxR ? K - k0 : kMaxR;
@@ -184,18 +202,15 @@ void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32
   }
 }
 
-// Rows a group's dx and then its dW take together: its dy (<= 384 KiB) is read from L2 the second
-// time. A multiple of kPairRows, so dW pairs the same rows as one pass over [r0, r1) would.
-constexpr int32_t kGroupRows = 12 * kPairRows;
-
 // per group of kGroupRows rows from r0: dx by bands, then dW and db by chunks of kPairRows rows
 __attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
                                         const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
                                         bool set_dx) {
+  const bool pf = streams(r0, r1);
   for (int32_t g0 = r0; g0 < r1; g0 += kGroupRows) {
     const int32_t g1 = r1 - g0 < kGroupRows ? r1 : g0 + kGroupRows;
-    if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr);
-    if (dW || db) dw_db_by_pairs(dW, db, dy, x, K, N, g0, g1);
+    if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr, pf);
+    if (dW || db) dw_db_by_pairs(dW, db, dy, x, K, N, g0, g1, pf);
   }
 }
 
