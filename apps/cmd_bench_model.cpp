@@ -51,6 +51,7 @@ struct BenchArgs {
   double density = 0.5;
   std::string obs = "env";
   std::string obs_form = "auto";  // the update batch's obs as the trainer hands them: rows | dense | auto
+  std::string update_precision = "fp32";  // the update's linear layers (ModelConfig::update_precision)
   bool json = false;
 };
 
@@ -153,6 +154,7 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   cfg.kind = kind;
   cfg.n_agents = m.agents, cfg.obs_dim = m.obs_dim, cfg.action_dim = m.actions;
   cfg.n_head = a.n_head;
+  cfg.update_precision = a.update_precision;
   const int32_t E = a.envs, S = a.envs * a.steps, A = m.agents, K = m.actions;
   auto policy = make_policy(cfg, S, &pool);
   // inputs: the map's obs and availability from random play (or uniform obs, every action
@@ -228,6 +230,7 @@ nlohmann::ordered_json bench_one(const MapShape& m, const std::string& kind, con
   j["params"] = policy->trained_param_count();
   j["n_head"] = a.n_head;
   j["attention_order"] = policy->attention_order();
+  j["update_precision"] = a.update_precision;
   j["threads"] = pool.size();
   j["rollout_envs"] = E;
   j["rollout_env_steps_per_s"] = E / t_act;
@@ -278,11 +281,14 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
   cmd->add_option("--obs-form", a->obs_form,
                   "Update batch's obs: rows = their nonzeros (EvalIn::obs_rows), dense, auto = the trainer's choice for the map")
       ->check(CLI::IsMember({"auto", "rows", "dense"}));
+  cmd->add_option("--update-precision", a->update_precision,
+                  "The update's linear layers (K, N in [17, 128]): fp32, or bf16 (AVX512-BF16 only; act() stays fp32)");
   add_bool_flag(*cmd, "json", a->json, "Print JSON");
   table.run[cmd] = [a] {
     for (const std::string& k : a->models)
       if (k != "mat" && k != "mat-gat") throw_unknown_name("model", k, {"mat", "mat-gat"});
     for (const std::string& m : a->maps) find_map(m);
+    check_update_precision(a->update_precision, "update-precision");
     ThreadPool pool(a->threads);
     const Roofline roof = measure_roofline(pool, 0.5);
     nlohmann::ordered_json out;
@@ -291,8 +297,8 @@ void add_bench_model(CLI::App& bench, CommandTable& table) {
     out["fma_gflops_all"] = roof.fma_gflops_all;
     out["results"] = nlohmann::ordered_json::array();
     if (!a->json)
-      std::printf("FMA peak %.1f GFLOP/s (1 core), %.1f (all %d), simd %s\n", roof.fma_gflops_1core, roof.fma_gflops_all,
-                  pool.size(), roof.simd);
+      std::printf("FMA peak %.1f GFLOP/s (1 core), %.1f (all %d), simd %s, update in %s\n", roof.fma_gflops_1core,
+                  roof.fma_gflops_all, pool.size(), roof.simd, a->update_precision.c_str());
     if (!a->json)
       std::printf("%-12s %-8s %12s %8s %8s %6s %10s %10s %8s %8s %8s\n", "map", "model", "act steps/s", "x MAT", "act %pk",
                   "obs", "upd smp/s", "15ep s", "x MAT", "GFLOP/s", "upd %pk");

@@ -33,6 +33,7 @@ namespace {
 struct BenchTrainArgs {
   std::vector<std::string> maps{"3m", "27m_vs_30m"};
   std::string model = "mat-gat";
+  std::string update_precision = "fp32";  // the update's linear layers (TrainConfig::update_precision)
   int32_t envs = 32, rollout = 100, ppo_epoch = 15, num_mini_batch = 1, updates = 2, threads = 2;
   bool json = false;
   std::vector<int32_t> ranks;  // weak-scaling mode when not empty
@@ -87,6 +88,7 @@ TrainConfig bench_config(const std::string& map, const BenchTrainArgs& a) {
   c.model = a.model;
   c.envs = a.envs, c.rollout = a.rollout, c.ppo_epoch = a.ppo_epoch, c.num_mini_batch = a.num_mini_batch;
   c.threads = a.threads;
+  c.update_precision = a.update_precision;
   c.eval_episodes = 0;
   c.progress = false;
   return c;
@@ -131,6 +133,7 @@ nlohmann::ordered_json bench_map(const std::string& map, const BenchTrainArgs& a
   j["ppo_epoch"] = c.ppo_epoch;
   j["num_mini_batch"] = c.num_mini_batch;
   j["threads"] = c.threads;
+  j["update_precision"] = c.update_precision;
   j["updates_timed"] = a.updates;
   j["env_steps_per_s"] = samples / wall;
   j["wall_s_per_update"] = wall / a.updates;
@@ -315,6 +318,7 @@ int run_scaling(const BenchTrainArgs& a) {
 int run_bench_train(const BenchTrainArgs& a) {
 #ifdef MATGAT_HAVE_TRAINER
   if (a.scaling_worker) return scaling_worker(a);
+  check_update_precision(a.update_precision, "update-precision");
   if (!a.ranks.empty()) return run_scaling(a);
   ThreadPool pool(a.threads);
   const Roofline roof = measure_roofline(pool, 0.5);
@@ -358,6 +362,8 @@ void add_bench_train(CLI::App& bench, CommandTable& table) {
   c->add_option("--num-mini-batch", a.num_mini_batch, "minibatches per epoch")->check(CLI::Range(1, 1 << 20));
   c->add_option("--updates", a.updates, "timed updates after one warm-up")->check(CLI::Range(1, 1000));
   c->add_option("--threads", a.threads, "worker threads")->check(CLI::Range(1, 256));
+  c->add_option("--update-precision", a.update_precision,
+                 "the update's linear layers (K, N in [17, 128]): fp32, or bf16 (AVX512-BF16 only; act() stays fp32)");
   add_bool_flag(*c, "json", a.json, "print JSON");
   c->add_option("--ranks", a.ranks, "weak scaling over these rank counts, e.g. 1,2 (mpirun for > 1)")
       ->delimiter(',')

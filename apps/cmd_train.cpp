@@ -26,7 +26,7 @@ namespace {
 
 // Values as typed; per-env ones are applied only when given (count() > 0).
 struct TrainArgs {
-  std::string env = "smac:3m", model = "mat-gat", run_dir, resume, obs = "auto";
+  std::string env = "smac:3m", model = "mat-gat", run_dir, resume, obs = "auto", update_precision = "fp32";
   std::vector<std::string> disable_joint, env_opts;
   int64_t steps = 0, seed = 1;
   int32_t envs = 0, rollout = 0, threads = 0, ppo_epoch = 0, num_mini_batch = 0, n_embd = 64, n_block = 1, n_head = 1;
@@ -209,6 +209,9 @@ void add_train(CLI::App& root, CommandTable& table) {
   fixed(*c, a, "--n-embd,--n_embd", a.n_embd, &TrainConfig::n_embd, "model width")->check(CLI::Range(1, 4096));
   fixed(*c, a, "--n-block,--n_block", a.n_block, &TrainConfig::n_block, "encoder/decoder blocks")->check(CLI::Range(1, 64));
   fixed(*c, a, "--n-head,--n_head", a.n_head, &TrainConfig::n_head, "attention heads")->check(CLI::Range(1, 64));
+  fixed(*c, a, "--update-precision", a.update_precision, &TrainConfig::update_precision,
+        "the update's linear layers (K, N in [17, 128]) in fp32 or bf16 (AVX512-BF16 only; act() stays fp32) "
+        "[default: fp32]");
   per_env(*c, a, "--eval-interval,--eval_interval", a.eval_interval, &TrainConfig::eval_interval,
           "updates between greedy evaluations (0 = only at the end)", "3m 10, others 25")->check(CLI::Range(0, 1 << 30));
   per_env(*c, a, "--eval-episodes,--eval_episodes", a.eval_episodes, &TrainConfig::eval_episodes,

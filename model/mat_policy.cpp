@@ -149,15 +149,37 @@ void copy_rows(float* dst, const float* src, int32_t width, int32_t r0, int32_t 
               sizeof(float) * static_cast<size_t>(r1 - r0) * width);
 }
 
-// y (M, out) = x (M, in) W + b over rows [r0, r1).
-void lin(float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) {
-  linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
+// y (M, out) = x (M, in) W + b over rows [r0, r1); bf16: from the packed W (w.Wp set).
+void lin_as(bool bf16, float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) {
+  if (bf16 && w.Wp) linear_forward_bf16(y, x, w.Wp, w.b, M, w.in, w.out, r0, r1);
+  else linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
 }
 // dx += dy W^T; dW, db += over rows [r0, r1) (g = the gradient views of the same layer).
 // The backward wrappers take Dx::Set where they are the first writer of dx (no zero-fill before).
-void lin_back(float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M, int32_t r0,
-              int32_t r1, Dx mode = Dx::Add) {
-  linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1, mode);
+void lin_back_as(bool bf16, float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M,
+                 int32_t r0, int32_t r1, Dx mode) {
+  if (bf16 && w.Wtp) linear_backward_bf16(dx, g.W, g.b, dy, x, w.Wtp, M, w.in, w.out, r0, r1, mode);
+  else linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1, mode);
+}
+
+// The layers the update may run in bf16 (ModelConfig::update_precision): both widths in
+// [17, kLinearBf16MaxDim]. The narrower ones (the N = 1 value head, a small action head or
+// act_emb) gain little from pairs of bf16; the obs layer (K = O, sparse rows) stays fp32 too.
+bool bf16_eligible(int32_t in, int32_t out) {
+  return in >= 17 && out >= 17 && in <= kLinearBf16MaxDim && out <= kLinearBf16MaxDim;
+}
+
+// s_l = a_l . Wh, s_r = a_r . Wh per head over rows [r0, r1): the scores gat_project_forward
+// computes with Wh, for a Wh the bf16 kernel projected. s_l, s_r (N, H); wh (N, H F); a_l, a_r (H, F).
+void gat_scores(float* s_l, float* s_r, const float* wh, const float* a_l, const float* a_r, int32_t H, int32_t F,
+                int32_t r0, int32_t r1) {
+  for (int32_t r = r0; r < r1; ++r)
+    for (int32_t h = 0; h < H; ++h) {
+      const float* x = wh + static_cast<I64>(r) * H * F + static_cast<I64>(h) * F;
+      float l = 0.0f, rr = 0.0f;
+      for (int32_t f = 0; f < F; ++f) l += a_l[h * F + f] * x[f], rr += a_r[h * F + f] * x[f];
+      s_l[static_cast<I64>(r) * H + h] = l, s_r[static_cast<I64>(r) * H + h] = rr;
+    }
 }
 void ln(float* y, const LnCache& c, const float* x, const LayerNormW& w, int32_t M, int32_t r0, int32_t r1) {
   layernorm_forward(y, c.mean, c.rstd, x, w.g, w.b, M, w.n, r0, r1);
@@ -312,6 +334,18 @@ class MatPolicy final : public Policy {
   void attn_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                      const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const;
 
+  // the update's linear layers in bf16 (bf16_, in the update's passes: bf16_on_): every eligible
+  // layer the passes run (natural, or interleaved copies) packed into one arena per pass
+  void lin(float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) const {
+    lin_as(bf16_on_, y, x, w, M, r0, r1);
+  }
+  void lin_back(float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M, int32_t r0,
+                int32_t r1, Dx mode = Dx::Add) const {
+    lin_back_as(bf16_on_, dx, g, dy, x, w, M, r0, r1, mode);
+  }
+  void bind_bf16();
+  void pack_bf16();
+
   const float* rep() const { return acts_.enc.back().x2; }
   size_t obs_chunk_floats() const { return static_cast<size_t>(kObsChunk) * O_; }
   // where in the shard's scratch a dense chunk of the nonzeros input is expanded (after G, S, q)
@@ -371,6 +405,15 @@ class MatPolicy final : public Policy {
   Buffer<float> il_params_;             // (modules, 4 C C + 3 C) permuted q, k, v (W, b) and proj W
   Buffer<float> il_grads_[kShards];     // the same per shard
   std::vector<AttentionW> il_w_, il_g_[kShards];  // views; proj.b is the natural one's
+  bool bf16_ = false;                   // update_precision == "bf16"
+  bool bf16_on_ = false;                // this pass runs the eligible layers in bf16 (act() does not)
+  struct Bf16Layer {
+    const float* W;  // (in, out) the fp32 weights it is packed from
+    int32_t in, out;
+    uint32_t *Wp, *Wtp;  // into bf16_arena_
+  };
+  std::vector<Bf16Layer> bf16_layers_;
+  Buffer<uint32_t> bf16_arena_;         // every layer's Wp then Wtp, sized at construction
 };
 
 MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool)
@@ -411,6 +454,67 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
     }
   il_ = use_interleaved_attention(H_, C_);
   if (il_) bind_interleaved();
+  bf16_ = cfg.update_precision == "bf16";
+  if (bf16_) bind_bf16();
+}
+
+// Points the Wp / Wtp of every eligible layer the update's passes run (the interleaved copies of
+// the attention projections when il_) into one arena; pack_bf16 fills it per pass.
+void MatPolicy::bind_bf16() {
+  std::vector<LinearW*> layers;
+  const auto attention = [&](AttentionW& natural, int m) {
+    AttentionW& a = il_ ? il_w_[m] : natural;
+    for (LinearW* l : {&a.q, &a.k, &a.v, &a.proj}) layers.push_back(l);
+  };
+  for (int l = 0; l < cfg_.n_block; ++l) {
+    if (!gat_) attention(w_.enc[l].attn, enc_attn(l));
+    layers.push_back(&w_.enc[l].fc1), layers.push_back(&w_.enc[l].fc2);
+  }
+  layers.push_back(&w_.vhead_fc1), layers.push_back(&w_.vhead_fc2);
+  if (!cfg_.discrete) layers.push_back(&w_.act_emb);  // discrete: a row lookup, no product
+  for (int l = 0; l < cfg_.n_block; ++l) {
+    attention(w_.dec[l].self_attn, dec_attn(l, false));
+    attention(w_.dec[l].cross_attn, dec_attn(l, true));
+    layers.push_back(&w_.dec[l].fc1), layers.push_back(&w_.dec[l].fc2);
+  }
+  layers.push_back(&w_.phead_fc1), layers.push_back(&w_.phead_fc2);
+  const int32_t HF = H_ * F_;
+  size_t words = 0;
+  const auto add = [&](const float* W, int32_t in, int32_t out) {
+    bf16_layers_.push_back({W, in, out, nullptr, nullptr});
+    words += static_cast<size_t>(linear_bf16_packed_words(in, out) + linear_bf16_packed_t_words(in, out));
+  };
+  for (LinearW* l : layers)
+    if (bf16_eligible(l->in, l->out)) add(l->W, l->in, l->out);
+  if (gat_ && bf16_eligible(C_, HF))
+    for (int l = 0; l < cfg_.n_block; ++l) add(w_.enc[l].gat.W, C_, HF);
+  bf16_arena_.resize(words);
+  uint32_t* p = bf16_arena_.data();
+  for (Bf16Layer& b : bf16_layers_) {
+    b.Wp = p, p += linear_bf16_packed_words(b.in, b.out);
+    b.Wtp = p, p += linear_bf16_packed_t_words(b.in, b.out);
+  }
+  // the views take their packed copies (matched by the weights they are packed from)
+  size_t i = 0;
+  for (LinearW* l : layers)
+    if (bf16_eligible(l->in, l->out)) l->Wp = bf16_layers_[i].Wp, l->Wtp = bf16_layers_[i].Wtp, ++i;
+  if (gat_ && bf16_eligible(C_, HF))
+    for (int l = 0; l < cfg_.n_block; ++l) w_.enc[l].gat.Wp = bf16_layers_[i].Wp, w_.enc[l].gat.Wtp = bf16_layers_[i].Wtp, ++i;
+}
+
+// Packs every bf16 layer from the current weights (they change every minibatch): once per
+// evaluate pass, layers split over the pool (~1.4 us a 64 x 64 layer).
+void MatPolicy::pack_bf16() {
+  const auto run = [&](int, int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      const Bf16Layer& l = bf16_layers_[static_cast<size_t>(i)];
+      linear_bf16_pack(l.Wp, l.W, l.in, l.out);
+      linear_bf16_pack_t(l.Wtp, l.W, l.in, l.out);
+    }
+  };
+  const auto n = static_cast<int64_t>(bf16_layers_.size());
+  if (pool_) pool_->parallel_for(n, run);
+  else run(0, 0, n);
 }
 
 AttentionW& MatPolicy::attention_module(Weights& w, int m) const {
@@ -618,7 +722,12 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
   EncoderBlockActs& a = acts_.enc[l];
   const EncoderBlockW& w = w_.enc[l];
   if (gat_) {
-    gat_project_forward(a.wh, a.s_l, a.s_r, x, w.gat.W, w.gat.a_l, w.gat.a_r, N, C_, H_, F_, r0, r1);
+    if (bf16_on_ && w.gat.Wp) {
+      linear_forward_bf16(a.wh, x, w.gat.Wp, nullptr, N, C_, H_ * F_, r0, r1);
+      gat_scores(a.s_l, a.s_r, a.wh, w.gat.a_l, w.gat.a_r, H_, F_, r0, r1);
+    } else {
+      gat_project_forward(a.wh, a.s_l, a.s_r, x, w.gat.W, w.gat.a_l, w.gat.a_r, N, C_, H_, F_, r0, r1);
+    }
     gat_aggregate_forward(a.r1, a.alpha, a.wh, a.s_l, a.s_r, g, H_, F_, gat_heads_, r0, r1);
     return;
   }
@@ -757,6 +866,8 @@ void MatPolicy::begin_evaluate(const EvalIn& in) {
   fold_obs_weights();
   il_on_ = il_;
   if (il_on_) refresh_interleaved();
+  bf16_on_ = bf16_;
+  if (bf16_on_) pack_bf16();  // after the interleaved copies it packs from
   begin_obs(in.obs ? in.obs_tag : 0, in.obs, B);  // the nonzeros input needs no cache
   last_ = in;
   for (PassIn& p : pass_) p = {last_, gt_};
@@ -886,7 +997,8 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
     // one pass per env block (the rows [r0, r1) are whole samples of the block-diagonal graph)
     gat_aggregate_backward(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, a.wh, a.s_l, a.s_r, w.gat.a_l, w.gat.a_r,
                            pass_[shard].in.graph, pass_[shard].gt, H_, F_, gat_heads_, r0, r1, Dx::Set);
-    linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
+    if (bf16_on_ && w.gat.Wtp) linear_backward_bf16(dx, gb.gat.W, nullptr, g.y, x, w.gat.Wtp, N, C_, HF, r0, r1);
+    else linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
     return;
   }
   const AttentionW &aw = attn_w(w.attn, enc_attn(l)), &ag = attn_g(shard, gb.attn, enc_attn(l));
@@ -1220,6 +1332,7 @@ void MatPolicy::act(int32_t B, const float* obs, const uint8_t* avail, CsrView g
   have_eval_ = false;  // act() reuses evaluate()'s caches
   fold_obs_weights();
   il_on_ = false;  // its calls are short: re-permuting the projections would cost more than it saves
+  bf16_on_ = false;  // fp32 always: it gives PPO's old log-probs
   begin_obs(0, obs, B);
   for_shards(B, [&](int shard, int32_t s0, int32_t s1) {
     const int32_t N = B * A_;

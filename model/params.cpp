@@ -3,6 +3,7 @@
 #include <cmath>
 #include <vector>
 
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/rng.h"
 
@@ -218,6 +219,17 @@ void validate_config(const ModelConfig& cfg) {
                        cat("a divisor of n_embd = ", cfg.n_embd));
   if (cfg.gat_heads != "concat" && cfg.gat_heads != "mean")
     throw_unknown_name("model.gat_heads", cfg.gat_heads, {"concat", "mean"});
+  check_update_precision(cfg.update_precision, "model.update_precision");
 }
 
 }  // namespace matgat::model
+
+namespace matgat {
+
+void check_update_precision(const std::string& value, const std::string& key) {
+  if (value != "fp32" && value != "bf16") throw_unknown_name(key, value, {"fp32", "bf16"});
+  if (value == "bf16" && !avx512_bf16_available())
+    throw_config_error(key, value, "fp32 (bf16 needs AVX512-BF16: this CPU lacks it, or MATGAT_SIMD is below avx512)");
+}
+
+}  // namespace matgat

@@ -20,6 +20,9 @@ struct LinearW {
   float* W = nullptr;  // (in, out)
   float* b = nullptr;  // (out), null when the layer has no bias
   int32_t in = 0, out = 0;
+  // W packed for the bf16 kernels (update passes in bf16 only; null: the layer runs fp32)
+  const uint32_t* Wp = nullptr;   // linear_bf16_packed_words(in, out)
+  const uint32_t* Wtp = nullptr;  // linear_bf16_packed_t_words(in, out)
 };
 
 struct LayerNormW {
@@ -38,6 +41,7 @@ struct GatW {
   float* W = nullptr;    // (C, H*F), F = C/H (concat) or C (mean)
   float* a_l = nullptr;  // (H, F)
   float* a_r = nullptr;  // (H, F)
+  const uint32_t* Wp = nullptr, *Wtp = nullptr;  // W packed as LinearW's (update passes in bf16)
 };
 
 struct EncoderBlockW {

@@ -34,6 +34,9 @@ struct ModelConfig {
   int32_t n_head = 1;            // H
   std::string gat_heads = "concat";  // "concat" | "mean" (MAT-GAT multi-head combination)
   uint64_t init_seed = 1;
+  // The update's evaluate passes: "fp32", or "bf16" = the linear layers with K and N in [17, 128]
+  // on the bf16 kernels (kernels/dense.h linear_*_bf16; AVX512-BF16 only). act() is always fp32.
+  std::string update_precision = "fp32";
 };
 
 // One named tensor inside the flat parameter buffer.
@@ -129,6 +132,10 @@ class Policy {
   // MATGAT_ATTENTION=natural) or "natural"; the function is the same either way.
   virtual const char* attention_order() const = 0;
 };
+
+// Throws the one-line config error naming `key` for an update precision that is not "fp32" or
+// "bf16", or that is "bf16" where the bf16 kernels cannot run (no AVX512-BF16, or MATGAT_SIMD).
+void check_update_precision(const std::string& value, const std::string& key);
 
 // Builds MAT-GAT or MAT; `pool` is borrowed for splitting batch work (may be null).
 // max_batch: the largest B evaluate() will see.

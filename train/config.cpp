@@ -2,6 +2,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/cpu.h"
 #include "core/error.h"
 
 namespace matgat {
@@ -83,6 +84,11 @@ void validate(const TrainConfig& c) {
   check_range<int32_t>("n-block", c.n_block, 1, 64);
   check_range<int32_t>("n-head", c.n_head, 1, 64);
   if (c.n_embd % c.n_head != 0) throw_config_error("n-head", cat(c.n_head), cat("a divisor of n-embd = ", c.n_embd));
+  if (c.update_precision != "fp32" && c.update_precision != "bf16")
+    throw_unknown_name("update-precision", c.update_precision, {"fp32", "bf16"});
+  if (c.update_precision == "bf16" && !avx512_bf16_available())
+    throw_config_error("update-precision", "bf16",
+                       "fp32 (bf16 needs AVX512-BF16: this CPU lacks it, or MATGAT_SIMD is below avx512)");
   check_range<int32_t>("eval-interval", c.eval_interval, 0, 1 << 30);
   check_range<int32_t>("eval-episodes", c.eval_episodes, 0, 1 << 20);
   check_range<int32_t>("checkpoint-interval", c.checkpoint_interval, 0, 1 << 30);
@@ -128,6 +134,7 @@ std::string config_to_json(const TrainConfig& c) {
   j["n-embd"] = c.n_embd;
   j["n-block"] = c.n_block;
   j["n-head"] = c.n_head;
+  j["update-precision"] = c.update_precision;
   j["eval-interval"] = c.eval_interval;
   j["eval-episodes"] = c.eval_episodes;
   j["checkpoint-interval"] = c.checkpoint_interval;
@@ -190,6 +197,7 @@ TrainConfig config_from_json(const std::string& text, const std::string& source)
   get("n-embd", c.n_embd);
   get("n-block", c.n_block);
   get("n-head", c.n_head);
+  get("update-precision", c.update_precision);
   get("eval-interval", c.eval_interval);
   get("eval-episodes", c.eval_episodes);
   get("checkpoint-interval", c.checkpoint_interval);

@@ -44,6 +44,8 @@ struct TrainConfig {
   int32_t n_embd = 64;
   int32_t n_block = 1;
   int32_t n_head = 1;
+  // the update's linear layers: "fp32", or "bf16" (AVX512-BF16 only; ModelConfig::update_precision)
+  std::string update_precision = "fp32";
   // run bookkeeping
   int32_t eval_interval = 0;    // updates between greedy evaluations (0 = only at the end)
   int32_t eval_episodes = 32;

@@ -103,6 +103,7 @@ Trainer::Trainer(const TrainConfig& cfg, const std::string& run_dir)
   mc.n_embd = cfg.n_embd;
   mc.n_block = cfg.n_block;
   mc.n_head = cfg.n_head;
+  mc.update_precision = cfg.update_precision;
   mc.init_seed = mix_seed(seed_, kSaltInit);
   const int32_t max_batch = std::max({mb_size_, cfg.envs, eval_env_count(cfg)});
   policy_ = make_policy(mc, max_batch, &pool_);

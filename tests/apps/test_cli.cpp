@@ -3,6 +3,8 @@
 // and bad input gives a one-line error and a non-zero exit before anything is measured.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+
 #include <nlohmann/json.hpp>
 #include <string>
 
@@ -198,6 +200,69 @@ TEST(BenchKernelsCli, FilterMatchingNothingNamesTheKey) {
   const auto r = run_command(kBin + " bench kernels --quick --filter 'no_such_kernel' 2>&1");
   EXPECT_EQ(r.exit_code, 2) << r.output;
   EXPECT_NE(r.output.find("config key 'filter': got 'no_such_kernel'"), std::string::npos) << r.output;
+}
+#endif
+
+#if MATGAT_HAVE_COMBAT_TESTS
+// --update-precision (train, bench model, bench train): fp32 or bf16, bf16 only where the CPU has
+// AVX512-BF16 (the tests of bf16 runs skip elsewhere); a bad value, or bf16 under MATGAT_SIMD=avx2,
+// is a one-line error naming the key, before any run directory is made.
+bool bf16_runs() {
+  const auto r = run_command(kBin + " train --env smac:3m --update-precision bf16 --print-config 2>&1");
+  return r.exit_code == 0;
+}
+
+size_t lines_of(const std::string& s) { return static_cast<size_t>(std::count(s.begin(), s.end(), '\n')); }
+
+TEST(UpdatePrecisionCli, TrainTakesBf16IntoItsConfig) {
+  const auto f = run_json("train --env smac:3m --print-config");
+  EXPECT_EQ(f["update-precision"], "fp32");
+  if (!bf16_runs()) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  const auto j = run_json("train --env smac:3m --update-precision bf16 --print-config");
+  EXPECT_EQ(j["update-precision"], "bf16");
+  // a short run writes it into the run's config.json
+  const std::string dir = testing::TempDir() + "bf16_run";
+  run_command("rm -rf " + dir);
+  const auto r = run_command(kBin + " train --env smac:3m --update-precision bf16 --steps 64 --envs 2 --rollout 16 " +
+                             "--eval-episodes 0 --no-progress --threads 1 --run-dir " + dir + " 2>&1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const auto c = run_command("cat " + dir + "/config.json");
+  EXPECT_NE(c.output.find("\"update-precision\": \"bf16\""), std::string::npos) << c.output;
+  run_command("rm -rf " + dir);
+}
+
+TEST(UpdatePrecisionCli, BadValueNamesTheKey) {
+  for (const std::string cmd : {"train --env smac:3m --update-precision fp16 --print-config",
+                                "bench model --map 3m --update-precision fp16", "bench train --map 3m --update-precision fp16"}) {
+    const auto r = run_command(kBin + " " + cmd + " 2>&1");
+    EXPECT_NE(r.exit_code, 0) << cmd << "\n" << r.output;
+    EXPECT_NE(r.output.find("unknown update-precision 'fp16'"), std::string::npos) << cmd << "\n" << r.output;
+    EXPECT_EQ(lines_of(r.output), 1u) << cmd << "\n" << r.output;
+  }
+}
+
+TEST(UpdatePrecisionCli, Bf16WithoutAvx512Bf16FailsWithoutARunDir) {
+  const std::string dir = testing::TempDir() + "bf16_avx2_run";
+  run_command("rm -rf " + dir);
+  const auto r = run_command("MATGAT_SIMD=avx2 " + kBin + " train --env smac:3m --update-precision bf16 --steps 64 " +
+                             "--envs 2 --rollout 16 --run-dir " + dir + " 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("config key 'update-precision': got bf16, expected fp32 (bf16 needs AVX512-BF16"),
+            std::string::npos) << r.output;
+  EXPECT_EQ(lines_of(r.output), 1u) << r.output;
+  EXPECT_NE(run_command("test -e " + dir).exit_code, 0) << dir << " was made";
+  for (const std::string cmd : {"bench model --map 3m", "bench train --map 3m"}) {
+    const auto b = run_command("MATGAT_SIMD=avx2 " + kBin + " " + cmd + " --update-precision bf16 2>&1");
+    EXPECT_EQ(b.exit_code, 2) << cmd << "\n" << b.output;
+    EXPECT_NE(b.output.find("update-precision"), std::string::npos) << cmd << "\n" << b.output;
+  }
+}
+
+TEST(UpdatePrecisionCli, BenchModelReportsIt) {
+  if (!bf16_runs()) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  const auto j = run_json("bench model --map 3m --model mat --envs 2 --steps 2 --seconds 0.01 --update-precision bf16 --json");
+  EXPECT_EQ(j["results"][0]["update_precision"], "bf16");
+  EXPECT_GT(j["results"][0]["update_samples_per_s"].get<double>(), 0);
 }
 #endif
 

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "core/atomic_file.h"
+#include "core/cpu.h"
 #include "core/error.h"
 #include "tests/support/alloc_counter.h"
 #include "tests/train/trainer_fixture.h"
@@ -63,6 +64,53 @@ TEST(Trainer, SameResultAtOneAndTwoThreads) {
   TrainConfig other = test::tiny_config(env, 2);
   other.seed = 12;
   EXPECT_NE(params_after(other, 2, nullptr), p2);
+}
+
+// update_precision: a config key (config.json round trip, one-line errors naming it); a bf16 run is
+// bit-identical at 1 and 2 threads, and its first update lands near the fp32 one's (act() is fp32,
+// so the rollouts are the same; only the update's linear layers round to bf16).
+TEST(Trainer, UpdatePrecisionIsAConfigKey) {
+  MATGAT_NEED_ENV(env);
+  TrainConfig c = test::tiny_config(env, 1);
+  EXPECT_EQ(c.update_precision, "fp32");
+  c.update_precision = "fp16";
+  try {
+    validate(c);
+    ADD_FAILURE() << "fp16 accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("unknown update-precision 'fp16'"), std::string::npos) << e.what();
+  }
+  c.update_precision = "bf16";
+  if (!avx512_bf16_available()) {
+    EXPECT_THROW(validate(c), Error);
+    GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  }
+  EXPECT_EQ(config_from_json(config_to_json(c), "test").update_precision, "bf16");
+  set_simd_override(SimdLevel::Avx2);
+  try {
+    validate(c);
+    ADD_FAILURE() << "bf16 accepted under avx2";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("config key 'update-precision': got bf16"), std::string::npos) << e.what();
+  }
+  clear_simd_override();
+}
+
+TEST(Trainer, Bf16UpdateSameAtOneAndTwoThreadsAndNearFp32) {
+  MATGAT_NEED_ENV(env);
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  TrainConfig b1 = test::tiny_config(env, 1), b2 = test::tiny_config(env, 2), f = test::tiny_config(env, 2);
+  b1.update_precision = b2.update_precision = "bf16";
+  const auto p1 = params_after(b1, 2, nullptr), p2 = params_after(b2, 2, nullptr);
+  ASSERT_EQ(p1.size(), p2.size());
+  EXPECT_EQ(std::memcmp(p1.data(), p2.data(), p1.size() * sizeof(float)), 0);
+  const auto p0 = params_after(f, 0, nullptr), pf = params_after(f, 1, nullptr), pb = params_after(b2, 1, nullptr);
+  double step = 0, diff = 0;
+  for (size_t i = 0; i < p0.size(); ++i)
+    step += double(pf[i] - p0[i]) * (pf[i] - p0[i]), diff += double(pb[i] - pf[i]) * (pb[i] - pf[i]);
+  std::printf("one update: |bf16 - fp32| / |fp32 step| = %.3e\n", std::sqrt(diff / step));
+  EXPECT_GT(step, 0);
+  EXPECT_LT(std::sqrt(diff / step), 0.05);  // measured 5e-3
 }
 
 // The env's nonzeros form of the observations (StepOut::obs_rows) carries the dense rows' values,
