@@ -237,7 +237,7 @@ nlohmann::json scaling_job(const BenchTrainArgs& a, const std::string& map, int3
   cmd += self_exe() + " bench train --scaling-worker --map " + map + " --model " + a.model + " --envs " +
          std::to_string(envs) + " --threads " + std::to_string(threads) + " --rollout " + std::to_string(a.rollout) +
          " --ppo-epoch " + std::to_string(a.ppo_epoch) + " --num-mini-batch " + std::to_string(a.num_mini_batch) +
-         " --updates " + std::to_string(a.updates) + " 2>&1";
+         " --updates " + std::to_string(a.updates) + " --update-precision " + a.update_precision + " 2>&1";
   FILE* p = ::popen(cmd.c_str(), "r");
   if (!p) throw Error(cat("matgat bench train --ranks: cannot start '", cmd, "'"));
   std::string out;

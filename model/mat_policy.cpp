@@ -22,6 +22,7 @@
 #include "kernels/dense.h"
 #include "kernels/distributions.h"
 #include "kernels/gat.h"
+#include "kernels/ref/gat_ref.h"
 #include "kernels/sparse_rows.h"
 #include "model/acts.h"
 #include "model/flops.h"
@@ -169,18 +170,6 @@ bool bf16_eligible(int32_t in, int32_t out) {
   return in >= 17 && out >= 17 && in <= kLinearBf16MaxDim && out <= kLinearBf16MaxDim;
 }
 
-// s_l = a_l . Wh, s_r = a_r . Wh per head over rows [r0, r1): the scores gat_project_forward
-// computes with Wh, for a Wh the bf16 kernel projected. s_l, s_r (N, H); wh (N, H F); a_l, a_r (H, F).
-void gat_scores(float* s_l, float* s_r, const float* wh, const float* a_l, const float* a_r, int32_t H, int32_t F,
-                int32_t r0, int32_t r1) {
-  for (int32_t r = r0; r < r1; ++r)
-    for (int32_t h = 0; h < H; ++h) {
-      const float* x = wh + static_cast<I64>(r) * H * F + static_cast<I64>(h) * F;
-      float l = 0.0f, rr = 0.0f;
-      for (int32_t f = 0; f < F; ++f) l += a_l[h * F + f] * x[f], rr += a_r[h * F + f] * x[f];
-      s_l[static_cast<I64>(r) * H + h] = l, s_r[static_cast<I64>(r) * H + h] = rr;
-    }
-}
 void ln(float* y, const LnCache& c, const float* x, const LayerNormW& w, int32_t M, int32_t r0, int32_t r1) {
   layernorm_forward(y, c.mean, c.rstd, x, w.g, w.b, M, w.n, r0, r1);
 }
@@ -724,7 +713,7 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
   if (gat_) {
     if (bf16_on_ && w.gat.Wp) {
       linear_forward_bf16(a.wh, x, w.gat.Wp, nullptr, N, C_, H_ * F_, r0, r1);
-      gat_scores(a.s_l, a.s_r, a.wh, w.gat.a_l, w.gat.a_r, H_, F_, r0, r1);
+      ref::gat_scores(a.s_l, a.s_r, a.wh, w.gat.a_l, w.gat.a_r, H_, F_, r0, r1);  // as gat_project_forward
     } else {
       gat_project_forward(a.wh, a.s_l, a.s_r, x, w.gat.W, w.gat.a_l, w.gat.a_r, N, C_, H_, F_, r0, r1);
     }
