@@ -488,7 +488,8 @@ void MatPolicy::bind_bf16() {
   for (LinearW* l : layers)
     if (bf16_eligible(l->in, l->out)) l->Wp = bf16_layers_[i].Wp, l->Wtp = bf16_layers_[i].Wtp, ++i;
   if (gat_ && bf16_eligible(C_, HF))
-    for (int l = 0; l < cfg_.n_block; ++l) w_.enc[l].gat.Wp = bf16_layers_[i].Wp, w_.enc[l].gat.Wtp = bf16_layers_[i].Wtp, ++i;
+    for (int l = 0; l < cfg_.n_block; ++l, ++i)
+      w_.enc[l].gat.Wp = bf16_layers_[i].Wp, w_.enc[l].gat.Wtp = bf16_layers_[i].Wtp;
 }
 
 // Packs every bf16 layer from the current weights (they change every minibatch): once per
