@@ -118,11 +118,13 @@ int run_train(TrainArgs& a, CLI::App* cmd) {
 #ifdef MATGAT_HAVE_TRAINER
   if (!a.resume.empty()) {
     for (const auto& [opt, fn] : a.apply)
-      if (opt->count() && opt->get_lnames()[0] != "steps" && opt->get_lnames()[0] != "threads")
+      if (opt->count() && opt->get_lnames()[0] != "steps" && opt->get_lnames()[0] != "threads" &&
+          opt->get_lnames()[0] != "update-precision")
         std::fprintf(stderr, "matgat: warning: --%s is ignored with --resume (the run keeps its config)\n",
                      opt->get_lnames()[0].c_str());
     auto t = resume_trainer(a.resume, cmd->get_option("--steps")->count() ? a.steps : 0,
-                            cmd->get_option("--threads")->count() ? a.threads : 0);
+                            cmd->get_option("--threads")->count() ? a.threads : 0,
+                            cmd->get_option("--update-precision")->count() ? a.update_precision : "");
     t->run();
     if (Communicator::world().is_root()) std::printf("run directory: %s\n", a.resume.c_str());
     return 0;

@@ -145,7 +145,7 @@ std::string config_to_json(const TrainConfig& c) {
   return j.dump(2) + "\n";
 }
 
-TrainConfig config_from_json(const std::string& text, const std::string& source) {
+TrainConfig config_from_json(const std::string& text, const std::string& source, const std::string& update_precision) {
   nlohmann::json j;
   try {
     j = nlohmann::json::parse(text);
@@ -205,6 +205,7 @@ TrainConfig config_from_json(const std::string& text, const std::string& source)
   get("progress", c.progress);
   get("preempt-fraction", c.preempt_fraction);
   get("watchdog-seconds", c.watchdog_seconds);
+  if (!update_precision.empty()) c.update_precision = update_precision;
   validate(c);
   return c;
 }

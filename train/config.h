@@ -84,6 +84,9 @@ void validate(const TrainConfig& c);
 
 // The config as a flat JSON object keyed by `matgat train` flag names, and back.
 std::string config_to_json(const TrainConfig& c);
-TrainConfig config_from_json(const std::string& text, const std::string& source);
+// update_precision, when not empty, replaces the file's value before validation (a resumed run may
+// change it: the checkpoints hold fp32 parameters and Adam state either way).
+TrainConfig config_from_json(const std::string& text, const std::string& source,
+                             const std::string& update_precision = "");
 
 }  // namespace matgat

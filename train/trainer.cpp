@@ -606,12 +606,13 @@ void Trainer::run(const std::function<void(int64_t)>& after_update) {
   tb_.close();
 }
 
-std::unique_ptr<Trainer> resume_trainer(const std::string& run_dir, int64_t steps_override, int32_t threads_override) {
+std::unique_ptr<Trainer> resume_trainer(const std::string& run_dir, int64_t steps_override, int32_t threads_override,
+                                        const std::string& precision_override) {
   std::string chosen;
   const CheckpointData d = load_latest_checkpoint(run_dir, &chosen, [](const std::string& w) {
     std::fprintf(stderr, "matgat: warning: %s\n", w.c_str());
   });
-  TrainConfig cfg = config_from_json(d.config_json, chosen);
+  TrainConfig cfg = config_from_json(d.config_json, chosen, precision_override);
   if (steps_override > 0) cfg.steps = steps_override;
   if (threads_override > 0) cfg.threads = threads_override;
   cfg.run_dir = run_dir;

@@ -159,7 +159,9 @@ class Trainer {
 };
 
 // Builds the trainer for a `--resume DIR`: the newest usable checkpoint of DIR (falling back past
-// corrupt ones with a warning on stderr), its config with `steps`/`threads` overridden when > 0.
-std::unique_ptr<Trainer> resume_trainer(const std::string& run_dir, int64_t steps_override, int32_t threads_override);
+// corrupt ones with a warning on stderr), its config with `steps`/`threads` overridden when > 0
+// and its update precision when `precision_override` is not empty.
+std::unique_ptr<Trainer> resume_trainer(const std::string& run_dir, int64_t steps_override, int32_t threads_override,
+                                        const std::string& precision_override = "");
 
 }  // namespace matgat

@@ -228,6 +228,10 @@ TEST(UpdatePrecisionCli, TrainTakesBf16IntoItsConfig) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const auto c = run_command("cat " + dir + "/config.json");
   EXPECT_NE(c.output.find("\"update-precision\": \"bf16\""), std::string::npos) << c.output;
+  // and it resumes in fp32 (the flag is taken with --resume, not ignored)
+  const auto r2 = run_command(kBin + " train --resume " + dir + " --update-precision fp32 --steps 96 --threads 1 2>&1");
+  ASSERT_EQ(r2.exit_code, 0) << r2.output;
+  EXPECT_EQ(r2.output.find("is ignored"), std::string::npos) << r2.output;
   run_command("rm -rf " + dir);
 }
 

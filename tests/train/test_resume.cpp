@@ -7,8 +7,10 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <filesystem>
 
+#include "core/cpu.h"
 #include "tests/train/trainer_fixture.h"
 #include "train/trainer.h"
 
@@ -69,6 +71,33 @@ TEST(Resume, KilledRunResumesBitIdentical) {
   EXPECT_EQ(read_progress_csv(killed + "/progress.csv", 1000).size(), 4u);
   std::filesystem::remove_all(killed);
   std::filesystem::remove_all(whole);
+}
+
+// The update precision is a run setting, not part of the checkpoint: an fp32 run resumes in bf16
+// and back (resume_trainer's override, `matgat train --resume DIR --update-precision ...`), and
+// without the override a resumed run keeps its config's precision.
+TEST(Resume, EitherUpdatePrecisionResumesTheCheckpoint) {
+  MATGAT_NEED_ENV(env);
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  const TrainConfig c = test::tiny_config(env, 2);
+  const std::string dir = fresh_dir("matgat_precision");
+  Trainer(c, dir).run();  // 4 updates in fp32
+  const int64_t per = c.samples_per_update();
+  auto b = resume_trainer(dir, 6 * per, 0, "bf16");
+  EXPECT_EQ(b->config().update_precision, "bf16");
+  EXPECT_EQ(b->policy().config().update_precision, "bf16");
+  EXPECT_EQ(b->update_count(), 4);
+  b->run();
+  EXPECT_EQ(b->update_count(), 6);
+  auto kept = resume_trainer(dir, 7 * per, 0);  // the checkpoint's config now says bf16
+  EXPECT_EQ(kept->policy().config().update_precision, "bf16");
+  kept.reset();
+  auto f = resume_trainer(dir, 8 * per, 0, "fp32");
+  EXPECT_EQ(f->policy().config().update_precision, "fp32");
+  f->run();
+  EXPECT_EQ(f->update_count(), 8);
+  for (float p : f->policy().params()) ASSERT_TRUE(std::isfinite(p));
+  std::filesystem::remove_all(dir);
 }
 
 }  // namespace
