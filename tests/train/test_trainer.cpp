@@ -114,47 +114,63 @@ TEST(Trainer, Bf16UpdateSameAtOneAndTwoThreadsAndNearFp32) {
   EXPECT_LT(std::sqrt(diff / step), 0.05);  // measured 5e-3
 }
 
-// A measurement, not a test (run with --gtest_also_run_disabled_tests): the PPO ratio's noise
-// under bf16. At the first epoch of each update the ratio is exp(logp_eval - logp_act), where act()
-// (fp32) gave logp_act with the same parameters: in fp32 the two differ by rounding only, in bf16
-// by the update's bf16 rounding. Prints |logp_eval - logp_act| over the active agents (median,
-// p99, max) and the share over the clip, for a run trained in MATGAT_RATIO_PRECISION (bf16) on
-// MATGAT_RATIO_ENV (smac:3m) for MATGAT_RATIO_UPDATES (40) updates.
-TEST(Trainer, DISABLED_RatioNoiseAtTheFirstEpoch) {
-  const auto env_or = [](const char* k, const char* d) { return std::getenv(k) ? std::getenv(k) : d; };
-  TrainConfig c = default_config(env_or("MATGAT_RATIO_ENV", "smac:3m"));
-  c.update_precision = env_or("MATGAT_RATIO_PRECISION", "bf16");
+// The PPO ratio's noise: at the first epoch of each update the ratio is exp(logp_eval - logp_act),
+// where act() (always fp32) gave logp_act with the same parameters. In fp32 the two differ by
+// rounding only; in bf16 by the update's bf16 rounding, which must stay far inside the clip. Runs
+// `updates` updates of `env` in `precision` and returns |logp_eval - logp_act| over the active
+// agents (all updates), printing median / p99 / max and the share over the clip.
+std::vector<double> ratio_noise(const std::string& env, const std::string& precision, int updates, double* clip) {
+  TrainConfig c = default_config(env);
+  c.update_precision = precision;
   c.eval_episodes = 0, c.progress = false, c.threads = 2, c.seed = 1;
-  const int updates = std::atoi(env_or("MATGAT_RATIO_UPDATES", "40"));
   c.steps = c.samples_per_update() * updates;
-  ASSERT_EQ(c.num_mini_batch, 1) << "batch_loss() leaves the whole batch in the minibatch only then";
+  *clip = c.clip;
+  if (c.num_mini_batch != 1) ADD_FAILURE() << "batch_loss() leaves the whole batch in the minibatch only then";
   Trainer t(c, "");
   std::vector<double> all;
-  const auto report = [&](const char* what, std::vector<double> d) {
-    std::sort(d.begin(), d.end());
-    const auto q = [&](double f) { return d[std::min(d.size() - 1, static_cast<size_t>(f * d.size()))]; };
-    size_t over = 0;
-    for (double x : d) over += std::fabs(std::exp(x) - 1) > c.clip;
-    std::printf("%s %s %s: n %zu |dlogp| median %.2e p99 %.2e max %.2e; |ratio - 1| > clip %.2f: %.4f%%\n",
-                c.env.c_str(), c.update_precision.c_str(), what, d.size(), q(0.5), q(0.99), d.back(), c.clip,
-                100.0 * over / d.size());
-  };
   for (int u = 0; u < updates; ++u) {
     t.collect_rollout();
     t.compute_targets();
     t.batch_loss();  // evaluate over the whole batch with the parameters act() had
     const Minibatch& mb = t.minibatch();
-    const size_t BA = static_cast<size_t>(mb.batch()) * t.env_spec().n_agents, kd = t.env_spec().discrete ? 1 : t.env_spec().action_dim;
-    std::vector<double> d;
+    const size_t BA = static_cast<size_t>(mb.batch()) * t.env_spec().n_agents;
+    const size_t kd = t.env_spec().discrete ? 1 : t.env_spec().action_dim;
     for (size_t i = 0; i < BA; ++i)
       if (mb.active[i])
-        for (size_t k = 0; k < kd; ++k) d.push_back(std::fabs(double(mb.logp[i * kd + k]) - mb.old_logp[i * kd + k]));
-    all.insert(all.end(), d.begin(), d.end());
-    if (u == 0 || (u + 1) % 10 == 0) report(("update " + std::to_string(u + 1)).c_str(), d);
+        for (size_t k = 0; k < kd; ++k) all.push_back(std::fabs(double(mb.logp[i * kd + k]) - mb.old_logp[i * kd + k]));
     t.update();
     t.finish_iteration();
   }
-  report("all updates", all);
+  std::sort(all.begin(), all.end());
+  const auto q = [&](double f) { return all[std::min(all.size() - 1, static_cast<size_t>(f * all.size()))]; };
+  size_t over = 0;
+  for (double x : all) over += std::fabs(std::exp(x) - 1) > c.clip;
+  std::printf("%s %s, %d updates: n %zu |dlogp| median %.2e p99 %.2e max %.2e; |ratio - 1| > clip %.2f: %.4f%%\n",
+              env.c_str(), precision.c_str(), updates, all.size(), q(0.5), q(0.99), all.back(), c.clip,
+              100.0 * over / all.size());
+  return all;
+}
+
+// MATGAT_RATIO_ENV / _UPDATES set a longer measurement (3m's whole 250-update run measured bf16
+// median 6.7e-4, p99 9.9e-3, max 4.7e-2 against the clip 0.05: docs/training.md); by default 8
+// updates of 3m, where bf16 measured max ~1e-3 and fp32 ~1e-6.
+TEST(Trainer, RatioNoiseAtTheFirstEpochStaysInsideTheClip) {
+  const char* e = std::getenv("MATGAT_RATIO_ENV");
+  const char* n = std::getenv("MATGAT_RATIO_UPDATES");
+  const std::string map = e ? e : "smac:3m";
+  const auto ids = vecenv_ids();
+  if (std::find(ids.begin(), ids.end(), map) == ids.end()) GTEST_SKIP() << "no " << map << " in this build";
+  const int updates = n ? std::atoi(n) : 8;
+  double clip = 0;
+  const auto fp32 = ratio_noise(map, "fp32", updates, &clip);
+  ASSERT_FALSE(fp32.empty());
+  EXPECT_LT(fp32.back(), 1e-4);  // rounding only
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  const auto bf16 = ratio_noise(map, "bf16", updates, &clip);
+  ASSERT_FALSE(bf16.empty());
+  EXPECT_GT(bf16.back(), fp32.back());  // the bf16 path did run
+  EXPECT_LT(bf16[bf16.size() / 2], 0.01 * clip);
+  EXPECT_LT(bf16.back(), clip);
 }
 
 // The env's nonzeros form of the observations (StepOut::obs_rows) carries the dense rows' values,
