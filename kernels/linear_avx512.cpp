@@ -22,6 +22,8 @@ constexpr int kMaxR = 6, kMaxNV = 4, kLanes = 16;
 
 inline __mmask16 lane_mask(int32_t n) { return n >= kLanes ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); }
 
+#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store
+
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*16
 // (its loops unrolled by pragma: without them GCC 12 stored all R x NV accumulators to the stack
 // every step, which ran the narrow layers at a third of the full tiles' rate; session 24)
@@ -30,14 +32,7 @@ void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
           int32_t ncols, bool accumulate, const float* bias) {
   const __mmask16 last = lane_mask(ncols - (NV - 1) * kLanes);
   __m512 acc[R][NV];
-  #pragma GCC unroll 8
-  for (int r = 0; r < R; ++r)
-    #pragma GCC unroll 4
-    for (int v = 0; v < NV; ++v) {
-      const __mmask16 m = v == NV - 1 ? last : __mmask16(0xFFFF);
-      acc[r][v] = accumulate ? _mm512_maskz_loadu_ps(m, c + r * ldc + v * kLanes)
-                             : (bias ? _mm512_maskz_loadu_ps(m, bias + v * kLanes) : _mm512_setzero_ps());
-    }
+  tile_acc_init(acc, c, ldc, accumulate, bias, last);
   for (int32_t t = 0; t < T; ++t) {
     __m512 bv[NV];
     #pragma GCC unroll 4
@@ -50,11 +45,7 @@ void tile(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, c
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
     }
   }
-  #pragma GCC unroll 8
-  for (int r = 0; r < R; ++r)
-    #pragma GCC unroll 4
-    for (int v = 0; v < NV; ++v)
-      _mm512_mask_storeu_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : __mmask16(0xFFFF), acc[r][v]);
+  tile_acc_store(c, ldc, acc, last);
 }
 
 // The full-width tiles (R <= 6 rows x 64 columns, no masks) with their accumulators as named

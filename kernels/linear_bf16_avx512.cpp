@@ -30,6 +30,8 @@ inline __mmask16 lane_mask(int32_t n) {
 inline int32_t round16(int32_t n) { return (n + kLanes - 1) / kLanes * kLanes; }
 inline int32_t pairs(int32_t n) { return (n + 1) / 2; }
 
+#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store
+
 // Rows a backward group's dx and then its dW take together: its dy (<= 384 KiB) is read from L2 the
 // second time. A multiple of kPairRows, so dW pairs the same rows as one pass over [r0, r1) would.
 constexpr int32_t kGroupRows = 12 * kPairRows;
@@ -68,14 +70,7 @@ void tile(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda_p
           int32_t P, int32_t ncols, bool accumulate, const float* bias) {
   const __mmask16 last = lane_mask(ncols - (NV - 1) * kLanes);
   __m512 acc[R][NV];
-  #pragma GCC unroll 8
-  for (int r = 0; r < R; ++r)
-    #pragma GCC unroll 4
-    for (int v = 0; v < NV; ++v) {
-      const __mmask16 m = v == NV - 1 ? last : __mmask16(0xFFFF);
-      acc[r][v] = accumulate ? _mm512_maskz_loadu_ps(m, c + r * ldc + v * kLanes)
-                             : (bias ? _mm512_maskz_loadu_ps(m, bias + v * kLanes) : _mm512_setzero_ps());
-    }
+  tile_acc_init(acc, c, ldc, accumulate, bias, last);
   for (int32_t p = 0; p < P; ++p) {
     __m512bh bv[NV];
     #pragma GCC unroll 4
@@ -87,11 +82,7 @@ void tile(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda_p
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], av, bv[v]);
     }
   }
-  #pragma GCC unroll 8
-  for (int r = 0; r < R; ++r)
-    #pragma GCC unroll 4
-    for (int v = 0; v < NV; ++v)
-      _mm512_mask_storeu_ps(c + r * ldc + v * kLanes, v == NV - 1 ? last : __mmask16(0xFFFF), acc[r][v]);
+  tile_acc_store(c, ldc, acc, last);
 }
 
 using Bf16TileFn = void (*)(float*, int64_t, const uint32_t*, int64_t, int64_t, const uint32_t*, int64_t, int32_t,
