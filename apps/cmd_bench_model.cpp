@@ -11,6 +11,7 @@
 
 #include "apps/cli.h"
 #include "bench/roofline.h"
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/rng.h"
 #include "core/thread_pool.h"

@@ -20,6 +20,7 @@
 
 #include "apps/cli.h"
 #include "bench/roofline.h"
+#include "core/cpu.h"
 #include "core/error.h"
 #include "core/thread_pool.h"
 #ifdef MATGAT_HAVE_TRAINER

@@ -60,6 +60,12 @@ void require_avx512_bf16(const char* what, const char* shape_error) {
   if (shape_error) throw Error(cat(what, ": ", shape_error));
 }
 
+void check_update_precision(const std::string& value, const std::string& key) {
+  if (value != "fp32" && value != "bf16") throw_unknown_name(key, value, {"fp32", "bf16"});
+  if (value == "bf16" && !avx512_bf16_available())
+    throw_config_error(key, value, "fp32 (bf16 needs AVX512-BF16: this CPU lacks it, or MATGAT_SIMD is below avx512)");
+}
+
 const char* simd_name(SimdLevel level) {
   switch (level) {
     case SimdLevel::Scalar: return "scalar";

@@ -22,6 +22,10 @@ bool avx512_bf16_available();
 // Throws Error("<what>: ...") unless avx512_bf16_available(), or with `shape_error` when that is not
 // null: the bf16 kernels' entry check, kept out of their AVX-512 translation unit.
 void require_avx512_bf16(const char* what, const char* shape_error = nullptr);
+// Throws the one-line config error naming `key` for an update precision (ModelConfig /
+// TrainConfig::update_precision) that is not "fp32" or "bf16", or that is "bf16" where the bf16
+// kernels cannot run (avx512_bf16_available() false).
+void check_update_precision(const std::string& value, const std::string& key);
 
 const char* simd_name(SimdLevel level);
 std::string cpu_model_name();

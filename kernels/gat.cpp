@@ -15,6 +15,11 @@ namespace matgat {
 void gat_project_forward(float* wh, float* s_l, float* s_r, const float* h, const float* W, const float* a_l,
                          const float* a_r, int32_t N, int32_t Cin, int32_t H, int32_t F, int32_t r0, int32_t r1) {
   linear_forward(wh, h, W, nullptr, N, Cin, H * F, r0, r1);
+  gat_project_scores(s_l, s_r, wh, a_l, a_r, H, F, r0, r1);
+}
+
+void gat_project_scores(float* s_l, float* s_r, const float* wh, const float* a_l, const float* a_r, int32_t H,
+                        int32_t F, int32_t r0, int32_t r1) {
   ref::gat_scores(s_l, s_r, wh, a_l, a_r, H, F, r0, r1);
 }
 

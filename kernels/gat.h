@@ -38,6 +38,10 @@ constexpr float kGatNegativeSlope = 0.2f;  // GAT paper / PyG GATConv default
 void gat_project_forward(float* wh, float* s_l, float* s_r, const float* h, const float* W,
                          const float* a_l, const float* a_r, int32_t N, int32_t Cin, int32_t H, int32_t F,
                          int32_t r0, int32_t r1);
+// Its second half, for a Wh from elsewhere (the model's bf16 update): s_l = a_l·Wh_i and
+// s_r = a_r·Wh_i per head over rows [r0, r1). s_l, s_r (N, H); wh (N, H·F).
+void gat_project_scores(float* s_l, float* s_r, const float* wh, const float* a_l, const float* a_r, int32_t H,
+                        int32_t F, int32_t r0, int32_t r1);
 
 // out (N, H·F) or (N, F); alpha (nnz, H) cache; wh, s_l, s_r from gat_project_forward.
 void gat_aggregate_forward(float* out, float* alpha, const float* wh, const float* s_l, const float* s_r,

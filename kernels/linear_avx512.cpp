@@ -232,17 +232,16 @@ using DwBandFn = void (*)(float*, const float*, int32_t, const float*);
 constexpr DwBandFn kDwBand[kMaxR + 1] = {nullptr,       dw_band64<1>, dw_band64<2>, dw_band64<3>,
                                          dw_band64<4>,  dw_band64<5>, dw_band64<6>};
 
-// x and dy rows of the band two ahead into L1: past L2 the bands' loads of x otherwise wait on
-// memory at each band's start (harness, dW + db alone at M86400: N36 2.83-3.04 -> 2.07-2.10 ms,
-// N64 3.66-3.69 -> 3.25-3.29; one band ahead or four measured no better). Only for calls of more
-// than one group: at the model's 256-row chunks and at M864, in L2, the prefetches cost 1.5%.
-constexpr int32_t kPrefetchRows = 2 * kMaxR;
+// The bands fetch the x and dy rows of the band two ahead (linear_driver.inc prefetch_rows): past
+// L2 the bands' loads of x otherwise wait on memory at each band's start (harness, dW + db alone
+// at M86400: N36 2.83-3.04 -> 2.07-2.10 ms, N64 3.66-3.69 -> 3.25-3.29; one band ahead or four
+// measured no better). Only for calls of more than one group: at the model's 256-row chunks and
+// at M864, in L2, the prefetches cost 1.5%.
 inline bool prefetch_bands(int32_t r0, int32_t r1) { return r1 - r0 > kBandGroupRows; }
+// the x (kMaxR, K) and dy (kMaxR, N) rows of a band into L1
 inline void prefetch_band(const float* x, int32_t K, const float* dy, int32_t N) {
-  const char* px = reinterpret_cast<const char*>(x);  // (kMaxR, K)
-  const char* py = reinterpret_cast<const char*>(dy);  // (kMaxR, N)
-  for (int32_t i = 0; i < kMaxR * K * 4; i += 64) _mm_prefetch(px + i, _MM_HINT_T0);
-  for (int32_t i = 0; i < kMaxR * N * 4; i += 64) _mm_prefetch(py + i, _MM_HINT_T0);
+  prefetch_rows(x, kMaxR, K);
+  prefetch_rows(dy, kMaxR, N);
 }
 
 // A group's dW (K, 64) and db (64) by bands of its T rows (x (T, K), dy (T, 64)): db in four

@@ -21,6 +21,14 @@ TileFn tile_for(int r, int32_t ncols) {
   }
 }
 
+// rows [0, n) of a row-major buffer with `width` floats a row into L1
+inline void prefetch_rows(const float* p, int32_t n, int32_t width) {
+  const char* c = reinterpret_cast<const char*>(p);
+  for (int64_t i = 0; i < int64_t(n) * width * 4; i += 64) _mm_prefetch(c + i, _MM_HINT_T0);
+}
+// the rows a band fetches ahead of itself when its data streams from past L2: two bands
+constexpr int32_t kPrefetchRows = 2 * kMaxR;
+
 // C[rows, N] (op)= A·B over T steps: kMaxR-row bands, each walking the column strips (its rows of
 // A stay in L1 across the strips)
 void gemm(float* c, int64_t ldc, const float* a, int64_t lda_r, int64_t lda_t, const float* b, int64_t ldb,
@@ -83,23 +91,18 @@ void dw_db_by_strips(float* dW, float* db, const float* x, const float* dy, int3
 
 using DwDbFn = void (*)(float*, float*, const float*, const float*, int32_t, int32_t, int32_t);
 
-// rows [0, n) of a row-major buffer with `width` floats a row into L1
-inline void prefetch_rows(const float* p, int32_t n, int32_t width) {
-  const char* c = reinterpret_cast<const char*>(p);
-  for (int64_t i = 0; i < int64_t(n) * width * 4; i += 64) _mm_prefetch(c + i, _MM_HINT_T0);
-}
-
-// dx (T, K) (op)= dy (T, N)·Wᵀ by kMaxR-row bands as gemm's, the dy rows (and dx rows when they
-// are accumulated) of the band two ahead prefetched: past L2 each band's first loads otherwise
-// wait on memory. Same tiles, same bits.
+// dx (T, K) (op)= dy (T, N)·Wᵀ by kMaxR-row bands as gemm's, the dy and dx rows of the band two
+// ahead prefetched: past L2 each band's first loads otherwise wait on memory. Same tiles, same
+// bits. A walk of its own: the same prefetch as a flag of gemm cost the forward 3-4% at M86400
+// and the M864 N36 backward 2-3% (session 25 review, 3 rounds alternated).
 void dx_by_bands_prefetched(float* dx, const float* dy, const float* wt, int32_t K, int32_t N, int32_t T,
                             bool accumulate) {
-  constexpr int32_t kStrip = kMaxNV * kLanes, kAhead = 2 * kMaxR;
+  constexpr int32_t kStrip = kMaxNV * kLanes;
   for (int32_t r0 = 0; r0 < T; r0 += kMaxR) {
     const int r = T - r0 < kMaxR ? T - r0 : kMaxR;
-    if (r0 + kAhead + kMaxR <= T) {
-      prefetch_rows(dy + int64_t(r0 + kAhead) * N, kMaxR, N);
-      prefetch_rows(dx + int64_t(r0 + kAhead) * K, kMaxR, K);
+    if (r0 + kPrefetchRows + kMaxR <= T) {
+      prefetch_rows(dy + int64_t(r0 + kPrefetchRows) * N, kMaxR, N);
+      prefetch_rows(dx + int64_t(r0 + kPrefetchRows) * K, kMaxR, K);
     }
     for (int32_t n0 = 0; n0 < K; n0 += kStrip) {
       const int32_t ncols = K - n0 < kStrip ? K - n0 : kStrip;

@@ -7,6 +7,7 @@
 // touches only its samples' rows (the agent graph is block-diagonal per sample), so no barrier is
 // needed between kernel phases and results are bit-identical at 1 and 2 threads.
 #include <algorithm>
+#include <vector>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -22,7 +23,6 @@
 #include "kernels/dense.h"
 #include "kernels/distributions.h"
 #include "kernels/gat.h"
-#include "kernels/ref/gat_ref.h"
 #include "kernels/sparse_rows.h"
 #include "model/acts.h"
 #include "model/flops.h"
@@ -148,19 +148,6 @@ void zero_rows(float* p, int32_t width, int32_t r0, int32_t r1) {
 void copy_rows(float* dst, const float* src, int32_t width, int32_t r0, int32_t r1) {
   std::memcpy(dst + static_cast<I64>(r0) * width, src + static_cast<I64>(r0) * width,
               sizeof(float) * static_cast<size_t>(r1 - r0) * width);
-}
-
-// y (M, out) = x (M, in) W + b over rows [r0, r1); bf16: from the packed W (w.Wp set).
-void lin_as(bool bf16, float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) {
-  if (bf16 && w.Wp) linear_forward_bf16(y, x, w.Wp, w.b, M, w.in, w.out, r0, r1);
-  else linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
-}
-// dx += dy W^T; dW, db += over rows [r0, r1) (g = the gradient views of the same layer).
-// The backward wrappers take Dx::Set where they are the first writer of dx (no zero-fill before).
-void lin_back_as(bool bf16, float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M,
-                 int32_t r0, int32_t r1, Dx mode) {
-  if (bf16 && w.Wtp) linear_backward_bf16(dx, g.W, g.b, dy, x, w.Wtp, M, w.in, w.out, r0, r1, mode);
-  else linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1, mode);
 }
 
 // The layers the update may run in bf16 (ModelConfig::update_precision): both widths in
@@ -323,15 +310,22 @@ class MatPolicy final : public Policy {
   void attn_backward(float* dq, float* dk, float* dv, const float* dout, const float* att, const float* q,
                      const float* k, const float* v, int32_t B, bool causal, int32_t s0, int32_t s1) const;
 
-  // the update's linear layers in bf16 (bf16_, in the update's passes: bf16_on_): every eligible
-  // layer the passes run (natural, or interleaved copies) packed into one arena per pass
+  // y (M, out) = x (M, in) W + b over rows [r0, r1): in the update's passes in bf16 (bf16_on_)
+  // from the packed W of an eligible layer (w.Wp set; every layer the passes run, natural or
+  // interleaved copies, packed into one arena per pass)
   void lin(float* y, const float* x, const LinearW& w, int32_t M, int32_t r0, int32_t r1) const {
-    lin_as(bf16_on_, y, x, w, M, r0, r1);
+    if (bf16_on_ && w.Wp) linear_forward_bf16(y, x, w.Wp, w.b, M, w.in, w.out, r0, r1);
+    else linear_forward(y, x, w.W, w.b, M, w.in, w.out, r0, r1);
   }
+  // dx += dy W^T; dW, db += over rows [r0, r1) (g = the gradient views of the same layer). The
+  // backward wrappers take Dx::Set where they are the first writer of dx (no zero-fill before).
   void lin_back(float* dx, const LinearW& g, const float* dy, const float* x, const LinearW& w, int32_t M, int32_t r0,
                 int32_t r1, Dx mode = Dx::Add) const {
-    lin_back_as(bf16_on_, dx, g, dy, x, w, M, r0, r1, mode);
+    if (bf16_on_ && w.Wtp) linear_backward_bf16(dx, g.W, g.b, dy, x, w.Wtp, M, w.in, w.out, r0, r1, mode);
+    else linear_backward(dx, g.W, g.b, dy, x, w.W, M, w.in, w.out, r0, r1, mode);
   }
+  // GAT's W (C, H·F) as a linear layer without bias, with its packed copies
+  LinearW gat_linear(const GatW& w) const { return {w.W, nullptr, C_, H_ * F_, w.Wp, w.Wtp}; }
   void bind_bf16();
   void pack_bf16();
 
@@ -450,46 +444,49 @@ MatPolicy::MatPolicy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool
 // Points the Wp / Wtp of every eligible layer the update's passes run (the interleaved copies of
 // the attention projections when il_) into one arena; pack_bf16 fills it per pass.
 void MatPolicy::bind_bf16() {
-  std::vector<LinearW*> layers;
+  // every layer the passes run: its fp32 W, its shape and the view's packed pointers to set
+  struct Bind {
+    const float* W;
+    int32_t in, out;
+    const uint32_t **Wp, **Wtp;
+  };
+  std::vector<Bind> binds;
+  const auto layer = [&](LinearW& l) { binds.push_back({l.W, l.in, l.out, &l.Wp, &l.Wtp}); };
   const auto attention = [&](AttentionW& natural, int m) {
     AttentionW& a = il_ ? il_w_[m] : natural;
-    for (LinearW* l : {&a.q, &a.k, &a.v, &a.proj}) layers.push_back(l);
+    for (LinearW* l : {&a.q, &a.k, &a.v, &a.proj}) layer(*l);
   };
   for (int l = 0; l < cfg_.n_block; ++l) {
     if (!gat_) attention(w_.enc[l].attn, enc_attn(l));
-    layers.push_back(&w_.enc[l].fc1), layers.push_back(&w_.enc[l].fc2);
+    layer(w_.enc[l].fc1), layer(w_.enc[l].fc2);
   }
-  layers.push_back(&w_.vhead_fc1), layers.push_back(&w_.vhead_fc2);
-  if (!cfg_.discrete) layers.push_back(&w_.act_emb);  // discrete: a row lookup, no product
+  layer(w_.vhead_fc1), layer(w_.vhead_fc2);
+  if (!cfg_.discrete) layer(w_.act_emb);  // discrete: a row lookup, no product
   for (int l = 0; l < cfg_.n_block; ++l) {
     attention(w_.dec[l].self_attn, dec_attn(l, false));
     attention(w_.dec[l].cross_attn, dec_attn(l, true));
-    layers.push_back(&w_.dec[l].fc1), layers.push_back(&w_.dec[l].fc2);
+    layer(w_.dec[l].fc1), layer(w_.dec[l].fc2);
   }
-  layers.push_back(&w_.phead_fc1), layers.push_back(&w_.phead_fc2);
-  const int32_t HF = H_ * F_;
+  layer(w_.phead_fc1), layer(w_.phead_fc2);
+  if (gat_)
+    for (int l = 0; l < cfg_.n_block; ++l) {
+      GatW& g = w_.enc[l].gat;
+      binds.push_back({g.W, C_, H_ * F_, &g.Wp, &g.Wtp});
+    }
+  std::erase_if(binds, [](const Bind& b) { return !bf16_eligible(b.in, b.out); });
   size_t words = 0;
-  const auto add = [&](const float* W, int32_t in, int32_t out) {
-    bf16_layers_.push_back({W, in, out, nullptr, nullptr});
-    words += static_cast<size_t>(linear_bf16_packed_words(in, out) + linear_bf16_packed_t_words(in, out));
-  };
-  for (LinearW* l : layers)
-    if (bf16_eligible(l->in, l->out)) add(l->W, l->in, l->out);
-  if (gat_ && bf16_eligible(C_, HF))
-    for (int l = 0; l < cfg_.n_block; ++l) add(w_.enc[l].gat.W, C_, HF);
+  for (const Bind& b : binds)
+    words += static_cast<size_t>(linear_bf16_packed_words(b.in, b.out) + linear_bf16_packed_t_words(b.in, b.out));
   bf16_arena_.resize(words);
   uint32_t* p = bf16_arena_.data();
-  for (Bf16Layer& b : bf16_layers_) {
-    b.Wp = p, p += linear_bf16_packed_words(b.in, b.out);
-    b.Wtp = p, p += linear_bf16_packed_t_words(b.in, b.out);
+  for (const Bind& b : binds) {
+    uint32_t* wp = p;
+    p += linear_bf16_packed_words(b.in, b.out);
+    uint32_t* wtp = p;
+    p += linear_bf16_packed_t_words(b.in, b.out);
+    *b.Wp = wp, *b.Wtp = wtp;
+    bf16_layers_.push_back({b.W, b.in, b.out, wp, wtp});
   }
-  // the views take their packed copies (matched by the weights they are packed from)
-  size_t i = 0;
-  for (LinearW* l : layers)
-    if (bf16_eligible(l->in, l->out)) l->Wp = bf16_layers_[i].Wp, l->Wtp = bf16_layers_[i].Wtp, ++i;
-  if (gat_ && bf16_eligible(C_, HF))
-    for (int l = 0; l < cfg_.n_block; ++l, ++i)
-      w_.enc[l].gat.Wp = bf16_layers_[i].Wp, w_.enc[l].gat.Wtp = bf16_layers_[i].Wtp;
 }
 
 // Packs every bf16 layer from the current weights (they change every minibatch): once per
@@ -712,12 +709,9 @@ void MatPolicy::mix_forward(int l, int32_t B, const float* x, const CsrView& g, 
   EncoderBlockActs& a = acts_.enc[l];
   const EncoderBlockW& w = w_.enc[l];
   if (gat_) {
-    if (bf16_on_ && w.gat.Wp) {
-      linear_forward_bf16(a.wh, x, w.gat.Wp, nullptr, N, C_, H_ * F_, r0, r1);
-      ref::gat_scores(a.s_l, a.s_r, a.wh, w.gat.a_l, w.gat.a_r, H_, F_, r0, r1);  // as gat_project_forward
-    } else {
-      gat_project_forward(a.wh, a.s_l, a.s_r, x, w.gat.W, w.gat.a_l, w.gat.a_r, N, C_, H_, F_, r0, r1);
-    }
+    // gat_project_forward's two halves, the projection by lin (bf16 in a bf16 update pass)
+    lin(a.wh, x, gat_linear(w.gat), N, r0, r1);
+    gat_project_scores(a.s_l, a.s_r, a.wh, w.gat.a_l, w.gat.a_r, H_, F_, r0, r1);
     gat_aggregate_forward(a.r1, a.alpha, a.wh, a.s_l, a.s_r, g, H_, F_, gat_heads_, r0, r1);
     return;
   }
@@ -983,12 +977,10 @@ void MatPolicy::mix_backward(int shard, int l, int32_t B, const float* x, const 
   EncoderBlockW& gb = sw_[shard].enc[l];
   GradActs& g = acts_.grad;
   if (gat_) {
-    const int32_t HF = H_ * F_;
     // one pass per env block (the rows [r0, r1) are whole samples of the block-diagonal graph)
     gat_aggregate_backward(g.y, gb.gat.a_l, gb.gat.a_r, dout, a.alpha, a.wh, a.s_l, a.s_r, w.gat.a_l, w.gat.a_r,
                            pass_[shard].in.graph, pass_[shard].gt, H_, F_, gat_heads_, r0, r1, Dx::Set);
-    if (bf16_on_ && w.gat.Wtp) linear_backward_bf16(dx, gb.gat.W, nullptr, g.y, x, w.gat.Wtp, N, C_, HF, r0, r1);
-    else linear_backward(dx, gb.gat.W, nullptr, g.y, x, w.gat.W, N, C_, HF, r0, r1);
+    lin_back(dx, gat_linear(gb.gat), g.y, x, gat_linear(w.gat), N, r0, r1);
     return;
   }
   const AttentionW &aw = attn_w(w.attn, enc_attn(l)), &ag = attn_g(shard, gb.attn, enc_attn(l));

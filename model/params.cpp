@@ -223,13 +223,3 @@ void validate_config(const ModelConfig& cfg) {
 }
 
 }  // namespace matgat::model
-
-namespace matgat {
-
-void check_update_precision(const std::string& value, const std::string& key) {
-  if (value != "fp32" && value != "bf16") throw_unknown_name(key, value, {"fp32", "bf16"});
-  if (value == "bf16" && !avx512_bf16_available())
-    throw_config_error(key, value, "fp32 (bf16 needs AVX512-BF16: this CPU lacks it, or MATGAT_SIMD is below avx512)");
-}
-
-}  // namespace matgat

@@ -137,10 +137,6 @@ class Policy {
   virtual const char* attention_order() const = 0;
 };
 
-// Throws the one-line config error naming `key` for an update precision that is not "fp32" or
-// "bf16", or that is "bf16" where the bf16 kernels cannot run (no AVX512-BF16, or MATGAT_SIMD).
-void check_update_precision(const std::string& value, const std::string& key);
-
 // Builds MAT-GAT or MAT; `pool` is borrowed for splitting batch work (may be null).
 // max_batch: the largest B evaluate() will see.
 std::unique_ptr<Policy> make_policy(const ModelConfig& cfg, int32_t max_batch, ThreadPool* pool);

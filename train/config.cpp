@@ -84,11 +84,7 @@ void validate(const TrainConfig& c) {
   check_range<int32_t>("n-block", c.n_block, 1, 64);
   check_range<int32_t>("n-head", c.n_head, 1, 64);
   if (c.n_embd % c.n_head != 0) throw_config_error("n-head", cat(c.n_head), cat("a divisor of n-embd = ", c.n_embd));
-  if (c.update_precision != "fp32" && c.update_precision != "bf16")
-    throw_unknown_name("update-precision", c.update_precision, {"fp32", "bf16"});
-  if (c.update_precision == "bf16" && !avx512_bf16_available())
-    throw_config_error("update-precision", "bf16",
-                       "fp32 (bf16 needs AVX512-BF16: this CPU lacks it, or MATGAT_SIMD is below avx512)");
+  check_update_precision(c.update_precision, "update-precision");
   check_range<int32_t>("eval-interval", c.eval_interval, 0, 1 << 30);
   check_range<int32_t>("eval-episodes", c.eval_episodes, 0, 1 << 20);
   check_range<int32_t>("checkpoint-interval", c.checkpoint_interval, 0, 1 << 30);
