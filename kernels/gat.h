@@ -61,11 +61,10 @@ void gat_aggregate_backward_rows(float* dpre, float* ds_l, const float* dout, co
 // heads go through a per-thread heap buffer, grown on first need; the reference level uses it
 // for the whole range) and then the column phase reading them back: the results are bitwise those of gat_aggregate_backward_rows
 // then gat_aggregate_backward_cols over [r0, r1), except AVX-512's H = 1, F = 64 and H = 4, F = 16
-// concatenated blocks of <= 32 nodes, run on dense tiles (sessions 17, 19, 24: within 1e-5 of them;
-// an env's bits still independent of the range split and the thread count, but at H = 1 not of
-// where the env sits: a source's lane is its node index mod 32, so the same envs at another row
-// offset sum in another order - measured, 42 envs of 6 shifted by 1-17 rows: up to 38 of da_l's
-// 64 values and 0.3-4% of dWh's in the last bits; H = 4 and AVX2 bitwise the same). dwh (N, H·F) rows [r0, r1): Dx::Add
+// concatenated blocks of <= 32 nodes, run on dense tiles (sessions 17, 19, 24: within 1e-5 of them).
+// At every level an env's bits depend on its contents only: not on the range split, the thread
+// count, the envs it is joined with, or where it sits in the batch (the same envs at any row
+// offset give the same dwh, da_l, da_r; session 26). dwh (N, H·F) rows [r0, r1): Dx::Add
 // accumulates, Dx::Set writes them (bitwise Add onto zero; dwh not read); da_l, da_r (H, F)
 // accumulate. g and gt are the graph and its transpose (csr_transpose). Throws matgat::Error
 // naming the row if [r0, r1) is not a union of blocks (outputs then unspecified).

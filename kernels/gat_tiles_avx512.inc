@@ -741,7 +741,9 @@ template <bool Set>
 // Dense (blocks of at most 32 nodes): alpha_ij and dalpha_ij go to the block's dense tiles instead,
 // dpre[((j - b)·32 + i % 32)·H + h] and dpre[1024·H + ((j - b)·32 + i % 32)·H + h] (rows zeroed here; the
 // lane of a source is its node index mod 32, so an env's sums do not depend on where its block
-// starts: joined blocks and range splits give the same bits)
+// starts: joined blocks and range splits give the same bits; and, as every lane's arithmetic is
+// the same and the softmax backwards sum across lanes by the lanes' bits from the highest, a tree
+// that rotating an env's lanes does not change, not on where the env sits in the batch either)
 template <bool Set>
 void dense_node_hsum16(float* dwh, float* arow, const float* dout, const float* alpha, const float* wh,
                        const CsrTransposeView& gt, const int32_t* col, int32_t j);
@@ -1053,7 +1055,8 @@ void block_softmax_backward4(float* dp, const float* da, float* ds_l, const floa
 // (sweep_columns<.., Dense>: a[j - b][i % 32] = alpha_ij, d[..] = dalpha_ij, 0 off the edges),
 // lane i % 32: c_i = Σ_j alpha_ij dalpha_ij, dpre_ij = LeakyReLU'(pre_ij)·alpha_ij·(dalpha_ij -
 // c_i), ds_l[i] = Σ_j dpre_ij as vector sums over j, ds_r[j] = Σ_i dpre_ij by one hsum16 per 16
-// nodes. dpre is never stored, and no lane work is per row: the row-order softmax backward (one
+// nodes (lanes i and i + 16 added first, then hsum16's i + 8, + 4, + 2, + 1: the same tree for an
+// env at any offset mod 32). dpre is never stored, and no lane work is per row: the row-order softmax backward (one
 // fold for c, one for ds_l, s_r by a permute, BlockDsr's expands for ds_r per row) took ~13 of the
 // one pass's ~41 us at E32 A27 sight; with these tiles the one pass runs 36.6-36.7 (session 17)
 inline void dense_softmax_backward1(float* ds_l, float* ds_r, const float* tiles, const float* s_l,
@@ -1091,9 +1094,13 @@ inline void dense_softmax_backward1(float* ds_l, float* ds_r, const float* tiles
         continue;
       }
       const V sr = vset1(s_r[b + jj]);
+      // LeakyReLU' by a masked multiply (a builtin GCC does not contract): as a product with a
+      // select(1, slope), GCC's default -ffp-contract=fast fused it into the ds_l / ds_r adds of
+      // one half and not of the other, so a source's bits depended on whether its lane (index mod
+      // 32) was below 16, and an env's on its row offset (session 26)
       auto grad = [&](const float* at, const float* dt, V cv, V sl) {
-        const V pre = vadd(sl, sr);
-        return vmul(vmul(vload(at), vsub(vload(dt), cv)), vselect(vgt(pre, vzero()), vset1(1.f), vset1(kSlope)));
+        const V t = vmul(vload(at), vsub(vload(dt), cv));
+        return _mm512_mask_mul_ps(t, _mm512_cmp_ps_mask(vadd(sl, sr), vzero(), _CMP_NGT_UQ), t, vset1(kSlope));
       };
       const V g0 = grad(a + jj * 2 * kW, d + jj * 2 * kW, c0, sl0);
       const V g1 = grad(a + jj * 2 * kW + kW, d + jj * 2 * kW + kW, c1, sl1);
@@ -1147,15 +1154,19 @@ inline void dense_softmax_backward4(float* ds_l, float* ds_r, const float* tiles
   }
   alignas(64) float half[2 * kW * kW];   // (32, 16) row j's dpre sum over the first half's vectors
   alignas(64) float lanes[2 * NV * kW];  // ds_l by lane, twice: node b + k at lanes[4·(o + k)]
-  // two halves of 4 vectors (sources 16u .. 16u + 15), so that c, s_l and ds_l stay in registers
+  // two halves of 4 vectors (vectors 2v + u: sources 4(2v + u) .. 4(2v + u) + 3), so that c, s_l
+  // and ds_l stay in registers. ds_r_j sums the sources of row j by their lanes' bits from the
+  // highest (q and q + 16 first, then q + 8, q + 4, q + 2, q + 1, q = i mod 32): a tree that is the
+  // same for an env at any rotation of its lanes, so its sums do not depend on where it sits
+  // (halves of sources 16u .. 16u + 15 took q + 4 first and moved an env's bits with its offset)
 #pragma GCC unroll 1
   for (int u = 0; u < 2; ++u) {
-    const float* au = a + u * 4 * kW;
-    const float* du = d + u * 4 * kW;
+    const float* au = a + u * kW;
+    const float* du = d + u * kW;
     V c[4], sl[4], l[4];
 #pragma GCC unroll 4
     for (int v = 0; v < 4; ++v) {
-      const int lv = 4 * u + v;
+      const int lv = 2 * v + u;
       const V x = _mm512_maskz_loadu_ps(lanes_of(m1, lv), s_l + int64_t(w) * 4 + lv * kW);
       sl[v] = _mm512_mask_loadu_ps(x, lanes_of(m2, lv), s_l + int64_t(w + 2 * kW) * 4 + lv * kW);
       c[v] = vload(cv + lv * kW), l[v] = vzero();
@@ -1166,18 +1177,18 @@ inline void dense_softmax_backward4(float* ds_l, float* ds_r, const float* tiles
       V g[4];
 #pragma GCC unroll 4
       for (int v = 0; v < 4; ++v) {
-        const V x = vload(au + j * NV * kW + v * kW);
-        const V t = _mm512_fmsub_ps(x, vload(du + j * NV * kW + v * kW), vmul(x, c[v]));  // alpha·(dalpha - c)
+        const V x = vload(au + j * NV * kW + 2 * v * kW);
+        const V t = _mm512_fmsub_ps(x, vload(du + j * NV * kW + 2 * v * kW), vmul(x, c[v]));  // alpha·(dalpha - c)
         const Mask neg = _mm512_cmp_ps_mask(sl[v], nsr, _CMP_NGT_UQ);
         g[v] = _mm512_mask_mul_ps(t, neg, t, vset1(kSlope));
         l[v] = vadd(l[v], g[v]);
       }
-      const V r = vadd(vadd(g[0], g[1]), vadd(g[2], g[3]));
+      const V r = vadd(vadd(g[0], g[2]), vadd(g[1], g[3]));  // q + 16, then q + 8
       if (u == 0) vstore(half + j * kW, r);
       else _mm_storeu_ps(ds_r + j * 4, _mm512_castps512_ps128(vfold_heads_sum<4>(vadd(vload(half + j * kW), r))));
     }
 #pragma GCC unroll 4
-    for (int v = 0; v < 4; ++v) vstore(lanes + (4 * u + v) * kW, l[v]), vstore(lanes + (NV + 4 * u + v) * kW, l[v]);
+    for (int v = 0; v < 4; ++v) vstore(lanes + (2 * v + u) * kW, l[v]), vstore(lanes + (NV + 2 * v + u) * kW, l[v]);
   }
   for (int32_t k = 0; k < 4 * n; k += kW) {
     const int m = 4 * n - k < kW ? 4 * n - k : kW;

@@ -118,12 +118,10 @@ class Policy {
   // loss(s0, s1) turns them into its rows of `d`, and the chunk's backward runs while its
   // activations are still in cache (evaluate() then backward() write them all out to memory and
   // read them back). Same outputs and the same gradient bits as evaluate(in, out), the loss over
-  // every row, then backward(d) - except MAT-GAT with H = 1, H·F = 64 on AVX-512, whose gradients
-  // are within 1e-5: each chunk runs on rows shifted to its shard's first chunk, and the GAT
-  // backward's dense env tiles place a source in lane (node index mod 32), so an env's sums group
-  // by where it sits (kernels/gat.h). Runs stay bitwise at any thread count (the trainer uses this
-  // pass only). Every EvalOut array must be given, and d.dlogp. It leaves nothing for a later
-  // backward() (which needs an evaluate()).
+  // every row, then backward(d), MAT-GAT included: each chunk runs on rows shifted to its shard's
+  // first chunk, and an env's GAT results do not depend on where it sits (kernels/gat.h). Runs
+  // are bitwise at any thread count (the trainer uses this pass only). Every EvalOut array must be
+  // given, and d.dlogp. It leaves nothing for a later backward() (which needs an evaluate()).
   virtual void evaluate_backward(const EvalIn& in, const EvalOut& out, const LossGrads& d, ChunkLoss loss) = 0;
 
   // The flat buffers: parameters, gradients and (for the trainer's Adam) nothing else.

@@ -3,7 +3,7 @@
 // 1 vs 2 threads bit-identical, no allocation, scores far apart, env graphs around the AVX-512 H4
 // forward's s_r window; the one-pass backward (gat_aggregate_backward) vs the reference and
 // bitwise vs the two phases (1e-5 on AVX-512's H = 1 and H = 4 dense blocks), Set = Add onto zero,
-// unclosed ranges rejected.
+// unclosed ranges rejected, the same envs at any row offset bitwise the same.
 #include "kernels/gat.h"
 
 #include <gmock/gmock.h>
@@ -334,6 +334,20 @@ TEST(Gat, CompleteGraphEqualsDenseAttention) {
 
 // ---- the one-pass backward ----------------------------------------------------------------
 
+// the graph of n nodes with edges rows[k] -> cols[k], and its transpose
+TestGraph graph_of_edges(int32_t n, const std::vector<int32_t>& rows, const std::vector<int32_t>& cols) {
+  TestGraph g;
+  g.n = n;
+  g.row_ptr.resize(g.n + 1);
+  g.col.resize(std::max<size_t>(rows.size(), 1));
+  CsrOut out{g.n, int32_t(g.col.size()), g.row_ptr.data(), g.col.data()};
+  csr_from_edges(out, rows.data(), cols.data(), int32_t(rows.size()), g.n, g.n);
+  g.t_row_ptr.resize(g.n + 1), g.t_col.resize(g.col.size()), g.perm.resize(g.col.size());
+  CsrOut t{g.n, int32_t(g.t_col.size()), g.t_row_ptr.data(), g.t_col.data()};
+  csr_transpose(t, g.perm.data(), g.view(), g.n);
+  return g;
+}
+
 // E envs of A nodes; row i of an env gets degree[i % size] distinct random neighbours inside its
 // env (0: an empty row); block-diagonal like the model's batches
 TestGraph env_graph(int32_t E, int32_t A, const std::vector<int32_t>& degree, uint32_t seed) {
@@ -347,16 +361,7 @@ TestGraph env_graph(int32_t E, int32_t A, const std::vector<int32_t>& degree, ui
       const int32_t d = std::min<int32_t>(degree[(e * A + i) % degree.size()], A);
       for (int32_t k = 0; k < d; ++k) rows.push_back(e * A + i), cols.push_back(all[k]);
     }
-  TestGraph g;
-  g.n = E * A;
-  g.row_ptr.resize(g.n + 1);
-  g.col.resize(std::max<size_t>(rows.size(), 1));
-  CsrOut out{g.n, int32_t(g.col.size()), g.row_ptr.data(), g.col.data()};
-  csr_from_edges(out, rows.data(), cols.data(), int32_t(rows.size()), g.n, g.n);
-  g.t_row_ptr.resize(g.n + 1), g.t_col.resize(g.col.size()), g.perm.resize(g.col.size());
-  CsrOut t{g.n, int32_t(g.t_col.size()), g.t_row_ptr.data(), g.t_col.data()};
-  csr_transpose(t, g.perm.data(), g.view(), g.n);
-  return g;
+  return graph_of_edges(E * A, rows, cols);
 }
 
 // dwh (filled with `fill` first), da_l, da_r of the one-pass backward over the ranges in order
@@ -507,6 +512,90 @@ TEST(GatOnePass, RejectsRangesThatCutAnEnv) {
   EXPECT_THAT(one_pass_error(x, 2, 5), ::testing::HasSubstr("row 3 has neighbour 9 outside [2, 5)"));
   EXPECT_THAT(one_pass_error(x, 0, 5), ::testing::HasSubstr("row 1 has an in-edge from 6 outside [0, 5)"));
   EXPECT_EQ(one_pass_error(x, 0, 10), "");
+}
+
+
+// g behind k one-node envs (a self-loop each): its rows and edge ids shifted by k
+TestGraph shifted_graph(const TestGraph& g, int32_t k) {
+  std::vector<int32_t> rows, cols;
+  for (int32_t i = 0; i < k; ++i) rows.push_back(i), cols.push_back(i);
+  for (int32_t i = 0; i < g.n; ++i)
+    for (int32_t p = g.row_ptr[i]; p < g.row_ptr[i + 1]; ++p) rows.push_back(k + i), cols.push_back(k + g.col[p]);
+  return graph_of_edges(g.n + k, rows, cols);
+}
+
+// What one GAT layer's kernels give for the envs of [k, n): out, alpha (the envs' edges), dwh
+// (Set) and da_l / da_r of the one pass over the whole range, and dwh, da_l, da_r of one call per
+// env (envs of A rows from k: per_env[e])
+struct EnvRun {
+  std::vector<float> out, alpha, dwh, dal, dar;
+  std::vector<OnePass> per_env;
+};
+EnvRun run_envs(const GatCase& c, int32_t k, int32_t A, const std::vector<float>& al, const std::vector<float>& ar) {
+  const int32_t n = c.g.n, e0 = c.g.row_ptr[k];
+  const size_t rowf = size_t(c.H) * c.F;
+  std::vector<float> out(c.out_size()), alpha(c.nnz() * c.H);
+  gat_aggregate_forward(out.data(), alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), c.g.view(), c.H, c.F,
+                        c.heads(), k, n);
+  const OnePass all = run_one_pass(c, alpha, al, ar, Dx::Set, 0.f, {{k, n}});
+  EnvRun r{{out.begin() + k * rowf, out.end()},
+           {alpha.begin() + size_t(e0) * c.H, alpha.begin() + size_t(c.g.row_ptr[n]) * c.H},
+           {all.dwh.begin() + k * rowf, all.dwh.end()},
+           all.dal,
+           all.dar,
+           {}};
+  for (int32_t b = k; b < n; b += A) {
+    OnePass one = run_one_pass(c, alpha, al, ar, Dx::Set, 0.f, {{b, b + A}});
+    one.dwh = std::vector<float>(one.dwh.begin() + b * rowf, one.dwh.begin() + (b + A) * rowf);
+    r.per_env.push_back(std::move(one));
+  }
+  return r;
+}
+
+// The same envs at another row offset (behind 1 to 31 one-node envs: the model's fused pass runs
+// each chunk on rows shifted to its shard's first chunk) give the same bits, at every level, H = 1
+// and 4 (the AVX-512 dense tiles: a source's lane is its node index mod 32), sight and complete
+// graphs, envs of 3 and 6 (joined into blocks), 27, 32 (one dense block) and 40 nodes (sparse):
+// out, alpha, dwh, da_l and da_r of the whole range and of one call per env
+TEST(GatOnePass, EnvsAtAnyRowOffsetGiveTheSameBits) {
+  std::vector<SimdLevel> levels = simd_levels();
+  levels.insert(levels.begin(), SimdLevel::Scalar);
+  for (const auto& [E, A] : {std::pair{19, 3}, std::pair{11, 6}, std::pair{3, 27}, std::pair{3, 32}, std::pair{2, 40}})
+    for (double density : {0.5, 1.0}) {
+      const TestGraph g = block_graph(E, A, density, 191 + A);
+      for (int H : {1, 4}) {
+        const int F = 64 / H;
+        const GatCase c0(g, H, F, false, 960 + A);
+        const auto al = random_vec<float>(64, 25), ar = random_vec<float>(64, 26);
+        for (SimdLevel level : levels) {
+          set_simd_override(level);
+          const EnvRun want = run_envs(c0, 0, A, al, ar);
+          for (int32_t k : {1, 5, 13, 16, 17, 31}) {
+            const TestGraph gk = shifted_graph(g, k);
+            GatCase ck(gk, H, F, false, 970 + k);  // rows [0, k) random, the envs' rows c0's
+            std::copy(c0.wh.begin(), c0.wh.end(), ck.wh.begin() + size_t(k) * 64);
+            std::copy(c0.dout.begin(), c0.dout.end(), ck.dout.begin() + size_t(k) * 64);
+            std::copy(c0.sl.begin(), c0.sl.end(), ck.sl.begin() + size_t(k) * H);
+            std::copy(c0.sr.begin(), c0.sr.end(), ck.sr.begin() + size_t(k) * H);
+            const EnvRun got = run_envs(ck, k, A, al, ar);
+            const std::string tag = std::string(simd_name(level)) + " A=" + std::to_string(A) + " density " +
+                                    std::to_string(density) + " H=" + std::to_string(H) + " at row " + std::to_string(k);
+            expect_bitwise(got.out, want.out, tag + " out");
+            expect_bitwise(got.alpha, want.alpha, tag + " alpha");
+            expect_bitwise(got.dwh, want.dwh, tag + " dwh");
+            expect_bitwise(got.dal, want.dal, tag + " da_l");
+            expect_bitwise(got.dar, want.dar, tag + " da_r");
+            for (int32_t e = 0; e < E; ++e) {
+              const std::string at = tag + " env " + std::to_string(e);
+              expect_bitwise(got.per_env[e].dwh, want.per_env[e].dwh, at + " dwh");
+              expect_bitwise(got.per_env[e].dal, want.per_env[e].dal, at + " da_l");
+              expect_bitwise(got.per_env[e].dar, want.per_env[e].dar, at + " da_r");
+            }
+          }
+          clear_simd_override();
+        }
+      }
+    }
 }
 
 }  // namespace

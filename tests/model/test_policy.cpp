@@ -629,5 +629,47 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
     }
 }
 
+
+// how many entries of a and b differ (bits, not ==), and the first: a summary that stays short
+std::string bit_differences(const std::vector<float>& a, const std::vector<float>& b) {
+  if (a.size() != b.size()) return "sizes " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
+  size_t n = 0, first = 0;
+  for (size_t i = 0; i < a.size(); ++i)
+    if (std::memcmp(&a[i], &b[i], sizeof(float)) != 0) first = n++ ? first : i;
+  if (n == 0) return "";
+  return std::to_string(n) + " of " + std::to_string(a.size()) + " differ, first [" + std::to_string(first) +
+         "] " + std::to_string(a[first]) + " vs " + std::to_string(b[first]);
+}
+
+// MAT-GAT at the AVX-512 GAT tiles' shapes (C = 64, one head of 64 or four of 16, concatenated):
+// evaluate_backward's outputs, loss gradients and parameter gradients bit for bit those of
+// evaluate() + the same loss + backward(), at 1 and 2 threads, over two epochs, on sight and
+// complete graphs of 6 and 27 agents. The fused pass runs each chunk on rows shifted to its shard's
+// first chunk (chunks of 42 samples x 6 = 252 rows or 9 x 27 = 243: shifts that are not multiples
+// of the tiles' 32 lanes), so an env's GAT gradients must not depend on where it sits in the batch
+TEST(Fused, MatGatTileShapesEqualEvaluateThenBackward) {
+  for (const auto& [A, B] : {std::pair{6, 200}, std::pair{27, 40}})
+    for (int32_t H : {1, 4})
+      for (bool complete : {false, true}) {
+        ModelConfig cfg = tiny_config("mat-gat", true, A, 40, 5);
+        cfg.n_embd = 64, cfg.n_head = H;
+        const Batch b = make_batch(cfg, B, 93, true, complete);
+        const EvalIn in = b.eval_in();
+        const std::vector<Outputs> two = two_epochs(cfg, in, 2, false);
+        for (int threads : {1, 2}) {
+          const std::vector<Outputs> fused = two_epochs(cfg, in, threads, true);
+          for (int epoch = 0; epoch < 2; ++epoch) {
+            const std::string at = "A " + std::to_string(A) + " H " + std::to_string(H) +
+                                   (complete ? " complete" : " sight") + " threads " + std::to_string(threads) +
+                                   " epoch " + std::to_string(epoch);
+            EXPECT_EQ(bit_differences(fused[epoch].logp, two[epoch].logp), "") << at << " logp";
+            EXPECT_EQ(bit_differences(fused[epoch].value, two[epoch].value), "") << at << " value";
+            EXPECT_EQ(bit_differences(fused[epoch].act_c, two[epoch].act_c), "") << at << " loss gradients";
+            EXPECT_EQ(bit_differences(fused[epoch].grads, two[epoch].grads), "") << at << " parameter gradients";
+          }
+        }
+      }
+}
+
 }  // namespace
 }  // namespace matgat::test
