@@ -533,12 +533,12 @@ struct EnvRun {
 };
 EnvRun run_envs(const GatCase& c, int32_t k, int32_t A, const std::vector<float>& al, const std::vector<float>& ar) {
   const int32_t n = c.g.n, e0 = c.g.row_ptr[k];
-  const size_t rowf = size_t(c.H) * c.F;
+  const size_t rowf = size_t(c.H) * c.F, outf = c.out_size() / size_t(n);
   std::vector<float> out(c.out_size()), alpha(c.nnz() * c.H);
   gat_aggregate_forward(out.data(), alpha.data(), c.wh.data(), c.sl.data(), c.sr.data(), c.g.view(), c.H, c.F,
                         c.heads(), k, n);
   const OnePass all = run_one_pass(c, alpha, al, ar, Dx::Set, 0.f, {{k, n}});
-  EnvRun r{{out.begin() + k * rowf, out.end()},
+  EnvRun r{{out.begin() + k * outf, out.end()},
            {alpha.begin() + size_t(e0) * c.H, alpha.begin() + size_t(c.g.row_ptr[n]) * c.H},
            {all.dwh.begin() + k * rowf, all.dwh.end()},
            all.dal,
@@ -554,32 +554,36 @@ EnvRun run_envs(const GatCase& c, int32_t k, int32_t A, const std::vector<float>
 
 // The same envs at another row offset (behind 1 to 31 one-node envs: the model's fused pass runs
 // each chunk on rows shifted to its shard's first chunk) give the same bits, at every level, H = 1
-// and 4 (the AVX-512 dense tiles: a source's lane is its node index mod 32), sight and complete
-// graphs, envs of 3 and 6 (joined into blocks), 27, 32 (one dense block) and 40 nodes (sparse):
-// out, alpha, dwh, da_l and da_r of the whole range and of one call per env
+// and 4 (the AVX-512 dense tiles: a source's lane is its node index mod 32; and two shapes off the
+// tiles), sight and complete graphs, envs of 3 and 6 (joined into blocks), 27, 32 (one dense
+// block) and 40 nodes (sparse): out, alpha, dwh, da_l and da_r of the whole range and per env
 TEST(GatOnePass, EnvsAtAnyRowOffsetGiveTheSameBits) {
   std::vector<SimdLevel> levels = simd_levels();
   levels.insert(levels.begin(), SimdLevel::Scalar);
+  struct Shape {
+    int H, F;
+    bool mean;
+  };
   for (const auto& [E, A] : {std::pair{19, 3}, std::pair{11, 6}, std::pair{3, 27}, std::pair{3, 32}, std::pair{2, 40}})
     for (double density : {0.5, 1.0}) {
       const TestGraph g = block_graph(E, A, density, 191 + A);
-      for (int H : {1, 4}) {
-        const int F = 64 / H;
-        const GatCase c0(g, H, F, false, 960 + A);
-        const auto al = random_vec<float>(64, 25), ar = random_vec<float>(64, 26);
+      for (const auto [H, F, mean] : {Shape{1, 64, false}, Shape{4, 16, false}, Shape{2, 32, false}, Shape{4, 16, true}}) {
+        const GatCase c0(g, H, F, mean, 960 + A);
+        const auto al = random_vec<float>(H * F, 25), ar = random_vec<float>(H * F, 26);
         for (SimdLevel level : levels) {
           set_simd_override(level);
           const EnvRun want = run_envs(c0, 0, A, al, ar);
           for (int32_t k : {1, 5, 13, 16, 17, 31}) {
             const TestGraph gk = shifted_graph(g, k);
-            GatCase ck(gk, H, F, false, 970 + k);  // rows [0, k) random, the envs' rows c0's
-            std::copy(c0.wh.begin(), c0.wh.end(), ck.wh.begin() + size_t(k) * 64);
-            std::copy(c0.dout.begin(), c0.dout.end(), ck.dout.begin() + size_t(k) * 64);
+            GatCase ck(gk, H, F, mean, 970 + k);  // rows [0, k) random, the envs' rows c0's
+            std::copy(c0.wh.begin(), c0.wh.end(), ck.wh.begin() + size_t(k) * H * F);
+            std::copy(c0.dout.begin(), c0.dout.end(), ck.dout.begin() + size_t(k) * (mean ? F : H * F));
             std::copy(c0.sl.begin(), c0.sl.end(), ck.sl.begin() + size_t(k) * H);
             std::copy(c0.sr.begin(), c0.sr.end(), ck.sr.begin() + size_t(k) * H);
             const EnvRun got = run_envs(ck, k, A, al, ar);
             const std::string tag = std::string(simd_name(level)) + " A=" + std::to_string(A) + " density " +
-                                    std::to_string(density) + " H=" + std::to_string(H) + " at row " + std::to_string(k);
+                                    std::to_string(density) + " H=" + std::to_string(H) + " F=" + std::to_string(F) +
+                                    (mean ? " mean" : "") + " at row " + std::to_string(k);
             expect_bitwise(got.out, want.out, tag + " out");
             expect_bitwise(got.alpha, want.alpha, tag + " alpha");
             expect_bitwise(got.dwh, want.dwh, tag + " dwh");
