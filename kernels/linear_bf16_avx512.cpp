@@ -174,6 +174,150 @@ __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t*
   gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b);
 }
 
+// dst (cols, ldd) = src (rows, lds) transposed for the block's first min(rows, 16) x min(cols, 16) elements, in
+// registers: masked loads (zeros past the edge), 32-bit, 64-bit and two 128-bit interleaving stages, masked stores
+void transpose_16(float* dst, int64_t ldd, const float* src, int64_t lds, int32_t rows, int32_t cols) {
+  __m512 r[16], t[16];
+  for (int i = 0; i < 16; ++i) r[i] = i < rows ? _mm512_maskz_loadu_ps(lane_mask(cols), src + i * lds) : _mm512_setzero_ps();
+  for (int i = 0; i < 16; i += 2) t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  for (int i = 0; i < 16; i += 4) {
+    r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
+    r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
+  }
+  for (int h = 0; h < 16; h += 8)
+    for (int i = 0; i < 4; ++i) {
+      t[h + i] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0x88);
+      t[h + i + 4] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0xDD);
+    }
+  for (int i = 0; i < 8; ++i) {
+    r[i] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0x88);
+    r[i + 8] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0xDD);
+  }
+  for (int i = 0; i < cols && i < 16; ++i) _mm512_mask_storeu_ps(dst + i * ldd, lane_mask(rows), r[i]);
+}
+
+// dst (cols, ldd)[c, r] = src (rows, lds)[r, c]: exact copies
+void transpose_matrix(float* dst, int64_t ldd, const float* src, int64_t lds, int32_t rows, int32_t cols) {
+  for (int32_t r0 = 0; r0 < rows; r0 += kLanes)
+    for (int32_t c0 = 0; c0 < cols; c0 += kLanes)
+      transpose_16(dst + c0 * ldd + r0, ldd, src + r0 * lds + c0, lds, rows - r0, cols - c0);
+}
+
+// dW by bands of row pairs, x streamed once at the products' pace (prefetched two bands ahead) and
+// dW held in L1, as the fp32 backward does (linear_avx512.cpp). A band of up to kMaxR row pairs
+// holds one operand's pairs in registers (kMaxR x 4 vectors), and for each output row j adds
+// out[j, :] += Σ_p dot2(a pair (p, j), b pairs (p, :)):
+//   64-wide layers (N = 64, K <= 128): out = dW (K, 64), a = x, b = dy;
+//   narrow layers (N < 64, K <= 64: the action heads, N = 36 at 27m_vs_30m): out = dWᵀ (N, 64),
+//   a = dy, b = x, so every vdpbf16ps uses its 16 lanes (dW's N-wide strips use 36 of 48 at N = 36).
+// The pairs are the chunks' (rows from r0), each element takes them in order from its value, and
+// dot2(a, b) = dot2(b, a) (the products are exact): the same bits as the strips. db keeps the
+// strips' per-chunk sums.
+constexpr int32_t kDwtMaxK = 64;
+constexpr int32_t kBandRows = 2 * kMaxR;  // rows of a dW band: kMaxR pairs
+// The 64-wide layers take the bands only when the rows stream from memory: in L2 (the model's chunks,
+// M864) their dW row loads and stores cost ~2% against the strips' registers (bench_kernels M864
+// backward 38.7 -> 39.5 us), where the narrow layers' bands gain at every size.
+enum class DwBands { None, Direct, Transposed };
+inline DwBands dw_bands(int32_t K, int32_t N, bool streaming) {
+  if (N < 64 && K <= kDwtMaxK) return DwBands::Transposed;
+  return N == 64 && streaming ? DwBands::Direct : DwBands::None;
+}
+
+// out (nout, ldo) rows j += Σ_{p < R} dot2(aw[p, j], pairs of b rows 2p, 2p + 1) over the band's
+// `rows` rows of b (rows, width) (an odd last row paired with zero); aw (R, lda) pair words
+template <int R, int V>
+void dw_band(float* out, int32_t ldo, int32_t nout, const uint32_t* aw, int32_t lda, const float* b, int32_t width,
+             int32_t rows) {
+  const __mmask16 last = lane_mask(width - (V - 1) * kLanes);
+  __m512bh br[R][V];
+  #pragma GCC unroll 8
+  for (int p = 0; p < R; ++p)
+    #pragma GCC unroll 4
+    for (int v = 0; v < V; ++v) {
+      const __mmask16 m = v == V - 1 ? last : __mmask16(0xFFFF);
+      const __m512 lo = _mm512_maskz_loadu_ps(m, b + (2 * p) * width + v * kLanes);
+      const __m512 hi =
+          2 * p + 1 < rows ? _mm512_maskz_loadu_ps(m, b + (2 * p + 1) * width + v * kLanes) : _mm512_setzero_ps();
+      br[p][v] = (__m512bh)interleave_bf16(lo, hi);
+    }
+  for (int32_t j = 0; j < nout; ++j) {
+    float* w = out + int64_t(j) * ldo;
+    __m512 acc[V];
+    #pragma GCC unroll 4
+    for (int v = 0; v < V; ++v) acc[v] = _mm512_maskz_loadu_ps(v == V - 1 ? last : __mmask16(0xFFFF), w + v * kLanes);
+    #pragma GCC unroll 8
+    for (int p = 0; p < R; ++p) {
+      const __m512bh av = (__m512bh)_mm512_set1_epi32(int32_t(aw[p * lda + j]));
+      #pragma GCC unroll 4
+      for (int v = 0; v < V; ++v) acc[v] = _mm512_dpbf16_ps(acc[v], av, br[p][v]);
+    }
+    #pragma GCC unroll 4
+    for (int v = 0; v < V; ++v) _mm512_mask_storeu_ps(w + v * kLanes, v == V - 1 ? last : __mmask16(0xFFFF), acc[v]);
+  }
+}
+
+using DwBandFn = void (*)(float*, int32_t, int32_t, const uint32_t*, int32_t, const float*, int32_t, int32_t);
+template <int V>
+constexpr DwBandFn kDwBandRow[kMaxR + 1] = {nullptr,        dw_band<1, V>, dw_band<2, V>, dw_band<3, V>,
+                                            dw_band<4, V>,  dw_band<5, V>, dw_band<6, V>};
+constexpr const DwBandFn* kDwBand[4] = {kDwBandRow<1>, kDwBandRow<2>, kDwBandRow<3>, kDwBandRow<4>};
+
+// aw (pairs(rows), ld) = rows 2p, 2p + 1 of src (rows, n) interleaved (zeros after an odd last row);
+// s (ceil(n / 16) vectors) += each pair's sum when given, rows_to_pairs's db order
+void band_to_pairs(uint32_t* aw, int32_t ld, __m512* s, const float* src, int32_t n, int32_t rows) {
+  for (int32_t t = 0; t < rows; t += 2)
+    for (int32_t j = 0; j < n; j += kLanes) {
+      const __mmask16 m = lane_mask(n - j);
+      const __m512 lo = _mm512_maskz_loadu_ps(m, src + t * n + j);
+      const __m512 hi = t + 1 < rows ? _mm512_maskz_loadu_ps(m, src + (t + 1) * n + j) : _mm512_setzero_ps();
+      _mm512_store_si512(aw + (t / 2) * ld + j, interleave_bf16(lo, hi));
+      if (s) s[j / kLanes] = _mm512_add_ps(s[j / kLanes], _mm512_add_ps(lo, hi));
+    }
+}
+// s += the pair sums of dy's rows (rows, n), as band_to_pairs gives them
+void band_sums(__m512* s, const float* dy, int32_t n, int32_t rows) {
+  for (int32_t t = 0; t < rows; t += 2)
+    for (int32_t j = 0; j < n; j += kLanes) {
+      const __mmask16 m = lane_mask(n - j);
+      const __m512 lo = _mm512_maskz_loadu_ps(m, dy + t * n + j);
+      const __m512 hi = t + 1 < rows ? _mm512_maskz_loadu_ps(m, dy + (t + 1) * n + j) : _mm512_setzero_ps();
+      s[j / kLanes] = _mm512_add_ps(s[j / kLanes], _mm512_add_ps(lo, hi));
+    }
+}
+
+// dW (K, N), or dWᵀ (N, kDwtMaxK) when transposed, and db (N) of rows [t0, t1) by bands of
+// kBandRows rows, in chunks of kPairRows rows from t0 (db adds each chunk's sum)
+void dw_db_by_bands(float* dw, float* db, const float* dy, const float* x, int32_t K, int32_t N, int32_t t0,
+                    int32_t t1, bool prefetch, bool transposed) {
+  const float* a = transposed ? dy : x;   // the operand broadcast from pair words
+  const float* b = transposed ? x : dy;   // the operand held in registers
+  const int32_t na = transposed ? N : K, nb = transposed ? K : N, ldo = transposed ? kDwtMaxK : N;
+  const int32_t lda = round16(na), nv = (N + kLanes - 1) / kLanes;
+  const DwBandFn* band = kDwBand[(nb + kLanes - 1) / kLanes - 1];
+  alignas(64) uint32_t aw[kMaxR * kLinearBf16MaxDim];  // (kMaxR, lda) the band's pairs of a
+  for (int32_t c0 = t0; c0 < t1; c0 += kPairRows) {
+    const int32_t T = t1 - c0 < kPairRows ? t1 - c0 : kPairRows;
+    __m512 s[kLinearBf16MaxDim / kLanes];
+    for (int v = 0; v < nv; ++v) s[v] = _mm512_setzero_ps();
+    for (int32_t b0 = c0; b0 < c0 + T; b0 += kBandRows) {
+      const int32_t rows = c0 + T - b0 < kBandRows ? c0 + T - b0 : kBandRows;
+      if (prefetch && b0 + 3 * kBandRows <= t1) {
+        prefetch_rows(x + int64_t(b0 + 2 * kBandRows) * K, kBandRows * K);
+        prefetch_rows(dy + int64_t(b0 + 2 * kBandRows) * N, kBandRows * N);
+      }
+      band_to_pairs(aw, lda, transposed && db ? s : nullptr, a + int64_t(b0) * na, na, rows);
+      if (db && !transposed) band_sums(s, dy + int64_t(b0) * N, N, rows);
+      band[pairs(rows)](dw, ldo, na, aw, lda, b + int64_t(b0) * nb, nb, rows);
+    }
+    if (db)
+      for (int v = 0; v < nv; ++v) {
+        const __mmask16 m = lane_mask(N - v * kLanes);
+        _mm512_mask_storeu_ps(db + v * kLanes, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + v * kLanes), s[v]));
+      }
+  }
+}
+
 // dW and db of rows [t0, t1) by chunks of kPairRows rows packed in pairs (chunks from t0)
 void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32_t K, int32_t N, int32_t t0,
                     int32_t t1, bool prefetch) {
@@ -193,16 +337,36 @@ void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32
   }
 }
 
-// per group of kGroupRows rows from r0: dx by bands, then dW and db by chunks of kPairRows rows
-__attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
-                                        const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
-                                        bool set_dx) {
+// per group of kGroupRows rows from r0: dx by bands, then dW (dWᵀ when bands is Transposed) and db
+void backward_by_groups(float* dx, float* dW, float* db, const float* dy, const float* x, const uint32_t* Wtp,
+                        int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx, DwBands bands) {
   const bool pf = streams(r0, r1);
   for (int32_t g0 = r0; g0 < r1; g0 += kGroupRows) {
     const int32_t g1 = r1 - g0 < kGroupRows ? r1 : g0 + kGroupRows;
     if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr, pf);
-    if (dW || db) dw_db_by_pairs(dW, db, dy, x, K, N, g0, g1, pf);
+    if (bands != DwBands::None)
+      dw_db_by_bands(dW, db, dy, x, K, N, g0, g1, pf, bands == DwBands::Transposed);
+    else if (dW || db)
+      dw_db_by_pairs(dW, db, dy, x, K, N, g0, g1, pf);
   }
+}
+
+// the narrow layers' backward: dW (K, N) into dWᵀ on the stack, the groups, dWᵀ back (exact copies)
+__attribute__((noinline)) void backward_transposed(float* dx, float* dW, float* db, const float* dy, const float* x,
+                                                   const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
+                                                   bool set_dx) {
+  alignas(64) float dwt[64 * kDwtMaxK];  // (N, kDwtMaxK)
+  transpose_matrix(dwt, kDwtMaxK, dW, N, K, N);
+  backward_by_groups(dx, dwt, db, dy, x, Wtp, K, N, r0, r1, set_dx, DwBands::Transposed);
+  transpose_matrix(dW, N, dwt, kDwtMaxK, N, K);
+}
+
+__attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
+                                        const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
+                                        bool set_dx) {
+  const DwBands bands = dW ? dw_bands(K, N, streams(r0, r1)) : DwBands::None;
+  if (bands == DwBands::Transposed) return backward_transposed(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx);
+  backward_by_groups(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx, bands);
 }
 
 const char* shape_error(int32_t K, int32_t N) {

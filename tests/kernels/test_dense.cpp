@@ -4,6 +4,7 @@
 
 #include <cstring>
 #include <string>
+#include <utility>
 
 #include "core/cpu.h"
 #include "core/error.h"
@@ -686,6 +687,41 @@ TEST(LinearBf16, SplitsAndSetModeAreBitIdentical) {
     linear_backward_bf16(dx1.data(), dW1.data(), db1.data(), dy.data(), x.data(), Wtp.data(), M, K, N, 0, M);
     EXPECT_EQ(scope.count(), 0);
   }
+}
+
+// dW by bands (x pairs or dy pairs in registers, dW or dWᵀ rows in L1) gives the strips' bits. The same
+// backward with x and dy swapped (K' = N, N' = K) computes dW' = dyᵀ·x = dWᵀ with each element's
+// dot2 terms in the same order from the same value: for N = 64 < K it takes the strips (N' > 64), for
+// the narrow layers (K = 64, N < 64: dWᵀ bands) the 64-wide bands. Row counts with odd rows, more than
+// one pair chunk, more than one group (prefetched), a range off row 0 and a split on the chunk grid.
+TEST(LinearBf16, DwBandsEqualTheStripsBitwise) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  const std::pair<int, int> shapes[] = {{64, 1}, {64, 7}, {64, 17}, {64, 36}, {64, 63}, {65, 64}, {100, 64}, {128, 64}};
+  for (int M : {1, 2, 5, 27, 243, 300, 3101})
+    for (const auto& [K, N] : shapes) {
+      const std::string tag = "M=" + std::to_string(M) + " K=" + std::to_string(K) + " N=" + std::to_string(N);
+      const auto x = random_vec<float>(M * K, 95), W = random_vec<float>(K * N, 96);
+      const auto dy = random_vec<float>(M * N, 97, -0.01, 0.01), w0 = random_vec<float>(K * N, 98);
+      const int r0 = M > 2 ? 1 : 0;
+      std::vector<float> dW(w0), dWt(size_t(N) * K), db(N, 0.5f), db1(N, 0.5f);
+      for (int k = 0; k < K; ++k)
+        for (int n = 0; n < N; ++n) dWt[size_t(n) * K + k] = w0[size_t(k) * N + n];
+      std::vector<uint32_t> Wtp(linear_bf16_packed_t_words(K, N));
+      linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+      std::vector<float> dx(size_t(M) * K, 0.f);
+      linear_backward_bf16(dx.data(), dW.data(), db.data(), dy.data(), x.data(), Wtp.data(), M, K, N, r0, M);
+      linear_backward_bf16(nullptr, dWt.data(), nullptr, x.data(), dy.data(), nullptr, M, N, K, r0, M);
+      for (int k = 0; k < K; ++k)
+        for (int n = 0; n < N; ++n)
+          ASSERT_EQ(dW[size_t(k) * N + n], dWt[size_t(n) * K + k]) << "dW " << tag << " at " << k << "," << n;
+      // a split on the 128-row chunk grid from r0, and dW alone, give the same bits
+      std::vector<float> dW1(w0);
+      const int mid = std::min(M, r0 + 256);
+      linear_backward_bf16(nullptr, dW1.data(), db1.data(), dy.data(), x.data(), nullptr, M, K, N, r0, mid);
+      linear_backward_bf16(nullptr, dW1.data(), db1.data(), dy.data(), x.data(), nullptr, M, K, N, mid, M);
+      expect_bitwise(dW1, dW, "dW split " + tag);
+      expect_bitwise(db1, db, "db split " + tag);
+    }
 }
 
 // Without AVX512-BF16 (or under MATGAT_SIMD=avx2), and for K or N over kLinearBf16MaxDim, every
