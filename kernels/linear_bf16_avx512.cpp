@@ -218,9 +218,12 @@ constexpr int32_t kBandRows = 2 * kMaxR;  // rows of a dW band: kMaxR pairs
 // The 64-wide layers take the bands only when the rows stream from memory: in L2 (the model's chunks,
 // M864) their dW row loads and stores cost ~2% against the strips' registers (bench_kernels M864
 // backward 38.7 -> 39.5 us), where the narrow layers' bands gain at every size.
+// Calls of fewer rows keep the strips: dW's two transposes cost ~0.12 us a call (harness N36 backward:
+// M3 0.26 -> 0.38 us, M27 0.96 -> 1.05, M60 2.02 -> 1.97, M256 8.4 -> 7.6), the fp32 path's floor.
+constexpr int32_t kDwtMinRows = 48;
 enum class DwBands { None, Direct, Transposed };
-inline DwBands dw_bands(int32_t K, int32_t N, bool streaming) {
-  if (N < 64 && K <= kDwtMaxK) return DwBands::Transposed;
+inline DwBands dw_bands(int32_t K, int32_t N, int32_t rows, bool streaming) {
+  if (N < 64 && K <= kDwtMaxK && rows >= kDwtMinRows) return DwBands::Transposed;
   return N == 64 && streaming ? DwBands::Direct : DwBands::None;
 }
 
@@ -364,7 +367,7 @@ __attribute__((noinline)) void backward_transposed(float* dx, float* dW, float* 
 __attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
                                         const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
                                         bool set_dx) {
-  const DwBands bands = dW ? dw_bands(K, N, streams(r0, r1)) : DwBands::None;
+  const DwBands bands = dW ? dw_bands(K, N, r1 - r0, streams(r0, r1)) : DwBands::None;
   if (bands == DwBands::Transposed) return backward_transposed(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx);
   backward_by_groups(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx, bands);
 }
