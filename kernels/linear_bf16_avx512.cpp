@@ -169,8 +169,76 @@ void pack_t(uint32_t* Wtp, const float* W, int32_t K, int32_t N) {
   }
 }
 
+// The forward of layers with a short tail, N = 16·FV + tw (FV 1-2, tw 1-4: the action heads, N = 36
+// at 27m_vs_30m, 18 at MMM2), by bands of 8 rows: the FV full vectors in 8 x FV accumulators, the
+// tail's 8 x tw outputs in two vectors of 4 rows x 4 lanes (lane 4g + j: row g, column 16·FV + j),
+// their multipliers the rows' broadcasts blended by fours, W's tail pairs broadcast by 128 bits.
+// Every vdpbf16ps then fills its 16 lanes where tile<6, 3> fills 36 of 48 at N = 36. Each element
+// still takes its pairs in order from the bias: the same bits as the strips.
+constexpr int kTailRows = 8;
+inline bool tailed(int32_t N) { return N > kLanes && N <= 2 * kLanes + 4 && N % kLanes >= 1 && N % kLanes <= 4; }
+
+// y (8, N) = bias + Σ_p dot2(a[r * lda + p], Wp row p) over P pair steps; a (8, lda) pair words
+template <int FV>
+void tail_band(float* y, int32_t N, const uint32_t* a, int32_t lda, const uint32_t* Wp, int32_t ldb, int32_t P,
+               const float* bias) {
+  const __mmask16 tail = lane_mask(N - FV * kLanes);
+  __m512 acc[kTailRows][FV], t0, t1;
+  #pragma GCC unroll 8
+  for (int r = 0; r < kTailRows; ++r)
+    #pragma GCC unroll 2
+    for (int v = 0; v < FV; ++v) acc[r][v] = bias ? _mm512_loadu_ps(bias + v * kLanes) : _mm512_setzero_ps();
+  t0 = t1 = bias ? _mm512_broadcast_f32x4(_mm_maskz_loadu_ps(tail, bias + FV * kLanes)) : _mm512_setzero_ps();
+  for (int32_t p = 0; p < P; ++p) {
+    const uint32_t* wp = Wp + int64_t(p) * ldb;
+    __m512bh bv[FV];
+    #pragma GCC unroll 2
+    for (int v = 0; v < FV; ++v) bv[v] = (__m512bh)_mm512_loadu_si512(wp + v * kLanes);
+    const __m512bh tb = (__m512bh)_mm512_broadcast_i32x4(_mm_loadu_si128(reinterpret_cast<const __m128i*>(wp + FV * kLanes)));
+    __m512i av[kTailRows];
+    #pragma GCC unroll 8
+    for (int r = 0; r < kTailRows; ++r) {
+      av[r] = _mm512_set1_epi32(int32_t(a[r * lda + p]));
+      #pragma GCC unroll 2
+      for (int v = 0; v < FV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], (__m512bh)av[r], bv[v]);
+    }
+    __m512i g0 = _mm512_mask_mov_epi32(av[0], 0x00F0, av[1]), g1 = _mm512_mask_mov_epi32(av[4], 0x00F0, av[5]);
+    g0 = _mm512_mask_mov_epi32(_mm512_mask_mov_epi32(g0, 0x0F00, av[2]), 0xF000, av[3]);
+    g1 = _mm512_mask_mov_epi32(_mm512_mask_mov_epi32(g1, 0x0F00, av[6]), 0xF000, av[7]);
+    t0 = _mm512_dpbf16_ps(t0, (__m512bh)g0, tb);
+    t1 = _mm512_dpbf16_ps(t1, (__m512bh)g1, tb);
+  }
+  #pragma GCC unroll 8
+  for (int r = 0; r < kTailRows; ++r)
+    #pragma GCC unroll 2
+    for (int v = 0; v < FV; ++v) _mm512_storeu_ps(y + r * N + v * kLanes, acc[r][v]);
+  float* yt = y + FV * kLanes;
+  _mm_mask_storeu_ps(yt, tail, _mm512_extractf32x4_ps(t0, 0));
+  _mm_mask_storeu_ps(yt + N, tail, _mm512_extractf32x4_ps(t0, 1));
+  _mm_mask_storeu_ps(yt + 2 * N, tail, _mm512_extractf32x4_ps(t0, 2));
+  _mm_mask_storeu_ps(yt + 3 * N, tail, _mm512_extractf32x4_ps(t0, 3));
+  _mm_mask_storeu_ps(yt + 4 * N, tail, _mm512_extractf32x4_ps(t1, 0));
+  _mm_mask_storeu_ps(yt + 5 * N, tail, _mm512_extractf32x4_ps(t1, 1));
+  _mm_mask_storeu_ps(yt + 6 * N, tail, _mm512_extractf32x4_ps(t1, 2));
+  _mm_mask_storeu_ps(yt + 7 * N, tail, _mm512_extractf32x4_ps(t1, 3));
+}
+
+// y (rows, N) = x·W + b by tail_band's 8-row bands (x converted per band), the last rows by the strips
+void forward_tailed(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t rows, int32_t K, int32_t N) {
+  const int32_t P = pairs(K), ldb = round16(N);
+  alignas(64) uint32_t band[kTailRows * kLinearBf16MaxDim / 2];  // (8, P)
+  const auto fn = N < 2 * kLanes ? tail_band<1> : tail_band<2>;
+  int32_t r0 = 0;
+  for (; r0 + kTailRows <= rows; r0 += kTailRows) {
+    for (int i = 0; i < kTailRows; ++i) row_to_pairs(band + i * P, x + int64_t(r0 + i) * K, K);
+    fn(y + int64_t(r0) * N, N, band, P, Wp, ldb, P, b);
+  }
+  if (r0 < rows) gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, rows - r0, K, N, false, b);
+}
+
 __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t K,
                                        int32_t N, int32_t r0, int32_t r1) {
+  if (tailed(N)) return forward_tailed(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, b, r1 - r0, K, N);
   gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b);
 }
 

@@ -724,6 +724,27 @@ TEST(LinearBf16, DwBandsEqualTheStripsBitwise) {
     }
 }
 
+// The forward of widths with a short tail (N = 16·FV + 1-4, FV 1-2: the 8-row bands, the tail in 4 x 4
+// lanes) gives the strips' bits: calls of fewer than 8 rows take the strips, so the rows one call at a
+// time must equal one call over all of them; with and without bias, K with remainders.
+TEST(LinearBf16, TailedForwardEqualsTheStripsBitwise) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  const int M = 43;
+  for (int K : {1, 7, 64, 65, 128})
+    for (int N : {17, 18, 20, 33, 36}) {
+      const std::string tag = "K=" + std::to_string(K) + " N=" + std::to_string(N);
+      const auto x = random_vec<float>(M * K, 99), W = random_vec<float>(K * N, 100), b = random_vec<float>(N, 101);
+      std::vector<uint32_t> Wp(linear_bf16_packed_words(K, N));
+      linear_bf16_pack(Wp.data(), W.data(), K, N);
+      for (const float* bias : {b.data(), static_cast<const float*>(nullptr)}) {
+        std::vector<float> y1(size_t(M) * N, -1.f), y2(size_t(M) * N, -2.f);
+        linear_forward_bf16(y1.data(), x.data(), Wp.data(), bias, M, K, N, 0, M);
+        for (int r = 0; r < M; ++r) linear_forward_bf16(y2.data(), x.data(), Wp.data(), bias, M, K, N, r, r + 1);
+        expect_bitwise(y1, y2, std::string(bias ? "y " : "y (no bias) ") + tag);
+      }
+    }
+}
+
 // Without AVX512-BF16 (or under MATGAT_SIMD=avx2), and for K or N over kLinearBf16MaxDim, every
 // entry point throws an Error that says why; nothing of the AVX-512 file runs.
 TEST(LinearBf16, UnavailableOrTooWideSaysSo) {
