@@ -119,6 +119,31 @@ void strips(float* c, int64_t ldc, const uint32_t* a, int64_t lda_r, int64_t lda
   }
 }
 
+// The 64-wide output's tile (N = 64: the forward of the 64-wide layers, dx at K = 64) with its strides
+// compile-time constants: c (R, 64), a (R, kBandLd) pair words, b (P, 64). tile<R, 4>'s arithmetic in
+// its order (the same bits) without its runtime address set-up per tile.
+constexpr int32_t kBandLd = kLinearBf16MaxDim / 2;
+template <int R>
+void tile64(float* c, const uint32_t* a, const uint32_t* b, int32_t P, bool accumulate, const float* bias) {
+  constexpr int NV = kMaxNV;
+  __m512 acc[R][NV];
+  tile_acc_init(acc, c, 64, accumulate, bias, __mmask16(0xFFFF));
+  for (int32_t p = 0; p < P; ++p) {
+    __m512bh bv[NV];
+    #pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) bv[v] = (__m512bh)_mm512_loadu_si512(b + p * 64 + v * kLanes);
+    #pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const __m512bh av = (__m512bh)_mm512_set1_epi32(int32_t(a[r * kBandLd + p]));
+      #pragma GCC unroll 4
+      for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_dpbf16_ps(acc[r][v], av, bv[v]);
+    }
+  }
+  tile_acc_store(c, 64, acc, __mmask16(0xFFFF));
+}
+using Tile64Fn = void (*)(float*, const uint32_t*, const uint32_t*, int32_t, bool, const float*);
+constexpr Tile64Fn kTile64[kMaxR + 1] = {nullptr, tile64<1>, tile64<2>, tile64<3>, tile64<4>, tile64<5>, tile64<6>};
+
 // C (rows, N) (op)= A·Bᵀ-pairs where A's rows are fp32 (rows, T) converted per band of kMaxR rows
 // into pair words on the stack; B (pairs(T), round16(N)) packed
 void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_t T, int32_t N, bool accumulate,
@@ -130,6 +155,11 @@ void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_
     if (prefetch && r0 + kPrefetchRows + kMaxR <= rows) {
       prefetch_rows(a + int64_t(r0 + kPrefetchRows) * T, kMaxR * T);
       if (accumulate) prefetch_rows(c + int64_t(r0 + kPrefetchRows) * N, kMaxR * N);
+    }
+    if (N == 64) {
+      for (int i = 0; i < r; ++i) row_to_pairs(band + i * kBandLd, a + int64_t(r0 + i) * T, T);
+      kTile64[r](c + int64_t(r0) * N, band, b, P, accumulate, bias);
+      continue;
     }
     for (int i = 0; i < r; ++i) row_to_pairs(band + i * P, a + int64_t(r0 + i) * T, T);
     strips(c + int64_t(r0) * N, N, band, P, 1, b, ldb, r, P, N, accumulate, bias);

@@ -745,6 +745,41 @@ TEST(LinearBf16, TailedForwardEqualsTheStripsBitwise) {
     }
 }
 
+// The 64-wide output's tile (compile-time strides: the forward at N = 64, dx at K = 64) gives the
+// strips' bits: the first 64 columns of a 128-wide output (two tile<R, 4> strips) from the same x and
+// the same first 64 columns of W (forward), or the same first 64 rows of W (dx, both modes).
+TEST(LinearBf16, Tile64EqualsTheStripsBitwise) {
+  if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
+  const int M = 43;
+  for (int T : {1, 7, 36, 64, 65, 128}) {
+    const std::string tag = "T=" + std::to_string(T);
+    // forward: x (M, T), W (T, 128) and its first 64 columns
+    const auto x = random_vec<float>(M * T, 102), W = random_vec<float>(T * 128, 103), b = random_vec<float>(128, 104);
+    std::vector<float> W64(size_t(T) * 64);
+    for (int k = 0; k < T; ++k)
+      for (int n = 0; n < 64; ++n) W64[size_t(k) * 64 + n] = W[size_t(k) * 128 + n];
+    std::vector<uint32_t> Wp(linear_bf16_packed_words(T, 128)), Wp64(linear_bf16_packed_words(T, 64));
+    linear_bf16_pack(Wp.data(), W.data(), T, 128);
+    linear_bf16_pack(Wp64.data(), W64.data(), T, 64);
+    std::vector<float> y(size_t(M) * 128), y64(size_t(M) * 64);
+    linear_forward_bf16(y.data(), x.data(), Wp.data(), b.data(), M, T, 128, 0, M);
+    linear_forward_bf16(y64.data(), x.data(), Wp64.data(), b.data(), M, T, 64, 0, M);
+    for (int m = 0; m < M; ++m)
+      for (int n = 0; n < 64; ++n) ASSERT_EQ(y64[size_t(m) * 64 + n], y[size_t(m) * 128 + n]) << "y " << tag;
+    // dx: dy (M, T), W (128, T) and its first 64 rows
+    std::vector<uint32_t> Wtp(linear_bf16_packed_t_words(128, T)), Wtp64(linear_bf16_packed_t_words(64, T));
+    linear_bf16_pack_t(Wtp.data(), W.data(), 128, T);
+    linear_bf16_pack_t(Wtp64.data(), W.data(), 64, T);
+    for (Dx mode : {Dx::Add, Dx::Set}) {
+      std::vector<float> dx(size_t(M) * 128, 0.5f), dx64(size_t(M) * 64, 0.5f);
+      linear_backward_bf16(dx.data(), nullptr, nullptr, x.data(), nullptr, Wtp.data(), M, 128, T, 0, M, mode);
+      linear_backward_bf16(dx64.data(), nullptr, nullptr, x.data(), nullptr, Wtp64.data(), M, 64, T, 0, M, mode);
+      for (int m = 0; m < M; ++m)
+        for (int k = 0; k < 64; ++k) ASSERT_EQ(dx64[size_t(m) * 64 + k], dx[size_t(m) * 128 + k]) << "dx " << tag;
+    }
+  }
+}
+
 // Without AVX512-BF16 (or under MATGAT_SIMD=avx2), and for K or N over kLinearBf16MaxDim, every
 // entry point throws an Error that says why; nothing of the AVX-512 file runs.
 TEST(LinearBf16, UnavailableOrTooWideSaysSo) {
