@@ -63,6 +63,31 @@ void row_to_pairs(uint32_t* dst, const float* src, int32_t n) {
   }
 }
 
+// band (rows, ld) = each of `rows` rows of src (rows, n) by row_to_pairs, NC = ceil(n / 32) conversions
+// a row with the masks set once (the per-row calls' loop and masks cost ~15% of the N36 dx)
+template <int NC>
+void band_rows_to_pairs(uint32_t* band, int32_t ld, const float* src, int32_t n, int rows) {
+  __mmask16 lo[NC], hi[NC], st[NC];
+  #pragma GCC unroll 4
+  for (int i = 0; i < NC; ++i)
+    lo[i] = lane_mask(n - 32 * i), hi[i] = lane_mask(n - 32 * i - kLanes), st[i] = lane_mask(pairs(n - 32 * i));
+  for (int r = 0; r < rows; ++r) {
+    const float* a = src + int64_t(r) * n;
+    #pragma GCC unroll 4
+    for (int i = 0; i < NC; ++i)
+      _mm512_mask_storeu_epi32(band + r * ld + 16 * i, st[i],
+                               to_bf16(_mm512_maskz_loadu_ps(lo[i], a + 32 * i), _mm512_maskz_loadu_ps(hi[i], a + 32 * i + kLanes)));
+  }
+}
+inline void convert_band(uint32_t* band, int32_t ld, const float* src, int32_t n, int rows) {
+  switch ((n + 31) / 32) {
+    case 1: return band_rows_to_pairs<1>(band, ld, src, n, rows);
+    case 2: return band_rows_to_pairs<2>(band, ld, src, n, rows);
+    case 3: return band_rows_to_pairs<3>(band, ld, src, n, rows);
+    default: return band_rows_to_pairs<4>(band, ld, src, n, rows);
+  }
+}
+
 // c[r, 0 .. ncols) (op)= Σ_p dot2(a[r*lda_r + p*lda_p], b[p*ldb + 0 .. ncols)) over P pair steps
 // (a, b in pair words; b rows padded with zeros to NV*16 columns, so its loads are whole)
 template <int R, int NV>
@@ -146,8 +171,11 @@ constexpr Tile64Fn kTile64[kMaxR + 1] = {nullptr, tile64<1>, tile64<2>, tile64<3
 
 // C (rows, N) (op)= A·Bᵀ-pairs where A's rows are fp32 (rows, T) converted per band of kMaxR rows
 // into pair words on the stack; B (pairs(T), round16(N)) packed
+// by_rows: the band converted by row_to_pairs calls (the forward's x: convert_band measured there at
+// M86400 2.2x slower, 1,265 -> 2,811-3,095 us at N36, 1,863 -> 3,885-4,057 at N64, cause not found;
+// for dx's dy it gains 6%)
 void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_t T, int32_t N, bool accumulate,
-               const float* bias, bool prefetch = false) {
+               const float* bias, bool prefetch, bool by_rows) {
   const int32_t P = pairs(T), ldb = round16(N);
   alignas(64) uint32_t band[kMaxR * kLinearBf16MaxDim / 2];  // (R, P)
   for (int32_t r0 = 0; r0 < rows; r0 += kMaxR) {
@@ -156,12 +184,15 @@ void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_
       prefetch_rows(a + int64_t(r0 + kPrefetchRows) * T, kMaxR * T);
       if (accumulate) prefetch_rows(c + int64_t(r0 + kPrefetchRows) * N, kMaxR * N);
     }
+    const int32_t ld = N == 64 ? kBandLd : P;
+    if (by_rows)
+      for (int i = 0; i < r; ++i) row_to_pairs(band + i * ld, a + int64_t(r0 + i) * T, T);
+    else
+      convert_band(band, ld, a + int64_t(r0) * T, T, r);
     if (N == 64) {
-      for (int i = 0; i < r; ++i) row_to_pairs(band + i * kBandLd, a + int64_t(r0 + i) * T, T);
       kTile64[r](c + int64_t(r0) * N, band, b, P, accumulate, bias);
       continue;
     }
-    for (int i = 0; i < r; ++i) row_to_pairs(band + i * P, a + int64_t(r0 + i) * T, T);
     strips(c + int64_t(r0) * N, N, band, P, 1, b, ldb, r, P, N, accumulate, bias);
   }
 }
@@ -263,13 +294,13 @@ void forward_tailed(float* y, const float* x, const uint32_t* Wp, const float* b
     for (int i = 0; i < kTailRows; ++i) row_to_pairs(band + i * P, x + int64_t(r0 + i) * K, K);
     fn(y + int64_t(r0) * N, N, band, P, Wp, ldb, P, b);
   }
-  if (r0 < rows) gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, rows - r0, K, N, false, b);
+  if (r0 < rows) gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, rows - r0, K, N, false, b, false, true);
 }
 
 __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t K,
                                        int32_t N, int32_t r0, int32_t r1) {
   if (tailed(N)) return forward_tailed(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, b, r1 - r0, K, N);
-  gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b);
+  gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b, false, true);
 }
 
 // dst (cols, ldd) = src (rows, lds) transposed for the block's first min(rows, 16) x min(cols, 16) elements, in
@@ -444,7 +475,7 @@ void backward_by_groups(float* dx, float* dW, float* db, const float* dy, const 
   const bool pf = streams(r0, r1);
   for (int32_t g0 = r0; g0 < r1; g0 += kGroupRows) {
     const int32_t g1 = r1 - g0 < kGroupRows ? r1 : g0 + kGroupRows;
-    if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr, pf);
+    if (dx) gemm_rows(dx + int64_t(g0) * K, dy + int64_t(g0) * N, Wtp, g1 - g0, N, K, !set_dx, nullptr, pf, false);
     if (bands != DwBands::None)
       dw_db_by_bands(dW, db, dy, x, K, N, g0, g1, pf, bands == DwBands::Transposed);
     else if (dW || db)
