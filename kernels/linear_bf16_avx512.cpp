@@ -332,8 +332,8 @@ void transpose_matrix(float* dst, int64_t ldd, const float* src, int64_t lds, in
       transpose_16(dst + c0 * ldd + r0, ldd, src + r0 * lds + c0, lds, rows - r0, cols - c0);
 }
 
-// dW by bands of row pairs, x streamed once at the products' pace (prefetched two bands ahead) and
-// dW held in L1, as the fp32 backward does (linear_avx512.cpp). A band of up to kMaxR row pairs
+// dW by bands of row pairs, x streamed once at the products' pace (prefetched a band, 12 rows, ahead:
+// the fp32 bands' distance in rows; two bands ahead measured 2-5% slower at M86400) and dW held in L1, as the fp32 backward does (linear_avx512.cpp). A band of up to kMaxR row pairs
 // holds one operand's pairs in registers (kMaxR x 4 vectors), and for each output row j adds
 // out[j, :] += Σ_p dot2(a pair (p, j), b pairs (p, :)):
 //   64-wide layers (N = 64, K <= 128): out = dW (K, 64), a = x, b = dy;
@@ -434,9 +434,9 @@ void dw_db_by_bands(float* dw, float* db, const float* dy, const float* x, int32
     for (int v = 0; v < nv; ++v) s[v] = _mm512_setzero_ps();
     for (int32_t b0 = c0; b0 < c0 + T; b0 += kBandRows) {
       const int32_t rows = c0 + T - b0 < kBandRows ? c0 + T - b0 : kBandRows;
-      if (prefetch && b0 + 3 * kBandRows <= t1) {
-        prefetch_rows(x + int64_t(b0 + 2 * kBandRows) * K, kBandRows * K);
-        prefetch_rows(dy + int64_t(b0 + 2 * kBandRows) * N, kBandRows * N);
+      if (prefetch && b0 + 2 * kBandRows <= t1) {  // the next band's rows
+        prefetch_rows(x + int64_t(b0 + kBandRows) * K, kBandRows * K);
+        prefetch_rows(dy + int64_t(b0 + kBandRows) * N, kBandRows * N);
       }
       band_to_pairs(aw, lda, transposed && db ? s : nullptr, a + int64_t(b0) * na, na, rows);
       if (db && !transposed) band_sums(s, dy + int64_t(b0) * N, N, rows);
