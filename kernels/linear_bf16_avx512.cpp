@@ -3,11 +3,14 @@
 // product takes its reduction index in pairs:
 //   forward  y  = x·W + b    pairs along k: x rows converted per 6-row band, W packed (K/2, N16)
 //   backward dx  = dy·Wᵀ     pairs along n: dy rows converted per band, Wᵀ packed (N/2, K16)
-//   backward dW += xᵀ·dy     pairs along m: rows 2i, 2i+1 of x and of dy interleaved per chunk
+//   backward dW += xᵀ·dy     pairs along m: rows 2i, 2i+1 of x and of dy interleaved per chunk, or
+//                            per band of 6 pairs in registers (dw_band: the narrow layers' dWᵀ, and
+//                            the 64-wide layers' calls that stream)
 // db is summed in fp32 from dy as it is packed. A word of a packed buffer (uint32) holds one pair,
 // the lower bf16 the even index. Odd K / N / row counts pair their last element with a zero.
 // Tiles: R <= 6 rows x NV <= 4 vectors of 16 fp32 accumulators, the register tile of the fp32
-// micro-kernel (linear_avx512.cpp) with half its steps. Built with -mavx512bf16: each entry point
+// micro-kernel (linear_avx512.cpp) with half its steps (tile64: the same at 64 columns with fixed
+// strides); widths with a short tail forward by 8-row bands (tail_band). Built with -mavx512bf16: each entry point
 // first calls require_avx512_bf16 (core/cpu.cpp, baseline code), which throws on any other CPU, so
 // no instruction of this file runs there. It includes declarations only (no inline code shared with
 // other translation units: the ODR rule of the ISA files).
