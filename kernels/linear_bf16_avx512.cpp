@@ -10,9 +10,9 @@
 // the lower bf16 the even index. Odd K / N / row counts pair their last element with a zero.
 // Tiles: R <= 6 rows x NV <= 4 vectors of 16 fp32 accumulators, the register tile of the fp32
 // micro-kernel (linear_avx512.cpp) with half its steps (tile64: the same at 64 columns with fixed
-// strides); widths with a short tail forward by 8-row bands (tail_band). Built with -mavx512bf16: each entry point
-// first calls require_avx512_bf16 (core/cpu.cpp, baseline code), which throws on any other CPU, so
-// no instruction of this file runs there. It includes declarations only (no inline code shared with
+// strides); widths with a short tail forward by 8-row bands (tail_band). Built with -mavx512bf16:
+// each entry point first calls require_avx512_bf16 (core/cpu.cpp, baseline code), which throws on any
+// other CPU, so no instruction of this file runs there. It includes declarations only (no inline code shared with
 // other translation units: the ODR rule of the ISA files).
 #include <immintrin.h>
 
