@@ -79,7 +79,8 @@ void band_rows_to_pairs(uint32_t* band, int32_t ld, const float* src, int32_t n,
     #pragma GCC unroll 4
     for (int i = 0; i < NC; ++i)
       _mm512_mask_storeu_epi32(band + r * ld + 16 * i, st[i],
-                               to_bf16(_mm512_maskz_loadu_ps(lo[i], a + 32 * i), _mm512_maskz_loadu_ps(hi[i], a + 32 * i + kLanes)));
+                               to_bf16(_mm512_maskz_loadu_ps(lo[i], a + 32 * i),
+                                       _mm512_maskz_loadu_ps(hi[i], a + 32 * i + kLanes)));
   }
 }
 inline void convert_band(uint32_t* band, int32_t ld, const float* src, int32_t n, int rows) {
@@ -258,7 +259,8 @@ void tail_band(float* y, int32_t N, const uint32_t* a, int32_t lda, const uint32
     __m512bh bv[FV];
     #pragma GCC unroll 2
     for (int v = 0; v < FV; ++v) bv[v] = (__m512bh)_mm512_loadu_si512(wp + v * kLanes);
-    const __m512bh tb = (__m512bh)_mm512_broadcast_i32x4(_mm_loadu_si128(reinterpret_cast<const __m128i*>(wp + FV * kLanes)));
+    const __m128i tw = _mm_loadu_si128(reinterpret_cast<const __m128i*>(wp + FV * kLanes));
+    const __m512bh tb = (__m512bh)_mm512_broadcast_i32x4(tw);
     __m512i av[kTailRows];
     #pragma GCC unroll 8
     for (int r = 0; r < kTailRows; ++r) {
@@ -310,8 +312,10 @@ __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t*
 // registers: masked loads (zeros past the edge), 32-bit, 64-bit and two 128-bit interleaving stages, masked stores
 void transpose_16(float* dst, int64_t ldd, const float* src, int64_t lds, int32_t rows, int32_t cols) {
   __m512 r[16], t[16];
-  for (int i = 0; i < 16; ++i) r[i] = i < rows ? _mm512_maskz_loadu_ps(lane_mask(cols), src + i * lds) : _mm512_setzero_ps();
-  for (int i = 0; i < 16; i += 2) t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  for (int i = 0; i < 16; ++i)
+    r[i] = i < rows ? _mm512_maskz_loadu_ps(lane_mask(cols), src + i * lds) : _mm512_setzero_ps();
+  for (int i = 0; i < 16; i += 2)
+    t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
   for (int i = 0; i < 16; i += 4) {
     r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
     r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
@@ -336,8 +340,9 @@ void transpose_matrix(float* dst, int64_t ldd, const float* src, int64_t lds, in
 }
 
 // dW by bands of row pairs, x streamed once at the products' pace (prefetched a band, 12 rows, ahead:
-// the fp32 bands' distance in rows; two bands ahead measured 2-5% slower at M86400) and dW held in L1, as the fp32 backward does (linear_avx512.cpp). A band of up to kMaxR row pairs
-// holds one operand's pairs in registers (kMaxR x 4 vectors), and for each output row j adds
+// the fp32 bands' distance in rows; two bands ahead measured 2-5% slower at M86400) and dW held in
+// L1, as the fp32 backward does (linear_avx512.cpp). A band of up to kMaxR row pairs holds one
+// operand's pairs in registers (kMaxR x 4 vectors), and for each output row j adds
 // out[j, :] += Σ_p dot2(a pair (p, j), b pairs (p, :)):
 //   64-wide layers (N = 64, K <= 128): out = dW (K, 64), a = x, b = dy;
 //   narrow layers (N < 64, K <= 64: the action heads, N = 36 at 27m_vs_30m): out = dWᵀ (N, 64),
