@@ -477,6 +477,102 @@ void dw_db_by_pairs(float* dW, float* db, const float* dy, const float* x, int32
   }
 }
 
+// The in-cache backward of the 64-wide layers (K = N = 64, calls of one group: the model's chunks).
+// dW's conversion of x and dy to row pairs took ~18% of dW (its 64 KiB a chunk from L2: harness M864
+// dW alone 19.2 us, 15.7 without it). Here dy is read once: dx's band conversion also gives dW its
+// dy pairs, each the two rows' bf16 words interleaved by vpermt2w (the same rounded words as
+// interleave_bf16), and db's chunk sums (rows_to_pairs's order). By sub-groups of 3 chunks (384 rows,
+// whole bands of 6): dx, then dW over the sub-group's chunks with x converted per chunk by row pairs.
+// Pairs, their order and db's chunk sums are those of dw_db_by_pairs: the same bits.
+constexpr int32_t kSubRows = 3 * kPairRows;
+inline bool fused64(int32_t K, int32_t N, const float* dx, const float* dW, bool streaming) {
+  return K == 64 && N == 64 && dx && dW && !streaming;
+}
+
+// words of the pair (lo[c], hi[c]) for c = 16h .. 16h + 15, from two rows' 32 bf16 words
+inline __m512i pair_words(__m512i lo, __m512i hi, int h) {
+  const __m512i i0 = _mm512_set_epi16(47, 15, 46, 14, 45, 13, 44, 12, 43, 11, 42, 10, 41, 9, 40, 8, 39, 7, 38, 6, 37, 5,
+                                      36, 4, 35, 3, 34, 2, 33, 1, 32, 0);
+  const __m512i i1 = _mm512_add_epi16(i0, _mm512_set1_epi16(16));
+  return _mm512_permutex2var_epi16(lo, h ? i1 : i0, hi);
+}
+
+// band (rows, kBandLd) = dy's rows (rows, 64) in bf16 (dx's pairs along n), dyp (pairs(rows), 64) their
+// row pairs (dW's pairs along m), s (4) += each pair's sum; rows even but for the call's last band
+inline void dy_band64(uint32_t* band, uint32_t* dyp, __m512* s, const float* dy, int rows) {
+  for (int t = 0; t < rows; t += 2) {
+    __m512 a[4], b[4];
+    #pragma GCC unroll 4
+    for (int v = 0; v < 4; ++v) {
+      a[v] = _mm512_loadu_ps(dy + t * 64 + v * kLanes);
+      b[v] = t + 1 < rows ? _mm512_loadu_ps(dy + (t + 1) * 64 + v * kLanes) : _mm512_setzero_ps();
+      s[v] = _mm512_add_ps(s[v], _mm512_add_ps(a[v], b[v]));
+    }
+    #pragma GCC unroll 2
+    for (int h = 0; h < 2; ++h) {
+      const __m512i lo = to_bf16(a[2 * h], a[2 * h + 1]), hi = to_bf16(b[2 * h], b[2 * h + 1]);
+      _mm512_store_si512(band + t * kBandLd + h * kLanes, lo);
+      if (t + 1 < rows) _mm512_store_si512(band + (t + 1) * kBandLd + h * kLanes, hi);
+      _mm512_store_si512(dyp + (t / 2) * 64 + 2 * h * kLanes, pair_words(lo, hi, 0));
+      _mm512_store_si512(dyp + (t / 2) * 64 + (2 * h + 1) * kLanes, pair_words(lo, hi, 1));
+    }
+  }
+}
+
+// xp (pairs(T), 64) = rows (2i, 2i+1) of x (T, 64) interleaved, by row pairs (a zero row after an odd last)
+void x_chunk_to_pairs64(uint32_t* xp, const float* x, int32_t T) {
+  for (int32_t t = 0; t < T; t += 2) {
+    #pragma GCC unroll 4
+    for (int v = 0; v < 4; ++v) {
+      const __m512 a = _mm512_loadu_ps(x + t * 64 + v * kLanes);
+      const __m512 b = t + 1 < T ? _mm512_loadu_ps(x + (t + 1) * 64 + v * kLanes) : _mm512_setzero_ps();
+      _mm512_store_si512(xp + (t / 2) * 64 + v * kLanes, interleave_bf16(a, b));
+    }
+  }
+}
+
+// db (64) += s (4), s zeroed
+inline void flush_db(float* db, __m512* s) {
+  #pragma GCC unroll 4
+  for (int v = 0; v < 4; ++v) {
+    if (db) _mm512_storeu_ps(db + v * kLanes, _mm512_add_ps(_mm512_loadu_ps(db + v * kLanes), s[v]));
+    s[v] = _mm512_setzero_ps();
+  }
+}
+
+__attribute__((noinline)) void backward_fused64(float* dx, float* dW, float* db, const float* dy, const float* x,
+                                                const uint32_t* Wtp, int32_t r0, int32_t r1, bool set_dx) {
+  alignas(64) uint32_t dyp[kSubRows / 2 * 64];   // (192, 64) the sub-group's dy pairs
+  alignas(64) uint32_t xp[kSubRows / 2 * 64];    // (192, 64) the sub-group's x pairs
+  alignas(64) uint32_t band[kMaxR * kBandLd];    // (R, kBandLd) dx's band of dy words
+  for (int32_t s0 = r0; s0 < r1; s0 += kSubRows) {
+    const int32_t rows = r1 - s0 < kSubRows ? r1 - s0 : kSubRows;
+    __m512 s[4];
+    flush_db(nullptr, s);
+    for (int32_t b0 = 0; b0 < rows; b0 += kMaxR) {
+      const int r = rows - b0 < kMaxR ? rows - b0 : kMaxR;
+      const int split = kPairRows - b0 % kPairRows;  // rows to the chunk's end (even)
+      if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
+        dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, split);
+        flush_db(db, s);
+        dy_band64(band + split * kBandLd, dyp + (b0 + split) / 2 * 64, s, dy + int64_t(s0 + b0 + split) * 64, r - split);
+      } else {
+        dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, r);
+      }
+      x_chunk_to_pairs64(xp + b0 / 2 * 64, x + int64_t(s0 + b0) * 64, r);
+      kTile64[r](dx + int64_t(s0 + b0) * 64, band, Wtp, 32, !set_dx, nullptr);
+    }
+    flush_db(db, s);
+    for (int32_t c0 = 0; c0 < rows; c0 += kPairRows) {
+      const int32_t T = rows - c0 < kPairRows ? rows - c0 : kPairRows;
+      for (int32_t k0 = 0; k0 < 64; k0 += kMaxR) {
+        const int r = 64 - k0 < kMaxR ? 64 - k0 : kMaxR;
+        strips(dW + int64_t(k0) * 64, 64, xp + c0 / 2 * 64 + k0, 1, 64, dyp + c0 / 2 * 64, 64, r, pairs(T), 64, true, nullptr);
+      }
+    }
+  }
+}
+
 // per group of kGroupRows rows from r0: dx by bands, then dW (dWᵀ when bands is Transposed) and db
 void backward_by_groups(float* dx, float* dW, float* db, const float* dy, const float* x, const uint32_t* Wtp,
                         int32_t K, int32_t N, int32_t r0, int32_t r1, bool set_dx, DwBands bands) {
@@ -504,6 +600,7 @@ __attribute__((noinline)) void backward_transposed(float* dx, float* dW, float* 
 __attribute__((noinline)) void backward(float* dx, float* dW, float* db, const float* dy, const float* x,
                                         const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
                                         bool set_dx) {
+  if (fused64(K, N, dx, dW, streams(r0, r1))) return backward_fused64(dx, dW, db, dy, x, Wtp, r0, r1, set_dx);
   const DwBands bands = dW ? dw_bands(K, N, r1 - r0, streams(r0, r1)) : DwBands::None;
   if (bands == DwBands::Transposed) return backward_transposed(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx);
   backward_by_groups(dx, dW, db, dy, x, Wtp, K, N, r0, r1, set_dx, bands);
