@@ -289,13 +289,93 @@ void tail_band(float* y, int32_t N, const uint32_t* a, int32_t lda, const uint32
   _mm_mask_storeu_ps(yt + 7 * N, tail, _mm512_extractf32x4_ps(t1, 3));
 }
 
+// The forward of N = 17-20 (FV 1: MMM2's head, N = 18) by bands of 16 rows: the full vector in 16
+// accumulators, the tail's 16 x tw outputs in TL vectors of 16 / TL rows x TL lanes (lane TL·i + j:
+// the vector's row i, column 16 + j; TL = 2 for tw <= 2, else 4), their multipliers the rows'
+// broadcasts blended by TL lanes, W's tail pairs broadcast by TL words. 16 + TL accumulator chains:
+// tail_band<1>'s 8 + 2 left vdpbf16ps's latency unhidden (6 cycles at two a cycle need 12), and at
+// N = 18 its tail filled 2 of each 4 lanes. Each element still takes its pairs in order from the bias.
+constexpr int kWideTailRows = 16;
+// a (16, kBandLd) pair words: a compile-time stride, so the 16 rows' broadcasts need no index registers
+template <int TL>
+void tail_band16(float* y, int32_t N, const uint32_t* a, const uint32_t* Wp, int32_t ldb, int32_t P,
+                 const float* bias) {
+  constexpr int RPV = kLanes / TL, TV = kWideTailRows / RPV;  // rows a tail vector, tail vectors
+  const int32_t tw = N - kLanes;
+  const __mmask16 tail = lane_mask(tw);
+  __m512 acc[kWideTailRows], t[TV];
+  const __m512 b0 = bias ? _mm512_loadu_ps(bias) : _mm512_setzero_ps();
+  const __m128 bt = bias ? _mm_maskz_loadu_ps(tail, bias + kLanes) : _mm_setzero_ps();
+  const __m512 tb0 = TL == 2 ? _mm512_castpd_ps(_mm512_broadcastsd_pd(_mm_castps_pd(bt))) : _mm512_broadcast_f32x4(bt);
+  #pragma GCC unroll 16
+  for (int r = 0; r < kWideTailRows; ++r) acc[r] = b0;
+  #pragma GCC unroll 4
+  for (int v = 0; v < TV; ++v) t[v] = tb0;
+  for (int32_t p = 0; p < P; ++p) {
+    const uint32_t* wp = Wp + int64_t(p) * ldb;
+    const __m512bh bv = (__m512bh)_mm512_loadu_si512(wp);
+    __m512bh tb;
+    if constexpr (TL == 2) {
+      int64_t w2;
+      __builtin_memcpy(&w2, wp + kLanes, sizeof w2);
+      tb = (__m512bh)_mm512_set1_epi64(w2);
+    } else {
+      tb = (__m512bh)_mm512_broadcast_i32x4(_mm_loadu_si128(reinterpret_cast<const __m128i*>(wp + kLanes)));
+    }
+    #pragma GCC unroll 4
+    for (int v = 0; v < TV; ++v) {
+      __m512i g = _mm512_setzero_si512();
+      #pragma GCC unroll 8
+      for (int i = 0; i < RPV; ++i) {
+        const int r = v * RPV + i;
+        const __m512i av = _mm512_set1_epi32(int32_t(a[r * kBandLd + p]));
+        acc[r] = _mm512_dpbf16_ps(acc[r], (__m512bh)av, bv);
+        g = i == 0 ? av : _mm512_mask_mov_epi32(g, __mmask16(((1u << TL) - 1u) << (TL * i)), av);
+      }
+      t[v] = _mm512_dpbf16_ps(t[v], (__m512bh)g, tb);
+    }
+  }
+  #pragma GCC unroll 16
+  for (int r = 0; r < kWideTailRows; ++r) _mm512_storeu_ps(y + r * N, acc[r]);
+  alignas(64) float ts[TV][kLanes];  // the tail vectors, copied out by row
+  #pragma GCC unroll 4
+  for (int v = 0; v < TV; ++v) _mm512_store_ps(ts[v], t[v]);
+  for (int r = 0; r < kWideTailRows; ++r)
+    for (int j = 0; j < tw; ++j) y[r * N + kLanes + j] = ts[r / RPV][TL * (r % RPV) + j];
+}
+
+
+// band (R, ld) = R rows of x (R, 64) in bf16 words, unmasked
+template <int R>
+inline void rows64_to_words(uint32_t* band, int32_t ld, const float* x) {
+  #pragma GCC unroll 16
+  for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 2
+    for (int h = 0; h < 2; ++h)
+      _mm512_storeu_si512(band + r * ld + h * kLanes,
+                          to_bf16(_mm512_loadu_ps(x + r * 64 + 32 * h), _mm512_loadu_ps(x + r * 64 + 32 * h + kLanes)));
+}
+
 // y (rows, N) = x·W + b by tail_band's 8-row bands (x converted per band), the last rows by the strips
 void forward_tailed(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t rows, int32_t K, int32_t N) {
   const int32_t P = pairs(K), ldb = round16(N);
-  alignas(64) uint32_t band[kTailRows * kLinearBf16MaxDim / 2];  // (8, P)
+  alignas(64) uint32_t band[kWideTailRows * kLinearBf16MaxDim / 2];  // (16, P)
   const auto fn = N < 2 * kLanes ? tail_band<1> : tail_band<2>;
   int32_t r0 = 0;
+  if (N < 2 * kLanes) {
+    const auto fn16 = N - kLanes <= 2 ? tail_band16<2> : tail_band16<4>;
+    const bool pf = rows > kGroupRows;
+    for (; r0 + kWideTailRows <= rows; r0 += kWideTailRows) {
+      if (pf && r0 + 2 * kWideTailRows <= rows) prefetch_rows(x + int64_t(r0 + kWideTailRows) * K, kWideTailRows * K);
+      if (K == 64) rows64_to_words<kWideTailRows>(band, kBandLd, x + int64_t(r0) * K); else
+      for (int i = 0; i < kWideTailRows; ++i) row_to_pairs(band + i * kBandLd, x + int64_t(r0 + i) * K, K);
+      fn16(y + int64_t(r0) * N, N, band, Wp, ldb, P, b);
+    }
+  }
+  const bool pf8 = rows > kGroupRows;
   for (; r0 + kTailRows <= rows; r0 += kTailRows) {
+    if (pf8 && r0 + 2 * kTailRows <= rows) prefetch_rows(x + int64_t(r0 + kTailRows) * K, kTailRows * K);
+    if (K == 64) rows64_to_words<kTailRows>(band, P, x + int64_t(r0) * K); else
     for (int i = 0; i < kTailRows; ++i) row_to_pairs(band + i * P, x + int64_t(r0 + i) * K, K);
     fn(y + int64_t(r0) * N, N, band, P, Wp, ldb, P, b);
   }

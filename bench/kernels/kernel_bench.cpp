@@ -516,7 +516,7 @@ void register_kernel_benchmarks(const KernelBenchOptions& o) {
     add("linear_backward/M" + s(M) + "/K64/N18", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 18); });
     add("linear_backward/M" + s(M) + "/K64/N1", t, [M](benchmark::State& st) { bm_linear_backward(st, M, 64, 1); });
     if (avx512_bf16_available())
-      for (int N : {64, 36}) {
+      for (int N : {64, 36, 18}) {  // 18: MMM2's action head (the tailed forward at FV 1, the dWᵀ bands)
         add("linear_forward_bf16/M" + s(M) + "/K64/N" + s(N), t,
             [M, N](benchmark::State& st) { bm_linear_forward_bf16(st, M, 64, N); });
         add("linear_backward_bf16/M" + s(M) + "/K64/N" + s(N), t,
