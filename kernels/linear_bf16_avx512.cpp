@@ -173,6 +173,17 @@ void tile64(float* c, const uint32_t* a, const uint32_t* b, int32_t P, bool accu
 using Tile64Fn = void (*)(float*, const uint32_t*, const uint32_t*, int32_t, bool, const float*);
 constexpr Tile64Fn kTile64[kMaxR + 1] = {nullptr, tile64<1>, tile64<2>, tile64<3>, tile64<4>, tile64<5>, tile64<6>};
 
+// band (R, ld) = R rows of x (R, 64) in bf16 words, unmasked (64-wide rows: no masks, no per-row calls)
+template <int R>
+inline void rows64_to_words(uint32_t* band, int32_t ld, const float* x) {
+  #pragma GCC unroll 16
+  for (int r = 0; r < R; ++r)
+    #pragma GCC unroll 2
+    for (int h = 0; h < 2; ++h)
+      _mm512_storeu_si512(band + r * ld + h * kLanes,
+                          to_bf16(_mm512_loadu_ps(x + r * 64 + 32 * h), _mm512_loadu_ps(x + r * 64 + 32 * h + kLanes)));
+}
+
 // C (rows, N) (op)= A·Bᵀ-pairs where A's rows are fp32 (rows, T) converted per band of kMaxR rows
 // into pair words on the stack; B (pairs(T), round16(N)) packed
 // by_rows: the band converted by row_to_pairs calls (the forward's x: convert_band measured there at
@@ -191,6 +202,8 @@ void gemm_rows(float* c, const float* a, const uint32_t* b, int32_t rows, int32_
     const int32_t ld = N == 64 ? kBandLd : P;
     if (by_rows)
       for (int i = 0; i < r; ++i) row_to_pairs(band + i * ld, a + int64_t(r0 + i) * T, T);
+    else if (T == 64 && r == kMaxR)
+      rows64_to_words<kMaxR>(band, ld, a + int64_t(r0) * T);
     else
       convert_band(band, ld, a + int64_t(r0) * T, T, r);
     if (N == 64) {
@@ -344,18 +357,6 @@ void tail_band16(float* y, int32_t N, const uint32_t* a, const uint32_t* Wp, int
     for (int j = 0; j < tw; ++j) y[r * N + kLanes + j] = ts[r / RPV][TL * (r % RPV) + j];
 }
 
-
-// band (R, ld) = R rows of x (R, 64) in bf16 words, unmasked
-template <int R>
-inline void rows64_to_words(uint32_t* band, int32_t ld, const float* x) {
-  #pragma GCC unroll 16
-  for (int r = 0; r < R; ++r)
-    #pragma GCC unroll 2
-    for (int h = 0; h < 2; ++h)
-      _mm512_storeu_si512(band + r * ld + h * kLanes,
-                          to_bf16(_mm512_loadu_ps(x + r * 64 + 32 * h), _mm512_loadu_ps(x + r * 64 + 32 * h + kLanes)));
-}
-
 // y (rows, N) = x·W + b by tail_band's 8-row bands (x converted per band), the last rows by the strips
 void forward_tailed(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t rows, int32_t K, int32_t N) {
   const int32_t P = pairs(K), ldb = round16(N);
@@ -382,9 +383,23 @@ void forward_tailed(float* y, const float* x, const uint32_t* Wp, const float* b
   if (r0 < rows) gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, rows - r0, K, N, false, b, false, true);
 }
 
+// The forward at K = N = 64 (the 64-wide layers) by tile64's 6-row bands, each converted in one
+// unmasked pass (the per-row row_to_pairs calls cost ~7% in L2); its own function: inside gemm_rows
+// the same pass measured 1,760 to 2,170 us at M86400 as GCC laid the loop out
+__attribute__((noinline)) void forward64(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t rows) {
+  alignas(64) uint32_t band[kMaxR * kBandLd];  // (6, kBandLd)
+  int32_t r0 = 0;
+  for (; r0 + kMaxR <= rows; r0 += kMaxR) {
+    rows64_to_words<kMaxR>(band, kBandLd, x + int64_t(r0) * 64);
+    tile64<kMaxR>(y + int64_t(r0) * 64, band, Wp, 32, false, b);
+  }
+  if (r0 < rows) gemm_rows(y + int64_t(r0) * 64, x + int64_t(r0) * 64, Wp, rows - r0, 64, 64, false, b, false, true);
+}
+
 __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t* Wp, const float* b, int32_t K,
                                        int32_t N, int32_t r0, int32_t r1) {
   if (tailed(N)) return forward_tailed(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, b, r1 - r0, K, N);
+  if (K == 64 && N == 64) return forward64(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, b, r1 - r0);
   gemm_rows(y + int64_t(r0) * N, x + int64_t(r0) * K, Wp, r1 - r0, K, N, false, b, false, true);
 }
 
