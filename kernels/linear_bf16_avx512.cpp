@@ -682,13 +682,85 @@ void backward_by_groups(float* dx, float* dW, float* db, const float* dy, const 
   }
 }
 
+// The narrow layers' in-cache backward (K = 64, N < 64, dx and dW, one group), as backward_fused64
+// does for the 64-wide ones: dx's band conversion of dy also gives the dWᵀ bands their dy pairs
+// (aw, which band_to_pairs converted again: ~17% of the N36 dW at M864) and db's chunk sums. By
+// sub-groups of 384 rows: dx by tile64, then the dWᵀ bands (x pairs in registers) over the
+// sub-group. The pairs, their order and db's chunk sums are dw_db_by_bands's: the same bits.
+
+// band (rows, kBandLd) = dy's rows (rows, n) in bf16 words (dx's pairs along n), dyp (pairs(rows),
+// lda) their row pairs (dWᵀ's pairs along m), s (ceil(n / 16)) += each pair's sum; NC = ceil(n / 32)
+template <int NC>
+void dy_band_t(uint32_t* band, uint32_t* dyp, int32_t lda, __m512* s, const float* dy, int32_t n, int rows) {
+  for (int t = 0; t < rows; t += 2) {
+    const float* a = dy + t * n;
+    #pragma GCC unroll 2
+    for (int h = 0; h < NC; ++h) {
+      const __mmask16 m0 = lane_mask(n - 32 * h), m1 = lane_mask(n - 32 * h - kLanes);
+      const __m512 a0 = _mm512_maskz_loadu_ps(m0, a + 32 * h), a1 = _mm512_maskz_loadu_ps(m1, a + 32 * h + kLanes);
+      const __m512 b0 = t + 1 < rows ? _mm512_maskz_loadu_ps(m0, a + n + 32 * h) : _mm512_setzero_ps();
+      const __m512 b1 = t + 1 < rows ? _mm512_maskz_loadu_ps(m1, a + n + 32 * h + kLanes) : _mm512_setzero_ps();
+      s[2 * h] = _mm512_add_ps(s[2 * h], _mm512_add_ps(a0, b0));
+      if (32 * h + kLanes < n) s[2 * h + 1] = _mm512_add_ps(s[2 * h + 1], _mm512_add_ps(a1, b1));
+      const __m512i lo = to_bf16(a0, a1), hi = to_bf16(b0, b1);
+      _mm512_store_si512(band + t * kBandLd + h * kLanes, lo);
+      if (t + 1 < rows) _mm512_store_si512(band + (t + 1) * kBandLd + h * kLanes, hi);
+      _mm512_store_si512(dyp + (t / 2) * lda + 32 * h, pair_words(lo, hi, 0));
+      if (32 * h + kLanes < lda) _mm512_store_si512(dyp + (t / 2) * lda + 32 * h + kLanes, pair_words(lo, hi, 1));
+    }
+  }
+}
+
+// db (n) += s (ceil(n / 16)), s zeroed
+inline void flush_db_n(float* db, __m512* s, int32_t n) {
+  for (int v = 0; v * kLanes < n; ++v) {
+    const __mmask16 m = lane_mask(n - v * kLanes);
+    if (db) _mm512_mask_storeu_ps(db + v * kLanes, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + v * kLanes), s[v]));
+    s[v] = _mm512_setzero_ps();
+  }
+}
+
+template <int NC>
+void backward_fused_t(float* dx, float* dwt, float* db, const float* dy, const float* x, const uint32_t* Wtp, int32_t N,
+                      int32_t r0, int32_t r1, bool set_dx) {
+  const int32_t P = pairs(N), lda = round16(N);
+  alignas(64) uint32_t dyp[kSubRows / 2 * 64];  // (192, lda) the sub-group's dy pairs
+  alignas(64) uint32_t band[kMaxR * kBandLd];   // (R, kBandLd) dx's band of dy words
+  for (int32_t s0 = r0; s0 < r1; s0 += kSubRows) {
+    const int32_t rows = r1 - s0 < kSubRows ? r1 - s0 : kSubRows;
+    __m512 s[4];
+    for (int v = 0; v < 4; ++v) s[v] = _mm512_setzero_ps();
+    for (int32_t b0 = 0; b0 < rows; b0 += kMaxR) {
+      const int r = rows - b0 < kMaxR ? rows - b0 : kMaxR;
+      const float* d = dy + int64_t(s0 + b0) * N;
+      const int split = kPairRows - b0 % kPairRows;  // rows to the chunk's end (even)
+      if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
+        dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, split);
+        flush_db_n(db, s, N);
+        dy_band_t<NC>(band + split * kBandLd, dyp + (b0 + split) / 2 * lda, lda, s, d + split * N, N, r - split);
+      } else {
+        dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, r);
+      }
+      kTile64[r](dx + int64_t(s0 + b0) * 64, band, Wtp, P, !set_dx, nullptr);
+    }
+    flush_db_n(db, s, N);
+    for (int32_t b0 = 0; b0 < rows; b0 += kBandRows) {
+      const int32_t n = rows - b0 < kBandRows ? rows - b0 : kBandRows;
+      kDwBand[3][pairs(n)](dwt, kDwtMaxK, N, dyp + b0 / 2 * lda, lda, x + int64_t(s0 + b0) * 64, 64, n);
+    }
+  }
+}
+
 // the narrow layers' backward: dW (K, N) into dWᵀ on the stack, the groups, dWᵀ back (exact copies)
 __attribute__((noinline)) void backward_transposed(float* dx, float* dW, float* db, const float* dy, const float* x,
                                                    const uint32_t* Wtp, int32_t K, int32_t N, int32_t r0, int32_t r1,
                                                    bool set_dx) {
   alignas(64) float dwt[64 * kDwtMaxK];  // (N, kDwtMaxK)
   transpose_matrix(dwt, kDwtMaxK, dW, N, K, N);
-  backward_by_groups(dx, dwt, db, dy, x, Wtp, K, N, r0, r1, set_dx, DwBands::Transposed);
+  if (K == 64 && dx && !streams(r0, r1))
+    (N > 2 * kLanes ? backward_fused_t<2> : backward_fused_t<1>)(dx, dwt, db, dy, x, Wtp, N, r0, r1, set_dx);
+  else
+    backward_by_groups(dx, dwt, db, dy, x, Wtp, K, N, r0, r1, set_dx, DwBands::Transposed);
   transpose_matrix(dW, N, dwt, kDwtMaxK, N, K);
 }
 

@@ -780,37 +780,41 @@ TEST(LinearBf16, Tile64EqualsTheStripsBitwise) {
   }
 }
 
-// The in-cache backward of the 64-wide layers (K = N = 64 with dx and dW, calls of one group: dy's
-// pairs and db's chunk sums from dx's bands, by sub-groups of 384 rows) gives the bits of its parts
-// alone (dx alone: the bands; dW or db alone: the pair chunks), both dx modes. Row counts over
-// chunk and sub-group ends, odd, up to one whole group; ranges off row 0.
-TEST(LinearBf16, Fused64BackwardEqualsItsPartsBitwise) {
+// The in-cache backward at K = 64 with dx and dW (calls of one group: dy's pairs and db's chunk sums
+// from dx's bands, by sub-groups of 384 rows; N = 64: dW by the strips, N < 64 from 48 rows: the
+// dWᵀ bands) gives the bits of its parts alone (dx alone: the bands; dW or db alone: the pair chunks
+// or the dWᵀ bands converting dy themselves), both dx modes. Row counts over chunk and sub-group
+// ends, odd, up to one whole group; ranges off row 0.
+TEST(LinearBf16, FusedBackwardEqualsItsPartsBitwise) {
   if (!avx512_bf16_available()) GTEST_SKIP() << "no AVX512-BF16 here";
-  const int K = 64, N = 64, M = 1540;
-  const auto x = random_vec<float>(M * K, 105), W = random_vec<float>(K * N, 106);
-  const auto dy = random_vec<float>(M * N, 107, -0.01, 0.01), w0 = random_vec<float>(K * N, 108);
-  std::vector<uint32_t> Wtp(linear_bf16_packed_t_words(K, N));
-  linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
-  for (int r0 : {0, 1, 3})
-    for (int rows : {1, 2, 5, 6, 127, 128, 129, 131, 255, 256, 300, 383, 384, 385, 864, 1201, 1536}) {
-      const int r1 = r0 + rows;
-      const std::string tag = "r0=" + std::to_string(r0) + " rows=" + std::to_string(rows);
-      for (Dx mode : {Dx::Add, Dx::Set}) {
-        std::vector<float> dx(size_t(M) * K, 0.5f), dW(w0), db(N, 0.25f);
-        std::vector<float> dx1(dx), dW1(w0), db1(db);
-        linear_backward_bf16(dx.data(), dW.data(), db.data(), dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
-        linear_backward_bf16(dx1.data(), nullptr, nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
+  const int K = 64, M = 1540;
+  for (int N : {64, 63, 36, 33, 18, 17, 5}) {
+    const auto x = random_vec<float>(M * K, 105), W = random_vec<float>(K * N, 106);
+    const auto dy = random_vec<float>(M * N, 107, -0.01, 0.01), w0 = random_vec<float>(K * N, 108);
+    std::vector<uint32_t> Wtp(linear_bf16_packed_t_words(K, N));
+    linear_bf16_pack_t(Wtp.data(), W.data(), K, N);
+    for (int r0 : {0, 1, 3})
+      for (int rows : {1, 2, 5, 6, 127, 128, 129, 131, 255, 256, 300, 383, 384, 385, 864, 1201, 1536}) {
+        const int r1 = r0 + rows;
+        const std::string tag =
+            "N=" + std::to_string(N) + " r0=" + std::to_string(r0) + " rows=" + std::to_string(rows);
+        for (Dx mode : {Dx::Add, Dx::Set}) {
+          std::vector<float> dx(size_t(M) * K, 0.5f), dW(w0), db(N, 0.25f);
+          std::vector<float> dx1(dx), dW1(w0), db1(db);
+          linear_backward_bf16(dx.data(), dW.data(), db.data(), dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
+          linear_backward_bf16(dx1.data(), nullptr, nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1, mode);
+          linear_backward_bf16(nullptr, dW1.data(), nullptr, dy.data(), x.data(), nullptr, M, K, N, r0, r1);
+          linear_backward_bf16(nullptr, nullptr, db1.data(), dy.data(), x.data(), nullptr, M, K, N, r0, r1);
+          expect_bitwise(dx1, dx, "dx " + tag);
+          expect_bitwise(dW1, dW, "dW " + tag);
+          expect_bitwise(db1, db, "db " + tag);
+        }
+        std::vector<float> dx(size_t(M) * K), dW(w0), dW1(w0);  // without db
+        linear_backward_bf16(dx.data(), dW.data(), nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1);
         linear_backward_bf16(nullptr, dW1.data(), nullptr, dy.data(), x.data(), nullptr, M, K, N, r0, r1);
-        linear_backward_bf16(nullptr, nullptr, db1.data(), dy.data(), x.data(), nullptr, M, K, N, r0, r1);
-        expect_bitwise(dx1, dx, "dx " + tag);
-        expect_bitwise(dW1, dW, "dW " + tag);
-        expect_bitwise(db1, db, "db " + tag);
+        expect_bitwise(dW1, dW, "dW (no db) " + tag);
       }
-      std::vector<float> dx(size_t(M) * K), dW(w0), dW1(w0);  // without db
-      linear_backward_bf16(dx.data(), dW.data(), nullptr, dy.data(), x.data(), Wtp.data(), M, K, N, r0, r1);
-      linear_backward_bf16(nullptr, dW1.data(), nullptr, dy.data(), x.data(), nullptr, M, K, N, r0, r1);
-      expect_bitwise(dW1, dW, "dW (no db) " + tag);
-    }
+  }
 }
 
 // Without AVX512-BF16 (or under MATGAT_SIMD=avx2), and for K or N over kLinearBf16MaxDim, every
