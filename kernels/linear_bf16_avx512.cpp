@@ -6,11 +6,14 @@
 //   backward dW += xᵀ·dy     pairs along m: rows 2i, 2i+1 of x and of dy interleaved per chunk, or
 //                            per band of 6 pairs in registers (dw_band: the narrow layers' dWᵀ, and
 //                            the 64-wide layers' calls that stream)
+// In-cache backward calls at K = 64 with dx and dW (backward_fused64, backward_fused_t) read dy once:
+// dx's band conversion also gives dW its dy row pairs and db its chunk sums.
 // db is summed in fp32 from dy as it is packed. A word of a packed buffer (uint32) holds one pair,
 // the lower bf16 the even index. Odd K / N / row counts pair their last element with a zero.
 // Tiles: R <= 6 rows x NV <= 4 vectors of 16 fp32 accumulators, the register tile of the fp32
 // micro-kernel (linear_avx512.cpp) with half its steps (tile64: the same at 64 columns with fixed
-// strides); widths with a short tail forward by 8-row bands (tail_band). Built with -mavx512bf16:
+// strides); widths with a short tail forward by 8-row bands (tail_band; 16 rows at N = 17-20:
+// tail_band16). Rows 64 wide are converted by one unmasked pass a band (rows64_to_words). Built with -mavx512bf16:
 // each entry point first calls require_avx512_bf16 (core/cpu.cpp, baseline code), which throws on any
 // other CPU, so no instruction of this file runs there. It includes declarations only (no inline code shared with
 // other translation units: the ODR rule of the ISA files).
@@ -650,7 +653,8 @@ __attribute__((noinline)) void backward_fused64(float* dx, float* dW, float* db,
       if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
         dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, split);
         flush_db(db, s);
-        dy_band64(band + split * kBandLd, dyp + (b0 + split) / 2 * 64, s, dy + int64_t(s0 + b0 + split) * 64, r - split);
+        dy_band64(band + split * kBandLd, dyp + (b0 + split) / 2 * 64, s, dy + int64_t(s0 + b0 + split) * 64,
+                  r - split);
       } else {
         dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, r);
       }
@@ -662,7 +666,8 @@ __attribute__((noinline)) void backward_fused64(float* dx, float* dW, float* db,
       const int32_t T = rows - c0 < kPairRows ? rows - c0 : kPairRows;
       for (int32_t k0 = 0; k0 < 64; k0 += kMaxR) {
         const int r = 64 - k0 < kMaxR ? 64 - k0 : kMaxR;
-        strips(dW + int64_t(k0) * 64, 64, xp + c0 / 2 * 64 + k0, 1, 64, dyp + c0 / 2 * 64, 64, r, pairs(T), 64, true, nullptr);
+        strips(dW + int64_t(k0) * 64, 64, xp + c0 / 2 * 64 + k0, 1, 64, dyp + c0 / 2 * 64, 64, r, pairs(T), 64, true,
+               nullptr);
       }
     }
   }
