@@ -22,7 +22,7 @@ constexpr int kMaxR = 6, kMaxNV = 4, kLanes = 16;
 
 inline __mmask16 lane_mask(int32_t n) { return n >= kLanes ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); }
 
-#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store
+#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store, a 16 x 16 transpose
 
 // c[r, 0 .. ncols) (op)= Σ_t a[r*lda_r + t*lda_t] * b[t*ldb + 0 .. ncols), ncols <= NV*16
 // (its loops unrolled by pragma: without them GCC 12 stored all R x NV accumulators to the stack
@@ -111,22 +111,9 @@ TileFn tile_of_height(int32_t ncols) {
 // dst[c * ldd + r] = src[r * lds + c] for a 16 x 16 block: 32-bit, 64-bit, then two 128-bit lane
 // interleaving stages in registers
 void transpose_block(float* dst, int64_t ldd, const float* src, int64_t lds) {
-  __m512 r[16], t[16];
+  __m512 r[16];
   for (int i = 0; i < 16; ++i) r[i] = _mm512_loadu_ps(src + i * lds);
-  for (int i = 0; i < 16; i += 2) t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
-  for (int i = 0; i < 16; i += 4) {
-    r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
-    r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
-  }
-  for (int h = 0; h < 16; h += 8)
-    for (int i = 0; i < 4; ++i) {
-      t[h + i] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0x88);
-      t[h + i + 4] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0xDD);
-    }
-  for (int i = 0; i < 8; ++i) {
-    r[i] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0x88);
-    r[i + 8] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0xDD);
-  }
+  transpose16_in_registers(r);
   for (int i = 0; i < 16; ++i) _mm512_storeu_ps(dst + i * ldd, r[i]);
 }
 

@@ -36,7 +36,7 @@ inline __mmask16 lane_mask(int32_t n) {
 inline int32_t round16(int32_t n) { return (n + kLanes - 1) / kLanes * kLanes; }
 inline int32_t pairs(int32_t n) { return (n + 1) / 2; }
 
-#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store
+#include "kernels/tile_acc_avx512.inc"  // the masked tile's accumulator init and store, a 16 x 16 transpose
 
 // Rows a backward group's dx and then its dW take together: its dy (<= 384 KiB) is read from L2 the
 // second time. A multiple of kPairRows, so dW pairs the same rows as one pass over [r0, r1) would.
@@ -409,24 +409,10 @@ __attribute__((noinline)) void forward(float* y, const float* x, const uint32_t*
 // dst (cols, ldd) = src (rows, lds) transposed for the block's first min(rows, 16) x min(cols, 16) elements, in
 // registers: masked loads (zeros past the edge), 32-bit, 64-bit and two 128-bit interleaving stages, masked stores
 void transpose_16(float* dst, int64_t ldd, const float* src, int64_t lds, int32_t rows, int32_t cols) {
-  __m512 r[16], t[16];
+  __m512 r[16];
   for (int i = 0; i < 16; ++i)
     r[i] = i < rows ? _mm512_maskz_loadu_ps(lane_mask(cols), src + i * lds) : _mm512_setzero_ps();
-  for (int i = 0; i < 16; i += 2)
-    t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]), t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
-  for (int i = 0; i < 16; i += 4) {
-    r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44), r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
-    r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44), r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
-  }
-  for (int h = 0; h < 16; h += 8)
-    for (int i = 0; i < 4; ++i) {
-      t[h + i] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0x88);
-      t[h + i + 4] = _mm512_shuffle_f32x4(r[h + i], r[h + i + 4], 0xDD);
-    }
-  for (int i = 0; i < 8; ++i) {
-    r[i] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0x88);
-    r[i + 8] = _mm512_shuffle_f32x4(t[i], t[i + 8], 0xDD);
-  }
+  transpose16_in_registers(r);
   for (int i = 0; i < cols && i < 16; ++i) _mm512_mask_storeu_ps(dst + i * ldd, lane_mask(rows), r[i]);
 }
 
