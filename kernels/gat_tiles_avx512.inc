@@ -828,11 +828,8 @@ void sweep_columns(float* dwh, float* dpre, const float* dout, const float* alph
         _mm_store_ss(arow + i, _mm512_castps512_ps128(a));
         head_sums<kNV, VPF>(prod, drow + i);
         return;
-      } else if constexpr (Dense) {
-        const int32_t i = src[t] & (2 * kW - 1);
-        arow[i] = alpha[p];
-        head_sums<kNV, VPF>(prod, drow + i);
       } else {
+        // (H = 4's dense sweep stores by quads in the loop below and never calls edge)
         head_sums<kNV, VPF>(prod, dpre + (p - base.e0) * H);
       }
     };

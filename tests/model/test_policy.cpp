@@ -629,7 +629,6 @@ TEST(Allocation, NoneInsideActEvaluateBackwardAfterWarmUp) {
     }
 }
 
-
 // how many entries of a and b differ (bits, not ==), and the first: a summary that stays short
 std::string bit_differences(const std::vector<float>& a, const std::vector<float>& b) {
   if (a.size() != b.size()) return "sizes " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
