@@ -581,30 +581,40 @@ inline __m512i pair_words(__m512i lo, __m512i hi, int h) {
   return _mm512_permutex2var_epi16(lo, h ? i1 : i0, hi);
 }
 
-// band (rows, kBandLd) = dy's rows (rows, 64) in bf16 (dx's pairs along n), dyp (pairs(rows), 64) their
-// row pairs (dW's pairs along m), s (4) += each pair's sum; rows even but for the call's last band
-inline void dy_band64(uint32_t* band, uint32_t* dyp, __m512* s, const float* dy, int rows) {
+// band (rows, kBandLd) = dy's rows (rows, n) in bf16 words (dx's pairs along n), dyp (pairs(rows),
+// lda) their row pairs (dWᵀ's pairs along m), s (ceil(n / 16)) += each pair's sum; NC = ceil(n / 32)
+template <int NC>
+__attribute__((always_inline)) inline void dy_band_t(uint32_t* band, uint32_t* dyp, int32_t lda, __m512* s, const float* dy, int32_t n, int rows) {
   for (int t = 0; t < rows; t += 2) {
-    __m512 a[4], b[4];
-    #pragma GCC unroll 4
-    for (int v = 0; v < 4; ++v) {
-      a[v] = _mm512_loadu_ps(dy + t * 64 + v * kLanes);
-      b[v] = t + 1 < rows ? _mm512_loadu_ps(dy + (t + 1) * 64 + v * kLanes) : _mm512_setzero_ps();
-      s[v] = _mm512_add_ps(s[v], _mm512_add_ps(a[v], b[v]));
-    }
+    const float* a = dy + t * n;
     #pragma GCC unroll 2
-    for (int h = 0; h < 2; ++h) {
-      const __m512i lo = to_bf16(a[2 * h], a[2 * h + 1]), hi = to_bf16(b[2 * h], b[2 * h + 1]);
+    for (int h = 0; h < NC; ++h) {
+      const __mmask16 m0 = lane_mask(n - 32 * h), m1 = lane_mask(n - 32 * h - kLanes);
+      const __m512 a0 = _mm512_maskz_loadu_ps(m0, a + 32 * h), a1 = _mm512_maskz_loadu_ps(m1, a + 32 * h + kLanes);
+      const __m512 b0 = t + 1 < rows ? _mm512_maskz_loadu_ps(m0, a + n + 32 * h) : _mm512_setzero_ps();
+      const __m512 b1 = t + 1 < rows ? _mm512_maskz_loadu_ps(m1, a + n + 32 * h + kLanes) : _mm512_setzero_ps();
+      s[2 * h] = _mm512_add_ps(s[2 * h], _mm512_add_ps(a0, b0));
+      if (32 * h + kLanes < n) s[2 * h + 1] = _mm512_add_ps(s[2 * h + 1], _mm512_add_ps(a1, b1));
+      const __m512i lo = to_bf16(a0, a1), hi = to_bf16(b0, b1);
       _mm512_store_si512(band + t * kBandLd + h * kLanes, lo);
       if (t + 1 < rows) _mm512_store_si512(band + (t + 1) * kBandLd + h * kLanes, hi);
-      _mm512_store_si512(dyp + (t / 2) * 64 + 2 * h * kLanes, pair_words(lo, hi, 0));
-      _mm512_store_si512(dyp + (t / 2) * 64 + (2 * h + 1) * kLanes, pair_words(lo, hi, 1));
+      _mm512_store_si512(dyp + (t / 2) * lda + 32 * h, pair_words(lo, hi, 0));
+      if (32 * h + kLanes < lda) _mm512_store_si512(dyp + (t / 2) * lda + 32 * h + kLanes, pair_words(lo, hi, 1));
     }
   }
 }
 
-// xp (pairs(T), 64) = rows (2i, 2i+1) of x (T, 64) interleaved, by row pairs (a zero row after an odd last)
-void x_chunk_to_pairs64(uint32_t* xp, const float* x, int32_t T) {
+// db (n) += s (ceil(n / 16)), s zeroed
+inline void flush_db_n(float* db, __m512* s, int32_t n) {
+  for (int v = 0; v * kLanes < n; ++v) {
+    const __mmask16 m = lane_mask(n - v * kLanes);
+    if (db) _mm512_mask_storeu_ps(db + v * kLanes, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + v * kLanes), s[v]));
+    s[v] = _mm512_setzero_ps();
+  }
+}
+
+// xp (pairs(T), 64) = rows (2i, 2i+1) of x (T, 64) interleaved, unmasked (a zero row after an odd last)
+inline void x_to_pairs64(uint32_t* xp, const float* x, int32_t T) {
   for (int32_t t = 0; t < T; t += 2) {
     #pragma GCC unroll 4
     for (int v = 0; v < 4; ++v) {
@@ -615,39 +625,41 @@ void x_chunk_to_pairs64(uint32_t* xp, const float* x, int32_t T) {
   }
 }
 
-// db (64) += s (4), s zeroed
-inline void flush_db(float* db, __m512* s) {
-  #pragma GCC unroll 4
-  for (int v = 0; v < 4; ++v) {
-    if (db) _mm512_storeu_ps(db + v * kLanes, _mm512_add_ps(_mm512_loadu_ps(db + v * kLanes), s[v]));
-    s[v] = _mm512_setzero_ps();
+// A sub-group's dx (rows [s0, s0 + rows) of dy (N wide), K = 64) by tile64's bands, dy read once: its
+// bf16 words for dx, its row pairs into dyp (pairs(rows), lda) for dW, db's chunk sums (flushed at
+// each chunk's end: s0 is on the chunk grid); and x's row pairs (rows, 64) into xp band by band when
+// xp is given. Always inlined, so that at N = 64 the masks are constants (the 64-wide path's own
+// unmasked copy of this loop measured no faster: M864 N64 backward 34.5 vs 34.6 us, 4 rounds)
+template <int NC>
+__attribute__((always_inline)) inline void dx_by_bands_dy_once(float* dx, uint32_t* dyp, int32_t lda, uint32_t* xp, float* db, const float* dy,
+                         const float* x, const uint32_t* Wtp, int32_t N, int32_t s0, int32_t rows, bool set_dx) {
+  alignas(64) uint32_t band[kMaxR * kBandLd];  // (R, kBandLd) dx's band of dy words
+  __m512 s[4];
+  for (int v = 0; v < 4; ++v) s[v] = _mm512_setzero_ps();
+  for (int32_t b0 = 0; b0 < rows; b0 += kMaxR) {
+    const int r = rows - b0 < kMaxR ? rows - b0 : kMaxR;
+    const float* d = dy + int64_t(s0 + b0) * N;
+    const int split = kPairRows - b0 % kPairRows;  // rows to the chunk's end (even)
+    if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
+      dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, split);
+      flush_db_n(db, s, N);
+      dy_band_t<NC>(band + split * kBandLd, dyp + (b0 + split) / 2 * lda, lda, s, d + split * N, N, r - split);
+    } else {
+      dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, r);
+    }
+    if (xp) x_to_pairs64(xp + b0 / 2 * 64, x + int64_t(s0 + b0) * 64, r);
+    kTile64[r](dx + int64_t(s0 + b0) * 64, band, Wtp, pairs(N), !set_dx, nullptr);
   }
+  flush_db_n(db, s, N);
 }
 
 __attribute__((noinline)) void backward_fused64(float* dx, float* dW, float* db, const float* dy, const float* x,
                                                 const uint32_t* Wtp, int32_t r0, int32_t r1, bool set_dx) {
   alignas(64) uint32_t dyp[kSubRows / 2 * 64];   // (192, 64) the sub-group's dy pairs
   alignas(64) uint32_t xp[kSubRows / 2 * 64];    // (192, 64) the sub-group's x pairs
-  alignas(64) uint32_t band[kMaxR * kBandLd];    // (R, kBandLd) dx's band of dy words
   for (int32_t s0 = r0; s0 < r1; s0 += kSubRows) {
     const int32_t rows = r1 - s0 < kSubRows ? r1 - s0 : kSubRows;
-    __m512 s[4];
-    flush_db(nullptr, s);
-    for (int32_t b0 = 0; b0 < rows; b0 += kMaxR) {
-      const int r = rows - b0 < kMaxR ? rows - b0 : kMaxR;
-      const int split = kPairRows - b0 % kPairRows;  // rows to the chunk's end (even)
-      if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
-        dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, split);
-        flush_db(db, s);
-        dy_band64(band + split * kBandLd, dyp + (b0 + split) / 2 * 64, s, dy + int64_t(s0 + b0 + split) * 64,
-                  r - split);
-      } else {
-        dy_band64(band, dyp + b0 / 2 * 64, s, dy + int64_t(s0 + b0) * 64, r);
-      }
-      x_chunk_to_pairs64(xp + b0 / 2 * 64, x + int64_t(s0 + b0) * 64, r);
-      kTile64[r](dx + int64_t(s0 + b0) * 64, band, Wtp, 32, !set_dx, nullptr);
-    }
-    flush_db(db, s);
+    dx_by_bands_dy_once<2>(dx, dyp, 64, xp, db, dy, x, Wtp, 64, s0, rows, set_dx);
     for (int32_t c0 = 0; c0 < rows; c0 += kPairRows) {
       const int32_t T = rows - c0 < kPairRows ? rows - c0 : kPairRows;
       for (int32_t k0 = 0; k0 < 64; k0 += kMaxR) {
@@ -679,62 +691,14 @@ void backward_by_groups(float* dx, float* dW, float* db, const float* dy, const 
 // sub-groups of 384 rows: dx by tile64, then the dWᵀ bands (x pairs in registers) over the
 // sub-group. The pairs, their order and db's chunk sums are dw_db_by_bands's: the same bits.
 
-// band (rows, kBandLd) = dy's rows (rows, n) in bf16 words (dx's pairs along n), dyp (pairs(rows),
-// lda) their row pairs (dWᵀ's pairs along m), s (ceil(n / 16)) += each pair's sum; NC = ceil(n / 32)
-template <int NC>
-void dy_band_t(uint32_t* band, uint32_t* dyp, int32_t lda, __m512* s, const float* dy, int32_t n, int rows) {
-  for (int t = 0; t < rows; t += 2) {
-    const float* a = dy + t * n;
-    #pragma GCC unroll 2
-    for (int h = 0; h < NC; ++h) {
-      const __mmask16 m0 = lane_mask(n - 32 * h), m1 = lane_mask(n - 32 * h - kLanes);
-      const __m512 a0 = _mm512_maskz_loadu_ps(m0, a + 32 * h), a1 = _mm512_maskz_loadu_ps(m1, a + 32 * h + kLanes);
-      const __m512 b0 = t + 1 < rows ? _mm512_maskz_loadu_ps(m0, a + n + 32 * h) : _mm512_setzero_ps();
-      const __m512 b1 = t + 1 < rows ? _mm512_maskz_loadu_ps(m1, a + n + 32 * h + kLanes) : _mm512_setzero_ps();
-      s[2 * h] = _mm512_add_ps(s[2 * h], _mm512_add_ps(a0, b0));
-      if (32 * h + kLanes < n) s[2 * h + 1] = _mm512_add_ps(s[2 * h + 1], _mm512_add_ps(a1, b1));
-      const __m512i lo = to_bf16(a0, a1), hi = to_bf16(b0, b1);
-      _mm512_store_si512(band + t * kBandLd + h * kLanes, lo);
-      if (t + 1 < rows) _mm512_store_si512(band + (t + 1) * kBandLd + h * kLanes, hi);
-      _mm512_store_si512(dyp + (t / 2) * lda + 32 * h, pair_words(lo, hi, 0));
-      if (32 * h + kLanes < lda) _mm512_store_si512(dyp + (t / 2) * lda + 32 * h + kLanes, pair_words(lo, hi, 1));
-    }
-  }
-}
-
-// db (n) += s (ceil(n / 16)), s zeroed
-inline void flush_db_n(float* db, __m512* s, int32_t n) {
-  for (int v = 0; v * kLanes < n; ++v) {
-    const __mmask16 m = lane_mask(n - v * kLanes);
-    if (db) _mm512_mask_storeu_ps(db + v * kLanes, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + v * kLanes), s[v]));
-    s[v] = _mm512_setzero_ps();
-  }
-}
-
 template <int NC>
 void backward_fused_t(float* dx, float* dwt, float* db, const float* dy, const float* x, const uint32_t* Wtp, int32_t N,
                       int32_t r0, int32_t r1, bool set_dx) {
-  const int32_t P = pairs(N), lda = round16(N);
+  const int32_t lda = round16(N);
   alignas(64) uint32_t dyp[kSubRows / 2 * 64];  // (192, lda) the sub-group's dy pairs
-  alignas(64) uint32_t band[kMaxR * kBandLd];   // (R, kBandLd) dx's band of dy words
   for (int32_t s0 = r0; s0 < r1; s0 += kSubRows) {
     const int32_t rows = r1 - s0 < kSubRows ? r1 - s0 : kSubRows;
-    __m512 s[4];
-    for (int v = 0; v < 4; ++v) s[v] = _mm512_setzero_ps();
-    for (int32_t b0 = 0; b0 < rows; b0 += kMaxR) {
-      const int r = rows - b0 < kMaxR ? rows - b0 : kMaxR;
-      const float* d = dy + int64_t(s0 + b0) * N;
-      const int split = kPairRows - b0 % kPairRows;  // rows to the chunk's end (even)
-      if (split < r) {  // a band across a chunk's end: db takes the chunk's sum between its pairs
-        dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, split);
-        flush_db_n(db, s, N);
-        dy_band_t<NC>(band + split * kBandLd, dyp + (b0 + split) / 2 * lda, lda, s, d + split * N, N, r - split);
-      } else {
-        dy_band_t<NC>(band, dyp + b0 / 2 * lda, lda, s, d, N, r);
-      }
-      kTile64[r](dx + int64_t(s0 + b0) * 64, band, Wtp, P, !set_dx, nullptr);
-    }
-    flush_db_n(db, s, N);
+    dx_by_bands_dy_once<NC>(dx, dyp, lda, nullptr, db, dy, x, Wtp, N, s0, rows, set_dx);
     for (int32_t b0 = 0; b0 < rows; b0 += kBandRows) {
       const int32_t n = rows - b0 < kBandRows ? rows - b0 : kBandRows;
       kDwBand[3][pairs(n)](dwt, kDwtMaxK, N, dyp + b0 / 2 * lda, lda, x + int64_t(s0 + b0) * 64, 64, n);
